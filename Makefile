@@ -1,0 +1,28 @@
+# make demo: the main job end to end on the embedded simulator.  make test: the test suite.
+# Both set up .venv on first use (CPU PyTorch from torch==2.13.0, then the project).
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+DEMO    ?= demo
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+demo: $(STAMP)
+	.venv/bin/nrc-data collect --out $(DEMO)/frames --scenes 4 --videos-per-scene 2 --actions 50 --seed 0 --workers 2
+	.venv/bin/nrc-data verify $(DEMO)/frames
+	.venv/bin/nrc-data stats $(DEMO)/frames
+
+bench: $(STAMP)
+	$(PY) benchmarks/collect.py
+
+clean:
+	rm -rf $(DEMO) .venv

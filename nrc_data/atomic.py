@@ -1,0 +1,56 @@
+"""Atomic file writes: write a hidden temporary file beside the target, then rename it.
+
+A reader (or a resumed run) never sees a half-written file under its final name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+
+
+def temp_path(path: Path) -> Path:
+    """The temporary name used while ``path`` is being written (hidden, same directory)."""
+    return path.with_name(f".{path.name}.tmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path):
+    """Yield a temporary path to write; on success it is fsynced and renamed to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temp_path(path)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def dumps_json(obj) -> str:
+    """Canonical JSON for files whose bytes must not depend on anything but their content."""
+    return json.dumps(obj, indent=1, sort_keys=True) + "\n"
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    write_bytes_atomic(path, dumps_json(obj).encode())
+
+
+def remove_stale_temps(directory: Path) -> int:
+    """Delete temporary files an interrupted run left in ``directory``; return how many."""
+    n = 0
+    if directory.is_dir():
+        for p in directory.glob(".*.tmp"):
+            p.unlink()
+            n += 1
+    return n

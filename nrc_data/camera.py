@@ -1,0 +1,121 @@
+"""Camera conventions of the data contract, used by every stage.
+
+- World: right-handed, metres, +y up.
+- Camera: OpenCV, +x right, +y down, +z forward.
+- ``cam2world`` (4, 4) maps camera points to the world: X_w = cam2world @ X_c.
+- ``K`` (3, 3) pinhole intrinsics; pixel (u, v) covers [u, u+1) x [v, v+1), so its centre is
+  (u + 0.5, v + 0.5) and a centred principal point is (W/2, H/2). Rays pass through centres.
+- Depth is z-depth (along camera +z) in metres.
+
+Headings: ``yaw`` turns about world +y; yaw 0 looks along world +z and a positive yaw turns
+left (towards world +x). ``pitch`` positive looks down, as THOR's camera horizon does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# OpenGL / nerfstudio cameras look down -z with +y up: flip camera y and z to get OpenCV.
+GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
+    """(3, 3) K for square pixels with vertical field of view ``fov_deg`` (THOR's convention)."""
+    if not 0.0 < fov_deg < 180.0:
+        raise ValueError(f"field of view must be in (0, 180) degrees, got {fov_deg}")
+    f = (height / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def heading_vectors(yaw_deg: float, pitch_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame (right, down, forward) unit vectors of a camera with this heading."""
+    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
+    forward = np.array([math.sin(y) * math.cos(p), -math.sin(p), math.cos(y) * math.cos(p)])
+    up = np.array([math.sin(y) * math.sin(p), math.cos(p), math.cos(y) * math.sin(p)])
+    down = -up
+    right = np.cross(down, forward)  # x = y cross z for a right-handed camera frame
+    return right, down, forward
+
+
+def pose_from_heading(position, yaw_deg: float, pitch_deg: float = 0.0) -> np.ndarray:
+    """(4, 4) cam2world of a camera at ``position`` (3,) with the given yaw and pitch."""
+    right, down, forward = heading_vectors(yaw_deg, pitch_deg)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2] = right, down, forward
+    pose[:3, 3] = np.asarray(position, dtype=np.float64)
+    return pose
+
+
+def invert_pose(cam2world: np.ndarray) -> np.ndarray:
+    """(4, 4) world2cam of a rigid (4, 4) cam2world."""
+    R, t = cam2world[:3, :3], cam2world[:3, 3]
+    inv = np.eye(4)
+    inv[:3, :3] = R.T
+    inv[:3, 3] = -R.T @ t
+    return inv
+
+
+def check_rigid(cam2world, tol: float = 1e-4) -> np.ndarray:
+    """Return ``cam2world`` as a (4, 4) float array; ValueError unless it is a rigid transform."""
+    m = np.asarray(cam2world, dtype=np.float64)
+    if m.shape != (4, 4):
+        raise ValueError(f"pose must be 4x4, got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError("pose has non-finite entries")
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=tol):
+        raise ValueError(f"pose's last row must be [0, 0, 0, 1], got {m[3].tolist()}")
+    R = m[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=tol):
+        raise ValueError("pose's rotation is not orthonormal")
+    if np.linalg.det(R) < 0:
+        raise ValueError("pose's rotation is a reflection (determinant -1)")
+    return m
+
+
+def opengl_to_opencv(cam2world_gl) -> np.ndarray:
+    """(4, 4) OpenCV cam2world from an OpenGL (x right, y up, z back) cam2world."""
+    return np.asarray(cam2world_gl, dtype=np.float64) @ GL_TO_CV
+
+
+def pixel_directions(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) camera-frame ray directions through pixel centres, scaled so that z = 1.
+
+    With z = 1, the ray parameter of a hit is its z-depth.
+    """
+    u = np.arange(width) + 0.5
+    v = np.arange(height) + 0.5
+    uu, vv = np.meshgrid(u, v)
+    x = (uu - K[0, 2]) / K[0, 0]
+    y = (vv - K[1, 2]) / K[1, 1]
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def project_points(points_world: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 3) world points: returns pixel coordinates (N, 2) (u, v) and z-depth (N,).
+
+    A point at the centre of pixel (u, v) projects to (u + 0.5, v + 0.5); points with
+    z <= 0 are behind the camera and their coordinates are meaningless.
+    """
+    world2cam = invert_pose(cam2world)
+    pc = points_world @ world2cam[:3, :3].T + world2cam[:3, 3]
+    z = pc[:, 2]
+    safe = np.where(np.abs(z) < 1e-12, 1e-12, z)
+    u = K[0, 0] * pc[:, 0] / safe + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / safe + K[1, 2]
+    return np.stack([u, v], axis=-1), z
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
+    """(H, W, 3) world points of a (H, W) z-depth map (metres) through pixel centres."""
+    h, w = depth.shape
+    pc = pixel_directions(K, w, h) * depth[..., None]
+    return pc @ cam2world[:3, :3].T + cam2world[:3, 3]
+
+
+def optical_axis_angle_deg(cam2world_a: np.ndarray, cam2world_b: np.ndarray) -> float:
+    """Angle in degrees between the optical axes (camera +z in the world) of two cameras."""
+    za, zb = cam2world_a[:3, 2], cam2world_b[:3, 2]
+    c = float(np.dot(za, zb) / (np.linalg.norm(za) * np.linalg.norm(zb)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))

@@ -1,0 +1,187 @@
+"""``nrc-data collect``: the planner walks through procedural scenes and the renderer records.
+
+One scene is one shard, made from (seed, scene index) alone, so the output bytes never depend
+on ``--workers``, scene ranges collected apart combine, and a killed run resumes by redoing
+only the scenes whose shard is missing.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from .atomic import remove_stale_temps
+from .camera import intrinsics_from_fov, pose_from_heading
+from .frames import DEPTH_SCALE, Frame, FrameStore
+from .planner import FreeSpace, PlannerConfig, plan_video, start_states
+from .sim.objects import CLASS_NAMES
+from .sim.render import BoxRenderer
+from .sim.scene import make_scene, scene_rng
+
+SIM_VERSION = 1  # bump whenever the same arguments would render different frames
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    scenes: int = 500
+    """scenes in the dataset (the paper: 500)"""
+    videos_per_scene: int = 10
+    """videos per scene, each from its own start pose"""
+    actions: int = 300
+    """actions per video; a video holds one frame per action"""
+    seed: int = 0
+    """the dataset's seed: scene s is made from (seed, s) alone"""
+    resolution: int = 128
+    """image width and height in pixels"""
+    fov: float = 90.0
+    """vertical field of view in degrees"""
+    jpeg_quality: int = 90
+    """JPEG quality of rgb.jpg"""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self):
+        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8)):
+            if getattr(self, name) < low:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+        if self.videos_per_scene > 100:
+            raise ValueError(f"--videos-per-scene must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
+        if self.actions > 10000:
+            raise ValueError(f"--actions must be at most 10000 (keys hold 4 digits), got {self.actions}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg quality must be in 1..100, got {self.jpeg_quality}")
+        intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov
+
+    def generator(self) -> dict:
+        """What the manifest records: everything the frames' bytes depend on."""
+        return {"backend": "procedural", "sim_version": SIM_VERSION, **asdict(self)}
+
+
+def parse_scene_range(text: str | None, scenes: int) -> range:
+    """``"A:B"`` (half-open; either side may be empty) within [0, scenes)."""
+    if text is None:
+        return range(scenes)
+    start_s, sep, stop_s = text.partition(":")
+    try:
+        start = int(start_s) if start_s else 0
+        stop = int(stop_s) if stop_s else scenes
+    except ValueError:
+        raise ValueError(f"--scene-range must look like A:B with integers, got {text!r}") from None
+    if not sep or not 0 <= start < stop <= scenes:
+        raise ValueError(f"--scene-range {text!r} must satisfy 0 <= A < B <= --scenes ({scenes})")
+    return range(start, stop)
+
+
+def render_scene(cfg: CollectConfig, index: int) -> Iterator[Frame]:
+    """Every frame of every video of scene ``index``, videos in order, frames in order."""
+    scene = make_scene(cfg.seed, index)
+    free = FreeSpace(scene, cfg.planner.agent_radius)
+    res = cfg.resolution
+    K = intrinsics_from_fov(res, res, cfg.fov)
+    renderer = BoxRenderer(scene, K, res, res)
+    starts = start_states(free, cfg.videos_per_scene, cfg.planner.rotate_step, scene_rng(cfg.seed, index, 1))
+    K_list = K.tolist()
+    for video, start in enumerate(starts):
+        states, actions = plan_video(free, start, cfg.actions, cfg.planner, scene_rng(cfg.seed, index, 2 + video))
+        for t, (state, action) in enumerate(zip(states, actions)):
+            pose = pose_from_heading((state.x, cfg.planner.camera_height, state.z), state.yaw, state.pitch)
+            out = renderer.render(pose)
+            ids = np.unique(out.instance)
+            instances = {
+                str(int(i)): {"class_id": int(renderer.class_of_instance[i]), "class_name": scene.instance_class[int(i)]}
+                for i in ids if i
+            }
+            record = {
+                "schema_version": 1, "scene": index, "video": video, "t": t, "action": action,
+                "width": res, "height": res, "K": K_list, "cam2world": pose.tolist(),
+                "depth_scale": DEPTH_SCALE, "instances": instances,
+            }
+            yield Frame(out.rgb, out.depth, out.instance, record)
+
+
+def class_table() -> dict[str, str]:
+    return {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
+
+
+def _counted(frames: Iterator[Frame], on_frame: Callable[[], None]) -> Iterator[Frame]:
+    for frame in frames:
+        yield frame
+        on_frame()
+
+
+_worker_counter = None  # the shared frame counter, in a worker process
+
+
+def _init_worker(counter) -> None:
+    global _worker_counter
+    _worker_counter = counter
+
+
+def _count_in_worker() -> None:
+    with _worker_counter.get_lock():
+        _worker_counter.value += 1
+
+
+def _collect_scene(root: str, cfg: CollectConfig, index: int) -> dict:
+    frames = _counted(render_scene(cfg, index), _count_in_worker)
+    return FrameStore(Path(root)).write_shard(index, frames, cfg.jpeg_quality)
+
+
+def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None, workers: int = 1,
+            progress: Callable[[int, int], None] | None = None) -> dict:
+    """Collect the scenes of ``scene_range`` (default: all) into ``root``; return the manifest.
+
+    Scenes already complete in ``root`` are skipped. ``progress(done_frames, total_frames)`` is
+    called as frames are written.
+    """
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    scene_range = range(cfg.scenes) if scene_range is None else scene_range
+    store = FrameStore(root)
+    store.claim(cfg.generator())
+    remove_stale_temps(store.frames_dir)
+    remove_stale_temps(store.parts_dir)
+    done = set(store.completed_scenes())
+    todo = [s for s in scene_range if s not in done]
+    total = len(todo) * cfg.videos_per_scene * cfg.actions
+    report = progress or (lambda done_frames, total_frames: None)
+    report(0, total)
+    if workers == 1 or len(todo) <= 1:
+        written = 0
+
+        def on_frame() -> None:
+            nonlocal written
+            written += 1
+            report(written, total)
+
+        for index in todo:
+            store.write_shard(index, _counted(render_scene(cfg, index), on_frame), cfg.jpeg_quality)
+    else:
+        _collect_parallel(root, cfg, todo, workers, total, report)
+    report(total, total)
+    return store.finalize(class_table())
+
+
+def _collect_parallel(root: Path, cfg: CollectConfig, todo: list[int], workers: int, total: int, report) -> None:
+    ctx = mp.get_context("spawn")  # no fork of the parent's threads (progress bar) or state
+    counter = ctx.Value("q", 0)
+    with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(counter,)) as pool:
+        pending = [pool.apply_async(_collect_scene, (str(root), cfg, index)) for index in todo]
+        try:
+            while pending:
+                time.sleep(0.2)
+                report(counter.value, total)
+                still = []
+                for job in pending:
+                    if job.ready():
+                        job.get()  # re-raises a worker's error here
+                    else:
+                        still.append(job)
+                pending = still
+        except BaseException:
+            pool.terminate()
+            raise

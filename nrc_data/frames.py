@@ -1,0 +1,320 @@
+"""The frame store: a frame dataset directory of the contract, written and read.
+
+```
+DATA/manifest.json              kind "frames": generator, counts, shards with sha256
+DATA/frames.parquet             one row per frame, with each field's offset inside its tar
+DATA/frames/frames-000007.tar   one shard per scene, the samples of each video in order
+DATA/parts/frames-000007.parquet  the shard's index rows and checksum (for resume and merge)
+DATA/parts/generator.json       the configuration every shard of DATA was made with
+```
+
+A shard is complete when its tar exists under its final name: the part is renamed into place
+before the tar, both atomically, so a run killed at any moment leaves either a complete shard
+with its part or no shard at all. ``finalize`` derives frames.parquet and the manifest from
+the parts, so they depend only on which shards exist, never on how or where they were made.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import schemas
+from .atomic import atomic_path, dumps_json, write_json_atomic
+from .tar import TarShardWriter
+
+DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
+FIELDS = ("rgb", "depth", "inst", "json")
+
+
+class DatasetError(ValueError):
+    """A dataset directory that is missing, of another kind, or inconsistent."""
+
+
+def frame_key(scene: int, video: int, t: int) -> str:
+    return f"s{scene:06d}_v{video:02d}_t{t:04d}"
+
+
+def shard_name(scene: int) -> str:
+    return f"frames-{scene:06d}"
+
+
+@dataclass
+class Frame:
+    """One rendered or imported frame.
+
+    rgb (H, W, 3) uint8 RGB; depth (H, W) float32 z-depth in metres, 0 = invalid, or None;
+    inst (H, W) uint16 instance ids, 0 = void, or None; record: the frame's json field.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    inst: np.ndarray | None
+    record: dict
+
+
+# --- encoding -------------------------------------------------------------------------------
+
+def encode_rgb_jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def encode_png16(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image.astype(np.uint16, copy=False), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
+    """(H, W) metres to (H, W) uint16 millimetres; beyond 65.535 m counts as invalid (0)."""
+    mm = np.rint(depth_m / DEPTH_SCALE)
+    mm[(mm > 65535) | ~np.isfinite(mm) | (mm < 0)] = 0
+    return mm.astype(np.uint16)
+
+
+def decode_rgb(data: bytes) -> np.ndarray:
+    """Encoded JPEG or PNG bytes to (H, W, 3) uint8 RGB."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError("not a decodable image")
+    return img[..., ::-1]
+
+
+def decode_png16(data: bytes) -> np.ndarray:
+    """16-bit PNG bytes to (H, W) uint16, without the 8-bit conversion of generic decoders."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise ValueError("not a single-channel 16-bit PNG")
+    return img
+
+
+def dumps_record(record: dict) -> bytes:
+    return json.dumps(record, separators=(",", ":")).encode()
+
+
+def encode_frame(frame: Frame, jpeg_quality: int = 90) -> list[tuple[str, bytes]]:
+    """The tar fields of one frame sample, in their order in the shard."""
+    fields = [("rgb.jpg", encode_rgb_jpeg(frame.rgb, jpeg_quality))]
+    if frame.depth is not None:
+        fields.append(("depth.png", encode_png16(depth_to_png16(frame.depth))))
+    if frame.inst is not None:
+        fields.append(("inst.png", encode_png16(frame.inst)))
+    fields.append(("json", dumps_record(frame.record)))
+    return fields
+
+
+def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> dict:
+    """One frames.parquet row; ``offsets`` maps a field name ("rgb.jpg", ...) to (offset, size)."""
+    K = record["K"]
+    rgb_name = next(name for name in offsets if name.startswith("rgb."))
+    row = {
+        "key": frame_key(record["scene"], record["video"], record["t"]),
+        "scene": record["scene"],
+        "video": record["video"],
+        "t": record["t"],
+        "action": record["action"],
+        "width": record["width"],
+        "height": record["height"],
+        "fx": K[0][0],
+        "fy": K[1][1],
+        "cx": K[0][2],
+        "cy": K[1][2],
+        "cam2world": [v for r in record["cam2world"] for v in r],
+        "shard": shard,
+        "rgb_name": rgb_name,
+    }
+    for field, name in (("rgb", rgb_name), ("depth", "depth.png"), ("inst", "inst.png"), ("json", "json")):
+        offset, size = offsets.get(name, (None, None))
+        row[f"{field}_offset"], row[f"{field}_size"] = offset, size
+    return row
+
+
+def rows_to_table(rows: list[dict]) -> pa.Table:
+    return pa.Table.from_pylist(rows, schema=schemas.index_schema("frames"))
+
+
+# --- reading ----------------------------------------------------------------------------------
+
+def read_field(root: Path, row: dict, field: str) -> bytes:
+    """The bytes of one field ("rgb", "depth", "inst", "json") of an index row, by one pread."""
+    offset, size = row[f"{field}_offset"], row[f"{field}_size"]
+    if offset is None:
+        raise KeyError(f"frame {row['key']} has no {field} field")
+    fd = os.open(Path(root) / row["shard"], os.O_RDONLY)
+    try:
+        data = os.pread(fd, size, offset)
+    finally:
+        os.close(fd)
+    if len(data) != size:
+        raise DatasetError(f"{Path(root) / row['shard']}: truncated reading {row['key']}.{field}")
+    return data
+
+
+def load_manifest(root: Path, kind: str | None = None) -> dict:
+    """Read and validate ``root/manifest.json``; DatasetError with a one-line reason otherwise."""
+    root = Path(root)
+    path = root / "manifest.json"
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such dataset directory")
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing: {root} is not an nrc dataset (or its run has not finished)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+    schemas.validate(manifest, "manifest", where=str(path))
+    if kind is not None and manifest["kind"] != kind:
+        raise DatasetError(f"{path}: a {manifest['kind']} dataset, expected a {kind} dataset")
+    return manifest
+
+
+def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:
+    """Sorted scene ids as disjoint half-open [start, stop) ranges."""
+    ranges: list[list[int]] = []
+    for s in sorted(set(scenes)):
+        if ranges and ranges[-1][1] == s:
+            ranges[-1][1] = s + 1
+        else:
+            ranges.append([s, s + 1])
+    return ranges
+
+
+# --- writing ----------------------------------------------------------------------------------
+
+class FrameStore:
+    """A frame dataset directory being written, shard by shard (one shard per scene)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.frames_dir = self.root / "frames"
+        self.parts_dir = self.root / "parts"
+
+    def shard_path(self, scene: int) -> Path:
+        return self.frames_dir / f"{shard_name(scene)}.tar"
+
+    def part_path(self, scene: int) -> Path:
+        return self.parts_dir / f"{shard_name(scene)}.parquet"
+
+    @property
+    def generator_path(self) -> Path:
+        return self.parts_dir / "generator.json"
+
+    def read_generator(self) -> dict | None:
+        if not self.generator_path.is_file():
+            return None
+        return json.loads(self.generator_path.read_text())
+
+    def claim(self, generator: dict) -> None:
+        """Tie this directory to ``generator``; DatasetError if it holds another's frames."""
+        existing = self.read_generator()
+        if existing is None:
+            if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
+                raise DatasetError(f"{self.root}: holds frames without {self.generator_path.name}; use another --out")
+            write_json_atomic(self.generator_path, generator)
+        elif existing != generator:
+            diff = sorted(k for k in set(existing) | set(generator) if existing.get(k) != generator.get(k))
+            raise DatasetError(
+                f"{self.root}: holds a dataset made with other arguments (differs in {', '.join(diff)}); "
+                "use another --out or the same arguments"
+            )
+
+    def completed_scenes(self) -> list[int]:
+        done = []
+        for tar in self.frames_dir.glob("frames-*.tar"):
+            scene = int(tar.stem.split("-")[1])
+            if self.part_path(scene).is_file():
+                done.append(scene)
+        return sorted(done)
+
+    def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
+        """Write one scene's frames as a shard and its part; return the shard entry."""
+        shard_rel = f"frames/{shard_name(scene)}.tar"
+        rows = []
+        with atomic_path(self.shard_path(scene)) as tmp_tar:
+            with open(tmp_tar, "wb") as f:
+                writer = TarShardWriter(f)
+                for frame in frames:
+                    key = frame_key(frame.record["scene"], frame.record["video"], frame.record["t"])
+                    offsets = {}
+                    for name, data in encode_frame(frame, jpeg_quality):
+                        offsets[name] = (writer.add(f"{key}.{name}", data), len(data))
+                    rows.append(index_row(frame.record, shard_rel, offsets))
+                writer.close()
+            entry = {"path": shard_rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(rows)}
+            # The part goes in first: a tar under its final name always has its part.
+            table = rows_to_table(rows).replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
+            with atomic_path(self.part_path(scene)) as tmp_part:
+                pq.write_table(table, tmp_part)
+        return entry
+
+    def read_part(self, scene: int) -> tuple[pa.Table, dict]:
+        path = self.part_path(scene)
+        table = pq.read_table(path)
+        entry = json.loads(table.schema.metadata[b"nrc_shard"])
+        return table.replace_schema_metadata(None), entry
+
+    def finalize(self, classes: dict[str, str]) -> dict:
+        """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
+        generator = self.read_generator()
+        scenes = self.completed_scenes()
+        shards, n_frames, videos = [], 0, set()
+        index_path = self.root / "frames.parquet"
+        with atomic_path(index_path) as tmp:
+            with pq.ParquetWriter(tmp, schemas.index_schema("frames")) as writer:
+                for scene in scenes:
+                    table, entry = self.read_part(scene)
+                    writer.write_table(table)
+                    shards.append(entry)
+                    n_frames += table.num_rows
+                    videos.update(zip(table.column("scene").to_pylist(), table.column("video").to_pylist()))
+        manifest = {
+            "kind": "frames",
+            "schema_version": 1,
+            "generator": generator,
+            "scene_ranges": scene_ranges(scenes),
+            "counts": {"scenes": len(scenes), "videos": len(videos), "frames": n_frames},
+            "classes": classes,
+            "index": {"path": "frames.parquet", "sha256": sha256_file(index_path), "rows": n_frames},
+            "shards": shards,
+        }
+        schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
+        write_json_atomic(self.root / "manifest.json", manifest)
+        return manifest
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+__all__ = [
+    "DEPTH_SCALE",
+    "DatasetError",
+    "Frame",
+    "FrameStore",
+    "decode_png16",
+    "decode_rgb",
+    "dumps_json",
+    "encode_frame",
+    "frame_key",
+    "load_manifest",
+    "read_field",
+    "scene_ranges",
+]

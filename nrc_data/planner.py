@@ -1,0 +1,259 @@
+"""The heuristic planner: an agent that explores a scene with discrete actions.
+
+It picks a goal in free space it has not visited yet, follows the shortest path to it on a
+0.25 m free-space grid, and acts: ``RotateLeft`` / ``RotateRight`` until it faces the path,
+``MoveAhead`` when the step is clear, a turn where it is blocked, a new goal when it arrives
+or gets stuck. Optional ``LookUp`` / ``LookDown`` tilt the camera. Free space is measured on
+a fine clearance map, so the camera never comes within the agent radius of a wall or object.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .sim.furnish import RES
+from .sim.layout import CELL
+from .sim.scene import Scene
+
+ACTIONS = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown")
+_NEIGHBOURS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    move_step: float = 0.25
+    """metres per MoveAhead"""
+    rotate_step: float = 30.0
+    """degrees per RotateLeft / RotateRight"""
+    look_step: float = 30.0
+    """degrees per LookUp / LookDown"""
+    look_updown: bool = False
+    """also tilt the camera now and then (pitch within +-look_step)"""
+    agent_radius: float = 0.2
+    """the agent's body: the camera stays at least this far from walls and furniture"""
+    camera_height: float = 1.5
+    """metres above the floor"""
+
+    def __post_init__(self):
+        if self.move_step <= 0 or self.agent_radius <= 0:
+            raise ValueError("move_step and agent_radius must be positive")
+        if not 0 < self.rotate_step <= 180 or 360 % self.rotate_step:
+            raise ValueError(f"rotate_step must divide 360, got {self.rotate_step}")
+
+
+@dataclass(frozen=True)
+class AgentState:
+    x: float
+    z: float
+    yaw: float  # degrees, 0 looks along +z, positive turns left
+    pitch: float = 0.0  # degrees, positive looks down
+
+
+class FreeSpace:
+    """Where the agent may stand: a fine clearance map and a coarse grid for path search."""
+
+    def __init__(self, scene: Scene, radius: float):
+        self.radius = radius
+        free = (~scene.occupancy.blocked).astype(np.uint8)
+        self.clearance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * RES
+        # A cell's centre stands for any point in it, and obstacles are rasterised outwards:
+        # ask for 1.5 cells more than the radius so the real distance is at least the radius.
+        self.need = radius + 1.5 * RES
+        f = int(round(CELL / RES))
+        nx, nz = self.clearance.shape[0] // f, self.clearance.shape[1] // f
+        centres = self.clearance[f // 2::f, f // 2::f][:nx, :nz]
+        self.coarse = centres >= self.need + 0.05
+
+    def clear(self, x: float, z: float) -> bool:
+        i, k = int(math.floor(x / RES)), int(math.floor(z / RES))
+        if not (0 <= i < self.clearance.shape[0] and 0 <= k < self.clearance.shape[1]):
+            return False
+        return bool(self.clearance[i, k] >= self.need)
+
+    def segment_clear(self, x0: float, z0: float, x1: float, z1: float) -> bool:
+        n = max(2, int(math.ceil(math.hypot(x1 - x0, z1 - z0) / (RES / 2))) + 1)
+        return all(self.clear(x0 + (x1 - x0) * s, z0 + (z1 - z0) * s) for s in np.linspace(0, 1, n))
+
+    def cell_of(self, x: float, z: float) -> tuple[int, int]:
+        return int(x // CELL), int(z // CELL)
+
+    @staticmethod
+    def centre(cell: tuple[int, int]) -> tuple[float, float]:
+        return (cell[0] + 0.5) * CELL, (cell[1] + 0.5) * CELL
+
+    def distances(self, sources: list[tuple[int, int]]) -> np.ndarray:
+        """Grid steps from the nearest source to every coarse cell (8-connected, no corner
+        cutting); -1 where unreachable."""
+        dist = np.full(self.coarse.shape, -1, np.int32)
+        queue = deque()
+        for s in sources:
+            dist[s] = 0
+            queue.append(s)
+        nx, nz = self.coarse.shape
+        while queue:
+            i, k = queue.popleft()
+            for di, dk in _NEIGHBOURS:
+                a, b = i + di, k + dk
+                if not (0 <= a < nx and 0 <= b < nz) or dist[a, b] >= 0 or not self.coarse[a, b]:
+                    continue
+                if di and dk and not (self.coarse[i + di, k] and self.coarse[i, k + dk]):
+                    continue
+                dist[a, b] = dist[i, k] + 1
+                queue.append((a, b))
+        return dist
+
+    def largest_component(self) -> list[tuple[int, int]]:
+        """The coarse free cells of the largest connected region, in grid order."""
+        seen = np.zeros(self.coarse.shape, bool)
+        best: list[tuple[int, int]] = []
+        for cell in zip(*np.nonzero(self.coarse)):
+            if seen[cell]:
+                continue
+            reach = self.distances([cell]) >= 0
+            seen |= reach
+            cells = [tuple(int(c) for c in p) for p in zip(*np.nonzero(reach))]
+            if len(cells) > len(best):
+                best = cells
+        return best
+
+
+def start_states(free: FreeSpace, n_videos: int, rotate_step: float, rng: np.random.Generator) -> list[AgentState]:
+    """Distinct start poses, one per video; video v's start does not depend on n_videos."""
+    cells = free.largest_component()
+    if not cells:
+        raise RuntimeError("scene has no free space for the agent")
+    order = rng.permutation(len(cells))
+    headings = int(360 // rotate_step)
+    yaws = rng.integers(headings, size=len(cells))
+    starts = []
+    for v in range(n_videos):
+        k = order[v % len(cells)]
+        x, z = free.centre(cells[k])
+        starts.append(AgentState(x, z, float((yaws[k] + v // len(cells)) % headings * rotate_step)))
+    return starts
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def step(state: AgentState, action: str, cfg: PlannerConfig) -> AgentState:
+    """The state after ``action`` (no collision check: the planner only chooses clear moves)."""
+    if action == "MoveAhead":
+        y = math.radians(state.yaw)
+        return AgentState(state.x + cfg.move_step * math.sin(y), state.z + cfg.move_step * math.cos(y), state.yaw, state.pitch)
+    if action == "RotateLeft":
+        return AgentState(state.x, state.z, (state.yaw + cfg.rotate_step) % 360.0, state.pitch)
+    if action == "RotateRight":
+        return AgentState(state.x, state.z, (state.yaw - cfg.rotate_step) % 360.0, state.pitch)
+    if action == "LookUp":
+        return AgentState(state.x, state.z, state.yaw, state.pitch - cfg.look_step)
+    if action == "LookDown":
+        return AgentState(state.x, state.z, state.yaw, state.pitch + cfg.look_step)
+    raise ValueError(f"unknown action {action!r}")
+
+
+class Explorer:
+    """Chooses one action at a time for one video."""
+
+    def __init__(self, free: FreeSpace, cfg: PlannerConfig, rng: np.random.Generator):
+        self.free, self.cfg, self.rng = free, cfg, rng
+        self.visited = np.zeros(free.coarse.shape, bool)
+        self.goal: tuple[int, int] | None = None
+        self.to_goal: np.ndarray | None = None
+        self.stuck = 0
+        self.turn = "RotateLeft"
+
+    def _visit(self, state: AgentState) -> None:
+        i, k = self.free.cell_of(state.x, state.z)
+        r = int(round(1.0 / CELL))
+        self.visited[max(i - r, 0):i + r + 1, max(k - r, 0):k + r + 1] = True
+
+    def _new_goal(self, state: AgentState) -> None:
+        here = self._nearest_free_cell(state)
+        reach = self.free.distances([here]) >= 0
+        candidates = np.argwhere(reach & ~self.visited)
+        if len(candidates) == 0:  # everything seen: start a new round of exploration
+            self.visited[:] = False
+            self._visit(state)
+            candidates = np.argwhere(reach & ~self.visited)
+            if len(candidates) == 0:
+                candidates = np.argwhere(reach)
+        self.goal = tuple(int(c) for c in candidates[self.rng.integers(len(candidates))])
+        self.to_goal = self.free.distances([self.goal])
+        self.stuck = 0
+
+    def _nearest_free_cell(self, state: AgentState) -> tuple[int, int]:
+        i, k = self.free.cell_of(state.x, state.z)
+        best, best_d = None, math.inf
+        for di in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                a, b = i + di, k + dk
+                if 0 <= a < self.free.coarse.shape[0] and 0 <= b < self.free.coarse.shape[1] and self.free.coarse[a, b]:
+                    cx, cz = self.free.centre((a, b))
+                    d = math.hypot(cx - state.x, cz - state.z)
+                    if d < best_d:
+                        best, best_d = (a, b), d
+        return best if best is not None else (i, k)
+
+    def _waypoint(self, state: AgentState) -> tuple[float, float]:
+        """A point a few cells along the shortest path to the goal."""
+        cell = self._nearest_free_cell(state)
+        dist = self.to_goal
+        for _ in range(3):
+            i, k = cell
+            options = [(i + di, k + dk) for di, dk in _NEIGHBOURS
+                       if 0 <= i + di < dist.shape[0] and 0 <= k + dk < dist.shape[1] and 0 <= dist[i + di, k + dk] < dist[cell]]
+            if not options:
+                break
+            cell = min(options, key=lambda c: (dist[c], c))
+        return self.free.centre(cell)
+
+    def _clear_ahead(self, state: AgentState) -> bool:
+        nxt = step(state, "MoveAhead", self.cfg)
+        return self.free.segment_clear(state.x, state.z, nxt.x, nxt.z)
+
+    def act(self, state: AgentState) -> str:
+        self._visit(state)
+        cfg = self.cfg
+        if cfg.look_updown and self.rng.random() < 0.08:
+            if state.pitch > 0:
+                return "LookUp"
+            if state.pitch < 0:
+                return "LookDown"
+            return "LookUp" if self.rng.random() < 0.5 else "LookDown"
+        if self.goal is None or self.stuck > 6:
+            self._new_goal(state)
+        gx, gz = self.free.centre(self.goal)
+        if math.hypot(gx - state.x, gz - state.z) < 0.4 or self.to_goal[self._nearest_free_cell(state)] < 0:
+            self._new_goal(state)
+        wx, wz = self._waypoint(state)
+        desired = math.degrees(math.atan2(wx - state.x, wz - state.z))
+        diff = _wrap(desired - state.yaw)
+        if abs(diff) > cfg.rotate_step / 2 + 1e-6:
+            return "RotateLeft" if diff > 0 else "RotateRight"
+        if self._clear_ahead(state):
+            return "MoveAhead"
+        self.stuck += 1  # blocked: turn, keeping the same direction until unblocked
+        if self.stuck == 1:
+            self.turn = "RotateLeft" if self.rng.random() < 0.5 else "RotateRight"
+        return self.turn
+
+
+def plan_video(free: FreeSpace, start: AgentState, n_actions: int, cfg: PlannerConfig,
+               rng: np.random.Generator) -> tuple[list[AgentState], list[str]]:
+    """``n_actions`` states and the action taken after each: frame t sees states[t]."""
+    explorer = Explorer(free, cfg, rng)
+    states, actions = [], []
+    state = start
+    for _ in range(n_actions):
+        action = explorer.act(state)
+        states.append(state)
+        actions.append(action)
+        state = step(state, action, cfg)
+    return states, actions

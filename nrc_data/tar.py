@@ -1,0 +1,114 @@
+"""A lean tar writer and reader for WebDataset shards.
+
+The writer emits plain ustar members with fixed metadata (mtime 0, root, mode 0644), so a shard's
+bytes depend only on its content, and it reports where each member's data starts, which the
+Parquet indexes record so that one ``pread`` reads a field. The reader walks the headers
+without Python's ``tarfile`` (several times faster) and checks each header's checksum.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tarfile
+from dataclasses import dataclass
+from typing import BinaryIO, Iterator
+
+BLOCK = 512
+
+
+class TarFormatError(ValueError):
+    """A tar file that is truncated, corrupt or holds members this reader does not support."""
+
+
+class TarShardWriter:
+    """Append members to an open binary file; track bytes written and their sha256."""
+
+    def __init__(self, fileobj: BinaryIO):
+        self._f = fileobj
+        self.offset = 0
+        self.sha256 = hashlib.sha256()
+
+    def _write(self, data: bytes) -> None:
+        self._f.write(data)
+        self.sha256.update(data)
+        self.offset += len(data)
+
+    def add(self, name: str, data: bytes) -> int:
+        """Write one member; return the offset of its first data byte."""
+        info = tarfile.TarInfo(name)
+        info.size = len(data)
+        info.mtime = 0
+        info.mode = 0o644
+        info.uname = info.gname = "root"
+        self._write(info.tobuf(format=tarfile.USTAR_FORMAT))
+        start = self.offset
+        self._write(data)
+        pad = -len(data) % BLOCK
+        if pad:
+            self._write(b"\0" * pad)
+        return start
+
+    def close(self) -> None:
+        """End the archive with the two zero blocks tar requires."""
+        self._write(b"\0" * (2 * BLOCK))
+
+
+@dataclass(frozen=True)
+class TarMember:
+    name: str
+    offset: int  # first data byte
+    size: int
+
+
+def _parse_header(block: bytes, where: str) -> TarMember | None:
+    if block == b"\0" * BLOCK:
+        return None
+    stored = block[148:156].split(b"\0", 1)[0].strip()
+    try:
+        checksum = int(stored or b"0", 8)
+    except ValueError:
+        raise TarFormatError(f"{where}: bad header checksum field") from None
+    actual = sum(block[:148]) + 8 * 32 + sum(block[156:])
+    if checksum != actual:
+        raise TarFormatError(f"{where}: header checksum mismatch (corrupt header)")
+    typeflag = block[156:157]
+    if typeflag not in (b"0", b"\0"):
+        raise TarFormatError(f"{where}: unsupported member type {typeflag!r}")
+    name = block[0:100].split(b"\0", 1)[0].decode()
+    prefix = block[345:500].split(b"\0", 1)[0].decode()
+    if prefix:
+        name = f"{prefix}/{name}"
+    try:
+        size = int(block[124:136].split(b"\0", 1)[0].strip() or b"0", 8)
+    except ValueError:
+        raise TarFormatError(f"{where}: bad size field in header of {name!r}") from None
+    return TarMember(name, 0, size)
+
+
+def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
+    """Yield the regular-file members of a tar opened for reading, in order, without data."""
+    f.seek(0, 2)
+    file_size = f.tell()
+    pos = 0
+    while True:
+        f.seek(pos)
+        block = f.read(BLOCK)
+        if len(block) < BLOCK:
+            raise TarFormatError(f"{where}: truncated (no end-of-archive marker)")
+        member = _parse_header(block, f"{where} at byte {pos}")
+        if member is None:
+            return
+        data_start = pos + BLOCK
+        end = data_start + member.size
+        if end > file_size:
+            raise TarFormatError(f"{where}: member {member.name!r} runs past the end of the file")
+        yield TarMember(member.name, data_start, member.size)
+        pos = end + (-member.size % BLOCK)
+
+
+def split_member_name(name: str) -> tuple[str, str]:
+    """WebDataset's grouping: key is the basename up to its first dot, the rest the field."""
+    directory, _, base = name.rpartition("/")
+    stem, dot, field = base.partition(".")
+    key = f"{directory}/{stem}" if directory else stem
+    return key, field
