@@ -1,0 +1,1 @@
+"""nrc_data: posed multi-view frame datasets (collect, shard, load) for NRC."""

@@ -1,0 +1,1 @@
+"""The embedded procedural indoor-room simulator: floor plans, furniture, a box ray caster."""

@@ -16,7 +16,8 @@ from .objects import ObjectModel, build
 
 RES = 0.05  # metres per occupancy cell
 GAP = 0.04  # clearance kept between footprints and walls
-MAX_COVER = 0.4  # stop furnishing a room when footprints cover this fraction of it
+MAX_COVER = 0.45  # stop furnishing a room when footprints cover this fraction of it
+LARGE_ROOM = 20.0  # m^2: larger rooms go through their optional items twice
 
 # (placement, category, probability, children); children are placed relative to their parent.
 RECIPES = {
@@ -201,7 +202,10 @@ def furnish(plan: FloorPlan, rng: np.random.Generator) -> tuple[list[Placed], Oc
     for room in plan.rooms:
         area = float((grid.room == room.label).sum()) * RES * RES
         covered = 0.0
-        for how, category, prob, children in RECIPES[room.kind]:
+        recipe = RECIPES[room.kind]
+        if area > LARGE_ROOM:
+            recipe = recipe + [item for item in recipe if item[2] < 1.0]
+        for how, category, prob, children in recipe:
             if rng.random() >= prob or covered > MAX_COVER * area:
                 continue
             model = build(category, rng)

@@ -149,6 +149,7 @@ def desk(r):
 def dresser(r):
     m = ObjectModel("Dresser", ["wood", "painted", "metal"])
     w, d, h = r.uniform(0.9, 1.5), r.uniform(0.45, 0.55), r.uniform(0.8, 1.1)
+    m.box(-w / 2 + 0.03, w / 2 - 0.03, 0, 0.06, -d / 2 + 0.05, d / 2 - 0.03, 0)  # plinth
     m.box(-w / 2, w / 2, 0.06, h - 0.03, -d / 2 + 0.02, d / 2, 0)
     m.box(-w / 2 - 0.01, w / 2 + 0.01, h - 0.03, h, -d / 2, d / 2, 0)
     rows, cols = int(r.integers(3, 5)), 2 if w > 1.1 else 1

@@ -1,0 +1,1 @@
+"""Neural Radiance Field Codebooks: the model, its training loop and its evaluation."""

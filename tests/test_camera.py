@@ -1,0 +1,82 @@
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from nrc_data import camera
+
+
+def test_intrinsics_centre_the_principal_point_and_match_the_fov():
+    K = camera.intrinsics_from_fov(128, 96, 90.0)
+    assert K[0, 2] == 64 and K[1, 2] == 48
+    assert K[1, 1] == pytest.approx(48.0)  # tan(45 deg) = 1: f = H / 2
+    with pytest.raises(ValueError):
+        camera.intrinsics_from_fov(128, 128, 180.0)
+
+
+@pytest.mark.parametrize("yaw,pitch", [(0, 0), (30, 0), (-120, 30), (275, -30)])
+def test_pose_is_rigid_right_handed_and_looks_where_the_heading_says(yaw, pitch):
+    pose = camera.pose_from_heading([1.0, 1.5, 2.0], yaw, pitch)
+    camera.check_rigid(pose)
+    R = pose[:3, :3]
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    forward = R[:, 2]
+    y, p = math.radians(yaw), math.radians(pitch)
+    assert forward == pytest.approx([math.sin(y) * math.cos(p), -math.sin(p), math.cos(y) * math.cos(p)])
+    assert R[:, 1] @ [0, 1, 0] <= 0  # camera +y points down (or level) in a y-up world
+
+
+def test_yaw_zero_looks_along_z_and_positive_yaw_turns_left():
+    pose = camera.pose_from_heading([0, 0, 0], 0.0)
+    assert pose[:3, 2] == pytest.approx([0, 0, 1])
+    assert pose[:3, 0] == pytest.approx([-1, 0, 0])  # right is -x when looking along +z, y up
+    left = camera.pose_from_heading([0, 0, 0], 30.0)
+    assert left[0, 2] > 0  # turned towards +x, which is the camera's left
+
+
+def test_project_points_agrees_with_opencv():
+    rng = np.random.default_rng(0)
+    K = camera.intrinsics_from_fov(64, 48, 70.0)
+    pose = camera.pose_from_heading([0.3, 1.2, -0.4], 40.0, 15.0)
+    pts = camera.backproject_depth(rng.uniform(0.5, 4.0, (48, 64)), K, pose).reshape(-1, 3)
+    uv, z = camera.project_points(pts, K, pose)
+    w2c = camera.invert_pose(pose)
+    rvec, _ = cv2.Rodrigues(w2c[:3, :3])
+    ref, _ = cv2.projectPoints(pts, rvec, w2c[:3, 3], K, None)
+    assert np.all(z > 0)
+    np.testing.assert_allclose(uv, ref[:, 0], atol=1e-6)
+
+
+def test_backprojected_pixel_centres_project_back_to_pixel_centres():
+    K = camera.intrinsics_from_fov(16, 12, 60.0)
+    pose = camera.pose_from_heading([0, 1.5, 0], 10.0, 5.0)
+    pts = camera.backproject_depth(np.full((12, 16), 2.0), K, pose).reshape(-1, 3)
+    uv, z = camera.project_points(pts, K, pose)
+    vv, uu = np.mgrid[0:12, 0:16]
+    np.testing.assert_allclose(uv, np.stack([uu.ravel() + 0.5, vv.ravel() + 0.5], -1), atol=1e-9)
+    np.testing.assert_allclose(z, 2.0)
+
+
+def test_opengl_to_opencv_flips_camera_y_and_z():
+    gl = np.eye(4)
+    cv = camera.opengl_to_opencv(gl)
+    assert cv[:3, 1] == pytest.approx([0, -1, 0]) and cv[:3, 2] == pytest.approx([0, 0, -1])
+    camera.check_rigid(cv)
+
+
+@pytest.mark.parametrize("bad,message", [
+    (np.eye(3), "4x4"),
+    (np.diag([1.0, 1.0, -1.0, 1.0]), "reflection"),
+    (np.diag([2.0, 1.0, 1.0, 1.0]), "orthonormal"),
+    (np.vstack([np.eye(4)[:3], [0, 0, 1, 1]]), "last row"),
+])
+def test_check_rigid_names_what_is_wrong(bad, message):
+    with pytest.raises(ValueError, match=message):
+        camera.check_rigid(bad)
+
+
+def test_optical_axis_angle():
+    a = camera.pose_from_heading([0, 0, 0], 0.0)
+    b = camera.pose_from_heading([1, 0, 0], 30.0)
+    assert camera.optical_axis_angle_deg(a, b) == pytest.approx(30.0)

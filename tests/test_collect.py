@@ -1,0 +1,162 @@
+"""nrc-data collect / verify / merge / stats as a user runs them."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from cli.data import main
+from conftest import TINY, tiny_config, tree_bytes
+from nrc_data.collect import collect
+from nrc_data.merge import merge
+
+ARGS = ["--scenes", str(TINY["scenes"]), "--videos-per-scene", str(TINY["videos_per_scene"]),
+        "--actions", str(TINY["actions"]), "--seed", str(TINY["seed"]), "--resolution", str(TINY["resolution"])]
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_collect_writes_the_frame_contract(tiny_dataset):
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    assert manifest["kind"] == "frames" and manifest["counts"] == {"scenes": 3, "videos": 6, "frames": 72}
+    assert [s["path"] for s in manifest["shards"]] == [f"frames/frames-00000{i}.tar" for i in range(3)]
+    assert manifest["generator"]["seed"] == 7 and manifest["scene_ranges"] == [[0, 3]]
+    import webdataset as wds
+
+    samples = list(wds.WebDataset(str(tiny_dataset / "frames/frames-000001.tar"), shardshuffle=False))
+    assert len(samples) == 24
+    assert samples[0]["__key__"] == "s000001_v00_t0000" and samples[-1]["__key__"] == "s000001_v01_t0011"
+    assert {"rgb.jpg", "depth.png", "inst.png", "json"} <= set(samples[0])
+
+
+def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tmp_path):
+    result = run("collect", "--out", tmp_path / "w2", *ARGS, "--workers", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "w2") == tree_bytes(tiny_dataset)
+
+
+def test_verify_passes_on_a_good_dataset(tiny_dataset):
+    result = run("verify", tiny_dataset, "--decode", "--workers", 2)
+    assert result.exit_code == 0, result.output
+    assert "ok" in result.output and "72 samples" in result.output
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_verify_catches_a_flipped_byte(tiny_dataset, tmp_path):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    shard = root / "frames/frames-000002.tar"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    shard.write_bytes(bytes(data))
+    result = run("verify", root)
+    assert result.exit_code == 1
+    assert "frames-000002.tar: sha256 differs" in result.output
+
+
+@pytest.mark.parametrize("damage,expected", [
+    (lambda r: (r / "frames/frames-000001.tar").unlink(), "frames-000001.tar: missing"),
+    (lambda r: (r / "frames/frames-000001.tar").write_bytes((r / "frames/frames-000001.tar").read_bytes()[:5000]), "truncated"),
+    (lambda r: shutil.copy(r / "frames/frames-000001.tar", r / "frames/frames-000009.tar"), "does not list"),
+    (lambda r: (r / "frames.parquet").write_bytes(b"junk"), "frames.parquet"),
+])
+def test_verify_names_the_file_and_the_problem(tiny_dataset, tmp_path, damage, expected):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    damage(root)
+    result = run("verify", root)
+    assert result.exit_code == 1 and expected in result.output
+
+
+def test_verify_refuses_what_is_not_a_dataset(tmp_path):
+    result = run("verify", tmp_path)
+    assert result.exit_code == 2 and "manifest.json: missing" in result.output
+    (tmp_path / "manifest.json").write_text('{"kind": "frames"}')
+    result = run("verify", tmp_path)
+    assert result.exit_code == 2 and "not a valid manifest" in result.output
+    assert run("verify", tmp_path / "nope").exit_code == 2
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--actions", "0"], "--actions must be at least 1"),
+    (["--scenes", "0"], "--scenes must be at least 1"),
+    (["--videos-per-scene", "101"], "at most 100"),
+    (["--fov", "200"], "field of view"),
+    (["--scene-range", "2:9"], "--scene-range"),
+    (["--scene-range", "a:b"], "--scene-range"),
+    (["--workers", "0"], "--workers"),
+])
+def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
+    result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
+    assert result.exit_code == 2
+    assert message in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_an_out_holding_another_dataset_is_refused(tiny_dataset, tmp_path):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    result = run("collect", "--out", root, *ARGS[:-2], "--resolution", 64)
+    assert result.exit_code == 2 and "other arguments" in result.output and "resolution" in result.output
+
+
+def test_scene_ranges_collected_apart_merge_into_the_same_bytes(tiny_dataset, tmp_path):
+    collect(tmp_path / "a", tiny_config(), range(0, 2))
+    collect(tmp_path / "b", tiny_config(), range(2, 3))
+    merge([tmp_path / "a", tmp_path / "b"], tmp_path / "m")
+    assert tree_bytes(tmp_path / "m") == tree_bytes(tiny_dataset)
+    # collect's own resume combines ranges in one directory too
+    collect(tmp_path / "a", tiny_config(), range(2, 3))
+    assert tree_bytes(tmp_path / "a") == tree_bytes(tiny_dataset)
+
+
+def test_merge_refuses_datasets_of_other_collections(tmp_path):
+    collect(tmp_path / "a", tiny_config(scenes=2, actions=3), range(0, 1))
+    collect(tmp_path / "b", tiny_config(scenes=2, actions=4), range(1, 2))
+    result = run("merge", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "m")
+    assert result.exit_code == 2 and "other arguments" in result.output
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tiny_dataset, tmp_path, sig):
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *ARGS, "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.time() + 60
+    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
+        time.sleep(0.005)
+    proc.send_signal(sig)
+    assert proc.wait() == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+    assert not (out / "manifest.json").exists()
+    done = list((out / "frames").glob("frames-*.tar"))
+    assert 1 <= len(done) < 3
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert tree_bytes(out) == tree_bytes(tiny_dataset)
+
+
+def test_a_half_written_scene_is_redone(tiny_dataset, tmp_path):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    # Killed between the part's rename and the tar's: a part without its tar, and a temp file.
+    tar = root / "frames/frames-000001.tar"
+    tar.rename(root / "frames/.frames-000001.tar.tmp")
+    (root / "manifest.json").unlink()
+    collect(root, tiny_config())
+    assert tree_bytes(root) == tree_bytes(tiny_dataset)
+
+
+def test_stats_prints_counts_and_classes(tiny_dataset):
+    result = run("stats", tiny_dataset, "--sample", 8)
+    assert result.exit_code == 0, result.output
+    assert "scenes 3  videos 6  frames 72" in result.output
+    assert "Wall" in result.output and "depth (m)" in result.output

@@ -1,0 +1,95 @@
+"""The ray caster against closed forms and against a brute-force reference."""
+
+import numpy as np
+import pytest
+
+from nrc_data.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
+from nrc_data.sim.materials import Material, material_arrays
+from nrc_data.sim.objects import CLASS_IDS
+from nrc_data.sim.render import BoxRenderer
+from nrc_data.sim.scene import Scene, make_scene
+
+
+def box_scene(boxes, classes):
+    """A Scene of bare boxes: boxes [(lo, hi, instance)], classes {instance: class name}."""
+    mats = material_arrays([Material((0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 0, 1.0)])
+    return Scene(
+        index=0, plan=None,
+        lo=np.array([b[0] for b in boxes], float), hi=np.array([b[1] for b in boxes], float),
+        box_instance=np.array([b[2] for b in boxes], np.int32), box_material=np.zeros(len(boxes), np.int32),
+        materials=mats, instance_class=classes,
+        light_dirs=np.array([[0, 1, 0], [1, 0, 0]], np.float32), light_weights=np.array([0.4, 0.5, 0.1], np.float32),
+        occupancy=None, footprints=[],
+    )
+
+
+def test_ray_hits_a_known_box_at_its_known_depth():
+    scene = box_scene([((-0.5, 1.0, 2.0), (0.5, 2.0, 3.0), 1)], {1: "Cabinet"})
+    K = intrinsics_from_fov(32, 32, 60.0)
+    out = BoxRenderer(scene, K, 32, 32).render(pose_from_heading([0, 1.5, 0], 0.0))
+    # The central pixels look straight down +z and meet the box's face at z = 2.
+    assert out.depth[15:17, 15:17] == pytest.approx(2.0, abs=1e-5)
+    assert (out.instance[15:17, 15:17] == 1).all()
+    assert (out.class_id[15:17, 15:17] == CLASS_IDS["Cabinet"]).all()
+    assert out.depth[0, 0] == 0 and out.instance[0, 0] == 0  # nothing there: void
+
+
+def test_floor_depth_matches_the_closed_form():
+    h = 1.5
+    scene = box_scene([((-50, -0.1, -50), (50, 0.0, 50), 1)], {1: "Floor"})
+    W = H = 40
+    K = intrinsics_from_fov(W, H, 90.0)
+    out = BoxRenderer(scene, K, W, H).render(pose_from_heading([0, h, 0], 0.0))
+    v = np.arange(H) + 0.5
+    below = (v - K[1, 2]) > 0
+    expected = h * K[1, 1] / (v[below] - K[1, 2])  # z-depth where the ray meets y = 0
+    rows = out.depth[below]
+    seen = expected < 60  # the floor box ends at z = 50
+    np.testing.assert_allclose(rows[seen], np.repeat(expected[seen, None], W, 1), rtol=1e-5)
+    assert (out.depth[~below] == 0).all()
+
+
+def brute_force(scene, K, W, H, pose):
+    """Every pixel's ray against every box, one pixel at a time."""
+    dirs = pixel_directions(K, W, H).reshape(-1, 3) @ pose[:3, :3].T
+    o = pose[:3, 3]
+    depth = np.zeros(W * H)
+    inst = np.zeros(W * H, int)
+    for p, d in enumerate(dirs):
+        best = np.inf
+        for lo, hi, iid in zip(scene.lo, scene.hi, scene.box_instance):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1, t2 = (lo - o) / d, (hi - o) / d
+            t_near, t_far = np.nanmax(np.minimum(t1, t2)), np.nanmin(np.maximum(t1, t2))
+            if t_near <= t_far and t_far > 0 and t_near < best:
+                best, inst[p] = max(t_near, 0.0), iid
+        depth[p] = best if np.isfinite(best) else 0
+    return depth.reshape(H, W), inst.reshape(H, W)
+
+
+@pytest.mark.parametrize("index", [0, 5])
+def test_renderer_agrees_with_brute_force_in_a_generated_scene(index):
+    scene = make_scene(3, index)
+    W = H = 24
+    K = intrinsics_from_fov(W, H, 90.0)
+    free = np.argwhere(~scene.occupancy.blocked)
+    rng = np.random.default_rng(index)
+    renderer = BoxRenderer(scene, K, W, H)
+    for _ in range(3):
+        i, k = free[rng.integers(len(free))]
+        pose = pose_from_heading([(i + 0.5) * 0.05, 1.5, (k + 0.5) * 0.05], rng.uniform(0, 360), rng.uniform(-30, 30))
+        out = renderer.render(pose)
+        depth, inst = brute_force(scene, K, W, H, pose)
+        np.testing.assert_allclose(out.depth, depth, rtol=1e-4, atol=1e-4)
+        # Where two boxes tie at the same depth either may win; elsewhere ids must agree.
+        assert (out.instance == inst).mean() > 0.97
+
+
+def test_rgb_is_shaded_by_the_lights():
+    scene = box_scene([((-5, -0.1, -5), (5, 0.0, 5), 1), ((-1, 0, 2), (1, 2, 3), 2)], {1: "Floor", 2: "Cabinet"})
+    K = intrinsics_from_fov(32, 32, 90.0)
+    out = BoxRenderer(scene, K, 32, 32).render(pose_from_heading([0, 1.5, 0], 0.0))
+    floor = out.rgb[out.instance == 1].mean()
+    front = out.rgb[out.instance == 2].mean()
+    # Same material; the floor faces the key light (+y), the box's front face does not.
+    assert floor > front > 0

@@ -1,0 +1,55 @@
+"""Records and manifests are checked against the contract's schemas."""
+
+import copy
+import json
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from nrc_data import schemas
+from nrc_data.frames import read_field
+
+
+def first_record(root):
+    row = pq.read_table(root / "frames.parquet").slice(0, 1).to_pylist()[0]
+    return json.loads(read_field(root, row, "json"))
+
+
+def test_collected_records_and_manifest_follow_the_schemas(tiny_dataset):
+    schemas.validate(first_record(tiny_dataset), "frame")
+    schemas.validate(json.loads((tiny_dataset / "manifest.json").read_text()), "manifest")
+    schemas.check_index_schema(pq.read_schema(tiny_dataset / "frames.parquet"), "frames", "frames.parquet")
+
+
+@pytest.mark.parametrize("mutate,where", [
+    (lambda r: r.pop("cam2world"), "cam2world"),
+    (lambda r: r.__setitem__("K", [[1, 0, 0], [0, 1, 0]]), "K"),
+    (lambda r: r.__setitem__("video", 100), "video"),
+    (lambda r: r["instances"].__setitem__("0", {"class_id": 1, "class_name": "Wall"}), "instances"),
+    (lambda r: r.__setitem__("extra", 1), "extra"),
+])
+def test_a_bad_frame_record_is_refused_with_where_and_what(tiny_dataset, mutate, where):
+    record = copy.deepcopy(first_record(tiny_dataset))
+    mutate(record)
+    with pytest.raises(schemas.SchemaError, match=r"shard\.tar: not a valid frame record") as e:
+        schemas.validate(record, "frame", where="shard.tar")
+    assert where in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_valid_pair_record_passes_and_a_dotted_key_does_not():
+    eye3 = [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]
+    eye4 = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
+    pair = {"schema_version": 1, "pair_id": 3, "scene": 0, "video": 1, "src_t": 4, "tgt_t": 6,
+            "src_key": "s000000_v01_t0004", "tgt_key": "s000000_v01_t0006", "K_src": eye3, "K_tgt": eye3,
+            "src_cam2world": eye4, "tgt_cam2world": eye4, "angle_deg": 30.0, "baseline_m": 0.25,
+            "covisibility": 0.8, "split": "train"}
+    schemas.validate(pair, "pair")
+    with pytest.raises(schemas.SchemaError, match="src_key"):
+        schemas.validate({**pair, "src_key": "a.b"}, "pair")
+
+
+def test_index_schema_mismatch_is_named():
+    table = pa.table({"key": ["x"], "scene": pa.array([1], pa.int64())})
+    with pytest.raises(schemas.SchemaError, match="'scene' is int64"):
+        schemas.check_index_schema(table.schema, "frames", "frames.parquet")

@@ -1,0 +1,57 @@
+"""The lean tar writer and reader against Python's tarfile and WebDataset."""
+
+import hashlib
+import io
+import tarfile
+
+import pytest
+import webdataset as wds
+
+from nrc_data.tar import TarFormatError, TarShardWriter, iter_members, split_member_name
+
+
+def make_tar(members):
+    buf = io.BytesIO()
+    writer = TarShardWriter(buf)
+    offsets = [writer.add(name, data) for name, data in members]
+    writer.close()
+    return buf.getvalue(), offsets, writer
+
+
+MEMBERS = [("s000000_v00_t0000.rgb.jpg", b"x" * 700), ("s000000_v00_t0000.json", b"{}"),
+           ("s000000_v00_t0001.rgb.jpg", b"y" * 512), ("s000000_v00_t0001.json", b"[]")]
+
+
+def test_tarfile_reads_what_we_write_and_offsets_point_at_the_data():
+    data, offsets, writer = make_tar(MEMBERS)
+    with tarfile.open(fileobj=io.BytesIO(data)) as tf:
+        assert [(m.name, tf.extractfile(m).read()) for m in tf.getmembers()] == MEMBERS
+    for (name, payload), off in zip(MEMBERS, offsets):
+        assert data[off:off + len(payload)] == payload
+    assert writer.offset == len(data)
+    assert writer.sha256.hexdigest() == hashlib.sha256(data).hexdigest()
+
+
+def test_webdataset_groups_our_members_by_key(tmp_path):
+    data, _, _ = make_tar(MEMBERS)
+    path = tmp_path / "a.tar"
+    path.write_bytes(data)
+    samples = list(wds.WebDataset(str(path), shardshuffle=False))
+    assert [s["__key__"] for s in samples] == ["s000000_v00_t0000", "s000000_v00_t0001"]
+
+
+def test_reader_lists_members_with_offsets_and_catches_damage():
+    data, offsets, _ = make_tar(MEMBERS)
+    members = list(iter_members(io.BytesIO(data)))
+    assert [(m.name, m.offset, m.size) for m in members] == [(n, o, len(d)) for (n, d), o in zip(MEMBERS, offsets)]
+    damaged = bytearray(data)
+    damaged[10] ^= 0xFF  # inside the first header's name
+    with pytest.raises(TarFormatError, match="checksum"):
+        list(iter_members(io.BytesIO(bytes(damaged))))
+    with pytest.raises(TarFormatError, match="truncated|past the end"):
+        list(iter_members(io.BytesIO(data[:1500])))
+
+
+def test_split_member_name_follows_webdataset():
+    assert split_member_name("p000000001.src_depth.png") == ("p000000001", "src_depth.png")
+    assert split_member_name("dir/s000001_v02_t0003.json") == ("dir/s000001_v02_t0003", "json")
