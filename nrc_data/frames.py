@@ -16,6 +16,7 @@ the parts, so they depend only on which shards exist, never on how or where they
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
-from .atomic import atomic_path, dumps_json, write_json_atomic
+from .atomic import atomic_path, write_json_atomic
 from .tar import TarShardWriter
 
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
@@ -295,26 +296,9 @@ class FrameStore:
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
 
-
-__all__ = [
-    "DEPTH_SCALE",
-    "DatasetError",
-    "Frame",
-    "FrameStore",
-    "decode_png16",
-    "decode_rgb",
-    "dumps_json",
-    "encode_frame",
-    "frame_key",
-    "load_manifest",
-    "read_field",
-    "scene_ranges",
-]

@@ -167,7 +167,7 @@ class Explorer:
         self.goal: tuple[int, int] | None = None
         self.to_goal: np.ndarray | None = None
         self.stuck = 0
-        self.turn = "RotateLeft"
+        self.detour: float | None = None  # a clear heading to take when the path is blocked
 
     def _visit(self, state: AgentState) -> None:
         i, k = self.free.cell_of(state.x, state.z)
@@ -187,6 +187,7 @@ class Explorer:
         self.goal = tuple(int(c) for c in candidates[self.rng.integers(len(candidates))])
         self.to_goal = self.free.distances([self.goal])
         self.stuck = 0
+        self.detour = None
 
     def _nearest_free_cell(self, state: AgentState) -> tuple[int, int]:
         i, k = self.free.cell_of(state.x, state.z)
@@ -202,17 +203,22 @@ class Explorer:
         return best if best is not None else (i, k)
 
     def _waypoint(self, state: AgentState) -> tuple[float, float]:
-        """A point a few cells along the shortest path to the goal."""
+        """The farthest of the next few path cells that the agent can walk to in a line."""
         cell = self._nearest_free_cell(state)
         dist = self.to_goal
-        for _ in range(3):
+        target = self.free.centre(cell)
+        for _ in range(4):
             i, k = cell
             options = [(i + di, k + dk) for di, dk in _NEIGHBOURS
                        if 0 <= i + di < dist.shape[0] and 0 <= k + dk < dist.shape[1] and 0 <= dist[i + di, k + dk] < dist[cell]]
             if not options:
                 break
             cell = min(options, key=lambda c: (dist[c], c))
-        return self.free.centre(cell)
+            centre = self.free.centre(cell)
+            if not self.free.segment_clear(state.x, state.z, *centre):
+                break
+            target = centre
+        return target
 
     def _clear_ahead(self, state: AgentState) -> bool:
         nxt = step(state, "MoveAhead", self.cfg)
@@ -232,17 +238,34 @@ class Explorer:
         gx, gz = self.free.centre(self.goal)
         if math.hypot(gx - state.x, gz - state.z) < 0.4 or self.to_goal[self._nearest_free_cell(state)] < 0:
             self._new_goal(state)
-        wx, wz = self._waypoint(state)
-        desired = math.degrees(math.atan2(wx - state.x, wz - state.z))
-        diff = _wrap(desired - state.yaw)
-        if abs(diff) > cfg.rotate_step / 2 + 1e-6:
-            return "RotateLeft" if diff > 0 else "RotateRight"
-        if self._clear_ahead(state):
-            return "MoveAhead"
-        self.stuck += 1  # blocked: turn, keeping the same direction until unblocked
-        if self.stuck == 1:
-            self.turn = "RotateLeft" if self.rng.random() < 0.5 else "RotateRight"
-        return self.turn
+        if self.detour is None:
+            wx, wz = self._waypoint(state)
+            desired = math.degrees(math.atan2(wx - state.x, wz - state.z))
+            if abs(_wrap(desired - state.yaw)) <= cfg.rotate_step / 2 + 1e-6:
+                if self._clear_ahead(state):
+                    return "MoveAhead"
+                self.stuck += 1
+                self.detour = self._clear_heading_near(state, desired)
+            else:
+                return self._turn_towards(state, desired)
+        if self.detour is not None and abs(_wrap(self.detour - state.yaw)) > 1e-6:
+            return self._turn_towards(state, self.detour)
+        self.detour = None  # facing the detour heading: step once, then aim at the path again
+        return "MoveAhead" if self._clear_ahead(state) else self._turn_towards(state, state.yaw + 180.0)
+
+    def _turn_towards(self, state: AgentState, heading: float) -> str:
+        return "RotateLeft" if _wrap(heading - state.yaw) > 0 else "RotateRight"
+
+    def _clear_heading_near(self, state: AgentState, desired: float) -> float | None:
+        """The reachable heading (a whole number of rotate steps away) closest to ``desired``
+        in which a step is clear, or None if every heading is blocked."""
+        step_deg = self.cfg.rotate_step
+        options = [state.yaw + n * step_deg for n in range(1, int(360 // step_deg))]
+        options.sort(key=lambda h: (abs(_wrap(h - desired)), abs(_wrap(h - state.yaw))))
+        for heading in options:
+            if self._clear_ahead(AgentState(state.x, state.z, heading % 360.0, state.pitch)):
+                return heading % 360.0
+        return None
 
 
 def plan_video(free: FreeSpace, start: AgentState, n_actions: int, cfg: PlannerConfig,

@@ -61,8 +61,10 @@ def test_planner_explores_rather_than_standing_still():
     start = start_states(free, 1, CFG.rotate_step, scene_rng(5, 2, 1))[0]
     states, actions = plan_video(free, start, 300, CFG, scene_rng(5, 2, 2))
     cells = {(int(s.x // 0.5), int(s.z // 0.5)) for s in states}
-    assert actions.count("MoveAhead") > 60
-    assert len(cells) > 15  # distinct half-metre cells visited
+    assert actions.count("MoveAhead") > 120
+    assert len(cells) > 25  # distinct half-metre cells visited
+    dithering = sum({a, b} == {"RotateLeft", "RotateRight"} for a, b in zip(actions, actions[1:]))
+    assert dithering < 0.05 * len(actions)  # it turns with purpose, not left-right-left
 
 
 def test_each_video_starts_from_its_own_pose_whatever_the_video_count():
