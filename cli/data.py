@@ -11,10 +11,14 @@ from tqdm import tqdm
 
 from nrc_data.collect import CollectConfig, parse_scene_range
 from nrc_data.collect import collect as collect_frames
-from nrc_data.frames import DatasetError
+from nrc_data.frames import DatasetError, load_manifest
 from nrc_data.merge import merge as merge_datasets
 from nrc_data.planner import PlannerConfig
-from nrc_data.stats import format_stats, frame_stats
+from nrc_data.pairs import parse_split
+from nrc_data.preview import preview as draw_preview
+from nrc_data.shard import ShardConfig
+from nrc_data.shard import shard as shard_pairs
+from nrc_data.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.tar import TarFormatError
 from nrc_data.verify import verify as verify_dataset
 
@@ -120,9 +124,76 @@ def merge(sources, out):
 
 
 @main.command()
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
+@click.option("--window", default=5, show_default=True, help="frames per sliding window")
+@click.option("--stride", default=1, show_default=True, help="frames between window starts")
+@click.option("--pairs-per-window", default=1, show_default=True, help="(source, target) pairs drawn per window")
+@click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
+@click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
+@click.option("--split", "split_text", default="train=0.9,val=0.05,test=0.05", show_default=True, help="fractions of scenes per split")
+@click.option("--pairs-per-shard", default=1000, show_default=True, help="pairs per output tar")
+@click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
+@click.option("--seed", default=0, show_default=True, help="seed for pair drawing, splits and shuffling")
+@click.option("--workers", default=1, show_default=True, help="processes; the output does not depend on it")
+@click.option("--no-progress", is_flag=True, help="no progress bar")
+@one_line_errors
+def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split_text, pairs_per_shard,
+          fields, seed, workers, no_progress):
+    """Turn the frame dataset DATA into posed frame-pair shards.
+
+    Writes OUT/{train,val,test}/pairs-*.tar (WebDataset: src.jpg, tgt.jpg, src_depth.png,
+    tgt_depth.png, src_inst.png, tgt_inst.png, json per pair), OUT/pairs.parquet and
+    OUT/manifest.json. Splits are disjoint by scene. Run the same command again after an
+    interruption to resume.
+    """
+    cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
+                      min_covisibility=min_covisibility, split=tuple(parse_split(split_text).items()),
+                      pairs_per_shard=pairs_per_shard, seed=seed,
+                      fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
+    bars: dict[str, ProgressBar] = {}
+
+    def progress(stage, done, total):
+        if stage not in bars:
+            for bar in bars.values():
+                bar.close()
+            bars[stage] = ProgressBar(f"shard: {stage}", "scene" if stage == "measure" else "shard", enabled=not no_progress)
+        bars[stage](done, total)
+
+    try:
+        manifest = shard_pairs(data, out, cfg, workers=workers, progress=progress)
+    except KeyboardInterrupt:
+        click.echo("nrc-data shard: interrupted; finished shards are kept, run the same command to resume", err=True)
+        sys.exit(130)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    c = manifest["counts"]
+    per_split = ", ".join(f"{name} {c[name]}" for name in manifest["splits"])
+    click.echo(f"{out}: {c['pairs']} pairs ({per_split}) in {len(manifest['shards'])} shards, "
+               f"from {c['candidates']} candidates")
+
+
+@main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--sample", default=64, show_default=True, help="frames decoded for class and depth statistics")
+@click.option("--sample", default=64, show_default=True, help="frames decoded for class and depth statistics (frame datasets)")
 @one_line_errors
 def stats(dataset, sample):
-    """Print what a frame dataset holds: counts, actions, class pixel shares, depth range."""
-    click.echo(format_stats(frame_stats(dataset, sample=sample)))
+    """Print what a dataset holds. Frames: counts, actions, class pixel shares, depth range.
+    Pairs: counts per split and histograms of angle, baseline and co-visibility."""
+    if load_manifest(dataset)["kind"] == "pairs":
+        click.echo(format_pair_stats(pair_stats(dataset)))
+    else:
+        click.echo(format_stats(frame_stats(dataset, sample=sample)))
+
+
+@main.command()
+@click.argument("pairs", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG file to write")
+@click.option("--n", default=16, show_default=True, help="pairs to draw")
+@click.option("--split", default="train", show_default=True, help="split to draw from")
+@one_line_errors
+def preview(pairs, out, n, split):
+    """Draw a contact sheet of pairs: source, target, and the source warped into the target
+    through the target's depth (black where there is no depth or the source does not see)."""
+    click.echo(f"wrote {draw_preview(pairs, out, n=n, split=split)}")

@@ -15,7 +15,6 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .atomic import remove_stale_temps
 from .camera import intrinsics_from_fov, pose_from_heading
 from .frames import DEPTH_SCALE, Frame, FrameStore
 from .planner import FreeSpace, PlannerConfig, plan_video, start_states
@@ -143,8 +142,7 @@ def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None, wo
     scene_range = range(cfg.scenes) if scene_range is None else scene_range
     store = FrameStore(root)
     store.claim(cfg.generator())
-    remove_stale_temps(store.frames_dir)
-    remove_stale_temps(store.parts_dir)
+    store.shards.remove_stale_temps("frames")
     done = set(store.completed_scenes())
     todo = [s for s in scene_range if s not in done]
     total = len(todo) * cfg.videos_per_scene * cfg.actions

@@ -4,19 +4,17 @@
 DATA/manifest.json              kind "frames": generator, counts, shards with sha256
 DATA/frames.parquet             one row per frame, with each field's offset inside its tar
 DATA/frames/frames-000007.tar   one shard per scene, the samples of each video in order
-DATA/parts/frames-000007.parquet  the shard's index rows and checksum (for resume and merge)
+DATA/parts/frames/frames-000007.parquet  the shard's index rows and checksum (for resume and merge)
 DATA/parts/generator.json       the configuration every shard of DATA was made with
 ```
 
-A shard is complete when its tar exists under its final name: the part is renamed into place
-before the tar, both atomically, so a run killed at any moment leaves either a complete shard
-with its part or no shard at all. ``finalize`` derives frames.parquet and the manifest from
+Shards and parts are written by ``store.ShardStore`` (part first, both atomically), so a run
+killed at any moment leaves complete shards or none. ``finalize`` derives frames.parquet and the manifest from
 the parts, so they depend only on which shards exist, never on how or where they were made.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -29,8 +27,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
-from .atomic import atomic_path, write_json_atomic
-from .tar import TarShardWriter
+from .fileio import write_json_atomic
+from .store import ShardStore
 
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
 FIELDS = ("rgb", "depth", "inst", "json")
@@ -148,19 +146,42 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
 
 # --- reading ----------------------------------------------------------------------------------
 
-def read_field(root: Path, row: dict, field: str) -> bytes:
-    """The bytes of one field ("rgb", "depth", "inst", "json") of an index row, by one pread."""
-    offset, size = row[f"{field}_offset"], row[f"{field}_size"]
-    if offset is None:
-        raise KeyError(f"frame {row['key']} has no {field} field")
-    fd = os.open(Path(root) / row["shard"], os.O_RDONLY)
-    try:
+class FrameReader:
+    """Reads fields of indexed frames by offset, one ``pread`` each, keeping shards open."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self._fds: dict[str, int] = {}
+
+    def read(self, row: dict, field: str) -> bytes:
+        """The bytes of one field ("rgb", "depth", "inst", "json") of an index row."""
+        offset, size = row[f"{field}_offset"], row[f"{field}_size"]
+        if offset is None:
+            raise KeyError(f"frame {row['key']} has no {field} field")
+        fd = self._fds.get(row["shard"])
+        if fd is None:
+            fd = self._fds[row["shard"]] = os.open(self.root / row["shard"], os.O_RDONLY)
         data = os.pread(fd, size, offset)
-    finally:
-        os.close(fd)
-    if len(data) != size:
-        raise DatasetError(f"{Path(root) / row['shard']}: truncated reading {row['key']}.{field}")
-    return data
+        if len(data) != size:
+            raise DatasetError(f"{self.root / row['shard']}: truncated reading {row['key']}.{field}")
+        return data
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_field(root: Path, row: dict, field: str) -> bytes:
+    """One field of one indexed frame (opens and closes its shard; use FrameReader for many)."""
+    with FrameReader(root) as reader:
+        return reader.read(row, field)
 
 
 def load_manifest(root: Path, kind: str | None = None) -> dict:
@@ -195,22 +216,26 @@ def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:
 # --- writing ----------------------------------------------------------------------------------
 
 class FrameStore:
-    """A frame dataset directory being written, shard by shard (one shard per scene)."""
+    """A frame dataset directory being written, one shard per scene."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
+        self.shards = ShardStore(self.root, "frames")
         self.frames_dir = self.root / "frames"
-        self.parts_dir = self.root / "parts"
+
+    @staticmethod
+    def shard_rel(scene: int) -> str:
+        return f"frames/{shard_name(scene)}.tar"
 
     def shard_path(self, scene: int) -> Path:
-        return self.frames_dir / f"{shard_name(scene)}.tar"
+        return self.shards.path(self.shard_rel(scene))
 
     def part_path(self, scene: int) -> Path:
-        return self.parts_dir / f"{shard_name(scene)}.parquet"
+        return self.shards.part_path(self.shard_rel(scene))
 
     @property
     def generator_path(self) -> Path:
-        return self.parts_dir / "generator.json"
+        return self.root / "parts" / "generator.json"
 
     def read_generator(self) -> dict | None:
         if not self.generator_path.is_file():
@@ -232,73 +257,40 @@ class FrameStore:
             )
 
     def completed_scenes(self) -> list[int]:
-        done = []
-        for tar in self.frames_dir.glob("frames-*.tar"):
-            scene = int(tar.stem.split("-")[1])
-            if self.part_path(scene).is_file():
-                done.append(scene)
-        return sorted(done)
+        scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))
+        return sorted(s for s in scenes if self.shards.is_complete(self.shard_rel(s)))
 
     def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
         """Write one scene's frames as a shard and its part; return the shard entry."""
-        shard_rel = f"frames/{shard_name(scene)}.tar"
-        rows = []
-        with atomic_path(self.shard_path(scene)) as tmp_tar:
-            with open(tmp_tar, "wb") as f:
-                writer = TarShardWriter(f)
-                for frame in frames:
-                    key = frame_key(frame.record["scene"], frame.record["video"], frame.record["t"])
-                    offsets = {}
-                    for name, data in encode_frame(frame, jpeg_quality):
-                        offsets[name] = (writer.add(f"{key}.{name}", data), len(data))
-                    rows.append(index_row(frame.record, shard_rel, offsets))
-                writer.close()
-            entry = {"path": shard_rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(rows)}
-            # The part goes in first: a tar under its final name always has its part.
-            table = rows_to_table(rows).replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
-            with atomic_path(self.part_path(scene)) as tmp_part:
-                pq.write_table(table, tmp_part)
-        return entry
+        rel = self.shard_rel(scene)
+
+        def samples():
+            for frame in frames:
+                r = frame.record
+                yield (frame_key(r["scene"], r["video"], r["t"]), encode_frame(frame, jpeg_quality),
+                       lambda offsets, r=r: index_row(r, rel, offsets))
+
+        return self.shards.write_shard(rel, samples())
 
     def read_part(self, scene: int) -> tuple[pa.Table, dict]:
-        path = self.part_path(scene)
-        table = pq.read_table(path)
-        entry = json.loads(table.schema.metadata[b"nrc_shard"])
-        return table.replace_schema_metadata(None), entry
+        return self.shards.read_part(self.shard_rel(scene))
 
     def finalize(self, classes: dict[str, str]) -> dict:
         """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
-        generator = self.read_generator()
         scenes = self.completed_scenes()
-        shards, n_frames, videos = [], 0, set()
-        index_path = self.root / "frames.parquet"
-        with atomic_path(index_path) as tmp:
-            with pq.ParquetWriter(tmp, schemas.index_schema("frames")) as writer:
-                for scene in scenes:
-                    table, entry = self.read_part(scene)
-                    writer.write_table(table)
-                    shards.append(entry)
-                    n_frames += table.num_rows
-                    videos.update(zip(table.column("scene").to_pylist(), table.column("video").to_pylist()))
+        shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], "frames.parquet")
+        ids = pq.read_table(self.root / index["path"], columns=["scene", "video"])
+        videos = len(set(zip(ids.column("scene").to_pylist(), ids.column("video").to_pylist())))
         manifest = {
             "kind": "frames",
             "schema_version": 1,
-            "generator": generator,
+            "generator": self.read_generator(),
             "scene_ranges": scene_ranges(scenes),
-            "counts": {"scenes": len(scenes), "videos": len(videos), "frames": n_frames},
+            "counts": {"scenes": len(scenes), "videos": videos, "frames": index["rows"]},
             "classes": classes,
-            "index": {"path": "frames.parquet", "sha256": sha256_file(index_path), "rows": n_frames},
+            "index": index,
             "shards": shards,
         }
         schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
         write_json_atomic(self.root / "manifest.json", manifest)
         return manifest
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
-

@@ -11,7 +11,7 @@ import hashlib
 import shutil
 from pathlib import Path
 
-from .atomic import atomic_path
+from .fileio import atomic_path
 from .collect import class_table
 from .frames import DatasetError, FrameStore
 

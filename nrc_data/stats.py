@@ -73,3 +73,51 @@ def format_stats(stats: dict) -> str:
         d = stats["depth_m"]
         lines.append(f"depth (m) min {d['min']}  mean {d['mean']}  max {d['max']}")
     return "\n".join(lines)
+
+
+def pair_stats(root: Path) -> dict:
+    """Counts per split and histograms of angle, baseline and co-visibility from pairs.parquet."""
+    root = Path(root)
+    manifest = load_manifest(root, kind="pairs")
+    table = pq.read_table(root / manifest["index"]["path"], columns=["split", "angle_deg", "baseline_m", "covisibility"])
+    split = table.column("split").to_numpy(zero_copy_only=False)
+    covis = table.column("covisibility").to_numpy(zero_copy_only=False)
+    covis = covis[np.array([c is not None and c == c for c in covis], bool)].astype(np.float64) if len(covis) else covis
+    return {
+        "counts": manifest["counts"],
+        "splits": {name: {"scenes": len(manifest["splits"][name]), "pairs": int((split == name).sum())}
+                   for name in sorted(manifest["splits"], key=_split_order)},
+        "config": manifest["config"],
+        "histograms": {
+            "angle_deg": _histogram(table.column("angle_deg").to_numpy(), np.arange(0, 190, 10)),
+            "baseline_m": _histogram(table.column("baseline_m").to_numpy(), np.arange(0, 2.01, 0.25)),
+            "covisibility": _histogram(covis, np.linspace(0, 1, 11)),
+        },
+    }
+
+
+def _histogram(values: np.ndarray, edges: np.ndarray) -> list[tuple[float, float, int]]:
+    if len(values) == 0:
+        return []
+    edges = np.append(edges[:-1], max(edges[-1], float(values.max()) + 1e-9))
+    counts, _ = np.histogram(values, edges)
+    last = int(np.flatnonzero(counts).max()) + 1 if counts.any() else 0
+    return [(float(edges[i]), float(edges[i + 1]), int(counts[i])) for i in range(last)]
+
+
+def format_pair_stats(stats: dict) -> str:
+    lines = [f"pairs {stats['counts']['pairs']}  (window {stats['config']['window']}, "
+             f"max angle {stats['config']['max_angle']}, min co-visibility {stats['config']['min_covisibility']})"]
+    lines += [f"  {name:<6} {s['pairs']:>9} pairs  {s['scenes']:>5} scenes" for name, s in stats["splits"].items()]
+    for name, hist in stats["histograms"].items():
+        if not hist:
+            lines.append(f"{name}: no values")
+            continue
+        lines.append(f"{name}:")
+        top = max(c for *_, c in hist) or 1
+        lines += [f"  {lo:7.2f} .. {hi:7.2f} {count:>9}  {'#' * round(40 * count / top)}" for lo, hi, count in hist]
+    return "\n".join(lines)
+
+
+def _split_order(name: str) -> tuple[int, str]:
+    return ({"train": 0, "val": 1, "test": 2}.get(name, 3), name)

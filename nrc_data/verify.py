@@ -8,7 +8,6 @@ file and what is wrong.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 from dataclasses import dataclass, field
@@ -18,10 +17,13 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from . import schemas
-from .frames import DatasetError, decode_png16, decode_rgb, frame_key, load_manifest, sha256_file
+from .fileio import sha256_file
+from .frames import DatasetError, decode_png16, decode_rgb, frame_key, load_manifest
 from .tar import TarFormatError, iter_members, split_member_name
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
+PAIR_FIELDS = {"src.jpg", "src.png", "tgt.jpg", "tgt.png", "src_depth.png", "tgt_depth.png",
+               "src_inst.png", "tgt_inst.png", "json"}
 
 
 @dataclass
@@ -37,27 +39,33 @@ class Report:
 
 
 def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
-    """Verify the dataset at ``root``; DatasetError if it is not a dataset at all."""
+    """Verify the frame or pair dataset at ``root``; DatasetError if it is not a dataset."""
     root = Path(root)
     manifest = load_manifest(root)
-    if manifest["kind"] != "frames":
-        raise DatasetError(f"{root / 'manifest.json'}: verifying {manifest['kind']} datasets is not supported yet")
-    report = Report(manifest["kind"], shards=len(manifest["shards"]))
+    kind = manifest["kind"]
+    report = Report(kind, shards=len(manifest["shards"]))
     rows_by_shard = _check_index(root, manifest, report)
-    jobs = [(str(root), entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
+    jobs = [(str(root), kind, entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            results = pool.starmap(_check_frame_shard, jobs)
+            results = pool.starmap(_check_shard, jobs)
     else:
-        results = [_check_frame_shard(*job) for job in jobs]
+        results = [_check_shard(*job) for job in jobs]
     for samples, problems in results:
         report.samples += samples
         report.problems.extend(problems)
-    _check_unlisted(root, manifest, report)
+    listed = {e["path"] for e in manifest["shards"]}
+    for tar in sorted(root.glob(SHARD_GLOB[kind])):
+        if tar.relative_to(root).as_posix() not in listed:
+            report.problems.append(f"{tar}: a shard the manifest does not list")
+    total_key = "frames" if kind == "frames" else "pairs"
     counted = sum(e["samples"] for e in manifest["shards"])
-    if counted != manifest["counts"]["frames"]:
-        report.problems.append(f"{root / 'manifest.json'}: counts.frames is {manifest['counts']['frames']} but the shards hold {counted}")
+    if counted != manifest["counts"].get(total_key):
+        report.problems.append(f"{root / 'manifest.json'}: counts.{total_key} is {manifest['counts'].get(total_key)} but the shards hold {counted}")
     return report
+
+
+SHARD_GLOB = {"frames": "frames/*.tar", "pairs": "*/*.tar"}
 
 
 def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[dict]]:
@@ -70,7 +78,7 @@ def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[d
         report.problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
     try:
         table = pq.read_table(path)
-        schemas.check_index_schema(table.schema, "frames", str(path))
+        schemas.check_index_schema(table.schema, manifest["kind"], str(path))
     except (OSError, schemas.SchemaError, ValueError) as e:
         report.problems.append(f"{path}: unreadable index: {e}")
         return {}
@@ -85,16 +93,8 @@ def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[d
     return by_shard
 
 
-def _check_unlisted(root: Path, manifest: dict, report: Report) -> None:
-    listed = {e["path"] for e in manifest["shards"]}
-    for tar in sorted((root / "frames").glob("*.tar")):
-        rel = tar.relative_to(root).as_posix()
-        if rel not in listed:
-            report.problems.append(f"{tar}: a shard the manifest does not list")
-
-
-def _check_frame_shard(root: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
-    """(samples found, problems) for one frame shard."""
+def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
+    """(samples found, problems) for one shard."""
     path = Path(root) / entry["path"]
     if not path.is_file():
         return 0, [f"{path}: missing (listed in the manifest)"]
@@ -102,11 +102,7 @@ def _check_frame_shard(root: str, entry: dict, rows: list[dict], decode: bool) -
     size = path.stat().st_size
     if size != entry["bytes"]:
         problems.append(f"{path}: {size} bytes, the manifest says {entry['bytes']}")
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            digest.update(block)
-    if digest.hexdigest() != entry["sha256"]:
+    if sha256_file(path) != entry["sha256"]:
         problems.append(f"{path}: sha256 differs from the manifest's (corrupt or changed shard)")
     try:
         samples = _read_samples(path)
@@ -117,9 +113,13 @@ def _check_frame_shard(root: str, entry: dict, rows: list[dict], decode: bool) -
     if [r["key"] for r in rows] != list(samples):
         problems.append(f"{path}: the index's rows for this shard do not list its samples in order")
     rows_by_key = {r["key"]: r for r in rows}
+    check = _check_frame_sample if kind == "frames" else _check_pair_sample
     with open(path, "rb") as f:
         for key, members in samples.items():
-            problems.extend(_check_sample(f, path, key, members, rows_by_key.get(key), decode))
+            where = f"{path}: sample {key}"
+            row = rows_by_key.get(key)
+            sample_problems = _check_row(where, members, row) or check(f, where, key, members, row, entry["path"], decode)
+            problems.extend(sample_problems)
             if len(problems) > 20:
                 problems.append(f"{path}: more problems not listed")
                 break
@@ -139,60 +139,97 @@ def _read_samples(path: Path) -> dict[str, dict[str, tuple[int, int]]]:
     return samples
 
 
-def _check_sample(f, path: Path, key: str, members: dict, row: dict | None, decode: bool) -> list[str]:
-    where = f"{path}: sample {key}"
+def _read_record(f, where: str, members: dict, schema: str) -> tuple[dict | None, list[str]]:
+    f.seek(members["json"][0])
+    raw = f.read(members["json"][1])
+    try:
+        record = json.loads(raw)
+        schemas.validate(record, schema, where=where)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        return None, [f"{where}: json field is not valid JSON ({e})"]
+    except schemas.SchemaError as e:
+        return None, [str(e)]
+    return record, []
+
+
+def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
     unknown = set(members) - FRAME_FIELDS
     if unknown:
         return [f"{where}: unknown fields {sorted(unknown)}"]
     if "json" not in members or not ({"rgb.jpg", "rgb.png"} & set(members)):
         return [f"{where}: lacks its rgb or json field"]
-    f.seek(members["json"][0])
-    raw = f.read(members["json"][1])
-    try:
-        record = json.loads(raw)
-        schemas.validate(record, "frame", where=where)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        return [f"{where}: json field is not valid JSON ({e})"]
-    except schemas.SchemaError as e:
-        return [str(e)]
-    problems = []
+    record, problems = _read_record(f, where, members, "frame")
+    if record is None:
+        return problems
     if frame_key(record["scene"], record["video"], record["t"]) != key:
-        problems.append(f"{where}: record says scene {record['scene']} video {record['video']} t {record['t']}, key disagrees")
-    if row is None:
-        return problems + [f"{where}: no row in the index"]
-    for fld, (offset, size) in members.items():
-        name = "rgb" if fld.startswith("rgb.") else fld.split(".")[0]
-        if (row[f"{name}_offset"], row[f"{name}_size"]) != (offset, size):
-            problems.append(f"{where}: index row points at the wrong bytes for {fld}")
-    for fld in ("depth", "inst"):
-        if row[f"{fld}_offset"] is not None and f"{fld}.png" not in members:
-            problems.append(f"{where}: index lists a {fld} field the shard lacks")
+        return [f"{where}: record says scene {record['scene']} video {record['video']} t {record['t']}, key disagrees"]
     pose = np.array(record["cam2world"], np.float32).ravel()
-    if not np.allclose(np.array(row["cam2world"], np.float32), pose) or row["width"] != record["width"]:
-        problems.append(f"{where}: index row's pose or size differs from the record")
+    if not np.allclose(np.array(row["cam2world"], np.float32), pose) or (row["width"], row["height"]) != (record["width"], record["height"]):
+        return [f"{where}: index row's pose or size differs from the record"]
     if decode:
-        problems.extend(_check_images(f, where, members, record))
+        rgb = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
+        return _check_images(f, where, members, [rgb, "depth.png", "inst.png"], (record["height"], record["width"]),
+                             record["instances"])
+    return []
+
+
+def _check_pair_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
+    unknown = set(members) - PAIR_FIELDS
+    if unknown:
+        return [f"{where}: unknown fields {sorted(unknown)}"]
+    src = next((m for m in ("src.jpg", "src.png") if m in members), None)
+    tgt = next((m for m in ("tgt.jpg", "tgt.png") if m in members), None)
+    if "json" not in members or src is None or tgt is None:
+        return [f"{where}: lacks its src, tgt or json field"]
+    record, problems = _read_record(f, where, members, "pair")
+    if record is None:
+        return problems
+    if f"p{record['pair_id']:09d}" != key:
+        return [f"{where}: record's pair_id {record['pair_id']} disagrees with the key"]
+    if shard.split("/")[0] != record["split"]:
+        return [f"{where}: record's split {record['split']!r} but the shard lies in {shard.split('/')[0]}/"]
+    if (row["src_key"], row["tgt_key"], row["split"]) != (record["src_key"], record["tgt_key"], record["split"]):
+        return [f"{where}: index row's frames or split differ from the record"]
+    if decode:
+        shape = decode_rgb(_read(f, members[src])).shape[:2]
+        return _check_images(f, where, members, [src, tgt, "src_depth.png", "tgt_depth.png", "src_inst.png", "tgt_inst.png"], shape, None)
+    return []
+
+
+def _check_row(where: str, members: dict, row: dict | None) -> list[str]:
+    """The index row points at exactly each member's bytes (column = field name up to its dot)."""
+    if row is None:
+        return [f"{where}: no row in the index"]
+    problems = []
+    columns = {name.split(".")[0]: span for name, span in members.items()}
+    for column, span in columns.items():
+        if (row.get(f"{column}_offset"), row.get(f"{column}_size")) != span:
+            problems.append(f"{where}: index row points at the wrong bytes for {column}")
+    for name, value in row.items():
+        if name.endswith("_offset") and value is not None and name.removesuffix("_offset") not in columns:
+            problems.append(f"{where}: index lists a {name.removesuffix('_offset')} field the shard lacks")
     return problems
 
 
-def _check_images(f, where: str, members: dict, record: dict) -> list[str]:
-    shape = (record["height"], record["width"])
+def _read(f, span: tuple[int, int]) -> bytes:
+    f.seek(span[0])
+    return f.read(span[1])
 
-    def read(fld):
-        f.seek(members[fld][0])
-        return f.read(members[fld][1])
 
+def _check_images(f, where: str, members: dict, names: list[str], shape: tuple[int, int], instances: dict | None) -> list[str]:
+    """Every image in ``names`` that the sample has decodes to ``shape`` (H, W); inst.png's ids
+    are the record's instances when ``instances`` is given."""
     try:
-        rgb_field = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
-        if decode_rgb(read(rgb_field)).shape[:2] != shape:
-            return [f"{where}: {rgb_field} is not {shape[1]}x{shape[0]}"]
-        for fld in ("depth.png", "inst.png"):
-            if fld in members and decode_png16(read(fld)).shape != shape:
-                return [f"{where}: {fld} is not {shape[1]}x{shape[0]}"]
-        if "inst.png" in members:
-            ids = set(np.unique(decode_png16(read("inst.png"))).tolist()) - {0}
-            if ids != {int(k) for k in record["instances"]}:
-                return [f"{where}: inst.png's instance ids differ from the record's instances"]
+        for name in names:
+            if name not in members:
+                continue
+            data = _read(f, members[name])
+            image = decode_png16(data) if name.endswith("depth.png") or name.endswith("inst.png") else decode_rgb(data)
+            if image.shape[:2] != shape:
+                return [f"{where}: {name} is {image.shape[1]}x{image.shape[0]}, expected {shape[1]}x{shape[0]}"]
+            if name == "inst.png" and instances is not None:
+                if set(np.unique(image).tolist()) - {0} != {int(k) for k in instances}:
+                    return [f"{where}: inst.png's instance ids differ from the record's instances"]
     except ValueError as e:
         return [f"{where}: undecodable image ({e})"]
     return []

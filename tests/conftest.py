@@ -26,3 +26,40 @@ def tiny_dataset(tmp_path_factory) -> Path:
 def tree_bytes(root: Path) -> dict[str, bytes]:
     """Every file under ``root`` (relative path -> bytes), to compare datasets byte for byte."""
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0) -> Path:
+    """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
+    of depth 2 m (or no depth), random colours; for tests with known answers."""
+    import numpy as np
+
+    from nrc_data.camera import intrinsics_from_fov
+    from nrc_data.frames import DEPTH_SCALE, Frame, FrameStore
+
+    w, h = size
+    K = intrinsics_from_fov(w, h, fov)
+    rng = np.random.default_rng(0)
+    store = FrameStore(root)
+    store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
+    frames = []
+    for t, pose in enumerate(poses):
+        record = {"schema_version": 1, "scene": 0, "video": 0, "t": t, "action": "Test", "width": w, "height": h,
+                  "K": K.tolist(), "cam2world": np.asarray(pose, float).tolist(), "depth_scale": DEPTH_SCALE,
+                  "instances": {"1": {"class_id": 1, "class_name": "Wall"}}}
+        frames.append(Frame(rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
+                            np.full((h, w), 2.0, np.float32) if depth else None,
+                            np.ones((h, w), np.uint16), record))
+    store.write_shard(0, frames, jpeg_quality=90)
+    store.finalize({"1": "Wall"})
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
+    """Pairs of the tiny dataset: window 5, 2 pairs per window, 10 pairs per shard."""
+    from nrc_data.shard import ShardConfig, shard
+
+    out = tmp_path_factory.mktemp("pairs") / "pairs"
+    shard(tiny_dataset, out, ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=10, seed=3,
+                                         split=(("train", 0.34), ("val", 0.33), ("test", 0.33))))
+    return out

@@ -1,11 +1,13 @@
-"""Atomic file writes: write a hidden temporary file beside the target, then rename it.
+"""File helpers: atomic writes, checksums, canonical JSON.
 
-A reader (or a resumed run) never sees a half-written file under its final name.
+Writes go to a hidden temporary file beside the target, then a rename: a reader (or a resumed
+run) never sees a half-written file under its final name.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -54,3 +56,11 @@ def remove_stale_temps(directory: Path) -> int:
             p.unlink()
             n += 1
     return n
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()

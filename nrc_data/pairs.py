@@ -1,0 +1,105 @@
+"""Frame pairs: sliding windows, pairs drawn in each window, their geometry, splits by scene.
+
+All functions work on index rows (poses and ids) as numpy arrays, so planning pairs for the
+paper's 1.5M frames takes seconds; only co-visibility needs a target depth map.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from .camera import backproject_depth, project_points
+
+
+def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
+    """First frame of each window [i, i + window) of a video of ``n_frames``."""
+    if n_frames < window:
+        return np.zeros(0, np.int64)
+    return np.arange(0, n_frames - window + 1, stride)
+
+
+def draw_pairs(n_frames: int, window: int, stride: int, pairs_per_window: int, rng: np.random.Generator) -> np.ndarray:
+    """(P, 2) (source, target) frame indices: per window, distinct ordered pairs of distinct
+    frames drawn with ``rng``; a pair drawn again in an overlapping window is kept once."""
+    starts = window_starts(n_frames, window, stride)
+    ordered = np.array([(a, b) for a in range(window) for b in range(window) if a != b])  # (O, 2)
+    if pairs_per_window > len(ordered):
+        raise ValueError(f"--pairs-per-window {pairs_per_window} exceeds the {len(ordered)} ordered pairs of a window of {window}")
+    if len(starts) == 0:
+        return np.zeros((0, 2), np.int64)
+    picks = np.argsort(rng.random((len(starts), len(ordered))), axis=1)[:, :pairs_per_window]  # (Wn, P)
+    pairs = (starts[:, None, None] + ordered[picks]).reshape(-1, 2)
+    _, first = np.unique(pairs[:, 0] * n_frames + pairs[:, 1], return_index=True)
+    return pairs[np.sort(first)]
+
+
+def optical_axis_angles(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
+    """(P,) degrees between the optical axes of (P, 4, 4) camera pairs."""
+    za, zb = src_c2w[:, :3, 2], tgt_c2w[:, :3, 2]
+    cos = np.einsum("pi,pi->p", za, zb) / (np.linalg.norm(za, axis=1) * np.linalg.norm(zb, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def baselines(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
+    """(P,) metres between the camera centres."""
+    return np.linalg.norm(src_c2w[:, :3, 3] - tgt_c2w[:, :3, 3], axis=1)
+
+
+def covisibility(tgt_depth: np.ndarray, K_tgt: np.ndarray, tgt_c2w: np.ndarray,
+                 K_src: np.ndarray, src_c2w: np.ndarray, src_size: tuple[int, int]) -> float:
+    """Fraction of target pixels with valid depth whose back-projected point projects inside
+    the source image (``src_size`` = (W, H)) with positive depth; 0 if no pixel has depth."""
+    valid = tgt_depth > 0
+    n = int(valid.sum())
+    if n == 0:
+        return 0.0
+    points = backproject_depth(tgt_depth, K_tgt, tgt_c2w)[valid]
+    uv, z = project_points(points, K_src, src_c2w)
+    w, h = src_size
+    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return float(inside.sum()) / n
+
+
+_SPLIT_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def parse_split(text: str) -> dict[str, float]:
+    """``"train=0.9,val=0.05,test=0.05"`` to an ordered {name: fraction} summing to 1."""
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.strip().partition("=")
+        try:
+            fraction = float(value)
+        except ValueError:
+            fraction = -1.0
+        if not sep or not _SPLIT_NAME.match(name) or not 0 <= fraction <= 1 or name in out:
+            raise ValueError(f"--split must look like train=0.9,val=0.05,test=0.05, got {text!r}")
+        out[name] = fraction
+    if not math.isclose(sum(out.values()), 1.0, abs_tol=1e-6):
+        raise ValueError(f"--split fractions must sum to 1, got {sum(out.values()):g} in {text!r}")
+    return out
+
+
+def split_scenes(scenes: list[int], split: dict[str, float], seed: int) -> dict[str, list[int]]:
+    """Disjoint scene lists per split, drawn with ``seed``. Every split with a positive fraction
+    gets at least one scene when there are enough scenes (largest remainder otherwise)."""
+    scenes = sorted(scenes)
+    order = np.random.default_rng([seed, 0x5911]).permutation(len(scenes))
+    names = list(split)
+    exact = np.array([split[n] * len(scenes) for n in names])
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts), kind="stable")[: len(scenes) - counts.sum()]:
+        counts[i] += 1
+    wanted = [i for i, n in enumerate(names) if split[n] > 0]
+    for i in wanted:  # lend a scene from the largest split to an empty one
+        if counts[i] == 0 and len(scenes) >= len(wanted):
+            counts[int(np.argmax(counts))] -= 1
+            counts[i] += 1
+    out, at = {}, 0
+    for name, count in zip(names, counts):
+        out[name] = sorted(scenes[j] for j in order[at:at + count])
+        at += count
+    return out

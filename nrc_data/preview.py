@@ -1,0 +1,101 @@
+"""``nrc-data preview``: a contact sheet of pairs, to see at a glance whether poses are right.
+
+Each pair shows source, target, and the source warped into the target view through the
+target's depth: where poses, intrinsics and depth agree, the warp looks like the target.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from .camera import backproject_depth, project_points
+from .fileio import write_bytes_atomic
+from .frames import DEPTH_SCALE, DatasetError, FrameReader, decode_png16, decode_rgb, load_manifest
+
+GAP = 4
+LABEL_H = 14
+
+
+def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w) -> tuple[np.ndarray, np.ndarray]:
+    """The source image (H, W, 3) resampled at each target pixel's back-projected point.
+
+    Returns the warped image (H_t, W_t, 3) and its mask (H_t, W_t) of pixels that have depth and
+    land inside the source in front of its camera (black elsewhere)."""
+    h, w = tgt_depth.shape
+    points = backproject_depth(tgt_depth, np.asarray(K_tgt), np.asarray(tgt_c2w)).reshape(-1, 3)
+    uv, z = project_points(points, np.asarray(K_src), np.asarray(src_c2w))
+    sh, sw = src_rgb.shape[:2]
+    mask = ((tgt_depth.ravel() > 0) & (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < sw) & (uv[:, 1] >= 0) & (uv[:, 1] < sh))
+    # cv2.remap puts integer coordinates at pixel centres; ours are at +0.5.
+    map_x = np.where(mask, uv[:, 0] - 0.5, -1).reshape(h, w).astype(np.float32)
+    map_y = np.where(mask, uv[:, 1] - 0.5, -1).reshape(h, w).astype(np.float32)
+    warped = cv2.remap(src_rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    mask = mask.reshape(h, w)
+    warped[~mask] = 0
+    return warped, mask
+
+
+def _pair_rows(root: Path, split: str, n: int) -> list[dict]:
+    table = pq.read_table(root / "pairs.parquet")
+    table = table.filter(pc.equal(table.column("split"), split))
+    if table.num_rows == 0:
+        raise DatasetError(f"{root}: no pairs in split {split!r}")
+    return table.slice(0, n).to_pylist()
+
+
+def _label(image: np.ndarray, text: str) -> np.ndarray:
+    band = np.full((LABEL_H, image.shape[1], 3), 255, np.uint8)
+    cv2.putText(band, text, (2, LABEL_H - 4), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([band, image], 0)
+
+
+def _field(reader: FrameReader, row: dict, column: str) -> bytes | None:
+    if row[f"{column}_offset"] is None:
+        return None
+    return reader.read({"key": row["key"], "shard": row["shard"], f"{column}_offset": row[f"{column}_offset"],
+                        f"{column}_size": row[f"{column}_size"]}, column)
+
+
+def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: int = 2) -> Path:
+    """Draw ``n`` pairs of ``split`` as a PNG contact sheet at ``out``."""
+    if n < 1:
+        raise ValueError(f"--n must be at least 1, got {n}")
+    root = Path(root)
+    load_manifest(root, kind="pairs")
+    tiles = []
+    with FrameReader(root) as reader:
+        for row in _pair_rows(root, split, n):
+            record = json.loads(_field(reader, row, "json"))
+            src, tgt = decode_rgb(_field(reader, row, "src")), decode_rgb(_field(reader, row, "tgt"))
+            depth_bytes = _field(reader, row, "tgt_depth")
+            if depth_bytes is not None:
+                depth = decode_png16(depth_bytes).astype(np.float64) * DEPTH_SCALE
+                warped, _ = warp_source_to_target(src, depth, record["K_src"], record["src_cam2world"],
+                                                  record["K_tgt"], record["tgt_cam2world"])
+            else:
+                warped = np.zeros_like(tgt)
+            h = max(src.shape[0], tgt.shape[0])
+            gap = np.full((h, 2, 3), 255, np.uint8)
+            strip = np.concatenate([src, gap, tgt, gap, warped], 1)
+            cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
+            tiles.append(_label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}"))
+    th, tw = max(t.shape[0] for t in tiles), max(t.shape[1] for t in tiles)
+    rows = -(-len(tiles) // columns)
+    sheet = np.full((LABEL_H + rows * (th + GAP), columns * (tw + GAP), 3), 255, np.uint8)
+    cv2.putText(sheet, "source | target | source warped into target by target depth", (2, LABEL_H - 4),
+                cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, tile in enumerate(tiles):
+        r, c = divmod(i, columns)
+        y, x = LABEL_H + r * (th + GAP), c * (tw + GAP)
+        sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
+    ok, png = cv2.imencode(".png", sheet[..., ::-1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    write_bytes_atomic(Path(out), png.tobytes())
+    return Path(out)

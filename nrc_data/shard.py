@@ -1,0 +1,413 @@
+"""``nrc-data shard``: turn a frame dataset into posed frame-pair shards.
+
+Four steps, each resumable:
+
+1. plan: sliding windows over every video, pairs drawn per window with the seed, the angle
+   filter (index rows only, no image is read);
+2. measure: co-visibility of each candidate from its target's depth (per scene, in parallel,
+   cached in PAIRS/parts/covisibility/), then the co-visibility filter;
+3. order: scenes split by the seed, the pairs of each split permuted by the seed and cut into
+   shards, so that every shard mixes many scenes and videos; the plan is saved;
+4. write: each shard reads the frames it needs by offset and copies their encoded bytes,
+   never decoding them; then PAIRS/pairs.parquet and PAIRS/manifest.json.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import schemas
+from .fileio import atomic_path, sha256_file, write_json_atomic
+from .frames import DatasetError, FrameReader, decode_png16, load_manifest
+from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
+from .store import ShardStore
+
+FIELD_CHOICES = ("rgb", "depth", "inst")
+DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass(frozen=True)
+class ShardConfig:
+    window: int = 5
+    """frames per sliding window (the paper: 5)"""
+    stride: int = 1
+    """frames between window starts"""
+    pairs_per_window: int = 1
+    """(source, target) pairs drawn per window"""
+    max_angle: float | None = None
+    """keep pairs whose optical axes differ by at most this many degrees"""
+    min_covisibility: float | None = None
+    """keep pairs where at least this fraction of target depth pixels is seen by the source"""
+    split: tuple[tuple[str, float], ...] = DEFAULT_SPLIT
+    """(name, fraction) per split; scenes are divided, never shared"""
+    pairs_per_shard: int = 1000
+    """pairs per output tar"""
+    fields: tuple[str, ...] | None = None
+    """frame fields to copy (rgb is always one); None: every field the frames have"""
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.window < 2:
+            raise ValueError(f"--window must be at least 2, got {self.window}")
+        for name in ("stride", "pairs_per_window", "pairs_per_shard"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.max_angle is not None and not 0 <= self.max_angle <= 180:
+            raise ValueError(f"--max-angle must be in [0, 180] degrees, got {self.max_angle}")
+        if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
+            raise ValueError(f"--min-covisibility must be in [0, 1], got {self.min_covisibility}")
+        if self.fields is not None:
+            unknown = [f for f in self.fields if f not in FIELD_CHOICES]
+            if unknown:
+                raise ValueError(f"--fields: unknown field {unknown[0]!r} (choose from {', '.join(FIELD_CHOICES)})")
+            if "rgb" not in self.fields:
+                raise ValueError("--fields must include rgb")
+
+    def record(self, fields: list[str]) -> dict:
+        """The manifest's config: every argument the pairs depend on."""
+        return {"window": self.window, "stride": self.stride, "pairs_per_window": self.pairs_per_window,
+                "max_angle": self.max_angle, "min_covisibility": self.min_covisibility,
+                "split": dict(self.split), "seed": self.seed, "fields": fields,
+                "pairs_per_shard": self.pairs_per_shard}
+
+
+# --- the frame index --------------------------------------------------------------------------
+
+@dataclass
+class FrameIndex:
+    """Columns of frames.parquet as arrays, rows in (scene, video, t) order."""
+
+    table: pa.Table
+    scene: np.ndarray  # (N,)
+    video: np.ndarray
+    t: np.ndarray
+    cam2world: np.ndarray  # (N, 4, 4) float64
+    has_depth: bool
+    has_inst: bool
+
+    @classmethod
+    def load(cls, root: Path, manifest: dict) -> "FrameIndex":
+        table = pq.read_table(root / manifest["index"]["path"])
+        schemas.check_index_schema(table.schema, "frames", str(root / manifest["index"]["path"]))
+        scene = table.column("scene").to_numpy().astype(np.int64)
+        video = table.column("video").to_numpy().astype(np.int64)
+        t = table.column("t").to_numpy().astype(np.int64)
+        order = np.lexsort((t, video, scene))
+        if not np.array_equal(order, np.arange(len(order))):
+            table, scene, video, t = table.take(order), scene[order], video[order], t[order]
+        flat = table.column("cam2world").combine_chunks().flatten().to_numpy()
+        return cls(table, scene, video, t, flat.reshape(-1, 4, 4).astype(np.float64),
+                   has_depth=table.column("depth_offset").null_count == 0 and len(table) > 0,
+                   has_inst=table.column("inst_offset").null_count == 0 and len(table) > 0)
+
+    def videos(self) -> list[tuple[int, int, int, int]]:
+        """(scene, video, first row, frame count) per video."""
+        key = self.scene * 1000 + self.video
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        counts = np.diff(np.r_[starts, len(key)])
+        return [(int(self.scene[s]), int(self.video[s]), int(s), int(c)) for s, c in zip(starts, counts)]
+
+    def rows(self, indices) -> list[dict]:
+        return self.table.take(pa.array(indices, pa.int64())).to_pylist()
+
+
+# --- 1. plan -----------------------------------------------------------------------------------
+
+def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> dict[str, np.ndarray]:
+    """Candidate pairs as arrays: src, tgt (frame rows), scene, video, angle_deg, baseline_m.
+
+    Video (scene, video) draws with its own generator, so its pairs never depend on others."""
+    videos = index.videos()
+    longest = max((n for *_, n in videos), default=0)
+    if longest < cfg.window:
+        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
+    chunks = []
+    for scene, video, first, n in videos:
+        pairs = draw_pairs(n, cfg.window, cfg.stride, cfg.pairs_per_window, np.random.default_rng([cfg.seed, scene, video]))
+        chunks.append(first + pairs)
+    rows = np.concatenate(chunks) if chunks else np.zeros((0, 2), np.int64)
+    src, tgt = rows[:, 0], rows[:, 1]
+    return {
+        "src": src, "tgt": tgt, "scene": index.scene[src], "video": index.video[src],
+        # Rounded below the poses' float32 precision, so 30-degree turns measure exactly 30.
+        "angle_deg": np.round(optical_axis_angles(index.cam2world[src], index.cam2world[tgt]), 4),
+        "baseline_m": np.round(baselines(index.cam2world[src], index.cam2world[tgt]), 5),
+    }
+
+
+def select(plan: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[keep] for k, v in plan.items()}
+
+
+# --- 2. measure --------------------------------------------------------------------------------
+
+def _intrinsics(row: dict) -> np.ndarray:
+    return np.array([[row["fx"], 0.0, row["cx"]], [0.0, row["fy"], row["cy"]], [0.0, 0.0, 1.0]])
+
+
+def measure_scene(data_root: str, rows: list[dict], pairs: np.ndarray) -> np.ndarray:
+    """(P,) co-visibility of (P, 2) pairs given as positions into ``rows`` (frame index rows)."""
+    depth_cache: dict[int, np.ndarray] = {}
+    out = np.zeros(len(pairs), np.float64)
+    with FrameReader(Path(data_root)) as reader:
+        for p, (s, t) in enumerate(pairs):
+            if t not in depth_cache:
+                record_scale = json.loads(reader.read(rows[t], "json"))["depth_scale"]
+                depth_cache[t] = decode_png16(reader.read(rows[t], "depth")).astype(np.float64) * record_scale
+            src, tgt = rows[s], rows[t]
+            out[p] = covisibility(depth_cache[t], _intrinsics(tgt), _pose(tgt), _intrinsics(src), _pose(src),
+                                  (src["width"], src["height"]))
+    return out
+
+
+def _pose(row: dict) -> np.ndarray:
+    return np.array(row["cam2world"], np.float64).reshape(4, 4)
+
+
+def _measure_job(data_root: str, cache: str, rows: list[dict], pairs: np.ndarray) -> None:
+    values = measure_scene(data_root, rows, pairs)
+    with atomic_path(Path(cache)) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, values)
+
+
+def measure(data_root: Path, out: Path, index: FrameIndex, plan: dict, workers: int, progress: Progress) -> np.ndarray:
+    """Co-visibility of every candidate, scene by scene, each scene cached once measured."""
+    cache_dir = out / "parts" / "covisibility"
+    scenes = np.unique(plan["scene"])
+    todo = [int(s) for s in scenes if not (cache_dir / f"scene-{int(s):06d}.npy").is_file()]
+
+    def jobs():
+        for scene in todo:
+            members = np.flatnonzero(plan["scene"] == scene)
+            frames, local = np.unique(np.stack([plan["src"][members], plan["tgt"][members]], 1), return_inverse=True)
+            yield str(data_root), str(cache_dir / f"scene-{scene:06d}.npy"), index.rows(frames), local.reshape(-1, 2)
+
+    _run_jobs(_measure_job, jobs(), len(todo), workers, lambda done: progress("measure", done, len(todo)))
+    values = np.zeros(len(plan["scene"]), np.float64)
+    for scene in scenes:
+        members = np.flatnonzero(plan["scene"] == scene)
+        values[members] = np.load(cache_dir / f"scene-{int(scene):06d}.npy")
+    return values
+
+
+def _run_jobs(fn, jobs: Iterable[tuple], total: int, workers: int, report: Callable[[int], None]) -> None:
+    """Run ``fn(*job)`` for each of ``total`` jobs, in worker processes when ``workers`` > 1.
+
+    Jobs are made lazily and at most two per worker wait at a time, so memory stays bounded."""
+    report(0)
+    if workers <= 1 or total <= 1:
+        for done, job in enumerate(jobs, 1):
+            fn(*job)
+            report(done)
+        return
+    n = min(workers, total)
+    with mp.get_context("spawn").Pool(n) as pool:
+        pending: deque = deque()
+        done = 0
+        try:
+            for job in jobs:
+                pending.append(pool.apply_async(fn, job))
+                while len(pending) >= 2 * n or (pending and pending[0].ready()):
+                    pending.popleft().get()  # re-raises a worker's error
+                    done += 1
+                    report(done)
+            while pending:
+                pending.popleft().get()
+                done += 1
+                report(done)
+        except BaseException:
+            pool.terminate()
+            raise
+
+
+# --- 3. order ----------------------------------------------------------------------------------
+
+def order_pairs(plan: dict, splits: dict[str, list[int]], cfg: ShardConfig) -> pa.Table:
+    """The final plan: pairs permuted with the seed, split by scene, numbered, cut into shards."""
+    scene_split = np.full(max(max(v, default=0) for v in splits.values()) + 1, -1)
+    for k, scenes in enumerate(splits.values()):
+        scene_split[scenes] = k
+    perm = np.random.default_rng([cfg.seed, 0x9A15]).permutation(len(plan["src"]))
+    split_index = scene_split[plan["scene"]]
+    columns: dict[str, list] = {k: [] for k in ("pair_id", "split", "shard", *plan)}
+    next_id = 0
+    for k, name in enumerate(splits):
+        members = perm[split_index[perm] == k]
+        for col, values in plan.items():
+            columns[col].append(values[members])
+        columns["pair_id"].append(np.arange(next_id, next_id + len(members)))
+        columns["split"].append(np.full(len(members), name, dtype=object))
+        shard_names = np.array([f"{name}/pairs-{i:06d}.tar" for i in range(-(-len(members) // cfg.pairs_per_shard))], dtype=object)
+        columns["shard"].append(shard_names[np.arange(len(members)) // cfg.pairs_per_shard])
+        next_id += len(members)
+    # NaN co-visibility (frames without depth) becomes null.
+    return pa.table({k: pa.array(np.concatenate(v), from_pandas=True) for k, v in columns.items()})
+
+
+# --- 4. write ----------------------------------------------------------------------------------
+
+_MEMBERS = (("rgb", "src", "tgt"), ("depth", "src_depth", "tgt_depth"), ("inst", "src_inst", "tgt_inst"))
+
+
+def pair_record(pair: dict, src_rec: dict, tgt_rec: dict, src: dict, tgt: dict) -> dict:
+    return {
+        "schema_version": 1, "pair_id": pair["pair_id"], "scene": pair["scene"], "video": pair["video"],
+        "src_t": src["t"], "tgt_t": tgt["t"], "src_key": src["key"], "tgt_key": tgt["key"],
+        "K_src": src_rec["K"], "K_tgt": tgt_rec["K"],
+        "src_cam2world": src_rec["cam2world"], "tgt_cam2world": tgt_rec["cam2world"],
+        "angle_deg": pair["angle_deg"], "baseline_m": pair["baseline_m"],
+        "covisibility": pair["covisibility"], "split": pair["split"],
+    }
+
+
+def _pair_row(pair: dict, src: dict, tgt: dict, rel: str, offsets: dict[str, tuple[int, int]]) -> dict:
+    row = {"key": f"p{pair['pair_id']:09d}", "pair_id": pair["pair_id"], "split": pair["split"],
+           "scene": pair["scene"], "video": pair["video"], "src_t": src["t"], "tgt_t": tgt["t"],
+           "src_key": src["key"], "tgt_key": tgt["key"], "angle_deg": pair["angle_deg"],
+           "baseline_m": pair["baseline_m"], "covisibility": pair["covisibility"], "shard": rel}
+    by_column = {name.split(".")[0]: v for name, v in offsets.items()}
+    for column in ("src", "tgt", "src_depth", "tgt_depth", "src_inst", "tgt_inst", "json"):
+        row[f"{column}_offset"], row[f"{column}_size"] = by_column.get(column, (None, None))
+    return row
+
+
+def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: list[dict],
+                     src_rows: list[dict], tgt_rows: list[dict], fields: list[str]) -> dict:
+    """Write one pair shard, copying the frames' encoded bytes; return its manifest entry."""
+    store = ShardStore(Path(out_root), "pairs")
+    with FrameReader(Path(data_root)) as reader:
+
+        def samples():
+            for pair, src, tgt in zip(pairs, src_rows, tgt_rows):
+                members = []
+                for field, src_name, tgt_name in _MEMBERS:
+                    if field in fields:
+                        ext = src["rgb_name"].split(".", 1)[1] if field == "rgb" else "png"
+                        members.append((f"{src_name}.{ext}", reader.read(src, field)))
+                        ext = tgt["rgb_name"].split(".", 1)[1] if field == "rgb" else "png"
+                        members.append((f"{tgt_name}.{ext}", reader.read(tgt, field)))
+                record = pair_record(pair, json.loads(reader.read(src, "json")), json.loads(reader.read(tgt, "json")), src, tgt)
+                members.append(("json", json.dumps(record, separators=(",", ":")).encode()))
+                yield (f"p{pair['pair_id']:09d}", members,
+                       lambda offsets, pair=pair, src=src, tgt=tgt: _pair_row(pair, src, tgt, rel, offsets))
+
+        return store.write_shard(rel, samples())
+
+
+# --- the whole command ------------------------------------------------------------------------
+
+def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progress: Progress | None = None) -> dict:
+    """Shard the frame dataset at ``data_root`` into ``out``; return the pair manifest."""
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    data_root, out = Path(data_root), Path(out)
+    report = progress or (lambda stage, done, total: None)
+    source = load_manifest(data_root, kind="frames")
+    index = FrameIndex.load(data_root, source)
+    fields = _fields(cfg, index, data_root)
+    config = cfg.record(fields)
+    store = ShardStore(out, "pairs")
+    _claim(out, config, sha256_file(data_root / "manifest.json"))
+    splits = split_scenes(sorted({int(s) for s in index.scene}), dict(cfg.split), cfg.seed)
+    ordered = _load_or_make_plan(data_root, out, index, cfg, splits, workers, report)
+    store.remove_stale_temps(*splits)
+
+    shard_col = ordered.column("shard").to_numpy(zero_copy_only=False)
+    starts = np.flatnonzero(np.r_[True, shard_col[1:] != shard_col[:-1]])  # shards are contiguous
+    bounds = dict(zip(shard_col[starts], zip(starts, np.diff(np.r_[starts, len(shard_col)]))))
+    shards = list(bounds)
+    todo = [rel for rel in shards if not store.is_complete(rel)]
+
+    def jobs():
+        for rel in todo:
+            start, n = bounds[rel]
+            pairs = ordered.slice(int(start), int(n)).to_pylist()
+            yield (str(data_root), str(out), rel, pairs, index.rows([p["src"] for p in pairs]),
+                   index.rows([p["tgt"] for p in pairs]), fields)
+
+    _run_jobs(write_pair_shard, jobs(), len(todo), workers, lambda done: report("write", done, len(todo)))
+
+    entries, index_entry = store.write_index(shards, "pairs.parquet")
+    split_col = ordered.column("split").to_numpy(zero_copy_only=False)
+    counts = {"pairs": ordered.num_rows, **{name: int((split_col == name).sum()) for name in splits}}
+    counts.update(_plan_counts(out))
+    manifest = {
+        "kind": "pairs", "schema_version": 1,
+        "source": {"manifest_sha256": sha256_file(data_root / "manifest.json"), "path": str(data_root)},
+        "config": config, "splits": splits, "counts": counts, "index": index_entry, "shards": entries,
+    }
+    schemas.validate(manifest, "manifest", where=str(out / "manifest.json"))
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
+    available = {"rgb": True, "depth": index.has_depth, "inst": index.has_inst}
+    if cfg.min_covisibility is not None and not index.has_depth:
+        raise ValueError(f"--min-covisibility needs depth, and {data_root} has no depth maps")
+    if cfg.fields is None:
+        return [f for f in FIELD_CHOICES if available[f]]
+    for f in cfg.fields:
+        if not available[f]:
+            raise ValueError(f"--fields {f}: {data_root} has no {f} maps")
+    return [f for f in FIELD_CHOICES if f in cfg.fields]
+
+
+def _claim(out: Path, config: dict, source_sha: str) -> None:
+    """Tie ``out`` to this config and source; refuse one made otherwise."""
+    path = out / "parts" / "config.json"
+    want = {"config": config, "source_manifest_sha256": source_sha}
+    if path.is_file():
+        have = json.loads(path.read_text())
+        if have != want:
+            what = "another frame dataset" if have.get("source_manifest_sha256") != source_sha else "other arguments"
+            raise DatasetError(f"{out}: holds pairs made from {what}; use another --out or the same arguments")
+    elif (out / "manifest.json").exists():
+        raise DatasetError(f"{out}: holds a dataset this command did not make; use another --out")
+    else:
+        write_json_atomic(path, want)
+
+
+def _load_or_make_plan(data_root, out, index, cfg, splits, workers, report) -> pa.Table:
+    path = out / "parts" / "plan.parquet"
+    if path.is_file():
+        return pq.read_table(path)
+    plan = plan_candidates(index, cfg)
+    counts = {"candidates": len(plan["src"])}
+    if cfg.max_angle is not None:
+        plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
+    counts["after_angle_filter"] = len(plan["src"])
+    if index.has_depth:
+        plan["covisibility"] = measure(data_root, out, index, plan, workers, report)
+        if cfg.min_covisibility is not None:
+            plan = select(plan, plan["covisibility"] >= cfg.min_covisibility)
+    else:
+        plan["covisibility"] = np.full(len(plan["src"]), np.nan)
+    counts["after_covisibility_filter"] = len(plan["src"])
+    if len(plan["src"]) == 0:
+        raise ValueError(f"the filters leave no pairs ({_describe(counts)}); loosen --max-angle or --min-covisibility")
+    table = order_pairs(plan, splits, cfg)
+    table = table.replace_schema_metadata({"nrc_counts": json.dumps(counts)})
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+    return pq.read_table(path)
+
+
+def _plan_counts(out: Path) -> dict:
+    meta = pq.read_schema(out / "parts" / "plan.parquet").metadata
+    return json.loads(meta[b"nrc_counts"])
+
+
+def _describe(counts: dict) -> str:
+    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items())

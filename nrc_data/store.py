@@ -1,0 +1,80 @@
+"""Shards with their index parts, written so that an interrupted run resumes cleanly.
+
+A shard ``ROOT/<rel>.tar`` has a part ``ROOT/parts/<rel>.parquet`` holding its index rows and
+its manifest entry (path, sha256, bytes, samples). The part is renamed into place before the
+tar, both atomically, so a tar under its final name always has its part: a run killed at any
+moment leaves complete shards or none, and the next run redoes only missing shards.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable, Iterable
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import schemas
+from .fileio import atomic_path, remove_stale_temps, sha256_file
+from .tar import TarShardWriter
+
+# One sample to write: its key, its (field name, bytes) members, and a function that turns
+# {field name: (offset, size)} into the sample's index row.
+Sample = tuple[str, list[tuple[str, bytes]], Callable[[dict[str, tuple[int, int]]], dict]]
+
+
+class ShardStore:
+    def __init__(self, root: Path, kind: str):
+        self.root = Path(root)
+        self.kind = kind  # "frames" or "pairs": which index schema the parts follow
+
+    def path(self, rel: str) -> Path:
+        return self.root / rel
+
+    def part_path(self, rel: str) -> Path:
+        return self.root / "parts" / (rel.removesuffix(".tar") + ".parquet")
+
+    def is_complete(self, rel: str) -> bool:
+        return self.path(rel).is_file() and self.part_path(rel).is_file()
+
+    def remove_stale_temps(self, *dirs: str) -> None:
+        for d in dirs:
+            remove_stale_temps(self.root / d)
+            remove_stale_temps(self.root / "parts" / d)
+
+    def write_shard(self, rel: str, samples: Iterable[Sample]) -> dict:
+        """Write one shard and its part; return its manifest entry."""
+        rows = []
+        with atomic_path(self.path(rel)) as tmp_tar:
+            with open(tmp_tar, "wb") as f:
+                writer = TarShardWriter(f)
+                for key, members, make_row in samples:
+                    offsets = {name: (writer.add(f"{key}.{name}", data), len(data)) for name, data in members}
+                    rows.append(make_row(offsets))
+                writer.close()
+            entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(rows)}
+            table = pa.Table.from_pylist(rows, schema=schemas.index_schema(self.kind))
+            table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
+            with atomic_path(self.part_path(rel)) as tmp_part:
+                pq.write_table(table, tmp_part)
+        return entry
+
+    def read_part(self, rel: str) -> tuple[pa.Table, dict]:
+        table = pq.read_table(self.part_path(rel))
+        entry = json.loads(table.schema.metadata[b"nrc_shard"])
+        return table.replace_schema_metadata(None), entry
+
+    def write_index(self, rels: list[str], name: str) -> tuple[list[dict], dict]:
+        """Concatenate the parts of ``rels``, in order, into the index ``ROOT/name``, one part
+        in memory at a time; return the shards' manifest entries and the index's entry."""
+        entries, n_rows = [], 0
+        path = self.root / name
+        with atomic_path(path) as tmp:
+            with pq.ParquetWriter(tmp, schemas.index_schema(self.kind)) as writer:
+                for rel in rels:
+                    table, entry = self.read_part(rel)
+                    writer.write_table(table)
+                    entries.append(entry)
+                    n_rows += table.num_rows
+        return entries, {"path": name, "sha256": sha256_file(path), "rows": n_rows}

@@ -1,0 +1,197 @@
+"""nrc-data shard / verify / stats / preview on pair datasets, as a user runs them."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import webdataset as wds
+from click.testing import CliRunner
+
+from cli.data import main
+from conftest import tree_bytes, write_frames
+from nrc_data.camera import pose_from_heading
+from nrc_data.frames import decode_png16, decode_rgb, read_field
+from nrc_data.preview import warp_source_to_target
+from nrc_data.shard import ShardConfig, shard
+
+TINY_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
+             "--split", "train=0.34,val=0.33,test=0.33"]
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def samples(root, split):
+    out = []
+    for tar in sorted((root / split).glob("*.tar")):
+        out += list(wds.WebDataset(str(tar), shardshuffle=False))
+    return out
+
+
+def test_pairs_follow_the_contract_and_splits_are_disjoint_by_scene(tiny_pairs):
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    assert manifest["kind"] == "pairs" and manifest["config"]["window"] == 5
+    splits = manifest["splits"]
+    assert sorted(sum(splits.values(), [])) == [0, 1, 2]
+    assert all(len(v) == 1 for v in splits.values())
+    total = 0
+    for name, scenes in splits.items():
+        for s in samples(tiny_pairs, name):
+            record = json.loads(s["json"])
+            assert record["scene"] in scenes and record["split"] == name
+            assert s["__key__"] == f"p{record['pair_id']:09d}"
+            assert {"src.jpg", "tgt.jpg", "src_depth.png", "tgt_depth.png", "src_inst.png", "tgt_inst.png"} <= set(s)
+            assert record["src_t"] != record["tgt_t"] and abs(record["src_t"] - record["tgt_t"]) < 5
+            total += 1
+    assert total == manifest["counts"]["pairs"] == pq.read_table(tiny_pairs / "pairs.parquet").num_rows
+
+
+def test_image_bytes_and_poses_are_copied_from_the_frames_exactly(tiny_dataset, tiny_pairs):
+    frames = {r["key"]: r for r in pq.read_table(tiny_dataset / "frames.parquet").to_pylist()}
+    for s in samples(tiny_pairs, "train")[:15]:
+        record = json.loads(s["json"])
+        for side in ("src", "tgt"):
+            row = frames[record[f"{side}_key"]]
+            assert s[f"{side}.jpg"] == read_field(tiny_dataset, row, "rgb")
+            assert s[f"{side}_depth.png"] == read_field(tiny_dataset, row, "depth")
+            assert s[f"{side}_inst.png"] == read_field(tiny_dataset, row, "inst")
+            frame_record = json.loads(read_field(tiny_dataset, row, "json"))
+            assert record[f"{side}_cam2world"] == frame_record["cam2world"]
+            assert record[f"K_{side}"] == frame_record["K"]
+
+
+def test_the_source_warped_by_target_depth_looks_like_the_target(tiny_pairs):
+    errors = []
+    for s in samples(tiny_pairs, "train")[:20]:
+        record = json.loads(s["json"])
+        src, tgt = decode_rgb(s["src.jpg"]).astype(np.float32), decode_rgb(s["tgt.jpg"]).astype(np.float32)
+        depth = decode_png16(s["tgt_depth.png"]) * 0.001
+        warped, mask = warp_source_to_target(src, depth, record["K_src"], record["src_cam2world"],
+                                             record["K_tgt"], record["tgt_cam2world"])
+        inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)  # away from edges
+        if inner.sum() > 100:
+            errors.append(np.abs(warped - tgt)[inner].mean())
+    assert errors and np.median(errors) < 12  # of 255: the same surfaces, lit the same way
+
+
+def test_shards_mix_videos_and_scenes(tiny_pairs):
+    for tar in (tiny_pairs / "train").glob("*.tar"):
+        videos = {json.loads(s["json"])["video"] for s in wds.WebDataset(str(tar), shardshuffle=False)}
+        assert len(videos) > 1
+
+
+def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tiny_pairs, tmp_path):
+    result = run("shard", tiny_dataset, "--out", tmp_path / "p", *TINY_ARGS, "--workers", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "p") == tree_bytes(tiny_pairs)
+
+
+def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    # Killed while writing: two shards gone (one left as a temp file), no manifest.
+    (out / "train/pairs-000001.tar").rename(out / "train/.pairs-000001.tar.tmp")
+    (out / "test/pairs-000000.tar").unlink()
+    (out / "manifest.json").unlink()
+    result = run("shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+    # Killed while measuring: the plan and some co-visibility caches missing.
+    shutil.rmtree(out)
+    out = shutil.copytree(tiny_pairs, tmp_path / "q")
+    (out / "parts/plan.parquet").unlink()
+    (out / "parts/covisibility/scene-000001.npy").unlink()
+    for tar in out.glob("*/*.tar"):
+        tar.unlink()
+    assert run("shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress").exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_angle_and_covisibility_filters_keep_exactly_what_they_say(tiny_dataset, tmp_path):
+    manifest = shard(tiny_dataset, tmp_path / "all", ShardConfig(window=5, pairs_per_window=3, seed=1))
+    kept = shard(tiny_dataset, tmp_path / "f", ShardConfig(window=5, pairs_per_window=3, seed=1, max_angle=30,
+                                                           min_covisibility=0.6))
+    everything = pq.read_table(tmp_path / "all/pairs.parquet").to_pylist()
+    filtered = pq.read_table(tmp_path / "f/pairs.parquet").to_pylist()
+    expected = {(r["src_key"], r["tgt_key"]) for r in everything if r["angle_deg"] <= 30 and r["covisibility"] >= 0.6}
+    assert {(r["src_key"], r["tgt_key"]) for r in filtered} == expected
+    assert 0 < kept["counts"]["pairs"] < manifest["counts"]["pairs"]
+    assert kept["counts"]["after_angle_filter"] < kept["counts"]["candidates"]
+
+
+def test_hand_made_poses_give_the_known_angles_and_baselines(tmp_path):
+    poses = [pose_from_heading([0.25 * i, 1.5, 0], 0.0 if i % 2 == 0 else 45.0) for i in range(6)]
+    data = write_frames(tmp_path / "d", poses)
+    shard(data, tmp_path / "p", ShardConfig(window=2, split=(("train", 1.0),)))
+    rows = pq.read_table(tmp_path / "p/pairs.parquet").to_pylist()
+    assert len(rows) == 5
+    for r in rows:
+        assert r["angle_deg"] == pytest.approx(45.0, abs=1e-4)
+        assert r["baseline_m"] == pytest.approx(0.25, abs=1e-5)
+    result = run("shard", data, "--out", tmp_path / "q", "--window", 2, "--max-angle", 40, "--split", "train=1")
+    assert result.exit_code == 2 and "leave no pairs" in result.output
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--window", 100], "longer than every video"),
+    (["--window", 1], "--window must be at least 2"),
+    (["--fields", "rgb,normals"], "unknown field 'normals'"),
+    (["--fields", "depth"], "must include rgb"),
+    (["--max-angle", 200], "--max-angle"),
+    (["--split", "train=0.5,val=0.2"], "sum to 1"),
+    (["--pairs-per-window", 0], "--pairs-per-window"),
+])
+def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, args, message):
+    result = run("shard", tiny_dataset, "--out", tmp_path / "p", *args)
+    assert result.exit_code == 2 and message in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_bad_sources_are_refused(tiny_pairs, tmp_path):
+    result = run("shard", tmp_path / "missing", "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "no such dataset" in result.output
+    result = run("shard", tiny_pairs, "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "expected a frames dataset" in result.output
+
+
+def test_frames_without_depth_shard_without_covisibility(tmp_path):
+    poses = [pose_from_heading([0.25 * i, 1.5, 0], 30.0 * i) for i in range(6)]
+    data = write_frames(tmp_path / "d", poses, depth=False)
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 3, "--min-covisibility", 0.5, "--split", "train=1")
+    assert result.exit_code == 2 and "needs depth" in result.output
+    manifest = shard(data, tmp_path / "q", ShardConfig(window=3, split=(("train", 1.0),)))
+    assert manifest["config"]["fields"] == ["rgb", "inst"]
+    record = json.loads(next(iter(wds.WebDataset(str(tmp_path / "q/train/pairs-000000.tar"), shardshuffle=False)))["json"])
+    assert record["covisibility"] is None
+
+
+def test_an_out_with_other_arguments_is_refused(tiny_dataset, tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    result = run("shard", tiny_dataset, "--out", out, "--window", 3)
+    assert result.exit_code == 2 and "other arguments" in result.output
+
+
+def test_verify_checks_pair_datasets(tiny_pairs, tmp_path):
+    result = run("verify", tiny_pairs, "--decode")
+    assert result.exit_code == 0 and "pairs" in result.output, result.output
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    tar = out / "val/pairs-000000.tar"
+    data = bytearray(tar.read_bytes())
+    data[700] ^= 0x20
+    tar.write_bytes(bytes(data))
+    result = run("verify", out)
+    assert result.exit_code == 1 and "val/pairs-000000.tar: sha256 differs" in result.output
+
+
+def test_stats_and_preview(tiny_pairs, tmp_path):
+    result = run("stats", tiny_pairs)
+    assert result.exit_code == 0, result.output
+    assert "train" in result.output and "angle_deg:" in result.output and "covisibility:" in result.output
+    result = run("preview", tiny_pairs, "--out", tmp_path / "sheet.png", "--n", 4)
+    assert result.exit_code == 0, result.output
+    sheet = cv2.imread(str(tmp_path / "sheet.png"))
+    assert sheet.shape[1] >= 2 * 3 * 48 and sheet.shape[0] >= 2 * 48
+    assert run("preview", tiny_pairs, "--out", tmp_path / "x.png", "--split", "nope").exit_code == 2
