@@ -158,12 +158,16 @@ class FrameReader:
         offset, size = row[f"{field}_offset"], row[f"{field}_size"]
         if offset is None:
             raise KeyError(f"frame {row['key']} has no {field} field")
-        fd = self._fds.get(row["shard"])
+        return self.read_span(row["shard"], offset, size)
+
+    def read_span(self, shard: str, offset: int, size: int) -> bytes:
+        """``size`` bytes at ``offset`` of the shard at relative path ``shard``."""
+        fd = self._fds.get(shard)
         if fd is None:
-            fd = self._fds[row["shard"]] = os.open(self.root / row["shard"], os.O_RDONLY)
+            fd = self._fds[shard] = os.open(self.root / shard, os.O_RDONLY)
         data = os.pread(fd, size, offset)
         if len(data) != size:
-            raise DatasetError(f"{self.root / row['shard']}: truncated reading {row['key']}.{field}")
+            raise DatasetError(f"{self.root / shard}: truncated reading {size} bytes at {offset}")
         return data
 
     def close(self) -> None:
@@ -263,14 +267,18 @@ class FrameStore:
     def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
         """Write one scene's frames as a shard and its part; return the shard entry."""
         rel = self.shard_rel(scene)
+        records = []
 
         def samples():
             for frame in frames:
                 r = frame.record
-                yield (frame_key(r["scene"], r["video"], r["t"]), encode_frame(frame, jpeg_quality),
-                       lambda offsets, r=r: index_row(r, rel, offsets))
+                records.append(r)
+                yield frame_key(r["scene"], r["video"], r["t"]), encode_frame(frame, jpeg_quality)
 
-        return self.shards.write_shard(rel, samples())
+        def make_index(spans):
+            return rows_to_table([index_row(r, rel, offsets) for r, offsets in zip(records, spans)])
+
+        return self.shards.write_shard(rel, samples(), make_index)
 
     def read_part(self, scene: int) -> tuple[pa.Table, dict]:
         return self.shards.read_part(self.shard_rel(scene))

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+import orjson
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -119,6 +120,9 @@ class FrameIndex:
 
     def rows(self, indices) -> list[dict]:
         return self.table.take(pa.array(indices, pa.int64())).to_pylist()
+
+    def columns(self, indices) -> dict[str, list]:
+        return self.table.take(pa.array(indices, pa.int64())).to_pydict()
 
 
 # --- 1. plan -----------------------------------------------------------------------------------
@@ -260,49 +264,81 @@ def order_pairs(plan: dict, splits: dict[str, list[int]], cfg: ShardConfig) -> p
 _MEMBERS = (("rgb", "src", "tgt"), ("depth", "src_depth", "tgt_depth"), ("inst", "src_inst", "tgt_inst"))
 
 
-def pair_record(pair: dict, src_rec: dict, tgt_rec: dict, src: dict, tgt: dict) -> dict:
-    return {
-        "schema_version": 1, "pair_id": pair["pair_id"], "scene": pair["scene"], "video": pair["video"],
-        "src_t": src["t"], "tgt_t": tgt["t"], "src_key": src["key"], "tgt_key": tgt["key"],
-        "K_src": src_rec["K"], "K_tgt": tgt_rec["K"],
-        "src_cam2world": src_rec["cam2world"], "tgt_cam2world": tgt_rec["cam2world"],
-        "angle_deg": pair["angle_deg"], "baseline_m": pair["baseline_m"],
-        "covisibility": pair["covisibility"], "split": pair["split"],
-    }
+PAIR_COLUMNS = ("src", "tgt", "src_depth", "tgt_depth", "src_inst", "tgt_inst", "json")
 
 
-def _pair_row(pair: dict, src: dict, tgt: dict, rel: str, offsets: dict[str, tuple[int, int]]) -> dict:
-    row = {"key": f"p{pair['pair_id']:09d}", "pair_id": pair["pair_id"], "split": pair["split"],
-           "scene": pair["scene"], "video": pair["video"], "src_t": src["t"], "tgt_t": tgt["t"],
-           "src_key": src["key"], "tgt_key": tgt["key"], "angle_deg": pair["angle_deg"],
-           "baseline_m": pair["baseline_m"], "covisibility": pair["covisibility"], "shard": rel}
-    by_column = {name.split(".")[0]: v for name, v in offsets.items()}
-    for column in ("src", "tgt", "src_depth", "tgt_depth", "src_inst", "tgt_inst", "json"):
-        row[f"{column}_offset"], row[f"{column}_size"] = by_column.get(column, (None, None))
-    return row
+def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, src: dict[str, list],
+                     tgt: dict[str, list], fields: list[str]) -> dict:
+    """Write one pair shard, copying the frames' encoded bytes; return its manifest entry.
 
-
-def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: list[dict],
-                     src_rows: list[dict], tgt_rows: list[dict], fields: list[str]) -> dict:
-    """Write one pair shard, copying the frames' encoded bytes; return its manifest entry."""
-    store = ShardStore(Path(out_root), "pairs")
+    ``pairs`` are the plan's rows of this shard; ``src`` and ``tgt`` the frame index columns of
+    each pair's source and target. Columns, not row dicts: this loop is the sharder's hot path.
+    """
+    plan = pairs.to_pydict()
+    keys = [f"p{i:09d}" for i in plan["pair_id"]]
     with FrameReader(Path(data_root)) as reader:
+        records: dict[str, dict] = {}  # frames recur in the pairs of overlapping windows
+
+        def frame_record(frames: dict, i: int) -> dict:
+            key = frames["key"][i]
+            if key not in records:
+                records[key] = orjson.loads(reader.read_span(frames["shard"][i], frames["json_offset"][i], frames["json_size"][i]))
+            return records[key]
+
+        spans_of = {side: [(frames[f"{f}_offset"], frames[f"{f}_size"]) for f in fields] for side, frames in (("src", src), ("tgt", tgt))}
+        suffixes = [f"_{f}.png" for f in fields[1:]]  # rgb first: its extension comes from the frame
+
+        def members(side: str, frames: dict, i: int) -> list[tuple[str, bytes]]:
+            shard = frames["shard"][i]
+            names = [side + frames["rgb_name"][i][3:]] + [side + suffix for suffix in suffixes]
+            return [(name, reader.read_span(shard, offsets[i], sizes[i])) for name, (offsets, sizes) in zip(names, spans_of[side])]
 
         def samples():
-            for pair, src, tgt in zip(pairs, src_rows, tgt_rows):
-                members = []
-                for field, src_name, tgt_name in _MEMBERS:
-                    if field in fields:
-                        ext = src["rgb_name"].split(".", 1)[1] if field == "rgb" else "png"
-                        members.append((f"{src_name}.{ext}", reader.read(src, field)))
-                        ext = tgt["rgb_name"].split(".", 1)[1] if field == "rgb" else "png"
-                        members.append((f"{tgt_name}.{ext}", reader.read(tgt, field)))
-                record = pair_record(pair, json.loads(reader.read(src, "json")), json.loads(reader.read(tgt, "json")), src, tgt)
-                members.append(("json", json.dumps(record, separators=(",", ":")).encode()))
-                yield (f"p{pair['pair_id']:09d}", members,
-                       lambda offsets, pair=pair, src=src, tgt=tgt: _pair_row(pair, src, tgt, rel, offsets))
+            for i, key in enumerate(keys):
+                s, t = frame_record(src, i), frame_record(tgt, i)
+                record = {
+                    "schema_version": 1, "pair_id": plan["pair_id"][i], "scene": plan["scene"][i],
+                    "video": plan["video"][i], "src_t": src["t"][i], "tgt_t": tgt["t"][i],
+                    "src_key": src["key"][i], "tgt_key": tgt["key"][i], "K_src": s["K"], "K_tgt": t["K"],
+                    "src_cam2world": s["cam2world"], "tgt_cam2world": t["cam2world"],
+                    "angle_deg": plan["angle_deg"][i], "baseline_m": plan["baseline_m"][i],
+                    "covisibility": plan["covisibility"][i], "split": plan["split"][i],
+                }
+                yield key, members("src", src, i) + members("tgt", tgt, i) + [("json", orjson.dumps(record))]
 
-        return store.write_shard(rel, samples())
+        def make_index(spans):
+            columns = {"key": keys, **{c: plan[c] for c in ("pair_id", "split", "scene", "video")},
+                       "src_t": src["t"], "tgt_t": tgt["t"], "src_key": src["key"], "tgt_key": tgt["key"],
+                       **{c: plan[c] for c in ("angle_deg", "baseline_m", "covisibility")}, "shard": [rel] * len(keys)}
+            names = {name.split(".")[0]: name for name in spans[0]} if spans else {}  # same fields in every sample
+            for column in PAIR_COLUMNS:
+                name = names.get(column)
+                columns[f"{column}_offset"] = [s[name][0] for s in spans] if name else [None] * len(spans)
+                columns[f"{column}_size"] = [s[name][1] for s in spans] if name else [None] * len(spans)
+            return pa.table(columns)
+
+        return ShardStore(Path(out_root), "pairs").write_shard(rel, samples(), make_index)
+
+
+def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameIndex, fields: list[str],
+                 workers: int = 1, report: Progress | None = None) -> list[str]:
+    """Write every shard of the plan ``ordered`` not yet complete; return all shard paths."""
+    report = report or (lambda stage, done, total: None)
+    store = ShardStore(out, "pairs")
+    shard_col = ordered.column("shard").to_numpy(zero_copy_only=False)
+    starts = np.flatnonzero(np.r_[True, shard_col[1:] != shard_col[:-1]])  # shards are contiguous
+    bounds = dict(zip(shard_col[starts], zip(starts, np.diff(np.r_[starts, len(shard_col)]))))
+    todo = [rel for rel in bounds if not store.is_complete(rel)]
+
+    def jobs():
+        for rel in todo:
+            start, n = bounds[rel]
+            pairs = ordered.slice(int(start), int(n))
+            yield (str(data_root), str(out), rel, pairs, index.columns(pairs.column("src")),
+                   index.columns(pairs.column("tgt")), fields)
+
+    _run_jobs(write_pair_shard, jobs(), len(todo), workers, lambda done: report("write", done, len(todo)))
+    return list(bounds)
 
 
 # --- the whole command ------------------------------------------------------------------------
@@ -323,20 +359,7 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progre
     ordered = _load_or_make_plan(data_root, out, index, cfg, splits, workers, report)
     store.remove_stale_temps(*splits)
 
-    shard_col = ordered.column("shard").to_numpy(zero_copy_only=False)
-    starts = np.flatnonzero(np.r_[True, shard_col[1:] != shard_col[:-1]])  # shards are contiguous
-    bounds = dict(zip(shard_col[starts], zip(starts, np.diff(np.r_[starts, len(shard_col)]))))
-    shards = list(bounds)
-    todo = [rel for rel in shards if not store.is_complete(rel)]
-
-    def jobs():
-        for rel in todo:
-            start, n = bounds[rel]
-            pairs = ordered.slice(int(start), int(n)).to_pylist()
-            yield (str(data_root), str(out), rel, pairs, index.rows([p["src"] for p in pairs]),
-                   index.rows([p["tgt"] for p in pairs]), fields)
-
-    _run_jobs(write_pair_shard, jobs(), len(todo), workers, lambda done: report("write", done, len(todo)))
+    shards = write_shards(data_root, out, ordered, index, fields, workers, report)
 
     entries, index_entry = store.write_index(shards, "pairs.parquet")
     split_col = ordered.column("split").to_numpy(zero_copy_only=False)

@@ -19,9 +19,10 @@ from . import schemas
 from .fileio import atomic_path, remove_stale_temps, sha256_file
 from .tar import TarShardWriter
 
-# One sample to write: its key, its (field name, bytes) members, and a function that turns
-# {field name: (offset, size)} into the sample's index row.
-Sample = tuple[str, list[tuple[str, bytes]], Callable[[dict[str, tuple[int, int]]], dict]]
+# One sample to write: its key and its (field name, bytes) members.
+Sample = tuple[str, list[tuple[str, bytes]]]
+# Where each member of each sample landed: per sample, {field name: (offset, size)}.
+Spans = list[dict[str, tuple[int, int]]]
 
 
 class ShardStore:
@@ -43,18 +44,20 @@ class ShardStore:
             remove_stale_temps(self.root / d)
             remove_stale_temps(self.root / "parts" / d)
 
-    def write_shard(self, rel: str, samples: Iterable[Sample]) -> dict:
-        """Write one shard and its part; return its manifest entry."""
-        rows = []
+    def write_shard(self, rel: str, samples: Iterable[Sample], make_index: Callable[[Spans], pa.Table]) -> dict:
+        """Write one shard and its part; return its manifest entry.
+
+        ``make_index(spans)`` is called once all samples are written and returns the shard's
+        index rows (in the index schema of this store's kind)."""
+        spans: Spans = []
         with atomic_path(self.path(rel)) as tmp_tar:
             with open(tmp_tar, "wb") as f:
                 writer = TarShardWriter(f)
-                for key, members, make_row in samples:
-                    offsets = {name: (writer.add(f"{key}.{name}", data), len(data)) for name, data in members}
-                    rows.append(make_row(offsets))
+                for key, members in samples:
+                    spans.append({name: (writer.add(f"{key}.{name}", data), len(data)) for name, data in members})
                 writer.close()
-            entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(rows)}
-            table = pa.Table.from_pylist(rows, schema=schemas.index_schema(self.kind))
+            entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
+            table = make_index(spans).cast(schemas.index_schema(self.kind))
             table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
             with atomic_path(self.part_path(rel)) as tmp_part:
                 pq.write_table(table, tmp_part)

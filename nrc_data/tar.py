@@ -14,10 +14,45 @@ from dataclasses import dataclass
 from typing import BinaryIO, Iterator
 
 BLOCK = 512
+_PADDING = bytes(BLOCK)
 
 
 class TarFormatError(ValueError):
     """A tar file that is truncated, corrupt or holds members this reader does not support."""
+
+
+def _header_template() -> tuple[bytes, bytes, int]:
+    """The parts of a ustar header around the name and size fields, and their byte sum."""
+    mid = b"0000644\x000000000\x000000000\x00"  # mode, uid, gid (bytes 100..124)
+    tail = bytearray(BLOCK - 136)  # bytes 136..512
+    tail[0:12] = b"00000000000\x00"  # mtime
+    tail[12:20] = b"        "  # checksum, counted as spaces
+    tail[20:21] = b"0"  # regular file
+    tail[121:129] = b"ustar\x0000"
+    tail[129:133] = tail[161:165] = b"root"  # uname, gname
+    return mid, bytes(tail), sum(mid) + sum(tail)
+
+
+_MID, _TAIL, _TEMPLATE_SUM = _header_template()
+
+
+def ustar_header(name: str, size: int) -> bytes:
+    """The 512-byte ustar header of a regular file (mode 0644, root, mtime 0), byte for byte as
+    tarfile writes it, from a template: tarfile's own takes ~30 us, as long as copying the data."""
+    encoded = name.encode()
+    if len(encoded) > 100:
+        return _tarfile_header(name, size)
+    size_field = b"%011o\x00" % size
+    checksum = _TEMPLATE_SUM + sum(encoded) + sum(size_field)
+    tail = _TAIL[:12] + b"%06o\x00 " % checksum + _TAIL[20:]
+    return encoded.ljust(100, b"\x00") + _MID + size_field + tail
+
+
+def _tarfile_header(name: str, size: int) -> bytes:
+    info = tarfile.TarInfo(name)
+    info.size, info.mtime, info.mode = size, 0, 0o644
+    info.uname = info.gname = "root"
+    return info.tobuf(format=tarfile.USTAR_FORMAT)
 
 
 class TarShardWriter:
@@ -35,17 +70,8 @@ class TarShardWriter:
 
     def add(self, name: str, data: bytes) -> int:
         """Write one member; return the offset of its first data byte."""
-        info = tarfile.TarInfo(name)
-        info.size = len(data)
-        info.mtime = 0
-        info.mode = 0o644
-        info.uname = info.gname = "root"
-        self._write(info.tobuf(format=tarfile.USTAR_FORMAT))
-        start = self.offset
-        self._write(data)
-        pad = -len(data) % BLOCK
-        if pad:
-            self._write(b"\0" * pad)
+        start = self.offset + BLOCK
+        self._write(b"".join((ustar_header(name, len(data)), data, _PADDING[: -len(data) % BLOCK])))
         return start
 
     def close(self) -> None:

@@ -7,7 +7,7 @@ import tarfile
 import pytest
 import webdataset as wds
 
-from nrc_data.tar import TarFormatError, TarShardWriter, iter_members, split_member_name
+from nrc_data.tar import TarFormatError, TarShardWriter, _tarfile_header, iter_members, split_member_name, ustar_header
 
 
 def make_tar(members):
@@ -55,3 +55,9 @@ def test_reader_lists_members_with_offsets_and_catches_damage():
 def test_split_member_name_follows_webdataset():
     assert split_member_name("p000000001.src_depth.png") == ("p000000001", "src_depth.png")
     assert split_member_name("dir/s000001_v02_t0003.json") == ("dir/s000001_v02_t0003", "json")
+
+
+@pytest.mark.parametrize("name,size", [("a.json", 0), ("p000000001.src_depth.png", 12345), ("x" * 100, 8 ** 11 - 1),
+                                       ("d" * 60 + "/" + "y" * 90, 7)])
+def test_fast_header_is_byte_identical_to_tarfiles(name, size):
+    assert ustar_header(name, size) == _tarfile_header(name, size)

@@ -1,0 +1,136 @@
+"""Sharder scale and throughput: one JSON line.
+
+plan_*: planning pairs (windows, pair drawing, angles, splits, permutation, shard assignment)
+over a synthetic 1.5M-frame index (500 scenes x 10 videos x 300 frames, index rows only), in
+a child process so that its peak RSS is its own.
+write_ratio_vs_copy: writing pair shards from a real collected dataset, in bytes/s, over a
+plain copy of the same frame bytes (read by offset in frame order) into a tar, same run.
+
+    python benchmarks/shard.py [--scenes 500] [--videos 10] [--frames 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from nrc_data import schemas
+from nrc_data.camera import pose_from_heading
+from nrc_data.collect import CollectConfig, collect
+from nrc_data.frames import FrameReader, frame_key, load_manifest
+from nrc_data.shard import FrameIndex, ShardConfig, order_pairs, plan_candidates, select, shard, write_shards
+from nrc_data.pairs import split_scenes
+from nrc_data.tar import TarShardWriter
+
+
+def synthetic_index(path: Path, scenes: int, videos: int, frames: int) -> int:
+    """A frames.parquet of random-walk poses, written scene by scene."""
+    rng = np.random.default_rng(0)
+    with pq.ParquetWriter(path, schemas.index_schema("frames")) as writer:
+        for s in range(scenes):
+            n = videos * frames
+            yaw = np.cumsum(rng.choice([-30.0, 0.0, 30.0], n)) % 360
+            pos = np.cumsum(rng.normal(0, 0.1, (n, 3)), 0)
+            poses = np.stack([pose_from_heading(p, y) for p, y in zip(pos, yaw)]).reshape(n, 16).astype(np.float32)
+            video = np.repeat(np.arange(videos), frames)
+            t = np.tile(np.arange(frames), videos)
+            cols = {
+                "key": [frame_key(s, int(v), int(i)) for v, i in zip(video, t)], "scene": np.full(n, s, np.int32),
+                "video": video.astype(np.int16), "t": t.astype(np.int32), "action": ["MoveAhead"] * n,
+                "width": np.full(n, 128, np.int32), "height": np.full(n, 128, np.int32),
+                "fx": np.full(n, 64.0), "fy": np.full(n, 64.0), "cx": np.full(n, 64.0), "cy": np.full(n, 64.0),
+                "cam2world": pa.FixedSizeListArray.from_arrays(pa.array(poses.ravel()), 16),
+                "shard": [f"frames/frames-{s:06d}.tar"] * n, "rgb_name": ["rgb.jpg"] * n,
+            }
+            for f in ("rgb", "depth", "inst", "json"):
+                cols[f"{f}_offset"] = np.arange(n, dtype=np.int64) * 4096
+                cols[f"{f}_size"] = np.full(n, 1000, np.int64)
+            writer.write_table(pa.table(cols, schema=schemas.index_schema("frames")))
+    return scenes * videos * frames
+
+
+def plan_child(index_path: str) -> None:
+    """Run in a child: time planning over the index, print seconds and peak RSS."""
+    start = time.perf_counter()
+    root = Path(index_path).parent
+    index = FrameIndex.load(root, {"index": {"path": Path(index_path).name}})
+    cfg = ShardConfig(window=5, max_angle=45.0)
+    plan = plan_candidates(index, cfg)
+    plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
+    plan["covisibility"] = np.full(len(plan["src"]), np.nan)
+    splits = split_scenes(sorted(set(index.scene.tolist())), dict(cfg.split), cfg.seed)
+    table = order_pairs(plan, splits, cfg)
+    seconds = time.perf_counter() - start
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"plan_s": seconds, "plan_peak_rss_mb": rss_mb, "pairs": table.num_rows}))
+
+
+def write_ratio(tmp: Path) -> dict:
+    data = tmp / "frames"
+    collect(data, CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
+    pairs = tmp / "pairs"
+    cfg = ShardConfig(window=5, pairs_per_window=1)
+    manifest = shard(data, pairs, cfg)
+    # Time the writing alone: the same shards again, into a fresh directory.
+    index = FrameIndex.load(data, load_manifest(data))
+    ordered = pq.read_table(pairs / "parts" / "plan.parquet")
+    start = time.perf_counter()
+    write_shards(data, tmp / "again", ordered, index, manifest["config"]["fields"])
+    t_write = time.perf_counter() - start
+    written = sum(p.stat().st_size for p in (tmp / "again").glob("*/*.tar"))
+
+    frames = {r["key"]: r for r in pq.read_table(data / "frames.parquet").to_pylist()}
+    needed = sorted(k for r in pq.read_table(pairs / "pairs.parquet").to_pylist() for k in (r["src_key"], r["tgt_key"]))
+    start = time.perf_counter()
+    with FrameReader(data) as reader, open(tmp / "copy.tar", "wb") as f:
+        writer = TarShardWriter(f)
+        for i, key in enumerate(needed):
+            for field in ("rgb", "depth", "inst"):
+                writer.add(f"c{i:09d}.{field}", reader.read(frames[key], field))
+        writer.close()
+    t_copy = time.perf_counter() - start
+    copied = writer.offset
+    return {"write_bytes_per_s": written / t_write, "copy_bytes_per_s": copied / t_copy,
+            "write_ratio_vs_copy": (written / t_write) / (copied / t_copy), "pairs_written": manifest["counts"]["pairs"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=int, default=500)
+    ap.add_argument("--videos", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        plan_child(args.child)
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        n = synthetic_index(tmp / "frames.parquet", args.scenes, args.videos, args.frames)
+        child = subprocess.run([sys.executable, __file__, "--child", str(tmp / "frames.parquet")],
+                               capture_output=True, text=True, check=True)
+        plan = json.loads(child.stdout.strip().splitlines()[-1])
+        (tmp / "frames.parquet").unlink()
+        ratio = write_ratio(tmp)
+    print(json.dumps({
+        "benchmark": "shard", "plan_frames": n, "plan_s": round(plan["plan_s"], 2),
+        "plan_peak_rss_mb": round(plan["plan_peak_rss_mb"], 1), "plan_pairs": plan["pairs"],
+        "write_ratio_vs_copy": round(ratio["write_ratio_vs_copy"], 3),
+        "write_mb_per_s": round(ratio["write_bytes_per_s"] / 1e6, 1),
+        "copy_mb_per_s": round(ratio["copy_bytes_per_s"] / 1e6, 1),
+        "pairs_written": ratio["pairs_written"],
+    }))
+
+
+if __name__ == "__main__":
+    main()
