@@ -20,9 +20,14 @@ demo: $(STAMP)
 	.venv/bin/nrc-data collect --out $(DEMO)/frames --scenes 4 --videos-per-scene 2 --actions 50 --seed 0 --workers 2
 	.venv/bin/nrc-data verify $(DEMO)/frames
 	.venv/bin/nrc-data stats $(DEMO)/frames
+	.venv/bin/nrc-data shard $(DEMO)/frames --out $(DEMO)/pairs --window 5 --max-angle 30 --pairs-per-shard 200 --workers 2
+	.venv/bin/nrc-data verify $(DEMO)/pairs
+	.venv/bin/nrc-data stats $(DEMO)/pairs
+	.venv/bin/nrc-data preview $(DEMO)/pairs --out $(DEMO)/preview.png --n 16
 
 bench: $(STAMP)
 	$(PY) benchmarks/collect.py
+	$(PY) benchmarks/shard.py
 
 clean:
 	rm -rf $(DEMO) .venv

@@ -97,11 +97,14 @@ def pair_stats(root: Path) -> dict:
 
 
 def _histogram(values: np.ndarray, edges: np.ndarray) -> list[tuple[float, float, int]]:
+    """Counts in right-closed bins (lo, hi], the first one [lo, hi], so that values on a
+    threshold (a 30 degree turn, --max-angle 30) count in the bin that ends there."""
     if len(values) == 0:
         return []
-    edges = np.append(edges[:-1], max(edges[-1], float(values.max()) + 1e-9))
-    counts, _ = np.histogram(values, edges)
-    last = int(np.flatnonzero(counts).max()) + 1 if counts.any() else 0
+    edges = np.append(edges[:-1], max(edges[-1], float(values.max())))
+    bins = np.clip(np.searchsorted(edges, values, side="left") - 1, 0, len(edges) - 2)
+    counts = np.bincount(bins, minlength=len(edges) - 1)
+    last = int(np.flatnonzero(counts).max()) + 1
     return [(float(edges[i]), float(edges[i + 1]), int(counts[i])) for i in range(last)]
 
 

@@ -195,3 +195,10 @@ def test_stats_and_preview(tiny_pairs, tmp_path):
     sheet = cv2.imread(str(tmp_path / "sheet.png"))
     assert sheet.shape[1] >= 2 * 3 * 48 and sheet.shape[0] >= 2 * 48
     assert run("preview", tiny_pairs, "--out", tmp_path / "x.png", "--split", "nope").exit_code == 2
+
+
+def test_histograms_count_values_on_a_threshold_in_the_bin_that_ends_there():
+    from nrc_data.stats import _histogram
+
+    hist = _histogram(np.array([0.0, 0.0, 10.0, 10.5, 30.0, 30.0, 35.0]), np.arange(0, 50, 10))
+    assert hist == [(0.0, 10.0, 3), (10.0, 20.0, 1), (20.0, 30.0, 2), (30.0, 40.0, 1)]
