@@ -92,6 +92,15 @@ def pixel_directions(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
+def pixel_rays(K: np.ndarray, cam2world: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rays through the centres of pixels (u, v) (N,) (columns, rows): origins (N, 3)
+    (the camera centre) and unit directions (N, 3)."""
+    d = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones(len(u))], -1)
+    d = d @ np.asarray(cam2world)[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(np.asarray(cam2world)[:3, 3], d.shape).copy(), d
+
+
 def project_points(points_world: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project (N, 3) world points: returns pixel coordinates (N, 2) (u, v) and z-depth (N,).
 

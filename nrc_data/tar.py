@@ -132,6 +132,22 @@ def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
         pos = end + (-member.size % BLOCK)
 
 
+def iter_members_in(buf: bytes, where: str = "tar") -> Iterator[TarMember]:
+    """``iter_members`` over a whole tar held in memory (a shard read from a stream or URL)."""
+    pos, end = 0, len(buf)
+    while True:
+        if pos + BLOCK > end:
+            raise TarFormatError(f"{where}: truncated (no end-of-archive marker)")
+        member = _parse_header(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
+        if member is None:
+            return
+        data_start = pos + BLOCK
+        if data_start + member.size > end:
+            raise TarFormatError(f"{where}: member {member.name!r} runs past the end of the file")
+        yield TarMember(member.name, data_start, member.size)
+        pos = data_start + member.size + (-member.size % BLOCK)
+
+
 def split_member_name(name: str) -> tuple[str, str]:
     """WebDataset's grouping: key is the basename up to its first dot, the rest the field."""
     directory, _, base = name.rpartition("/")

@@ -1,0 +1,182 @@
+"""The streaming loader: batches as documented, exact epochs on every rank, corrupt samples
+skipped and counted."""
+
+import datetime
+import json
+import os
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as torch_mp
+import webdataset as wds
+
+from nrc_data.frames import DatasetError
+from nrc_data.loader import make_loader, resolve_shards
+from nrc_data.tar import TarShardWriter
+
+
+def all_records(pairs_root, split="train"):
+    out = {}
+    for tar in sorted((pairs_root / split).glob("*.tar")):
+        for s in wds.WebDataset(str(tar), shardshuffle=False):
+            out[s["__key__"]] = s
+    return out
+
+
+def test_batches_have_the_documented_keys_shapes_and_dtypes(tiny_pairs):
+    loader = make_loader(tiny_pairs, batch_size=3, num_workers=0, rays=16)
+    batch = next(iter(loader))
+    B, H, W = 3, 48, 48
+    expect = {"src": ((B, 3, H, W), torch.float32), "tgt": ((B, 3, H, W), torch.float32),
+              "K_src": ((B, 3, 3), torch.float32), "K_tgt": ((B, 3, 3), torch.float32),
+              "src_cam2world": ((B, 4, 4), torch.float32), "tgt_cam2world": ((B, 4, 4), torch.float32),
+              "src_depth": ((B, H, W), torch.float32), "tgt_depth": ((B, H, W), torch.float32),
+              "src_inst": ((B, H, W), torch.int64), "tgt_inst": ((B, H, W), torch.int64),
+              "rays_o": ((B, 16, 3), torch.float32), "rays_d": ((B, 16, 3), torch.float32),
+              "rays_rgb": ((B, 16, 3), torch.float32), "rays_uv": ((B, 16, 2), torch.int64),
+              "rays_depth": ((B, 16), torch.float32)}
+    for name, (shape, dtype) in expect.items():
+        assert tuple(batch[name].shape) == shape and batch[name].dtype == dtype, name
+    assert len(batch["__key__"]) == B
+    assert 0.0 <= batch["src"].min() and batch["src"].max() <= 1.0
+
+
+def test_poses_depth_and_rays_equal_the_pair_records(tiny_pairs):
+    records = all_records(tiny_pairs)
+    batch = next(iter(make_loader(tiny_pairs, batch_size=4, num_workers=0, rays=32)))
+    for i, key in enumerate(batch["__key__"]):
+        sample = records[key]
+        record = json.loads(sample["json"])
+        np.testing.assert_allclose(batch["src_cam2world"][i].numpy(), record["src_cam2world"], atol=1e-6)
+        np.testing.assert_allclose(batch["K_tgt"][i].numpy(), record["K_tgt"], atol=1e-5)
+        depth_mm = cv2.imdecode(np.frombuffer(sample["tgt_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        assert depth_mm.max() > 255  # 16-bit values, which an 8-bit decoder would have lost
+        np.testing.assert_allclose(batch["tgt_depth"][i].numpy(), depth_mm * 0.001, atol=1e-6)
+        # Each ray starts at the target camera, its colour is the target pixel, and its
+        # point at the pixel's depth projects back onto that pixel.
+        u, v = batch["rays_uv"][i, :, 0], batch["rays_uv"][i, :, 1]
+        np.testing.assert_allclose(batch["rays_rgb"][i].numpy(), batch["tgt"][i][:, v, u].T.numpy())
+        np.testing.assert_allclose(batch["rays_o"][i].numpy(), np.tile(np.array(record["tgt_cam2world"])[:3, 3], (32, 1)), atol=1e-5)
+        T = np.array(record["tgt_cam2world"])
+        z = batch["rays_depth"][i].numpy()
+        d = batch["rays_d"][i].numpy()
+        cam_z = d @ T[:3, 2]  # cosine to the optical axis
+        points = batch["rays_o"][i].numpy() + d * (z / cam_z)[:, None]
+        pc = (points - T[:3, 3]) @ T[:3, :3]
+        K = np.array(record["K_tgt"])
+        np.testing.assert_allclose(K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], u.numpy() + 0.5, atol=1e-3)
+        np.testing.assert_allclose(K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2], v.numpy() + 0.5, atol=1e-3)
+
+
+def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    loader = make_loader(tiny_pairs, batch_size=4, num_workers=2, seed=5)
+    assert len(loader) == manifest["counts"]["train"] // 4
+    keys = [k for b in loader for k in b["__key__"]]
+    assert len(keys) == len(loader) * 4
+    again = [k for b in make_loader(tiny_pairs, batch_size=4, num_workers=2, seed=5) for k in b["__key__"]]
+    assert keys == again
+    loader.set_epoch(1)
+    assert [k for b in loader for k in b["__key__"]] != keys
+
+
+def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
+    ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
+    assert ordered == sorted(ordered)
+    shuffled = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0) for k in b["__key__"]]
+    assert shuffled != sorted(shuffled)
+
+
+def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path):
+    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
+    samples = list(wds.WebDataset(str(src), shardshuffle=False))
+    bad = samples[2]["__key__"]
+    with open(tmp_path / "bad.tar", "wb") as f:
+        writer = TarShardWriter(f)
+        for s in samples:
+            for name in sorted(k for k in s if not k.startswith("__")):
+                data = s[name]
+                if s["__key__"] == bad and name == "tgt.jpg":
+                    data = data[:40] + b"\x00" * (len(data) - 40)  # a JPEG that no longer decodes
+                writer.add(f"{s['__key__']}.{name}", data)
+        writer.close()
+    loader = make_loader(str(tmp_path / "bad.tar"), batch_size=1, num_workers=0, shuffle=False,
+                         epoch_pairs=len(samples) - 1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        keys = [k for b in loader for k in b["__key__"]]
+    assert keys == [s["__key__"] for s in samples if s["__key__"] != bad]
+    assert loader.skipped == 1
+    assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
+
+
+def test_a_missing_required_field_is_a_clear_error(tiny_pairs, tmp_path):
+    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
+    with open(tmp_path / "nojson.tar", "wb") as f:
+        writer = TarShardWriter(f)
+        for s in wds.WebDataset(str(src), shardshuffle=False):
+            for name in sorted(k for k in s if not k.startswith("__") and k != "json"):
+                writer.add(f"{s['__key__']}.{name}", s[name])
+        writer.close()
+    with pytest.raises(DatasetError, match="lacks its json field"):
+        next(iter(make_loader(str(tmp_path / "nojson.tar"), batch_size=1, num_workers=0, epoch_pairs=4)))
+
+
+def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
+    urls, count = resolve_shards(tiny_pairs, "train")
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    assert count == manifest["counts"]["train"] and len(urls) == len(list((tiny_pairs / "train").glob("*.tar")))
+    n = len(urls) - 1
+    braces, brace_count = resolve_shards(str(tiny_pairs / f"train/pairs-{{000000..{n:06d}}}.tar"))
+    assert braces == urls and brace_count == count
+    assert resolve_shards(str(tiny_pairs / "train/*.tar"))[0] == urls
+    assert resolve_shards([urls[0], urls[1:]])[0] == urls
+    assert resolve_shards(f"pipe:cat {urls[0]}") == ([f"pipe:cat {urls[0]}"], None)
+    with pytest.raises(DatasetError, match="matches no shards"):
+        resolve_shards(str(tiny_pairs / "nope/*.tar"))
+    with pytest.raises(DatasetError, match="no shards in split"):
+        resolve_shards(tiny_pairs, "holdout")
+    with pytest.raises(ValueError, match="epoch_pairs"):
+        make_loader(f"pipe:cat {urls[0]}", batch_size=2)
+
+
+def test_pipe_urls_stream(tiny_pairs):
+    urls, count = resolve_shards(tiny_pairs, "val")
+    loader = make_loader([f"pipe:cat {u}" for u in urls], batch_size=2, num_workers=0, epoch_pairs=count, shuffle=False)
+    assert sum(len(b["__key__"]) for b in loader) == (count // 2) * 2
+
+
+def _rank_main(rank, world, init, shards, out, epoch_pairs):
+    # A short timeout: a rank left waiting in a collective fails the test instead of hanging it.
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=60))
+    loader = make_loader(shards, batch_size=2, num_workers=1, epoch_pairs=epoch_pairs)
+    n = 0
+    for batch in loader:
+        total = torch.tensor([batch["src"].shape[0]])
+        dist.all_reduce(total)  # what DDP does every step: a rank that ran dry would hang here
+        n += 1
+    with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
+        json.dump({"batches": n, "len": len(loader)}, f)
+    dist.destroy_process_group()
+
+
+def test_two_ranks_over_three_uneven_shards_yield_equal_batch_counts(tiny_pairs, tmp_path):
+    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
+    samples = list(wds.WebDataset(str(src), shardshuffle=False))
+    shards = []
+    for i, (a, b) in enumerate([(0, 5), (5, 7), (7, 8)]):  # 5, 2 and 1 pairs
+        path = tmp_path / f"uneven-{i}.tar"
+        with open(path, "wb") as f:
+            writer = TarShardWriter(f)
+            for s in samples[a:b]:
+                for name in sorted(k for k in s if not k.startswith("__")):
+                    writer.add(f"{s['__key__']}.{name}", s[name])
+            writer.close()
+        shards.append(str(path))
+    torch_mp.spawn(_rank_main, args=(2, f"file://{tmp_path}/init", shards, str(tmp_path), 8), nprocs=2, join=True)
+    counts = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
+    assert counts[0] == counts[1] == {"batches": 2, "len": 2}
