@@ -28,6 +28,8 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/collect.py
 	$(PY) benchmarks/shard.py
+	$(PY) -m pip install -q pillow  # the loader benchmark's naive baseline reads files with PIL
+	$(PY) benchmarks/loader.py
 
 clean:
 	rm -rf $(DEMO) .venv

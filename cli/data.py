@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from tqdm import tqdm
 from nrc_data.collect import CollectConfig, parse_scene_range
 from nrc_data.collect import collect as collect_frames
 from nrc_data.frames import DatasetError, load_manifest
+from nrc_data.loader_bench import bench_loader as run_loader_bench
 from nrc_data.merge import merge as merge_datasets
 from nrc_data.planner import PlannerConfig
 from nrc_data.pairs import parse_split
@@ -197,3 +199,22 @@ def preview(pairs, out, n, split):
     """Draw a contact sheet of pairs: source, target, and the source warped into the target
     through the target's depth (black where there is no depth or the source does not see)."""
     click.echo(f"wrote {draw_preview(pairs, out, n=n, split=split)}")
+
+
+@main.command("bench-loader")
+@click.argument("pairs", type=click.Path(path_type=Path))
+@click.option("--batches", default=50, show_default=True, help="batches timed per measurement")
+@click.option("--batch-size", default=16, show_default=True, help="pairs per batch")
+@click.option("--workers", default="0,1,2", show_default=True, help="worker counts to measure")
+@click.option("--no-progress", is_flag=True, help="no progress bar")
+@one_line_errors
+def bench_loader(pairs, batches, batch_size, workers, no_progress):
+    """Measure the streaming loader on the pair shards of PAIRS (the train split): pairs/s for
+    each worker count, and for one worker the ratio to decoding the same images in a tight
+    loop. Prints one JSON line."""
+    counts = tuple(int(w) for w in workers.split(","))
+    runs = len(counts) + 2
+    bar = tqdm(total=runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
+    figures = run_loader_bench(pairs, batches, batch_size, counts, on_batch=lambda: bar.update(1))
+    bar.close()
+    click.echo(json.dumps({"pairs": str(pairs), **figures}))

@@ -166,22 +166,21 @@ def _field(sample: dict, name: str, required: bool) -> bytes | None:
 
 
 def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst")) -> dict:
-    """One encoded pair sample to arrays (raises CorruptSample on undecodable bytes):
-    src, tgt (3, H, W) float32 in [0, 1]; K_src, K_tgt (3, 3); src_cam2world, tgt_cam2world
-    (4, 4) float32; and for each of ``maps`` the sample holds: src_depth, tgt_depth (H, W)
-    float32 metres, src_inst, tgt_inst (H, W) int64."""
+    """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
+    bytes): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world
+    (4, 4) float32; and for each of ``maps`` the sample holds, src_depth, tgt_depth, src_inst,
+    tgt_inst (H, W) uint16. ``collate`` converts them to the batch's types in one pass."""
     raw = {name: _field(sample, name, required=True) for name in (*IMAGE_FIELDS, "json")}
     try:
         record = orjson.loads(raw["json"])
         out = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
         for name in IMAGE_FIELDS:
-            out[name] = np.ascontiguousarray(_decode_jpeg_or_png(raw[name]).transpose(2, 0, 1), np.float32) / 255.0
+            out[name] = _decode_jpeg_or_png(raw[name])
         for m in maps:
             for name in MAP_FIELDS[m]:
                 data = _field(sample, name, required=False)
                 if data is not None:
-                    image = _decode_png16(data)
-                    out[name] = image.astype(np.float32) * DEPTH_SCALE if m == "depth" else image.astype(np.int64)
+                    out[name] = _decode_png16(data)
         for side in IMAGE_FIELDS:
             out[f"K_{side}"] = np.array(record[f"K_{side}"], np.float32)
             out[f"{side}_cam2world"] = np.array(record[f"{side}_cam2world"], np.float32)
@@ -203,29 +202,85 @@ def decode_pairs(samples: Iterable[dict], maps: Sequence[str], skipped: list[int
 
 def sample_rays(pairs: Iterable[dict], n_rays: int, rng: np.random.Generator) -> Iterator[dict]:
     """Add ``n_rays`` target rays per pair, pixels drawn without replacement: rays_o, rays_d
-    (R, 3) (origins, unit directions, world), rays_rgb (R, 3), rays_uv (R, 2) pixel indices
-    (column, row), and rays_depth (R,) z-depth when the target has depth."""
+    (R, 3) (origins, unit directions, world), rays_rgb (R, 3) in [0, 1], rays_uv (R, 2) pixel
+    indices (column, row), and rays_depth (R,) z-depth in metres when the target has depth."""
     for pair in pairs:
-        _, h, w = pair["tgt"].shape
+        h, w, _ = pair["tgt"].shape
         flat = rng.choice(h * w, size=min(n_rays, h * w), replace=False)
         v, u = np.divmod(flat, w)
         origins, dirs = pixel_rays(pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64), u, v)
         pair["rays_o"], pair["rays_d"] = origins.astype(np.float32), dirs.astype(np.float32)
-        pair["rays_rgb"] = np.ascontiguousarray(pair["tgt"][:, v, u].T)
+        pair["rays_rgb"] = pair["tgt"][v, u].astype(np.float32) / 255.0
         pair["rays_uv"] = np.stack([u, v], -1).astype(np.int64)
         if "tgt_depth" in pair:
-            pair["rays_depth"] = pair["tgt_depth"][v, u]
+            pair["rays_depth"] = pair["tgt_depth"][v, u].astype(np.float32) * DEPTH_SCALE
         yield pair
 
 
-def collate(pairs: list[dict]) -> dict:
-    """Stack a list of decoded pairs into a batch of tensors; keys and shard URLs as lists."""
+def _convert_images(arrays: list[np.ndarray], out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):  # (H, W, 3) uint8 -> (3, H, W) float32 in [0, 1], one pass
+        np.multiply(a.transpose(2, 0, 1), np.float32(1 / 255), out=out[i], casting="unsafe")
+
+
+def _convert_depths(arrays: list[np.ndarray], out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):  # millimetres -> metres
+        np.multiply(a, np.float32(DEPTH_SCALE), out=out[i], casting="unsafe")
+
+
+def _convert_copy(arrays: list[np.ndarray], out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):
+        out[i] = a
+
+
+def _convert_channels_first(arrays: list[np.ndarray], out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):
+        out[i] = a.transpose(2, 0, 1)
+
+
+def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, torch.dtype, object]:
+    """Per-pair shape, batch dtype and converter of a decoded field."""
+    if name in IMAGE_FIELDS:
+        h, w, c = first.shape
+        return ((c, h, w), torch.uint8, _convert_channels_first) if compact else ((c, h, w), torch.float32, _convert_images)
+    if name in MAP_FIELDS["depth"] + MAP_FIELDS["inst"] and compact:
+        return first.shape, torch.uint16, _convert_copy
+    if name in MAP_FIELDS["depth"]:
+        return first.shape, torch.float32, _convert_depths
+    if name in MAP_FIELDS["inst"]:
+        return first.shape, torch.int64, _convert_copy
+    return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
+
+
+def expand_compact(batch: dict) -> dict:
+    """A compact batch (see ``make_loader(compact=True)``) in the documented types, on the
+    tensors' own device: images to float32 in [0, 1], depth to float32 metres, ids to int64."""
+    out = dict(batch)
+    for name in IMAGE_FIELDS:
+        out[name] = batch[name].float() / 255.0
+    for name in MAP_FIELDS["depth"]:
+        if name in batch:
+            out[name] = batch[name].to(torch.int32).float() * DEPTH_SCALE
+    for name in MAP_FIELDS["inst"]:
+        if name in batch:
+            out[name] = batch[name].to(torch.int64)
+    return out
+
+
+def collate(pairs: list[dict], shared: bool = False, compact: bool = False) -> dict:
+    """A batch of tensors from decoded pairs; keys and shard URLs as lists. Each tensor is
+    filled in place, converting types on the way; in a worker process it is allocated in
+    shared memory so that handing it to the main process copies nothing. ``compact`` keeps
+    images uint8 and maps uint16 (a quarter of the bytes; ``expand_compact`` converts)."""
     batch = {"__key__": [p["__key__"] for p in pairs], "__url__": [p["__url__"] for p in pairs]}
-    names = pairs[0].keys() - {"__key__", "__url__"}
-    for name in sorted(names):
+    for name in sorted(pairs[0].keys() - {"__key__", "__url__"}):
         if any(name not in p for p in pairs):
             raise DatasetError(f"{name} is in some samples of a batch and not in others ({pairs[0]['__url__']})")
-        batch[name] = torch.from_numpy(np.stack([p[name] for p in pairs]))
+        shape, dtype, convert = _batch_layout(name, pairs[0][name], compact)
+        tensor = torch.empty((len(pairs), *shape), dtype=dtype)
+        if shared:
+            tensor.share_memory_()
+        convert([p[name] for p in pairs], tensor.numpy())
+        batch[name] = tensor
     return batch
 
 
@@ -252,6 +307,8 @@ class LoaderConfig:
     """target rays sampled per pair in the workers; None: none"""
     maps: tuple[str, ...] = ("depth", "inst")
     """per-pixel maps to decode when the shards hold them"""
+    compact: bool = False
+    """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -293,7 +350,8 @@ class PairStream(torch.utils.data.IterableDataset):
         if cfg.rays:
             pairs = sample_rays(pairs, cfg.rays, np.random.default_rng(seed))
         reported = 0
-        for i, batch in enumerate(wds.batched(cfg.batch_size, collation_fn=collate, partial=False)(pairs)):
+        shared = info is not None
+        for i, batch in enumerate(wds.batched(cfg.batch_size, collation_fn=lambda p: collate(p, shared, cfg.compact), partial=False)(pairs)):
             if i >= mine:
                 return
             batch["__skipped__"] = skipped[0] - reported  # corrupt samples since the last batch
@@ -330,14 +388,16 @@ class PairLoader:
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                pin_memory: bool = False) -> PairLoader:
+                compact: bool = False, pin_memory: bool = False) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
     src_cam2world, tgt_cam2world (B, 4, 4); __key__ and __url__ (lists); when the shards hold
     them, src_depth, tgt_depth (B, H, W) metres and src_inst, tgt_inst (B, H, W) int64; with
     ``rays``, rays_o, rays_d, rays_rgb (B, R, 3), rays_uv (B, R, 2), rays_depth (B, R).
-    ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
+    ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
+    quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
+    converts on the device. ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
     need it given."""
     urls, count = resolve_shards(shards, split)
     if epoch_pairs is None:
@@ -347,6 +407,6 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
-                       shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps))
+                       shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact)
     return PairLoader(PairStream(urls, cfg), num_workers=num_workers, pin_memory=pin_memory)
 

@@ -1,0 +1,102 @@
+"""Loader throughput: one JSON line.
+
+pairs/s with 0, 1 and 2 DataLoader workers (batch 16, no rays; and 1 worker with 128 rays per
+pair), and two ratios for one worker measured in the same run:
+- ratio_vs_decode_limit: the loader over decoding the same encoded images in a tight loop
+  in one process (the cost of tar parsing, shuffling and collation);
+- ratio_vs_naive: over a per-file loader (PNG files and json read one by one with PIL).
+
+    python benchmarks/loader.py [--batches 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+import webdataset as wds
+from PIL import Image
+
+from nrc_data.collect import CollectConfig, collect
+from nrc_data.loader_bench import bench_loader, loader_pairs_per_s
+from nrc_data.shard import ShardConfig, shard
+
+
+class PerFilePairs(torch.utils.data.Dataset):
+    """The naive baseline: one directory per pair, each image a PNG file, read with PIL."""
+
+    def __init__(self, root: Path):
+        self.dirs = sorted(p for p in root.iterdir() if p.is_dir())
+
+    def __len__(self):
+        return len(self.dirs)
+
+    def __getitem__(self, i):
+        d = self.dirs[i]
+        out = {}
+        for name in ("src", "tgt"):
+            out[name] = torch.from_numpy(np.asarray(Image.open(d / f"{name}.png"), np.float32).transpose(2, 0, 1) / 255)
+        for name in ("src_depth", "tgt_depth", "src_inst", "tgt_inst"):
+            out[name] = torch.from_numpy(np.asarray(Image.open(d / f"{name}.png")).astype(np.int64))
+        record = json.loads((d / "pair.json").read_text())
+        out["src_cam2world"] = torch.tensor(record["src_cam2world"])
+        return out
+
+
+def export_per_file(pairs_dir: Path, out: Path) -> None:
+    for tar in sorted((pairs_dir / "train").glob("*.tar")):
+        for s in wds.WebDataset(str(tar), shardshuffle=False):
+            d = out / s["__key__"]
+            d.mkdir(parents=True)
+            for name in ("src", "tgt"):
+                Image.open(__import__("io").BytesIO(s[f"{name}.jpg"])).save(d / f"{name}.png")
+            for name in ("src_depth", "tgt_depth", "src_inst", "tgt_inst"):
+                (d / f"{name}.png").write_bytes(s[f"{name}.png"])
+            (d / "pair.json").write_bytes(s["json"])
+
+
+def naive_pairs_per_s(root: Path, batches: int, batch_size: int) -> float:
+    import time
+
+    loader = torch.utils.data.DataLoader(PerFilePairs(root), batch_size=batch_size, num_workers=1, shuffle=True)
+    n, it = 0, iter(loader)
+    next(it)
+    start = time.perf_counter()
+    for i, batch in enumerate(it):
+        if i >= batches:
+            break
+        n += len(batch["src"])
+    return n / (time.perf_counter() - start)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, default=60)
+    ap.add_argument("--batch-size", type=int, default=16)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        collect(tmp / "frames", CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
+        shard(tmp / "frames", tmp / "pairs", ShardConfig(window=5, split=(("train", 1.0),), pairs_per_shard=200))
+        export_per_file(tmp / "pairs", tmp / "files")
+        pairs = tmp / "pairs"
+        figures = bench_loader(pairs, args.batches, args.batch_size)
+        with_rays = loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128)
+        one = loader_pairs_per_s(pairs, 1, args.batches, args.batch_size)  # next to the naive one
+        naive = naive_pairs_per_s(tmp / "files", args.batches, args.batch_size)
+    print(json.dumps({
+        "benchmark": "loader", "resolution": 128, **figures,
+        "pairs_per_s_1_worker_128_rays": round(with_rays, 1),
+        "naive_pairs_per_s": round(naive, 1),
+        "ratio_vs_naive": round(one / naive, 2),
+        "main_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }))
+
+
+if __name__ == "__main__":
+    main()

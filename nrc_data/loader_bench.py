@@ -1,0 +1,62 @@
+"""Loader throughput on a pair dataset: the loader itself, and the decode limit it is held to
+(decoding the same encoded images in a tight loop in one process). Used by
+``nrc-data bench-loader`` and ``benchmarks/loader.py``."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from .loader import IMAGE_FIELDS, MAP_FIELDS, _decode_jpeg_or_png, _decode_png16, make_loader, read_samples, resolve_shards
+
+
+def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
+                       compact: bool = False, on_batch: Callable[[], None] | None = None) -> float:
+    """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up)."""
+    urls, _ = resolve_shards(shards)
+    loader = make_loader(urls, batch_size=batch_size, num_workers=workers, rays=rays, compact=compact,
+                         epoch_pairs=(batches + 1) * batch_size)
+    it = iter(loader)
+    next(it)
+    start = time.perf_counter()
+    n = 0
+    for batch in it:
+        n += len(batch["__key__"])
+        if on_batch:
+            on_batch()
+    return n / (time.perf_counter() - start)
+
+
+def decode_limit_pairs_per_s(shards, pairs: int) -> float:
+    """Pairs per second decoding the images of ``pairs`` pairs (held in memory) in one loop."""
+    urls, _ = resolve_shards(shards)
+    samples = []
+    stream = read_samples(urls * (pairs // 10 + 1))
+    while len(samples) < pairs:
+        samples.append(next(stream))
+    names = [n for n in IMAGE_FIELDS] + [n for pair in MAP_FIELDS.values() for n in pair]
+    start = time.perf_counter()
+    for sample in samples:
+        for name in names:
+            for key in (f"{name}.jpg", f"{name}.png"):
+                if key in sample:
+                    (_decode_jpeg_or_png if name in IMAGE_FIELDS else _decode_png16)(sample[key])
+    return len(samples) / (time.perf_counter() - start)
+
+
+def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple[int, ...] = (0, 1, 2),
+                 on_batch: Callable[[], None] | None = None) -> dict:
+    """The loader's figures on ``shards``: pairs/s per worker count, and for one worker the
+    ratio to the decode limit, with the documented batch types and with ``compact`` ones."""
+    rates = {w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch) for w in workers}
+    compact = loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
+    limit = decode_limit_pairs_per_s(shards, batches * batch_size)
+    one = loader_pairs_per_s(shards, 1, batches, batch_size, on_batch=on_batch)  # next to the limit
+    return {
+        "batch_size": batch_size,
+        "pairs_per_s": {str(w): round(r, 1) for w, r in rates.items()},
+        "pairs_per_s_1_worker_compact": round(compact, 1),
+        "decode_limit_pairs_per_s": round(limit, 1),
+        "ratio_vs_decode_limit": round(one / limit, 3),
+        "ratio_vs_decode_limit_compact": round(compact / limit, 3),
+    }
