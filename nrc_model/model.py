@@ -1,0 +1,82 @@
+"""NRC: the parts wired together. Encode the source view, then for target rays: sample points,
+project them into the source, assign codes to the features there, perturb them into instance
+codes, decode (rgb, sigma) and composite."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .codebook import CodebookAssigner
+from .config import ModelConfig
+from .decoder import NeRFDecoder
+from .encoder import SpatialEncoder
+from .projection import sample_source_features
+from .render import composite, importance_samples, stratified_samples
+from .variation import VariationModule
+
+
+class NRC(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.encoder.out_channels
+        self.encoder = SpatialEncoder(cfg.encoder)
+        self.codebook = CodebookAssigner(d, cfg.codebook)
+        self.variation = VariationModule(d, cfg.variation)
+        self.decoder = NeRFDecoder(d, cfg.decoder)
+
+    def encode(self, src: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) source images -> (B, D, H/2, W/2) feature map f."""
+        return self.encoder(src)
+
+    def field(self, features, K_src, src_cam2world, image_size, points, dirs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(rgb (B, N, 3), sigma (B, N), code index (B, N)) at world points (B, N, 3) seen along
+        unit directions (B, N, 3). Points behind the source camera or outside its image are
+        empty (sigma 0): the source view cannot say what is there."""
+        f, points_src, valid = sample_source_features(features, points, K_src, src_cam2world, image_size)
+        code, index, _ = self.codebook(f)
+        instance = self.variation(code, f)
+        dirs_src = torch.einsum("bij,bnj->bni", src_cam2world[:, :3, :3].transpose(1, 2), dirs)
+        rgb, sigma = self.decoder(instance, points_src, dirs_src)
+        return rgb, sigma * valid, index
+
+    def render_rays(self, features, batch: dict, rays_o, rays_d) -> dict[str, torch.Tensor]:
+        """Render rays (B, R, 3) of the target: coarse (and fine) rgb (B, R, 3) and depth (B, R)."""
+        rc = self.cfg.render
+        B, R, _ = rays_o.shape
+        H, W = batch["src"].shape[-2:]
+        t = stratified_samples(rc.near, rc.far, rc.coarse, (B, R), rays_o.device, jitter=self.training)
+        out = {}
+        passes = [("coarse", t)]
+        for name, t in passes:
+            S = t.shape[-1]
+            points = rays_o[:, :, None, :] + t[..., None] * rays_d[:, :, None, :]  # (B, R, S, 3)
+            dirs = rays_d[:, :, None, :].expand(B, R, S, 3)
+            rgb, sigma, index = self.field(features, batch["K_src"], batch["src_cam2world"], (W, H),
+                                           points.reshape(B, R * S, 3), dirs.reshape(B, R * S, 3))
+            result = composite(rgb.reshape(B, R, S, 3), sigma.reshape(B, R, S), t, rc.far)
+            out[f"{name}_rgb"], out[f"{name}_depth"] = result["rgb"], result["depth"]
+            if name == "coarse" and rc.fine > 0:
+                fine_t = importance_samples(t, result["weights"].detach(), rc.far, rc.fine, jitter=self.training)
+                passes.append(("fine", torch.sort(torch.cat([t, fine_t], -1), -1).values))
+        return out
+
+    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        """The training objective on a batch with rays (rays_o, rays_d, rays_rgb (B, R, 3)):
+        L2 photometric loss of the coarse (and fine) renders plus the codebook's score term."""
+        features = self.encode(batch["src"])
+        out = self.render_rays(features, batch, batch["rays_o"], batch["rays_d"])
+        target = batch["rays_rgb"]
+        mse = {name: ((out[f"{name}_rgb"] - target) ** 2).mean() for name in ("coarse", "fine") if f"{name}_rgb" in out}
+        final = mse.get("fine", mse["coarse"])
+        out["loss"] = sum(mse.values()) + self.codebook.penalty()
+        out["mse"] = final.detach()
+        out["psnr"] = -10.0 * torch.log10(final.detach().clamp_min(1e-10))
+        return out
+
+
+def psnr_from_mse(mse: float) -> float:
+    return -10.0 * math.log10(max(mse, 1e-10))
