@@ -73,6 +73,8 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], int | None]:
         urls = list(wds.shardlists.expand_urls(spec))
     elif "://" not in spec and not spec.startswith("pipe:") and any(c in spec for c in "*?["):
         urls = sorted(glob.glob(spec))
+    elif "://" not in spec and not spec.startswith("pipe:") and not path.exists():
+        raise DatasetError(f"{spec}: no such shard or pair dataset directory")
     else:
         urls = [spec]
     return _nonempty(urls, spec), _count_from_manifest(urls)

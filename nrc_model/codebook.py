@@ -35,7 +35,7 @@ class CodebookConfig:
 def straight_through_step(x: torch.Tensor, threshold: float) -> torch.Tensor:
     """T(x, t): 1 where x > t, else 0, in the forward pass; the identity's gradient backward."""
     hard = (x > threshold).to(x.dtype)
-    return hard + x - x.detach()
+    return hard + (x - x.detach())  # parenthesised: exactly hard in the forward pass
 
 
 class CodebookAssigner(nn.Module):
@@ -86,7 +86,7 @@ class CodebookAssigner(nn.Module):
         soft = soft / soft.sum(-1, keepdim=True).clamp_min(1e-12)
         index = soft.detach().argmax(-1)
         hard = torch.nn.functional.one_hot(index, kept).to(soft.dtype)
-        assign = hard + soft - soft.detach()  # exactly one-hot forward, softmax backward
+        assign = hard + (soft - soft.detach())  # exactly one-hot forward, softmax backward
         chosen = assign @ codes
         shape = features.shape[:-1]
         return chosen.reshape(*shape, -1), index.reshape(shape), assign.reshape(*shape, kept)
