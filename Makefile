@@ -24,12 +24,15 @@ demo: $(STAMP)
 	.venv/bin/nrc-data verify $(DEMO)/pairs
 	.venv/bin/nrc-data stats $(DEMO)/pairs
 	.venv/bin/nrc-data preview $(DEMO)/pairs --out $(DEMO)/preview.png --n 16
+	rm -rf $(DEMO)/run
+	.venv/bin/nrc-model train --shards $(DEMO)/pairs --out $(DEMO)/run --preset tiny --steps 300
 
 bench: $(STAMP)
 	$(PY) benchmarks/collect.py
 	$(PY) benchmarks/shard.py
 	$(PY) -m pip install -q pillow  # the loader benchmark's naive baseline reads files with PIL
 	$(PY) benchmarks/loader.py
+	$(PY) benchmarks/train.py
 
 clean:
 	rm -rf $(DEMO) .venv

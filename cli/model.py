@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 
 import click
@@ -70,7 +71,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
            "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
     cfg = resolve_config(cli, config_file)
-    bar = tqdm(total=cfg.steps, desc="train", unit="step", disable=no_progress or int(__import__("os").environ.get("RANK", "0")) != 0)
+    master = int(os.environ.get("RANK", "0")) == 0
+    bar = tqdm(total=cfg.steps, desc="train", unit="step", disable=no_progress or not master)
 
     def progress(row):
         bar.n = row["step"]
@@ -85,4 +87,5 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         click.echo("nrc-model train: interrupted; checkpoints/last.pt saved, --resume continues", err=True)
         sys.exit(130)
     bar.close()
-    click.echo(json.dumps(row))
+    if master:
+        click.echo(json.dumps(row))
