@@ -89,3 +89,82 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     bar.close()
     if master:
         click.echo(json.dumps(row))
+
+
+def _progress_bar(desc: str, enabled: bool):
+    bar = tqdm(desc=desc, unit="frame", disable=not enabled)
+
+    def update(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return bar, update
+
+
+split_options = [
+    click.option("--checkpoint", required=True, help="a checkpoint written by nrc-model train"),
+    click.option("--frames", required=True, help="the frame dataset to evaluate on"),
+    click.option("--split-from", default=None, help="a pair dataset made from FRAMES: evaluate the scenes of its --split"),
+    click.option("--split", default="test", show_default=True, help="split of --split-from"),
+    click.option("--protocol", type=click.Choice(["paper", "all"]), default="paper", show_default=True,
+                 help="paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"),
+    click.option("--max-frames", type=int, default=None, help="at most this many frames, evenly spaced"),
+    click.option("--device", default="cpu", show_default=True),
+    click.option("--no-progress", is_flag=True, help="no progress bar"),
+]
+
+
+def with_split_options(fn):
+    for option in reversed(split_options):
+        fn = option(fn)
+    return fn
+
+
+@main.command()
+@with_split_options
+@click.option("--out", required=True, help="output directory")
+@one_line_errors
+def segment(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
+    """Unsupervised segmentation: each frame's feature cells assigned to the nearest active
+    code. Writes OUT/masks/<key>.png (16-bit code per pixel), OUT/vis/<key>.png (image, ground
+    truth, prediction) and OUT/metrics.json (ARI, FG-ARI, per frame, baselines)."""
+    from nrc_model.evaluate import segment as run
+
+    bar, update = _progress_bar("segment", not no_progress)
+    metrics = run(checkpoint, frames, out, split_from=split_from, split=split, protocol=protocol,
+                  max_frames=max_frames, device=device, progress=update)
+    bar.close()
+    click.echo(format_table([("NRC", metrics["ari"], metrics["fg_ari"])] +
+                            [(name, b["ari"], b["fg_ari"]) for name, b in metrics["baselines"].items()],
+                            ("method", "ARI", "FG-ARI")))
+
+
+@main.command("depth-order")
+@with_split_options
+@click.option("--pairs", type=int, default=2000, show_default=True, help="object pairs to score")
+@click.option("--stride", type=int, default=4, show_default=True, help="render depth at every STRIDE-th pixel")
+@click.option("--out", required=True, help="output JSON file")
+@one_line_errors
+def depth_order(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, pairs, stride, out):
+    """Depth ordering (the paper's protocol): which of two objects is nearer, from NRC's rendered
+    depth over the segment that best overlaps each object. Writes OUT with accuracy, n_pairs
+    and the same for a k-means baseline."""
+    from nrc_model.evaluate import depth_order as run
+
+    bar, update = _progress_bar("depth-order", not no_progress)
+    result = run(checkpoint, frames, out, split_from=split_from, split=split, pairs=pairs, protocol=protocol,
+                 max_frames=max_frames, stride=stride, device=device, progress=update)
+    bar.close()
+    click.echo(format_table([("NRC", result["accuracy"], result["n_pairs"]),
+                             (result["baseline"]["name"], result["baseline"]["accuracy"], result["baseline"]["n_pairs"])],
+                            ("method", "accuracy", "pairs")))
+
+
+def format_table(rows, header) -> str:
+    def cell(v):
+        return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    cells = [header] + [tuple(cell(v) for v in r) for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in cells)

@@ -63,3 +63,13 @@ def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
     shard(tiny_dataset, out, ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=10, seed=3,
                                          split=(("train", 0.34), ("val", 0.33), ("test", 0.33))))
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
+    """A tiny-preset checkpoint after a few steps on the tiny pairs."""
+    from nrc_model.train import resolve_config, train
+
+    run = tmp_path_factory.mktemp("run") / "run"
+    train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
+    return run / "checkpoints" / "last.pt"

@@ -1,0 +1,101 @@
+"""Evaluation: protocols on hand-made frames with known answers, the commands end to end."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from cli.model import main
+from conftest import write_frames
+from nrc_data.camera import pose_from_heading
+from nrc_model.evaluate import Frame, object_depths, protocol_masks, score_frame
+
+CLASSES = {"1": {"class_id": 1, "class_name": "Wall"}, "2": {"class_id": 2, "class_name": "Floor"},
+           "3": {"class_id": 5, "class_name": "Sofa"}, "4": {"class_id": 4, "class_name": "Bed"}}
+
+
+def hand_made():
+    """A 4x8 frame: wall, floor, sofa and bed in vertical bands at depths 1, 2, 3, 4 m."""
+    inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
+    depth = inst.astype(np.float32)
+    return Frame("k", np.zeros((4, 8, 3), np.uint8), inst, depth, {"instances": CLASSES})
+
+
+def test_the_paper_protocol_keeps_its_categories_and_fg_drops_structure():
+    frame = hand_made()
+    evaluated, fg = protocol_masks(frame, "paper")
+    assert set(np.unique(frame.inst[evaluated])) == {2, 4}  # Floor and Bed; not Wall or Sofa
+    assert set(np.unique(frame.inst[fg])) == {4}
+    evaluated, fg = protocol_masks(frame, "all")
+    assert set(np.unique(frame.inst[evaluated])) == {1, 2, 3, 4} and set(np.unique(frame.inst[fg])) == {3, 4}
+    with pytest.raises(ValueError, match="--protocol"):
+        protocol_masks(frame, "coco")
+
+
+def test_scores_of_known_labelings():
+    frame = hand_made()
+    assert score_frame(frame, frame.inst.astype(np.int64), "all") == {"ari": 1.0, "fg_ari": 1.0}
+    one = np.zeros_like(frame.inst, dtype=np.int64)
+    s = score_frame(frame, one, "all")
+    assert s["ari"] == 0.0 and s["fg_ari"] == 0.0  # one segment for several objects: chance level
+
+
+def test_object_depths_follow_the_best_overlapping_segment():
+    frame = hand_made()
+    segments = np.repeat(np.array([[0, 0, 0, 0, 1, 1, 2, 2]]), 4, 0)  # wall+floor merged
+    pred = np.repeat(np.array([[5, 5, 5, 5, 9, 9, 7, 7]], np.float32), 4, 0)
+    got = object_depths(frame, segments, pred, "all", min_pixels=1)
+    assert got == [(1.0, 5.0), (2.0, 5.0), (3.0, 9.0), (4.0, 7.0)]
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_segment_writes_masks_at_image_size_vis_and_metrics(tiny_checkpoint, tiny_dataset, tiny_pairs, tmp_path):
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--split-from", tiny_pairs,
+                 "--split", "test", "--protocol", "all", "--out", tmp_path / "seg", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "kmeans_rgb" in result.output and "FG-ARI" in result.output
+    metrics = json.loads((tmp_path / "seg/metrics.json").read_text())
+    test_scenes = json.loads((tiny_pairs / "manifest.json").read_text())["splits"]["test"]
+    assert metrics["frames"] == 24 * len(test_scenes) == len(metrics["per_frame"])
+    assert all(r["key"][1:7] == f"{test_scenes[0]:06d}" for r in metrics["per_frame"])
+    assert set(metrics["baselines"]) == {"kmeans_rgb", "kmeans_rgb_xy", "random"}
+    assert -1 <= metrics["ari"] <= 1 and metrics["protocol"] == "all"
+    key = metrics["per_frame"][0]["key"]
+    mask = cv2.imread(str(tmp_path / f"seg/masks/{key}.png"), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == (48, 48) and mask.dtype == np.uint16
+    assert cv2.imread(str(tmp_path / f"seg/vis/{key}.png")).shape == (48, 144, 3)
+
+
+def test_depth_order_reports_nrc_and_a_baseline(tiny_checkpoint, tiny_dataset, tmp_path):
+    result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 6,
+                 "--pairs", 50, "--protocol", "all", "--out", tmp_path / "do.json", "--no-progress")
+    assert result.exit_code == 0, result.output
+    out = json.loads((tmp_path / "do.json").read_text())
+    assert 0 < out["n_pairs"] <= 50 and 0 <= out["accuracy"] <= 1
+    assert out["baseline"]["n_pairs"] > 0
+
+
+def test_bad_inputs_get_one_line_errors(tiny_checkpoint, tiny_dataset, tiny_pairs, tmp_path):
+    no_depth = write_frames(tmp_path / "nodepth", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, depth=False)
+    result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", no_depth, "--out", tmp_path / "x.json")
+    assert result.exit_code == 2 and "needs depth maps" in result.output
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    state["model_config"]["encoder"]["groups"] = 4  # a config this code does not know
+    torch.save(state, tmp_path / "other.pt")
+    result = run("segment", "--checkpoint", tmp_path / "other.pt", "--frames", tiny_dataset, "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "unknown encoder fields" in result.output
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    result = run("segment", "--checkpoint", tmp_path / "junk.pt", "--frames", tiny_dataset, "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "junk.pt" in result.output
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", no_depth, "--split-from", tiny_pairs,
+                 "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "another frame dataset" in result.output
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--split-from", tiny_pairs,
+                 "--split", "holdout", "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "no split 'holdout'" in result.output
