@@ -168,3 +168,58 @@ def format_table(rows, header) -> str:
     cells = [header] + [tuple(cell(v) for v in r) for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in cells)
+
+
+@main.command()
+@with_split_options
+@click.option("--out", required=True, help="PNG file to write")
+@one_line_errors
+def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
+    """Draw the codebook: one row per active code with crops of the largest regions assigned
+    to it, from different frames (the paper's Figure 1)."""
+    from nrc_model.evaluate import codebook_sheet
+
+    click.echo(f"wrote {codebook_sheet(checkpoint, frames, out, split_from, split, max_frames or 64, device=device)}")
+
+
+@main.command()
+@click.argument("run")
+@one_line_errors
+def curves(run):
+    """Plot RUN/metrics.jsonl (loss, PSNR, active codes over steps) into RUN/curves.png."""
+    from nrc_model.evaluate import curves as draw
+
+    click.echo(f"wrote {draw(run)}")
+
+
+@main.command("export-features")
+@with_split_options
+@click.option("--out", required=True, help="output directory")
+@click.option("--grid", type=int, default=8, show_default=True, help="instance codes pooled to GRID x GRID")
+@one_line_errors
+def export_features(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out, grid):
+    """Frozen per-frame features for downstream policies: the categorical code of every feature
+    cell and pooled instance codes, in OUT/features.parquet (with OUT/meta.json)."""
+    from nrc_model.evaluate import export_features as run
+
+    bar, update = _progress_bar("export-features", not no_progress)
+    meta = run(checkpoint, frames, out, split_from, split, max_frames, grid, device, progress=update)
+    bar.close()
+    click.echo(f"{out}: {meta['frames']} frames, codes {meta['shapes']['codes']}, instance {meta['shapes']['instance']}")
+
+
+@main.command()
+@click.option("--segment", "seg_dir", required=True, help="output directory of nrc-model segment")
+@click.option("--depth-order", "do_json", required=True, help="output file of nrc-model depth-order")
+@one_line_errors
+def report(seg_dir, do_json):
+    """One table: ARI, FG-ARI and depth-order accuracy for NRC and the baselines."""
+    from pathlib import Path
+
+    seg = json.loads((Path(seg_dir) / "metrics.json").read_text())
+    do = json.loads(Path(do_json).read_text())
+    rows = [("NRC", seg["ari"], seg["fg_ari"], do["accuracy"])]
+    for name, b in seg["baselines"].items():
+        rows.append((name, b["ari"], b["fg_ari"], do["baseline"]["accuracy"] if name == "kmeans_rgb" else None))
+    click.echo(f"{seg['frames']} frames, protocol {seg['protocol']}, {do['n_pairs']} object pairs")
+    click.echo(format_table(rows, ("method", "ARI", "FG-ARI", "depth order")))

@@ -283,3 +283,122 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
             result["baseline"] = {"name": "kmeans_rgb segments with NRC depth", **entry}
     write_json_atomic(Path(out), result)
     return result
+
+
+# --- the codebook made visible, training curves ---------------------------------------------------
+
+def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
+                   split: str = "test", max_frames: int | None = 64, crops: int = 8, crop: int = 32,
+                   tile: int = 48, device: str = "cpu") -> Path:
+    """A PNG with one row per active code: crops of the largest regions assigned to it, from
+    different frames (the paper's Figure 1)."""
+    model = load_model(checkpoint, device)
+    rows = select_frames(frames_root, split_from, split, max_frames)
+    frames = read_frames(frames_root, rows)
+    maps = code_maps(model, frames)
+    k = model.codebook.active_codes() if model.cfg.codebook.learned_size else model.cfg.codebook.fixed_codes
+    found: dict[int, list[tuple[int, int, float, float]]] = {c: [] for c in range(k)}  # area, frame, cx, cy
+    for i, codes in enumerate(maps):
+        for c in np.unique(codes):
+            n, labels, stats, centroids = cv2.connectedComponentsWithStats((codes == c).astype(np.uint8))
+            if n > 1:
+                j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+                found[int(c)].append((int(stats[j, cv2.CC_STAT_AREA]), i, *centroids[j]))
+    label_w = 70
+    sheet = np.full((k * (tile + 4) + 4, label_w + crops * (tile + 4), 3), 255, np.uint8)
+    for c in range(k):
+        y = 4 + c * (tile + 4)
+        share = sum(int((m == c).sum()) for m in maps) / max(1, sum(m.size for m in maps))
+        cv2.putText(sheet, f"code {c}", (4, y + tile // 2), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(sheet, f"{100 * share:.1f}%", (4, y + tile // 2 + 14), cv2.FONT_HERSHEY_PLAIN, 0.8, (90, 90, 90), 1, cv2.LINE_AA)
+        for n, (_, i, cx, cy) in enumerate(sorted(found[c], reverse=True)[:crops]):
+            img = frames[i].rgb
+            h, w = img.shape[:2]
+            x0 = int(np.clip(cx - crop / 2, 0, max(0, w - crop)))
+            y0 = int(np.clip(cy - crop / 2, 0, max(0, h - crop)))
+            patch = cv2.resize(img[y0:y0 + crop, x0:x0 + crop], (tile, tile), interpolation=cv2.INTER_NEAREST)
+            x = label_w + n * (tile + 4)
+            sheet[y:y + tile, x:x + tile] = patch
+    write_bytes_atomic(Path(out), _png(sheet))
+    return Path(out)
+
+
+def curves(run: Path, out: Path | None = None) -> Path:
+    """RUN/curves.png: loss, PSNR and active codes over steps, from RUN/metrics.jsonl."""
+    run = Path(run)
+    path = run / "metrics.jsonl"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing; is {run} a run directory of nrc-model train?")
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not rows:
+        raise DatasetError(f"{path}: no rows yet")
+    steps = np.array([r["step"] for r in rows], float)
+    panel_w, panel_h, pad = 360, 180, 30
+    sheet = np.full((3 * panel_h, panel_w, 3), 255, np.uint8)
+    for p, name in enumerate(("loss", "psnr", "active_codes")):
+        values = np.array([r[name] for r in rows], float)
+        top = p * panel_h
+        lo, hi = float(values.min()), float(values.max())
+        span = hi - lo or 1.0
+        x = pad + (steps - steps.min()) / max(1.0, steps.max() - steps.min()) * (panel_w - 2 * pad)
+        y = top + panel_h - pad - (values - lo) / span * (panel_h - 2 * pad)
+        cv2.rectangle(sheet, (pad, top + pad), (panel_w - pad, top + panel_h - pad), (200, 200, 200), 1)
+        cv2.polylines(sheet, [np.stack([x, y], 1).astype(np.int32)], False, (235, 190, 170), 1, cv2.LINE_AA)
+        smooth = np.convolve(y - top, np.ones(min(25, len(y))) / min(25, len(y)), mode="valid") + top  # a moving mean
+        xs = x[len(x) - len(smooth):] if len(smooth) else x
+        cv2.polylines(sheet, [np.stack([xs, smooth], 1).astype(np.int32)], False, (200, 60, 30), 2, cv2.LINE_AA)
+        cv2.putText(sheet, f"{name}  {lo:.4g} .. {hi:.4g}   steps {int(steps.min())}..{int(steps.max())}",
+                    (pad, top + pad - 8), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    out = Path(out) if out else run / "curves.png"
+    write_bytes_atomic(out, _png(sheet))
+    return out
+
+
+# --- frozen features --------------------------------------------------------------------------------
+
+@torch.no_grad()
+def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
+                    split: str = "test", max_frames: int | None = None, grid: int = 8, device: str = "cpu",
+                    progress: Callable[[int, int], None] | None = None) -> dict:
+    """Per frame: the categorical code of every feature cell and the instance codes average-
+    pooled to a ``grid`` x ``grid`` map, in OUT/features.parquet; OUT/meta.json says what."""
+    import pyarrow as pa
+
+    from nrc_data.fileio import atomic_path
+
+    if grid < 1:
+        raise ValueError(f"--grid must be at least 1, got {grid}")
+    model = load_model(checkpoint, device)
+    rows = select_frames(frames_root, split_from, split, max_frames)
+    schema = pa.schema([("key", pa.string()), ("scene", pa.int32()), ("video", pa.int16()), ("t", pa.int32()),
+                        ("codes", pa.list_(pa.uint16())), ("instance", pa.list_(pa.float16()))])
+    out = Path(out)
+    shape = None
+    with atomic_path(out / "features.parquet") as tmp:
+        with pq.ParquetWriter(tmp, schema) as writer:
+            for start in range(0, len(rows), 16):
+                chunk = rows[start:start + 16]
+                frames = read_frames(frames_root, chunk)
+                images = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float().div(255).to(device)
+                f = model.encode(images)  # (B, D, h, w)
+                B, D, h, w = f.shape
+                cells = f.permute(0, 2, 3, 1).reshape(B, h * w, D)
+                codes = model.codebook.nearest(cells)  # (B, h*w)
+                instance = model.variation(model.codebook.codes[codes], cells)  # (B, h*w, D)
+                pooled = torch.nn.functional.adaptive_avg_pool2d(instance.reshape(B, h, w, D).permute(0, 3, 1, 2), grid)
+                pooled = pooled.permute(0, 2, 3, 1).reshape(B, -1).cpu().numpy().astype(np.float16)
+                shape = {"codes": [h, w], "instance": [grid, grid, D]}
+                writer.write_table(pa.table({
+                    "key": [r["key"] for r in chunk], "scene": [r["scene"] for r in chunk],
+                    "video": [r["video"] for r in chunk], "t": [r["t"] for r in chunk],
+                    "codes": [c.tolist() for c in codes.cpu().numpy().astype(np.uint16)],
+                    "instance": [p for p in pooled],
+                }, schema=schema))
+                if progress:
+                    progress(min(start + 16, len(rows)), len(rows))
+    meta = {"kind": "features", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(Path(checkpoint)),
+            "frames": len(rows), "shapes": shape,
+            "columns": {"codes": "categorical code per feature cell (H/2 x W/2, row-major), uint16",
+                        "instance": "instance codes l + eps G([l, f]) average-pooled to grid x grid x D, row-major, float16"}}
+    write_json_atomic(out / "meta.json", meta)
+    return meta

@@ -99,3 +99,30 @@ def test_bad_inputs_get_one_line_errors(tiny_checkpoint, tiny_dataset, tiny_pair
     result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--split-from", tiny_pairs,
                  "--split", "holdout", "--out", tmp_path / "s")
     assert result.exit_code == 2 and "no split 'holdout'" in result.output
+
+
+def test_codebook_curves_features_and_report(tiny_checkpoint, tiny_dataset, tmp_path):
+    result = run("codebook", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--out", tmp_path / "book.png")
+    assert result.exit_code == 0, result.output
+    book = cv2.imread(str(tmp_path / "book.png"))
+    assert book.shape[0] > 48 and book.shape[1] > 48
+    run_dir = tiny_checkpoint.parent.parent
+    result = run("curves", run_dir)
+    assert result.exit_code == 0 and cv2.imread(str(run_dir / "curves.png")) is not None
+    assert run("curves", tmp_path).exit_code == 2
+    result = run("export-features", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 5,
+                 "--grid", 4, "--out", tmp_path / "feats", "--no-progress")
+    assert result.exit_code == 0, result.output
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "feats/features.parquet")
+    meta = json.loads((tmp_path / "feats/meta.json").read_text())
+    assert table.num_rows == 5 and meta["shapes"] == {"codes": [24, 24], "instance": [4, 4, 64]}
+    assert len(table.column("codes")[0]) == 24 * 24 and len(table.column("instance")[0]) == 4 * 4 * 64
+    seg = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
+              "--out", tmp_path / "seg", "--no-progress")
+    do = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
+             "--protocol", "all", "--out", tmp_path / "do.json", "--no-progress")
+    assert seg.exit_code == 0 and do.exit_code == 0
+    result = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
+    assert result.exit_code == 0 and "depth order" in result.output and "kmeans_rgb" in result.output
