@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
-import cv2
 import numpy as np
 import orjson
 import simplejpeg
@@ -30,7 +29,7 @@ import torch
 import webdataset as wds
 
 from .camera import pixel_rays
-from .frames import DEPTH_SCALE, DatasetError
+from .frames import DEPTH_SCALE, DatasetError, decode_png16, decode_rgb
 from .tar import TarFormatError, iter_members_in, split_member_name
 
 IMAGE_FIELDS = ("src", "tgt")
@@ -142,20 +141,12 @@ def read_samples(urls: Iterable[str]) -> Iterator[dict]:
             yield sample
 
 
-def _decode_jpeg_or_png(data: bytes) -> np.ndarray:
+def decode_image(data: bytes) -> np.ndarray:
+    """Encoded RGB to (H, W, 3) uint8: JPEG with simplejpeg (the fastest decoder measured here),
+    anything else with OpenCV."""
     if data[:2] == b"\xff\xd8":
         return simplejpeg.decode_jpeg(data, colorspace="RGB")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError("undecodable image")
-    return img[..., ::-1]
-
-
-def _decode_png16(data: bytes) -> np.ndarray:
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None or img.dtype != np.uint16 or img.ndim != 2:
-        raise ValueError("not a single-channel 16-bit PNG")
-    return img
+    return decode_rgb(data)
 
 
 def _field(sample: dict, name: str, required: bool) -> bytes | None:
@@ -177,12 +168,12 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst")) -> dict:
         record = orjson.loads(raw["json"])
         out = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
         for name in IMAGE_FIELDS:
-            out[name] = _decode_jpeg_or_png(raw[name])
+            out[name] = decode_image(raw[name])
         for m in maps:
             for name in MAP_FIELDS[m]:
                 data = _field(sample, name, required=False)
                 if data is not None:
-                    out[name] = _decode_png16(data)
+                    out[name] = decode_png16(data)
         for side in IMAGE_FIELDS:
             out[f"K_{side}"] = np.array(record[f"K_{side}"], np.float32)
             out[f"{side}_cam2world"] = np.array(record[f"{side}_cam2world"], np.float32)

@@ -7,7 +7,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from .loader import IMAGE_FIELDS, MAP_FIELDS, _decode_jpeg_or_png, _decode_png16, make_loader, read_samples, resolve_shards
+from .frames import decode_png16
+from .loader import IMAGE_FIELDS, MAP_FIELDS, decode_image, make_loader, read_samples, resolve_shards
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
@@ -40,7 +41,7 @@ def decode_limit_pairs_per_s(shards, pairs: int) -> float:
         for name in names:
             for key in (f"{name}.jpg", f"{name}.png"):
                 if key in sample:
-                    (_decode_jpeg_or_png if name in IMAGE_FIELDS else _decode_png16)(sample[key])
+                    (decode_image if name in IMAGE_FIELDS else decode_png16)(sample[key])
     return len(samples) / (time.perf_counter() - start)
 
 
