@@ -71,6 +71,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
            "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
     cfg = resolve_config(cli, config_file)
+    if resume and model:
+        click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)
     master = int(os.environ.get("RANK", "0")) == 0
     bar = tqdm(total=cfg.steps, desc="train", unit="step", disable=no_progress or not master)
 

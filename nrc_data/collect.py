@@ -47,6 +47,8 @@ class CollectConfig:
         for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8)):
             if getattr(self, name) < low:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+        if self.resolution > 4096:
+            raise ValueError(f"--resolution must be at most 4096, got {self.resolution}")
         if self.videos_per_scene > 100:
             raise ValueError(f"--videos-per-scene must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
         if self.actions > 10000:

@@ -206,6 +206,21 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
     return manifest
 
 
+def load_index(root: Path, manifest: dict) -> pa.Table:
+    """The dataset's Parquet index, checked against the manifest's sha256 and the contract's
+    schema; DatasetError naming the file otherwise."""
+    from .fileio import sha256_file
+
+    path = Path(root) / manifest["index"]["path"]
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing (listed in {Path(root) / 'manifest.json'})")
+    if sha256_file(path) != manifest["index"]["sha256"]:
+        raise DatasetError(f"{path}: sha256 differs from the manifest's; run nrc-data verify {root}")
+    table = pq.read_table(path)
+    schemas.check_index_schema(table.schema, manifest["kind"], str(path))
+    return table
+
+
 def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:
     """Sorted scene ids as disjoint half-open [start, stop) ranges."""
     ranges: list[list[int]] = []
@@ -247,18 +262,20 @@ class FrameStore:
         return json.loads(self.generator_path.read_text())
 
     def claim(self, generator: dict) -> None:
-        """Tie this directory to ``generator``; DatasetError if it holds another's frames."""
+        """Tie this directory to ``generator``; DatasetError if it holds another's frames. A
+        claim with no finished shard yet (a run that failed early) is simply replaced."""
         existing = self.read_generator()
         if existing is None:
             if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
                 raise DatasetError(f"{self.root}: holds frames without {self.generator_path.name}; use another --out")
-            write_json_atomic(self.generator_path, generator)
-        elif existing != generator:
+        elif existing != generator and (self.completed_scenes() or (self.root / "manifest.json").exists()):
             diff = sorted(k for k in set(existing) | set(generator) if existing.get(k) != generator.get(k))
             raise DatasetError(
                 f"{self.root}: holds a dataset made with other arguments (differs in {', '.join(diff)}); "
                 "use another --out or the same arguments"
             )
+        if existing != generator:
+            write_json_atomic(self.generator_path, generator)
 
     def completed_scenes(self) -> list[int]:
         scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))

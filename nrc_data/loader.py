@@ -103,15 +103,16 @@ def _count_from_manifest(urls: list[str]) -> int | None:
 
 # --- stages ------------------------------------------------------------------------------------
 
-def shard_stream(urls: Sequence[str], rng: random.Random, shuffle: bool, start: int = 0) -> Iterator[str]:
-    """Endless shard URLs: drawn with replacement when shuffling, else in order from ``start``."""
+def shard_stream(urls: Sequence[str], rng: random.Random, shuffle: bool, start: int = 0, step: int = 1) -> Iterator[str]:
+    """Endless shard URLs: drawn with replacement when shuffling; else every ``step``-th shard
+    from ``start`` (one reader of ``step``: readers share out the shards, none twice)."""
     i = start
     while True:
         if shuffle:
             yield urls[rng.randrange(len(urls))]
         else:
             yield urls[i % len(urls)]
-            i += 1
+            i += step
 
 
 def read_samples(urls: Iterable[str]) -> Iterator[dict]:
@@ -292,7 +293,8 @@ class LoaderConfig:
     epoch_pairs: int
     """pairs per epoch, all ranks together"""
     shuffle: bool = True
-    """resample shards and shuffle samples; False reads shards in order (for evaluation)"""
+    """resample shards and shuffle samples; False: each (rank, worker) reads every
+    (world x workers)-th shard in order, so each pair comes once when shards divide evenly"""
     seed: int = 0
     shuffle_buffer: int = 1000
     """encoded samples held for shuffling (128 px pairs: ~15 kB each)"""
@@ -333,11 +335,16 @@ class PairStream(torch.utils.data.IterableDataset):
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         total = self.batches_per_rank(world)
         mine = total // workers + (worker < total % workers)
+        if mine == 0:
+            return
         seed = [cfg.seed, self.epoch, rank, worker]
         rng = random.Random(str(seed))
-        stream = read_samples(shard_stream(self.urls, rng, cfg.shuffle, start=rank * workers + worker))
+        readers = world * workers
+        stream = read_samples(shard_stream(self.urls, rng, cfg.shuffle, start=rank * workers + worker, step=readers))
         if cfg.shuffle:
-            stream = wds.shuffle(cfg.shuffle_buffer, initial=cfg.shuffle_buffer, rng=rng)(stream)
+            # No more buffered than this worker will deliver a few times over (short epochs).
+            size = min(cfg.shuffle_buffer, 4 * mine * cfg.batch_size)
+            stream = wds.shuffle(size, initial=size, rng=rng)(stream)
         skipped = [0]
         pairs = decode_pairs(stream, cfg.maps, skipped)
         if cfg.rays:

@@ -12,11 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from .camera import backproject_depth, project_points
 from .fileio import write_bytes_atomic
-from .frames import DEPTH_SCALE, DatasetError, FrameReader, decode_png16, decode_rgb, load_manifest
+from .frames import DEPTH_SCALE, DatasetError, FrameReader, decode_png16, decode_rgb, load_index, load_manifest
 
 GAP = 4
 LABEL_H = 14
@@ -42,7 +41,7 @@ def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src
 
 
 def _pair_rows(root: Path, split: str, n: int) -> list[dict]:
-    table = pq.read_table(root / "pairs.parquet")
+    table = load_index(root, load_manifest(root, kind="pairs"))
     table = table.filter(pc.equal(table.column("split"), split))
     if table.num_rows == 0:
         raise DatasetError(f"{root}: no pairs in split {split!r}")

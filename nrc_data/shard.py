@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import shutil
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ import pyarrow.parquet as pq
 
 from . import schemas
 from .fileio import atomic_path, sha256_file, write_json_atomic
-from .frames import DatasetError, FrameReader, decode_png16, load_manifest
+from .frames import DatasetError, FrameReader, decode_png16, load_index, load_manifest
 from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
 from .store import ShardStore
 
@@ -98,8 +99,7 @@ class FrameIndex:
 
     @classmethod
     def load(cls, root: Path, manifest: dict) -> "FrameIndex":
-        table = pq.read_table(root / manifest["index"]["path"])
-        schemas.check_index_schema(table.schema, "frames", str(root / manifest["index"]["path"]))
+        table = load_index(root, manifest)
         scene = table.column("scene").to_numpy().astype(np.int64)
         video = table.column("video").to_numpy().astype(np.int64)
         t = table.column("t").to_numpy().astype(np.int64)
@@ -388,18 +388,21 @@ def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
 
 
 def _claim(out: Path, config: dict, source_sha: str) -> None:
-    """Tie ``out`` to this config and source; refuse one made otherwise."""
+    """Tie ``out`` to this config and source; refuse one made otherwise. A claim with no plan
+    yet (a run that failed early) is replaced, and its co-visibility caches with it."""
     path = out / "parts" / "config.json"
     want = {"config": config, "source_manifest_sha256": source_sha}
     if path.is_file():
         have = json.loads(path.read_text())
-        if have != want:
+        if have == want:
+            return
+        if (out / "parts" / "plan.parquet").exists() or (out / "manifest.json").exists():
             what = "another frame dataset" if have.get("source_manifest_sha256") != source_sha else "other arguments"
             raise DatasetError(f"{out}: holds pairs made from {what}; use another --out or the same arguments")
+        shutil.rmtree(out / "parts" / "covisibility", ignore_errors=True)
     elif (out / "manifest.json").exists():
         raise DatasetError(f"{out}: holds a dataset this command did not make; use another --out")
-    else:
-        write_json_atomic(path, want)
+    write_json_atomic(path, want)
 
 
 def _load_or_make_plan(data_root, out, index, cfg, splits, workers, report) -> pa.Table:

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from .frames import decode_png16, load_manifest, read_field
+from .frames import decode_png16, load_index, load_manifest, read_field
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
     """Counts from the index; class coverage and depth from ``sample`` evenly spaced frames."""
     root = Path(root)
     manifest = load_manifest(root, kind="frames")
-    table = pq.read_table(root / manifest["index"]["path"])
+    table = load_index(root, manifest)
     per_video = Counter(zip(table.column("scene").to_pylist(), table.column("video").to_pylist()))
     lengths = list(per_video.values()) or [0]
     stats = {
@@ -79,7 +79,7 @@ def pair_stats(root: Path) -> dict:
     """Counts per split and histograms of angle, baseline and co-visibility from pairs.parquet."""
     root = Path(root)
     manifest = load_manifest(root, kind="pairs")
-    table = pq.read_table(root / manifest["index"]["path"], columns=["split", "angle_deg", "baseline_m", "covisibility"])
+    table = load_index(root, manifest).select(["split", "angle_deg", "baseline_m", "covisibility"])
     split = table.column("split").to_numpy(zero_copy_only=False)
     covis = table.column("covisibility").to_numpy(zero_copy_only=False)
     covis = covis[np.array([c is not None and c == c for c in covis], bool)].astype(np.float64) if len(covis) else covis

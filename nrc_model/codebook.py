@@ -31,6 +31,12 @@ class CodebookConfig:
     score_weight: float = 1e-3
     """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not given)"""
 
+    def __post_init__(self):
+        if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
+            raise ValueError(f"codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
+        if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
+            raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
+
 
 def straight_through_step(x: torch.Tensor, threshold: float) -> torch.Tensor:
     """T(x, t): 1 where x > t, else 0, in the forward pass; the identity's gradient backward."""
@@ -41,44 +47,45 @@ def straight_through_step(x: torch.Tensor, threshold: float) -> torch.Tensor:
 class CodebookAssigner(nn.Module):
     def __init__(self, dim: int, cfg: CodebookConfig):
         super().__init__()
-        if cfg.max_codes < 2 or (not cfg.learned_size and not 1 <= cfg.fixed_codes <= cfg.max_codes):
-            raise ValueError("codebook: need max_codes >= 2 and 1 <= fixed_codes <= max_codes")
         self.cfg = cfg
         self.codes = nn.Parameter(torch.randn(cfg.max_codes, dim))  # new codes: N(0, 1)
         self.score = nn.Parameter(torch.tensor(float(cfg.init_score)), requires_grad=cfg.learned_size)
-        self.register_buffer("active_seen", torch.tensor(0, dtype=torch.long))
+        self.register_buffer("drawn", torch.tensor(0, dtype=torch.long))  # codes drawn fresh so far
 
     def gates(self) -> torch.Tensor:
-        """(K_max,) gate per code: 1 / 0 forward, sigmoid gradient backward."""
+        """(K_max,) gate per code: 1 / 0 forward, sigmoid gradient backward. Code 1 is always on
+        (a codebook needs a code), whatever s."""
         if not self.cfg.learned_size:
             g = torch.zeros(self.cfg.max_codes, device=self.codes.device)
             g[: self.cfg.fixed_codes] = 1.0
             return g
         i = torch.arange(1, self.cfg.max_codes + 1, device=self.codes.device, dtype=self.score.dtype)
-        return straight_through_step(torch.sigmoid(self.score - i * i / self.cfg.lam), 0.5)
+        g = straight_through_step(torch.sigmoid(self.score - i * i / self.cfg.lam), 0.5)
+        first = 1.0 + (g[:1] - g[:1].detach())
+        return torch.cat([first, g[1:]])
 
     def active_codes(self) -> int:
         """k: the codes on now."""
         return int((self.gates().detach() > 0.5).sum())
 
-    def _refresh_new_codes(self, k: int) -> None:
-        """Codes switched on for the first time start from N(0, 1), as the paper's new codes."""
-        if self.training and k > int(self.active_seen):
+    def _draw_new_codes(self, kept: int) -> None:
+        """A code is drawn from N(0, 1) when it first joins the kept codes (as the extra one
+        that lets s grow), so it is a fresh code when it switches on. The generator is seeded
+        by the code's index, so every DDP rank draws the same values."""
+        if self.training and kept > int(self.drawn):
             with torch.no_grad():
-                lo = int(self.active_seen)
-                if lo > 0:
-                    self.codes[lo:k].normal_()
-                self.active_seen.fill_(k)
+                for i in range(int(self.drawn), kept):
+                    g = torch.Generator().manual_seed(0x5EED + i)
+                    self.codes[i].copy_(torch.randn(self.codes.shape[1], generator=g))
+                self.drawn.fill_(kept)
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """features (..., D) -> assigned codes (..., D), code index (...,), one-hot assignment
         (..., K) over the kept codes (k on plus one)."""
         gates = self.gates()
         k = int((gates.detach() > 0.5).sum())
-        if k == 0:
-            raise RuntimeError("codebook: no code is on (score s fell below 1 / lambda)")
-        self._refresh_new_codes(k)
         kept = min(k + 1, self.cfg.max_codes) if self.cfg.learned_size else k
+        self._draw_new_codes(kept)
         codes, g = self.codes[:kept], gates[:kept]
         flat = features.reshape(-1, features.shape[-1])
         dist = torch.cdist(flat, codes)  # (N, kept) L2 distances

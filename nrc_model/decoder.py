@@ -21,6 +21,10 @@ class DecoderConfig:
     view_dirs: bool = True
     """condition on the viewing direction"""
 
+    def __post_init__(self):
+        if self.hidden < 1 or self.blocks < 1 or self.frequencies < 0:
+            raise ValueError(f"decoder: need hidden >= 1, blocks >= 1, frequencies >= 0, got {self.hidden}, {self.blocks}, {self.frequencies}")
+
 
 def positional_encoding(x: torch.Tensor, frequencies: int) -> torch.Tensor:
     """(..., 3) -> (..., 3 + 6 F): x, sin(2^k x), cos(2^k x) for k < F."""

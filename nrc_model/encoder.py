@@ -22,6 +22,10 @@ class EncoderConfig:
         """d: conv1 + layer1 + layer2 + layer3 = 8 width (512 for ResNet34)."""
         return 8 * self.width
 
+    def __post_init__(self):
+        if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
+            raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+
 
 class BasicBlock(nn.Module):
     def __init__(self, cin: int, cout: int, stride: int):

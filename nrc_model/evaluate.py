@@ -16,7 +16,7 @@ import torch
 
 from nrc_data.camera import pixel_rays
 from nrc_data.fileio import sha256_file, write_bytes_atomic, write_json_atomic
-from nrc_data.frames import DatasetError, FrameReader, decode_png16, decode_rgb, load_manifest
+from nrc_data.frames import DatasetError, FrameReader, decode_png16, decode_rgb, load_index, load_manifest
 
 from .config import ModelConfig
 from .metrics import BACKGROUND_CLASSES, adjusted_rand_index, depth_order_accuracy, foreground_ari
@@ -59,7 +59,7 @@ def select_frames(frames: Path, split_from: Path | None = None, split: str = "te
     names a pair dataset made from ``frames``; at most ``max_frames``, evenly spaced."""
     frames = Path(frames)
     manifest = load_manifest(frames, kind="frames")
-    rows = pq.read_table(frames / manifest["index"]["path"]).to_pylist()
+    rows = load_index(frames, manifest).to_pylist()
     if split_from is not None:
         pairs = load_manifest(Path(split_from), kind="pairs")
         if pairs["source"]["manifest_sha256"] != sha256_file(frames / "manifest.json"):

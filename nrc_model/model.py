@@ -34,14 +34,16 @@ class NRC(nn.Module):
 
     def field(self, features, K_src, src_cam2world, image_size, points, dirs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(rgb (B, N, 3), sigma (B, N), code index (B, N)) at world points (B, N, 3) seen along
-        unit directions (B, N, 3). Points behind the source camera or outside its image are
-        empty (sigma 0): the source view cannot say what is there."""
+        unit directions (B, N, 3). Points behind the source camera or outside its image take
+        the border features, or are empty space with ``render.outside = "empty"``."""
         f, points_src, valid = sample_source_features(features, points, K_src, src_cam2world, image_size)
         code, index, _ = self.codebook(f)
         instance = self.variation(code, f)
         dirs_src = torch.einsum("bij,bnj->bni", src_cam2world[:, :3, :3].transpose(1, 2), dirs)
         rgb, sigma = self.decoder(instance, points_src, dirs_src)
-        return rgb, sigma * valid, index
+        if self.cfg.render.outside == "empty":
+            sigma = sigma * valid
+        return rgb, sigma, index
 
     def render_rays(self, features, batch: dict, rays_o, rays_d) -> dict[str, torch.Tensor]:
         """Render rays (B, R, 3) of the target: coarse (and fine) rgb (B, R, 3) and depth (B, R)."""

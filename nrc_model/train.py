@@ -12,6 +12,8 @@ import contextlib
 import dataclasses
 import json
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,24 +63,58 @@ class TrainConfig:
 
 
 def resolve_config(cli: dict, config_file: str | None) -> TrainConfig:
-    """Preset defaults, then the --config JSON file, then command-line values (not None)."""
-    file_values = json.loads(Path(config_file).read_text()) if config_file else {}
+    """Preset defaults, then the --config JSON file, then command-line values (not None); the
+    model overrides merge section by section."""
+    file_values = {}
+    if config_file:
+        try:
+            file_values = json.loads(Path(config_file).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
+        if not isinstance(file_values, dict):
+            raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
     preset = cli.get("preset") or file_values.get("preset") or "tiny"
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
-    values = {**PRESETS[preset]["train"], **file_values, **{k: v for k, v in cli.items() if v is not None}}
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = set(values) - known
+    given = {k: v for k, v in cli.items() if v is not None}
+    model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
+    values = {**PRESETS[preset]["train"], **file_values, **given, "model": model, "preset": preset}
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    unknown = set(values) - set(fields)
     if unknown:
         raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
-    values["preset"] = preset
+    for name, value in values.items():
+        _check_type(name, value, fields[name].type, config_file)
     cfg = TrainConfig(**values)
     for name in ("steps", "batch_size", "rays", "checkpoint_every"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
+    if cfg.workers < 0:
+        raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
+    model_config(cfg)  # validates the model overrides now, not after the data is loaded
     return cfg
+
+
+def _merge_sections(base: dict, over: dict, where) -> dict:
+    if not isinstance(base, dict) or not all(isinstance(v, dict) for v in base.values()):
+        raise ValueError(f"{where or 'config'}: 'model' must map sections (encoder, codebook, ...) to objects")
+    out = {k: dict(v) for k, v in base.items()}
+    for section, values in over.items():
+        out.setdefault(section, {}).update(values)
+    return out
+
+
+_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "dict": (dict,),
+          "str | None": (str, type(None))}
+
+
+def _check_type(name: str, value, annotation: str, where) -> None:
+    allowed = _TYPES.get(str(annotation))
+    ok = allowed is None or (isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed))
+    if not ok:
+        raise ValueError(f"{where or 'config'}: {name} must be {annotation}, got {value!r}")
 
 
 def model_config(cfg: TrainConfig) -> ModelConfig:
@@ -114,8 +150,6 @@ def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConf
         "model_config": model.cfg.to_dict(),
         "train_config": dataclasses.asdict(cfg),
         "step": step,
-        "rng": {"torch": torch.get_rng_state(),
-                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
     }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
@@ -141,7 +175,13 @@ def batch_to(batch: dict, device: torch.device) -> dict:
 def truncate_metrics(path: Path, step: int) -> None:
     """Keep the rows up to ``step``: steps logged after the last checkpoint are redone."""
     if path.exists():
-        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                if json.loads(line)["step"] <= step:
+                    rows.append(line)
+            except (json.JSONDecodeError, KeyError, TypeError):
+                pass  # a line cut short by a kill
         with atomic_path(path) as tmp:
             tmp.write_text("".join(r + "\n" for r in rows))
 
@@ -183,8 +223,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["rng"]["torch"])
         start = state["step"]
+        # Each rank reseeds from (seed, rank, step): resumed ranks draw neither rank 0's numbers
+        # nor those of steps already taken.
+        torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
         if start >= cfg.steps:
             raise ValueError(f"{out}: already at step {start}; pass a larger --steps to go on")
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
@@ -198,10 +240,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
         write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg), "model": mcfg.to_dict(),
                                                 "world_size": world})
     step, row = start, {}
+    interrupted = _InterruptFlag()
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if cfg.amp and device.type == "cuda" else contextlib.nullcontext()
     try:
         epoch = start  # a resumed run draws fresh data: a new epoch seed per resume point
-        while step < cfg.steps:
+        while step < cfg.steps and not interrupted.set:
             loader.set_epoch(epoch)
             epoch += 1
             for batch in loader:
@@ -224,14 +267,37 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
                             save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg)
                 if progress:
                     progress(row)
-                if step >= cfg.steps:
+                if step >= cfg.steps or interrupted.set:
                     break
-    except KeyboardInterrupt:
-        if master and step > start:
-            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg)
-        raise
+    except Exception:
+        if not interrupted.set:  # a real error; an interrupted loader's workers also end here
+            raise
     finally:
+        interrupted.restore()
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
+    if interrupted.set:
+        if master and step > start:  # whole steps only: Ctrl-C is honoured between steps
+            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg)
+        raise KeyboardInterrupt
     return row
+
+
+class _InterruptFlag:
+    """Turns Ctrl-C (SIGINT) into a flag the loop checks between steps, so a checkpoint never
+    holds weights one update ahead of its step."""
+
+    def __init__(self):
+        self.set = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        self.set = True
+
+    def restore(self):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 

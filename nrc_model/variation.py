@@ -18,6 +18,10 @@ class VariationConfig:
     hidden: int = 512
     """channels of G's hidden layers"""
 
+    def __post_init__(self):
+        if self.eps <= 0 or self.hidden < 1:
+            raise ValueError(f"variation: need eps > 0 and hidden >= 1, got {self.eps}, {self.hidden}")
+
 
 class VariationModule(nn.Module):
     """G as three 1x1 convolutions (pointwise layers) over [code, feature] per sample point."""

@@ -93,6 +93,7 @@ def test_verify_refuses_what_is_not_a_dataset(tmp_path):
     (["--scenes", "0"], "--scenes must be at least 1"),
     (["--videos-per-scene", "101"], "at most 100"),
     (["--fov", "200"], "field of view"),
+    (["--resolution", "100000"], "at most 4096"),
     (["--scene-range", "2:9"], "--scene-range"),
     (["--scene-range", "a:b"], "--scene-range"),
     (["--workers", "0"], "--workers"),
@@ -160,3 +161,17 @@ def test_stats_prints_counts_and_classes(tiny_dataset):
     assert result.exit_code == 0, result.output
     assert "scenes 3  videos 6  frames 72" in result.output
     assert "Wall" in result.output and "depth (m)" in result.output
+
+
+def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
+    import nrc_data.collect as c
+
+    def broken(cfg, index):
+        raise MemoryError("simulated")
+        yield
+
+    monkeypatch.setattr(c, "render_scene", broken)
+    with pytest.raises(MemoryError):
+        collect(tmp_path / "d", tiny_config(scenes=1, actions=2))
+    monkeypatch.undo()
+    collect(tmp_path / "d", tiny_config(scenes=1, actions=3))  # other arguments, nothing finished: fine

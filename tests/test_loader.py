@@ -84,6 +84,14 @@ def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
     assert [k for b in loader for k in b["__key__"]] != keys
 
 
+def test_in_order_reading_gives_each_worker_its_own_shards(tiny_pairs):
+    urls, _ = resolve_shards(tiny_pairs, "train")
+    two = urls[:2]  # two full shards of 10 pairs for two workers
+    loader = make_loader(two, batch_size=1, num_workers=2, shuffle=False, epoch_pairs=20)
+    keys = [k for b in loader for k in b["__key__"]]
+    assert len(keys) == 20 and len(set(keys)) == 20  # every pair once: no shard read twice
+
+
 def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
     assert ordered == sorted(ordered)

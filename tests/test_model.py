@@ -82,10 +82,24 @@ def test_gradients_reach_codes_features_and_the_score():
     assert cb.score.grad is not None and cb.score.grad != 0
 
 
-@pytest.mark.parametrize("score,expected", [(0.05, 0), (0.2, 1), (2.5, 4), (10.0, 9), (1000.0, 32)])
+@pytest.mark.parametrize("score,expected", [(-3.0, 1), (0.2, 1), (2.5, 4), (10.0, 9), (1000.0, 32)])
 def test_active_codes_follow_the_score(score, expected):
     cb = codebook(lam=10.0, init_score=score)
-    assert cb.active_codes() == expected == sum(1 for i in range(1, 33) if score > i * i / 10.0)
+    assert cb.active_codes() == expected == max(1, sum(1 for i in range(1, 33) if score > i * i / 10.0))
+    cb(torch.randn(5, 16))  # never fails for lack of codes: code 1 is always on
+
+
+def test_new_codes_are_drawn_once_as_the_extra_code_and_alike_on_every_rank():
+    a, b = codebook(init_score=2.5), codebook(init_score=2.5)
+    torch.manual_seed(123)  # another rank's seed: the drawn codes must not depend on it
+    b.codes.data.normal_()
+    a(torch.randn(3, 16)), b(torch.randn(3, 16))
+    kept = a.active_codes() + 1
+    assert torch.equal(a.codes[:kept], b.codes[:kept]) and int(a.drawn) == kept
+    before = a.codes[:kept].clone()
+    a.score.data.fill_(10.0)
+    a(torch.randn(3, 16))
+    assert torch.equal(a.codes[:kept], before)  # earlier codes keep their values
 
 
 def test_the_penalty_lowers_the_score_and_a_fixed_codebook_has_no_score():

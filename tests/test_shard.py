@@ -150,6 +150,15 @@ def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, a
     assert len(result.output.strip().splitlines()) == 1
 
 
+def test_a_damaged_frame_index_is_named(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    index = bytearray((data / "frames.parquet").read_bytes())
+    index[len(index) // 2] ^= 0x10
+    (data / "frames.parquet").write_bytes(bytes(index))
+    result = run("shard", data, "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "frames.parquet: sha256 differs" in result.output
+
+
 def test_bad_sources_are_refused(tiny_pairs, tmp_path):
     result = run("shard", tmp_path / "missing", "--out", tmp_path / "p")
     assert result.exit_code == 2 and "no such dataset" in result.output
@@ -202,3 +211,10 @@ def test_histograms_count_values_on_a_threshold_in_the_bin_that_ends_there():
 
     hist = _histogram(np.array([0.0, 0.0, 10.0, 10.5, 30.0, 30.0, 35.0]), np.arange(0, 50, 10))
     assert hist == [(0.0, 10.0, 3), (10.0, 20.0, 1), (20.0, 30.0, 2), (30.0, 40.0, 1)]
+
+
+def test_an_out_left_by_a_failed_run_can_be_reused(tiny_dataset, tmp_path):
+    out = tmp_path / "p"
+    assert run("shard", tiny_dataset, "--out", out, "--window", 100).exit_code == 2  # fails before planning
+    result = run("shard", tiny_dataset, "--out", out, "--window", 5, "--split", "train=1", "--no-progress")
+    assert result.exit_code == 0, result.output

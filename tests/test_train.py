@@ -57,11 +57,19 @@ def test_resume_continues_without_repeating_a_step(tiny_pairs, tmp_path):
     # A crash after step 8's row but before... simulate rows logged past the last checkpoint.
     with open(run / "metrics.jsonl", "a") as f:
         f.write(json.dumps({"step": 9, "loss": 1.0, "psnr": 0.0, "active_codes": 9, "pairs_per_s": 1}) + "\n")
+        f.write('{"step": 10, "lo')  # a row cut short by a kill
     train(tiny(tiny_pairs, run, steps=12), resume=True)
     log = rows(run)
     assert [r["step"] for r in log] == list(range(1, 13))
     assert log[8]["loss"] != 1.0
     assert load_checkpoint(run / "checkpoints/last.pt")["step"] == 12
+
+
+def test_a_config_file_and_flags_merge_section_by_section(tiny_pairs, tmp_path):
+    (tmp_path / "c.json").write_text(json.dumps({"steps": 7, "model": {"codebook": {"lam": 20.0}}}))
+    cfg = resolve_config({"shards": str(tiny_pairs), "out": str(tmp_path), "model": {"render": {"coarse": 8}}},
+                         str(tmp_path / "c.json"))
+    assert cfg.steps == 7 and cfg.model == {"codebook": {"lam": 20.0}, "render": {"coarse": 8}}
 
 
 def test_init_from_copies_the_encoder(tiny_pairs, tmp_path):
@@ -93,6 +101,14 @@ def test_cli_trains_and_refuses_bad_input(tiny_pairs, tmp_path):
         args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "x", "--workers", 0, "--no-progress", *extra]
         result = run_cli(*args)
         assert result.exit_code == 2 and message in result.output, (extra, result.output)
+    for extra, message in [(["--samples", 0], "coarse samples >= 1"), (["--fine-samples", -1], "fine samples >= 0"),
+                           (["--workers", -1], "--workers")]:
+        result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "z", "--no-progress", *extra)
+        assert result.exit_code == 2 and message in result.output, (extra, result.output)
+    for text, message in [("[1]", "JSON object"), ('{"steps": "x"}', "steps must be int"), ("{", "not a readable JSON")]:
+        (tmp_path / "bad.json").write_text(text)
+        result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "z", "--config", tmp_path / "bad.json")
+        assert result.exit_code == 2 and message in result.output, (text, result.output)
     (tmp_path / "cfg.json").write_text('{"stepz": 3}')
     result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "y", "--config", tmp_path / "cfg.json")
     assert result.exit_code == 2 and "unknown keys ['stepz']" in result.output
