@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 from tqdm import tqdm
 
 from nrc_data.collect import CollectConfig, parse_scene_range
@@ -218,3 +219,51 @@ def bench_loader(pairs, batches, batch_size, workers, no_progress):
     figures = run_loader_bench(pairs, batches, batch_size, counts, on_batch=lambda: bar.update(1))
     bar.close()
     click.echo(json.dumps({"pairs": str(pairs), **figures}))
+
+
+@main.command()
+@click.argument("src", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["transforms-json", "rgbd-folder"]), required=True,
+              help="transforms-json: nerfstudio / instant-ngp; rgbd-folder: 7-Scenes / ScanNet-export style")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
+@click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
+@click.option("--skip-missing", is_flag=True, help="transforms-json: skip listed frames whose image is missing")
+@click.option("--intrinsics", type=click.Path(path_type=Path), default=None, help="rgbd-folder: a 3x3 (or 4x4) matrix file")
+@click.option("--fx", type=float, default=None)
+@click.option("--fy", type=float, default=None)
+@click.option("--cx", type=float, default=None)
+@click.option("--cy", type=float, default=None)
+@one_line_errors
+def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy):
+    """Import a posed image sequence SRC as a frame dataset (one scene, one video, frames in
+    the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json."""
+    from nrc_data.ingest import rgbd_folder, transforms_json
+    from nrc_data.ingest.common import parse_size
+
+    size = parse_size(resize)
+    if fmt == "transforms-json":
+        manifest, skipped = transforms_json.ingest(src, out, size, skip_missing)
+        if skipped:
+            click.echo(f"skipped {len(skipped)} listed frame(s) whose image is missing, first {skipped[0]}", err=True)
+    else:
+        if intrinsics is not None:
+            K = rgbd_folder.read_intrinsics(intrinsics)
+        elif None not in (fx, fy, cx, cy):
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        else:
+            raise ValueError("rgbd-folder needs --intrinsics FILE or all of --fx --fy --cx --cy")
+        manifest = rgbd_folder.ingest(src, out, K, size)
+    click.echo(f"{out}: {manifest['counts']['frames']} frames")
+
+
+@main.command()
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["transforms-json"]), required=True)
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="directory to write")
+@one_line_errors
+def export(data, fmt, out):
+    """Export the frame dataset DATA for other NeRF tools: OUT/transforms.json (OpenGL
+    camera-to-world, per-frame intrinsics), OUT/images/, OUT/depth/ (16-bit mm)."""
+    from nrc_data.ingest.export import export_transforms_json
+
+    click.echo(f"wrote {export_transforms_json(data, out)}")

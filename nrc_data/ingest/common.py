@@ -1,0 +1,104 @@
+"""What every importer shares: checked source frames, resizing, and writing the dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from ..camera import check_rigid
+from ..frames import DEPTH_SCALE, DatasetError, Frame, FrameStore
+
+
+class IngestError(DatasetError):
+    """A source frame that cannot be imported; the message names it."""
+
+
+@dataclass
+class SourceFrame:
+    """One imported frame before writing: rgb (H, W, 3) uint8, depth (H, W) metres or None."""
+
+    name: str  # how the source calls it, for error messages
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    K: np.ndarray  # (3, 3)
+    cam2world: np.ndarray  # (4, 4) OpenCV
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"WxH"`` to (W, H)."""
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--resize must look like 320x240, got {text!r}") from None
+    if w < 8 or h < 8 or w > 4096 or h > 4096:
+        raise ValueError(f"--resize must be between 8x8 and 4096x4096, got {text!r}")
+    return w, h
+
+
+def resize_frame(frame: SourceFrame, size: tuple[int, int] | None) -> SourceFrame:
+    """Scale image and intrinsics together: pixel edges stay put, so fx and cx scale by W'/W
+    and fy and cy by H'/H (the contract's pixel-centre convention). Depth: nearest neighbour."""
+    if size is None:
+        return frame
+    h, w = frame.rgb.shape[:2]
+    W, H = size
+    sx, sy = W / w, H / h
+    K = frame.K.copy()
+    K[0, 0], K[0, 2], K[1, 1], K[1, 2] = K[0, 0] * sx, K[0, 2] * sx, K[1, 1] * sy, K[1, 2] * sy
+    rgb = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
+    depth = None if frame.depth is None else cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST)
+    return SourceFrame(frame.name, rgb, depth, K, frame.cam2world)
+
+
+def read_image(path: Path, name: str) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise IngestError(f"{name}: {path} is not a readable image")
+    return img[..., ::-1].copy()
+
+
+def read_depth_png(path: Path, name: str, metres_per_unit: float) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 2:
+        raise IngestError(f"{name}: {path} is not a single-channel depth image")
+    return img.astype(np.float32) * metres_per_unit
+
+
+def checked_pose(matrix, name: str) -> np.ndarray:
+    try:
+        return check_rigid(matrix)
+    except ValueError as e:
+        raise IngestError(f"{name}: pose is not a rigid transform ({e})") from None
+
+
+def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> Iterator[Frame]:
+    """Contract frames (scene 0, video 0, t in order), all of one image size."""
+    shape = None
+    for t, src in enumerate(sources):
+        src = resize_frame(src, size)
+        h, w = src.rgb.shape[:2]
+        if shape is None:
+            shape = (h, w)
+        elif (h, w) != shape:
+            raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass --resize")
+        if src.depth is not None and src.depth.shape != (h, w):
+            raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image {w}x{h}")
+        record = {"schema_version": 1, "scene": 0, "video": 0, "t": t, "action": "Imported", "width": w, "height": h,
+                  "K": src.K.tolist(), "cam2world": src.cam2world.tolist(), "depth_scale": DEPTH_SCALE, "instances": {}}
+        yield Frame(src.rgb, src.depth, None, record)
+
+
+def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, jpeg_quality: int = 95) -> dict:
+    """Write the imported frames as a frame dataset with one shard; return its manifest."""
+    store = FrameStore(Path(out))
+    store.claim(generator)
+    store.shards.remove_stale_temps("frames")
+    if not store.completed_scenes():
+        store.write_shard(0, to_frames(sources, size), jpeg_quality)
+    return store.finalize({})

@@ -1,0 +1,38 @@
+"""``nrc-data export --format transforms-json``: frames out to a nerfstudio transforms.json."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import GL_TO_CV
+from ..fileio import write_bytes_atomic, write_json_atomic
+from ..frames import FrameReader, load_index, load_manifest
+
+
+def export_transforms_json(data: Path, out: Path) -> Path:
+    """Write DIR/images/<key>.<ext>, DIR/depth/<key>.png (16-bit mm) and DIR/transforms.json
+    with OpenGL camera-to-world matrices and per-frame intrinsics."""
+    data, out = Path(data), Path(out)
+    manifest = load_manifest(data, kind="frames")
+    rows = load_index(data, manifest).to_pylist()
+    frames = []
+    with FrameReader(data) as reader:
+        for row in rows:
+            record = json.loads(reader.read(row, "json"))
+            ext = row["rgb_name"].split(".", 1)[1]
+            image = f"images/{row['key']}.{ext}"
+            write_bytes_atomic(out / image, reader.read(row, "rgb"))
+            K = record["K"]
+            # GL_TO_CV is its own inverse: cam2world_gl = cam2world_cv @ GL_TO_CV.
+            entry = {"file_path": image, "transform_matrix": (np.array(record["cam2world"]) @ GL_TO_CV).tolist(),
+                     "fl_x": K[0][0], "fl_y": K[1][1], "cx": K[0][2], "cy": K[1][2], "w": record["width"], "h": record["height"]}
+            if row["depth_offset"] is not None:
+                entry["depth_file_path"] = f"depth/{row['key']}.png"
+                write_bytes_atomic(out / entry["depth_file_path"], reader.read(row, "depth"))
+            frames.append(entry)
+    doc = {"camera_model": "OPENCV", "depth_unit_scale_factor": 1e-3, "frames": frames}
+    write_json_atomic(out / "transforms.json", doc)
+    return out / "transforms.json"

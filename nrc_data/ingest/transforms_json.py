@@ -1,0 +1,107 @@
+"""nerfstudio / instant-ngp ``transforms.json``: OpenGL camera-to-world matrices, global or
+per-frame intrinsics (``fl_x fl_y cx cy w h`` or ``camera_angle_x``), optional distortion
+``k1 k2 (k3 k4) p1 p2`` (undistorted to the same pinhole intrinsics) and depth."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ..camera import opengl_to_opencv
+from ..fileio import sha256_file
+from .common import IngestError, SourceFrame, checked_pose, read_depth_png, read_image, write_dataset
+
+INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y",
+                  "k1", "k2", "k3", "k4", "p1", "p2")
+
+
+def locate(src: Path) -> Path:
+    src = Path(src)
+    path = src / "transforms.json" if src.is_dir() else src
+    if not path.is_file():
+        raise IngestError(f"{path}: no transforms.json there")
+    return path
+
+
+def _intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    w, h = cam.get("w", image_wh[0]), cam.get("h", image_wh[1])
+    if "fl_x" in cam:
+        fx = float(cam["fl_x"])
+        fy = float(cam.get("fl_y", fx))
+    elif "camera_angle_x" in cam:
+        fx = 0.5 * w / math.tan(0.5 * float(cam["camera_angle_x"]))
+        fy = 0.5 * h / math.tan(0.5 * float(cam["camera_angle_y"])) if "camera_angle_y" in cam else fx
+    else:
+        raise IngestError(f"{name}: no intrinsics (fl_x or camera_angle_x) in the file or the frame")
+    K = np.array([[fx, 0.0, float(cam.get("cx", w / 2))], [0.0, fy, float(cam.get("cy", h / 2))], [0.0, 0.0, 1.0]])
+    dist = np.array([cam.get(k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")], np.float64)
+    return K, (dist if dist.any() else None)
+
+
+def undistort(image: np.ndarray, K: np.ndarray, dist: np.ndarray, interpolation: int) -> np.ndarray:
+    """The image a distortion-free camera with the same K would have taken."""
+    h, w = image.shape[:2]
+    map_x, map_y = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_32FC1)
+    return cv2.remap(image, map_x, map_y, interpolation, borderMode=cv2.BORDER_CONSTANT)
+
+
+def read_frames(path: Path, skip_missing: bool, skipped: list[str]) -> Iterator[SourceFrame]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise IngestError(f"{path}: not a readable transforms.json ({e})") from None
+    frames = doc.get("frames")
+    if not isinstance(frames, list) or not frames:
+        raise IngestError(f"{path}: lists no frames")
+    base = path.parent
+    depth_scale = float(doc.get("depth_unit_scale_factor", 1e-3))
+    for i, entry in enumerate(frames):
+        name = f"{path} frame {i} ({entry.get('file_path', '?')})"
+        if "file_path" not in entry or "transform_matrix" not in entry:
+            raise IngestError(f"{name}: needs file_path and transform_matrix")
+        image_path = _resolve(base, entry["file_path"])
+        if image_path is None:
+            if skip_missing:
+                skipped.append(entry["file_path"])
+                continue
+            raise IngestError(f"{name}: image missing (pass --skip-missing to skip such frames)")
+        rgb = read_image(image_path, name)
+        cam = {**{k: doc[k] for k in INTRINSIC_KEYS if k in doc}, **{k: entry[k] for k in INTRINSIC_KEYS if k in entry}}
+        K, dist = _intrinsics(cam, (rgb.shape[1], rgb.shape[0]), name)
+        if dist is not None:
+            rgb = undistort(rgb, K, dist, cv2.INTER_LINEAR)
+        depth = None
+        if "depth_file_path" in entry:
+            depth_path = _resolve(base, entry["depth_file_path"])
+            if depth_path is None:
+                raise IngestError(f"{name}: depth file {entry['depth_file_path']} missing")
+            depth = read_depth_png(depth_path, name, depth_scale)
+            if dist is not None:
+                depth = undistort(depth, K, dist, cv2.INTER_NEAREST)  # never blend depths
+        yield SourceFrame(name, rgb, depth, K, checked_pose(opengl_to_opencv(np.array(entry["transform_matrix"], float)), name))
+
+
+def _resolve(base: Path, rel: str) -> Path | None:
+    """A frame's file; NeRF-synthetic files omit the extension."""
+    p = base / rel
+    if p.is_file():
+        return p
+    for ext in (".png", ".jpg", ".jpeg"):
+        if p.with_name(p.name + ext).is_file():
+            return p.with_name(p.name + ext)
+    return None
+
+
+def ingest(src: Path, out: Path, size=None, skip_missing: bool = False) -> tuple[dict, list[str]]:
+    """Import a transforms.json; return the manifest and the skipped frames' file paths."""
+    path = locate(src)
+    skipped: list[str] = []
+    generator = {"backend": "transforms-json", "seed": 0, "source": str(path), "source_sha256": sha256_file(path),
+                 "resize": list(size) if size else None, "skip_missing": skip_missing}
+    manifest = write_dataset(out, generator, read_frames(path, skip_missing, skipped), size)
+    return manifest, skipped

@@ -1,0 +1,173 @@
+"""Importers and the exporter: round trips, conversions with known answers, bad input."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from cli.data import main
+from nrc_data.camera import backproject_depth, check_rigid, project_points
+from nrc_data.frames import decode_png16, read_field
+from nrc_data.ingest.ai2thor import thor_cam2world, thor_intrinsics
+from nrc_data.ingest.common import SourceFrame, resize_frame
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def records(root):
+    rows = pq.read_table(root / "frames.parquet").to_pylist()
+    return rows, [json.loads(read_field(root, r, "json")) for r in rows]
+
+
+@pytest.fixture
+def exported(tiny_dataset, tmp_path):
+    assert run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "tj").exit_code == 0
+    return tmp_path / "tj"
+
+
+def test_transforms_json_round_trip_preserves_poses(tiny_dataset, exported, tmp_path):
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    assert run("verify", tmp_path / "d", "--decode").exit_code == 0
+    _, original = records(tiny_dataset)
+    _, imported = records(tmp_path / "d")
+    assert len(imported) == len(original)
+    for a, b in zip(original, imported):
+        np.testing.assert_allclose(b["cam2world"], a["cam2world"], atol=1e-9)
+        np.testing.assert_allclose(b["K"], a["K"], atol=1e-9)
+    assert run("export", tmp_path / "d", "--format", "transforms-json", "--out", tmp_path / "tj2").exit_code == 0
+    first = json.loads((exported / "transforms.json").read_text())["frames"]
+    second = json.loads((tmp_path / "tj2/transforms.json").read_text())["frames"]
+    for a, b in zip(first, second):
+        np.testing.assert_allclose(b["transform_matrix"], a["transform_matrix"], atol=1e-5)
+
+
+def test_a_simulated_sequence_exported_and_reimported_reprojects(exported, tmp_path):
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, recs = records(tmp_path / "d")
+    agree = total = 0
+    for i in range(0, 10):
+        a, b = (rows[i], recs[i]), (rows[i + 2], recs[i + 2])
+        da = decode_png16(read_field(tmp_path / "d", a[0], "depth")) * 1e-3
+        db = decode_png16(read_field(tmp_path / "d", b[0], "depth")) * 1e-3
+        pts = backproject_depth(da, np.array(a[1]["K"]), np.array(a[1]["cam2world"])).reshape(-1, 3)
+        uv, z = project_points(pts, np.array(b[1]["K"]), np.array(b[1]["cam2world"]))
+        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        inside = (z > 0) & (u >= 0) & (v >= 0) & (u < 48) & (v < 48)
+        total += inside.sum()
+        agree += (np.abs(db[v[inside], u[inside]] - z[inside]) < 0.05 + 0.02 * z[inside]).sum()
+    assert total > 0 and agree / total > 0.85  # the rest: occlusions and edges
+
+
+def test_thor_conversion_on_known_answers():
+    pose = thor_cam2world({"x": 1.0, "y": 0.9, "z": 2.0}, 90.0, 0.0)  # turned to THOR's +x
+    check_rigid(pose)
+    assert pose[:3, 2] == pytest.approx([1, 0, 0])  # looks along +x
+    assert pose[:3, 1] == pytest.approx([0, -1, 0])  # camera down is world down
+    assert pose[:3, 3] == pytest.approx([1.0, 0.9, -2.0])  # world z flipped
+    down = thor_cam2world({"x": 0.0, "y": 1.5, "z": 0.0}, 0.0, 30.0)  # looking down 30 degrees
+    check_rigid(down)
+    assert np.linalg.det(down[:3, :3]) == pytest.approx(1.0)
+    assert down[:3, 2] == pytest.approx([0, -0.5, -np.cos(np.radians(30))])
+    K = thor_intrinsics(60.0, 256, 128)
+    assert K[0, 0] == K[1, 1] == pytest.approx(64 / np.tan(np.radians(30))) and K[0, 2] == 128 and K[1, 2] == 64
+
+
+def test_resize_scales_intrinsics_per_axis_and_keeps_depth_values():
+    K = np.array([[100.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
+    depth = np.random.default_rng(0).integers(1, 5, (96, 128)).astype(np.float32)
+    out = resize_frame(SourceFrame("f", np.zeros((96, 128, 3), np.uint8), depth, K, np.eye(4)), (64, 24))
+    assert out.rgb.shape == (24, 64, 3) and out.depth.shape == (24, 64)
+    np.testing.assert_allclose(out.K, [[50.0, 0, 32], [0, 22.5, 12], [0, 0, 1]])
+    assert set(np.unique(out.depth)) <= set(np.unique(depth))  # nearest: no blended depths
+
+
+def test_distorted_images_are_undistorted_to_the_same_intrinsics(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    doc["k1"], doc["k2"] = 0.1, 0.0
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, recs = records(tmp_path / "d")
+    assert recs[0]["K"] == [[doc["frames"][0]["fl_x"], 0.0, doc["frames"][0]["cx"]],
+                            [0.0, doc["frames"][0]["fl_y"], doc["frames"][0]["cy"]], [0.0, 0.0, 1.0]]
+    original = cv2.imread(str(exported / doc["frames"][0]["file_path"]))
+    again = cv2.imdecode(np.frombuffer(read_field(tmp_path / "d", rows[0], "rgb"), np.uint8), cv2.IMREAD_COLOR)
+    assert np.abs(original.astype(int) - again).mean() > 2  # the image was remapped
+
+
+def test_missing_images_fail_unless_skipped(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    (exported / doc["frames"][3]["file_path"]).unlink()
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "frame 3" in result.output and "image missing" in result.output
+    result = run("ingest", exported / "transforms.json", "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output
+    assert records(tmp_path / "e")[0].__len__() == len(doc["frames"]) - 1
+
+
+@pytest.mark.parametrize("damage,message", [
+    (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", (np.eye(4) * 2).tolist()), "not a rigid transform"),
+    (lambda doc, d: cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8)), "pass --resize"),
+    (lambda doc, d: [f.pop("fl_x") for f in doc["frames"]], "no intrinsics"),
+])
+def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
+    doc = json.loads((exported / "transforms.json").read_text())
+    damage(doc, exported)
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and message in result.output and "frame" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def rgbd_folder(tiny_dataset, out):
+    """The first 6 tiny frames as a 7-Scenes style folder."""
+    out.mkdir()
+    rows, recs = records(tiny_dataset)
+    for i, (row, rec) in enumerate(zip(rows[:6], recs[:6])):
+        (out / f"frame-{i:06d}.color.jpg").write_bytes(read_field(tiny_dataset, row, "rgb"))
+        (out / f"frame-{i:06d}.depth.png").write_bytes(read_field(tiny_dataset, row, "depth"))
+        np.savetxt(out / f"frame-{i:06d}.pose.txt", np.array(rec["cam2world"]))
+    np.savetxt(out / "camera-intrinsics.txt", np.array(recs[0]["K"]))
+    return out, recs[:6]
+
+
+def test_rgbd_folder_imports_frames_in_index_order(tiny_dataset, tmp_path):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    _, imported = records(tmp_path / "d")
+    for a, b in zip(recs, imported):
+        np.testing.assert_allclose(b["cam2world"], a["cam2world"], atol=1e-9)
+    K = recs[0]["K"]
+    result = run("ingest", src, "--format", "rgbd-folder", "--fx", K[0][0], "--fy", K[1][1], "--cx", K[0][2],
+                 "--cy", K[1][2], "--out", tmp_path / "e", "--resize", "24x24")
+    assert result.exit_code == 0 and records(tmp_path / "e")[1][0]["K"][0][0] == pytest.approx(K[0][0] / 2)
+
+
+def test_bad_rgbd_folder_input(tiny_dataset, tmp_path):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    (tmp_path / "bad.txt").write_text("1 2\n3")
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", tmp_path / "bad.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "bad.txt" in result.output
+    result = run("ingest", src, "--format", "rgbd-folder", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "--intrinsics" in result.output
+    (src / "frame-000002.pose.txt").unlink()
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "frame-000002" in result.output and "pose.txt missing" in result.output
+
+
+def test_frames_without_depth_are_valid_and_shard_refuses_covisibility(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    for f in doc["frames"]:
+        f.pop("depth_file_path")
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    assert run("verify", tmp_path / "d").exit_code == 0
+    result = run("shard", tmp_path / "d", "--out", tmp_path / "p", "--min-covisibility", 0.5)
+    assert result.exit_code == 2 and "needs depth" in result.output
