@@ -223,8 +223,9 @@ def bench_loader(pairs, batches, batch_size, workers, no_progress):
 
 @main.command()
 @click.argument("src", type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["transforms-json", "rgbd-folder"]), required=True,
-              help="transforms-json: nerfstudio / instant-ngp; rgbd-folder: 7-Scenes / ScanNet-export style")
+@click.option("--format", "fmt", type=click.Choice(["transforms-json", "rgbd-folder", "ai2thor"]), required=True,
+              help="transforms-json: nerfstudio / instant-ngp; rgbd-folder: 7-Scenes / ScanNet-export style; "
+                   "ai2thor: SRC is a comma-separated list of THOR scenes, collected live by the planner")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
 @click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
 @click.option("--skip-missing", is_flag=True, help="transforms-json: skip listed frames whose image is missing")
@@ -233,15 +234,27 @@ def bench_loader(pairs, batches, batch_size, workers, no_progress):
 @click.option("--fy", type=float, default=None)
 @click.option("--cx", type=float, default=None)
 @click.option("--cy", type=float, default=None)
+@click.option("--videos-per-scene", default=10, show_default=True, help="ai2thor: videos per scene")
+@click.option("--actions", default=300, show_default=True, help="ai2thor: actions (= frames) per video")
+@click.option("--resolution", default=128, show_default=True, help="ai2thor: image width and height")
+@click.option("--fov", default=90.0, show_default=True, help="ai2thor: vertical field of view, degrees")
+@click.option("--seed", default=0, show_default=True, help="ai2thor: planner seed")
 @one_line_errors
-def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy):
+def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, videos_per_scene, actions, resolution, fov, seed):
     """Import a posed image sequence SRC as a frame dataset (one scene, one video, frames in
     the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json."""
     from nrc_data.ingest import rgbd_folder, transforms_json
     from nrc_data.ingest.common import parse_size
 
     size = parse_size(resize)
-    if fmt == "transforms-json":
+    if fmt == "ai2thor":
+        from nrc_data.ingest.ai2thor import collect_thor, make_controller
+
+        cfg = PlannerConfig()
+        scenes = [name.strip() for name in str(src).split(",") if name.strip()]
+        manifest = collect_thor(make_controller(resolution, resolution, fov, cfg), out, scenes, videos_per_scene,
+                                actions, cfg, seed)
+    elif fmt == "transforms-json":
         manifest, skipped = transforms_json.ingest(src, out, size, skip_missing)
         if skipped:
             click.echo(f"skipped {len(skipped)} listed frame(s) whose image is missing, first {skipped[0]}", err=True)

@@ -54,37 +54,26 @@ class AgentState:
     pitch: float = 0.0  # degrees, positive looks down
 
 
-class FreeSpace:
-    """Where the agent may stand: a fine clearance map and a coarse grid for path search."""
+class GridSpace:
+    """Where the agent may stand: a coarse 0.25 m grid for path search (cells whose centre is
+    free, ``coarse`` (NX, NZ) bool, cell (0, 0) starting at ``origin``) and a point test
+    ``clear(x, z)`` for collisions. Subclasses say what free means."""
 
-    def __init__(self, scene: Scene, radius: float):
-        self.radius = radius
-        free = (~scene.occupancy.blocked).astype(np.uint8)
-        self.clearance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * RES
-        # A cell's centre stands for any point in it, and obstacles are rasterised outwards:
-        # ask for 1.5 cells more than the radius so the real distance is at least the radius.
-        self.need = radius + 1.5 * RES
-        f = int(round(CELL / RES))
-        nx, nz = self.clearance.shape[0] // f, self.clearance.shape[1] // f
-        centres = self.clearance[f // 2::f, f // 2::f][:nx, :nz]
-        self.coarse = centres >= self.need + 0.05
+    def __init__(self, coarse: np.ndarray, origin: tuple[float, float] = (0.0, 0.0)):
+        self.coarse, self.origin = coarse, origin
 
     def clear(self, x: float, z: float) -> bool:
-        i, k = int(math.floor(x / RES)), int(math.floor(z / RES))
-        if not (0 <= i < self.clearance.shape[0] and 0 <= k < self.clearance.shape[1]):
-            return False
-        return bool(self.clearance[i, k] >= self.need)
+        raise NotImplementedError
 
     def segment_clear(self, x0: float, z0: float, x1: float, z1: float) -> bool:
         n = max(2, int(math.ceil(math.hypot(x1 - x0, z1 - z0) / (RES / 2))) + 1)
         return all(self.clear(x0 + (x1 - x0) * s, z0 + (z1 - z0) * s) for s in np.linspace(0, 1, n))
 
     def cell_of(self, x: float, z: float) -> tuple[int, int]:
-        return int(x // CELL), int(z // CELL)
+        return int((x - self.origin[0]) // CELL), int((z - self.origin[1]) // CELL)
 
-    @staticmethod
-    def centre(cell: tuple[int, int]) -> tuple[float, float]:
-        return (cell[0] + 0.5) * CELL, (cell[1] + 0.5) * CELL
+    def centre(self, cell: tuple[int, int]) -> tuple[float, float]:
+        return self.origin[0] + (cell[0] + 0.5) * CELL, self.origin[1] + (cell[1] + 0.5) * CELL
 
     def distances(self, sources: list[tuple[int, int]]) -> np.ndarray:
         """Grid steps from the nearest source to every coarse cell (8-connected, no corner
@@ -122,7 +111,49 @@ class FreeSpace:
         return best
 
 
-def start_states(free: FreeSpace, n_videos: int, rotate_step: float, rng: np.random.Generator) -> list[AgentState]:
+class FreeSpace(GridSpace):
+    """Free space of a procedural scene: a fine clearance map (metres to the nearest wall or
+    furniture) and the coarse cells whose centre clears the agent with a margin."""
+
+    def __init__(self, scene: Scene, radius: float):
+        self.radius = radius
+        free = (~scene.occupancy.blocked).astype(np.uint8)
+        self.clearance = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * RES
+        # A cell's centre stands for any point in it, and obstacles are rasterised outwards:
+        # ask for 1.5 cells more than the radius so the real distance is at least the radius.
+        self.need = radius + 1.5 * RES
+        f = int(round(CELL / RES))
+        nx, nz = self.clearance.shape[0] // f, self.clearance.shape[1] // f
+        centres = self.clearance[f // 2::f, f // 2::f][:nx, :nz]
+        super().__init__(centres >= self.need + 0.05)
+
+    def clear(self, x: float, z: float) -> bool:
+        i, k = int(math.floor(x / RES)), int(math.floor(z / RES))
+        if not (0 <= i < self.clearance.shape[0] and 0 <= k < self.clearance.shape[1]):
+            return False
+        return bool(self.clearance[i, k] >= self.need)
+
+
+class ReachableSpace(GridSpace):
+    """Free space known only as reachable grid positions (AI2-THOR's GetReachablePositions):
+    a point is clear within ``tolerance`` of one of them; the simulator has the last word."""
+
+    def __init__(self, positions: list[tuple[float, float]], tolerance: float = 0.18):
+        if not positions:
+            raise ValueError("no reachable positions")
+        pts = np.array(positions, float)
+        origin = (float(pts[:, 0].min()) - CELL / 2, float(pts[:, 1].min()) - CELL / 2)
+        cells = np.floor((pts - origin) / CELL).astype(int)
+        coarse = np.zeros(cells.max(0) + 1, bool)
+        coarse[cells[:, 0], cells[:, 1]] = True
+        super().__init__(coarse, origin)
+        self.points, self.tolerance = pts, tolerance
+
+    def clear(self, x: float, z: float) -> bool:
+        return bool((np.hypot(self.points[:, 0] - x, self.points[:, 1] - z) <= self.tolerance).any())
+
+
+def start_states(free: GridSpace, n_videos: int, rotate_step: float, rng: np.random.Generator) -> list[AgentState]:
     """Distinct start poses, one per video; video v's start does not depend on n_videos."""
     cells = free.largest_component()
     if not cells:
@@ -161,7 +192,7 @@ def step(state: AgentState, action: str, cfg: PlannerConfig) -> AgentState:
 class Explorer:
     """Chooses one action at a time for one video."""
 
-    def __init__(self, free: FreeSpace, cfg: PlannerConfig, rng: np.random.Generator):
+    def __init__(self, free: GridSpace, cfg: PlannerConfig, rng: np.random.Generator):
         self.free, self.cfg, self.rng = free, cfg, rng
         self.visited = np.zeros(free.coarse.shape, bool)
         self.goal: tuple[int, int] | None = None
@@ -268,7 +299,7 @@ class Explorer:
         return None
 
 
-def plan_video(free: FreeSpace, start: AgentState, n_actions: int, cfg: PlannerConfig,
+def plan_video(free: GridSpace, start: AgentState, n_actions: int, cfg: PlannerConfig,
                rng: np.random.Generator) -> tuple[list[AgentState], list[str]]:
     """``n_actions`` states and the action taken after each: frame t sees states[t]."""
     explorer = Explorer(free, cfg, rng)

@@ -9,7 +9,9 @@ rotation is [M r, -M u, M f] (determinant +1). ``fieldOfView`` is vertical.
 
 from __future__ import annotations
 
+import json
 import math
+import zlib
 
 import numpy as np
 
@@ -40,3 +42,132 @@ def from_event_metadata(metadata: dict, width: int, height: int) -> tuple[np.nda
     agent = metadata["agent"]
     pose = thor_cam2world(metadata["cameraPosition"], agent["rotation"]["y"], agent["cameraHorizon"])
     return thor_intrinsics(metadata["fov"], width, height), pose
+
+
+# --- the live backend: the planner drives a THOR controller ------------------------------------
+#
+# The planner works in the z-flipped (right-handed) world, where its yaw psi relates to THOR's
+# rotation.y theta by psi = 180 - theta (forward (sin psi, cos psi) = (sin theta, -cos theta)),
+# so the planner's RotateLeft (psi up) is THOR's RotateLeft (theta down) and the names carry
+# over unchanged.
+
+STRUCTURE = {"wall": "Wall", "floor": "Floor", "ceiling": "Ceiling"}
+
+
+def planner_yaw(rotation_y_deg: float) -> float:
+    """The planner's yaw (nrc_data.camera's convention) of a THOR agent's rotation.y."""
+    return (180.0 - rotation_y_deg) % 360.0
+
+
+def _agent_state(metadata: dict):
+    from ..planner import AgentState
+
+    agent = metadata["agent"]
+    return AgentState(agent["position"]["x"], -agent["position"]["z"], planner_yaw(agent["rotation"]["y"]),
+                      agent["cameraHorizon"])
+
+
+def thor_class_id(name: str) -> int:
+    """A class id that is the same in every scene and run: the simulator's ids for the
+    categories it shares with THOR, a stable hash above 1000 for the others."""
+    from ..sim.objects import CLASS_IDS
+
+    return CLASS_IDS.get(name) or 1000 + zlib.crc32(name.encode()) % 60000
+
+
+def _class_name(obj_id: str, types: dict[str, str]) -> str:
+    if obj_id in types:
+        return types[obj_id]
+    head = obj_id.split("|")[0].lower()
+    return STRUCTURE.get(head, head.capitalize() or "Unknown")
+
+
+def thor_frame(event, scene: int, video: int, t: int, action: str, ids: dict[str, int]):
+    """A contract Frame from a THOR event: RGB, depth (metres), instance ids numbered per scene
+    in order of first sight, classes by objectType (walls, floors, ceilings by id prefix)."""
+    from ..frames import DEPTH_SCALE, Frame
+
+    h, w = event.frame.shape[:2]
+    K, pose = from_event_metadata(event.metadata, w, h)
+    types = {o["objectId"]: o["objectType"] for o in event.metadata.get("objects", [])}
+    colours, inverse = np.unique(event.instance_segmentation_frame.reshape(-1, 3), axis=0, return_inverse=True)
+    lut = np.zeros(len(colours), np.uint16)
+    instances = {}
+    for j, colour in enumerate(colours):
+        obj = event.color_to_object_id.get(tuple(int(c) for c in colour))
+        if obj is None:
+            continue  # an unlabelled colour: void
+        iid = ids.setdefault(obj, len(ids) + 1)
+        name = _class_name(obj, types)
+        instances[str(iid)] = {"class_id": thor_class_id(name), "class_name": name}
+        lut[j] = iid
+    record = {"schema_version": 1, "scene": scene, "video": video, "t": t, "action": action, "width": w, "height": h,
+              "K": K.tolist(), "cam2world": pose.tolist(), "depth_scale": DEPTH_SCALE,
+              "instances": dict(sorted(instances.items(), key=lambda kv: int(kv[0])))}
+    inst = lut[inverse.ravel()].reshape(h, w)
+    return Frame(np.ascontiguousarray(event.frame, np.uint8), np.asarray(event.depth_frame, np.float32), inst, record)
+
+
+def _action_args(action: str, cfg) -> dict:
+    if action == "MoveAhead":
+        return {"moveMagnitude": cfg.move_step}
+    if action in ("RotateLeft", "RotateRight"):
+        return {"degrees": cfg.rotate_step}
+    return {"degrees": cfg.look_step}
+
+
+def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, actions: int, cfg, seed: int):
+    """Every frame of ``videos`` videos of ``actions`` actions in one THOR scene."""
+    from ..planner import Explorer, ReachableSpace, start_states
+
+    controller.reset(scene=scene_name)
+    reachable = controller.step(action="GetReachablePositions").metadata["actionReturn"]
+    if not reachable:
+        raise ValueError(f"{scene_name}: THOR reports no reachable positions")
+    space = ReachableSpace([(p["x"], -p["z"]) for p in reachable])
+    y = reachable[0]["y"]
+    ids: dict[str, int] = {}
+    starts = start_states(space, videos, cfg.rotate_step, np.random.default_rng([seed, scene, 1]))
+    for video, start in enumerate(starts):
+        event = controller.step(action="TeleportFull", x=start.x, y=y, z=-start.z,
+                                rotation={"x": 0.0, "y": planner_yaw(start.yaw), "z": 0.0}, horizon=0.0,
+                                standing=True)  # planner_yaw is its own inverse
+        explorer = Explorer(space, cfg, np.random.default_rng([seed, scene, 2 + video]))
+        for t in range(actions):
+            action = explorer.act(_agent_state(event.metadata))
+            yield thor_frame(event, scene, video, t, action, ids)
+            event = controller.step(action=action, **_action_args(action, cfg))
+
+
+def collect_thor(controller, out, scene_names: list[str], videos: int, actions: int, cfg, seed: int = 0) -> dict:
+    """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect."""
+    from dataclasses import asdict
+
+    from ..frames import FrameReader, FrameStore
+
+    store = FrameStore(out)
+    store.claim({"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
+                 "actions": actions, "planner": asdict(cfg)})
+    store.shards.remove_stale_temps("frames")
+    done = set(store.completed_scenes())
+    for scene, name in enumerate(scene_names):
+        if scene not in done:
+            store.write_shard(scene, thor_scene_frames(controller, name, scene, videos, actions, cfg, seed), 95)
+    seen: dict[str, str] = {}
+    with FrameReader(store.root) as reader:
+        for scene in store.completed_scenes():
+            for row in store.read_part(scene)[0].to_pylist():
+                for inst in json.loads(reader.read(row, "json"))["instances"].values():
+                    seen[str(inst["class_id"])] = inst["class_name"]
+    return store.finalize(dict(sorted(seen.items(), key=lambda kv: int(kv[0]))))
+
+
+def make_controller(width: int, height: int, fov: float, cfg):
+    """An AI2-THOR controller set up for collection (needs the ``thor`` extra: ai2thor)."""
+    try:
+        from ai2thor.controller import Controller
+    except ImportError:
+        raise ValueError("--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)") from None
+    return Controller(width=width, height=height, fieldOfView=fov, gridSize=cfg.move_step,
+                      rotateStepDegrees=cfg.rotate_step, snapToGrid=False, renderDepthImage=True,
+                      renderInstanceSegmentation=True)
