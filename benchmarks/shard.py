@@ -4,7 +4,9 @@ plan_*: planning pairs (windows, pair drawing, angles, splits, permutation, shar
 over a synthetic 1.5M-frame index (500 scenes x 10 videos x 300 frames, index rows only), in
 a child process so that its peak RSS is its own.
 write_ratio_vs_copy: writing pair shards from a real collected dataset, in bytes/s, over a
-plain copy of the same frame bytes (read by offset in frame order) into a tar, same run.
+plain copy of the same frame bytes (read by offset in frame order) into a tar, same run; the
+copy is fsynced before it ends, as each shard is (write_ratio_vs_unsynced_copy: against a
+copy left in the page cache).
 
     python benchmarks/shard.py [--scenes 500] [--videos 10] [--frames 300]
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -26,6 +29,7 @@ import pyarrow.parquet as pq
 
 from nrc_data import schemas
 from nrc_data.camera import pose_from_heading
+from nrc_data.fileio import sha256_file
 from nrc_data.collect import CollectConfig, collect
 from nrc_data.frames import FrameReader, frame_key, load_manifest
 from nrc_data.shard import FrameIndex, ShardConfig, order_pairs, plan_candidates, select, shard, write_shards
@@ -63,7 +67,8 @@ def plan_child(index_path: str) -> None:
     """Run in a child: time planning over the index, print seconds and peak RSS."""
     start = time.perf_counter()
     root = Path(index_path).parent
-    index = FrameIndex.load(root, {"index": {"path": Path(index_path).name}})
+    manifest = {"kind": "frames", "index": {"path": Path(index_path).name, "sha256": sha256_file(Path(index_path))}}
+    index = FrameIndex.load(root, manifest)
     cfg = ShardConfig(window=5, max_angle=45.0)
     plan = plan_candidates(index, cfg)
     plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
@@ -91,17 +96,27 @@ def write_ratio(tmp: Path) -> dict:
 
     frames = {r["key"]: r for r in pq.read_table(data / "frames.parquet").to_pylist()}
     needed = sorted(k for r in pq.read_table(pairs / "pairs.parquet").to_pylist() for k in (r["src_key"], r["tgt_key"]))
-    start = time.perf_counter()
-    with FrameReader(data) as reader, open(tmp / "copy.tar", "wb") as f:
-        writer = TarShardWriter(f)
-        for i, key in enumerate(needed):
-            for field in ("rgb", "depth", "inst"):
-                writer.add(f"c{i:09d}.{field}", reader.read(frames[key], field))
-        writer.close()
-    t_copy = time.perf_counter() - start
-    copied = writer.offset
-    return {"write_bytes_per_s": written / t_write, "copy_bytes_per_s": copied / t_copy,
-            "write_ratio_vs_copy": (written / t_write) / (copied / t_copy), "pairs_written": manifest["counts"]["pairs"]}
+
+    def plain_copy(path: Path, durable: bool) -> float:
+        """Bytes/s copying the same frame fields, by offset in frame order, into one tar."""
+        start = time.perf_counter()
+        with FrameReader(data) as reader, open(path, "wb") as f:
+            writer = TarShardWriter(f)
+            for i, key in enumerate(needed):
+                for field in ("rgb", "depth", "inst"):
+                    writer.add(f"c{i:09d}.{field}", reader.read(frames[key], field))
+            writer.close()
+            if durable:  # as every shard the sharder writes is, before its rename
+                f.flush()
+                os.fsync(f.fileno())
+        return writer.offset / (time.perf_counter() - start)
+
+    synced = plain_copy(tmp / "copy-synced.tar", durable=True)
+    unsynced = plain_copy(tmp / "copy.tar", durable=False)
+    rate = written / t_write
+    return {"write_bytes_per_s": rate, "copy_bytes_per_s": synced, "copy_unsynced_bytes_per_s": unsynced,
+            "write_ratio_vs_copy": rate / synced, "write_ratio_vs_unsynced_copy": rate / unsynced,
+            "pairs_written": manifest["counts"]["pairs"]}
 
 
 def main() -> None:
@@ -126,8 +141,10 @@ def main() -> None:
         "benchmark": "shard", "plan_frames": n, "plan_s": round(plan["plan_s"], 2),
         "plan_peak_rss_mb": round(plan["plan_peak_rss_mb"], 1), "plan_pairs": plan["pairs"],
         "write_ratio_vs_copy": round(ratio["write_ratio_vs_copy"], 3),
+        "write_ratio_vs_unsynced_copy": round(ratio["write_ratio_vs_unsynced_copy"], 3),
         "write_mb_per_s": round(ratio["write_bytes_per_s"] / 1e6, 1),
         "copy_mb_per_s": round(ratio["copy_bytes_per_s"] / 1e6, 1),
+        "copy_unsynced_mb_per_s": round(ratio["copy_unsynced_bytes_per_s"] / 1e6, 1),
         "pairs_written": ratio["pairs_written"],
     }))
 
