@@ -90,7 +90,7 @@ def collect(out, scenes, videos_per_scene, actions, seed, workers, resolution, f
         manifest = collect_frames(out, cfg, scene_range, workers=workers, progress=bar)
     except KeyboardInterrupt:
         bar.close()
-        click.echo(f"nrc-data collect: interrupted; finished scenes are kept, run the same command to resume", err=True)
+        click.echo("nrc-data collect: interrupted; finished scenes are kept, run the same command to resume", err=True)
         sys.exit(130)
     bar.close()
     c = manifest["counts"]

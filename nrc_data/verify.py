@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 
 from . import schemas
 from .fileio import sha256_file
-from .frames import DatasetError, decode_png16, decode_rgb, frame_key, load_manifest
+from .frames import decode_png16, decode_rgb, frame_key, load_manifest
 from .tar import TarFormatError, iter_members, split_member_name
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}

@@ -33,7 +33,7 @@ class CodebookConfig:
 
     def __post_init__(self):
         if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
-            raise ValueError(f"codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
+            raise ValueError("codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
         if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
             raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
 

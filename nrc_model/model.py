@@ -4,8 +4,6 @@ codes, decode (rgb, sigma) and composite."""
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 
@@ -79,6 +77,3 @@ class NRC(nn.Module):
         out["psnr"] = -10.0 * torch.log10(final.detach().clamp_min(1e-10))
         return out
 
-
-def psnr_from_mse(mse: float) -> float:
-    return -10.0 * math.log10(max(mse, 1e-10))

@@ -1,7 +1,6 @@
 """Importers and the exporter: round trips, conversions with known answers, bad input."""
 
 import json
-import shutil
 
 import cv2
 import numpy as np
