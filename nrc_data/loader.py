@@ -18,6 +18,8 @@ import glob
 import json
 import random
 import warnings
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
@@ -183,15 +185,37 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst")) -> dict:
     return out
 
 
-def decode_pairs(samples: Iterable[dict], maps: Sequence[str], skipped: list[int]) -> Iterator[dict]:
-    """decode_pair over a stream; corrupt samples are skipped, counted in ``skipped[0]`` and
-    reported with a warning naming the sample and its shard."""
-    for sample in samples:
+def decode_pairs(samples: Iterable[dict], maps: Sequence[str], skipped: list[int], threads: int = 1) -> Iterator[dict]:
+    """decode_pair over a stream, in order, on ``threads`` threads (both decoders release the
+    GIL); corrupt samples are skipped, counted in ``skipped[0]`` and reported with a warning
+    naming the sample and its shard."""
+
+    def deliver(job):
         try:
-            yield decode_pair(sample, maps)
+            return job.result() if isinstance(job, Future) else decode_pair(job, maps)
         except CorruptSample as e:
             skipped[0] += 1
-            warnings.warn(f"skipping corrupt sample: {e}", stacklevel=2)
+            warnings.warn(f"skipping corrupt sample: {e}", stacklevel=3)
+            return None
+
+    if threads <= 1:
+        for sample in samples:
+            pair = deliver(sample)
+            if pair is not None:
+                yield pair
+        return
+    with ThreadPoolExecutor(threads) as pool:
+        pending: deque = deque()
+        for sample in samples:
+            pending.append(pool.submit(decode_pair, sample, maps))
+            while len(pending) >= 2 * threads:
+                pair = deliver(pending.popleft())
+                if pair is not None:
+                    yield pair
+        while pending:
+            pair = deliver(pending.popleft())
+            if pair is not None:
+                yield pair
 
 
 def sample_rays(pairs: Iterable[dict], n_rays: int, rng: np.random.Generator) -> Iterator[dict]:
@@ -304,12 +328,16 @@ class LoaderConfig:
     """per-pixel maps to decode when the shards hold them"""
     compact: bool = False
     """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
+    decode_threads: int = 1
+    """threads decoding in each worker, or in the main process without workers"""
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.epoch_pairs < 1:
             raise ValueError(f"epoch_pairs must be at least 1, got {self.epoch_pairs}")
+        if self.decode_threads < 1:
+            raise ValueError(f"decode_threads must be at least 1, got {self.decode_threads}")
         if self.rays is not None and self.rays < 1:
             raise ValueError(f"rays must be at least 1, got {self.rays}")
         unknown = set(self.maps) - set(MAP_FIELDS)
@@ -346,7 +374,7 @@ class PairStream(torch.utils.data.IterableDataset):
             size = min(cfg.shuffle_buffer, 4 * mine * cfg.batch_size)
             stream = wds.shuffle(size, initial=size, rng=rng)(stream)
         skipped = [0]
-        pairs = decode_pairs(stream, cfg.maps, skipped)
+        pairs = decode_pairs(stream, cfg.maps, skipped, cfg.decode_threads)
         if cfg.rays:
             pairs = sample_rays(pairs, cfg.rays, np.random.default_rng(seed))
         reported = 0
@@ -388,7 +416,7 @@ class PairLoader:
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                compact: bool = False, pin_memory: bool = False) -> PairLoader:
+                compact: bool = False, decode_threads: int | None = None, pin_memory: bool = False) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
@@ -397,7 +425,8 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``rays``, rays_o, rays_d, rays_rgb (B, R, 3), rays_uv (B, R, 2), rays_depth (B, R).
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
-    converts on the device. ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
+    converts on the device. ``decode_threads`` (default: 2 without workers, else 1) decode in
+    parallel threads. ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
     need it given."""
     urls, count = resolve_shards(shards, split)
     if epoch_pairs is None:
@@ -406,7 +435,10 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         epoch_pairs = count
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
+    if decode_threads is None:  # measured here: threads help the main process, not workers
+        decode_threads = 2 if num_workers == 0 else 1
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
-                       shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact)
+                       shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
+                       decode_threads=decode_threads)
     return PairLoader(PairStream(urls, cfg), num_workers=num_workers, pin_memory=pin_memory)
 
