@@ -228,7 +228,7 @@ def bench_loader(pairs, batches, batch_size, workers, no_progress):
                    "ai2thor: SRC is a comma-separated list of THOR scenes, collected live by the planner")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
 @click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
-@click.option("--skip-missing", is_flag=True, help="transforms-json: skip listed frames whose image is missing")
+@click.option("--skip-missing", is_flag=True, help="skip frames whose image (transforms-json) or pose (rgbd-folder) is missing or invalid")
 @click.option("--intrinsics", type=click.Path(path_type=Path), default=None, help="rgbd-folder: a 3x3 (or 4x4) matrix file")
 @click.option("--fx", type=float, default=None)
 @click.option("--fy", type=float, default=None)
@@ -265,7 +265,9 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
             K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         else:
             raise ValueError("rgbd-folder needs --intrinsics FILE or all of --fx --fy --cx --cy")
-        manifest = rgbd_folder.ingest(src, out, K, size)
+        manifest, skipped = rgbd_folder.ingest(src, out, K, size, skip_missing)
+        if skipped:
+            click.echo(f"skipped {len(skipped)} frame(s) with a missing or invalid pose, first {skipped[0]}", err=True)
     click.echo(f"{out}: {manifest['counts']['frames']} frames")
 
 
@@ -273,10 +275,13 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--format", "fmt", type=click.Choice(["transforms-json"]), required=True)
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="directory to write")
+@click.option("--scene", type=int, default=None, help="the scene to export (needed when DATA holds several videos)")
+@click.option("--video", type=int, default=None, help="the video of --scene to export")
 @one_line_errors
-def export(data, fmt, out):
-    """Export the frame dataset DATA for other NeRF tools: OUT/transforms.json (OpenGL
-    camera-to-world, per-frame intrinsics), OUT/images/, OUT/depth/ (16-bit mm)."""
+def export(data, fmt, out, scene, video):
+    """Export one video of the frame dataset DATA for other NeRF tools (one transforms.json is
+    one scene): OUT/transforms.json (OpenGL camera-to-world, per-frame intrinsics),
+    OUT/images/, OUT/depth/ (16-bit mm)."""
     from nrc_data.ingest.export import export_transforms_json
 
-    click.echo(f"wrote {export_transforms_json(data, out)}")
+    click.echo(f"wrote {export_transforms_json(data, out, scene, video)}")

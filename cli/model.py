@@ -112,7 +112,7 @@ split_options = [
     click.option("--protocol", type=click.Choice(["paper", "all"]), default="paper", show_default=True,
                  help="paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"),
     click.option("--max-frames", type=int, default=None, help="at most this many frames, evenly spaced"),
-    click.option("--device", default="cpu", show_default=True),
+    click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True),
     click.option("--no-progress", is_flag=True, help="no progress bar"),
 ]
 
@@ -181,7 +181,8 @@ def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device
     to it, from different frames (the paper's Figure 1)."""
     from nrc_model.evaluate import codebook_sheet
 
-    click.echo(f"wrote {codebook_sheet(checkpoint, frames, out, split_from, split, max_frames or 64, device=device)}")
+    max_frames = 64 if max_frames is None else max_frames
+    click.echo(f"wrote {codebook_sheet(checkpoint, frames, out, split_from, split, max_frames, device=device)}")
 
 
 @main.command()

@@ -21,13 +21,13 @@ from nrc_data.frames import DatasetError, FrameReader, decode_png16, decode_rgb,
 from .config import ModelConfig
 from .metrics import BACKGROUND_CLASSES, adjusted_rand_index, depth_order_accuracy, foreground_ari
 from .model import NRC
-from .train import load_checkpoint
+from .train import load_checkpoint, state_dict_error
 
-# The paper's protocol: the 20 largest THOR categories it lists (those our simulator has), and
-# the ceiling. Wall, Sofa, ShelvingUnit, FloorLamp and HousePlant are not in its list.
-PAPER_CLASSES = ("ArmChair", "Bathtub", "Bed", "Cabinet", "Dresser", "Chair", "CounterTop", "Desk",
-                 "CoffeeTable", "DiningTable", "SideTable", "Floor", "Fridge", "Television", "TVStand",
-                 "Toilet", "Ceiling")
+# The paper's protocol: the 20 largest THOR categories it lists, and the ceiling. Wall, Sofa,
+# ShelvingUnit, FloorLamp and HousePlant are not in its list.
+PAPER_CLASSES = ("ArmChair", "Bathtub", "BathtubBasin", "Bed", "Cabinet", "Drawer", "Dresser", "Chair",
+                 "CounterTop", "Curtains", "Desk", "Desktop", "CoffeeTable", "DiningTable", "SideTable", "Floor",
+                 "Fridge", "Television", "TVStand", "Toilet", "Ceiling")
 PROTOCOLS = ("paper", "all")
 
 
@@ -40,7 +40,11 @@ def load_model(checkpoint: Path, device: str = "cpu") -> NRC:
         model = NRC(ModelConfig.from_dict(state["model_config"]))
         model.load_state_dict(state["model"])
     except (ValueError, RuntimeError, TypeError) as e:
-        raise ValueError(f"{checkpoint}: does not fit its model config ({str(e).splitlines()[0]})") from None
+        raise ValueError(f"{checkpoint}: does not fit its model config ({state_dict_error(e)})") from None
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"--device must be cpu or cuda, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device here")
     return model.to(device).eval()
 
 
@@ -58,6 +62,8 @@ def select_frames(frames: Path, split_from: Path | None = None, split: str = "te
     """Index rows of the frames to evaluate: those of ``split``'s scenes when ``split_from``
     names a pair dataset made from ``frames``; at most ``max_frames``, evenly spaced."""
     frames = Path(frames)
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"--max-frames must be at least 1, got {max_frames}")
     manifest = load_manifest(frames, kind="frames")
     rows = load_index(frames, manifest).to_pylist()
     if split_from is not None:
@@ -234,11 +240,11 @@ def object_depths(frame: Frame, segments: np.ndarray, pred_depth: np.ndarray, pr
                   min_pixels: int = 20) -> list[tuple[float, float]]:
     """(ground truth, predicted) depth per object of a frame, by the paper's protocol: truth is
     the mean depth over the object's mask, the prediction the mean predicted depth over the
-    segment with the largest IoU with that mask."""
-    evaluated, _ = protocol_masks(frame, protocol)
+    segment with the largest IoU with that mask. Walls, floors and ceilings are not objects."""
+    _, objects = protocol_masks(frame, protocol)  # objects: not walls, floors or ceilings
     out = []
     seg_ids = np.unique(segments)
-    for obj in np.unique(frame.inst[evaluated]):
+    for obj in np.unique(frame.inst[objects]):
         mask = (frame.inst == obj) & (frame.depth > 0)
         if mask.sum() < min_pixels:
             continue
@@ -255,6 +261,8 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
     with NRC's rendered depth. Writes ``out`` (JSON)."""
     if pairs < 1:
         raise ValueError(f"--pairs must be at least 1, got {pairs}")
+    if stride < 1:
+        raise ValueError(f"--stride must be at least 1, got {stride}")
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)
     k = model.codebook.active_codes() if model.cfg.codebook.learned_size else model.cfg.codebook.fixed_codes
@@ -268,15 +276,16 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
                 for i in range(len(objs)):
                     for j in range(i + 1, len(objs)):
                         if objs[i][0] != objs[j][0]:
-                            candidates[name].append((objs[i][0] < objs[j][0], objs[i][1] < objs[j][1]))
+                            candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
         if progress:
             progress(min(start + 16, len(rows)), len(rows))
     rng = np.random.default_rng(seed)
     result = {"protocol": protocol, "frames": len(rows), "checkpoint": str(checkpoint)}
     for name, cands in candidates.items():
         picked = [cands[i] for i in rng.permutation(len(cands))[:pairs]]
-        acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked])
-        entry = {"accuracy": None if acc != acc else acc, "n_pairs": len(picked)}
+        acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])
+        ties = sum(p[1] == p[2] for p in picked)
+        entry = {"accuracy": None if acc != acc else acc, "n_pairs": len(picked), "ties": ties}
         if name == "nrc":
             result.update(entry)
         else:

@@ -47,7 +47,13 @@ def foreground_ari(instances: np.ndarray, pred: np.ndarray, foreground: np.ndarr
     return adjusted_rand_index(instances[foreground], pred[foreground])
 
 
-def depth_order_accuracy(gt_near: np.ndarray, pred_near: np.ndarray) -> float:
-    """Fraction of object pairs whose predicted order (which is nearer) matches the truth."""
-    gt_near, pred_near = np.asarray(gt_near, bool), np.asarray(pred_near, bool)
-    return float((gt_near == pred_near).mean()) if gt_near.size else float("nan")
+def depth_order_accuracy(gt_a_nearer, pred_a, pred_b) -> float:
+    """Fraction of object pairs (a, b) whose predicted depths order them as the truth does
+    (``gt_a_nearer``); a tie in the prediction (both objects' best segment is the same) counts
+    half, as a coin toss would."""
+    gt = np.asarray(gt_a_nearer, bool)
+    pa, pb = np.asarray(pred_a, float), np.asarray(pred_b, float)
+    if gt.size == 0:
+        return float("nan")
+    score = np.where(pa == pb, 0.5, ((pa < pb) == gt).astype(float))
+    return float(score.mean())

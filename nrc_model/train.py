@@ -165,7 +165,15 @@ def load_checkpoint(path: Path) -> dict:
         raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
+    model = state.get("model", {})
+    if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
+        model["codebook.drawn"] = model.pop("codebook.active_seen")
     return state
+
+
+def state_dict_error(e: Exception) -> str:
+    """torch's load_state_dict error on one line, with the keys that do not fit."""
+    return " ".join(line.strip() for line in str(e).splitlines())[:300]
 
 
 def batch_to(batch: dict, device: torch.device) -> dict:
@@ -217,7 +225,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
         try:
             model.encoder.load_state_dict(encoder)
         except RuntimeError as e:
-            raise ValueError(f"{cfg.init_from}: its encoder does not fit this config ({str(e).splitlines()[0]})") from None
+            raise ValueError(f"{cfg.init_from}: its encoder does not fit this config ({state_dict_error(e)})") from None
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = 0
     if state is not None:

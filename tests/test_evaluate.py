@@ -48,7 +48,7 @@ def test_object_depths_follow_the_best_overlapping_segment():
     segments = np.repeat(np.array([[0, 0, 0, 0, 1, 1, 2, 2]]), 4, 0)  # wall+floor merged
     pred = np.repeat(np.array([[5, 5, 5, 5, 9, 9, 7, 7]], np.float32), 4, 0)
     got = object_depths(frame, segments, pred, "all", min_pixels=1)
-    assert got == [(1.0, 5.0), (2.0, 5.0), (3.0, 9.0), (4.0, 7.0)]
+    assert got == [(3.0, 9.0), (4.0, 7.0)]  # the sofa and the bed; walls and floors are not objects
 
 
 def run(*args):

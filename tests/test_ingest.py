@@ -26,15 +26,21 @@ def records(root):
 
 @pytest.fixture
 def exported(tiny_dataset, tmp_path):
-    assert run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "tj").exit_code == 0
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "tj", "--scene", 1, "--video", 0)
+    assert result.exit_code == 0, result.output
     return tmp_path / "tj"
+
+
+def video_records(root, scene, video):
+    rows, recs = records(root)
+    return [r for r in recs if (r["scene"], r["video"]) == (scene, video)]
 
 
 def test_transforms_json_round_trip_preserves_poses(tiny_dataset, exported, tmp_path):
     result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
     assert result.exit_code == 0, result.output
     assert run("verify", tmp_path / "d", "--decode").exit_code == 0
-    _, original = records(tiny_dataset)
+    original = video_records(tiny_dataset, 1, 0)
     _, imported = records(tmp_path / "d")
     assert len(imported) == len(original)
     for a, b in zip(original, imported):
@@ -51,7 +57,7 @@ def test_a_simulated_sequence_exported_and_reimported_reprojects(exported, tmp_p
     assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
     rows, recs = records(tmp_path / "d")
     agree = total = 0
-    for i in range(0, 10):
+    for i in range(0, 9):
         a, b = (rows[i], recs[i]), (rows[i + 2], recs[i + 2])
         da = decode_png16(read_field(tmp_path / "d", a[0], "depth")) * 1e-3
         db = decode_png16(read_field(tmp_path / "d", b[0], "depth")) * 1e-3
@@ -62,6 +68,11 @@ def test_a_simulated_sequence_exported_and_reimported_reprojects(exported, tmp_p
         total += inside.sum()
         agree += (np.abs(db[v[inside], u[inside]] - z[inside]) < 0.05 + 0.02 * z[inside]).sum()
     assert total > 0 and agree / total > 0.85  # the rest: occlusions and edges
+
+
+def test_export_needs_a_video_when_there_are_several(tiny_dataset, tmp_path):
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "x")
+    assert result.exit_code == 2 and "pick one with --scene and --video" in result.output
 
 
 def test_thor_conversion_on_known_answers():
@@ -112,8 +123,12 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
 
 @pytest.mark.parametrize("damage,message", [
     (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", (np.eye(4) * 2).tolist()), "not a rigid transform"),
-    (lambda doc, d: cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8)), "pass --resize"),
+    (lambda doc, d: [cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8))]
+     + [(f.pop("w"), f.pop("h"), f.pop("depth_file_path")) for f in doc["frames"]], "pass --resize"),
     (lambda doc, d: [f.pop("fl_x") for f in doc["frames"]], "no intrinsics"),
+    (lambda doc, d: [f.__setitem__("w", 80) for f in doc["frames"]], "the file says w 80"),
+    (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
+    (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
 ])
 def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
     doc = json.loads((exported / "transforms.json").read_text())
@@ -151,6 +166,12 @@ def test_rgbd_folder_imports_frames_in_index_order(tiny_dataset, tmp_path):
 
 def test_bad_rgbd_folder_input(tiny_dataset, tmp_path):
     src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    np.savetxt(src / "frame-000004.pose.txt", np.full((4, 4), -np.inf))  # ScanNet's lost tracking
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "frame-000004" in result.output
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt",
+                 "--out", tmp_path / "s", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output and "5 frames" in result.output
     (tmp_path / "bad.txt").write_text("1 2\n3")
     result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", tmp_path / "bad.txt", "--out", tmp_path / "d")
     assert result.exit_code == 2 and "bad.txt" in result.output
@@ -170,3 +191,22 @@ def test_frames_without_depth_are_valid_and_shard_refuses_covisibility(exported,
     assert run("verify", tmp_path / "d").exit_code == 0
     result = run("shard", tmp_path / "d", "--out", tmp_path / "p", "--min-covisibility", 0.5)
     assert result.exit_code == 2 and "needs depth" in result.output
+
+
+def test_rgba_images_are_composited_on_white_and_an_empty_import_is_refused(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    path = exported / doc["frames"][0]["file_path"]
+    rgba = np.zeros((48, 48, 4), np.uint8)  # fully transparent
+    cv2.imwrite(str(path.with_suffix(".png")), rgba)
+    path.unlink()
+    doc["frames"][0]["file_path"] = doc["frames"][0]["file_path"].rsplit(".", 1)[0]  # NeRF-synthetic style
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, _ = records(tmp_path / "d")
+    first = cv2.imdecode(np.frombuffer(read_field(tmp_path / "d", rows[0], "rgb"), np.uint8), cv2.IMREAD_COLOR)
+    assert first.mean() > 250
+    for f in doc["frames"]:
+        f["file_path"] = "nowhere/" + f["file_path"]
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 2 and "no frame was imported" in result.output

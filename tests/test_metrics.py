@@ -42,6 +42,7 @@ def test_fg_ari_uses_only_foreground_and_is_nan_without_it():
     assert np.isnan(foreground_ari(inst, pred, np.zeros(6, bool)))
 
 
-def test_depth_order_accuracy():
-    assert depth_order_accuracy([True, False, True, True], [True, True, True, False]) == 0.5
-    assert np.isnan(depth_order_accuracy([], []))
+def test_depth_order_accuracy_counts_ties_half():
+    # pairs: right, wrong, right, tie
+    assert depth_order_accuracy([True, False, True, True], [1.0, 1.0, 2.0, 3.0], [2.0, 2.0, 3.0, 3.0]) == 2.5 / 4
+    assert np.isnan(depth_order_accuracy([], [], []))

@@ -52,15 +52,26 @@ def resize_frame(frame: SourceFrame, size: tuple[int, int] | None) -> SourceFram
     K = frame.K.copy()
     K[0, 0], K[0, 2], K[1, 1], K[1, 2] = K[0, 0] * sx, K[0, 2] * sx, K[1, 1] * sy, K[1, 2] * sy
     rgb = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
-    depth = None if frame.depth is None else cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST)
+    # INTER_NEAREST_EXACT samples at pixel centres (plain INTER_NEAREST is shifted by up to
+    # (scale - 1) / 2 pixels); depths are never blended.
+    depth = None if frame.depth is None else cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
     return SourceFrame(frame.name, rgb, depth, K, frame.cam2world)
 
 
 def read_image(path: Path, name: str) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
+    """(H, W, 3) uint8 RGB; an RGBA image (NeRF-synthetic) is composited onto white, as NeRF
+    tools do."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim not in (2, 3):
         raise IngestError(f"{name}: {path} is not a readable image")
-    return img[..., ::-1].copy()
+    if img.dtype != np.uint8:
+        img = (img / 257).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    elif img.shape[2] == 4:
+        alpha = img[..., 3:4].astype(np.float32) / 255.0
+        img = (img[..., :3] * alpha + 255.0 * (1 - alpha) + 0.5).astype(np.uint8)
+    return img[..., 2::-1].copy()
 
 
 def read_depth_png(path: Path, name: str, metres_per_unit: float) -> np.ndarray:
@@ -81,14 +92,15 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> I
     """Contract frames (scene 0, video 0, t in order), all of one image size."""
     shape = None
     for t, src in enumerate(sources):
+        if src.depth is not None and src.depth.shape != src.rgb.shape[:2]:  # before any resize
+            raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image "
+                              f"{src.rgb.shape[1]}x{src.rgb.shape[0]}: depth must be registered to the image")
         src = resize_frame(src, size)
         h, w = src.rgb.shape[:2]
         if shape is None:
             shape = (h, w)
         elif (h, w) != shape:
             raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass --resize")
-        if src.depth is not None and src.depth.shape != (h, w):
-            raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image {w}x{h}")
         record = {"schema_version": 1, "scene": 0, "video": 0, "t": t, "action": "Imported", "width": w, "height": h,
                   "K": src.K.tolist(), "cam2world": src.cam2world.tolist(), "depth_scale": DEPTH_SCALE, "instances": {}}
         yield Frame(src.rgb, src.depth, None, record)
@@ -100,5 +112,8 @@ def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], si
     store.claim(generator)
     store.shards.remove_stale_temps("frames")
     if not store.completed_scenes():
-        store.write_shard(0, to_frames(sources, size), jpeg_quality)
+        entry = store.write_shard(0, to_frames(sources, size), jpeg_quality)
+        if entry["samples"] == 0:
+            store.shard_path(0).unlink()
+            raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
     return store.finalize({})

@@ -9,15 +9,22 @@ import numpy as np
 
 from ..camera import GL_TO_CV
 from ..fileio import write_bytes_atomic, write_json_atomic
-from ..frames import FrameReader, load_index, load_manifest
+from ..frames import DatasetError, FrameReader, load_index, load_manifest
 
 
-def export_transforms_json(data: Path, out: Path) -> Path:
-    """Write DIR/images/<key>.<ext>, DIR/depth/<key>.png (16-bit mm) and DIR/transforms.json
-    with OpenGL camera-to-world matrices and per-frame intrinsics."""
+def export_transforms_json(data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
+    """Write one video as DIR/images/<key>.<ext>, DIR/depth/<key>.png (16-bit mm) and
+    DIR/transforms.json with OpenGL camera-to-world matrices and per-frame intrinsics."""
     data, out = Path(data), Path(out)
     manifest = load_manifest(data, kind="frames")
     rows = load_index(data, manifest).to_pylist()
+    videos = sorted({(r["scene"], r["video"]) for r in rows})
+    if scene is None and video is None and len(videos) == 1:
+        scene, video = videos[0]
+    if (scene, video) not in videos:
+        raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with --scene and --video "
+                           f"(for example --scene {videos[0][0]} --video {videos[0][1]})")
+    rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
     frames = []
     with FrameReader(data) as reader:
         for row in rows:

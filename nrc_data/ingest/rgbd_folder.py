@@ -36,22 +36,31 @@ def list_frames(src: Path) -> list[tuple[int, Path]]:
     return frames
 
 
-def read_frames(src: Path, K: np.ndarray) -> Iterator[SourceFrame]:
+def read_frames(src: Path, K: np.ndarray, skip_invalid: bool, skipped: list[str]) -> Iterator[SourceFrame]:
     for index, color in list_frames(src):
         stem = color.name.split(".")[0]
         name = f"{src} {stem}"
         pose_path, depth_path = color.with_name(f"{stem}.pose.txt"), color.with_name(f"{stem}.depth.png")
-        if not pose_path.is_file():
-            raise IngestError(f"{name}: {pose_path.name} missing")
         try:
-            pose = np.loadtxt(pose_path, dtype=np.float64)
-        except ValueError as e:
-            raise IngestError(f"{name}: {pose_path.name} is not a 4x4 matrix ({e})") from None
+            if not pose_path.is_file():
+                raise IngestError(f"{name}: {pose_path.name} missing")
+            try:
+                pose = np.loadtxt(pose_path, dtype=np.float64)
+            except ValueError as e:
+                raise IngestError(f"{name}: {pose_path.name} is not a 4x4 matrix ({e})") from None
+            pose = checked_pose(pose, name)  # ScanNet marks lost tracking with -inf poses
+        except IngestError:
+            if not skip_invalid:
+                raise
+            skipped.append(stem)
+            continue
         depth = read_depth_png(depth_path, name, 1e-3) if depth_path.is_file() else None
-        yield SourceFrame(name, read_image(color, name), depth, K.copy(), checked_pose(pose, name))
+        yield SourceFrame(name, read_image(color, name), depth, K.copy(), pose)
 
 
-def ingest(src: Path, out: Path, K: np.ndarray, size=None) -> dict:
+def ingest(src: Path, out: Path, K: np.ndarray, size=None, skip_invalid: bool = False) -> tuple[dict, list[str]]:
+    """Import a folder; return the manifest and the frames skipped for a missing or invalid pose."""
     generator = {"backend": "rgbd-folder", "seed": 0, "source": str(src), "frames": len(list_frames(src)),
-                 "K": K.tolist(), "resize": list(size) if size else None}
-    return write_dataset(out, generator, read_frames(src, K), size)
+                 "K": K.tolist(), "resize": list(size) if size else None, "skip_invalid": skip_invalid}
+    skipped: list[str] = []
+    return write_dataset(out, generator, read_frames(src, K, skip_invalid, skipped), size), skipped

@@ -17,7 +17,7 @@ from ..fileio import sha256_file
 from .common import IngestError, SourceFrame, checked_pose, read_depth_png, read_image, write_dataset
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y",
-                  "k1", "k2", "k3", "k4", "p1", "p2")
+                  "k1", "k2", "k3", "k4", "p1", "p2", "camera_model")
 
 
 def locate(src: Path) -> Path:
@@ -28,8 +28,28 @@ def locate(src: Path) -> Path:
     return path
 
 
+SUPPORTED_MODELS = ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE", "RADIAL", "SIMPLE_RADIAL")
+
+
 def _intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        return _parse_intrinsics(cam, image_wh, name)
+    except (TypeError, ValueError) as e:
+        if isinstance(e, IngestError):
+            raise
+        raise IngestError(f"{name}: unreadable intrinsics ({e})") from None
+
+
+def _parse_intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    model = cam.get("camera_model", "OPENCV")
+    if model not in SUPPORTED_MODELS:
+        raise IngestError(f"{name}: camera_model {model} is not supported (only {', '.join(SUPPORTED_MODELS)})")
+    if cam.get("k4", 0.0):
+        raise IngestError(f"{name}: k4 is a fisheye coefficient; fisheye cameras are not supported")
     w, h = cam.get("w", image_wh[0]), cam.get("h", image_wh[1])
+    if (int(w), int(h)) != tuple(image_wh):
+        raise IngestError(f"{name}: the image is {image_wh[0]}x{image_wh[1]} but the file says w {w}, h {h} "
+                          "(downscaled images need their own transforms.json)")
     if "fl_x" in cam:
         fx = float(cam["fl_x"])
         fy = float(cam.get("fl_y", fx))
@@ -46,7 +66,10 @@ def _intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[np.nda
 def undistort(image: np.ndarray, K: np.ndarray, dist: np.ndarray, interpolation: int) -> np.ndarray:
     """The image a distortion-free camera with the same K would have taken."""
     h, w = image.shape[:2]
-    map_x, map_y = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_32FC1)
+    K_cv = K.copy()
+    K_cv[0, 2] -= 0.5  # OpenCV puts pixel centres at integers; the contract at +0.5
+    K_cv[1, 2] -= 0.5
+    map_x, map_y = cv2.initUndistortRectifyMap(K_cv, dist, None, K_cv, (w, h), cv2.CV_32FC1)
     return cv2.remap(image, map_x, map_y, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
 
@@ -55,15 +78,23 @@ def read_frames(path: Path, skip_missing: bool, skipped: list[str]) -> Iterator[
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise IngestError(f"{path}: not a readable transforms.json ({e})") from None
+    if not isinstance(doc, dict):
+        raise IngestError(f"{path}: must hold a JSON object with a 'frames' list")
     frames = doc.get("frames")
     if not isinstance(frames, list) or not frames:
         raise IngestError(f"{path}: lists no frames")
     base = path.parent
     depth_scale = float(doc.get("depth_unit_scale_factor", 1e-3))
     for i, entry in enumerate(frames):
+        if not isinstance(entry, dict):
+            raise IngestError(f"{path} frame {i}: must be an object with file_path and transform_matrix")
         name = f"{path} frame {i} ({entry.get('file_path', '?')})"
         if "file_path" not in entry or "transform_matrix" not in entry:
             raise IngestError(f"{name}: needs file_path and transform_matrix")
+        try:
+            matrix = np.array(entry["transform_matrix"], float)
+        except (TypeError, ValueError):
+            raise IngestError(f"{name}: transform_matrix is not a 4x4 matrix of numbers") from None
         image_path = _resolve(base, entry["file_path"])
         if image_path is None:
             if skip_missing:
@@ -83,7 +114,7 @@ def read_frames(path: Path, skip_missing: bool, skipped: list[str]) -> Iterator[
             depth = read_depth_png(depth_path, name, depth_scale)
             if dist is not None:
                 depth = undistort(depth, K, dist, cv2.INTER_NEAREST)  # never blend depths
-        yield SourceFrame(name, rgb, depth, K, checked_pose(opengl_to_opencv(np.array(entry["transform_matrix"], float)), name))
+        yield SourceFrame(name, rgb, depth, K, checked_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, name))
 
 
 def _resolve(base: Path, rel: str) -> Path | None:
