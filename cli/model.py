@@ -6,6 +6,7 @@ import functools
 import json
 import os
 import sys
+from pathlib import Path
 
 import click
 from tqdm import tqdm
@@ -217,8 +218,6 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
 @one_line_errors
 def report(seg_dir, do_json):
     """One table: ARI, FG-ARI and depth-order accuracy for NRC and the baselines."""
-    from pathlib import Path
-
     seg = json.loads((Path(seg_dir) / "metrics.json").read_text())
     do = json.loads(Path(do_json).read_text())
     rows = [("NRC", seg["ari"], seg["fg_ari"], do["accuracy"])]

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
-from .fileio import write_json_atomic
+from .fileio import sha256_file, write_json_atomic
 from .store import ShardStore
 
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
@@ -209,8 +209,6 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
 def load_index(root: Path, manifest: dict) -> pa.Table:
     """The dataset's Parquet index, checked against the manifest's sha256 and the contract's
     schema; DatasetError naming the file otherwise."""
-    from .fileio import sha256_file
-
     path = Path(root) / manifest["index"]["path"]
     if not path.is_file():
         raise DatasetError(f"{path}: missing (listed in {Path(root) / 'manifest.json'})")

@@ -11,11 +11,12 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
 from nrc_data.camera import pixel_rays
-from nrc_data.fileio import sha256_file, write_bytes_atomic, write_json_atomic
+from nrc_data.fileio import atomic_path, sha256_file, write_bytes_atomic, write_json_atomic
 from nrc_data.frames import DatasetError, FrameReader, decode_png16, decode_rgb, load_index, load_manifest
 
 from .config import ModelConfig
@@ -371,10 +372,6 @@ def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: 
                     progress: Callable[[int, int], None] | None = None) -> dict:
     """Per frame: the categorical code of every feature cell and the instance codes average-
     pooled to a ``grid`` x ``grid`` map, in OUT/features.parquet; OUT/meta.json says what."""
-    import pyarrow as pa
-
-    from nrc_data.fileio import atomic_path
-
     if grid < 1:
         raise ValueError(f"--grid must be at least 1, got {grid}")
     model = load_model(checkpoint, device)

@@ -12,8 +12,13 @@ from __future__ import annotations
 import json
 import math
 import zlib
+from dataclasses import asdict
 
 import numpy as np
+
+from ..frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
+from ..planner import AgentState, Explorer, ReachableSpace, start_states
+from ..sim.objects import CLASS_IDS
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
 
@@ -60,8 +65,6 @@ def planner_yaw(rotation_y_deg: float) -> float:
 
 
 def _agent_state(metadata: dict):
-    from ..planner import AgentState
-
     agent = metadata["agent"]
     return AgentState(agent["position"]["x"], -agent["position"]["z"], planner_yaw(agent["rotation"]["y"]),
                       agent["cameraHorizon"])
@@ -70,8 +73,6 @@ def _agent_state(metadata: dict):
 def thor_class_id(name: str) -> int:
     """A class id that is the same in every scene and run: the simulator's ids for the
     categories it shares with THOR, a stable hash above 1000 for the others."""
-    from ..sim.objects import CLASS_IDS
-
     return CLASS_IDS.get(name) or 1000 + zlib.crc32(name.encode()) % 60000
 
 
@@ -85,8 +86,6 @@ def _class_name(obj_id: str, types: dict[str, str]) -> str:
 def thor_frame(event, scene: int, video: int, t: int, action: str, ids: dict[str, int]):
     """A contract Frame from a THOR event: RGB, depth (metres), instance ids numbered per scene
     in order of first sight, classes by objectType (walls, floors, ceilings by id prefix)."""
-    from ..frames import DEPTH_SCALE, Frame
-
     h, w = event.frame.shape[:2]
     K, pose = from_event_metadata(event.metadata, w, h)
     types = {o["objectId"]: o["objectType"] for o in event.metadata.get("objects", [])}
@@ -118,8 +117,6 @@ def _action_args(action: str, cfg) -> dict:
 
 def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, actions: int, cfg, seed: int):
     """Every frame of ``videos`` videos of ``actions`` actions in one THOR scene."""
-    from ..planner import Explorer, ReachableSpace, start_states
-
     controller.reset(scene=scene_name)
     reachable = controller.step(action="GetReachablePositions").metadata["actionReturn"]
     if not reachable:
@@ -141,10 +138,6 @@ def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, acti
 
 def collect_thor(controller, out, scene_names: list[str], videos: int, actions: int, cfg, seed: int = 0) -> dict:
     """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect."""
-    from dataclasses import asdict
-
-    from ..frames import FrameReader, FrameStore
-
     store = FrameStore(out)
     store.claim({"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
                  "actions": actions, "planner": asdict(cfg)})
