@@ -84,7 +84,7 @@ def write_ratio(tmp: Path) -> dict:
     data = tmp / "frames"
     collect(data, CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
     pairs = tmp / "pairs"
-    cfg = ShardConfig(window=5, pairs_per_window=1)
+    cfg = ShardConfig(window=5, pairs_per_window=1, split=(("train", 1.0),))  # full shards, as at scale
     manifest = shard(data, pairs, cfg)
     # Time the writing alone: the same shards again, into a fresh directory.
     index = FrameIndex.load(data, load_manifest(data))
