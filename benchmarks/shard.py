@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -86,13 +87,18 @@ def write_ratio(tmp: Path) -> dict:
     pairs = tmp / "pairs"
     cfg = ShardConfig(window=5, pairs_per_window=1, split=(("train", 1.0),))  # full shards, as at scale
     manifest = shard(data, pairs, cfg)
-    # Time the writing alone: the same shards again, into a fresh directory.
+    # Time the writing alone: the same shards again, into a fresh directory each time.
     index = FrameIndex.load(data, load_manifest(data))
     ordered = pq.read_table(pairs / "parts" / "plan.parquet")
-    start = time.perf_counter()
-    write_shards(data, tmp / "again", ordered, index, manifest["config"]["fields"])
-    t_write = time.perf_counter() - start
-    written = sum(p.stat().st_size for p in (tmp / "again").glob("*/*.tar"))
+
+    def write_rate(run: int) -> float:
+        target = tmp / f"again-{run}"
+        start = time.perf_counter()
+        write_shards(data, target, ordered, index, manifest["config"]["fields"])
+        seconds = time.perf_counter() - start
+        written = sum(p.stat().st_size for p in target.glob("*/*.tar"))
+        shutil.rmtree(target)
+        return written / seconds
 
     frames = {r["key"]: r for r in pq.read_table(data / "frames.parquet").to_pylist()}
     needed = sorted(k for r in pq.read_table(pairs / "pairs.parquet").to_pylist() for k in (r["src_key"], r["tgt_key"]))
@@ -111,9 +117,9 @@ def write_ratio(tmp: Path) -> dict:
                 os.fsync(f.fileno())
         return writer.offset / (time.perf_counter() - start)
 
-    synced = plain_copy(tmp / "copy-synced.tar", durable=True)
-    unsynced = plain_copy(tmp / "copy.tar", durable=False)
-    rate = written / t_write
+    # Best of 5 interleaved runs of each: single runs of ~60 ms vary +-20% on this machine.
+    runs = [(write_rate(r), plain_copy(tmp / "copy-synced.tar", True), plain_copy(tmp / "copy.tar", False)) for r in range(5)]
+    rate, synced, unsynced = (max(r[k] for r in runs) for k in range(3))
     return {"write_bytes_per_s": rate, "copy_bytes_per_s": synced, "copy_unsynced_bytes_per_s": unsynced,
             "write_ratio_vs_copy": rate / synced, "write_ratio_vs_unsynced_copy": rate / unsynced,
             "pairs_written": manifest["counts"]["pairs"]}

@@ -121,8 +121,9 @@ class FrameIndex:
     def rows(self, indices) -> list[dict]:
         return self.table.take(pa.array(indices, pa.int64())).to_pylist()
 
-    def columns(self, indices) -> dict[str, list]:
-        return self.table.take(pa.array(indices, pa.int64())).to_pydict()
+    def columns(self, indices, names: list[str] | None = None) -> dict[str, list]:
+        table = self.table if names is None else self.table.select(names)
+        return table.take(pa.array(indices, pa.int64())).to_pydict()
 
 
 # --- 1. plan -----------------------------------------------------------------------------------
@@ -329,13 +330,15 @@ def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameInde
     starts = np.flatnonzero(np.r_[True, shard_col[1:] != shard_col[:-1]])  # shards are contiguous
     bounds = dict(zip(shard_col[starts], zip(starts, np.diff(np.r_[starts, len(shard_col)]))))
     todo = [rel for rel in bounds if not store.is_complete(rel)]
+    needed = ["key", "t", "shard", "rgb_name", "json_offset", "json_size",
+              *[f"{f}_{part}" for f in fields for part in ("offset", "size")]]
 
     def jobs():
         for rel in todo:
             start, n = bounds[rel]
             pairs = ordered.slice(int(start), int(n))
-            yield (str(data_root), str(out), rel, pairs, index.columns(pairs.column("src")),
-                   index.columns(pairs.column("tgt")), fields)
+            yield (str(data_root), str(out), rel, pairs, index.columns(pairs.column("src"), needed),
+                   index.columns(pairs.column("tgt"), needed), fields)
 
     _run_jobs(write_pair_shard, jobs(), len(todo), workers, lambda done: report("write", done, len(todo)))
     return list(bounds)
