@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
 from pathlib import Path
@@ -11,9 +10,11 @@ import click
 import numpy as np
 from tqdm import tqdm
 
+from cli.common import ProgressBar, one_line_errors
+
 from nrc_data.collect import CollectConfig, parse_scene_range
 from nrc_data.collect import collect as collect_frames
-from nrc_data.frames import DatasetError, load_manifest
+from nrc_data.frames import load_manifest
 from nrc_data.loader_bench import bench_loader as run_loader_bench
 from nrc_data.merge import merge as merge_datasets
 from nrc_data.planner import PlannerConfig
@@ -22,39 +23,7 @@ from nrc_data.preview import preview as draw_preview
 from nrc_data.shard import ShardConfig
 from nrc_data.shard import shard as shard_pairs
 from nrc_data.stats import format_pair_stats, format_stats, frame_stats, pair_stats
-from nrc_data.tar import TarFormatError
 from nrc_data.verify import verify as verify_dataset
-
-
-def one_line_errors(fn):
-    """Bad input ends the command with one line on stderr and exit status 2."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except (ValueError, DatasetError, TarFormatError, OSError) as e:
-            click.echo(f"nrc-data {click.get_current_context().info_name}: error: {e}", err=True)
-            sys.exit(2)
-
-    return wrapper
-
-
-class ProgressBar:
-    """A tqdm bar fed with (done, total) counts."""
-
-    def __init__(self, desc: str, unit: str, enabled: bool = True):
-        self.bar = None
-        self.desc, self.unit, self.enabled = desc, unit, enabled
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is None:
-            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, disable=not self.enabled, smoothing=0.1)
-        self.bar.update(done - self.bar.n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 @click.group()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import sys
@@ -11,22 +10,8 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from nrc_data.frames import DatasetError
+from cli.common import ProgressBar, one_line_errors
 from nrc_model.train import resolve_config, train as train_model
-
-
-def one_line_errors(fn):
-    """Bad input ends the command with one line on stderr and exit status 2."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except (ValueError, DatasetError, OSError) as e:
-            click.echo(f"nrc-model {click.get_current_context().info_name}: error: {e}", err=True)
-            sys.exit(2)
-
-    return wrapper
 
 
 @click.group()
@@ -94,17 +79,6 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         click.echo(json.dumps(row))
 
 
-def _progress_bar(desc: str, enabled: bool):
-    bar = tqdm(desc=desc, unit="frame", disable=not enabled)
-
-    def update(done, total):
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    return bar, update
-
-
 split_options = [
     click.option("--checkpoint", required=True, help="a checkpoint written by nrc-model train"),
     click.option("--frames", required=True, help="the frame dataset to evaluate on"),
@@ -134,9 +108,9 @@ def segment(checkpoint, frames, split_from, split, protocol, max_frames, device,
     truth, prediction) and OUT/metrics.json (ARI, FG-ARI, per frame, baselines)."""
     from nrc_model.evaluate import segment as run
 
-    bar, update = _progress_bar("segment", not no_progress)
+    bar = ProgressBar("segment", "frame", enabled=not no_progress)
     metrics = run(checkpoint, frames, out, split_from=split_from, split=split, protocol=protocol,
-                  max_frames=max_frames, device=device, progress=update)
+                  max_frames=max_frames, device=device, progress=bar)
     bar.close()
     click.echo(format_table([("NRC", metrics["ari"], metrics["fg_ari"])] +
                             [(name, b["ari"], b["fg_ari"]) for name, b in metrics["baselines"].items()],
@@ -155,9 +129,9 @@ def depth_order(checkpoint, frames, split_from, split, protocol, max_frames, dev
     and the same for a k-means baseline."""
     from nrc_model.evaluate import depth_order as run
 
-    bar, update = _progress_bar("depth-order", not no_progress)
+    bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
     result = run(checkpoint, frames, out, split_from=split_from, split=split, pairs=pairs, protocol=protocol,
-                 max_frames=max_frames, stride=stride, device=device, progress=update)
+                 max_frames=max_frames, stride=stride, device=device, progress=bar)
     bar.close()
     click.echo(format_table([("NRC", result["accuracy"], result["n_pairs"]),
                              (result["baseline"]["name"], result["baseline"]["accuracy"], result["baseline"]["n_pairs"])],
@@ -206,8 +180,8 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
     cell and pooled instance codes, in OUT/features.parquet (with OUT/meta.json)."""
     from nrc_model.evaluate import export_features as run
 
-    bar, update = _progress_bar("export-features", not no_progress)
-    meta = run(checkpoint, frames, out, split_from, split, max_frames, grid, device, progress=update)
+    bar = ProgressBar("export-features", "frame", enabled=not no_progress)
+    meta = run(checkpoint, frames, out, split_from, split, max_frames, grid, device, progress=bar)
     bar.close()
     click.echo(f"{out}: {meta['frames']} frames, codes {meta['shapes']['codes']}, instance {meta['shapes']['instance']}")
 

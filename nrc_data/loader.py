@@ -31,7 +31,7 @@ import torch
 import webdataset as wds
 
 from .camera import pixel_rays
-from .frames import DEPTH_SCALE, DatasetError, decode_png16, decode_rgb
+from .frames import DEPTH_SCALE, DatasetError, decode_png16, decode_rgb, load_manifest
 from .tar import TarFormatError, iter_members_in, split_member_name
 
 IMAGE_FIELDS = ("src", "tgt")
@@ -60,12 +60,7 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], int | None]:
     spec = str(spec)
     path = Path(spec)
     if path.is_dir():
-        manifest_path = path / "manifest.json"
-        if not manifest_path.is_file():
-            raise DatasetError(f"{path}: a directory without manifest.json is not a pair dataset")
-        manifest = json.loads(manifest_path.read_text())
-        if manifest.get("kind") != "pairs":
-            raise DatasetError(f"{manifest_path}: a {manifest.get('kind')} dataset, expected a pairs dataset")
+        manifest = load_manifest(path, kind="pairs")
         entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
         if not entries:
             raise DatasetError(f"{path}: no shards in split {split!r} (splits: {', '.join(manifest['splits'])})")

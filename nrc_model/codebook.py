@@ -100,7 +100,7 @@ class CodebookAssigner(nn.Module):
 
     def nearest(self, features: torch.Tensor) -> torch.Tensor:
         """(..., D) -> (...,) index of the nearest code that is on (segmentation, inference)."""
-        k = self.active_codes() if self.cfg.learned_size else self.cfg.fixed_codes
+        k = self.active_codes()
         flat = features.reshape(-1, features.shape[-1])
         return torch.cdist(flat, self.codes[:k]).argmin(-1).reshape(features.shape[:-1])
 

@@ -118,6 +118,16 @@ def code_maps(model: NRC, frames: list[Frame], batch: int = 16) -> list[np.ndarr
     return out
 
 
+def frames_with_codes(model: NRC, root: Path, rows: list[dict], need: tuple[str, ...] = (),
+                      progress: Callable[[int, int], None] | None = None, chunk: int = 16):
+    """(frame, code map) for each row, reading and encoding ``chunk`` frames at a time."""
+    for start in range(0, len(rows), chunk):
+        frames = read_frames(root, rows[start:start + chunk], need=need)
+        yield from zip(frames, code_maps(model, frames))
+        if progress:
+            progress(min(start + chunk, len(rows)), len(rows))
+
+
 def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]:
     """(evaluated pixels, foreground pixels) (H, W) bool for a frame under a protocol."""
     if protocol not in PROTOCOLS:
@@ -185,22 +195,18 @@ def segment(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | N
         raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)
-    k = model.codebook.active_codes() if model.cfg.codebook.learned_size else model.cfg.codebook.fixed_codes
+    k = model.codebook.active_codes()
     rng = np.random.default_rng(seed)
     per_frame, baseline_scores = [], {name: [] for name in BASELINES}
     out = Path(out)
-    for start in range(0, len(rows), 16):
-        frames = read_frames(frames_root, rows[start:start + 16], need=("inst",))
-        for frame, codes in zip(frames, code_maps(model, frames)):
-            scores = score_frame(frame, codes, protocol)
-            per_frame.append({"key": frame.key, **scores})
-            for name, make in BASELINES.items():
-                baseline_scores[name].append(score_frame(frame, make(frame, k, rng), protocol))
-            write_bytes_atomic(out / "masks" / f"{frame.key}.png", _png(codes))
-            vis = np.concatenate([frame.rgb, colourise(frame.inst), colourise(codes.astype(np.int64) + 1)], 1)
-            write_bytes_atomic(out / "vis" / f"{frame.key}.png", _png(vis))
-        if progress:
-            progress(min(start + 16, len(rows)), len(rows))
+    for frame, codes in frames_with_codes(model, frames_root, rows, ("inst",), progress):
+        scores = score_frame(frame, codes, protocol)
+        per_frame.append({"key": frame.key, **scores})
+        for name, make in BASELINES.items():
+            baseline_scores[name].append(score_frame(frame, make(frame, k, rng), protocol))
+        write_bytes_atomic(out / "masks" / f"{frame.key}.png", _png(codes))
+        vis = np.concatenate([frame.rgb, colourise(frame.inst), colourise(codes.astype(np.int64) + 1)], 1)
+        write_bytes_atomic(out / "vis" / f"{frame.key}.png", _png(vis))
     metrics = {
         "protocol": protocol, "checkpoint": str(checkpoint), "frames": len(per_frame), "active_codes": k,
         "ari": _mean(r["ari"] for r in per_frame), "fg_ari": _mean(r["fg_ari"] for r in per_frame),
@@ -266,20 +272,16 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
         raise ValueError(f"--stride must be at least 1, got {stride}")
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)
-    k = model.codebook.active_codes() if model.cfg.codebook.learned_size else model.cfg.codebook.fixed_codes
+    k = model.codebook.active_codes()
     candidates = {"nrc": [], "kmeans_rgb": []}
-    for start in range(0, len(rows), 16):
-        frames = read_frames(frames_root, rows[start:start + 16], need=("depth", "inst"))
-        for frame, codes in zip(frames, code_maps(model, frames)):
-            pred = depth_map(model, frame, stride)
-            for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, seed))):
-                objs = object_depths(frame, segments, pred, protocol)
-                for i in range(len(objs)):
-                    for j in range(i + 1, len(objs)):
-                        if objs[i][0] != objs[j][0]:
-                            candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
-        if progress:
-            progress(min(start + 16, len(rows)), len(rows))
+    for frame, codes in frames_with_codes(model, frames_root, rows, ("depth", "inst"), progress):
+        pred = depth_map(model, frame, stride)
+        for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, seed))):
+            objs = object_depths(frame, segments, pred, protocol)
+            for i in range(len(objs)):
+                for j in range(i + 1, len(objs)):
+                    if objs[i][0] != objs[j][0]:
+                        candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
     rng = np.random.default_rng(seed)
     result = {"protocol": protocol, "frames": len(rows), "checkpoint": str(checkpoint)}
     for name, cands in candidates.items():
@@ -306,7 +308,7 @@ def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: P
     rows = select_frames(frames_root, split_from, split, max_frames)
     frames = read_frames(frames_root, rows)
     maps = code_maps(model, frames)
-    k = model.codebook.active_codes() if model.cfg.codebook.learned_size else model.cfg.codebook.fixed_codes
+    k = model.codebook.active_codes()
     found: dict[int, list[tuple[int, int, float, float]]] = {c: [] for c in range(k)}  # area, frame, cx, cy
     for i, codes in enumerate(maps):
         for c in np.unique(codes):

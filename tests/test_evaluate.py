@@ -126,3 +126,19 @@ def test_codebook_curves_features_and_report(tiny_checkpoint, tiny_dataset, tmp_
     assert seg.exit_code == 0 and do.exit_code == 0
     result = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
     assert result.exit_code == 0 and "depth order" in result.output and "kmeans_rgb" in result.output
+
+
+def test_codebook_features_and_report_refuse_bad_input(tiny_checkpoint, tiny_dataset, tmp_path):
+    cases = [
+        (["codebook", "--checkpoint", tmp_path / "none.pt", "--frames", tiny_dataset, "--out", tmp_path / "b.png"], "no such checkpoint"),
+        (["codebook", "--checkpoint", tiny_checkpoint, "--frames", tmp_path / "nope", "--out", tmp_path / "b.png"], "no such dataset"),
+        (["export-features", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--grid", 0,
+          "--out", tmp_path / "f", "--no-progress"], "--grid must be at least 1"),
+        (["export-features", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 0,
+          "--out", tmp_path / "f", "--no-progress"], "--max-frames must be at least 1"),
+        (["report", "--segment", tmp_path / "nope", "--depth-order", tmp_path / "nope.json"], "nope"),
+    ]
+    for args, message in cases:
+        result = run(*args)
+        assert result.exit_code == 2 and message in result.output, (args, result.output)
+        assert len(result.output.strip().splitlines()) == 1

@@ -218,3 +218,10 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tiny_dataset, tmp_path):
     assert run("shard", tiny_dataset, "--out", out, "--window", 100).exit_code == 2  # fails before planning
     result = run("shard", tiny_dataset, "--out", out, "--window", 5, "--split", "train=1", "--no-progress")
     assert result.exit_code == 0, result.output
+
+
+def test_stats_and_bench_loader_refuse_what_is_not_a_dataset(tiny_dataset, tmp_path):
+    result = run("stats", tmp_path / "nope")
+    assert result.exit_code == 2 and "no such dataset" in result.output
+    result = run("bench-loader", tiny_dataset, "--batches", 1, "--no-progress")
+    assert result.exit_code == 2 and "expected a pairs dataset" in result.output
