@@ -1,12 +1,13 @@
 """Loader throughput: one JSON line.
 
 pairs/s with 0, 1 and 2 DataLoader workers (batch 16, no rays; and 1 worker with 128 rays per
-pair), and two ratios for one worker measured in the same run:
+pair), and two ratios for one worker measured in the same run (each figure the best of
+--rounds interleaved runs):
 - ratio_vs_decode_limit: the loader over decoding the same encoded images in a tight loop
   in one process (the cost of tar parsing, shuffling and collation);
 - ratio_vs_naive: over a per-file loader (PNG files and json read one by one with PIL).
 
-    python benchmarks/loader.py [--batches 60]
+    python benchmarks/loader.py [--batches 60] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", type=int, default=60)
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -85,10 +87,12 @@ def main() -> None:
         shard(tmp / "frames", tmp / "pairs", ShardConfig(window=5, split=(("train", 1.0),), pairs_per_shard=200))
         export_per_file(tmp / "pairs", tmp / "files")
         pairs = tmp / "pairs"
-        figures = bench_loader(pairs, args.batches, args.batch_size)
-        with_rays = loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128)
-        one = loader_pairs_per_s(pairs, 1, args.batches, args.batch_size)  # next to the naive one
-        naive = naive_pairs_per_s(tmp / "files", args.batches, args.batch_size)
+        figures = bench_loader(pairs, args.batches, args.batch_size, rounds=args.rounds)
+        with_rays = one = naive = 0.0
+        for _ in range(args.rounds):  # the naive loader interleaved with ours
+            with_rays = max(with_rays, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128))
+            one = max(one, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size))
+            naive = max(naive, naive_pairs_per_s(tmp / "files", args.batches, args.batch_size))
     print(json.dumps({
         "benchmark": "loader", "resolution": 128, **figures,
         "pairs_per_s_1_worker_128_rays": round(with_rays, 1),

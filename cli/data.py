@@ -176,16 +176,17 @@ def preview(pairs, out, n, split):
 @click.option("--batches", default=50, show_default=True, help="batches timed per measurement")
 @click.option("--batch-size", default=16, show_default=True, help="pairs per batch")
 @click.option("--workers", default="0,1,2", show_default=True, help="worker counts to measure")
+@click.option("--rounds", default=3, show_default=True, help="interleaved runs; each figure is the best")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
-def bench_loader(pairs, batches, batch_size, workers, no_progress):
+def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
     """Measure the streaming loader on the pair shards of PAIRS (the train split): pairs/s for
     each worker count, and for one worker the ratio to decoding the same images in a tight
     loop. Prints one JSON line."""
     counts = tuple(int(w) for w in workers.split(","))
-    runs = len(counts) + 2
-    bar = tqdm(total=runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
-    figures = run_loader_bench(pairs, batches, batch_size, counts, on_batch=lambda: bar.update(1))
+    loader_runs = (len(counts) + 2) * rounds + (1 not in counts)
+    bar = tqdm(total=loader_runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
+    figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=lambda: bar.update(1))
     bar.close()
     click.echo(json.dumps({"pairs": str(pairs), **figures}))
 

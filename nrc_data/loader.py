@@ -3,7 +3,8 @@ ranks (torchrun / DDP).
 
 A pipeline of small stages, webdataset style, each a generator over samples:
 
-    shard_stream -> read_samples -> shuffle (encoded) -> decode_pairs -> sample_rays -> batched
+    shard_stream -> read_samples -> shuffle (encoded) -> decode_pairs -> sample_rays
+        -> batch_into_slabs -> converted to the batch types (in a worker: by the main process)
 
 Epochs: resampled shards with a fixed epoch length. Every (rank, worker) draws shards at random,
 with replacement, from the whole list with its own generator (seed, epoch, rank, worker), and
@@ -32,10 +33,11 @@ import webdataset as wds
 
 from .camera import pixel_rays
 from .frames import DEPTH_SCALE, DatasetError, decode_png16, decode_rgb, load_manifest
+from .slabs import IMAGE_FIELDS, MAP_FIELDS, SlabReader, SlabRing, convert_slab, expand_compact, store_row
 from .tar import TarFormatError, iter_members_in, split_member_name
 
-IMAGE_FIELDS = ("src", "tgt")
-MAP_FIELDS = {"depth": ("src_depth", "tgt_depth"), "inst": ("src_inst", "tgt_inst")}
+__all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
+
 
 
 class CorruptSample(ValueError):
@@ -160,7 +162,7 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst")) -> dict:
     """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
     bytes): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world
     (4, 4) float32; and for each of ``maps`` the sample holds, src_depth, tgt_depth, src_inst,
-    tgt_inst (H, W) uint16. ``collate`` converts them to the batch's types in one pass."""
+    tgt_inst (H, W) uint16 (converted to the batch's types out of a slab, see slabs.py)."""
     raw = {name: _field(sample, name, required=True) for name in (*IMAGE_FIELDS, "json")}
     try:
         record = orjson.loads(raw["json"])
@@ -230,71 +232,21 @@ def sample_rays(pairs: Iterable[dict], n_rays: int, rng: np.random.Generator) ->
         yield pair
 
 
-def _convert_images(arrays: list[np.ndarray], out: np.ndarray) -> None:
-    for i, a in enumerate(arrays):  # (H, W, 3) uint8 -> (3, H, W) float32 in [0, 1], one pass
-        np.multiply(a.transpose(2, 0, 1), np.float32(1 / 255), out=out[i], casting="unsafe")
-
-
-def _convert_depths(arrays: list[np.ndarray], out: np.ndarray) -> None:
-    for i, a in enumerate(arrays):  # millimetres -> metres
-        np.multiply(a, np.float32(DEPTH_SCALE), out=out[i], casting="unsafe")
-
-
-def _convert_copy(arrays: list[np.ndarray], out: np.ndarray) -> None:
-    for i, a in enumerate(arrays):
-        out[i] = a
-
-
-def _convert_channels_first(arrays: list[np.ndarray], out: np.ndarray) -> None:
-    for i, a in enumerate(arrays):
-        out[i] = a.transpose(2, 0, 1)
-
-
-def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, torch.dtype, object]:
-    """Per-pair shape, batch dtype and converter of a decoded field."""
-    if name in IMAGE_FIELDS:
-        h, w, c = first.shape
-        return ((c, h, w), torch.uint8, _convert_channels_first) if compact else ((c, h, w), torch.float32, _convert_images)
-    if name in MAP_FIELDS["depth"] + MAP_FIELDS["inst"] and compact:
-        return first.shape, torch.uint16, _convert_copy
-    if name in MAP_FIELDS["depth"]:
-        return first.shape, torch.float32, _convert_depths
-    if name in MAP_FIELDS["inst"]:
-        return first.shape, torch.int64, _convert_copy
-    return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
-
-
-def expand_compact(batch: dict) -> dict:
-    """A compact batch (see ``make_loader(compact=True)``) in the documented types, on the
-    tensors' own device: images to float32 in [0, 1], depth to float32 metres, ids to int64."""
-    out = dict(batch)
-    for name in IMAGE_FIELDS:
-        out[name] = batch[name].float() / 255.0
-    for name in MAP_FIELDS["depth"]:
-        if name in batch:
-            out[name] = batch[name].to(torch.int32).float() * DEPTH_SCALE
-    for name in MAP_FIELDS["inst"]:
-        if name in batch:
-            out[name] = batch[name].to(torch.int64)
-    return out
-
-
-def collate(pairs: list[dict], shared: bool = False, compact: bool = False) -> dict:
-    """A batch of tensors from decoded pairs; keys and shard URLs as lists. Each tensor is
-    filled in place, converting types on the way; in a worker process it is allocated in
-    shared memory so that handing it to the main process copies nothing. ``compact`` keeps
-    images uint8 and maps uint16 (a quarter of the bytes; ``expand_compact`` converts)."""
-    batch = {"__key__": [p["__key__"] for p in pairs], "__url__": [p["__url__"] for p in pairs]}
-    for name in sorted(pairs[0].keys() - {"__key__", "__url__"}):
-        if any(name not in p for p in pairs):
-            raise DatasetError(f"{name} is in some samples of a batch and not in others ({pairs[0]['__url__']})")
-        shape, dtype, convert = _batch_layout(name, pairs[0][name], compact)
-        tensor = torch.empty((len(pairs), *shape), dtype=dtype)
-        if shared:
-            tensor.share_memory_()
-        convert([p[name] for p in pairs], tensor.numpy())
-        batch[name] = tensor
-    return batch
+def batch_into_slabs(pairs: Iterable[dict], batch_size: int, ring: SlabRing) -> Iterator[dict]:
+    """Batches of ``batch_size`` decoded pairs, each pair copied into its row of a slab of
+    ``ring`` as it comes, while its arrays are still in the CPU's cache (copying whole batches
+    at the end cost ~4x more: they no longer fit). Yields keys, URLs and the slab's slot."""
+    keys: list[str] = []
+    urls: list[str] = []
+    for pair in pairs:
+        if not keys:
+            slot, slab = ring.acquire(pair, batch_size)
+        store_row(pair, slab, len(keys))
+        keys.append(pair["__key__"])
+        urls.append(pair["__url__"])
+        if len(keys) == batch_size:
+            yield {"__key__": keys, "__url__": urls, "__slot__": slot}
+            keys, urls = [], []
 
 
 # --- the dataset and the loader ----------------------------------------------------------------
@@ -325,6 +277,8 @@ class LoaderConfig:
     """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
     decode_threads: int = 1
     """threads decoding in each worker, or in the main process without workers"""
+    pin_memory: bool = False
+    """deliver batches in page-locked memory (when CUDA is available), for fast copies to a GPU"""
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -347,6 +301,9 @@ class PairStream(torch.utils.data.IterableDataset):
         self.urls, self.cfg, self.epoch = list(urls), cfg, 0
         # Set in the main process before workers start: they do not see its process group.
         self.rank_world: tuple[int, int] | None = None
+        # Per worker, a semaphore counting its free slabs (set by PairLoader).
+        self.free_slabs: list | None = None
+        self.slabs_per_worker = 1
 
     def batches_per_rank(self, world: int) -> int:
         return max(1, self.cfg.epoch_pairs // (world * self.cfg.batch_size))
@@ -372,11 +329,20 @@ class PairStream(torch.utils.data.IterableDataset):
         pairs = decode_pairs(stream, cfg.maps, skipped, cfg.decode_threads)
         if cfg.rays:
             pairs = sample_rays(pairs, cfg.rays, np.random.default_rng(seed))
+        pin = cfg.pin_memory and torch.cuda.is_available()
+        if info is None:  # one slab, converted before the next batch fills it
+            ring = SlabRing(1)
+        else:
+            ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
         reported = 0
-        shared = info is not None
-        for i, batch in enumerate(wds.batched(cfg.batch_size, collation_fn=lambda p: collate(p, shared, cfg.compact), partial=False)(pairs)):
+        for i, batch in enumerate(batch_into_slabs(pairs, cfg.batch_size, ring)):
             if i >= mine:
                 return
+            slot = batch.pop("__slot__")
+            if info is None:
+                batch.update(convert_slab(ring.arrays[slot], cfg.compact, pin))
+            else:  # converted by the main process (SlabReader)
+                batch.update(__worker__=worker, __slot__=slot, __slab__=ring.hand_over(slot))
             batch["__skipped__"] = skipped[0] - reported  # corrupt samples since the last batch
             reported = skipped[0]
             yield batch
@@ -386,14 +352,17 @@ class PairLoader:
     """A torch DataLoader over a PairStream with a fixed number of batches per epoch.
 
     ``len(loader)`` is the batches per epoch on this rank; ``set_epoch(e)`` reseeds the
-    shuffles; ``skipped`` counts the corrupt samples skipped so far."""
+    shuffles; ``skipped`` counts the corrupt samples skipped so far. With workers, batches come
+    through reusable shared slabs (see SlabRing) and are converted here."""
 
-    def __init__(self, stream: PairStream, num_workers: int, pin_memory: bool = False, prefetch_factor: int = 2):
-        self.stream = stream
+    def __init__(self, stream: PairStream, num_workers: int, prefetch_factor: int = 2):
+        self.stream, self.num_workers = stream, num_workers
         self.skipped = 0
+        # A worker fills one slab while the main process converts another and
+        # prefetch_factor - 1 wait in the queue: one more slab than that, and it never waits.
+        stream.slabs_per_worker = prefetch_factor + 1
         kwargs = {"prefetch_factor": prefetch_factor} if num_workers > 0 else {}
-        self.loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers,
-                                                  pin_memory=pin_memory, **kwargs)
+        self.loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers, **kwargs)
 
     def set_epoch(self, epoch: int) -> None:
         self.stream.epoch = epoch
@@ -402,10 +371,19 @@ class PairLoader:
         return self.stream.batches_per_rank(rank_and_world()[1])
 
     def __iter__(self):
-        self.stream.rank_world = rank_and_world()
-        for batch in self.loader:
-            self.skipped += int(batch.pop("__skipped__"))
-            yield batch
+        stream, cfg = self.stream, self.stream.cfg
+        stream.rank_world = rank_and_world()
+        free = [torch.multiprocessing.Semaphore(stream.slabs_per_worker) for _ in range(self.num_workers)]
+        stream.free_slabs = free
+        reader = SlabReader(free, cfg.compact, cfg.pin_memory and torch.cuda.is_available())
+        try:
+            for batch in self.loader:
+                self.skipped += int(batch.pop("__skipped__"))
+                yield reader.read(batch) if "__slot__" in batch else batch
+        finally:  # wake workers waiting for a slab, so that they see the loader shut down
+            for sem in free:
+                for _ in range(stream.slabs_per_worker):
+                    sem.release()
 
 
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
@@ -421,8 +399,9 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
     converts on the device. ``decode_threads`` (default: 2 without workers, else 1) decode in
-    parallel threads. ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
-    need it given."""
+    parallel threads. ``epoch_pairs`` defaults to the pairs the shards hold (from their
+    manifest); remote shards need it given. ``pin_memory`` allocates batches page-locked
+    (when CUDA is available)."""
     urls, count = resolve_shards(shards, split)
     if epoch_pairs is None:
         if count is None:
@@ -434,6 +413,6 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         decode_threads = 2 if num_workers == 0 else 1
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
                        shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
-                       decode_threads=decode_threads)
-    return PairLoader(PairStream(urls, cfg), num_workers=num_workers, pin_memory=pin_memory)
+                       decode_threads=decode_threads, pin_memory=pin_memory)
+    return PairLoader(PairStream(urls, cfg), num_workers=num_workers)
 

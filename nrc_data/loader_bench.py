@@ -8,15 +8,17 @@ import time
 from typing import Callable
 
 from .frames import decode_png16
-from .loader import IMAGE_FIELDS, MAP_FIELDS, decode_image, make_loader, read_samples, resolve_shards
+from .loader import decode_image, make_loader, read_samples, resolve_shards
+from .slabs import IMAGE_FIELDS, MAP_FIELDS
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
-                       compact: bool = False, on_batch: Callable[[], None] | None = None) -> float:
+                       compact: bool = False, decode_threads: int | None = None,
+                       on_batch: Callable[[], None] | None = None) -> float:
     """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up)."""
     urls, _ = resolve_shards(shards)
     loader = make_loader(urls, batch_size=batch_size, num_workers=workers, rays=rays, compact=compact,
-                         epoch_pairs=(batches + 1) * batch_size)
+                         decode_threads=decode_threads, epoch_pairs=(batches + 1) * batch_size)
     it = iter(loader)
     next(it)
     start = time.perf_counter()
@@ -46,18 +48,27 @@ def decode_limit_pairs_per_s(shards, pairs: int) -> float:
 
 
 def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple[int, ...] = (0, 1, 2),
-                 on_batch: Callable[[], None] | None = None) -> dict:
+                 rounds: int = 3, on_batch: Callable[[], None] | None = None) -> dict:
     """The loader's figures on ``shards``: pairs/s per worker count, and for one worker the
-    ratio to the decode limit, with the documented batch types and with ``compact`` ones."""
-    rates = {w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch) for w in workers}
-    compact = loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
-    limit = decode_limit_pairs_per_s(shards, batches * batch_size)
-    one = loader_pairs_per_s(shards, 1, batches, batch_size, on_batch=on_batch)  # next to the limit
+    ratio to the decode limit, with the documented batch types and with ``compact`` ones.
+    Each figure is the best of ``rounds`` runs, interleaved, so that a slow spell of a shared
+    machine does not fall on one side of a ratio only."""
+    runs = {f"w{w}": (lambda w=w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch)) for w in workers}
+    runs["compact"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
+    runs["two_threads"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, decode_threads=2, on_batch=on_batch)
+    runs["limit"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size)
+    best = {name: 0.0 for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            best[name] = max(best[name], run())
+    one = best.get("w1") or loader_pairs_per_s(shards, 1, batches, batch_size, on_batch=on_batch)
     return {
         "batch_size": batch_size,
-        "pairs_per_s": {str(w): round(r, 1) for w, r in rates.items()},
-        "pairs_per_s_1_worker_compact": round(compact, 1),
-        "decode_limit_pairs_per_s": round(limit, 1),
-        "ratio_vs_decode_limit": round(one / limit, 3),
-        "ratio_vs_decode_limit_compact": round(compact / limit, 3),
+        "rounds": rounds,
+        "pairs_per_s": {str(w): round(best[f"w{w}"], 1) for w in workers},
+        "pairs_per_s_1_worker_compact": round(best["compact"], 1),
+        "pairs_per_s_1_worker_2_decode_threads": round(best["two_threads"], 1),
+        "decode_limit_pairs_per_s": round(best["limit"], 1),
+        "ratio_vs_decode_limit": round(one / best["limit"], 3),
+        "ratio_vs_decode_limit_compact": round(best["compact"] / best["limit"], 3),
     }

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import hashlib
 import tarfile
-from dataclasses import dataclass
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Iterator, NamedTuple
+
+import numpy as np
 
 BLOCK = 512
-_PADDING = bytes(BLOCK)
+_PADDING = _ZERO_BLOCK = bytes(BLOCK)
 
 
 class TarFormatError(ValueError):
@@ -79,36 +80,50 @@ class TarShardWriter:
         self._write(b"\0" * (2 * BLOCK))
 
 
-@dataclass(frozen=True)
-class TarMember:
+class TarMember(NamedTuple):
     name: str
     offset: int  # first data byte
     size: int
 
 
-def _parse_header(block: bytes, where: str) -> TarMember | None:
-    if block == b"\0" * BLOCK:
-        return None
+def _checksum_error(block: bytes, actual: int, where: str) -> TarFormatError | None:
+    """The error, if any, of a header (``block`` starts with it) whose bytes sum to ``actual``."""
     stored = block[148:156].split(b"\0", 1)[0].strip()
     try:
         checksum = int(stored or b"0", 8)
     except ValueError:
-        raise TarFormatError(f"{where}: bad header checksum field") from None
-    actual = sum(block[:148]) + 8 * 32 + sum(block[156:])
+        return TarFormatError(f"{where}: bad header checksum field")
     if checksum != actual:
-        raise TarFormatError(f"{where}: header checksum mismatch (corrupt header)")
+        return TarFormatError(f"{where}: header checksum mismatch (corrupt header)")
+    return None
+
+
+def _header_sum(block: bytes) -> int:
+    """The checksum a header should carry: its bytes, the checksum field counted as spaces."""
+    return sum(block[:148]) + 8 * 32 + sum(block[156:])
+
+
+def _parse_fields(block: bytes, where: str) -> tuple[str, int]:
+    """Name and size of a header."""
     typeflag = block[156:157]
     if typeflag not in (b"0", b"\0"):
         raise TarFormatError(f"{where}: unsupported member type {typeflag!r}")
-    name = block[0:100].split(b"\0", 1)[0].decode()
-    prefix = block[345:500].split(b"\0", 1)[0].decode()
+    name = _decode_name(block[0:100].split(b"\0", 1)[0], where)
+    prefix = _decode_name(block[345:500].split(b"\0", 1)[0], where)
     if prefix:
         name = f"{prefix}/{name}"
     try:
         size = int(block[124:136].split(b"\0", 1)[0].strip() or b"0", 8)
     except ValueError:
         raise TarFormatError(f"{where}: bad size field in header of {name!r}") from None
-    return TarMember(name, 0, size)
+    return name, size
+
+
+def _decode_name(raw: bytes, where: str) -> str:
+    try:
+        return raw.decode()
+    except UnicodeDecodeError:
+        raise TarFormatError(f"{where}: member name is not UTF-8") from None
 
 
 def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
@@ -121,31 +136,75 @@ def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
         block = f.read(BLOCK)
         if len(block) < BLOCK:
             raise TarFormatError(f"{where}: truncated (no end-of-archive marker)")
-        member = _parse_header(block, f"{where} at byte {pos}")
-        if member is None:
+        if block == _ZERO_BLOCK:
             return
+        at = f"{where} at byte {pos}"
+        bad = _checksum_error(block, _header_sum(block), at)
+        if bad:
+            raise bad
+        name, size = _parse_fields(block, at)
         data_start = pos + BLOCK
-        end = data_start + member.size
+        end = data_start + size
         if end > file_size:
-            raise TarFormatError(f"{where}: member {member.name!r} runs past the end of the file")
-        yield TarMember(member.name, data_start, member.size)
-        pos = end + (-member.size % BLOCK)
+            raise TarFormatError(f"{where}: member {name!r} runs past the end of the file")
+        yield TarMember(name, data_start, size)
+        pos = end + (-size % BLOCK)
 
 
 def iter_members_in(buf: bytes, where: str = "tar") -> Iterator[TarMember]:
-    """``iter_members`` over a whole tar held in memory (a shard read from a stream or URL)."""
+    """``iter_members`` over a whole tar held in memory (a shard read from a stream or URL).
+
+    Walks the headers reading fields in place, then checks all their checksums in one numpy
+    pass (summing each header in Python took half the time of reading a shard), then yields
+    in order; a damaged header is reported where it lies, after the members before it."""
+    members, error = [], None
     pos, end = 0, len(buf)
     while True:
         if pos + BLOCK > end:
-            raise TarFormatError(f"{where}: truncated (no end-of-archive marker)")
-        member = _parse_header(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
-        if member is None:
-            return
+            error = TarFormatError(f"{where}: truncated (no end-of-archive marker)")
+            break
+        if buf[pos] == 0 and buf[pos:pos + BLOCK] == _ZERO_BLOCK:
+            break
+        try:
+            name, size = _parse_fields_in(buf, pos, where)
+        except TarFormatError as e:  # a corrupt header says so before its fields do
+            block = buf[pos:pos + BLOCK]
+            error = _checksum_error(block, _header_sum(block), f"{where} at byte {pos}") or e
+            break
         data_start = pos + BLOCK
-        if data_start + member.size > end:
-            raise TarFormatError(f"{where}: member {member.name!r} runs past the end of the file")
-        yield TarMember(member.name, data_start, member.size)
-        pos = data_start + member.size + (-member.size % BLOCK)
+        members.append(TarMember(name, data_start, size))
+        if data_start + size > end:
+            error = TarFormatError(f"{where}: member {name!r} runs past the end of the file")
+            break
+        pos = data_start + size + (-size % BLOCK)
+    sums = _header_sums(buf, [m.offset - BLOCK for m in members])
+    for member, actual in zip(members, sums.tolist()):
+        at = member.offset - BLOCK
+        bad = _checksum_error(buf[at:at + 156], actual, f"{where} at byte {at}")
+        if bad:
+            raise bad
+        if member.offset + member.size <= end:
+            yield member
+    if error is not None:
+        raise error
+
+
+def _parse_fields_in(buf: bytes, pos: int, where: str) -> tuple[str, int]:
+    """``_parse_fields`` of the header at ``pos``, reading the common case in place."""
+    if buf[pos + 156] not in (48, 0) or buf[pos + 345] != 0:  # not a plain file, or a prefix
+        return _parse_fields(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
+    name_end = buf.find(b"\0", pos, pos + 100)
+    name = _decode_name(buf[pos:name_end if name_end >= 0 else pos + 100], f"{where} at byte {pos}")
+    try:
+        return name, int(buf[pos + 124:pos + 136].strip(b"\0 ") or b"0", 8)
+    except ValueError:
+        raise TarFormatError(f"{where} at byte {pos}: bad size field in header of {name!r}") from None
+
+
+def _header_sums(buf: bytes, positions: list[int]) -> np.ndarray:
+    """``_header_sum`` of the headers at ``positions``, at once."""
+    headers = np.frombuffer(b"".join([buf[p:p + BLOCK] for p in positions]), np.uint8).reshape(-1, BLOCK)
+    return headers[:, :148].sum(1, dtype=np.int64) + headers[:, 156:].sum(1, dtype=np.int64) + 8 * 32
 
 
 def split_member_name(name: str) -> tuple[str, str]:

@@ -27,6 +27,24 @@ def all_records(pairs_root, split="train"):
     return out
 
 
+def write_shard(path, samples, edit=lambda key, name, data: data):
+    """A pair shard of ``samples`` (webdataset dicts), each member's bytes through ``edit``;
+    members ``edit`` returns None for are left out."""
+    with open(path, "wb") as f:
+        writer = TarShardWriter(f)
+        for s in samples:
+            for name in sorted(k for k in s if not k.startswith("__")):
+                data = edit(s["__key__"], name, s[name])
+                if data is not None:
+                    writer.add(f"{s['__key__']}.{name}", data)
+        writer.close()
+    return str(path)
+
+
+def first_shard_samples(pairs_root):
+    return list(wds.WebDataset(str(sorted((pairs_root / "train").glob("*.tar"))[0]), shardshuffle=False))
+
+
 def test_batches_have_the_documented_keys_shapes_and_dtypes(tiny_pairs):
     loader = make_loader(tiny_pairs, batch_size=3, num_workers=0, rays=16)
     batch = next(iter(loader))
@@ -99,39 +117,69 @@ def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     assert shuffled != sorted(shuffled)
 
 
-def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path):
-    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
-    samples = list(wds.WebDataset(str(src), shardshuffle=False))
+@pytest.mark.parametrize("workers", [0, 1])
+def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers):
+    samples = first_shard_samples(tiny_pairs)
     bad = samples[2]["__key__"]
-    with open(tmp_path / "bad.tar", "wb") as f:
-        writer = TarShardWriter(f)
-        for s in samples:
-            for name in sorted(k for k in s if not k.startswith("__")):
-                data = s[name]
-                if s["__key__"] == bad and name == "tgt.jpg":
-                    data = data[:40] + b"\x00" * (len(data) - 40)  # a JPEG that no longer decodes
-                writer.add(f"{s['__key__']}.{name}", data)
-        writer.close()
-    loader = make_loader(str(tmp_path / "bad.tar"), batch_size=1, num_workers=0, shuffle=False,
-                         epoch_pairs=len(samples) - 1)
+
+    def spoil(key, name, data):  # a JPEG that no longer decodes
+        return data[:40] + b"\x00" * (len(data) - 40) if key == bad and name == "tgt.jpg" else data
+
+    loader = make_loader(write_shard(tmp_path / "bad.tar", samples, spoil), batch_size=1, num_workers=workers,
+                         shuffle=False, epoch_pairs=len(samples) - 1)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         keys = [k for b in loader for k in b["__key__"]]
     assert keys == [s["__key__"] for s in samples if s["__key__"] != bad]
     assert loader.skipped == 1
-    assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
+    if workers == 0:  # a worker's warning goes to its own stderr
+        assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
 
 
 def test_a_missing_required_field_is_a_clear_error(tiny_pairs, tmp_path):
-    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
-    with open(tmp_path / "nojson.tar", "wb") as f:
-        writer = TarShardWriter(f)
-        for s in wds.WebDataset(str(src), shardshuffle=False):
-            for name in sorted(k for k in s if not k.startswith("__") and k != "json"):
-                writer.add(f"{s['__key__']}.{name}", s[name])
-        writer.close()
+    shard = write_shard(tmp_path / "nojson.tar", first_shard_samples(tiny_pairs),
+                        lambda key, name, data: None if name == "json" else data)
     with pytest.raises(DatasetError, match="lacks its json field"):
-        next(iter(make_loader(str(tmp_path / "nojson.tar"), batch_size=1, num_workers=0, epoch_pairs=4)))
+        next(iter(make_loader(shard, batch_size=1, num_workers=0, epoch_pairs=4)))
+
+
+def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    odd = samples[1]["__key__"]
+
+    def shrink(key, name, data):  # the second sample's source image at half size
+        if key != odd or name != "src.jpg":
+            return data
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        return cv2.imencode(".jpg", cv2.resize(image, (24, 24)))[1].tobytes()
+
+    loader = make_loader(write_shard(tmp_path / "mixed.tar", samples, shrink), batch_size=2, num_workers=0,
+                         shuffle=False, epoch_pairs=4)
+    with pytest.raises(DatasetError, match=f"mixed.tar: sample {odd}: src is \\(24, 24, 3\\), in other samples of its batch"):
+        next(iter(loader))
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_workers_deliver_what_one_process_does_and_held_batches_stay_intact(tiny_pairs, compact):
+    # One worker draws with the same generators as the main process alone. Holding every
+    # batch of an epoch longer than the worker's ring of shared slabs checks that the main
+    # process hands out its own copies: a reused slab would overwrite earlier batches.
+    kwargs = dict(batch_size=2, rays=8, seed=3, compact=compact)
+    alone = list(make_loader(tiny_pairs, num_workers=0, **kwargs))
+    loader = make_loader(tiny_pairs, num_workers=1, **kwargs)
+    with_worker = list(loader)
+    assert len(alone) == len(with_worker) == len(loader) > 3 * loader.stream.slabs_per_worker
+    for a, b in zip(alone, with_worker):
+        assert a.keys() == b.keys() and a["__key__"] == b["__key__"]
+        for name in a.keys() - {"__key__", "__url__"}:
+            assert a[name].dtype == b[name].dtype and torch.equal(a[name], b[name]), name
+
+
+def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
+    loader = make_loader(tiny_pairs, batch_size=1, num_workers=2)
+    for _ in loader:
+        break  # workers may be waiting for a slab the main process holds
+    assert sum(1 for _ in loader) == len(loader)
 
 
 def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
@@ -173,18 +221,8 @@ def _rank_main(rank, world, init, shards, out, epoch_pairs):
 
 
 def test_two_ranks_over_three_uneven_shards_yield_equal_batch_counts(tiny_pairs, tmp_path):
-    src = sorted((tiny_pairs / "train").glob("*.tar"))[0]
-    samples = list(wds.WebDataset(str(src), shardshuffle=False))
-    shards = []
-    for i, (a, b) in enumerate([(0, 5), (5, 7), (7, 8)]):  # 5, 2 and 1 pairs
-        path = tmp_path / f"uneven-{i}.tar"
-        with open(path, "wb") as f:
-            writer = TarShardWriter(f)
-            for s in samples[a:b]:
-                for name in sorted(k for k in s if not k.startswith("__")):
-                    writer.add(f"{s['__key__']}.{name}", s[name])
-            writer.close()
-        shards.append(str(path))
+    samples = first_shard_samples(tiny_pairs)
+    shards = [write_shard(tmp_path / f"uneven-{i}.tar", samples[a:b]) for i, (a, b) in enumerate([(0, 5), (5, 7), (7, 8)])]  # 5, 2, 1 pairs
     torch_mp.spawn(_rank_main, args=(2, f"file://{tmp_path}/init", shards, str(tmp_path), 8), nprocs=2, join=True)
     counts = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
     assert counts[0] == counts[1] == {"batches": 2, "len": 2}

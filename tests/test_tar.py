@@ -7,7 +7,8 @@ import tarfile
 import pytest
 import webdataset as wds
 
-from nrc_data.tar import TarFormatError, TarShardWriter, _tarfile_header, iter_members, split_member_name, ustar_header
+from nrc_data.tar import (TarFormatError, TarShardWriter, _tarfile_header, iter_members, iter_members_in,
+                          split_member_name, ustar_header)
 
 
 def make_tar(members):
@@ -50,6 +51,30 @@ def test_reader_lists_members_with_offsets_and_catches_damage():
         list(iter_members(io.BytesIO(bytes(damaged))))
     with pytest.raises(TarFormatError, match="truncated|past the end"):
         list(iter_members(io.BytesIO(data[:1500])))
+
+
+def test_in_memory_reader_agrees_with_tarfile_and_yields_up_to_the_damage():
+    long_name = "d" * 60 + "/" + "y" * 90 + ".json"  # stored with a ustar prefix
+    data, _, _ = make_tar(MEMBERS + [(long_name, b"{}")])
+    with tarfile.open(fileobj=io.BytesIO(data)) as tf:
+        expected = [(m.name, m.offset_data, m.size) for m in tf.getmembers()]
+    assert [tuple(m) for m in iter_members_in(data)] == expected
+    header_2 = expected[2][1] - 512
+    for where, flip in [(header_2 + 10, "checksum"), (header_2 + 125, "checksum"), (header_2 + 150, "checksum")]:
+        damaged = bytearray(data)
+        damaged[where] ^= 0xFF  # name, size or checksum field of the third header
+        seen = []
+        with pytest.raises(TarFormatError, match=flip):
+            seen.extend(m.name for m in iter_members_in(bytes(damaged), "a.tar"))
+        assert seen == [n for n, _ in MEMBERS[:2]]
+    with pytest.raises(TarFormatError, match="truncated|past the end"):
+        list(iter_members_in(data[:1500]))
+    bad_size = bytearray(data)
+    bad_size[header_2 + 124:header_2 + 136] = b"zzzzzzzzzzz\0"
+    fix = sum(bad_size[header_2:header_2 + 148]) + 256 + sum(bad_size[header_2 + 156:header_2 + 512])
+    bad_size[header_2 + 148:header_2 + 156] = b"%06o\0 " % fix  # a valid header with a bad size
+    with pytest.raises(TarFormatError, match="bad size field"):
+        list(iter_members_in(bytes(bad_size)))
 
 
 def test_split_member_name_follows_webdataset():

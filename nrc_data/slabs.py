@@ -1,0 +1,163 @@
+"""Batch buffers ("slabs"): decoded pairs are copied into reusable buffers, which are then
+converted into the documented batch types.
+
+A slab holds one batch's fields as decoded: images (B, H, W, 3) uint8, maps (B, H, W) uint16,
+cameras float32, rays. It is allocated once and reused: allocating, page-faulting and zeroing
+fresh memory for each batch (~12 MB at 128 px for 16 pairs, ~1 ms per 3 MB in shared memory)
+cost a DataLoader worker as much as decoding. In a worker the slabs lie in shared memory
+(``SlabRing(shared=True)``): the worker only parses, decodes and copies each pair into its
+row, and the main process converts the batch out of the slab (``SlabReader``) and hands the
+slab back.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+from .frames import DEPTH_SCALE, DatasetError
+
+IMAGE_FIELDS = ("src", "tgt")
+MAP_FIELDS = {"depth": ("src_depth", "tgt_depth"), "inst": ("src_inst", "tgt_inst")}
+
+
+# --- converting to the documented types --------------------------------------------------------
+
+def _convert_images(arrays, out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):  # (H, W, 3) uint8 -> (3, H, W) float32 in [0, 1], one pass
+        np.multiply(a.transpose(2, 0, 1), np.float32(1 / 255), out=out[i], casting="unsafe")
+
+
+def _convert_depths(arrays, out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):  # millimetres -> metres
+        np.multiply(a, np.float32(DEPTH_SCALE), out=out[i], casting="unsafe")
+
+
+def _convert_copy(arrays, out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):
+        out[i] = a
+
+
+def _convert_channels_first(arrays, out: np.ndarray) -> None:
+    for i, a in enumerate(arrays):
+        out[i] = a.transpose(2, 0, 1)
+
+
+def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, torch.dtype, object]:
+    """Per-pair shape, batch dtype and converter of a decoded field."""
+    if name in IMAGE_FIELDS:
+        h, w, c = first.shape
+        return ((c, h, w), torch.uint8, _convert_channels_first) if compact else ((c, h, w), torch.float32, _convert_images)
+    if name in MAP_FIELDS["depth"] + MAP_FIELDS["inst"] and compact:
+        return first.shape, torch.uint16, _convert_copy
+    if name in MAP_FIELDS["depth"]:
+        return first.shape, torch.float32, _convert_depths
+    if name in MAP_FIELDS["inst"]:
+        return first.shape, torch.int64, _convert_copy
+    return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
+
+
+def convert_slab(slab: dict[str, np.ndarray], compact: bool = False, pin: bool = False) -> dict[str, torch.Tensor]:
+    """Batch tensors from a slab's fields (B, ...), converting types on the way: images
+    (B, 3, H, W) float32 in [0, 1], depth float32 metres, ids int64; ``compact`` keeps images
+    uint8 and maps uint16 (a quarter of the bytes; ``expand_compact`` converts). ``pin``:
+    page-locked memory, for fast copies to a GPU."""
+    out = {}
+    for name, arrays in slab.items():
+        shape, dtype, convert = _batch_layout(name, arrays[0], compact)
+        tensor = torch.empty((len(arrays), *shape), dtype=dtype, pin_memory=pin)
+        convert(arrays, tensor.numpy())
+        out[name] = tensor
+    return out
+
+
+def expand_compact(batch: dict) -> dict:
+    """A compact batch (see ``make_loader(compact=True)``) in the documented types, on the
+    tensors' own device: images to float32 in [0, 1], depth to float32 metres, ids to int64."""
+    out = dict(batch)
+    for name in IMAGE_FIELDS:
+        out[name] = batch[name].float() / 255.0
+    for name in MAP_FIELDS["depth"]:
+        if name in batch:
+            out[name] = batch[name].to(torch.int32).float() * DEPTH_SCALE
+    for name in MAP_FIELDS["inst"]:
+        if name in batch:
+            out[name] = batch[name].to(torch.int64)
+    return out
+
+
+# --- filling slabs ------------------------------------------------------------------------------
+
+def store_row(pair: dict, slab: dict[str, np.ndarray], row: int) -> None:
+    """Copy a decoded pair into row ``row`` of ``slab``; its fields and sizes must be the slab's."""
+    for name, target in slab.items():
+        a = pair.get(name)
+        if a is None or a.shape != target.shape[1:]:
+            raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']}: {name} is "
+                               f"{'missing' if a is None else a.shape}, in other samples of its batch {target.shape[1:]}")
+        target[row] = a
+    if len(pair) - 2 != len(slab):
+        extra = sorted(pair.keys() - slab.keys() - {"__key__", "__url__"})
+        raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']} has {extra[0]}, other samples of its batch do not")
+
+
+class SlabRing:
+    """Slabs reused round robin. With ``shared``, they lie in shared memory and ``free``, a
+    semaphore the main process releases, counts those it has finished with: the main process
+    consumes each worker's batches in order, so the next slab in the ring is the one freed."""
+
+    def __init__(self, size: int, shared: bool = False, free=None):
+        self.shared, self.free = shared, free
+        self.parent = os.getppid()
+        self.tensors: list[dict[str, torch.Tensor] | None] = [None] * size
+        self.arrays: list[dict[str, np.ndarray] | None] = [None] * size
+        self.unsent: set[int] = set()
+        self.next = 0
+
+    def acquire(self, first: dict, batch_size: int) -> tuple[int, dict[str, np.ndarray]]:
+        """The next slab, (re)allocated for the fields of ``first`` (a decoded pair) unless it
+        has them already: its slot and its arrays (B, ...)."""
+        if self.free is not None:
+            while not self.free.acquire(timeout=1.0):
+                if os.getppid() != self.parent:  # the main process died: do not wait forever
+                    raise SystemExit(0)
+        slot, self.next = self.next, (self.next + 1) % len(self.arrays)
+        arrays = self.arrays[slot]
+        fields = {name: a for name, a in first.items() if not name.startswith("__")}
+        if arrays is None or any(name not in arrays or arrays[name].shape[1:] != a.shape or arrays[name].dtype != a.dtype
+                                 for name, a in fields.items()) or len(arrays) != len(fields):
+            tensors = {name: torch.empty((batch_size, *a.shape), dtype=torch.from_numpy(a[:0]).dtype)
+                       for name, a in sorted(fields.items())}
+            if self.shared:
+                tensors = {name: t.share_memory_() for name, t in tensors.items()}
+                self.unsent.add(slot)
+            self.tensors[slot] = tensors
+            self.arrays[slot] = arrays = {name: t.numpy() for name, t in tensors.items()}
+        return slot, arrays
+
+    def hand_over(self, slot: int) -> dict[str, torch.Tensor] | None:
+        """The slab's tensors, to send to the main process the first time (by file descriptor);
+        None once it has them."""
+        if slot in self.unsent:
+            self.unsent.discard(slot)
+            return self.tensors[slot]
+        return None
+
+
+class SlabReader:
+    """The main process's side of the workers' rings: converts each batch out of its slab into
+    ordinary tensors of the documented types, then frees the slab for its worker."""
+
+    def __init__(self, free: list, compact: bool, pin: bool):
+        self.free, self.compact, self.pin = free, compact, pin
+        self.slabs: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+
+    def read(self, batch: dict) -> dict:
+        worker, slot, tensors = batch.pop("__worker__"), batch.pop("__slot__"), batch.pop("__slab__")
+        if tensors is not None:
+            self.slabs[worker, slot] = {name: t.numpy() for name, t in tensors.items()}
+        batch.update(convert_slab(self.slabs[worker, slot], self.compact, self.pin))
+        self.free[worker].release()
+        return batch
