@@ -108,9 +108,8 @@ def write_ratio(tmp: Path) -> dict:
         start = time.perf_counter()
         with FrameReader(data) as reader, open(path, "wb") as f:
             writer = TarShardWriter(f)
-            for i, key in enumerate(needed):
-                for field in ("rgb", "depth", "inst"):
-                    writer.add(f"c{i:09d}.{field}", reader.read(frames[key], field))
+            for i, key in enumerate(needed):  # a frame's members in one write, as the sharder does
+                writer.add_members([(f"c{i:09d}.{field}", reader.read(frames[key], field)) for field in ("rgb", "depth", "inst")])
             writer.close()
             if durable:  # as every shard the sharder writes is, before its rename
                 f.flush()

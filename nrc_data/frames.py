@@ -100,7 +100,27 @@ def decode_png16(data: bytes) -> np.ndarray:
 
 
 def dumps_record(record: dict) -> bytes:
-    return json.dumps(record, separators=(",", ":")).encode()
+    return dumps_json_value(record)
+
+
+def camera_json(raw: bytes) -> tuple[bytes, bytes]:
+    """The JSON text of a frame record's ``K`` and ``cam2world``, cut out of the record
+    without parsing it: the sharder's hot path, where parsing every frame's record (its floats
+    and its instances) and formatting the floats again cost ~15% of writing pairs. Records our
+    writer did not lay out (no ``"K":[[`` ... ``]]``) are parsed."""
+    fragments = []
+    for marker in (b'"K":[[', b'"cam2world":[['):
+        start = raw.find(marker)
+        end = raw.find(b"]]", start)
+        if start < 0 or end < 0 or raw.find(marker, start + 1) >= 0:
+            record = json.loads(raw)
+            return dumps_json_value(record["K"]), dumps_json_value(record["cam2world"])
+        fragments.append(raw[start + len(marker) - 2:end + 2])
+    return fragments[0], fragments[1]
+
+
+def dumps_json_value(value) -> bytes:
+    return json.dumps(value, separators=(",", ":")).encode()
 
 
 def encode_frame(frame: Frame, jpeg_quality: int = 90) -> list[tuple[str, bytes]]:

@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 
 from . import schemas
 from .fileio import atomic_path, sha256_file, write_json_atomic
-from .frames import DatasetError, FrameReader, decode_png16, load_index, load_manifest
+from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
 from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
 from .store import ShardStore
 
@@ -278,34 +278,35 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
     plan = pairs.to_pydict()
     keys = [f"p{i:09d}" for i in plan["pair_id"]]
     with FrameReader(Path(data_root)) as reader:
-        records: dict[str, dict] = {}  # frames recur in the pairs of overlapping windows
-
-        def frame_record(frames: dict, i: int) -> dict:
-            key = frames["key"][i]
-            if key not in records:
-                records[key] = orjson.loads(reader.read_span(frames["shard"][i], frames["json_offset"][i], frames["json_size"][i]))
-            return records[key]
+        def cameras(frames: dict, i: int) -> tuple[bytes, bytes]:
+            return camera_json(reader.read_span(frames["shard"][i], frames["json_offset"][i], frames["json_size"][i]))
 
         spans_of = {side: [(frames[f"{f}_offset"], frames[f"{f}_size"]) for f in fields] for side, frames in (("src", src), ("tgt", tgt))}
         suffixes = [f"_{f}.png" for f in fields[1:]]  # rgb first: its extension comes from the frame
 
+        names_of: dict[tuple[str, str], list[str]] = {}  # (side, the frame's rgb member) -> names
+
         def members(side: str, frames: dict, i: int) -> list[tuple[str, bytes]]:
-            shard = frames["shard"][i]
-            names = [side + frames["rgb_name"][i][3:]] + [side + suffix for suffix in suffixes]
+            shard, rgb = frames["shard"][i], frames["rgb_name"][i]
+            names = names_of.get((side, rgb))
+            if names is None:
+                names = names_of[side, rgb] = [side + rgb[3:]] + [side + suffix for suffix in suffixes]
             return [(name, reader.read_span(shard, offsets[i], sizes[i])) for name, (offsets, sizes) in zip(names, spans_of[side])]
 
         def samples():
             for i, key in enumerate(keys):
-                s, t = frame_record(src, i), frame_record(tgt, i)
-                record = {
+                record = orjson.dumps({
                     "schema_version": 1, "pair_id": plan["pair_id"][i], "scene": plan["scene"][i],
                     "video": plan["video"][i], "src_t": src["t"][i], "tgt_t": tgt["t"][i],
-                    "src_key": src["key"][i], "tgt_key": tgt["key"][i], "K_src": s["K"], "K_tgt": t["K"],
-                    "src_cam2world": s["cam2world"], "tgt_cam2world": t["cam2world"],
+                    "src_key": src["key"][i], "tgt_key": tgt["key"][i],
                     "angle_deg": plan["angle_deg"][i], "baseline_m": plan["baseline_m"][i],
                     "covisibility": plan["covisibility"][i], "split": plan["split"][i],
-                }
-                yield key, members("src", src, i) + members("tgt", tgt, i) + [("json", orjson.dumps(record))]
+                })
+                # The cameras go in as the frames' own JSON text: exact, and never parsed here.
+                (k_src, pose_src), (k_tgt, pose_tgt) = cameras(src, i), cameras(tgt, i)
+                record = b"".join((record[:-1], b',"K_src":', k_src, b',"K_tgt":', k_tgt, b',"src_cam2world":',
+                                   pose_src, b',"tgt_cam2world":', pose_tgt, b"}"))
+                yield key, members("src", src, i) + members("tgt", tgt, i) + [("json", record)]
 
         def make_index(spans):
             columns = {"key": keys, **{c: plan[c] for c in ("pair_id", "split", "scene", "video")},

@@ -9,6 +9,7 @@ moment leaves complete shards or none, and the next run redoes only missing shar
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -16,7 +17,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
-from .fileio import atomic_path, remove_stale_temps, sha256_file
+from .fileio import atomic_path, fsync_path, remove_stale_temps, sha256_file
 from .tar import TarShardWriter
 
 # One sample to write: its key and its (field name, bytes) members.
@@ -54,13 +55,21 @@ class ShardStore:
             with open(tmp_tar, "wb") as f:
                 writer = TarShardWriter(f)
                 for key, members in samples:
-                    spans.append({name: (writer.add(f"{key}.{name}", data), len(data)) for name, data in members})
+                    offsets = writer.add_members([(f"{key}.{name}", data) for name, data in members])
+                    spans.append({name: (offset, len(data)) for offset, (name, data) in zip(offsets, members)})
                 writer.close()
-            entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
-            table = make_index(spans).cast(schemas.index_schema(self.kind))
-            table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
-            with atomic_path(self.part_path(rel)) as tmp_part:
-                pq.write_table(table, tmp_part)
+            # Flush the tar to disk while the part is made (atomic_path's fsync then finds
+            # little left): the index work hides behind the disk.
+            flush = threading.Thread(target=fsync_path, args=(tmp_tar,))
+            flush.start()
+            try:
+                entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
+                table = make_index(spans).cast(schemas.index_schema(self.kind))
+                table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
+                with atomic_path(self.part_path(rel)) as tmp_part:
+                    pq.write_table(table, tmp_part)
+            finally:
+                flush.join()
         return entry
 
     def read_part(self, rel: str) -> tuple[pa.Table, dict]:

@@ -71,9 +71,18 @@ class TarShardWriter:
 
     def add(self, name: str, data: bytes) -> int:
         """Write one member; return the offset of its first data byte."""
-        start = self.offset + BLOCK
-        self._write(b"".join((ustar_header(name, len(data)), data, _PADDING[: -len(data) % BLOCK])))
-        return start
+        return self.add_members([(name, data)])[0]
+
+    def add_members(self, members: list[tuple[str, bytes]]) -> list[int]:
+        """Write members (name, bytes-like) in one write; return where each one's data starts."""
+        parts, offsets, offset = [], [], self.offset
+        for name, data in members:
+            n = len(data)
+            parts += (ustar_header(name, n), data, _PADDING[: -n % BLOCK])
+            offsets.append(offset + BLOCK)
+            offset += BLOCK + n + (-n % BLOCK)
+        self._write(b"".join(parts))
+        return offsets
 
     def close(self) -> None:
         """End the archive with the two zero blocks tar requires."""

@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from cli.data import main
 from conftest import tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
-from nrc_data.frames import decode_png16, decode_rgb, read_field
+from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
 from nrc_data.preview import warp_source_to_target
 from nrc_data.shard import ShardConfig, shard
 
@@ -62,6 +62,20 @@ def test_image_bytes_and_poses_are_copied_from_the_frames_exactly(tiny_dataset, 
             frame_record = json.loads(read_field(tiny_dataset, row, "json"))
             assert record[f"{side}_cam2world"] == frame_record["cam2world"]
             assert record[f"K_{side}"] == frame_record["K"]
+
+
+def test_camera_json_cuts_out_exactly_what_a_json_parser_reads(tiny_dataset):
+    rows = pq.read_table(tiny_dataset / "frames.parquet").slice(0, 5).to_pylist()
+    for row in rows:
+        raw = read_field(tiny_dataset, row, "json")
+        record = json.loads(raw)
+        k, pose = camera_json(raw)
+        assert json.loads(k) == record["K"] and json.loads(pose) == record["cam2world"]
+        # Laid out by another writer (spaces, other key order) or with a second "K": parsed.
+        for other in (json.dumps(record, indent=2).encode(),
+                      json.dumps({"extra": {"K": [[0]]}, **record}, separators=(",", ":")).encode()):
+            k, pose = camera_json(other)
+            assert json.loads(k) == record["K"] and json.loads(pose) == record["cam2world"]
 
 
 def test_the_source_warped_by_target_depth_looks_like_the_target(tiny_pairs):

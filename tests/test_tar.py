@@ -33,6 +33,16 @@ def test_tarfile_reads_what_we_write_and_offsets_point_at_the_data():
     assert writer.sha256.hexdigest() == hashlib.sha256(data).hexdigest()
 
 
+def test_members_written_together_are_the_bytes_of_members_written_one_by_one():
+    data, offsets, _ = make_tar(MEMBERS)
+    buf = io.BytesIO()
+    writer = TarShardWriter(buf)
+    together = writer.add_members(MEMBERS[:3]) + writer.add_members(MEMBERS[3:])
+    writer.close()
+    assert buf.getvalue() == data and together == offsets
+    assert writer.sha256.hexdigest() == hashlib.sha256(data).hexdigest()
+
+
 def test_webdataset_groups_our_members_by_key(tmp_path):
     data, _, _ = make_tar(MEMBERS)
     path = tmp_path / "a.tar"
