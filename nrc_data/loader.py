@@ -348,6 +348,10 @@ class PairStream(torch.utils.data.IterableDataset):
             yield batch
 
 
+def as_is(batch: dict) -> dict:
+    return batch
+
+
 class PairLoader:
     """A torch DataLoader over a PairStream with a fixed number of batches per epoch.
 
@@ -362,7 +366,9 @@ class PairLoader:
         # prefetch_factor - 1 wait in the queue: one more slab than that, and it never waits.
         stream.slabs_per_worker = prefetch_factor + 1
         kwargs = {"prefetch_factor": prefetch_factor} if num_workers > 0 else {}
-        self.loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers, **kwargs)
+        # Batches are made whole by the stream: the default conversion pass would only cost time.
+        self.loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers,
+                                                  collate_fn=as_is, **kwargs)
 
     def set_epoch(self, epoch: int) -> None:
         self.stream.epoch = epoch
