@@ -22,7 +22,7 @@ from .sim.objects import CLASS_NAMES
 from .sim.render import BoxRenderer
 from .sim.scene import make_scene, scene_rng
 
-SIM_VERSION = 1  # bump whenever the same arguments would render different frames
+SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames
 
 
 @dataclass(frozen=True)

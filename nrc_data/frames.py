@@ -69,8 +69,15 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int) -> bytes:
     return buf.tobytes()
 
 
+# Rows left unfiltered: on depth and instance maps libpng's adaptive filters (Paeth mostly)
+# made files no smaller (depth 1787 vs 1494 bytes at 128 px, ids 834 vs 862) and decoding
+# 1.5-1.8x slower (the loader's largest cost), encoding 2.7x slower. OpenCV < 4.11 lacks the flag.
+_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1] + (
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE] if hasattr(cv2, "IMWRITE_PNG_FILTER") else [])
+
+
 def encode_png16(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", image.astype(np.uint16, copy=False), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, buf = cv2.imencode(".png", image.astype(np.uint16, copy=False), _PNG_PARAMS)
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
