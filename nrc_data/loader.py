@@ -149,8 +149,12 @@ def decode_image(data: bytes) -> np.ndarray:
     return decode_rgb(data)
 
 
+_MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name)
+                 for name in (*IMAGE_FIELDS, "json", *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])}
+
+
 def _field(sample: dict, name: str, required: bool) -> bytes | None:
-    for key in (f"{name}.jpg", f"{name}.png", name):
+    for key in _MEMBER_NAMES[name]:
         if key in sample:
             return sample[key]
     if required:
@@ -395,7 +399,7 @@ class PairLoader:
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                compact: bool = False, decode_threads: int | None = None, pin_memory: bool = False) -> PairLoader:
+                compact: bool = False, decode_threads: int = 1, pin_memory: bool = False) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
@@ -404,8 +408,8 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``rays``, rays_o, rays_d, rays_rgb (B, R, 3), rays_uv (B, R, 2), rays_depth (B, R).
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
-    converts on the device. ``decode_threads`` (default: 2 without workers, else 1) decode in
-    parallel threads. ``epoch_pairs`` defaults to the pairs the shards hold (from their
+    converts on the device. ``decode_threads`` > 1 decode in parallel threads (in each worker,
+    or in the main process without workers; at 128 px measured no faster than one). ``epoch_pairs`` defaults to the pairs the shards hold (from their
     manifest); remote shards need it given. ``pin_memory`` allocates batches page-locked
     (when CUDA is available)."""
     urls, count = resolve_shards(shards, split)
@@ -415,8 +419,6 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         epoch_pairs = count
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
-    if decode_threads is None:  # measured here: threads help the main process, not workers
-        decode_threads = 2 if num_workers == 0 else 1
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
                        shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
                        decode_threads=decode_threads, pin_memory=pin_memory)

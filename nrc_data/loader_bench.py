@@ -13,7 +13,7 @@ from .slabs import IMAGE_FIELDS, MAP_FIELDS
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
-                       compact: bool = False, decode_threads: int | None = None,
+                       compact: bool = False, decode_threads: int = 1,
                        on_batch: Callable[[], None] | None = None) -> float:
     """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up)."""
     urls, _ = resolve_shards(shards)

@@ -160,12 +160,15 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
 
 
 @pytest.mark.parametrize("compact", [False, True])
-def test_workers_deliver_what_one_process_does_and_held_batches_stay_intact(tiny_pairs, compact):
+def test_workers_and_threads_deliver_what_one_process_does_and_held_batches_stay_intact(tiny_pairs, compact):
     # One worker draws with the same generators as the main process alone. Holding every
     # batch of an epoch longer than the worker's ring of shared slabs checks that the main
     # process hands out its own copies: a reused slab would overwrite earlier batches.
     kwargs = dict(batch_size=2, rays=8, seed=3, compact=compact)
     alone = list(make_loader(tiny_pairs, num_workers=0, **kwargs))
+    threads = list(make_loader(tiny_pairs, num_workers=0, decode_threads=3, **kwargs))  # in order too
+    assert [b["__key__"] for b in threads] == [b["__key__"] for b in alone]
+    assert all(torch.equal(a["rays_d"], b["rays_d"]) and torch.equal(a["src"], b["src"]) for a, b in zip(alone, threads))
     loader = make_loader(tiny_pairs, num_workers=1, **kwargs)
     with_worker = list(loader)
     assert len(alone) == len(with_worker) == len(loader) > 3 * loader.stream.slabs_per_worker
