@@ -17,6 +17,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 demo: $(STAMP)
+	rm -rf $(DEMO)  # from scratch: a demo left by an older version would be refused as other arguments
 	.venv/bin/nrc-data collect --out $(DEMO)/frames --scenes 4 --videos-per-scene 2 --actions 50 --seed 0 --workers 2
 	.venv/bin/nrc-data verify $(DEMO)/frames
 	.venv/bin/nrc-data stats $(DEMO)/frames
@@ -24,7 +25,6 @@ demo: $(STAMP)
 	.venv/bin/nrc-data verify $(DEMO)/pairs
 	.venv/bin/nrc-data stats $(DEMO)/pairs
 	.venv/bin/nrc-data preview $(DEMO)/pairs --out $(DEMO)/preview.png --n 16
-	rm -rf $(DEMO)/run
 	.venv/bin/nrc-model train --shards $(DEMO)/pairs --out $(DEMO)/run --preset tiny --steps 300
 	.venv/bin/nrc-model curves $(DEMO)/run
 	.venv/bin/nrc-model codebook --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --out $(DEMO)/codebook.png
