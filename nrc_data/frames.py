@@ -114,15 +114,19 @@ def camera_json(raw: bytes) -> tuple[bytes, bytes]:
     """The JSON text of a frame record's ``K`` and ``cam2world``, cut out of the record
     without parsing it: the sharder's hot path, where parsing every frame's record (its floats
     and its instances) and formatting the floats again cost ~15% of writing pairs. Records our
-    writer did not lay out (no ``"K":[[`` ... ``]]``) are parsed."""
+    writer did not lay out (no single ``"K":[[`` ... ``]]``) are parsed. ValueError for
+    non-finite values (which strict JSON readers, the loader's included, refuse)."""
     fragments = []
     for marker in (b'"K":[[', b'"cam2world":[['):
         start = raw.find(marker)
         end = raw.find(b"]]", start)
         if start < 0 or end < 0 or raw.find(marker, start + 1) >= 0:
             record = json.loads(raw)
-            return dumps_json_value(record["K"]), dumps_json_value(record["cam2world"])
+            fragments = [dumps_json_value(record["K"]), dumps_json_value(record["cam2world"])]
+            break
         fragments.append(raw[start + len(marker) - 2:end + 2])
+    if any(b"N" in f or b"I" in f for f in fragments):  # NaN, Infinity: json.dumps writes them so
+        raise ValueError("K or cam2world holds a non-finite value")
     return fragments[0], fragments[1]
 
 

@@ -16,6 +16,7 @@ a collective. The price: within one epoch a pair may come twice and another not 
 from __future__ import annotations
 
 import glob
+import itertools
 import json
 import random
 import warnings
@@ -245,7 +246,7 @@ def batch_into_slabs(pairs: Iterable[dict], batch_size: int, ring: SlabRing) -> 
     for pair in pairs:
         if not keys:
             slot, slab = ring.acquire(pair, batch_size)
-        store_row(pair, slab, len(keys))
+        store_row(pair, slab, len(keys), keys[0] if keys else pair["__key__"])
         keys.append(pair["__key__"])
         urls.append(pair["__url__"])
         if len(keys) == batch_size:
@@ -333,15 +334,16 @@ class PairStream(torch.utils.data.IterableDataset):
         pairs = decode_pairs(stream, cfg.maps, skipped, cfg.decode_threads)
         if cfg.rays:
             pairs = sample_rays(pairs, cfg.rays, np.random.default_rng(seed))
-        pin = cfg.pin_memory and torch.cuda.is_available()
         if info is None:  # one slab, converted before the next batch fills it
             ring = SlabRing(1)
+            pin = cfg.pin_memory and torch.cuda.is_available()
+        elif self.free_slabs is None:
+            raise RuntimeError("a PairStream with DataLoader workers needs PairLoader (make_loader), which hands slabs back")
         else:
             ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
         reported = 0
-        for i, batch in enumerate(batch_into_slabs(pairs, cfg.batch_size, ring)):
-            if i >= mine:
-                return
+        # islice: a batch past this worker's share is never decoded (nor holds a slab).
+        for batch in itertools.islice(batch_into_slabs(pairs, cfg.batch_size, ring), mine):
             slot = batch.pop("__slot__")
             if info is None:
                 batch.update(convert_slab(ring.arrays[slot], cfg.compact, pin))

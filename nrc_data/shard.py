@@ -279,7 +279,10 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
     keys = [f"p{i:09d}" for i in plan["pair_id"]]
     with FrameReader(Path(data_root)) as reader:
         def cameras(frames: dict, i: int) -> tuple[bytes, bytes]:
-            return camera_json(reader.read_span(frames["shard"][i], frames["json_offset"][i], frames["json_size"][i]))
+            try:
+                return camera_json(reader.read_span(frames["shard"][i], frames["json_offset"][i], frames["json_size"][i]))
+            except (ValueError, KeyError) as e:
+                raise DatasetError(f"{Path(data_root) / frames['shard'][i]}: frame {frames['key'][i]}: bad record ({e})") from None
 
         spans_of = {side: [(frames[f"{f}_offset"], frames[f"{f}_size"]) for f in fields] for side, frames in (("src", src), ("tgt", tgt))}
         suffixes = [f"_{f}.png" for f in fields[1:]]  # rgb first: its extension comes from the frame

@@ -90,17 +90,19 @@ def expand_compact(batch: dict) -> dict:
 
 # --- filling slabs ------------------------------------------------------------------------------
 
-def store_row(pair: dict, slab: dict[str, np.ndarray], row: int) -> None:
-    """Copy a decoded pair into row ``row`` of ``slab``; its fields and sizes must be the slab's."""
+def store_row(pair: dict, slab: dict[str, np.ndarray], row: int, first: str) -> None:
+    """Copy a decoded pair into row ``row`` of ``slab``, made for the fields of the batch's
+    first sample ``first`` (a key); DatasetError naming both where the pair's differ."""
     for name, target in slab.items():
         a = pair.get(name)
-        if a is None or a.shape != target.shape[1:]:
-            raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']}: {name} is "
-                               f"{'missing' if a is None else a.shape}, in other samples of its batch {target.shape[1:]}")
+        if a is None or a.shape != target.shape[1:] or a.dtype != target.dtype:
+            found = "missing" if a is None else f"{a.shape} {a.dtype}"
+            raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']}: {name} is {found}, in the batch's "
+                               f"first sample {first} {target.shape[1:]} {target.dtype}")
         target[row] = a
     if len(pair) - 2 != len(slab):
         extra = sorted(pair.keys() - slab.keys() - {"__key__", "__url__"})
-        raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']} has {extra[0]}, other samples of its batch do not")
+        raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']} has {extra[0]}, the batch's first sample {first} not")
 
 
 class SlabRing:

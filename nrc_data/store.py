@@ -9,7 +9,7 @@ moment leaves complete shards or none, and the next run redoes only missing shar
 from __future__ import annotations
 
 import json
-import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -60,16 +60,14 @@ class ShardStore:
                 writer.close()
             # Flush the tar to disk while the part is made (atomic_path's fsync then finds
             # little left): the index work hides behind the disk.
-            flush = threading.Thread(target=fsync_path, args=(tmp_tar,))
-            flush.start()
-            try:
+            with ThreadPoolExecutor(1) as pool:
+                flushed = pool.submit(fsync_path, tmp_tar)
                 entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
                 table = make_index(spans).cast(schemas.index_schema(self.kind))
                 table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
                 with atomic_path(self.part_path(rel)) as tmp_part:
                     pq.write_table(table, tmp_part)
-            finally:
-                flush.join()
+                    flushed.result()  # a failed flush fails the shard before its part is in place
         return entry
 
     def read_part(self, rel: str) -> tuple[pa.Table, dict]:

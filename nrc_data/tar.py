@@ -121,11 +121,16 @@ def _parse_fields(block: bytes, where: str) -> tuple[str, int]:
     prefix = _decode_name(block[345:500].split(b"\0", 1)[0], where)
     if prefix:
         name = f"{prefix}/{name}"
-    try:
-        size = int(block[124:136].split(b"\0", 1)[0].strip() or b"0", 8)
-    except ValueError:
-        raise TarFormatError(f"{where}: bad size field in header of {name!r}") from None
-    return name, size
+    return name, _parse_size(block[124:136], where, name)
+
+
+def _parse_size(field: bytes, where: str, name: str) -> int:
+    """The size field: octal digits up to a NUL or space. Anything else (a sign, base-256, a
+    damaged digit) is an error: a negative size would send the walk backwards forever."""
+    digits = field.split(b"\0", 1)[0].strip(b" ")
+    if digits and not (digits.isdigit() and b"8" not in digits and b"9" not in digits):
+        raise TarFormatError(f"{where}: bad size field in header of {name!r}")
+    return int(digits or b"0", 8)
 
 
 def _decode_name(raw: bytes, where: str) -> str:
@@ -204,10 +209,7 @@ def _parse_fields_in(buf: bytes, pos: int, where: str) -> tuple[str, int]:
         return _parse_fields(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
     name_end = buf.find(b"\0", pos, pos + 100)
     name = _decode_name(buf[pos:name_end if name_end >= 0 else pos + 100], f"{where} at byte {pos}")
-    try:
-        return name, int(buf[pos + 124:pos + 136].strip(b"\0 ") or b"0", 8)
-    except ValueError:
-        raise TarFormatError(f"{where} at byte {pos}: bad size field in header of {name!r}") from None
+    return name, _parse_size(buf[pos + 124:pos + 136], f"{where} at byte {pos}", name)
 
 
 def _header_sums(buf: bytes, positions: list[int]) -> np.ndarray:

@@ -129,6 +129,7 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
     (lambda doc, d: [f.__setitem__("w", 80) for f in doc["frames"]], "the file says w 80"),
     (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
     (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
+    (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "intrinsics must be finite"),
 ])
 def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
     doc = json.loads((exported / "transforms.json").read_text())

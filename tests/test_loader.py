@@ -145,7 +145,7 @@ def test_a_missing_required_field_is_a_clear_error(tiny_pairs, tmp_path):
 
 def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
     samples = first_shard_samples(tiny_pairs)
-    odd = samples[1]["__key__"]
+    first, odd = samples[0]["__key__"], samples[1]["__key__"]
 
     def shrink(key, name, data):  # the second sample's source image at half size
         if key != odd or name != "src.jpg":
@@ -155,7 +155,7 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
 
     loader = make_loader(write_shard(tmp_path / "mixed.tar", samples, shrink), batch_size=2, num_workers=0,
                          shuffle=False, epoch_pairs=4)
-    with pytest.raises(DatasetError, match=f"mixed.tar: sample {odd}: src is \\(24, 24, 3\\), in other samples of its batch"):
+    with pytest.raises(DatasetError, match=f"mixed.tar: sample {odd}: src is \\(24, 24, 3\\) uint8, in the batch's first sample {first} \\(48, 48, 3\\)"):
         next(iter(loader))
 
 

@@ -76,6 +76,11 @@ def test_camera_json_cuts_out_exactly_what_a_json_parser_reads(tiny_dataset):
                       json.dumps({"extra": {"K": [[0]]}, **record}, separators=(",", ":")).encode()):
             k, pose = camera_json(other)
             assert json.loads(k) == record["K"] and json.loads(pose) == record["cam2world"]
+        for bad in (float("nan"), float("inf")):  # strict JSON readers (the loader's) refuse these
+            record["K"][0][0] = bad
+            for layout in ({"separators": (",", ":")}, {"indent": 1}):
+                with pytest.raises(ValueError, match="non-finite"):
+                    camera_json(json.dumps(record, **layout).encode())
 
 
 def test_the_source_warped_by_target_depth_looks_like_the_target(tiny_pairs):

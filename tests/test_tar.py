@@ -87,6 +87,18 @@ def test_in_memory_reader_agrees_with_tarfile_and_yields_up_to_the_damage():
         list(iter_members_in(bytes(bad_size)))
 
 
+@pytest.mark.parametrize("size_field", [b"-0000001000\0", b"0000000009\0\0", b"\x80" + bytes(11)])
+def test_a_size_field_that_is_not_octal_digits_is_refused_even_with_a_valid_checksum(size_field):
+    # A negative size (int() takes a sign) would send the walk backwards, forever.
+    data, _, _ = make_tar(MEMBERS)
+    damaged = bytearray(data)
+    damaged[124:136] = size_field
+    damaged[148:156] = b"%06o\0 " % (sum(damaged[:148]) + 256 + sum(damaged[156:512]))
+    for read in (lambda b: list(iter_members_in(b)), lambda b: list(iter_members(io.BytesIO(b)))):
+        with pytest.raises(TarFormatError, match="bad size field"):
+            read(bytes(damaged))
+
+
 def test_split_member_name_follows_webdataset():
     assert split_member_name("p000000001.src_depth.png") == ("p000000001", "src_depth.png")
     assert split_member_name("dir/s000001_v02_t0003.json") == ("dir/s000001_v02_t0003", "json")
@@ -96,3 +108,18 @@ def test_split_member_name_follows_webdataset():
                                        ("d" * 60 + "/" + "y" * 90, 7)])
 def test_fast_header_is_byte_identical_to_tarfiles(name, size):
     assert ustar_header(name, size) == _tarfile_header(name, size)
+
+
+def test_a_shard_whose_flush_fails_is_not_completed(tmp_path, monkeypatch):
+    from nrc_data import schemas, store
+
+    def failing_fsync(path):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(store, "fsync_path", failing_fsync)
+    shards = store.ShardStore(tmp_path, "pairs")
+    with pytest.raises(OSError, match="Input/output"):
+        shards.write_shard("train/pairs-000000.tar", [("p000000001", [("json", b"{}")])], lambda spans: schemas.index_schema("pairs").empty_table())
+    assert not shards.is_complete("train/pairs-000000.tar")
+    assert not list(tmp_path.rglob("*.tar")) and not list(tmp_path.rglob("*.parquet"))
+

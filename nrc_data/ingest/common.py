@@ -95,6 +95,8 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> I
         if src.depth is not None and src.depth.shape != src.rgb.shape[:2]:  # before any resize
             raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image "
                               f"{src.rgb.shape[1]}x{src.rgb.shape[0]}: depth must be registered to the image")
+        if not np.isfinite(src.K).all() or src.K[0, 0] <= 0 or src.K[1, 1] <= 0:
+            raise IngestError(f"{src.name}: intrinsics must be finite with positive focal lengths, got {src.K.tolist()}")
         src = resize_frame(src, size)
         h, w = src.rgb.shape[:2]
         if shape is None:
