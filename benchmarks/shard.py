@@ -116,8 +116,8 @@ def write_ratio(tmp: Path) -> dict:
                 os.fsync(f.fileno())
         return writer.offset / (time.perf_counter() - start)
 
-    # Best of 5 interleaved runs of each: single runs of ~60 ms vary +-20% on this machine.
-    runs = [(write_rate(r), plain_copy(tmp / "copy-synced.tar", True), plain_copy(tmp / "copy.tar", False)) for r in range(5)]
+    # Best of 9 interleaved runs of each: single runs of ~50 ms vary +-20% on this machine.
+    runs = [(write_rate(r), plain_copy(tmp / "copy-synced.tar", True), plain_copy(tmp / "copy.tar", False)) for r in range(9)]
     rate, synced, unsynced = (max(r[k] for r in runs) for k in range(3))
     return {"write_bytes_per_s": rate, "copy_bytes_per_s": synced, "copy_unsynced_bytes_per_s": unsynced,
             "write_ratio_vs_copy": rate / synced, "write_ratio_vs_unsynced_copy": rate / unsynced,

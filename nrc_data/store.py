@@ -9,6 +9,7 @@ moment leaves complete shards or none, and the next run redoes only missing shar
 from __future__ import annotations
 
 import json
+import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable, Iterable
@@ -19,6 +20,8 @@ import pyarrow.parquet as pq
 from . import schemas
 from .fileio import atomic_path, fsync_path, remove_stale_temps, sha256_file
 from .tar import TarShardWriter
+
+FLUSH_BYTES = 4 << 20  # a shard goes to disk in steps of this while it is written
 
 # One sample to write: its key and its (field name, bytes) members.
 Sample = tuple[str, list[tuple[str, bytes]]]
@@ -51,23 +54,30 @@ class ShardStore:
         ``make_index(spans)`` is called once all samples are written and returns the shard's
         index rows (in the index schema of this store's kind)."""
         spans: Spans = []
-        with atomic_path(self.path(rel)) as tmp_tar:
+        with atomic_path(self.path(rel)) as tmp_tar, ThreadPoolExecutor(1) as flusher:
+            # The tar goes to disk in the background as it is written (every FLUSH_BYTES), so
+            # that its final fsync, and the index part made meanwhile, find little left to do.
+            flushed, flushed_to = None, 0
             with open(tmp_tar, "wb") as f:
                 writer = TarShardWriter(f)
                 for key, members in samples:
                     offsets = writer.add_members([(f"{key}.{name}", data) for name, data in members])
                     spans.append({name: (offset, len(data)) for offset, (name, data) in zip(offsets, members)})
+                    if writer.offset - flushed_to >= FLUSH_BYTES and (flushed is None or flushed.done()):
+                        if flushed is not None:
+                            flushed.result()  # re-raises a failed flush
+                        f.flush()
+                        flushed, flushed_to = flusher.submit(_datasync, f.fileno()), writer.offset
                 writer.close()
-            # Flush the tar to disk while the part is made (atomic_path's fsync then finds
-            # little left): the index work hides behind the disk.
-            with ThreadPoolExecutor(1) as pool:
-                flushed = pool.submit(fsync_path, tmp_tar)
-                entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
-                table = make_index(spans).cast(schemas.index_schema(self.kind))
-                table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
-                with atomic_path(self.part_path(rel)) as tmp_part:
-                    pq.write_table(table, tmp_part)
-                    flushed.result()  # a failed flush fails the shard before its part is in place
+                if flushed is not None:
+                    flushed.result()
+            flushed = flusher.submit(fsync_path, tmp_tar)
+            entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
+            table = make_index(spans).cast(schemas.index_schema(self.kind))
+            table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
+            with atomic_path(self.part_path(rel)) as tmp_part:
+                pq.write_table(table, tmp_part)
+                flushed.result()  # a failed flush fails the shard before its part is in place
         return entry
 
     def read_part(self, rel: str) -> tuple[pa.Table, dict]:
@@ -88,3 +98,7 @@ class ShardStore:
                     entries.append(entry)
                     n_rows += table.num_rows
         return entries, {"path": name, "sha256": sha256_file(path), "rows": n_rows}
+
+
+def _datasync(fd: int) -> None:
+    (getattr(os, "fdatasync", None) or os.fsync)(fd)  # macOS has no fdatasync
