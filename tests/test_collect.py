@@ -128,9 +128,12 @@ def test_merge_refuses_datasets_of_other_collections(tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
-def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tiny_dataset, tmp_path, sig):
+def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tmp_path, sig):
+    scenes = 8  # enough that the signal lands mid-run even on a slow, busy machine
+    collect(tmp_path / "ref", tiny_config(scenes=scenes))
     out = tmp_path / "d"
-    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *ARGS, "--no-progress"]
+    args = [*ARGS[:1], str(scenes), *ARGS[2:]]
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, "--no-progress"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
     proc = subprocess.Popen(cmd, env=env)
     deadline = time.time() + 60
@@ -140,10 +143,10 @@ def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tiny_dataset, tmp_pat
     assert proc.wait() == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
     assert not (out / "manifest.json").exists()
     done = list((out / "frames").glob("frames-*.tar"))
-    assert 1 <= len(done) < 3
+    assert 1 <= len(done) < scenes
     result = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    assert tree_bytes(out) == tree_bytes(tiny_dataset)
+    assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
 
 
 def test_a_half_written_scene_is_redone(tiny_dataset, tmp_path):
