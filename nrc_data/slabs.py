@@ -126,12 +126,12 @@ class SlabRing:
                 if os.getppid() != self.parent:  # the main process died: do not wait forever
                     raise SystemExit(0)
         slot, self.next = self.next, (self.next + 1) % len(self.arrays)
+        fields = {name: a for name, a in sorted(first.items()) if not name.startswith("__")}
+        layout = {name: ((batch_size, *a.shape), a.dtype) for name, a in fields.items()}
         arrays = self.arrays[slot]
-        fields = {name: a for name, a in first.items() if not name.startswith("__")}
-        if arrays is None or any(name not in arrays or arrays[name].shape[1:] != a.shape or arrays[name].dtype != a.dtype
-                                 for name, a in fields.items()) or len(arrays) != len(fields):
-            tensors = {name: torch.empty((batch_size, *a.shape), dtype=torch.from_numpy(a[:0]).dtype)
-                       for name, a in sorted(fields.items())}
+        if arrays is None or {name: (a.shape, a.dtype) for name, a in arrays.items()} != layout:
+            tensors = {name: torch.empty(shape, dtype=torch.from_numpy(fields[name][:0]).dtype)
+                       for name, (shape, _) in layout.items()}
             if self.shared:
                 tensors = {name: t.share_memory_() for name, t in tensors.items()}
                 self.unsent.add(slot)
