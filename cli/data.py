@@ -183,7 +183,10 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
     """Measure the streaming loader on the pair shards of PAIRS (the train split): pairs/s for
     each worker count, and for one worker the ratio to decoding the same images in a tight
     loop. Prints one JSON line."""
-    counts = tuple(int(w) for w in workers.split(","))
+    try:
+        counts = tuple(int(w) for w in workers.split(","))
+    except ValueError:
+        raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
     loader_runs = (len(counts) + 2) * rounds + (1 not in counts)
     bar = tqdm(total=loader_runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
     figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=lambda: bar.update(1))

@@ -53,6 +53,8 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
     ratio to the decode limit, with the documented batch types and with ``compact`` ones.
     Each figure is the best of ``rounds`` runs, interleaved, so that a slow spell of a shared
     machine does not fall on one side of a ratio only."""
+    if batches < 1 or rounds < 1:
+        raise ValueError(f"batches and rounds must be at least 1, got {batches} and {rounds}")
     runs = {f"w{w}": (lambda w=w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch)) for w in workers}
     runs["compact"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
     runs["two_threads"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, decode_threads=2, on_batch=on_batch)

@@ -244,3 +244,12 @@ def test_stats_and_bench_loader_refuse_what_is_not_a_dataset(tiny_dataset, tmp_p
     assert result.exit_code == 2 and "no such dataset" in result.output
     result = run("bench-loader", tiny_dataset, "--batches", 1, "--no-progress")
     assert result.exit_code == 2 and "expected a pairs dataset" in result.output
+
+
+@pytest.mark.parametrize("args,message", [(["--rounds", "0"], "rounds must be at least 1"),
+                                          (["--batches", "0"], "batches and rounds must be at least 1"),
+                                          (["--workers", "one"], "--workers must be worker counts")])
+def test_bench_loader_refuses_bad_options_in_one_line(tiny_pairs, args, message):
+    result = run("bench-loader", tiny_pairs, *args, "--no-progress")
+    assert result.exit_code == 2 and message in result.output
+    assert len(result.output.strip().splitlines()) == 1
