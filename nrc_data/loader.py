@@ -40,7 +40,6 @@ from .tar import TarFormatError, iter_members_in, split_member_name
 __all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
 
 
-
 class CorruptSample(ValueError):
     """A sample whose bytes do not decode: skipped and counted, never delivered."""
 
@@ -411,9 +410,9 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
     converts on the device. ``decode_threads`` > 1 decode in parallel threads (in each worker,
-    or in the main process without workers; at 128 px measured no faster than one). ``epoch_pairs`` defaults to the pairs the shards hold (from their
-    manifest); remote shards need it given. ``pin_memory`` allocates batches page-locked
-    (when CUDA is available)."""
+    or in the main process without workers; at 128 px measured no faster than one).
+    ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
+    need it given. ``pin_memory`` allocates batches page-locked (when CUDA is available)."""
     urls, count = resolve_shards(shards, split)
     if epoch_pairs is None:
         if count is None:

@@ -47,6 +47,12 @@ def decode_limit_pairs_per_s(shards, pairs: int) -> float:
     return len(samples) / (time.perf_counter() - start)
 
 
+def loader_runs_per_round(workers: tuple[int, ...]) -> int:
+    """Loader runs in each round of ``bench_loader`` (for a progress bar): one per worker
+    count, one worker included, then one worker with compact batches and with two threads."""
+    return len(set(workers) | {1}) + 2
+
+
 def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple[int, ...] = (0, 1, 2),
                  rounds: int = 3, on_batch: Callable[[], None] | None = None) -> dict:
     """The loader's figures on ``shards``: pairs/s per worker count, and for one worker the
@@ -55,7 +61,8 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
     machine does not fall on one side of a ratio only."""
     if batches < 1 or rounds < 1:
         raise ValueError(f"batches and rounds must be at least 1, got {batches} and {rounds}")
-    runs = {f"w{w}": (lambda w=w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch)) for w in workers}
+    counts = sorted(set(workers) | {1})  # one worker always: the ratios are its
+    runs = {f"w{w}": (lambda w=w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch)) for w in counts}
     runs["compact"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
     runs["two_threads"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, decode_threads=2, on_batch=on_batch)
     runs["limit"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size)
@@ -63,7 +70,6 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
     for _ in range(rounds):
         for name, run in runs.items():
             best[name] = max(best[name], run())
-    one = best.get("w1") or loader_pairs_per_s(shards, 1, batches, batch_size, on_batch=on_batch)
     return {
         "batch_size": batch_size,
         "rounds": rounds,
@@ -71,6 +77,6 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
         "pairs_per_s_1_worker_compact": round(best["compact"], 1),
         "pairs_per_s_1_worker_2_decode_threads": round(best["two_threads"], 1),
         "decode_limit_pairs_per_s": round(best["limit"], 1),
-        "ratio_vs_decode_limit": round(one / best["limit"], 3),
+        "ratio_vs_decode_limit": round(best["w1"] / best["limit"], 3),
         "ratio_vs_decode_limit_compact": round(best["compact"] / best["limit"], 3),
     }

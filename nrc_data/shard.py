@@ -287,13 +287,9 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
         spans_of = {side: [(frames[f"{f}_offset"], frames[f"{f}_size"]) for f in fields] for side, frames in (("src", src), ("tgt", tgt))}
         suffixes = [f"_{f}.png" for f in fields[1:]]  # rgb first: its extension comes from the frame
 
-        names_of: dict[tuple[str, str], list[str]] = {}  # (side, the frame's rgb member) -> names
-
         def members(side: str, frames: dict, i: int) -> list[tuple[str, bytes]]:
-            shard, rgb = frames["shard"][i], frames["rgb_name"][i]
-            names = names_of.get((side, rgb))
-            if names is None:
-                names = names_of[side, rgb] = [side + rgb[3:]] + [side + suffix for suffix in suffixes]
+            shard = frames["shard"][i]
+            names = [side + frames["rgb_name"][i][3:]] + [side + suffix for suffix in suffixes]
             return [(name, reader.read_span(shard, offsets[i], sizes[i])) for name, (offsets, sizes) in zip(names, spans_of[side])]
 
         def samples():

@@ -141,28 +141,10 @@ def _decode_name(raw: bytes, where: str) -> str:
 
 
 def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
-    """Yield the regular-file members of a tar opened for reading, in order, without data."""
-    f.seek(0, 2)
-    file_size = f.tell()
-    pos = 0
-    while True:
-        f.seek(pos)
-        block = f.read(BLOCK)
-        if len(block) < BLOCK:
-            raise TarFormatError(f"{where}: truncated (no end-of-archive marker)")
-        if block == _ZERO_BLOCK:
-            return
-        at = f"{where} at byte {pos}"
-        bad = _checksum_error(block, _header_sum(block), at)
-        if bad:
-            raise bad
-        name, size = _parse_fields(block, at)
-        data_start = pos + BLOCK
-        end = data_start + size
-        if end > file_size:
-            raise TarFormatError(f"{where}: member {name!r} runs past the end of the file")
-        yield TarMember(name, data_start, size)
-        pos = end + (-size % BLOCK)
+    """Yield the regular-file members of a tar opened for reading, in order, without data
+    (read whole: shards are tens of MB, and one walk serves files and streams alike)."""
+    f.seek(0)
+    return iter_members_in(f.read(), where)
 
 
 def iter_members_in(buf: bytes, where: str = "tar") -> Iterator[TarMember]:
