@@ -3,8 +3,9 @@ ranks (torchrun / DDP).
 
 A pipeline of small stages, webdataset style, each a generator over samples:
 
-    shard_stream -> read_samples -> shuffle (encoded) -> decode_pairs -> sample_rays
-        -> batch_into_slabs -> converted to the batch types (in a worker: by the main process)
+    shard_stream -> read_samples -> shuffle (encoded) -> decode_into_slabs (each pair decoded
+        straight into its row of a reusable batch buffer, rays sampled) -> converted to the
+        batch types (in a worker: by the main process)
 
 Epochs: resampled shards with a fixed epoch length. Every (rank, worker) draws shards at random,
 with replacement, from the whole list with its own generator (seed, epoch, rank, worker), and
@@ -20,8 +21,6 @@ import itertools
 import json
 import random
 import warnings
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
@@ -33,15 +32,39 @@ import torch
 import webdataset as wds
 
 from .camera import pixel_rays
-from .frames import DEPTH_SCALE, DatasetError, decode_png16, decode_rgb, load_manifest
-from .slabs import IMAGE_FIELDS, MAP_FIELDS, SlabReader, SlabRing, convert_slab, expand_compact, store_row
-from .tar import TarFormatError, iter_members_in, split_member_name
+from .frames import (
+    DEPTH_SCALE,
+    DatasetError,
+    ImageShapeError,
+    decode_png16,
+    decode_rgb,
+    load_manifest,
+)
+from .slabs import (
+    IMAGE_FIELDS,
+    MAP_FIELDS,
+    SlabReader,
+    SlabRing,
+    convert_slab,
+    expand_compact,
+    mixed_sizes_error,
+    store_row,
+)
+from .tar import TarFormatError, iter_samples_in
 
 __all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
 
 
 class CorruptSample(ValueError):
     """A sample whose bytes do not decode: skipped and counted, never delivered."""
+
+
+class MixedSizes(Exception):
+    """A pair whose field ``name`` (``found``: shape and dtype) does not fit its batch's slab."""
+
+    def __init__(self, name: str, found: str):
+        super().__init__(name, found)
+        self.name, self.found = name, found
 
 
 # --- shard lists --------------------------------------------------------------------------------
@@ -124,31 +147,43 @@ def read_samples(urls: Iterable[str]) -> Iterator[dict]:
                 buf = stream.read()
         except OSError as e:
             raise DatasetError(f"{url}: cannot read shard ({e})") from None
-        sample: dict = {}
         try:
-            for m in iter_members_in(buf, url):
-                key, field = split_member_name(m.name)
-                if sample and sample["__key__"] != key:
-                    yield sample
-                    sample = {}
-                if not sample:
-                    sample = {"__key__": key, "__url__": url}
-                sample[field] = buf[m.offset:m.offset + m.size]
+            for key, members in iter_samples_in(buf, url):
+                sample = {"__key__": key, "__url__": url}
+                for field, offset, size in members:
+                    sample[field] = buf[offset:offset + size]
+                yield sample
         except TarFormatError as e:
             warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=2)
-            continue
-        if sample:
-            yield sample
 
 
-def decode_image(data: bytes) -> np.ndarray:
+def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     """Encoded RGB to (H, W, 3) uint8: JPEG with simplejpeg (the fastest decoder measured here),
-    anything else with OpenCV."""
-    if data[:2] == b"\xff\xd8":
-        return simplejpeg.decode_jpeg(data, colorspace="RGB")
-    return decode_rgb(data)
+    anything else with OpenCV; into ``out`` (H, W, 3) uint8 when given (ImageShapeError if
+    the image has another shape)."""
+    if data[:2] != b"\xff\xd8":
+        img = decode_rgb(data)
+        if out is None:
+            return img
+        if img.shape != out.shape:
+            raise ImageShapeError(img.shape, out.shape)
+        out[...] = img
+        return out
+    try:
+        img = simplejpeg.decode_jpeg(data, colorspace="RGB", buffer=out)
+    except ValueError:
+        if out is not None:  # too large for ``out``, or corrupt
+            h, w, _, _ = simplejpeg.decode_jpeg_header(data)
+            if (h, w, 3) != out.shape:
+                raise ImageShapeError((h, w, 3), out.shape) from None
+        raise
+    if out is not None and img.shape != out.shape:  # smaller: decoded into the start of ``out``
+        raise ImageShapeError(img.shape, out.shape)
+    return img
 
 
+CAMERA_FIELDS = ("K_src", "K_tgt", "src_cam2world", "tgt_cam2world")
+DECODED_FIELDS = (*IMAGE_FIELDS, *MAP_FIELDS["depth"], *MAP_FIELDS["inst"], *CAMERA_FIELDS)  # by decode_pair
 _MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name)
                  for name in (*IMAGE_FIELDS, "json", *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])}
 
@@ -162,93 +197,87 @@ def _field(sample: dict, name: str, required: bool) -> bytes | None:
     return None
 
 
-def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst")) -> dict:
+def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict[str, np.ndarray] | None = None) -> dict:
     """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
     bytes): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world
     (4, 4) float32; and for each of ``maps`` the sample holds, src_depth, tgt_depth, src_inst,
-    tgt_inst (H, W) uint16 (converted to the batch's types out of a slab, see slabs.py)."""
-    raw = {name: _field(sample, name, required=True) for name in (*IMAGE_FIELDS, "json")}
+    tgt_inst (H, W) uint16 (converted to the batch's types out of a slab, see slabs.py).
+
+    With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
+    its arrays (MixedSizes if an image or map has another shape)."""
+    images = [_field(sample, name, required=True) for name in IMAGE_FIELDS]
+    text = _field(sample, "json", required=True)
+    out = out or {}
+    pair = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
+    name = ""
     try:
-        record = orjson.loads(raw["json"])
-        out = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
-        for name in IMAGE_FIELDS:
-            out[name] = decode_image(raw[name])
+        record = orjson.loads(text)
+        for name, data in zip(IMAGE_FIELDS, images):
+            pair[name] = decode_image(data, out.get(name))
         for m in maps:
             for name in MAP_FIELDS[m]:
                 data = _field(sample, name, required=False)
                 if data is not None:
-                    out[name] = decode_png16(data)
-        for side in IMAGE_FIELDS:
-            out[f"K_{side}"] = np.array(record[f"K_{side}"], np.float32)
-            out[f"{side}_cam2world"] = np.array(record[f"{side}_cam2world"], np.float32)
+                    pair[name] = decode_png16(data, out.get(name))
+        for name in CAMERA_FIELDS:
+            target = out.get(name)
+            if target is None:
+                pair[name] = np.array(record[name], np.float32)
+            else:
+                target[...] = record[name]
+                pair[name] = target
+    except ImageShapeError as e:
+        raise MixedSizes(name, f"{e.shape} {out[name].dtype}") from None
     except (ValueError, KeyError, TypeError, RuntimeError) as e:  # simplejpeg raises ValueError
         raise CorruptSample(f"{sample['__url__']}: sample {sample['__key__']}: {e}") from None
-    return out
+    return pair
 
 
-def decode_pairs(samples: Iterable[dict], maps: Sequence[str], skipped: list[int], threads: int = 1) -> Iterator[dict]:
-    """decode_pair over a stream, in order, on ``threads`` threads (both decoders release the
-    GIL); corrupt samples are skipped, counted in ``skipped[0]`` and reported with a warning
-    naming the sample and its shard."""
-
-    def deliver(job):
-        try:
-            return job.result() if isinstance(job, Future) else decode_pair(job, maps)
-        except CorruptSample as e:
-            skipped[0] += 1
-            warnings.warn(f"skipping corrupt sample: {e}", stacklevel=3)
-            return None
-
-    if threads <= 1:
-        for sample in samples:
-            pair = deliver(sample)
-            if pair is not None:
-                yield pair
-        return
-    with ThreadPoolExecutor(threads) as pool:
-        pending: deque = deque()
-        for sample in samples:
-            pending.append(pool.submit(decode_pair, sample, maps))
-            while len(pending) >= 2 * threads:
-                pair = deliver(pending.popleft())
-                if pair is not None:
-                    yield pair
-        while pending:
-            pair = deliver(pending.popleft())
-            if pair is not None:
-                yield pair
+def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:
+    """Add ``n_rays`` target rays to a decoded pair, pixels drawn without replacement: rays_o,
+    rays_d (R, 3) (origins, unit directions, world), rays_rgb (R, 3) in [0, 1], rays_uv (R, 2)
+    pixel indices (column, row), and rays_depth (R,) z-depth in metres when the target has depth."""
+    h, w, _ = pair["tgt"].shape
+    flat = rng.choice(h * w, size=min(n_rays, h * w), replace=False)
+    v, u = np.divmod(flat, w)
+    origins, dirs = pixel_rays(pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64), u, v)
+    pair["rays_o"], pair["rays_d"] = origins.astype(np.float32), dirs.astype(np.float32)
+    pair["rays_rgb"] = pair["tgt"][v, u].astype(np.float32) / 255.0
+    pair["rays_uv"] = np.stack([u, v], -1).astype(np.int64)
+    if "tgt_depth" in pair:
+        pair["rays_depth"] = pair["tgt_depth"][v, u].astype(np.float32) * DEPTH_SCALE
 
 
-def sample_rays(pairs: Iterable[dict], n_rays: int, rng: np.random.Generator) -> Iterator[dict]:
-    """Add ``n_rays`` target rays per pair, pixels drawn without replacement: rays_o, rays_d
-    (R, 3) (origins, unit directions, world), rays_rgb (R, 3) in [0, 1], rays_uv (R, 2) pixel
-    indices (column, row), and rays_depth (R,) z-depth in metres when the target has depth."""
-    for pair in pairs:
-        h, w, _ = pair["tgt"].shape
-        flat = rng.choice(h * w, size=min(n_rays, h * w), replace=False)
-        v, u = np.divmod(flat, w)
-        origins, dirs = pixel_rays(pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64), u, v)
-        pair["rays_o"], pair["rays_d"] = origins.astype(np.float32), dirs.astype(np.float32)
-        pair["rays_rgb"] = pair["tgt"][v, u].astype(np.float32) / 255.0
-        pair["rays_uv"] = np.stack([u, v], -1).astype(np.int64)
-        if "tgt_depth" in pair:
-            pair["rays_depth"] = pair["tgt_depth"][v, u].astype(np.float32) * DEPTH_SCALE
-        yield pair
-
-
-def batch_into_slabs(pairs: Iterable[dict], batch_size: int, ring: SlabRing) -> Iterator[dict]:
-    """Batches of ``batch_size`` decoded pairs, each pair copied into its row of a slab of
-    ``ring`` as it comes, while its arrays are still in the CPU's cache (copying whole batches
-    at the end cost ~4x more: they no longer fit). Yields keys, URLs and the slab's slot."""
+def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing, skipped: list[int],
+                      rng: np.random.Generator) -> Iterator[dict]:
+    """Batches of ``cfg.batch_size`` pairs, each decoded straight into its row of a slab of
+    ``ring`` (copying decoded pairs into the slab cost ~10% of the loader's time at 128 px);
+    the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
+    are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
+    reported with a warning naming the sample and its shard. Yields keys, URLs and the slot."""
     keys: list[str] = []
     urls: list[str] = []
-    for pair in pairs:
-        if not keys:
-            slot, slab = ring.acquire(pair, batch_size)
-        store_row(pair, slab, len(keys), keys[0] if keys else pair["__key__"])
+    slot, slab, in_place, copied = 0, {}, [], []  # set by each batch's first pair
+    for sample in samples:
+        row = len(keys)
+        try:
+            pair = decode_pair(sample, cfg.maps, {name: slab[name][row] for name in in_place} if row else None)
+        except CorruptSample as e:
+            skipped[0] += 1
+            warnings.warn(f"skipping corrupt sample: {e}", stacklevel=2)
+            continue
+        except MixedSizes as e:
+            raise mixed_sizes_error(sample, e.name, e.found, keys[0], slab[e.name]) from None
+        if cfg.rays:
+            add_rays(pair, cfg.rays, rng)
+        if not row:
+            slot, slab = ring.acquire(pair, cfg.batch_size)
+            in_place = [name for name in DECODED_FIELDS if name in slab]
+            copied = [name for name in slab if name not in in_place]  # rays
+        store_row(pair, slab, row, keys[0] if keys else pair["__key__"], copied if row else slab)
         keys.append(pair["__key__"])
         urls.append(pair["__url__"])
-        if len(keys) == batch_size:
+        if len(keys) == cfg.batch_size:
             yield {"__key__": keys, "__url__": urls, "__slot__": slot}
             keys, urls = [], []
 
@@ -279,8 +308,6 @@ class LoaderConfig:
     """per-pixel maps to decode when the shards hold them"""
     compact: bool = False
     """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
-    decode_threads: int = 1
-    """threads decoding in each worker, or in the main process without workers"""
     pin_memory: bool = False
     """deliver batches in page-locked memory (when CUDA is available), for fast copies to a GPU"""
 
@@ -289,8 +316,6 @@ class LoaderConfig:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.epoch_pairs < 1:
             raise ValueError(f"epoch_pairs must be at least 1, got {self.epoch_pairs}")
-        if self.decode_threads < 1:
-            raise ValueError(f"decode_threads must be at least 1, got {self.decode_threads}")
         if self.rays is not None and self.rays < 1:
             raise ValueError(f"rays must be at least 1, got {self.rays}")
         unknown = set(self.maps) - set(MAP_FIELDS)
@@ -330,9 +355,6 @@ class PairStream(torch.utils.data.IterableDataset):
             size = min(cfg.shuffle_buffer, 4 * mine * cfg.batch_size)
             stream = wds.shuffle(size, initial=size, rng=rng)(stream)
         skipped = [0]
-        pairs = decode_pairs(stream, cfg.maps, skipped, cfg.decode_threads)
-        if cfg.rays:
-            pairs = sample_rays(pairs, cfg.rays, np.random.default_rng(seed))
         if info is None:  # one slab, converted before the next batch fills it
             ring = SlabRing(1)
             pin = cfg.pin_memory and torch.cuda.is_available()
@@ -342,7 +364,8 @@ class PairStream(torch.utils.data.IterableDataset):
             ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
         reported = 0
         # islice: a batch past this worker's share is never decoded (nor holds a slab).
-        for batch in itertools.islice(batch_into_slabs(pairs, cfg.batch_size, ring), mine):
+        batches = decode_into_slabs(stream, cfg, ring, skipped, np.random.default_rng(seed))
+        for batch in itertools.islice(batches, mine):
             slot = batch.pop("__slot__")
             if info is None:
                 batch.update(convert_slab(ring.arrays[slot], cfg.compact, pin))
@@ -357,6 +380,9 @@ def as_is(batch: dict) -> dict:
     return batch
 
 
+PREFETCH_FACTOR = 2  # batches each worker has ready or in the making (torch's default)
+
+
 class PairLoader:
     """A torch DataLoader over a PairStream with a fixed number of batches per epoch.
 
@@ -364,7 +390,7 @@ class PairLoader:
     shuffles; ``skipped`` counts the corrupt samples skipped so far. With workers, batches come
     through reusable shared slabs (see SlabRing) and are converted here."""
 
-    def __init__(self, stream: PairStream, num_workers: int, prefetch_factor: int = 2):
+    def __init__(self, stream: PairStream, num_workers: int, prefetch_factor: int = PREFETCH_FACTOR):
         self.stream, self.num_workers = stream, num_workers
         self.skipped = 0
         # A worker fills one slab while the main process converts another and
@@ -400,7 +426,7 @@ class PairLoader:
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                compact: bool = False, decode_threads: int = 1, pin_memory: bool = False) -> PairLoader:
+                compact: bool = False, pin_memory: bool = False) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
@@ -409,8 +435,7 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``rays``, rays_o, rays_d, rays_rgb (B, R, 3), rays_uv (B, R, 2), rays_depth (B, R).
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
-    converts on the device. ``decode_threads`` > 1 decode in parallel threads (in each worker,
-    or in the main process without workers; at 128 px measured no faster than one).
+    converts on the device.
     ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
     need it given. ``pin_memory`` allocates batches page-locked (when CUDA is available)."""
     urls, count = resolve_shards(shards, split)
@@ -422,6 +447,6 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
                        shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
-                       decode_threads=decode_threads, pin_memory=pin_memory)
+                       pin_memory=pin_memory)
     return PairLoader(PairStream(urls, cfg), num_workers=num_workers)
 

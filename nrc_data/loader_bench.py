@@ -7,18 +7,26 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+import numpy as np
+
 from .frames import decode_png16
-from .loader import decode_image, make_loader, read_samples, resolve_shards
+from .loader import (
+    PREFETCH_FACTOR,
+    decode_image,
+    decode_pair,
+    make_loader,
+    read_samples,
+    resolve_shards,
+)
 from .slabs import IMAGE_FIELDS, MAP_FIELDS
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
-                       compact: bool = False, decode_threads: int = 1,
-                       on_batch: Callable[[], None] | None = None) -> float:
+                       compact: bool = False, on_batch: Callable[[], None] | None = None) -> float:
     """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up)."""
     urls, _ = resolve_shards(shards)
     loader = make_loader(urls, batch_size=batch_size, num_workers=workers, rays=rays, compact=compact,
-                         decode_threads=decode_threads, epoch_pairs=(batches + 1) * batch_size)
+                         epoch_pairs=(batches + 1) * batch_size)
     it = iter(loader)
     next(it)
     start = time.perf_counter()
@@ -30,27 +38,36 @@ def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16,
     return n / (time.perf_counter() - start)
 
 
-def decode_limit_pairs_per_s(shards, pairs: int) -> float:
-    """Pairs per second decoding the images of ``pairs`` pairs (held in memory) in one loop."""
+def decode_limit_pairs_per_s(shards, pairs: int, batch_size: int | None = None) -> float:
+    """Pairs per second decoding the images of ``pairs`` pairs (held in memory) in one loop,
+    into fresh arrays; or with ``batch_size``, into the rows of a ring of batch buffers as many
+    as a worker's slabs: the memory writes that any loader's batches cost on top."""
     urls, _ = resolve_shards(shards)
     samples = []
     stream = read_samples(urls * (pairs // 10 + 1))
     while len(samples) < pairs:
         samples.append(next(stream))
-    names = [n for n in IMAGE_FIELDS] + [n for pair in MAP_FIELDS.values() for n in pair]
+    names = [(name, decode_image if name in IMAGE_FIELDS else decode_png16, (f"{name}.jpg", f"{name}.png"))
+             for name in (*IMAGE_FIELDS, *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])]
+    ring = []
+    if batch_size:
+        first = decode_pair(samples[0])
+        ring = [{name: np.empty((batch_size, *first[name].shape), first[name].dtype) for name, _, _ in names}
+                for _ in range(PREFETCH_FACTOR + 1)]
     start = time.perf_counter()
-    for sample in samples:
-        for name in names:
-            for key in (f"{name}.jpg", f"{name}.png"):
+    for i, sample in enumerate(samples):
+        row = {name: a[i % batch_size] for name, a in ring[i // batch_size % len(ring)].items()} if ring else {}
+        for name, decode, keys in names:
+            for key in keys:
                 if key in sample:
-                    (decode_image if name in IMAGE_FIELDS else decode_png16)(sample[key])
+                    decode(sample[key], row.get(name))
     return len(samples) / (time.perf_counter() - start)
 
 
 def loader_runs_per_round(workers: tuple[int, ...]) -> int:
     """Loader runs in each round of ``bench_loader`` (for a progress bar): one per worker
-    count, one worker included, then one worker with compact batches and with two threads."""
-    return len(set(workers) | {1}) + 2
+    count, one worker included, then one worker with compact batches."""
+    return len(set(workers) | {1}) + 1
 
 
 def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple[int, ...] = (0, 1, 2),
@@ -64,8 +81,8 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
     counts = sorted(set(workers) | {1})  # one worker always: the ratios are its
     runs = {f"w{w}": (lambda w=w: loader_pairs_per_s(shards, w, batches, batch_size, on_batch=on_batch)) for w in counts}
     runs["compact"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
-    runs["two_threads"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, decode_threads=2, on_batch=on_batch)
     runs["limit"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size)
+    runs["into_batches"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size, batch_size)
     best = {name: 0.0 for name in runs}
     for _ in range(rounds):
         for name, run in runs.items():
@@ -75,8 +92,9 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
         "rounds": rounds,
         "pairs_per_s": {str(w): round(best[f"w{w}"], 1) for w in workers},
         "pairs_per_s_1_worker_compact": round(best["compact"], 1),
-        "pairs_per_s_1_worker_2_decode_threads": round(best["two_threads"], 1),
         "decode_limit_pairs_per_s": round(best["limit"], 1),
         "ratio_vs_decode_limit": round(best["w1"] / best["limit"], 3),
+        "decode_into_batches_pairs_per_s": round(best["into_batches"], 1),
+        "ratio_vs_decode_into_batches": round(best["w1"] / best["into_batches"], 3),
         "ratio_vs_decode_limit_compact": round(best["compact"] / best["limit"], 3),
     }

@@ -13,6 +13,7 @@ slab back.
 from __future__ import annotations
 
 import os
+from typing import Iterable
 
 import numpy as np
 import torch
@@ -90,19 +91,28 @@ def expand_compact(batch: dict) -> dict:
 
 # --- filling slabs ------------------------------------------------------------------------------
 
-def store_row(pair: dict, slab: dict[str, np.ndarray], row: int, first: str) -> None:
-    """Copy a decoded pair into row ``row`` of ``slab``, made for the fields of the batch's
-    first sample ``first`` (a key); DatasetError naming both where the pair's differ."""
-    for name, target in slab.items():
-        a = pair.get(name)
-        if a is None or a.shape != target.shape[1:] or a.dtype != target.dtype:
-            found = "missing" if a is None else f"{a.shape} {a.dtype}"
-            raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']}: {name} is {found}, in the batch's "
-                               f"first sample {first} {target.shape[1:]} {target.dtype}")
-        target[row] = a
-    if len(pair) - 2 != len(slab):
+def store_row(pair: dict, slab: dict[str, np.ndarray], row: int, first: str, copied: Iterable[str]) -> None:
+    """Copy the fields ``copied`` of a decoded pair into row ``row`` of ``slab`` (the others were
+    decoded into it), made for the fields of the batch's first sample ``first`` (a key);
+    DatasetError naming both where the pair's fields differ."""
+    if len(pair) - 2 != len(slab) or not pair.keys() >= slab.keys():
+        missing = sorted(slab.keys() - pair.keys())
+        if missing:
+            raise mixed_sizes_error(pair, missing[0], "missing", first, slab[missing[0]])
         extra = sorted(pair.keys() - slab.keys() - {"__key__", "__url__"})
         raise DatasetError(f"{pair['__url__']}: sample {pair['__key__']} has {extra[0]}, the batch's first sample {first} not")
+    for name in copied:
+        a, target = pair[name], slab[name]
+        if a.shape != target.shape[1:] or a.dtype != target.dtype:
+            raise mixed_sizes_error(pair, name, f"{a.shape} {a.dtype}", first, target)
+        target[row] = a
+
+
+def mixed_sizes_error(sample: dict, name: str, found: str, first: str, target: np.ndarray) -> DatasetError:
+    """The error for a pair (or sample) whose field ``name`` is ``found`` (shape and dtype, or
+    missing) where the slab ``target`` (B, ...) of the batch's first sample ``first`` differs."""
+    return DatasetError(f"{sample['__url__']}: sample {sample['__key__']}: {name} is {found}, in the batch's "
+                        f"first sample {first} {target.shape[1:]} {target.dtype}")
 
 
 class SlabRing:
@@ -115,6 +125,7 @@ class SlabRing:
         self.parent = os.getppid()
         self.tensors: list[dict[str, torch.Tensor] | None] = [None] * size
         self.arrays: list[dict[str, np.ndarray] | None] = [None] * size
+        self.layouts: list[dict | None] = [None] * size  # of each slab: field -> (shape, dtype)
         self.unsent: set[int] = set()
         self.next = 0
 
@@ -129,7 +140,8 @@ class SlabRing:
         fields = {name: a for name, a in sorted(first.items()) if not name.startswith("__")}
         layout = {name: ((batch_size, *a.shape), a.dtype) for name, a in fields.items()}
         arrays = self.arrays[slot]
-        if arrays is None or {name: (a.shape, a.dtype) for name, a in arrays.items()} != layout:
+        if self.layouts[slot] != layout:
+            self.layouts[slot] = layout
             tensors = {name: torch.empty(shape, dtype=torch.from_numpy(fields[name][:0]).dtype)
                        for name, (shape, _) in layout.items()}
             if self.shared:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import tarfile
-from typing import BinaryIO, Iterator, NamedTuple
+from typing import BinaryIO, Iterator
 
 import numpy as np
 
@@ -89,12 +89,6 @@ class TarShardWriter:
         self._write(b"\0" * (2 * BLOCK))
 
 
-class TarMember(NamedTuple):
-    name: str
-    offset: int  # first data byte
-    size: int
-
-
 def _checksum_error(block: bytes, actual: int, where: str) -> TarFormatError | None:
     """The error, if any, of a header (``block`` starts with it) whose bytes sum to ``actual``."""
     stored = block[148:156].split(b"\0", 1)[0].strip()
@@ -140,20 +134,32 @@ def _decode_name(raw: bytes, where: str) -> str:
         raise TarFormatError(f"{where}: member name is not UTF-8") from None
 
 
-def iter_members(f: BinaryIO, where: str = "tar") -> Iterator[TarMember]:
-    """Yield the regular-file members of a tar opened for reading, in order, without data
-    (read whole: shards are tens of MB, and one walk serves files and streams alike)."""
-    f.seek(0)
-    return iter_members_in(f.read(), where)
+def _plain_fields(buf: bytes, pos: int) -> tuple[str, int] | None:
+    """Name and size of the header at ``pos`` in the common case (a plain file, no name prefix,
+    11 octal digits of size), read in place; None for ``_parse_fields`` to sort out."""
+    size = buf[pos + 124:pos + 135]
+    if buf[pos + 156] not in (48, 0) or buf[pos + 345] != 0 or not size.isdigit() or buf[pos + 135] not in (0, 32):
+        return None
+    end = buf.find(b"\0", pos, pos + 100)
+    try:
+        return buf[pos:end if end >= 0 else pos + 100].decode(), int(size, 8)
+    except (UnicodeDecodeError, ValueError):  # not UTF-8, or an 8 or 9 among the digits
+        return None
 
 
-def iter_members_in(buf: bytes, where: str = "tar") -> Iterator[TarMember]:
-    """``iter_members`` over a whole tar held in memory (a shard read from a stream or URL).
+Members = list[tuple[str, int, int]]  # a sample's (field, first data byte, size)
+
+
+def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Members]]:
+    """The samples of a whole tar held in memory, in order: consecutive members grouped by key
+    as WebDataset does (``split_member_name``), each as (key, [(field, offset, size)]).
 
     Walks the headers reading fields in place, then checks all their checksums in one numpy
-    pass (summing each header in Python took half the time of reading a shard), then yields
-    in order; a damaged header is reported where it lies, after the members before it."""
-    members, error = [], None
+    pass (per header in Python, the walk took a third of the loader's overhead), then yields;
+    a damaged header is reported after the complete samples before it (TarFormatError)."""
+    samples: list[tuple[str, Members]] = []
+    heads: list[int] = []
+    error, key = None, None
     pos, end = 0, len(buf)
     while True:
         if pos + BLOCK > end:
@@ -161,43 +167,59 @@ def iter_members_in(buf: bytes, where: str = "tar") -> Iterator[TarMember]:
             break
         if buf[pos] == 0 and buf[pos:pos + BLOCK] == _ZERO_BLOCK:
             break
-        try:
-            name, size = _parse_fields_in(buf, pos, where)
-        except TarFormatError as e:  # a corrupt header says so before its fields do
-            block = buf[pos:pos + BLOCK]
-            error = _checksum_error(block, _header_sum(block), f"{where} at byte {pos}") or e
-            break
-        data_start = pos + BLOCK
-        members.append(TarMember(name, data_start, size))
-        if data_start + size > end:
+        fields = _plain_fields(buf, pos)
+        if fields is None:
+            try:
+                fields = _parse_fields(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
+            except TarFormatError as e:  # a corrupt header says so before its fields do
+                block = buf[pos:pos + BLOCK]
+                error = _checksum_error(block, _header_sum(block), f"{where} at byte {pos}") or e
+                break
+        name, size = fields
+        data = pos + BLOCK
+        if data + size > end:
             error = TarFormatError(f"{where}: member {name!r} runs past the end of the file")
             break
-        pos = data_start + size + (-size % BLOCK)
-    sums = _header_sums(buf, [m.offset - BLOCK for m in members])
-    for member, actual in zip(members, sums.tolist()):
-        at = member.offset - BLOCK
-        bad = _checksum_error(buf[at:at + 156], actual, f"{where} at byte {at}")
-        if bad:
-            raise bad
-        if member.offset + member.size <= end:
-            yield member
+        if "/" in name:
+            k, field = split_member_name(name)
+        else:
+            k, _, field = name.partition(".")
+        if k != key:
+            key, members = k, []
+            samples.append((k, members))
+        members.append((field, data, size))
+        heads.append(pos)
+        pos = data + size + (-size % BLOCK)
+    bad = _first_bad_checksum(buf, heads, where)
+    if bad is not None:
+        heads, error = heads[:bad[0]], bad[1]
+    good = 0
+    for key, members in samples:
+        good += len(members)
+        if error is not None and good >= len(heads):
+            raise error  # the sample next to the damage may lack members: left out
+        yield key, members
     if error is not None:
         raise error
 
 
-def _parse_fields_in(buf: bytes, pos: int, where: str) -> tuple[str, int]:
-    """``_parse_fields`` of the header at ``pos``, reading the common case in place."""
-    if buf[pos + 156] not in (48, 0) or buf[pos + 345] != 0:  # not a plain file, or a prefix
-        return _parse_fields(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
-    name_end = buf.find(b"\0", pos, pos + 100)
-    name = _decode_name(buf[pos:name_end if name_end >= 0 else pos + 100], f"{where} at byte {pos}")
-    return name, _parse_size(buf[pos + 124:pos + 136], f"{where} at byte {pos}", name)
+_OCTAL = 8 ** np.arange(5, -1, -1)
 
 
-def _header_sums(buf: bytes, positions: list[int]) -> np.ndarray:
-    """``_header_sum`` of the headers at ``positions``, at once."""
-    headers = np.frombuffer(b"".join([buf[p:p + BLOCK] for p in positions]), np.uint8).reshape(-1, BLOCK)
-    return headers[:, :148].sum(1, dtype=np.int64) + headers[:, 156:].sum(1, dtype=np.int64) + 8 * 32
+def _first_bad_checksum(buf: bytes, heads: list[int], where: str) -> tuple[int, TarFormatError] | None:
+    """(index, error) of the first header at ``heads`` with a wrong checksum, or None. Fields in
+    the usual form (six octal digits, NUL, space) are checked at once; others one by one."""
+    if not heads:
+        return None
+    h = np.frombuffer(b"".join([buf[p:p + BLOCK] for p in heads]), np.uint8).reshape(-1, BLOCK)
+    actual = h[:, :148].sum(1, dtype=np.int64) + h[:, 156:].sum(1, dtype=np.int64) + 8 * 32
+    digits = h[:, 148:154].astype(np.int64) - 48
+    usual = ((digits >= 0) & (digits <= 7)).all(1) & (h[:, 154] == 0) & (h[:, 155] == 32)
+    for i in np.flatnonzero(~(usual & (digits @ _OCTAL == actual))).tolist():
+        bad = _checksum_error(buf[heads[i]:heads[i] + 156], int(actual[i]), f"{where} at byte {heads[i]}")
+        if bad:
+            return i, bad
+    return None
 
 
 def split_member_name(name: str) -> tuple[str, str]:

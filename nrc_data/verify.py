@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 from . import schemas
 from .fileio import sha256_file
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
-from .tar import TarFormatError, iter_members, split_member_name
+from .tar import TarFormatError, iter_samples_in
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
 PAIR_FIELDS = {"src.jpg", "src.png", "tgt.jpg", "tgt.png", "src_depth.png", "tgt_depth.png",
@@ -129,13 +129,12 @@ def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bo
 def _read_samples(path: Path) -> dict[str, dict[str, tuple[int, int]]]:
     """key -> field -> (offset, size), in shard order; TarFormatError on a malformed tar."""
     samples: dict[str, dict[str, tuple[int, int]]] = {}
-    with open(path, "rb") as f:
-        for m in iter_members(f, str(path)):
-            key, fld = split_member_name(m.name)
-            fields = samples.setdefault(key, {})
+    for key, members in iter_samples_in(path.read_bytes(), str(path)):
+        fields = samples.setdefault(key, {})
+        for fld, offset, size in members:
             if fld in fields:
                 raise TarFormatError(f"{path}: sample {key} has two {fld} members")
-            fields[fld] = (m.offset, m.size)
+            fields[fld] = (offset, size)
     return samples
 
 

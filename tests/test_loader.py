@@ -74,6 +74,11 @@ def test_poses_depth_and_rays_equal_the_pair_records(tiny_pairs):
         depth_mm = cv2.imdecode(np.frombuffer(sample["tgt_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
         assert depth_mm.max() > 255  # 16-bit values, which an 8-bit decoder would have lost
         np.testing.assert_allclose(batch["tgt_depth"][i].numpy(), depth_mm * 0.001, atol=1e-6)
+        # Images and ids too, in every row (all but a batch's first are decoded in place).
+        ids = cv2.imdecode(np.frombuffer(sample["src_inst.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(batch["src_inst"][i].numpy(), ids)
+        rgb = cv2.imdecode(np.frombuffer(sample["tgt.jpg"], np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+        assert np.abs(batch["tgt"][i].permute(1, 2, 0).numpy() * 255 - rgb).max() < 2.01
         # Each ray starts at the target camera, its colour is the target pixel, and its
         # point at the pixel's depth projects back onto that pixel.
         u, v = batch["rays_uv"][i, :, 0], batch["rays_uv"][i, :, 1]
@@ -157,18 +162,24 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
                          shuffle=False, epoch_pairs=4)
     with pytest.raises(DatasetError, match=f"mixed.tar: sample {odd}: src is \\(24, 24, 3\\) uint8, in the batch's first sample {first} \\(48, 48, 3\\)"):
         next(iter(loader))
+    # Larger, a depth map larger, and a depth map missing: each named, none a stale row.
+    for edit, member, says in [(lambda data: cv2.imencode(".jpg", np.zeros((64, 64, 3), np.uint8))[1].tobytes(), "src.jpg", "src is \\(64, 64, 3\\) uint8"),
+                       (lambda data: cv2.imencode(".png", np.ones((64, 64), np.uint16))[1].tobytes(), "tgt_depth.png", "tgt_depth is \\(64, 64\\) uint16"),
+                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing")]:
+        def change(key, name, data, edit=edit, member=member):
+            return edit(data) if key == odd and name == member else data
+        path = write_shard(tmp_path / "mixed.tar", samples, change)
+        with pytest.raises(DatasetError, match=f"sample {odd}: {says}, in the batch's first sample {first}"):
+            next(iter(make_loader(path, batch_size=2, num_workers=0, shuffle=False, epoch_pairs=4)))
 
 
 @pytest.mark.parametrize("compact", [False, True])
-def test_workers_and_threads_deliver_what_one_process_does_and_held_batches_stay_intact(tiny_pairs, compact):
+def test_a_worker_delivers_what_one_process_does_and_held_batches_stay_intact(tiny_pairs, compact):
     # One worker draws with the same generators as the main process alone. Holding every
     # batch of an epoch longer than the worker's ring of shared slabs checks that the main
     # process hands out its own copies: a reused slab would overwrite earlier batches.
     kwargs = dict(batch_size=2, rays=8, seed=3, compact=compact)
     alone = list(make_loader(tiny_pairs, num_workers=0, **kwargs))
-    threads = list(make_loader(tiny_pairs, num_workers=0, decode_threads=3, **kwargs))  # in order too
-    assert [b["__key__"] for b in threads] == [b["__key__"] for b in alone]
-    assert all(torch.equal(a["rays_d"], b["rays_d"]) and torch.equal(a["src"], b["src"]) for a, b in zip(alone, threads))
     loader = make_loader(tiny_pairs, num_workers=1, **kwargs)
     with_worker = list(loader)
     assert len(alone) == len(with_worker) == len(loader) > 3 * loader.stream.slabs_per_worker

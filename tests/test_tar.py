@@ -7,8 +7,20 @@ import tarfile
 import pytest
 import webdataset as wds
 
-from nrc_data.tar import (TarFormatError, TarShardWriter, _tarfile_header, iter_members, iter_members_in,
-                          split_member_name, ustar_header)
+from nrc_data.tar import (
+    TarFormatError,
+    TarShardWriter,
+    _tarfile_header,
+    iter_samples_in,
+    split_member_name,
+    ustar_header,
+)
+
+
+def members_of(data, where="tar"):
+    """(name, data offset, size) of each member, as iter_samples_in groups them."""
+    return [(f"{key}.{field}", offset, size) for key, members in iter_samples_in(data, where)
+            for field, offset, size in members]
 
 
 def make_tar(members):
@@ -51,16 +63,16 @@ def test_webdataset_groups_our_members_by_key(tmp_path):
     assert [s["__key__"] for s in samples] == ["s000000_v00_t0000", "s000000_v00_t0001"]
 
 
-def test_reader_lists_members_with_offsets_and_catches_damage():
+def test_reader_groups_members_with_offsets_as_webdataset_does_and_catches_damage():
     data, offsets, _ = make_tar(MEMBERS)
-    members = list(iter_members(io.BytesIO(data)))
-    assert [(m.name, m.offset, m.size) for m in members] == [(n, o, len(d)) for (n, d), o in zip(MEMBERS, offsets)]
+    assert members_of(data) == [(n, o, len(d)) for (n, d), o in zip(MEMBERS, offsets)]
+    assert [key for key, _ in iter_samples_in(data)] == ["s000000_v00_t0000", "s000000_v00_t0001"]
     damaged = bytearray(data)
     damaged[10] ^= 0xFF  # inside the first header's name
     with pytest.raises(TarFormatError, match="checksum"):
-        list(iter_members(io.BytesIO(bytes(damaged))))
+        members_of(bytes(damaged))
     with pytest.raises(TarFormatError, match="truncated|past the end"):
-        list(iter_members(io.BytesIO(data[:1500])))
+        members_of(data[:1500])
 
 
 def test_in_memory_reader_agrees_with_tarfile_and_yields_up_to_the_damage():
@@ -68,35 +80,34 @@ def test_in_memory_reader_agrees_with_tarfile_and_yields_up_to_the_damage():
     data, _, _ = make_tar(MEMBERS + [(long_name, b"{}")])
     with tarfile.open(fileobj=io.BytesIO(data)) as tf:
         expected = [(m.name, m.offset_data, m.size) for m in tf.getmembers()]
-    assert [tuple(m) for m in iter_members_in(data)] == expected
-    header_2 = expected[2][1] - 512
-    for where, flip in [(header_2 + 10, "checksum"), (header_2 + 125, "checksum"), (header_2 + 150, "checksum")]:
+    assert members_of(data) == expected
+    header_3 = expected[3][1] - 512  # the second sample's json
+    for where, flip in [(header_3 + 10, "checksum"), (header_3 + 125, "checksum"), (header_3 + 150, "checksum")]:
         damaged = bytearray(data)
-        damaged[where] ^= 0xFF  # name, size or checksum field of the third header
+        damaged[where] ^= 0xFF  # name, size or checksum field of the fourth header
         seen = []
         with pytest.raises(TarFormatError, match=flip):
-            seen.extend(m.name for m in iter_members_in(bytes(damaged), "a.tar"))
-        assert seen == [n for n, _ in MEMBERS[:2]]
+            seen.extend(key for key, _ in iter_samples_in(bytes(damaged), "a.tar"))
+        assert seen == ["s000000_v00_t0000"]  # the sample the damage lies in is left out
     with pytest.raises(TarFormatError, match="truncated|past the end"):
-        list(iter_members_in(data[:1500]))
+        members_of(data[:1500])
     bad_size = bytearray(data)
-    bad_size[header_2 + 124:header_2 + 136] = b"zzzzzzzzzzz\0"
-    fix = sum(bad_size[header_2:header_2 + 148]) + 256 + sum(bad_size[header_2 + 156:header_2 + 512])
-    bad_size[header_2 + 148:header_2 + 156] = b"%06o\0 " % fix  # a valid header with a bad size
+    bad_size[header_3 + 124:header_3 + 136] = b"zzzzzzzzzzz\0"
+    fix = sum(bad_size[header_3:header_3 + 148]) + 256 + sum(bad_size[header_3 + 156:header_3 + 512])
+    bad_size[header_3 + 148:header_3 + 156] = b"%06o\0 " % fix  # a valid header with a bad size
     with pytest.raises(TarFormatError, match="bad size field"):
-        list(iter_members_in(bytes(bad_size)))
+        members_of(bytes(bad_size))
 
 
-@pytest.mark.parametrize("size_field", [b"-0000001000\0", b"0000000009\0\0", b"\x80" + bytes(11)])
+@pytest.mark.parametrize("size_field", [b"-0000001000\0", b"+0000001000\0", b"0000000009\0\0", b"\x80" + bytes(11)])
 def test_a_size_field_that_is_not_octal_digits_is_refused_even_with_a_valid_checksum(size_field):
     # A negative size (int() takes a sign) would send the walk backwards, forever.
     data, _, _ = make_tar(MEMBERS)
     damaged = bytearray(data)
     damaged[124:136] = size_field
     damaged[148:156] = b"%06o\0 " % (sum(damaged[:148]) + 256 + sum(damaged[156:512]))
-    for read in (lambda b: list(iter_members_in(b)), lambda b: list(iter_members(io.BytesIO(b)))):
-        with pytest.raises(TarFormatError, match="bad size field"):
-            read(bytes(damaged))
+    with pytest.raises(TarFormatError, match="bad size field"):
+        members_of(bytes(damaged))
 
 
 def test_split_member_name_follows_webdataset():

@@ -1,0 +1,93 @@
+"""Image decoding against OpenCV (libpng / libjpeg) as the reference: the fast 16-bit PNG path,
+its fall-back for PNGs written elsewhere, decoding into a given buffer, and damage."""
+
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+
+from nrc_data.frames import (
+    ImageShapeError,
+    _decode_unfiltered_png16,
+    decode_png16,
+    encode_png16,
+)
+from nrc_data.loader import decode_image
+
+
+def depth_like(h=40, w=56, seed=0):
+    """Piecewise-constant millimetres with a gradient, values above 255 (16 bits matter)."""
+    rng = np.random.default_rng(seed)
+    img = np.add.outer(np.arange(h) * 37, np.arange(w) * 11).astype(np.uint16) + 1000
+    img[rng.random((h, w)) < 0.1] = 0
+    img[5:15, 7:30] = rng.integers(0, 65535, dtype=np.uint16)
+    return img
+
+
+def reference(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def split_idat(data: bytes, parts: int) -> bytes:
+    """The same PNG with its image data spread over ``parts`` IDAT chunks."""
+    pos = 33
+    size = int.from_bytes(data[pos:pos + 4], "big")
+    assert data[pos + 4:pos + 8] == b"IDAT"
+    body = data[pos + 8:pos + 8 + size]
+    cuts = np.linspace(0, len(body), parts + 1).astype(int)
+    chunks = b"".join(len(c).to_bytes(4, "big") + b"IDAT" + c + zlib.crc32(b"IDAT" + c).to_bytes(4, "big")
+                      for c in (body[a:b] for a, b in zip(cuts[:-1], cuts[1:])))
+    return data[:pos] + chunks + data[pos + 12 + size:]
+
+
+OURS_UNFILTERED = hasattr(cv2, "IMWRITE_PNG_FILTER")  # else our PNGs take the fall-back too
+
+
+@pytest.mark.parametrize("make, fast", [
+    (lambda img: encode_png16(img), OURS_UNFILTERED),  # ours: rows unfiltered
+    (lambda img: split_idat(encode_png16(img), 3), OURS_UNFILTERED),  # several IDAT chunks
+    (lambda img: cv2.imencode(".png", img)[1].tobytes(), False),  # OpenCV's default filters
+    (lambda img: cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 9])[1].tobytes(), False),
+])
+def test_png16_decodes_as_opencv_does(make, fast):
+    img = depth_like()
+    data = make(img)
+    np.testing.assert_array_equal(reference(data), img)
+    assert (_decode_unfiltered_png16(data, None) is not None) == fast
+    np.testing.assert_array_equal(decode_png16(data), img)
+    out = np.full((40, 56), 7, np.uint16)
+    assert decode_png16(data, out) is out
+    np.testing.assert_array_equal(out, img)
+    with pytest.raises(ImageShapeError, match=r"\(40, 56\), expected \(56, 40\)"):
+        decode_png16(data, np.empty((56, 40), np.uint16))
+
+
+def test_a_damaged_png16_is_an_error_not_an_image():
+    data = encode_png16(depth_like())
+    for where in (20, 40, len(data) // 2, len(data) - 20):  # IHDR size, IDAT header, data, data
+        damaged = bytearray(data)
+        damaged[where] ^= 0x5A
+        with pytest.raises(ValueError):
+            decode_png16(bytes(damaged))
+    with pytest.raises(ValueError):
+        decode_png16(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="16-bit"):
+        decode_png16(cv2.imencode(".png", depth_like().astype(np.uint8))[1].tobytes())
+
+
+def test_rgb_decodes_as_opencv_does_into_a_buffer_or_not():
+    rng = np.random.default_rng(1)
+    rgb = cv2.GaussianBlur(rng.integers(0, 255, (32, 48, 3), dtype=np.uint8), (5, 5), 0)
+    for data in (cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes(),
+                 cv2.imencode(".png", rgb[..., ::-1])[1].tobytes()):
+        expected = reference(data)[..., ::-1]  # OpenCV decodes to BGR
+        fresh = decode_image(data)
+        out = np.zeros((32, 48, 3), np.uint8)
+        assert decode_image(data, out) is not None
+        for got in (fresh, out):
+            assert np.abs(got.astype(int) - expected).max() <= 2  # libjpeg builds may round apart
+        np.testing.assert_array_equal(out, fresh)
+        for shape in ((16, 48, 3), (64, 48, 3)):  # the buffer too small, and too large
+            with pytest.raises(ImageShapeError, match=r"\(32, 48, 3\)"):
+                decode_image(data, np.zeros(shape, np.uint8))
