@@ -93,10 +93,18 @@ def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
 
 def decode_rgb(data: bytes) -> np.ndarray:
     """Encoded JPEG or PNG bytes to (H, W, 3) uint8 RGB."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    img = _cv2_decode(data, cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError("not a decodable image")
     return img[..., ::-1]
+
+
+def _cv2_decode(data: bytes, flags: int) -> np.ndarray | None:
+    """cv2.imdecode, its errors (an empty buffer, a size it cannot allocate) as ValueError."""
+    try:
+        return cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as e:
+        raise ValueError(f"image does not decode ({str(e).strip().splitlines()[-1]})") from None
 
 
 def decode_png16(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
@@ -108,7 +116,7 @@ def decode_png16(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     in a pass of its own (the loader's largest cost after JPEG). Others go to OpenCV."""
     img = _decode_unfiltered_png16(data, out)
     if img is None:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        img = _cv2_decode(data, cv2.IMREAD_UNCHANGED)
         if img is None or img.dtype != np.uint16 or img.ndim != 2:
             raise ValueError("not a single-channel 16-bit PNG")
         if out is not None:
@@ -123,12 +131,15 @@ _GREY16 = bytes([16, 0, 0, 0, 0])  # bit depth, colour type grey, deflate, adapt
 
 
 def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray | None:
-    """The fast path of ``decode_png16``; None for a PNG it does not cover. Checks every
-    chunk's CRC and zlib's Adler-32, as libpng does: a damaged file is a ValueError."""
-    if data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR" or data[24:29] != _GREY16:
+    """The fast path of ``decode_png16``; None for a PNG it does not cover (OpenCV's then).
+    Checks every chunk's CRC and zlib's Adler-32, as libpng does: a damaged file is a
+    ValueError, never an image."""
+    if data[:8] != _PNG_SIGNATURE or data[8:16] != b"\0\0\0\x0dIHDR" or data[24:29] != _GREY16:
         return None
     width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    pos, idat = 8, []
+    if not (0 < width < 2**31 and 0 < height < 2**31):
+        raise ValueError(f"PNG of {width} x {height} pixels")
+    pos, idat, after_idat = 8, [], False
     while True:
         if pos + 12 > len(data):
             raise ValueError("truncated PNG")
@@ -138,13 +149,20 @@ def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray 
         if zlib.crc32(kind) != int.from_bytes(data[end:end + 4], "big"):
             raise ValueError(f"PNG chunk {data[pos + 4:pos + 8]!r}: CRC mismatch")
         if kind[:4] == b"IDAT":
+            if after_idat:  # IDAT chunks must be consecutive
+                return None
             idat.append(kind[4:])
         elif kind[:4] == b"IEND":
             break
+        elif pos > 8 and kind[0] < 97:  # a critical chunk other than IHDR, IDAT, IEND (PLTE)
+            return None
+        else:
+            after_idat = bool(idat)
         pos = end + 4
     row = 1 + 2 * width  # a filter-type byte, then big-endian samples
-    try:
-        raw = zlib.decompress(idat[0] if len(idat) == 1 else b"".join(idat), bufsize=height * row)
+    stream = idat[0] if len(idat) == 1 else b"".join(idat)
+    try:  # deflate expands at most ~1032:1: a header claiming more cannot be honest
+        raw = zlib.decompress(stream, bufsize=min(height * row, 1032 * len(stream) + 1024))
     except zlib.error as e:
         raise ValueError(f"PNG image data: {e}") from None
     if len(raw) != height * row:

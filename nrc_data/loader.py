@@ -172,10 +172,9 @@ def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     try:
         img = simplejpeg.decode_jpeg(data, colorspace="RGB", buffer=out)
     except ValueError:
-        if out is not None:  # too large for ``out``, or corrupt
-            h, w, _, _ = simplejpeg.decode_jpeg_header(data)
-            if (h, w, 3) != out.shape:
-                raise ImageShapeError((h, w, 3), out.shape) from None
+        if out is not None:  # too large for ``out``, or corrupt (then this raises ValueError)
+            img = simplejpeg.decode_jpeg(data, colorspace="RGB")
+            raise ImageShapeError(img.shape, out.shape) from None
         raise
     if out is not None and img.shape != out.shape:  # smaller: decoded into the start of ``out``
         raise ImageShapeError(img.shape, out.shape)
@@ -220,12 +219,12 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
                 if data is not None:
                     pair[name] = decode_png16(data, out.get(name))
         for name in CAMERA_FIELDS:
+            pair[name] = value = np.array(record[name], np.float32)
             target = out.get(name)
-            if target is None:
-                pair[name] = np.array(record[name], np.float32)
-            else:
-                target[...] = record[name]
-                pair[name] = target
+            if target is not None:
+                if value.shape != target.shape:  # no broadcasting: a (1, 3) K is an error
+                    raise MixedSizes(name, f"{value.shape} float32")
+                target[...] = value
     except ImageShapeError as e:
         raise MixedSizes(name, f"{e.shape} {out[name].dtype}") from None
     except (ValueError, KeyError, TypeError, RuntimeError) as e:  # simplejpeg raises ValueError

@@ -9,6 +9,7 @@ without Python's ``tarfile`` (several times faster) and checks each header's che
 from __future__ import annotations
 
 import hashlib
+import re
 import tarfile
 from typing import BinaryIO, Iterator
 
@@ -106,16 +107,30 @@ def _header_sum(block: bytes) -> int:
     return sum(block[:148]) + 8 * 32 + sum(block[156:])
 
 
-def _parse_fields(block: bytes, where: str) -> tuple[str, int]:
-    """Name and size of a header."""
-    typeflag = block[156:157]
-    if typeflag not in (b"0", b"\0"):
-        raise TarFormatError(f"{where}: unsupported member type {typeflag!r}")
+def _parse_fields(block: bytes, where: str) -> tuple[bytes, str, int]:
+    """Type flag, name and size of a header."""
     name = _decode_name(block[0:100].split(b"\0", 1)[0], where)
     prefix = _decode_name(block[345:500].split(b"\0", 1)[0], where)
     if prefix:
         name = f"{prefix}/{name}"
-    return name, _parse_size(block[124:136], where, name)
+    return block[156:157], name, _parse_size(block[124:136], where, name)
+
+
+def _pax_records(data: bytes, where: str) -> dict[str, str]:
+    """The records ("LENGTH key=value\\n") of a pax extended header."""
+    records, pos = {}, 0
+    while pos < len(data) and data[pos] != 0:
+        space = data.find(b" ", pos)
+        try:
+            length = int(data[pos:space])
+            key, _, value = data[space + 1:pos + length - 1].partition(b"=")
+            records[key.decode()] = value.decode()
+        except (ValueError, UnicodeDecodeError):
+            raise TarFormatError(f"{where}: bad pax extended header") from None
+        if length <= 0:
+            raise TarFormatError(f"{where}: bad pax extended header")
+        pos += length
+    return records
 
 
 def _parse_size(field: bytes, where: str, name: str) -> int:
@@ -154,12 +169,15 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
     """The samples of a whole tar held in memory, in order: consecutive members grouped by key
     as WebDataset does (``split_member_name``), each as (key, [(field, offset, size)]).
 
-    Walks the headers reading fields in place, then checks all their checksums in one numpy
-    pass (per header in Python, the walk took a third of the loader's overhead), then yields;
-    a damaged header is reported after the complete samples before it (TarFormatError)."""
+    Walks the headers reading the fields of plain ones in place (pax and GNU long names, as
+    WebDataset's own writer makes, read too; directories and links left out, as WebDataset
+    does), then checks all their checksums in one numpy pass (per header in Python, the walk
+    took a third of the loader's overhead), then yields; a damaged header is reported after
+    the complete samples before it (TarFormatError)."""
     samples: list[tuple[str, Members]] = []
+    starts: list[int] = []  # per sample, the index in ``heads`` of its first member's header
     heads: list[int] = []
-    error, key = None, None
+    error, key, extended = None, None, {}
     pos, end = 0, len(buf)
     while True:
         if pos + BLOCK > end:
@@ -167,40 +185,65 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
             break
         if buf[pos] == 0 and buf[pos:pos + BLOCK] == _ZERO_BLOCK:
             break
-        fields = _plain_fields(buf, pos)
+        fields = None if extended else _plain_fields(buf, pos)
         if fields is None:
+            at = f"{where} at byte {pos}"
             try:
-                fields = _parse_fields(buf[pos:pos + BLOCK], f"{where} at byte {pos}")
+                typeflag, name, size = _parse_fields(buf[pos:pos + BLOCK], at)
+                data = pos + BLOCK
+                if typeflag in _EXTENDED and data + size <= end:  # about the next member
+                    extended.update(_pax_records(buf[data:data + size], at) if typeflag == b"x" else
+                                    {"path": _decode_name(buf[data:data + size].split(b"\0", 1)[0], at)})
+                elif typeflag not in _EXTENDED:
+                    name, size = extended.get("path", name), _pax_size(extended, size, at)
+                    extended = {}
             except TarFormatError as e:  # a corrupt header says so before its fields do
                 block = buf[pos:pos + BLOCK]
-                error = _checksum_error(block, _header_sum(block), f"{where} at byte {pos}") or e
+                error = _checksum_error(block, _header_sum(block), at) or e
                 break
-        name, size = fields
+        else:
+            typeflag, (name, size) = b"0", fields
         data = pos + BLOCK
         if data + size > end:
             error = TarFormatError(f"{where}: member {name!r} runs past the end of the file")
             break
-        if "/" in name:
-            k, field = split_member_name(name)
-        else:
-            k, _, field = name.partition(".")
-        if k != key:
-            key, members = k, []
-            samples.append((k, members))
-        members.append((field, data, size))
         heads.append(pos)
         pos = data + size + (-size % BLOCK)
+        if typeflag not in _FILES:  # an extended header, a directory, a link
+            continue
+        split = split_member_name(name)
+        if split is None:
+            continue
+        if split[0] != key:
+            key, members = split[0], []
+            samples.append((key, members))
+            starts.append(len(heads) - 1)
+        members.append((split[1], data, size))
     bad = _first_bad_checksum(buf, heads, where)
     if bad is not None:
-        heads, error = heads[:bad[0]], bad[1]
-    good = 0
-    for key, members in samples:
-        good += len(members)
-        if error is not None and good >= len(heads):
+        error, good = bad[1], bad[0]
+    else:
+        good = len(heads)
+    for i, sample in enumerate(samples):
+        if error is not None and (i + 1 == len(samples) or starts[i + 1] >= good):
             raise error  # the sample next to the damage may lack members: left out
-        yield key, members
+        yield sample
     if error is not None:
         raise error
+
+
+_FILES = (b"0", b"\0", b"7")  # regular and contiguous files
+_EXTENDED = (b"x", b"L")  # pax extended header, GNU long name: both about the next header
+# (pax global headers "g", GNU long link names "K" and the like are skipped as non-files)
+
+
+def _pax_size(extended: dict[str, str], size: int, where: str) -> int:
+    if "size" not in extended:
+        return size
+    value = extended["size"]
+    if not value.isdigit():
+        raise TarFormatError(f"{where}: bad pax size {value!r}")
+    return int(value)
 
 
 _OCTAL = 8 ** np.arange(5, -1, -1)
@@ -222,9 +265,17 @@ def _first_bad_checksum(buf: bytes, heads: list[int], where: str) -> tuple[int, 
     return None
 
 
-def split_member_name(name: str) -> tuple[str, str]:
-    """WebDataset's grouping: key is the basename up to its first dot, the rest the field."""
-    directory, _, base = name.rpartition("/")
-    stem, dot, field = base.partition(".")
-    key = f"{directory}/{stem}" if directory else stem
-    return key, field
+_KEY_AND_FIELD = re.compile(r"^((?:.*/|)[^.]+)[.]([^/]*)$")  # webdataset's base_plus_ext
+
+
+def split_member_name(name: str) -> tuple[str, str] | None:
+    """WebDataset's grouping: the key is the name up to the first dot after its last slash
+    (a key that is a directory, "dir/" of "dir/.x", included), the field the rest, lower-cased;
+    None for names WebDataset leaves out (no such dot, or a top-level ``__meta__`` file)."""
+    if "/" not in name:  # the common case, without the regular expression
+        stem, dot, field = name.partition(".")
+        if not (dot and stem) or (name.startswith("__") and name.endswith("__")):
+            return None
+        return stem, field if field.islower() else field.lower()
+    match = _KEY_AND_FIELD.match(name)
+    return (match.group(1), match.group(2).lower()) if match else None

@@ -91,3 +91,22 @@ def test_rgb_decodes_as_opencv_does_into_a_buffer_or_not():
         for shape in ((16, 48, 3), (64, 48, 3)):  # the buffer too small, and too large
             with pytest.raises(ImageShapeError, match=r"\(32, 48, 3\)"):
                 decode_image(data, np.zeros(shape, np.uint8))
+
+
+def grey16_png(width: int, height: int, raw: bytes) -> bytes:
+    """A 16-bit grey PNG, CRCs valid, of header ``width`` x ``height`` and image data ``raw``."""
+    def chunk(kind, body):
+        return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+    header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([16, 0, 0, 0, 0])
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+def test_a_png_header_that_lies_is_a_value_error_not_a_crash():
+    assert decode_png16(grey16_png(2, 1, bytes(5))).shape == (1, 2)  # the builder makes valid PNGs
+    for width, height, raw in [(0, 5, bytes(5)), (5, 0, b""), (2**31 - 1, 2**31 - 1, bytes(10)),
+                               (2**32 - 1, 3, bytes(10))]:
+        with pytest.raises(ValueError):  # not MemoryError, OverflowError or an empty image
+            decode_png16(grey16_png(width, height, raw))
+    for empty in (decode_png16, decode_image):
+        with pytest.raises(ValueError):
+            empty(b"")

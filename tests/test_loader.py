@@ -5,6 +5,7 @@ import datetime
 import json
 import os
 import warnings
+import zlib
 
 import cv2
 import numpy as np
@@ -122,23 +123,51 @@ def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     assert shuffled != sorted(shuffled)
 
 
-@pytest.mark.parametrize("workers", [0, 1])
-def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers):
+def zero_tail(data):  # a JPEG that no longer decodes
+    return data[:40] + b"\x00" * (len(data) - 40)
+
+
+def taller_in_header(data):  # one flipped bit of the JPEG frame header: 48 rows read as 8240
+    d = bytearray(data)
+    d[d.index(b"\xff\xc0") + 5] ^= 0x20
+    return bytes(d)
+
+
+def png_claiming(width, height):
+    """A 16-bit grey PNG, CRCs valid, whose header claims ``width`` x ``height`` for 4 pixels."""
+    def chunk(kind, body):
+        return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+    header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([16, 0, 0, 0, 0])
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(bytes(10)))
+            + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("workers, batch_size", [(0, 1), (0, 3), (1, 3)])
+@pytest.mark.parametrize("member, spoil", [("tgt.jpg", zero_tail), ("tgt.jpg", taller_in_header),
+                                           ("src_depth.png", lambda data: png_claiming(2**31 - 1, 2**31 - 1)),
+                                           ("src_depth.png", lambda data: png_claiming(0, 5)),
+                                           ("tgt_inst.png", lambda data: b"")])
+def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers, batch_size, member, spoil):
+    # batch_size 3 puts the corrupt sample in a batch's third row, decoded in place: the next
+    # sample must take the row whole, and damage must not pass for another image size.
     samples = first_shard_samples(tiny_pairs)
     bad = samples[2]["__key__"]
-
-    def spoil(key, name, data):  # a JPEG that no longer decodes
-        return data[:40] + b"\x00" * (len(data) - 40) if key == bad and name == "tgt.jpg" else data
-
-    loader = make_loader(write_shard(tmp_path / "bad.tar", samples, spoil), batch_size=1, num_workers=workers,
-                         shuffle=False, epoch_pairs=len(samples) - 1)
+    path = write_shard(tmp_path / "bad.tar", samples, lambda key, name, data: spoil(data) if key == bad and name == member else data)
+    n = (len(samples) - 1) // batch_size * batch_size
+    loader = make_loader(path, batch_size=batch_size, num_workers=workers, shuffle=False, epoch_pairs=n)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        keys = [k for b in loader for k in b["__key__"]]
-    assert keys == [s["__key__"] for s in samples if s["__key__"] != bad]
+        batches = list(loader)
+    good = [s for s in samples if s["__key__"] != bad][:n]
+    assert [k for b in batches for k in b["__key__"]] == [s["__key__"] for s in good]
     assert loader.skipped == 1
     if workers == 0:  # a worker's warning goes to its own stderr
         assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
+    rows = [(b, i) for b in batches for i in range(len(b["__key__"]))]
+    for (batch, i), sample in zip(rows, good):  # every row its own sample's, none stale
+        depth = cv2.imdecode(np.frombuffer(sample["src_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_allclose(batch["src_depth"][i].numpy(), depth * 0.001, atol=1e-6)
+        np.testing.assert_allclose(batch["K_src"][i].numpy(), json.loads(sample["json"])["K_src"], atol=1e-5)
 
 
 def test_a_missing_required_field_is_a_clear_error(tiny_pairs, tmp_path):
@@ -165,7 +194,9 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
     # Larger, a depth map larger, and a depth map missing: each named, none a stale row.
     for edit, member, says in [(lambda data: cv2.imencode(".jpg", np.zeros((64, 64, 3), np.uint8))[1].tobytes(), "src.jpg", "src is \\(64, 64, 3\\) uint8"),
                        (lambda data: cv2.imencode(".png", np.ones((64, 64), np.uint16))[1].tobytes(), "tgt_depth.png", "tgt_depth is \\(64, 64\\) uint16"),
-                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing")]:
+                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing"),
+                       (lambda data: json.dumps({**json.loads(data), "K_src": [[1, 2, 3]]}).encode(), "json",
+                        "K_src is \\(1, 3\\) float32")]:  # not broadcast to (3, 3)
         def change(key, name, data, edit=edit, member=member):
             return edit(data) if key == odd and name == member else data
         path = write_shard(tmp_path / "mixed.tar", samples, change)

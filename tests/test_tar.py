@@ -113,6 +113,50 @@ def test_a_size_field_that_is_not_octal_digits_is_refused_even_with_a_valid_chec
 def test_split_member_name_follows_webdataset():
     assert split_member_name("p000000001.src_depth.png") == ("p000000001", "src_depth.png")
     assert split_member_name("dir/s000001_v02_t0003.json") == ("dir/s000001_v02_t0003", "json")
+    assert split_member_name("a.b/c.JPG") == ("a.b/c", "jpg")
+    assert split_member_name("dir/.hidden") == ("dir/", "hidden")
+    for left_out in ("README", ".hidden", "__meta__", "dir/noext"):
+        assert split_member_name(left_out) is None
+
+
+def wds_samples(path):
+    return [(s["__key__"], {k: v for k, v in s.items() if not k.startswith("__")})
+            for s in wds.WebDataset(str(path), shardshuffle=False)]
+
+
+def ours(data):
+    return [(key, {field: data[o:o + n] for field, o, n in members}) for key, members in iter_samples_in(data)]
+
+
+def test_tars_of_other_writers_read_as_webdataset_reads_them(tmp_path):
+    # WebDataset's own TarWriter writes a pax header before every member (its float mtimes);
+    # tarfile's GNU format writes long names as extra members; directories, hidden and
+    # extension-less files are left out by WebDataset, upper-case extensions lower-cased.
+    path = tmp_path / "wds.tar"
+    with wds.TarWriter(str(path)) as writer:
+        for i in range(3):
+            writer.write({"__key__": f"sample{i:03d}", "json": b'{"i": %d}' % i, "src.jpg": bytes(600 + i)})
+    assert ours(path.read_bytes()) == wds_samples(path) and len(wds_samples(path)) == 3
+    long_dir = "d" * 120
+    for fmt in (tarfile.GNU_FORMAT, tarfile.PAX_FORMAT, tarfile.USTAR_FORMAT):
+        path = tmp_path / f"other-{fmt}.tar"
+        with tarfile.open(path, "w", format=fmt) as tf:
+            names = ["dir/", "dir/a.JSON", "dir/a.src.jpg", "README", "dir/.hidden", "dir/b.json", "__meta__"]
+            if fmt != tarfile.USTAR_FORMAT:
+                names += [f"{long_dir}/c.json", f"{long_dir}/c.tgt.png"]
+            for name in names:
+                info = tarfile.TarInfo(name.rstrip("/"))
+                if name.endswith("/"):
+                    info.type = tarfile.DIRTYPE
+                    tf.addfile(info)
+                else:
+                    body = name.encode() * 3
+                    info.size, info.mtime = len(body), 1.5  # a float mtime: a pax record
+                    tf.addfile(info, io.BytesIO(body))
+        expected = wds_samples(path)
+        assert ours(path.read_bytes()) == expected
+        keys = ["dir/a", "dir/", "dir/b"] + ([f"{long_dir}/c"] if fmt != tarfile.USTAR_FORMAT else [])
+        assert [key for key, _ in expected] == keys and set(expected[0][1]) == {"json", "src.jpg"}
 
 
 @pytest.mark.parametrize("name,size", [("a.json", 0), ("p000000001.src_depth.png", 12345), ("x" * 100, 8 ** 11 - 1),
