@@ -12,13 +12,15 @@ import numpy as np
 from .frames import decode_png16
 from .loader import (
     PREFETCH_FACTOR,
+    LoaderConfig,
     decode_image,
+    decode_into_slabs,
     decode_pair,
     make_loader,
     read_samples,
     resolve_shards,
 )
-from .slabs import IMAGE_FIELDS, MAP_FIELDS
+from .slabs import IMAGE_FIELDS, MAP_FIELDS, SlabRing, convert_slab
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
@@ -64,6 +66,20 @@ def decode_limit_pairs_per_s(shards, pairs: int, batch_size: int | None = None) 
     return len(samples) / (time.perf_counter() - start)
 
 
+def convert_pairs_per_s(shards, batch_size: int, compact: bool, repeats: int = 20) -> float:
+    """Pairs per second the main process converts out of a worker's slab into batch tensors:
+    its ceiling, whatever the number of workers."""
+    urls, _ = resolve_shards(shards)
+    cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=batch_size)
+    ring = SlabRing(1)
+    slot = next(decode_into_slabs(read_samples(urls * batch_size), cfg, ring, [0], np.random.default_rng(0)))["__slot__"]
+    current = previous = None
+    start = time.perf_counter()
+    for _ in range(repeats):  # a training loop holds the last batch while the next one comes
+        previous, current = current, convert_slab(ring.arrays[slot], compact)
+    return repeats * batch_size / (time.perf_counter() - start)
+
+
 def loader_runs_per_round(workers: tuple[int, ...]) -> int:
     """Loader runs in each round of ``bench_loader`` (for a progress bar): one per worker
     count, one worker included, then one worker with compact batches."""
@@ -83,6 +99,8 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
     runs["compact"] = lambda: loader_pairs_per_s(shards, 1, batches, batch_size, compact=True, on_batch=on_batch)
     runs["limit"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size)
     runs["into_batches"] = lambda: decode_limit_pairs_per_s(shards, batches * batch_size, batch_size)
+    runs["convert"] = lambda: convert_pairs_per_s(shards, batch_size, compact=False)
+    runs["convert_compact"] = lambda: convert_pairs_per_s(shards, batch_size, compact=True)
     best = {name: 0.0 for name in runs}
     for _ in range(rounds):
         for name, run in runs.items():
@@ -97,4 +115,6 @@ def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple
         "decode_into_batches_pairs_per_s": round(best["into_batches"], 1),
         "ratio_vs_decode_into_batches": round(best["w1"] / best["into_batches"], 3),
         "ratio_vs_decode_limit_compact": round(best["compact"] / best["limit"], 3),
+        "main_convert_pairs_per_s": round(best["convert"], 1),
+        "main_convert_pairs_per_s_compact": round(best["convert_compact"], 1),
     }
