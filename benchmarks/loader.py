@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import resource
 import tempfile
 from pathlib import Path
@@ -75,6 +76,12 @@ def naive_pairs_per_s(root: Path, batches: int, batch_size: int) -> float:
     return n / (time.perf_counter() - start)
 
 
+def make_datasets(tmp: Path) -> None:
+    collect(tmp / "frames", CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
+    shard(tmp / "frames", tmp / "pairs", ShardConfig(window=5, split=(("train", 1.0),), pairs_per_shard=200))
+    export_per_file(tmp / "pairs", tmp / "files")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", type=int, default=60)
@@ -83,9 +90,13 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        collect(tmp / "frames", CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
-        shard(tmp / "frames", tmp / "pairs", ShardConfig(window=5, split=(("train", 1.0),), pairs_per_shard=200))
-        export_per_file(tmp / "pairs", tmp / "files")
+        # Made in a child process: this one then measures with a heap and caches as fresh as
+        # a training job's (after collecting here, the decode limit read ~15% slower).
+        child = multiprocessing.get_context("spawn").Process(target=make_datasets, args=(tmp,))
+        child.start()
+        child.join()
+        if child.exitcode != 0:
+            raise SystemExit(f"making the benchmark's datasets failed (exit code {child.exitcode})")
         pairs = tmp / "pairs"
         figures = bench_loader(pairs, args.batches, args.batch_size, rounds=args.rounds)
         with_rays = one = naive = 0.0

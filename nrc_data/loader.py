@@ -336,6 +336,17 @@ class PairStream(torch.utils.data.IterableDataset):
     def batches_per_rank(self, world: int) -> int:
         return max(1, self.cfg.epoch_pairs // (world * self.cfg.batch_size))
 
+    def encoded_samples(self, rng: random.Random, reader: int, readers: int, pairs: int) -> Iterator[dict]:
+        """The encoded samples of reader ``reader`` of ``readers`` (a rank's worker), which will
+        deliver ``pairs``: its shards read whole, then shuffled in a buffer."""
+        cfg = self.cfg
+        stream = read_samples(shard_stream(self.urls, rng, cfg.shuffle, start=reader, step=readers))
+        if cfg.shuffle:
+            # No more buffered than this reader will deliver a few times over (short epochs).
+            size = min(cfg.shuffle_buffer, 4 * pairs)
+            stream = wds.shuffle(size, initial=size, rng=rng)(stream)
+        return stream
+
     def __iter__(self):
         cfg = self.cfg
         rank, world = self.rank_world or rank_and_world()
@@ -347,12 +358,7 @@ class PairStream(torch.utils.data.IterableDataset):
             return
         seed = [cfg.seed, self.epoch, rank, worker]
         rng = random.Random(str(seed))
-        readers = world * workers
-        stream = read_samples(shard_stream(self.urls, rng, cfg.shuffle, start=rank * workers + worker, step=readers))
-        if cfg.shuffle:
-            # No more buffered than this worker will deliver a few times over (short epochs).
-            size = min(cfg.shuffle_buffer, 4 * mine * cfg.batch_size)
-            stream = wds.shuffle(size, initial=size, rng=rng)(stream)
+        stream = self.encoded_samples(rng, rank * workers + worker, world * workers, mine * cfg.batch_size)
         skipped = [0]
         if info is None:  # one slab, converted before the next batch fills it
             ring = SlabRing(1)
