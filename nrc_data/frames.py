@@ -161,11 +161,12 @@ def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray 
         pos = end + 4
     row = 1 + 2 * width  # a filter-type byte, then big-endian samples
     stream = idat[0] if len(idat) == 1 else b"".join(idat)
-    try:  # deflate expands at most ~1032:1: a header claiming more cannot be honest
-        raw = zlib.decompress(stream, bufsize=min(height * row, 1032 * len(stream) + 1024))
+    inflate = zlib.decompressobj()
+    try:  # never more than the header's size (+1, to tell more): a small file can inflate to GBs
+        raw = inflate.decompress(stream, height * row + 1)
     except zlib.error as e:
         raise ValueError(f"PNG image data: {e}") from None
-    if len(raw) != height * row:
+    if len(raw) != height * row or not inflate.eof:  # eof: complete, its Adler-32 checked
         raise ValueError("PNG image data of the wrong size")
     if raw[::row].count(0) != height:  # filtered rows (written elsewhere): OpenCV undoes the filters
         return None

@@ -181,7 +181,7 @@ def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     return img
 
 
-CAMERA_FIELDS = ("K_src", "K_tgt", "src_cam2world", "tgt_cam2world")
+CAMERA_FIELDS = {"K_src": (3, 3), "K_tgt": (3, 3), "src_cam2world": (4, 4), "tgt_cam2world": (4, 4)}
 DECODED_FIELDS = (*IMAGE_FIELDS, *MAP_FIELDS["depth"], *MAP_FIELDS["inst"], *CAMERA_FIELDS)  # by decode_pair
 _MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name)
                  for name in (*IMAGE_FIELDS, "json", *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])}
@@ -218,13 +218,12 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
                 data = _field(sample, name, required=False)
                 if data is not None:
                     pair[name] = decode_png16(data, out.get(name))
-        for name in CAMERA_FIELDS:
+        for name, shape in CAMERA_FIELDS.items():
             pair[name] = value = np.array(record[name], np.float32)
-            target = out.get(name)
-            if target is not None:
-                if value.shape != target.shape:  # no broadcasting: a (1, 3) K is an error
-                    raise MixedSizes(name, f"{value.shape} float32")
-                target[...] = value
+            if value.shape != shape:
+                raise ValueError(f"{name} of shape {value.shape}, not {shape}")
+            if name in out:
+                out[name][...] = value
     except ImageShapeError as e:
         raise MixedSizes(name, f"{e.shape} {out[name].dtype}") from None
     except (ValueError, KeyError, TypeError, RuntimeError) as e:  # simplejpeg raises ValueError

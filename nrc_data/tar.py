@@ -241,7 +241,7 @@ def _pax_size(extended: dict[str, str], size: int, where: str) -> int:
     if "size" not in extended:
         return size
     value = extended["size"]
-    if not value.isdigit():
+    if not (value.isascii() and value.isdigit()):
         raise TarFormatError(f"{where}: bad pax size {value!r}")
     return int(value)
 
@@ -266,15 +266,18 @@ def _first_bad_checksum(buf: bytes, heads: list[int], where: str) -> tuple[int, 
 
 
 _KEY_AND_FIELD = re.compile(r"^((?:.*/|)[^.]+)[.]([^/]*)$")  # webdataset's base_plus_ext
+_META = re.compile(r"__[^/]*__($|/)")  # and its skip_meta
 
 
 def split_member_name(name: str) -> tuple[str, str] | None:
     """WebDataset's grouping: the key is the name up to the first dot after its last slash
     (a key that is a directory, "dir/" of "dir/.x", included), the field the rest, lower-cased;
-    None for names WebDataset leaves out (no such dot, or a top-level ``__meta__`` file)."""
+    None for names WebDataset leaves out (no such dot, or ``__meta__`` files and folders)."""
+    if name.startswith("__") and (_META.match(name) or ("/" not in name and name.endswith("__"))):
+        return None
     if "/" not in name:  # the common case, without the regular expression
         stem, dot, field = name.partition(".")
-        if not (dot and stem) or (name.startswith("__") and name.endswith("__")):
+        if not (dot and stem):
             return None
         return stem, field if field.islower() else field.lower()
     match = _KEY_AND_FIELD.match(name)

@@ -1,6 +1,7 @@
 """Image decoding against OpenCV (libpng / libjpeg) as the reference: the fast 16-bit PNG path,
 its fall-back for PNGs written elsewhere, decoding into a given buffer, and damage."""
 
+import tracemalloc
 import zlib
 
 import cv2
@@ -110,3 +111,16 @@ def test_a_png_header_that_lies_is_a_value_error_not_a_crash():
     for empty in (decode_png16, decode_image):
         with pytest.raises(ValueError):
             empty(b"")
+
+
+def test_a_png_that_inflates_past_its_header_stops_there():
+    # 48 x 48 pixels declared, 64 MB of image data in a ~64 kB file: refused without inflating it
+    bomb = grey16_png(48, 48, bytes(64 << 20))
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match="wrong size"):
+            decode_png16(bomb)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 << 20

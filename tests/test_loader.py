@@ -146,7 +146,9 @@ def png_claiming(width, height):
 @pytest.mark.parametrize("member, spoil", [("tgt.jpg", zero_tail), ("tgt.jpg", taller_in_header),
                                            ("src_depth.png", lambda data: png_claiming(2**31 - 1, 2**31 - 1)),
                                            ("src_depth.png", lambda data: png_claiming(0, 5)),
-                                           ("tgt_inst.png", lambda data: b"")])
+                                           ("tgt_inst.png", lambda data: b""),
+                                           ("json", lambda data: json.dumps({**json.loads(data), "K_tgt": [[1, 2, 3]]}).encode()),
+                                           ("json", lambda data: json.dumps({**json.loads(data), "src_cam2world": 5}).encode())])
 def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers, batch_size, member, spoil):
     # batch_size 3 puts the corrupt sample in a batch's third row, decoded in place: the next
     # sample must take the row whole, and damage must not pass for another image size.
@@ -194,9 +196,7 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
     # Larger, a depth map larger, and a depth map missing: each named, none a stale row.
     for edit, member, says in [(lambda data: cv2.imencode(".jpg", np.zeros((64, 64, 3), np.uint8))[1].tobytes(), "src.jpg", "src is \\(64, 64, 3\\) uint8"),
                        (lambda data: cv2.imencode(".png", np.ones((64, 64), np.uint16))[1].tobytes(), "tgt_depth.png", "tgt_depth is \\(64, 64\\) uint16"),
-                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing"),
-                       (lambda data: json.dumps({**json.loads(data), "K_src": [[1, 2, 3]]}).encode(), "json",
-                        "K_src is \\(1, 3\\) float32")]:  # not broadcast to (3, 3)
+                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing")]:
         def change(key, name, data, edit=edit, member=member):
             return edit(data) if key == odd and name == member else data
         path = write_shard(tmp_path / "mixed.tar", samples, change)

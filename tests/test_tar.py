@@ -115,8 +115,9 @@ def test_split_member_name_follows_webdataset():
     assert split_member_name("dir/s000001_v02_t0003.json") == ("dir/s000001_v02_t0003", "json")
     assert split_member_name("a.b/c.JPG") == ("a.b/c", "jpg")
     assert split_member_name("dir/.hidden") == ("dir/", "hidden")
-    for left_out in ("README", ".hidden", "__meta__", "dir/noext"):
+    for left_out in ("README", ".hidden", "__meta__", "__meta__/info.json", "__a.b__", "dir/noext"):
         assert split_member_name(left_out) is None
+    assert split_member_name("dir/__x__.json") == ("dir/__x__", "json")
 
 
 def wds_samples(path):
@@ -200,3 +201,14 @@ def test_a_shard_whose_flush_fails_is_not_completed(tmp_path, monkeypatch, faili
         write_with(tmp_path, "d")
     assert not store.ShardStore(tmp_path / "d", "pairs").is_complete("train/pairs-000000.tar")
     assert not list(tmp_path.rglob("*.tar")) and not list(tmp_path.rglob("*.parquet"))
+
+
+def test_a_pax_size_that_is_not_ascii_digits_is_a_tar_format_error():
+    for size in ("\u00b2", "\u0665", "-1", "1e3"):
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tf:
+            info = tarfile.TarInfo("a.json")
+            info.size, info.pax_headers = 2, {"size": size}
+            tf.addfile(info, io.BytesIO(b"{}"))
+        with pytest.raises(TarFormatError, match="pax size"):
+            members_of(buf.getvalue())
