@@ -119,10 +119,7 @@ def decode_png16(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
         img = _cv2_decode(data, cv2.IMREAD_UNCHANGED)
         if img is None or img.dtype != np.uint16 or img.ndim != 2:
             raise ValueError("not a single-channel 16-bit PNG")
-        if out is not None:
-            _check_shape(img.shape, out)
-            out[...] = img
-            return out
+        return into_buffer(img, out)
     return img
 
 
@@ -174,14 +171,24 @@ def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray 
     if out is None:
         out = np.empty((height, width), np.uint16)
     else:
-        _check_shape((height, width), out)
+        check_shape((height, width), out)
     out[...] = rows[:, 1:].view(">u2")
     return out
 
 
-def _check_shape(shape: tuple, out: np.ndarray) -> None:
+def check_shape(shape: tuple, out: np.ndarray) -> None:
+    """ImageShapeError unless an image of ``shape`` fits the buffer ``out``."""
     if tuple(shape) != out.shape:
         raise ImageShapeError(shape, out.shape)
+
+
+def into_buffer(img: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+    """A decoded image copied into ``out`` when given (ImageShapeError if it does not fit)."""
+    if out is None:
+        return img
+    check_shape(img.shape, out)
+    out[...] = img
+    return out
 
 
 class ImageShapeError(ValueError):

@@ -36,8 +36,10 @@ from .frames import (
     DEPTH_SCALE,
     DatasetError,
     ImageShapeError,
+    check_shape,
     decode_png16,
     decode_rgb,
+    into_buffer,
     load_manifest,
 )
 from .slabs import (
@@ -162,13 +164,7 @@ def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     anything else with OpenCV; into ``out`` (H, W, 3) uint8 when given (ImageShapeError if
     the image has another shape)."""
     if data[:2] != b"\xff\xd8":
-        img = decode_rgb(data)
-        if out is None:
-            return img
-        if img.shape != out.shape:
-            raise ImageShapeError(img.shape, out.shape)
-        out[...] = img
-        return out
+        return into_buffer(decode_rgb(data), out)
     try:
         img = simplejpeg.decode_jpeg(data, colorspace="RGB", buffer=out)
     except ValueError:
@@ -176,8 +172,8 @@ def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
             img = simplejpeg.decode_jpeg(data, colorspace="RGB")
             raise ImageShapeError(img.shape, out.shape) from None
         raise
-    if out is not None and img.shape != out.shape:  # smaller: decoded into the start of ``out``
-        raise ImageShapeError(img.shape, out.shape)
+    if out is not None:  # a smaller image is decoded into the start of ``out``
+        check_shape(img.shape, out)
     return img
 
 

@@ -73,11 +73,13 @@ def convert_pairs_per_s(shards, batch_size: int, compact: bool, repeats: int = 2
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=batch_size)
     ring = SlabRing(1)
     slot = next(decode_into_slabs(read_samples(urls * batch_size), cfg, ring, [0], np.random.default_rng(0)))["__slot__"]
-    current = previous = None
+    batch = None
     start = time.perf_counter()
-    for _ in range(repeats):  # a training loop holds the last batch while the next one comes
-        previous, current = current, convert_slab(ring.arrays[slot], compact)
-    return repeats * batch_size / (time.perf_counter() - start)
+    for _ in range(repeats):  # as in a training loop, the last batch is held while the next comes
+        batch = convert_slab(ring.arrays[slot], compact)
+    seconds = time.perf_counter() - start
+    del batch
+    return repeats * batch_size / seconds
 
 
 def loader_runs_per_round(workers: tuple[int, ...]) -> int:

@@ -1,13 +1,13 @@
-"""Batch buffers ("slabs"): decoded pairs are copied into reusable buffers, which are then
-converted into the documented batch types.
+"""Batch buffers ("slabs"): pairs are decoded into reusable buffers, which are then converted
+into the documented batch types.
 
 A slab holds one batch's fields as decoded: images (B, H, W, 3) uint8, maps (B, H, W) uint16,
 cameras float32, rays. It is allocated once and reused: allocating, page-faulting and zeroing
 fresh memory for each batch (~12 MB at 128 px for 16 pairs, ~1 ms per 3 MB in shared memory)
 cost a DataLoader worker as much as decoding. In a worker the slabs lie in shared memory
-(``SlabRing(shared=True)``): the worker only parses, decodes and copies each pair into its
-row, and the main process converts the batch out of the slab (``SlabReader``) and hands the
-slab back.
+(``SlabRing(shared=True)``): the worker only parses and decodes each pair into its row (the
+loader's ``decode_into_slabs``; ``store_row`` copies what is not decoded in place), and the
+main process converts the batch out of the slab (``SlabReader``) and hands the slab back.
 """
 
 from __future__ import annotations

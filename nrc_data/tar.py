@@ -185,12 +185,12 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
             break
         if buf[pos] == 0 and buf[pos:pos + BLOCK] == _ZERO_BLOCK:
             break
+        data = pos + BLOCK
         fields = None if extended else _plain_fields(buf, pos)
         if fields is None:
             at = f"{where} at byte {pos}"
             try:
                 typeflag, name, size = _parse_fields(buf[pos:pos + BLOCK], at)
-                data = pos + BLOCK
                 if typeflag in _EXTENDED and data + size <= end:  # about the next member
                     extended.update(_pax_records(buf[data:data + size], at) if typeflag == b"x" else
                                     {"path": _decode_name(buf[data:data + size].split(b"\0", 1)[0], at)})
@@ -203,7 +203,6 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
                 break
         else:
             typeflag, (name, size) = b"0", fields
-        data = pos + BLOCK
         if data + size > end:
             error = TarFormatError(f"{where}: member {name!r} runs past the end of the file")
             break
