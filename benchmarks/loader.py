@@ -88,6 +88,9 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
+    if min(args.batches, args.batch_size, args.rounds) < 1:
+        raise SystemExit(f"benchmarks/loader.py: --batches, --batch-size and --rounds must be at least 1, "
+                         f"got {args.batches}, {args.batch_size}, {args.rounds}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         # Made in a child process: this one then measures with a heap and caches as fresh as

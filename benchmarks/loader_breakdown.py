@@ -61,6 +61,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=4)
     args = ap.parse_args()
+    if args.rounds < 1:
+        raise SystemExit(f"benchmarks/loader_breakdown.py: --rounds must be at least 1, got {args.rounds}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         child = multiprocessing.get_context("spawn").Process(target=make_pairs, args=(tmp,))  # a fresh heap here
