@@ -13,6 +13,7 @@ pair), and two ratios for one worker measured in the same run (each figure the b
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import multiprocessing
 import resource
@@ -22,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import webdataset as wds
-from PIL import Image
 
 from nrc_data.collect import CollectConfig, collect
 from nrc_data.loader_bench import bench_loader, loader_pairs_per_s
@@ -39,6 +39,8 @@ class PerFilePairs(torch.utils.data.Dataset):
         return len(self.dirs)
 
     def __getitem__(self, i):
+        from PIL import Image  # pillow comes with `make bench`; imported here so that bad options fail without it
+
         d = self.dirs[i]
         out = {}
         for name in ("src", "tgt"):
@@ -51,12 +53,14 @@ class PerFilePairs(torch.utils.data.Dataset):
 
 
 def export_per_file(pairs_dir: Path, out: Path) -> None:
+    from PIL import Image
+
     for tar in sorted((pairs_dir / "train").glob("*.tar")):
         for s in wds.WebDataset(str(tar), shardshuffle=False):
             d = out / s["__key__"]
             d.mkdir(parents=True)
             for name in ("src", "tgt"):
-                Image.open(__import__("io").BytesIO(s[f"{name}.jpg"])).save(d / f"{name}.png")
+                Image.open(io.BytesIO(s[f"{name}.jpg"])).save(d / f"{name}.png")
             for name in ("src_depth", "tgt_depth", "src_inst", "tgt_inst"):
                 (d / f"{name}.png").write_bytes(s[f"{name}.png"])
             (d / "pair.json").write_bytes(s["json"])
