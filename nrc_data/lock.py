@@ -1,0 +1,63 @@
+"""One run at a time on an output directory.
+
+Every command that writes a directory (collect, ingest, merge, shard, train) holds an
+exclusive ``flock`` on ``OUT/.nrc.lock`` while it runs. A second run on the same directory is
+refused at once with one line naming the directory and the run holding it. The kernel drops
+the lock when its process ends, however it ends (SIGKILL included), so a killed run never
+leaves a stale lock behind: the same command resumes at once.
+
+The file holds a line describing the holder (command, pid, host, start time) while the lock
+is held, and is emptied when the run ends, so a finished directory's bytes do not depend on
+who wrote it or when.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from .frames import DatasetError
+
+LOCK_NAME = ".nrc.lock"
+
+
+class DirectoryBusy(DatasetError):
+    """Another run holds the output directory."""
+
+
+@contextlib.contextmanager
+def output_lock(root: Path, command: str):
+    """Hold ``root``'s lock for the duration of the block (``root`` is created if need be);
+    DirectoryBusy naming ``root`` and its holder if another run holds it."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DirectoryBusy(f"{root}: in use by another run ({_holder(fd)}); wait for it to end, "
+                                "or use another --out") from None
+        holder = {"command": command, "pid": os.getpid(), "host": socket.gethostname(),
+                  "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def _holder(fd: int) -> str:
+    try:
+        h = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        return f"{h['command']}, pid {h['pid']} on {h['host']}, since {h['started']}"
+    except (ValueError, KeyError, TypeError):
+        return "holder unknown"

@@ -1,0 +1,55 @@
+"""One run at a time on an output directory; a killed run's lock never blocks a resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nrc_data.lock import LOCK_NAME, DirectoryBusy, output_lock
+
+HOLD = ("import sys, time; from nrc_data.lock import output_lock\n"
+        "with output_lock(sys.argv[1], 'nrc-data collect'):\n"
+        "    print('held', flush=True); time.sleep(60)\n")
+
+
+def _holder(root):
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(root)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_a_second_run_is_refused_naming_the_directory_and_its_holder(tmp_path):
+    proc = _holder(tmp_path / "out")
+    try:
+        with pytest.raises(DirectoryBusy) as e:
+            with output_lock(tmp_path / "out", "nrc-data shard"):
+                pass
+        message = str(e.value)
+        assert str(tmp_path / "out") in message and "nrc-data collect" in message
+        assert f"pid {proc.pid}" in message and "\n" not in message
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
+    proc = _holder(tmp_path / "out")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    with output_lock(tmp_path / "out", "nrc-data collect"):  # at once: the kernel dropped it
+        pass
+
+
+def test_the_lock_file_is_empty_once_a_run_ends(tmp_path):
+    with output_lock(tmp_path / "out", "nrc-data collect"):
+        assert b"nrc-data collect" in (tmp_path / "out" / LOCK_NAME).read_bytes()
+    assert (tmp_path / "out" / LOCK_NAME).read_bytes() == b""
+
+
+def test_runs_one_after_another_share_the_directory(tmp_path):
+    for _ in range(2):
+        with output_lock(tmp_path / "out", "nrc-model train"):
+            time.sleep(0.01)
