@@ -17,6 +17,7 @@ import numpy as np
 
 from .camera import intrinsics_from_fov, pose_from_heading
 from .frames import DEPTH_SCALE, Frame, FrameStore
+from .lock import output_lock
 from .planner import FreeSpace, PlannerConfig, plan_video, start_states
 from .sim.objects import CLASS_NAMES
 from .sim.render import BoxRenderer
@@ -137,11 +138,17 @@ def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None, wo
     """Collect the scenes of ``scene_range`` (default: all) into ``root``; return the manifest.
 
     Scenes already complete in ``root`` are skipped. ``progress(done_frames, total_frames)`` is
-    called as frames are written.
+    called as frames are written. ``root`` is locked for the run (lock.DirectoryBusy if another
+    run holds it).
     """
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
-    scene_range = range(cfg.scenes) if scene_range is None else scene_range
+    with output_lock(root, "nrc-data collect"):
+        return _collect(root, cfg, range(cfg.scenes) if scene_range is None else scene_range, workers, progress)
+
+
+def _collect(root: Path, cfg: CollectConfig, scene_range: range, workers: int,
+             progress: Callable[[int, int], None] | None) -> dict:
     store = FrameStore(root)
     store.claim(cfg.generator())
     store.shards.remove_stale_temps("frames")

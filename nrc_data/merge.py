@@ -14,6 +14,7 @@ from pathlib import Path
 from .fileio import atomic_path
 from .collect import class_table
 from .frames import DatasetError, FrameStore
+from .lock import output_lock
 
 
 def merge(sources: list[Path], out: Path) -> dict:
@@ -29,7 +30,11 @@ def merge(sources: list[Path], out: Path) -> dict:
         if generator is not None and g != generator:
             raise DatasetError(f"{store.root}: made with other arguments than {stores[0].root}; only ranges of one collection merge")
         generator = g
-    target = FrameStore(Path(out))
+    with output_lock(Path(out), "nrc-data merge"):
+        return _merge_into(FrameStore(Path(out)), stores, generator)
+
+
+def _merge_into(target: FrameStore, stores: list[FrameStore], generator: dict) -> dict:
     target.claim(generator)
     owner: dict[int, Path] = {scene: target.root for scene in target.completed_scenes()}
     for store in stores:

@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from . import schemas
 from .fileio import atomic_path, sha256_file, write_json_atomic
 from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
+from .lock import output_lock
 from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
 from .store import ShardStore
 
@@ -347,14 +348,20 @@ def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameInde
 # --- the whole command ------------------------------------------------------------------------
 
 def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progress: Progress | None = None) -> dict:
-    """Shard the frame dataset at ``data_root`` into ``out``; return the pair manifest."""
+    """Shard the frame dataset at ``data_root`` into ``out`` (locked meanwhile: lock.DirectoryBusy
+    if another run holds it); return the pair manifest."""
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
     data_root, out = Path(data_root), Path(out)
-    report = progress or (lambda stage, done, total: None)
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
     fields = _fields(cfg, index, data_root)
+    with output_lock(out, "nrc-data shard"):
+        return _shard(data_root, out, cfg, index, fields, workers, progress or (lambda stage, done, total: None))
+
+
+def _shard(data_root: Path, out: Path, cfg: ShardConfig, index: FrameIndex, fields: list[str], workers: int,
+           report: Progress) -> dict:
     config = cfg.record(fields)
     store = ShardStore(out, "pairs")
     _claim(out, config, sha256_file(data_root / "manifest.json"))

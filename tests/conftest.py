@@ -73,3 +73,41 @@ def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
     return run / "checkpoints" / "last.pt"
+
+
+# A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:
+# a run caught mid-way (holding its --out) at a known point, for tests of two runs at once.
+_PAUSED_RUN = """
+import importlib, pathlib, sys, time
+module, name, gate = sys.argv[1:4]
+mod = importlib.import_module(module)
+original = getattr(mod, name)
+def paused(*args, **kwargs):
+    pathlib.Path(gate + ".reached").touch()
+    while not pathlib.Path(gate).exists():
+        time.sleep(0.01)
+    return original(*args, **kwargs)
+setattr(mod, name, paused)
+from cli.data import main
+main(sys.argv[4:], prog_name="nrc-data")
+"""
+
+
+def start_paused_run(pause_at: str, gate: Path, *args):
+    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function")
+    until the file ``gate`` exists; return it once it waits there."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    module, name = pause_at.split(":")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(gate), *map(str, args)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    reached = Path(f"{gate}.reached")
+    deadline = time.time() + 120
+    while not reached.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    assert proc.poll() is None and reached.exists(), proc.communicate()
+    return proc

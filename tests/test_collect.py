@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import TINY, tiny_config, tree_bytes
+from conftest import TINY, start_paused_run, tiny_config, tree_bytes
 from nrc_data.collect import collect
 from nrc_data.merge import merge
 
@@ -178,3 +178,20 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
         collect(tmp_path / "d", tiny_config(scenes=1, actions=2))
     monkeypatch.undo()
     collect(tmp_path / "d", tiny_config(scenes=1, actions=3))  # other arguments, nothing finished: fine
+
+
+def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tmp_path):
+    out, gate = tmp_path / "d", tmp_path / "gate"
+    first = start_paused_run("nrc_data.collect:render_scene", gate, "collect", "--out", out, *ARGS, "--no-progress")
+    try:
+        other = [*ARGS[:4], "--actions", 5, *ARGS[6:]]  # other arguments: it would claim the directory
+        result = run("collect", "--out", out, *other, "--no-progress")
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+        assert str(out) in lines[0] and "in use by another run" in lines[0] and "nrc-data collect" in lines[0]
+    finally:
+        gate.touch()
+        _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_dataset)

@@ -7,7 +7,10 @@ import sys
 import time
 
 import pytest
+from click.testing import CliRunner
 
+from cli.data import main
+from nrc_data.ingest.ai2thor import collect_thor
 from nrc_data.lock import LOCK_NAME, DirectoryBusy, output_lock
 
 HOLD = ("import sys, time; from nrc_data.lock import output_lock\n"
@@ -53,3 +56,42 @@ def test_runs_one_after_another_share_the_directory(tmp_path):
     for _ in range(2):
         with output_lock(tmp_path / "out", "nrc-model train"):
             time.sleep(0.01)
+
+
+def _commands(data, out, tmp_path):
+    if not (tmp_path / "tj").exists():
+        assert CliRunner().invoke(main, ["export", str(data), "--format", "transforms-json", "--scene", "0",
+                                         "--video", "0", "--out", str(tmp_path / "tj")]).exit_code == 0
+    return {
+        "collect": ["collect", "--out", out, "--scenes", 1, "--actions", 2, "--resolution", 16],
+        "merge": ["merge", data, "--out", out],
+        "shard": ["shard", data, "--out", out, "--window", 5],
+        "ingest": ["ingest", tmp_path / "tj", "--format", "transforms-json", "--out", out],
+        "export": ["export", data, "--format", "transforms-json", "--scene", 0, "--video", 0, "--out", out],
+    }
+
+
+@pytest.mark.parametrize("command", ["collect", "merge", "shard", "ingest", "export"])
+def test_every_command_that_writes_a_directory_refuses_a_held_one_before_writing(tiny_dataset, tmp_path, command):
+    out = tmp_path / "out"
+    args = _commands(tiny_dataset, out, tmp_path)[command]
+    proc = _holder(out)
+    try:
+        result = CliRunner().invoke(main, [str(a) for a in args])
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+        assert str(out) in lines[0] and "in use by another run" in lines[0]
+        assert [p.name for p in out.iterdir()] == [LOCK_NAME]  # nothing claimed, cleaned or written
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_thor_collection_refuses_a_held_directory(tmp_path):
+    proc = _holder(tmp_path / "out")
+    try:
+        with pytest.raises(DirectoryBusy):  # before the controller is touched: None would fail
+            collect_thor(None, tmp_path / "out", ["FloorPlan1"], 1, 2, None)
+    finally:
+        proc.kill()
+        proc.wait()

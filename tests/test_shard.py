@@ -2,6 +2,7 @@
 
 import json
 import shutil
+import signal
 
 import cv2
 import numpy as np
@@ -11,7 +12,7 @@ import webdataset as wds
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import tree_bytes, write_frames
+from conftest import start_paused_run, tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
 from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
 from nrc_data.preview import warp_source_to_target
@@ -265,3 +266,31 @@ def test_bench_loader_prints_one_json_line_of_its_figures(tiny_pairs):
         assert figures[name] > 0, name
     assert figures["pairs_per_s"]["0"] > 0
     assert figures["ratio_vs_decode_limit"] > 0
+
+
+def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
+    out, gate = tmp_path / "p", tmp_path / "gate"
+    first = start_paused_run("nrc_data.shard:write_pair_shard", gate, "shard", tiny_dataset, "--out", out, *TINY_ARGS,
+                             "--no-progress")
+    try:
+        result = run("shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress")
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+        assert str(out) in lines[0] and "in use by another run" in lines[0] and "nrc-data shard" in lines[0]
+    finally:
+        gate.touch()
+        _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
+    out = tmp_path / "p"
+    first = start_paused_run("nrc_data.shard:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
+                             *TINY_ARGS, "--no-progress")
+    first.send_signal(signal.SIGKILL)  # mid-run, holding the lock, plan and co-visibility written
+    assert first.wait() == -signal.SIGKILL
+    result = run("shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)

@@ -17,6 +17,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
+from ..lock import output_lock
 from ..planner import AgentState, Explorer, ReachableSpace, start_states
 from ..sim.objects import CLASS_IDS
 
@@ -137,8 +138,13 @@ def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, acti
 
 
 def collect_thor(controller, out, scene_names: list[str], videos: int, actions: int, cfg, seed: int = 0) -> dict:
-    """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect."""
-    store = FrameStore(out)
+    """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect
+    (``out`` locked meanwhile)."""
+    with output_lock(out, "nrc-data ingest"):
+        return _collect_thor(controller, FrameStore(out), scene_names, videos, actions, cfg, seed)
+
+
+def _collect_thor(controller, store: FrameStore, scene_names: list[str], videos: int, actions: int, cfg, seed: int) -> dict:
     store.claim({"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
                  "actions": actions, "planner": asdict(cfg)})
     store.shards.remove_stale_temps("frames")

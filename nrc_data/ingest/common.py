@@ -11,6 +11,7 @@ import numpy as np
 
 from ..camera import check_rigid
 from ..frames import DEPTH_SCALE, DatasetError, Frame, FrameStore
+from ..lock import output_lock
 
 
 class IngestError(DatasetError):
@@ -109,13 +110,15 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> I
 
 
 def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, jpeg_quality: int = 95) -> dict:
-    """Write the imported frames as a frame dataset with one shard; return its manifest."""
-    store = FrameStore(Path(out))
-    store.claim(generator)
-    store.shards.remove_stale_temps("frames")
-    if not store.completed_scenes():
-        entry = store.write_shard(0, to_frames(sources, size), jpeg_quality)
-        if entry["samples"] == 0:
-            store.shard_path(0).unlink()
-            raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
-    return store.finalize({})
+    """Write the imported frames as a frame dataset with one shard (``out`` locked meanwhile);
+    return its manifest."""
+    with output_lock(Path(out), "nrc-data ingest"):
+        store = FrameStore(Path(out))
+        store.claim(generator)
+        store.shards.remove_stale_temps("frames")
+        if not store.completed_scenes():
+            entry = store.write_shard(0, to_frames(sources, size), jpeg_quality)
+            if entry["samples"] == 0:
+                store.shard_path(0).unlink()
+                raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
+        return store.finalize({})

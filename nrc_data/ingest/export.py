@@ -10,6 +10,7 @@ import numpy as np
 from ..camera import GL_TO_CV
 from ..fileio import write_bytes_atomic, write_json_atomic
 from ..frames import DatasetError, FrameReader, load_index, load_manifest
+from ..lock import output_lock
 
 
 def export_transforms_json(data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
@@ -25,6 +26,11 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
         raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with --scene and --video "
                            f"(for example --scene {videos[0][0]} --video {videos[0][1]})")
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
+    with output_lock(out, "nrc-data export"):
+        return _write_export(data, out, rows)
+
+
+def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
     frames = []
     with FrameReader(data) as reader:
         for row in rows:
