@@ -3,10 +3,11 @@
 plan_*: planning pairs (windows, pair drawing, angles, splits, permutation, shard assignment)
 over a synthetic 1.5M-frame index (500 scenes x 10 videos x 300 frames, index rows only), in
 a child process so that its peak RSS is its own.
-write_ratio_vs_copy: writing pair shards from a real collected dataset, in bytes/s, over a
-plain copy of the same frame bytes (read by offset in frame order) into a tar, same run; the
-copy is fsynced before it ends, as each shard is (write_ratio_vs_unsynced_copy: against a
-copy left in the page cache).
+write_ratio_vs_copy: writing pair shards from a real collected dataset (checking the frame
+shards' sha256 first, as shard does, then writing), in bytes/s, over a plain copy of the same
+frame bytes (read by offset in frame order) into a tar, same run; the copy is fsynced before
+it ends, as each shard is (write_ratio_vs_unsynced_copy: against a copy left in the page
+cache). check_share: the part of the writing time spent checking the frame shards.
 
     python benchmarks/shard.py [--scenes 500] [--videos 10] [--frames 300]
 """
@@ -33,7 +34,8 @@ from nrc_data.camera import pose_from_heading
 from nrc_data.fileio import sha256_file
 from nrc_data.collect import CollectConfig, collect
 from nrc_data.frames import FrameReader, frame_key, load_manifest
-from nrc_data.shard import FrameIndex, ShardConfig, order_pairs, plan_candidates, select, shard, write_shards
+from nrc_data.shard import (FrameIndex, ShardConfig, check_frame_shards, order_pairs, plan_candidates, select, shard,
+                             write_shards)
 from nrc_data.pairs import split_scenes
 from nrc_data.tar import TarShardWriter
 
@@ -88,17 +90,21 @@ def write_ratio(tmp: Path) -> dict:
     cfg = ShardConfig(window=5, pairs_per_window=1, split=(("train", 1.0),))  # full shards, as at scale
     manifest = shard(data, pairs, cfg)
     # Time the writing alone: the same shards again, into a fresh directory each time.
-    index = FrameIndex.load(data, load_manifest(data))
+    source = load_manifest(data)
+    index = FrameIndex.load(data, source)
     ordered = pq.read_table(pairs / "parts" / "plan.parquet")
 
-    def write_rate(run: int) -> float:
+    def write_rate(run: int) -> tuple[float, float]:
+        """(bytes/s, the share of the time spent checking the frame shards)."""
         target = tmp / f"again-{run}"
         start = time.perf_counter()
+        check_frame_shards(data, source)
+        checked = time.perf_counter()
         write_shards(data, target, ordered, index, manifest["config"]["fields"])
         seconds = time.perf_counter() - start
         written = sum(p.stat().st_size for p in target.glob("*/*.tar"))
         shutil.rmtree(target)
-        return written / seconds
+        return written / seconds, (checked - start) / seconds
 
     frames = {r["key"]: r for r in pq.read_table(data / "frames.parquet").to_pylist()}
     needed = sorted(k for r in pq.read_table(pairs / "pairs.parquet").to_pylist() for k in (r["src_key"], r["tgt_key"]))
@@ -117,9 +123,11 @@ def write_ratio(tmp: Path) -> dict:
         return writer.offset / (time.perf_counter() - start)
 
     # Best of 9 interleaved runs of each: single runs of ~50 ms vary +-20% on this machine.
-    runs = [(write_rate(r), plain_copy(tmp / "copy-synced.tar", True), plain_copy(tmp / "copy.tar", False)) for r in range(9)]
-    rate, synced, unsynced = (max(r[k] for r in runs) for k in range(3))
+    runs = [(*write_rate(r), plain_copy(tmp / "copy-synced.tar", True), plain_copy(tmp / "copy.tar", False)) for r in range(9)]
+    rate, synced, unsynced = (max(r[k] for r in runs) for k in (0, 2, 3))
+    check_share = min(r[1] for r in runs)
     return {"write_bytes_per_s": rate, "copy_bytes_per_s": synced, "copy_unsynced_bytes_per_s": unsynced,
+            "check_share": check_share,
             "write_ratio_vs_copy": rate / synced, "write_ratio_vs_unsynced_copy": rate / unsynced,
             "pairs_written": manifest["counts"]["pairs"]}
 
@@ -147,6 +155,7 @@ def main() -> None:
         "plan_peak_rss_mb": round(plan["plan_peak_rss_mb"], 1), "plan_pairs": plan["pairs"],
         "write_ratio_vs_copy": round(ratio["write_ratio_vs_copy"], 3),
         "write_ratio_vs_unsynced_copy": round(ratio["write_ratio_vs_unsynced_copy"], 3),
+        "check_share": round(ratio["check_share"], 3),
         "write_mb_per_s": round(ratio["write_bytes_per_s"] / 1e6, 1),
         "copy_mb_per_s": round(ratio["copy_bytes_per_s"] / 1e6, 1),
         "copy_unsynced_mb_per_s": round(ratio["copy_unsynced_bytes_per_s"] / 1e6, 1),

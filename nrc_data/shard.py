@@ -1,6 +1,8 @@
 """``nrc-data shard``: turn a frame dataset into posed frame-pair shards.
 
-Four steps, each resumable:
+Every frame shard is first checked against the source manifest's sha256 (in parallel; sha256 runs
+at ~450 MB/s per core here): a damaged frame must never become pairs, where a JPEG's damage would
+be invisible behind the pair shard's own, fresh sha256. Then four steps, each resumable:
 
 1. plan: sliding windows over every video, pairs drawn per window with the seed, the angle
    filter (index rows only, no image is read);
@@ -125,6 +127,26 @@ class FrameIndex:
     def columns(self, indices, names: list[str] | None = None) -> dict[str, list]:
         table = self.table if names is None else self.table.select(names)
         return table.take(pa.array(indices, pa.int64())).to_pydict()
+
+
+# --- 0. check the source ------------------------------------------------------------------------
+
+def check_frame_shards(data_root: Path, source: dict, workers: int = 1, progress: Progress | None = None) -> None:
+    """DatasetError naming the first frame shard of the manifest ``source`` that is missing or
+    whose bytes differ from its sha256."""
+    entries = source["shards"]
+    jobs = ((str(data_root), entry["path"], entry["sha256"]) for entry in entries)
+    report = progress or (lambda stage, done, total: None)
+    _run_jobs(_check_frame_shard, jobs, len(entries), workers, lambda done: report("check", done, len(entries)))
+
+
+def _check_frame_shard(data_root: str, rel: str, sha256: str) -> None:
+    path, manifest = Path(data_root) / rel, Path(data_root) / "manifest.json"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing (listed in {manifest})")
+    if sha256_file(path) != sha256:
+        raise DatasetError(f"{path}: sha256 differs from {manifest}'s (a damaged or changed frame shard); "
+                           f"no pairs are made from it, see nrc-data verify {data_root}")
 
 
 # --- 1. plan -----------------------------------------------------------------------------------
@@ -357,14 +379,15 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progre
     index = FrameIndex.load(data_root, source)
     fields = _fields(cfg, index, data_root)
     with output_lock(out, "nrc-data shard"):
-        return _shard(data_root, out, cfg, index, fields, workers, progress or (lambda stage, done, total: None))
+        return _shard(data_root, out, cfg, source, index, fields, workers, progress or (lambda stage, done, total: None))
 
 
-def _shard(data_root: Path, out: Path, cfg: ShardConfig, index: FrameIndex, fields: list[str], workers: int,
-           report: Progress) -> dict:
+def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: FrameIndex, fields: list[str],
+           workers: int, report: Progress) -> dict:
     config = cfg.record(fields)
     store = ShardStore(out, "pairs")
     _claim(out, config, sha256_file(data_root / "manifest.json"))
+    check_frame_shards(data_root, source, workers, report)
     splits = split_scenes(sorted({int(s) for s in index.scene}), dict(cfg.split), cfg.seed)
     ordered = _load_or_make_plan(data_root, out, index, cfg, splits, workers, report)
     store.remove_stale_temps(*splits)

@@ -14,7 +14,8 @@ from nrc_data.frames import (
     decode_png16,
     encode_png16,
 )
-from nrc_data.loader import decode_image
+from nrc_data.loader import decode_image, make_loader
+from nrc_data.tar import TarShardWriter
 
 
 def depth_like(h=40, w=56, seed=0):
@@ -124,3 +125,56 @@ def test_a_png_that_inflates_past_its_header_stops_there():
     finally:
         tracemalloc.stop()
     assert peak < 8 << 20
+
+
+def stored_png16(img: np.ndarray, interlaced: bool) -> bytes:
+    """A 16-bit grey PNG of ``img`` (H, W) uint16, rows unfiltered and deflate blocks stored
+    (uncompressed), so that a flipped bit in its image data leaves a well-formed stream whose
+    pixels are wrong: only the checksums (chunk CRC, zlib's Adler-32) can tell. Interlaced
+    (Adam7), our fast path hands it to OpenCV (libpng) whole."""
+    def chunk(kind, body):
+        return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+    h, w = img.shape
+    passes = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+    subimages = [img[y0::dy, x0::dx] for x0, y0, dx, dy in passes] if interlaced else [img]
+    raw = b"".join(b"\0" + row.astype(">u2").tobytes() for sub in subimages if sub.size for row in sub)
+    header = w.to_bytes(4, "big") + h.to_bytes(4, "big") + bytes([16, 0, 0, 0, int(interlaced)])
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 0)) + chunk(b"IEND", b"")
+
+
+def flip_in_image_data(data: bytes) -> bytes:
+    """One bit flipped in the middle of a PNG's IDAT data."""
+    start = data.index(b"IDAT") + 4
+    size = int.from_bytes(data[start - 8:start - 4], "big")
+    damaged = bytearray(data)
+    damaged[start + size // 2] ^= 0x10
+    return bytes(damaged)
+
+
+@pytest.mark.parametrize("interlaced", [False, True], ids=["fast path", "OpenCV fall-back"])
+def test_a_depth_png_damaged_inside_a_pair_shard_is_skipped_and_counted_by_the_loader(tiny_pairs, tmp_path, interlaced):
+    import webdataset as wds
+
+    samples = list(wds.WebDataset(str(sorted((tiny_pairs / "train").glob("*.tar"))[0]), shardshuffle=False))
+    bad = samples[1]["__key__"]
+    with open(tmp_path / "bad.tar", "wb") as f:
+        writer = TarShardWriter(f)
+        for s in samples:
+            for name in sorted(k for k in s if not k.startswith("__")):
+                data = s[name]
+                if name == "src_depth.png":  # every depth re-encoded, so that the path is the one tested
+                    data = stored_png16(reference(data), interlaced)
+                    np.testing.assert_array_equal(reference(data), reference(s[name]))
+                    assert (_decode_unfiltered_png16(data, None) is None) == interlaced
+                    if s["__key__"] == bad:
+                        data = flip_in_image_data(data)
+                        body = data[data.index(b"IDAT") + 4:-16]
+                        zlib.decompress(body[2:-4], -15)  # the stream still inflates: only checksums tell
+                writer.add(f"{s['__key__']}.{name}", data)
+        writer.close()
+    loader = make_loader(str(tmp_path / "bad.tar"), batch_size=1, num_workers=0, shuffle=False,
+                         epoch_pairs=len(samples) - 1)
+    with pytest.warns(UserWarning, match=bad):
+        keys = [k for batch in loader for k in batch["__key__"]]
+    assert sorted(keys) == sorted(s["__key__"] for s in samples if s["__key__"] != bad)
+    assert loader.skipped == 1

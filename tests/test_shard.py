@@ -294,3 +294,17 @@ def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pai
     result = run("shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress")
     assert result.exit_code == 0, result.output
     assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_damaged_frame_shard_is_refused_naming_it_before_any_pair_is_made(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = pq.read_table(data / "frames.parquet").to_pylist()[30]  # a frame of scene 1
+    tar = data / row["shard"]
+    damaged = bytearray(tar.read_bytes())
+    damaged[row["rgb_offset"] + row["rgb_size"] // 2] ^= 0x04  # inside a JPEG: it would still decode
+    tar.write_bytes(bytes(damaged))
+    result = run("shard", data, "--out", tmp_path / "p", *TINY_ARGS, "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert f"{tar}: sha256 differs" in lines[0]
+    assert not list((tmp_path / "p").glob("*/*.tar")) and not (tmp_path / "p/parts/covisibility").exists()
