@@ -67,6 +67,9 @@ class ShardConfig:
         for name in ("stride", "pairs_per_window", "pairs_per_shard"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.pairs_per_window > self.window * (self.window - 1):
+            raise ValueError(f"--pairs-per-window {self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
+                             f"ordered pairs of a window of {self.window}")
         if self.max_angle is not None and not 0 <= self.max_angle <= 180:
             raise ValueError(f"--max-angle must be in [0, 180] degrees, got {self.max_angle}")
         if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
@@ -155,10 +158,8 @@ def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> dict[str, np.ndarray
     """Candidate pairs as arrays: src, tgt (frame rows), scene, video, angle_deg, baseline_m.
 
     Video (scene, video) draws with its own generator, so its pairs never depend on others."""
+    check_window(index, cfg)
     videos = index.videos()
-    longest = max((n for *_, n in videos), default=0)
-    if longest < cfg.window:
-        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
     chunks = []
     for scene, video, first, n in videos:
         pairs = draw_pairs(n, cfg.window, cfg.stride, cfg.pairs_per_window, np.random.default_rng([cfg.seed, scene, video]))
@@ -171,6 +172,13 @@ def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> dict[str, np.ndarray
         "angle_deg": np.round(optical_axis_angles(index.cam2world[src], index.cam2world[tgt]), 4),
         "baseline_m": np.round(baselines(index.cam2world[src], index.cam2world[tgt]), 5),
     }
+
+
+def check_window(index: FrameIndex, cfg: ShardConfig) -> None:
+    """ValueError unless some video is at least a window long."""
+    longest = max((n for *_, n in index.videos()), default=0)
+    if longest < cfg.window:
+        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
 
 
 def select(plan: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
@@ -378,6 +386,7 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progre
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
     fields = _fields(cfg, index, data_root)
+    check_window(index, cfg)  # bad arguments before the frame shards' check
     with output_lock(out, "nrc-data shard"):
         return _shard(data_root, out, cfg, source, index, fields, workers, progress or (lambda stage, done, total: None))
 

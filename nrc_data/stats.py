@@ -1,4 +1,7 @@
-"""``nrc-data stats``: what a frame dataset holds, from its index and a sample of its frames."""
+"""``nrc-data stats``: what a dataset holds, from its index and a sample of its frames.
+
+Counts and scene ranges are derived from the index (checked against the manifest's sha256),
+never copied from the manifest, whose figures ``verify`` checks."""
 
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .frames import decode_png16, load_index, load_manifest, read_field
+from .manifest_check import frame_figures, pair_figures
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
@@ -19,11 +23,10 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
     per_video = Counter(zip(table.column("scene").to_pylist(), table.column("video").to_pylist()))
     lengths = list(per_video.values()) or [0]
     stats = {
-        "counts": manifest["counts"],
-        "scene_ranges": manifest["scene_ranges"],
+        **frame_figures(table),
         "frames_per_video": {"min": min(lengths), "max": max(lengths)},
         "actions": dict(sorted(Counter(table.column("action").to_pylist()).items())),
-        "bytes": sum(e["bytes"] for e in manifest["shards"]),
+        "bytes": sum((root / e["path"]).stat().st_size for e in manifest["shards"]),
     }
     n = table.num_rows
     if n == 0 or sample <= 0:
@@ -78,13 +81,15 @@ def pair_stats(root: Path) -> dict:
     """Counts per split and histograms of angle, baseline and co-visibility from pairs.parquet."""
     root = Path(root)
     manifest = load_manifest(root, kind="pairs")
-    table = load_index(root, manifest).select(["split", "angle_deg", "baseline_m", "covisibility"])
+    table = load_index(root, manifest).select(["split", "scene", "angle_deg", "baseline_m", "covisibility"])
     split = table.column("split").to_numpy(zero_copy_only=False)
     covis = table.column("covisibility").to_numpy(zero_copy_only=False)
     covis = covis[np.array([c is not None and c == c for c in covis], bool)].astype(np.float64) if len(covis) else covis
+    counts = pair_figures(table, manifest["splits"])
+    scene = table.column("scene").to_numpy()
     return {
-        "counts": manifest["counts"],
-        "splits": {name: {"scenes": len(manifest["splits"][name]), "pairs": int((split == name).sum())}
+        "counts": counts,
+        "splits": {name: {"scenes": len(np.unique(scene[split == name])), "pairs": counts[name]}
                    for name in sorted(manifest["splits"], key=_split_order)},
         "config": manifest["config"],
         "histograms": {

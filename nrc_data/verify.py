@@ -2,8 +2,9 @@
 
 Every shard: present, its size and sha256 as listed, its tar well formed, its samples as many
 as listed, each sample's fields complete and its json record valid, and each index row
-pointing at exactly the bytes of its field. Problems are collected, one line each, naming the
-file and what is wrong.
+pointing at exactly the bytes of its field; the manifest's own figures (counts, scene ranges,
+settings) against the index (``manifest_check``). Problems are collected, one line each,
+naming the file and what is wrong.
 """
 
 from __future__ import annotations
@@ -14,11 +15,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
 from .fileio import sha256_file
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
+from .manifest_check import manifest_problems
 from .tar import TarFormatError, iter_samples_in
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
@@ -44,7 +47,12 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     manifest = load_manifest(root)
     kind = manifest["kind"]
     report = Report(kind, shards=len(manifest["shards"]))
-    rows_by_shard = _check_index(root, manifest, report)
+    table = _check_index(root, manifest, report)
+    if table is not None:
+        report.problems.extend(manifest_problems(manifest, table, str(root / "manifest.json")))
+    rows_by_shard: dict[str, list[dict]] = {}
+    for row in table.to_pylist() if table is not None else []:
+        rows_by_shard.setdefault(row["shard"], []).append(row)
     jobs = [(str(root), kind, entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
@@ -68,12 +76,13 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 SHARD_GLOB = {"frames": "frames/*.tar", "pairs": "*/*.tar"}
 
 
-def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[dict]]:
+def _check_index(root: Path, manifest: dict, report: Report) -> pa.Table | None:
+    """The index, if it can be read; its problems added to ``report``."""
     entry = manifest["index"]
     path = root / entry["path"]
     if not path.is_file():
         report.problems.append(f"{path}: missing (listed in the manifest)")
-        return {}
+        return None
     if sha256_file(path) != entry["sha256"]:
         report.problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
     try:
@@ -81,16 +90,13 @@ def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[d
         schemas.check_index_schema(table.schema, manifest["kind"], str(path))
     except (OSError, schemas.SchemaError, ValueError) as e:
         report.problems.append(f"{path}: unreadable index: {e}")
-        return {}
+        return None
     if table.num_rows != entry["rows"]:
         report.problems.append(f"{path}: {table.num_rows} rows, the manifest says {entry['rows']}")
-    by_shard: dict[str, list[dict]] = {}
-    for row in table.to_pylist():
-        by_shard.setdefault(row["shard"], []).append(row)
     listed = {e["path"] for e in manifest["shards"]}
-    for shard in sorted(set(by_shard) - listed):
+    for shard in sorted(set(table.column("shard").unique().to_pylist()) - listed):
         report.problems.append(f"{path}: rows point at {shard}, which the manifest does not list")
-    return by_shard
+    return table
 
 
 def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:

@@ -195,3 +195,28 @@ def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_inta
     assert first.returncode == 0, err
     assert run("verify", out).exit_code == 0
     assert tree_bytes(out) == tree_bytes(tiny_dataset)
+
+
+def _edit_manifest(root, path, value):
+    manifest = json.loads((root / "manifest.json").read_text())
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "scenes"), 9), (("counts", "videos"), 11), (("counts", "frames"), 70), (("scene_ranges",), [[0, 9]]),
+    (("generator", "actions"), 300), (("generator", "resolution"), 256), (("generator", "videos_per_scene"), 3),
+    (("generator", "scenes"), 2), (("generator", "fov"), 60.0),
+])
+def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_dataset, tmp_path, path, value):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    _edit_manifest(root, path, value)
+    result = run("verify", root)
+    assert result.exit_code == 1, result.output
+    assert f"{root / 'manifest.json'}: {'.'.join(path)} is" in result.output
+    result = run("stats", root, "--sample", 0)
+    assert result.exit_code == 0, result.output
+    assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output

@@ -308,3 +308,27 @@ def test_a_damaged_frame_shard_is_refused_naming_it_before_any_pair_is_made(tiny
     assert result.exit_code == 2 and len(lines) == 1, result.output
     assert f"{tar}: sha256 differs" in lines[0]
     assert not list((tmp_path / "p").glob("*/*.tar")) and not (tmp_path / "p/parts/covisibility").exists()
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "train"), 99), (("counts", "pairs"), 45), (("counts", "after_covisibility_filter"), 99),
+    (("splits", "train"), [0, 1]), (("config", "window"), 2), (("config", "max_angle"), 1.0),
+    (("config", "min_covisibility"), 0.99), (("config", "fields"), ["rgb"]),
+])
+def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_pairs, tmp_path, path, value):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    manifest = json.loads((out / "manifest.json").read_text())
+    truth = {name: manifest["counts"][name] for name in ("pairs", *manifest["splits"])}
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    result = run("verify", out)
+    assert result.exit_code == 1, result.output
+    assert f"{out / 'manifest.json'}: {'.'.join(path)}" in result.output
+    result = run("stats", out)
+    assert result.exit_code == 0, result.output
+    assert f"pairs {truth['pairs']} " in result.output
+    for name in manifest["splits"]:
+        assert f"{name:<6} {truth[name]:>9} pairs" in result.output
