@@ -201,7 +201,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
                    "ai2thor: SRC is a comma-separated list of THOR scenes, collected live by the planner")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
 @click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
-@click.option("--skip-missing", is_flag=True, help="skip frames whose image (transforms-json) or pose (rgbd-folder) is missing or invalid")
+@click.option("--skip-missing", is_flag=True, help="skip (and count) frames missing their image or depth file, or "
+              "(rgbd-folder) their pose, or whose pose is invalid (rgbd-folder)")
 @click.option("--intrinsics", type=click.Path(path_type=Path), default=None, help="rgbd-folder: a 3x3 (or 4x4) matrix file")
 @click.option("--fx", type=float, default=None)
 @click.option("--fy", type=float, default=None)
@@ -220,6 +221,7 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
     from nrc_data.ingest.common import parse_size
 
     size = parse_size(resize)
+    report = None
     if fmt == "ai2thor":
         from nrc_data.ingest.ai2thor import collect_thor, make_controller
 
@@ -228,9 +230,7 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
         manifest = collect_thor(make_controller(resolution, resolution, fov, cfg), out, scenes, videos_per_scene,
                                 actions, cfg, seed)
     elif fmt == "transforms-json":
-        manifest, skipped = transforms_json.ingest(src, out, size, skip_missing)
-        if skipped:
-            click.echo(f"skipped {len(skipped)} listed frame(s) whose image is missing, first {skipped[0]}", err=True)
+        manifest, report = transforms_json.ingest(src, out, size, skip_missing)
     else:
         if intrinsics is not None:
             K = rgbd_folder.read_intrinsics(intrinsics)
@@ -238,9 +238,9 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
             K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         else:
             raise ValueError("rgbd-folder needs --intrinsics FILE or all of --fx --fy --cx --cy")
-        manifest, skipped = rgbd_folder.ingest(src, out, K, size, skip_missing)
-        if skipped:
-            click.echo(f"skipped {len(skipped)} frame(s) with a missing or invalid pose, first {skipped[0]}", err=True)
+        manifest, report = rgbd_folder.ingest(src, out, K, size, skip_missing)
+    for line in report.lines() if report else []:
+        click.echo(line, err=True)
     click.echo(f"{out}: {manifest['counts']['frames']} frames")
 
 

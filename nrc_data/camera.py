@@ -29,6 +29,21 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
 
 
+def check_pinhole(K, tol: float = 1e-6) -> np.ndarray:
+    """``K`` as a (3, 3) float array; ValueError unless it is finite pinhole intrinsics with
+    positive focal lengths, no skew and last row [0, 0, 1]: the only intrinsics the contract
+    holds (the index stores fx fy cx cy, and every stage projects with them alone)."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"intrinsics must be a finite 3x3 matrix with positive focal lengths, got {K.tolist()}")
+    if abs(K[0, 1]) > tol * K[0, 0] or abs(K[1, 0]) > tol * K[1, 1]:
+        raise ValueError(f"intrinsics have skew ({K[0, 1]:g}, {K[1, 0]:g} off the diagonal); only pinhole "
+                         "intrinsics without skew are supported")
+    if not np.allclose(K[2], [0, 0, 1], atol=tol):
+        raise ValueError(f"intrinsics' last row must be [0, 0, 1], got {K[2].tolist()}")
+    return K
+
+
 def heading_vectors(yaw_deg: float, pitch_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World-frame (right, down, forward) unit vectors of a camera with this heading."""
     y, p = math.radians(yaw_deg), math.radians(pitch_deg)
@@ -59,6 +74,43 @@ def invert_pose(cam2world: np.ndarray) -> np.ndarray:
 
 def check_rigid(cam2world, tol: float = 1e-4) -> np.ndarray:
     """Return ``cam2world`` as a (4, 4) float array; ValueError unless it is a rigid transform."""
+    m = _pose_matrix(cam2world, tol)
+    R = m[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=tol):
+        raise ValueError("pose's rotation is not orthonormal")
+    if np.linalg.det(R) < 0:
+        raise ValueError("pose's rotation is a reflection (determinant -1)")
+    return m
+
+
+ORTHONORMAL = 1e-12  # max |R^T R - I| of a rotation as exact as float64 holds it (~1e-16) and then some
+
+
+def orthonormalise_pose(cam2world, max_deviation: float = 1e-2) -> tuple[np.ndarray, float]:
+    """(pose, deviation): ``cam2world`` (4, 4) with its rotation replaced by the nearest rotation
+    (Frobenius norm: U V^T of its SVD, the polar decomposition's), and max |R^T R - I| of the
+    rotation it had. Real trackers write poses rounded to 7-8 digits, whose R^T R is off
+    identity by up to ~2e-4: those are kept, repaired. A pose already orthonormal to 1e-12 is
+    returned unchanged, bit for bit. ValueError for a pose that is not 4x4, not finite, whose
+    last row is not [0, 0, 0, 1], whose deviation exceeds ``max_deviation`` (a scale or shear:
+    not a rotation), or whose rotation is a reflection."""
+    m = _pose_matrix(cam2world)
+    R = m[:3, :3]
+    deviation = float(np.abs(R.T @ R - np.eye(3)).max())
+    if deviation > max_deviation:
+        raise ValueError(f"pose's rotation is not a rotation (R^T R differs from identity by {deviation:.2g}, "
+                         f"more than {max_deviation:g})")
+    if np.linalg.det(R) < 0:
+        raise ValueError("pose's rotation is a reflection (determinant -1)")
+    if deviation > ORTHONORMAL:
+        U, _, Vt = np.linalg.svd(R)  # det(U V^T) = +1: R is near a rotation, not a reflection
+        m = m.copy()
+        m[:3, :3] = U @ Vt
+    return m, deviation
+
+
+def _pose_matrix(cam2world, tol: float = 1e-4) -> np.ndarray:
+    """``cam2world`` as a (4, 4) float array; ValueError unless finite with last row [0, 0, 0, 1]."""
     m = np.asarray(cam2world, dtype=np.float64)
     if m.shape != (4, 4):
         raise ValueError(f"pose must be 4x4, got shape {m.shape}")
@@ -66,11 +118,6 @@ def check_rigid(cam2world, tol: float = 1e-4) -> np.ndarray:
         raise ValueError("pose has non-finite entries")
     if not np.allclose(m[3], [0, 0, 0, 1], atol=tol):
         raise ValueError(f"pose's last row must be [0, 0, 0, 1], got {m[3].tolist()}")
-    R = m[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol):
-        raise ValueError("pose's rotation is not orthonormal")
-    if np.linalg.det(R) < 0:
-        raise ValueError("pose's rotation is a reflection (determinant -1)")
     return m
 
 

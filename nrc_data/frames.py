@@ -91,6 +91,13 @@ def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
     return mm.astype(np.uint16)
 
 
+def depth_range_loss(depth_m: np.ndarray) -> tuple[int, int]:
+    """(valid, lost) of a (H, W) metres map: its depths > 0 (inf included, NaN not), and how
+    many of those ``depth_to_png16`` stores as 0 = no depth (past 65.535 m, or under 0.5 mm)."""
+    valid = depth_m > 0
+    return int(valid.sum()), int((valid & (depth_to_png16(depth_m) == 0)).sum())
+
+
 def decode_rgb(data: bytes) -> np.ndarray:
     """Encoded JPEG or PNG bytes to (H, W, 3) uint8 RGB."""
     img = _cv2_decode(data, cv2.IMREAD_COLOR)

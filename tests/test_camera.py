@@ -80,3 +80,41 @@ def test_optical_axis_angle():
     a = camera.pose_from_heading([0, 0, 0], 0.0)
     b = camera.pose_from_heading([1, 0, 0], 30.0)
     assert camera.optical_axis_angle_deg(a, b) == pytest.approx(30.0)
+
+
+def _perturbed(R0: np.ndarray, rng, size: float) -> np.ndarray:
+    """R0 @ S with S symmetric positive definite near identity: by the polar decomposition,
+    R0 is the nearest rotation to it (Frobenius norm), a closed-form answer."""
+    A = rng.normal(0, size, (3, 3))
+    return R0 @ (np.eye(3) + (A + A.T) / 2)
+
+
+def test_a_pose_off_orthonormal_is_orthonormalised_to_the_nearest_rotation():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    for yaw, pitch in ((0, 0), (130, 20), (-75, -30)):
+        pose = camera.pose_from_heading([0.5, 1.4, -2.0], yaw, pitch)
+        bent = pose.copy()
+        bent[:3, :3] = _perturbed(pose[:3, :3], rng, 1e-4)
+        fixed, deviation = camera.orthonormalise_pose(bent)
+        np.testing.assert_allclose(fixed[:3, :3], pose[:3, :3], atol=1e-12)  # the closed form
+        np.testing.assert_allclose(fixed[:3, :3], Rotation.from_matrix(bent[:3, :3]).as_matrix(), atol=1e-12)
+        np.testing.assert_array_equal(fixed[:3, 3], bent[:3, 3])
+        assert deviation == pytest.approx(np.abs(bent[:3, :3].T @ bent[:3, :3] - np.eye(3)).max())
+        assert 1e-5 < deviation < 1e-3
+        camera.check_rigid(fixed, tol=1e-12)
+
+
+def test_an_orthonormal_pose_is_kept_bit_for_bit_and_what_is_not_a_rotation_is_refused():
+    pose = camera.pose_from_heading([1.0, 1.5, 2.0], 30.0, 10.0)
+    kept, deviation = camera.orthonormalise_pose(pose)
+    assert deviation < 1e-12 and kept.tobytes() == pose.tobytes()
+    bent = pose.copy()
+    bent[:3, :3] = _perturbed(pose[:3, :3], np.random.default_rng(1), 3e-2)
+    with pytest.raises(ValueError, match="not a rotation"):
+        camera.orthonormalise_pose(bent)
+    for bad, message in ((np.diag([1.0, 1.0, -1.0, 1.0]), "reflection"), (np.diag([2.0, 1.0, 1.0, 1.0]), "not a rotation"),
+                         (np.eye(3), "4x4"), (np.full((4, 4), -np.inf), "non-finite")):
+        with pytest.raises(ValueError, match=message):
+            camera.orthonormalise_pose(bad)

@@ -1,6 +1,7 @@
 """Importers and the exporter: round trips, conversions with known answers, bad input."""
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -211,3 +212,153 @@ def test_rgba_images_are_composited_on_white_and_an_empty_import_is_refused(expo
     (exported / "transforms.json").write_text(json.dumps(doc))
     result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
     assert result.exit_code == 2 and "no frame was imported" in result.output
+
+
+def ingest_tj(src, out, *args):
+    return run("ingest", src, "--format", "transforms-json", "--out", out, *args)
+
+
+def one_line(result):
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    return lines[0]
+
+
+def edit_doc(exported, edit):
+    doc = json.loads((exported / "transforms.json").read_text())
+    edit(doc)
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    return doc
+
+
+@pytest.mark.parametrize("key,value", [("k1", float("nan")), ("p2", float("inf")), ("k3", float("-inf")),
+                                       ("cx", float("nan")), ("fl_y", float("inf"))])
+def test_non_finite_intrinsics_and_distortion_are_refused_naming_the_file(exported, tmp_path, key, value):
+    edit_doc(exported, lambda doc: doc["frames"][2].__setitem__(key, value))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 2" in line and key in line and "finite" in line
+
+
+@pytest.mark.parametrize("angle", [0.0, float("nan"), math.pi, -1.0])
+def test_a_camera_angle_outside_zero_to_pi_is_refused_not_a_traceback(exported, tmp_path, angle):
+    def edit(doc):
+        for f in doc["frames"]:
+            f.pop("fl_x"), f.pop("fl_y")
+        doc["camera_angle_x"] = angle
+    edit_doc(exported, edit)
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 0" in line and "camera_angle_x" in line
+
+
+@pytest.mark.parametrize("scale", [0, -1e-3, float("inf"), float("nan"), "mm", None])
+def test_a_depth_unit_scale_that_is_not_a_positive_number_is_refused(exported, tmp_path, scale):
+    edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", scale))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json" in line and "depth_unit_scale_factor" in line
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e300, 1e-7])  # metres for millimetres; absurd; below 1 mm
+def test_a_depth_unit_scale_that_loses_most_depth_is_refused_naming_the_frame(exported, tmp_path, scale):
+    edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", scale))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 0" in line and "depth values" in line and "Warning" not in line
+
+
+def test_depths_beyond_the_16_bit_range_are_dropped_counted_and_reported(exported, tmp_path):
+    doc = edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", 2e-3))
+    path = exported / doc["frames"][0]["depth_file_path"]
+    mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    mm[:4, :5] = 40000  # 80 m at 2 mm a unit: past 65.535 m
+    cv2.imwrite(str(path), mm)
+    result = ingest_tj(exported, tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    assert "dropped 20 depth value(s)" in result.output and "in 1 frame(s)" in result.output
+    rows, _ = records(tmp_path / "d")
+    stored = decode_png16(read_field(tmp_path / "d", rows[0], "depth")).astype(np.int64)
+    expected = np.where(mm.astype(np.int64) * 2 > 65535, 0, mm.astype(np.int64) * 2)
+    np.testing.assert_array_equal(stored, expected)
+
+
+def test_frames_missing_their_depth_when_others_have_it_fail_unless_skipped(exported, tmp_path):
+    doc = edit_doc(exported, lambda doc: doc["frames"][5].pop("depth_file_path"))
+    (exported / doc["frames"][7]["depth_file_path"]).unlink()
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "frame 5" in line and "depth" in line
+    result = ingest_tj(exported, tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 2" in result.output, result.output
+    assert len(records(tmp_path / "e")[0]) == len(doc["frames"]) - 2
+    assert run("verify", tmp_path / "e").exit_code == 0
+
+
+def ingest_rgbd(src, out, *args):
+    return run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", out, *args)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda K: K.__setitem__((0, 1), 0.5), "skew"),
+    (lambda K: K.__setitem__((2, 2), 2.0), "last row"),
+    (lambda K: K.__setitem__((2, 0), 0.1), "last row"),
+])
+def test_intrinsics_that_are_not_a_plain_pinhole_are_refused_naming_the_file(tiny_dataset, tmp_path, edit, message):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    K = np.array(recs[0]["K"])
+    edit(K)
+    np.savetxt(src / "camera-intrinsics.txt", K)
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert "camera-intrinsics.txt" in line and message in line
+
+
+def test_a_padded_4x4_intrinsics_file_must_be_padded_with_the_identity(tiny_dataset, tmp_path):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    padded = np.eye(4)
+    padded[:3, :3] = recs[0]["K"]
+    np.savetxt(src / "camera-intrinsics.txt", padded)  # ScanNet's intrinsic_color.txt
+    assert ingest_rgbd(src, tmp_path / "d").exit_code == 0
+    rows, imported = records(tmp_path / "d")
+    assert imported[0]["K"] == recs[0]["K"] and rows[0]["fx"] == recs[0]["K"][0][0]
+    padded[0, 3] = 5.0
+    np.savetxt(src / "camera-intrinsics.txt", padded)
+    line = one_line(ingest_rgbd(src, tmp_path / "e"))
+    assert "camera-intrinsics.txt" in line and "4x4" in line
+
+
+@pytest.mark.parametrize("remove,message", [("frame-000003.color.jpg", "color"), ("frame-000002.depth.png", "depth.png")])
+def test_a_frame_missing_its_colour_image_or_depth_fails_unless_skipped(tiny_dataset, tmp_path, remove, message):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    (src / remove).unlink()
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert remove.split(".")[0] in line and message in line
+    result = ingest_rgbd(src, tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output and "5 frames" in result.output, result.output
+
+
+def test_slam_poses_a_little_off_orthonormal_are_orthonormalised_and_reported(tiny_dataset, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    rng = np.random.default_rng(0)
+    bent = []
+    for i, rec in enumerate(recs):  # KinectFusion-style: perturbed by ~1e-4, written with 7 digits
+        pose = np.array(rec["cam2world"])
+        A = rng.normal(0, 1e-4, (3, 3))
+        pose[:3, :3] = pose[:3, :3] @ (np.eye(3) + (A + A.T) / 2)
+        np.savetxt(src / f"frame-{i:06d}.pose.txt", pose, fmt="%.7g")
+        bent.append(np.loadtxt(src / f"frame-{i:06d}.pose.txt"))
+    deviations = [np.abs(p[:3, :3].T @ p[:3, :3] - np.eye(3)).max() for p in bent]
+    assert 1e-4 < max(deviations) < 1e-3  # refused as "not a rigid transform" before
+    result = ingest_rgbd(src, tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    worst = int(np.argmax(deviations))
+    assert "orthonormalised 6 pose(s)" in result.output
+    assert f"largest deviation of R^T R from identity {max(deviations):.1e} ({src} frame-{worst:06d})" in result.output
+    _, imported = records(tmp_path / "d")
+    for pose, rec in zip(bent, imported):
+        stored = np.array(rec["cam2world"])
+        check_rigid(stored, tol=1e-12)
+        np.testing.assert_allclose(stored[:3, :3], Rotation.from_matrix(pose[:3, :3]).as_matrix(), atol=1e-12)
+        np.testing.assert_array_equal(stored[:3, 3], pose[:3, 3])
+    pose = bent[4].copy()
+    pose[:3, :3] *= 1.02  # a scale, not a rotation
+    np.savetxt(src / "frame-000004.pose.txt", pose)
+    line = one_line(ingest_rgbd(src, tmp_path / "e"))
+    assert "frame-000004" in line and "not a rotation" in line

@@ -1,21 +1,74 @@
-"""What every importer shares: checked source frames, resizing, and writing the dataset."""
+"""What every importer shares: checked source frames, resizing, writing the dataset, and the
+report of what an import dropped or repaired."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
 
 import cv2
 import numpy as np
 
-from ..camera import check_rigid
-from ..frames import DEPTH_SCALE, DatasetError, Frame, FrameStore
+from ..camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
+from ..frames import DEPTH_SCALE, DatasetError, Frame, FrameStore, depth_range_loss
 from ..lock import output_lock
 
 
 class IngestError(DatasetError):
     """A source frame that cannot be imported; the message names it."""
+
+
+class MissingFile(IngestError):
+    """A source frame lacking a file it needs: an error, or a skip with --skip-missing."""
+
+
+# A frame losing more than this share of its valid depths to the 16-bit millimetre range is
+# refused: a wrong depth unit loses (nearly) all of every frame's, while a right one loses at
+# most the odd reading past 65.535 m, which is dropped and counted.
+MAX_DEPTH_LOSS = 0.5
+
+
+@dataclass
+class ImportReport:
+    """What an import left out or repaired, for the command to say."""
+
+    skipped: list[str] = field(default_factory=list)
+    """frames skipped (--skip-missing), each as the error that skipped it"""
+    depth_dropped: int = 0
+    """valid source depths the 16-bit millimetre range cannot hold, stored as 0 (no depth)"""
+    depth_dropped_frames: int = 0
+    """frames that lost some"""
+    orthonormalised: int = 0
+    """poses whose rotation was replaced by the nearest rotation"""
+    largest_deviation: float = 0.0
+    """the largest max |R^T R - I| of a source pose"""
+    largest_deviation_frame: str = ""
+
+    def add_pose(self, matrix, name: str) -> np.ndarray:
+        """The (4, 4) pose ``matrix`` orthonormalised, its deviation recorded; IngestError naming
+        frame ``name`` unless it is a rigid transform."""
+        try:
+            pose, deviation = orthonormalise_pose(matrix)
+        except ValueError as e:
+            raise IngestError(f"{name}: pose is not a rigid transform ({e})") from None
+        if deviation > ORTHONORMAL:
+            self.orthonormalised += 1
+        if deviation > self.largest_deviation:
+            self.largest_deviation, self.largest_deviation_frame = deviation, name
+        return pose
+
+    def lines(self) -> list[str]:
+        out = []
+        if self.skipped:
+            out.append(f"skipped {len(self.skipped)} frame(s), first: {self.skipped[0]}")
+        if self.depth_dropped:
+            out.append(f"dropped {self.depth_dropped} depth value(s) in {self.depth_dropped_frames} frame(s): "
+                       "beyond the 16-bit millimetre range (0.5 mm to 65.535 m), stored as 0 = no depth")
+        if self.orthonormalised:
+            out.append(f"orthonormalised {self.orthonormalised} pose(s) to the nearest rotation; largest deviation of "
+                       f"R^T R from identity {self.largest_deviation:.1e} ({self.largest_deviation_frame})")
+        return out
 
 
 @dataclass
@@ -76,29 +129,30 @@ def read_image(path: Path, name: str) -> np.ndarray:
 
 
 def read_depth_png(path: Path, name: str, metres_per_unit: float) -> np.ndarray:
+    """(H, W) float32 metres of a depth image. A scale too large for float32 gives inf (and
+    0 * inf NaN, no depth) without numpy's warnings: the range check counts those as lost."""
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None or img.ndim != 2:
         raise IngestError(f"{name}: {path} is not a single-channel depth image")
-    return img.astype(np.float32) * metres_per_unit
+    with np.errstate(over="ignore", invalid="ignore"):
+        return img.astype(np.float32) * np.float32(metres_per_unit)
 
 
-def checked_pose(matrix, name: str) -> np.ndarray:
-    try:
-        return check_rigid(matrix)
-    except ValueError as e:
-        raise IngestError(f"{name}: pose is not a rigid transform ({e})") from None
-
-
-def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> Iterator[Frame]:
-    """Contract frames (scene 0, video 0, t in order), all of one image size."""
+def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None, report: ImportReport) -> Iterator[Frame]:
+    """Contract frames (scene 0, video 0, t in order), all of one image size; depth the 16-bit
+    range cannot hold is counted in ``report`` (IngestError past MAX_DEPTH_LOSS of a frame)."""
     shape = None
     for t, src in enumerate(sources):
         if src.depth is not None and src.depth.shape != src.rgb.shape[:2]:  # before any resize
             raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image "
                               f"{src.rgb.shape[1]}x{src.rgb.shape[0]}: depth must be registered to the image")
-        if not np.isfinite(src.K).all() or src.K[0, 0] <= 0 or src.K[1, 1] <= 0:
-            raise IngestError(f"{src.name}: intrinsics must be finite with positive focal lengths, got {src.K.tolist()}")
+        try:
+            check_pinhole(src.K)
+        except ValueError as e:
+            raise IngestError(f"{src.name}: {e}") from None
         src = resize_frame(src, size)
+        if src.depth is not None:
+            _count_depth_loss(src, report)
         h, w = src.rgb.shape[:2]
         if shape is None:
             shape = (h, w)
@@ -109,15 +163,26 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None) -> I
         yield Frame(src.rgb, src.depth, None, record)
 
 
-def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, jpeg_quality: int = 95) -> dict:
+def _count_depth_loss(src: SourceFrame, report: ImportReport) -> None:
+    valid, lost = depth_range_loss(src.depth)
+    if lost > MAX_DEPTH_LOSS * valid:
+        raise IngestError(f"{src.name}: {lost} of {valid} depth values fall outside the 16-bit millimetre range "
+                          "(0.5 mm to 65.535 m) once scaled to metres: is the depth unit right?")
+    if lost:
+        report.depth_dropped += lost
+        report.depth_dropped_frames += 1
+
+
+def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, report: ImportReport,
+                  jpeg_quality: int = 95) -> dict:
     """Write the imported frames as a frame dataset with one shard (``out`` locked meanwhile);
-    return its manifest."""
+    return its manifest. What was dropped goes into ``report``."""
     with output_lock(Path(out), "nrc-data ingest"):
         store = FrameStore(Path(out))
         store.claim(generator)
         store.shards.remove_stale_temps("frames")
         if not store.completed_scenes():
-            entry = store.write_shard(0, to_frames(sources, size), jpeg_quality)
+            entry = store.write_shard(0, to_frames(sources, size, report), jpeg_quality)
             if entry["samples"] == 0:
                 store.shard_path(0).unlink()
                 raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")

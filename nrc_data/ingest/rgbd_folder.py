@@ -5,62 +5,100 @@ camera-to-world, OpenCV), one intrinsics matrix for the sequence."""
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
-from .common import IngestError, SourceFrame, checked_pose, read_depth_png, read_image, write_dataset
+from ..camera import check_pinhole
+from .common import (ImportReport, IngestError, MissingFile, SourceFrame, read_depth_png, read_image,
+                     write_dataset)
 
-_COLOR = re.compile(r"^frame-(\d+)\.color\.(jpg|jpeg|png)$")
+_FILE = re.compile(r"^(frame-(\d+))\.(color\.(?:jpg|jpeg|png)|depth\.png|pose\.txt)$")
 
 
 def read_intrinsics(path: Path) -> np.ndarray:
-    """A 3x3 matrix as whitespace-separated text (a 4x4 one is cut to its 3x3 corner)."""
+    """(3, 3) K from a 3x3 matrix as whitespace-separated text, or a 4x4 one (ScanNet's) that
+    pads it with the identity; IngestError naming the file unless it is pinhole intrinsics
+    (no skew, last row 0 0 1), the only ones the index's fx fy cx cy can hold."""
     try:
         m = np.loadtxt(path, dtype=np.float64)
     except (OSError, ValueError) as e:
         raise IngestError(f"{path}: not a readable intrinsics file ({e})") from None
-    if m.shape not in ((3, 3), (4, 4)) or m[0, 0] <= 0 or m[1, 1] <= 0:
-        raise IngestError(f"{path}: intrinsics must be a 3x3 (or 4x4) matrix with positive focal lengths, got shape {m.shape}")
-    return m[:3, :3]
+    if m.shape not in ((3, 3), (4, 4)):
+        raise IngestError(f"{path}: intrinsics must be a 3x3 (or 4x4) matrix, got shape {m.shape}")
+    if m.shape == (4, 4) and not (np.allclose(m[:3, 3], 0) and np.allclose(m[3], [0, 0, 0, 1])):
+        raise IngestError(f"{path}: a 4x4 intrinsics matrix must pad its 3x3 one with the identity "
+                          f"(last column 0 0 0 1 and last row 0 0 0 1), got {m.tolist()}")
+    try:
+        return check_pinhole(m[:3, :3])
+    except ValueError as e:
+        raise IngestError(f"{path}: {e}") from None
 
 
-def list_frames(src: Path) -> list[tuple[int, Path]]:
+@dataclass
+class FrameFiles:
+    """The files of one frame of a folder, None where missing."""
+
+    stem: str  # frame-000000
+    color: Path | None = None
+    depth: Path | None = None
+    pose: Path | None = None
+
+
+def list_frames(src: Path) -> list[FrameFiles]:
+    """Every frame any file names (colour image, depth or pose), in index order."""
     src = Path(src)
     if not src.is_dir():
         raise IngestError(f"{src}: no such folder")
-    frames = sorted((int(m.group(1)), src / name) for name in (p.name for p in src.iterdir()) if (m := _COLOR.match(name)))
-    if not frames:
+    frames: dict[int, FrameFiles] = {}
+    for path in src.iterdir():
+        if m := _FILE.match(path.name):
+            files = frames.setdefault(int(m.group(2)), FrameFiles(m.group(1)))
+            kind = m.group(3).split(".")[0]
+            if getattr(files, kind) is not None:
+                raise IngestError(f"{path}: frame {files.stem} has two {kind} files ({getattr(files, kind).name})")
+            setattr(files, kind, path)
+    if not any(f.color for f in frames.values()):
         raise IngestError(f"{src}: no frame-NNNNNN.color.jpg|png files")
-    return frames
+    return [frames[i] for i in sorted(frames)]
 
 
-def read_frames(src: Path, K: np.ndarray, skip_invalid: bool, skipped: list[str]) -> Iterator[SourceFrame]:
-    for index, color in list_frames(src):
-        stem = color.name.split(".")[0]
-        name = f"{src} {stem}"
-        pose_path, depth_path = color.with_name(f"{stem}.pose.txt"), color.with_name(f"{stem}.depth.png")
+def _pose(files: FrameFiles, name: str, report: ImportReport) -> np.ndarray:
+    try:
+        matrix = np.loadtxt(files.pose, dtype=np.float64)
+    except ValueError as e:
+        raise IngestError(f"{name}: {files.pose.name} is not a 4x4 matrix ({e})") from None
+    return report.add_pose(matrix, name)  # ScanNet marks lost tracking with -inf poses
+
+
+def read_frames(src: Path, K: np.ndarray, skip_invalid: bool, report: ImportReport) -> Iterator[SourceFrame]:
+    frames = list_frames(src)
+    with_depth = any(f.depth for f in frames)  # then every frame needs one: depth is all or none
+    for files in frames:
+        name = f"{src} {files.stem}"
         try:
-            if not pose_path.is_file():
-                raise IngestError(f"{name}: {pose_path.name} missing")
-            try:
-                pose = np.loadtxt(pose_path, dtype=np.float64)
-            except ValueError as e:
-                raise IngestError(f"{name}: {pose_path.name} is not a 4x4 matrix ({e})") from None
-            pose = checked_pose(pose, name)  # ScanNet marks lost tracking with -inf poses
-        except IngestError:
+            if files.color is None:
+                raise MissingFile(f"{name}: {files.stem}.color.jpg|png missing (its other files are there)")
+            if files.pose is None:
+                raise MissingFile(f"{name}: {files.stem}.pose.txt missing")
+            if with_depth and files.depth is None:
+                raise MissingFile(f"{name}: {files.stem}.depth.png missing (other frames have depth)")
+            pose = _pose(files, name, report)
+        except IngestError as e:
             if not skip_invalid:
                 raise
-            skipped.append(stem)
+            report.skipped.append(str(e))
             continue
-        depth = read_depth_png(depth_path, name, 1e-3) if depth_path.is_file() else None
-        yield SourceFrame(name, read_image(color, name), depth, K.copy(), pose)
+        depth = read_depth_png(files.depth, name, 1e-3) if files.depth else None
+        yield SourceFrame(name, read_image(files.color, name), depth, K.copy(), pose)
 
 
-def ingest(src: Path, out: Path, K: np.ndarray, size=None, skip_invalid: bool = False) -> tuple[dict, list[str]]:
-    """Import a folder; return the manifest and the frames skipped for a missing or invalid pose."""
+def ingest(src: Path, out: Path, K: np.ndarray, size=None, skip_invalid: bool = False) -> tuple[dict, ImportReport]:
+    """Import a folder; return the manifest and what was skipped (a missing file, an invalid
+    pose: with ``skip_invalid``), dropped or repaired."""
     generator = {"backend": "rgbd-folder", "seed": 0, "source": str(src), "frames": len(list_frames(src)),
                  "K": K.tolist(), "resize": list(size) if size else None, "skip_invalid": skip_invalid}
-    skipped: list[str] = []
-    return write_dataset(out, generator, read_frames(src, K, skip_invalid, skipped), size), skipped
+    report = ImportReport()
+    return write_dataset(out, generator, read_frames(src, K, skip_invalid, report), size, report), report

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..camera import opengl_to_opencv
 from ..fileio import sha256_file
-from .common import IngestError, SourceFrame, checked_pose, read_depth_png, read_image, write_dataset
+from .common import ImportReport, IngestError, MissingFile, SourceFrame, read_depth_png, read_image, write_dataset
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y",
                   "k1", "k2", "k3", "k4", "p1", "p2", "camera_model")
@@ -44,6 +44,9 @@ def _parse_intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[
     model = cam.get("camera_model", "OPENCV")
     if model not in SUPPORTED_MODELS:
         raise IngestError(f"{name}: camera_model {model} is not supported (only {', '.join(SUPPORTED_MODELS)})")
+    for key in INTRINSIC_KEYS[:-1]:  # all but camera_model are numbers: NaN distortion made black images
+        if key in cam and not _finite_number(cam[key]):
+            raise IngestError(f"{name}: intrinsics must be finite numbers, got {key} {cam[key]!r}")
     if cam.get("k4", 0.0):
         raise IngestError(f"{name}: k4 is a fisheye coefficient; fisheye cameras are not supported")
     w, h = cam.get("w", image_wh[0]), cam.get("h", image_wh[1])
@@ -54,6 +57,9 @@ def _parse_intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[
         fx = float(cam["fl_x"])
         fy = float(cam.get("fl_y", fx))
     elif "camera_angle_x" in cam:
+        for key in ("camera_angle_x", "camera_angle_y"):
+            if key in cam and not 0 < cam[key] < math.pi:
+                raise IngestError(f"{name}: {key} must be in (0, pi) radians, got {cam[key]!r}")
         fx = 0.5 * w / math.tan(0.5 * float(cam["camera_angle_x"]))
         fy = 0.5 * h / math.tan(0.5 * float(cam["camera_angle_y"])) if "camera_angle_y" in cam else fx
     else:
@@ -61,6 +67,10 @@ def _parse_intrinsics(cam: dict, image_wh: tuple[int, int], name: str) -> tuple[
     K = np.array([[fx, 0.0, float(cam.get("cx", w / 2))], [0.0, fy, float(cam.get("cy", h / 2))], [0.0, 0.0, 1.0]])
     dist = np.array([cam.get(k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")], np.float64)
     return K, (dist if dist.any() else None)
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def undistort(image: np.ndarray, K: np.ndarray, dist: np.ndarray, interpolation: int) -> np.ndarray:
@@ -73,7 +83,7 @@ def undistort(image: np.ndarray, K: np.ndarray, dist: np.ndarray, interpolation:
     return cv2.remap(image, map_x, map_y, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
 
-def read_frames(path: Path, skip_missing: bool, skipped: list[str]) -> Iterator[SourceFrame]:
+def read_frames(path: Path, skip_missing: bool, report: ImportReport) -> Iterator[SourceFrame]:
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -83,38 +93,54 @@ def read_frames(path: Path, skip_missing: bool, skipped: list[str]) -> Iterator[
     frames = doc.get("frames")
     if not isinstance(frames, list) or not frames:
         raise IngestError(f"{path}: lists no frames")
-    base = path.parent
-    depth_scale = float(doc.get("depth_unit_scale_factor", 1e-3))
+    depth_scale = doc.get("depth_unit_scale_factor", 1e-3)
+    if not _finite_number(depth_scale) or depth_scale <= 0:  # 0 or less zeroed every depth
+        raise IngestError(f"{path}: depth_unit_scale_factor must be a positive number of metres per depth unit, "
+                          f"got {depth_scale!r}")
+    with_depth = any(isinstance(e, dict) and "depth_file_path" in e for e in frames)  # then all need one
     for i, entry in enumerate(frames):
         if not isinstance(entry, dict):
             raise IngestError(f"{path} frame {i}: must be an object with file_path and transform_matrix")
         name = f"{path} frame {i} ({entry.get('file_path', '?')})"
-        if "file_path" not in entry or "transform_matrix" not in entry:
-            raise IngestError(f"{name}: needs file_path and transform_matrix")
         try:
-            matrix = np.array(entry["transform_matrix"], float)
-        except (TypeError, ValueError):
-            raise IngestError(f"{name}: transform_matrix is not a 4x4 matrix of numbers") from None
-        image_path = _resolve(base, entry["file_path"])
-        if image_path is None:
-            if skip_missing:
-                skipped.append(entry["file_path"])
-                continue
-            raise IngestError(f"{name}: image missing (pass --skip-missing to skip such frames)")
-        rgb = read_image(image_path, name)
-        cam = {**{k: doc[k] for k in INTRINSIC_KEYS if k in doc}, **{k: entry[k] for k in INTRINSIC_KEYS if k in entry}}
-        K, dist = _intrinsics(cam, (rgb.shape[1], rgb.shape[0]), name)
+            yield _read_frame(doc, entry, path.parent, name, depth_scale if with_depth else None, report)
+        except MissingFile as e:
+            if not skip_missing:
+                raise IngestError(f"{e} (pass --skip-missing to skip such frames)") from None
+            report.skipped.append(str(e))
+
+
+def _read_frame(doc: dict, entry: dict, base: Path, name: str, depth_scale: float | None,
+                report: ImportReport) -> SourceFrame:
+    """One listed frame (with its depth when ``depth_scale`` is given); MissingFile if a file is."""
+    if "file_path" not in entry or "transform_matrix" not in entry:
+        raise IngestError(f"{name}: needs file_path and transform_matrix")
+    try:
+        matrix = np.array(entry["transform_matrix"], float)
+    except (TypeError, ValueError):
+        raise IngestError(f"{name}: transform_matrix is not a 4x4 matrix of numbers") from None
+    image_path = _resolve(base, entry["file_path"])
+    if image_path is None:
+        raise MissingFile(f"{name}: image missing")
+    depth_path = None
+    if depth_scale is not None:
+        if "depth_file_path" not in entry:
+            raise MissingFile(f"{name}: no depth_file_path, where other frames have depth")
+        depth_path = _resolve(base, entry["depth_file_path"])
+        if depth_path is None:
+            raise MissingFile(f"{name}: depth file {entry['depth_file_path']} missing")
+    rgb = read_image(image_path, name)
+    cam = {**{k: doc[k] for k in INTRINSIC_KEYS if k in doc}, **{k: entry[k] for k in INTRINSIC_KEYS if k in entry}}
+    K, dist = _intrinsics(cam, (rgb.shape[1], rgb.shape[0]), name)
+    if dist is not None:
+        rgb = undistort(rgb, K, dist, cv2.INTER_LINEAR)
+    depth = None
+    if depth_path is not None:
+        depth = read_depth_png(depth_path, name, depth_scale)
         if dist is not None:
-            rgb = undistort(rgb, K, dist, cv2.INTER_LINEAR)
-        depth = None
-        if "depth_file_path" in entry:
-            depth_path = _resolve(base, entry["depth_file_path"])
-            if depth_path is None:
-                raise IngestError(f"{name}: depth file {entry['depth_file_path']} missing")
-            depth = read_depth_png(depth_path, name, depth_scale)
-            if dist is not None:
-                depth = undistort(depth, K, dist, cv2.INTER_NEAREST)  # never blend depths
-        yield SourceFrame(name, rgb, depth, K, checked_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, name))
+            depth = undistort(depth, K, dist, cv2.INTER_NEAREST)  # never blend depths
+    pose = report.add_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, name)
+    return SourceFrame(name, rgb, depth, K, pose)
 
 
 def _resolve(base: Path, rel: str) -> Path | None:
@@ -128,11 +154,11 @@ def _resolve(base: Path, rel: str) -> Path | None:
     return None
 
 
-def ingest(src: Path, out: Path, size=None, skip_missing: bool = False) -> tuple[dict, list[str]]:
-    """Import a transforms.json; return the manifest and the skipped frames' file paths."""
+def ingest(src: Path, out: Path, size=None, skip_missing: bool = False) -> tuple[dict, ImportReport]:
+    """Import a transforms.json; return the manifest and what was skipped (frames missing a
+    file, with ``skip_missing``), dropped or repaired."""
     path = locate(src)
-    skipped: list[str] = []
     generator = {"backend": "transforms-json", "seed": 0, "source": str(path), "source_sha256": sha256_file(path),
                  "resize": list(size) if size else None, "skip_missing": skip_missing}
-    manifest = write_dataset(out, generator, read_frames(path, skip_missing, skipped), size)
-    return manifest, skipped
+    report = ImportReport()
+    return write_dataset(out, generator, read_frames(path, skip_missing, report), size, report), report
