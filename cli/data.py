@@ -148,7 +148,7 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
 
 @main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--sample", default=64, show_default=True, help="frames decoded for class and depth statistics (frame datasets)")
+@click.option("--sample", default=64, show_default=True, help="frames decoded for class and depth statistics (frame datasets; 0: counts only)")
 @one_line_errors
 def stats(dataset, sample):
     """Print what a dataset holds. Frames: counts, actions, class pixel shares, depth range.
@@ -161,7 +161,7 @@ def stats(dataset, sample):
 
 @main.command()
 @click.argument("pairs", type=click.Path(path_type=Path))
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG file to write")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
 @click.option("--n", default=16, show_default=True, help="pairs to draw")
 @click.option("--split", default="train", show_default=True, help="split to draw from")
 @one_line_errors

@@ -96,9 +96,10 @@ def orthonormalise_pose(cam2world, max_deviation: float = 1e-2) -> tuple[np.ndar
     not a rotation), or whose rotation is a reflection."""
     m = _pose_matrix(cam2world)
     R = m[:3, :3]
-    deviation = float(np.abs(R.T @ R - np.eye(3)).max())
-    if deviation > max_deviation:
-        raise ValueError(f"pose's rotation is not a rotation (R^T R differs from identity by {deviation:.2g}, "
+    with np.errstate(over="ignore", invalid="ignore"):  # wild entries: inf or NaN, refused below
+        deviation = float(np.abs(R.T @ R - np.eye(3)).max())
+    if not deviation <= max_deviation:  # NaN included
+        raise ValueError(f"pose's 3x3 part is not a rotation (R^T R differs from identity by {deviation:.2g}, "
                          f"more than {max_deviation:g})")
     if np.linalg.det(R) < 0:
         raise ValueError("pose's rotation is a reflection (determinant -1)")
@@ -107,6 +108,19 @@ def orthonormalise_pose(cam2world, max_deviation: float = 1e-2) -> tuple[np.ndar
         m = m.copy()
         m[:3, :3] = U @ Vt
     return m, deviation
+
+
+def rigid_mask(cam2world: np.ndarray, tol: float = 1e-4) -> np.ndarray:
+    """(N,) True where a (N, 4, 4) pose is a rigid transform: finite, last row [0, 0, 0, 1],
+    rotation orthonormal to ``tol`` with determinant +1 (wild values give False, not numpy's
+    warnings)."""
+    m = np.asarray(cam2world, dtype=np.float64).reshape(-1, 4, 4)
+    R = m[:, :3, :3]
+    with np.errstate(all="ignore"):
+        ok = np.isfinite(m).all(axis=(1, 2)) & (np.abs(m[:, 3] - [0, 0, 0, 1]).max(axis=1) <= tol)
+        ok &= np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) <= tol
+        ok[ok] &= np.linalg.det(R[ok]) > 0
+    return ok
 
 
 def _pose_matrix(cam2world, tol: float = 1e-4) -> np.ndarray:

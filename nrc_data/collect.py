@@ -23,6 +23,7 @@ from .sim.objects import CLASS_NAMES
 from .sim.render import BoxRenderer
 from .sim.scene import make_scene, scene_rng
 
+MAX_SCENES = 1_000_000
 SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames
 
 
@@ -45,9 +46,11 @@ class CollectConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8)):
+        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8), ("seed", 0)):
             if getattr(self, name) < low:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+        if self.scenes > MAX_SCENES:
+            raise ValueError(f"--scenes must be at most {MAX_SCENES} (keys and shard names hold 6 digits), got {self.scenes}")
         if self.resolution > 4096:
             raise ValueError(f"--resolution must be at most 4096, got {self.resolution}")
         if self.videos_per_scene > 100:

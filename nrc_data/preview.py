@@ -19,6 +19,7 @@ from .frames import DEPTH_SCALE, DatasetError, FrameReader, decode_png16, decode
 
 GAP = 4
 LABEL_H = 14
+EXTENSIONS = (".png", ".jpg", ".jpeg")  # the sheet is encoded by its name's
 
 
 def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w) -> tuple[np.ndarray, np.ndarray]:
@@ -61,29 +62,42 @@ def _field(reader: FrameReader, row: dict, column: str) -> bytes | None:
                         f"{column}_size": row[f"{column}_size"]}, column)
 
 
+def _tile(reader: FrameReader, row: dict) -> np.ndarray:
+    """One pair's strip: source | target | source warped into the target, with its label."""
+    record = json.loads(_field(reader, row, "json"))
+    src, tgt = decode_rgb(_field(reader, row, "src")), decode_rgb(_field(reader, row, "tgt"))
+    depth_bytes = _field(reader, row, "tgt_depth")
+    if depth_bytes is not None:
+        depth = decode_png16(depth_bytes).astype(np.float64) * DEPTH_SCALE
+        warped, _ = warp_source_to_target(src, depth, record["K_src"], record["src_cam2world"],
+                                          record["K_tgt"], record["tgt_cam2world"])
+    else:
+        warped = np.zeros_like(tgt)
+    h = max(src.shape[0], tgt.shape[0])
+    gap = np.full((h, 2, 3), 255, np.uint8)
+    strip = np.concatenate([src, gap, tgt, gap, warped], 1)
+    cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
+    return _label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}")
+
+
 def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: int = 2) -> Path:
-    """Draw ``n`` pairs of ``split`` as a PNG contact sheet at ``out``."""
+    """Draw ``n`` pairs of ``split`` as a contact sheet at ``out``, encoded by its extension
+    (.png, .jpg, .jpeg)."""
     if n < 1:
         raise ValueError(f"--n must be at least 1, got {n}")
-    root = Path(root)
+    root, out = Path(root), Path(out)
+    if out.suffix.lower() not in EXTENSIONS:
+        raise ValueError(f"--out {out}: must end in {', '.join(EXTENSIONS)} (the sheet is encoded by its extension)")
     load_manifest(root, kind="pairs")
     tiles = []
     with FrameReader(root) as reader:
         for row in _pair_rows(root, split, n):
-            record = json.loads(_field(reader, row, "json"))
-            src, tgt = decode_rgb(_field(reader, row, "src")), decode_rgb(_field(reader, row, "tgt"))
-            depth_bytes = _field(reader, row, "tgt_depth")
-            if depth_bytes is not None:
-                depth = decode_png16(depth_bytes).astype(np.float64) * DEPTH_SCALE
-                warped, _ = warp_source_to_target(src, depth, record["K_src"], record["src_cam2world"],
-                                                  record["K_tgt"], record["tgt_cam2world"])
-            else:
-                warped = np.zeros_like(tgt)
-            h = max(src.shape[0], tgt.shape[0])
-            gap = np.full((h, 2, 3), 255, np.uint8)
-            strip = np.concatenate([src, gap, tgt, gap, warped], 1)
-            cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
-            tiles.append(_label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}"))
+            try:
+                tiles.append(_tile(reader, row))
+            except DatasetError:
+                raise
+            except (ValueError, KeyError, TypeError) as e:  # a broken record or image
+                raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable ({type(e).__name__}: {e})") from None
     th, tw = max(t.shape[0] for t in tiles), max(t.shape[1] for t in tiles)
     rows = -(-len(tiles) // columns)
     sheet = np.full((LABEL_H + rows * (th + GAP), columns * (tw + GAP), 3), 255, np.uint8)
@@ -93,8 +107,8 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
         r, c = divmod(i, columns)
         y, x = LABEL_H + r * (th + GAP), c * (tw + GAP)
         sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
-    ok, png = cv2.imencode(".png", sheet[..., ::-1])
+    ok, encoded = cv2.imencode(out.suffix.lower(), sheet[..., ::-1])
     if not ok:
-        raise RuntimeError("PNG encoding failed")
-    write_bytes_atomic(Path(out), png.tobytes())
-    return Path(out)
+        raise RuntimeError(f"{out.suffix} encoding failed")
+    write_bytes_atomic(out, encoded.tobytes())
+    return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import reprlib
 from importlib import resources
 
 import jsonschema
@@ -31,22 +32,50 @@ def _registry() -> Registry:
 
 
 @functools.cache
-def _validator(name: str) -> jsonschema.protocols.Validator:
+def _validator(name: str, pointer: str = "") -> jsonschema.protocols.Validator:
+    """The validator of schema file ``name``, or of its part at JSON ``pointer`` (#/$defs/x)."""
     doc = _read(name)
     cls = jsonschema.validators.validator_for(doc)
     cls.check_schema(doc)
-    return cls(doc, registry=_registry())
+    return cls({"$ref": doc["$id"] + pointer} if pointer else doc, registry=_registry())
+
+
+# Schemas whose top level is a oneOf told apart by one field: a record is checked against the
+# branch its field names, so that an error is that branch's (best_match cannot tell failed
+# branches apart, and reported the whole record, printed, as matching none).
+_BRANCHES = {"manifest": ("kind", {"frames": "#/$defs/frames", "pairs": "#/$defs/pairs"})}
+
+_SHORT = reprlib.Repr()  # values in messages: a bad field may hold a whole manifest
+_SHORT.maxstring = _SHORT.maxother = 40
+_SHORT.maxlist = _SHORT.maxdict = 3
+_SHORT.maxlevel = 2
 
 
 def validate(record: dict, schema: str, where: str = "record") -> None:
-    """Raise SchemaError (one line, naming ``where``) unless ``record`` follows ``schema``.
+    """Raise SchemaError (one short line: ``where``, the JSON path of the bad field, the reason)
+    unless ``record`` follows ``schema``.
 
     ``schema`` is one of "frame", "pair", "manifest".
     """
-    error = jsonschema.exceptions.best_match(_validator(f"{schema}.schema.json").iter_errors(record))
+    name, pointer = f"{schema}.schema.json", ""
+    if schema in _BRANCHES and isinstance(record, dict):
+        field, branches = _BRANCHES[schema]
+        if record.get(field) not in branches:
+            raise SchemaError(f"{where}: not a valid {schema} record: at {field}: must be "
+                              f"{' or '.join(map(repr, branches))}, got {_SHORT.repr(record.get(field))}")
+        pointer = branches[record[field]]
+    error = jsonschema.exceptions.best_match(_validator(name, pointer).iter_errors(record))
     if error is not None:
         path = "/".join(str(p) for p in error.absolute_path) or "(top level)"
-        raise SchemaError(f"{where}: not a valid {schema} record: at {path}: {error.message}")
+        raise SchemaError(f"{where}: not a valid {schema} record: at {path}: {_reason(error)}")
+
+
+def _reason(error: jsonschema.ValidationError) -> str:
+    """jsonschema's message with the offending value shortened (messages start with its repr)."""
+    message, full = error.message, repr(error.instance)
+    if message.startswith(full):
+        message = _SHORT.repr(error.instance) + message[len(full):]
+    return message if len(message) <= 120 else message[:117] + "..."
 
 
 _ARROW_TYPES = {

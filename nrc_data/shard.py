@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
+from .camera import rigid_mask
 from .fileio import atomic_path, sha256_file, write_json_atomic
 from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
 from .lock import output_lock
@@ -113,7 +114,12 @@ class FrameIndex:
         if not np.array_equal(order, np.arange(len(order))):
             table, scene, video, t = table.take(order), scene[order], video[order], t[order]
         flat = table.column("cam2world").combine_chunks().flatten().to_numpy()
-        return cls(table, scene, video, t, flat.reshape(-1, 4, 4).astype(np.float64),
+        cam2world = flat.reshape(-1, 4, 4).astype(np.float64)
+        rigid = rigid_mask(cam2world)
+        if not rigid.all():  # angles, baselines and co-visibility assume rigid poses
+            raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))]} "
+                               f"has a cam2world that is not a rigid transform; see nrc-data verify {root}")
+        return cls(table, scene, video, t, cam2world,
                    has_depth=table.column("depth_offset").null_count == 0 and len(table) > 0,
                    has_inst=table.column("inst_offset").null_count == 0 and len(table) > 0)
 

@@ -16,7 +16,10 @@ from .manifest_check import frame_figures, pair_figures
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
-    """Counts from the index; class coverage and depth from ``sample`` evenly spaced frames."""
+    """Counts from the index; class coverage and depth from ``sample`` evenly spaced frames
+    (0: counts only)."""
+    if sample < 0:
+        raise ValueError(f"--sample must be at least 0 (0: counts only), got {sample}")
     root = Path(root)
     manifest = load_manifest(root, kind="frames")
     table = load_index(root, manifest)
@@ -29,7 +32,7 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
         "bytes": sum((root / e["path"]).stat().st_size for e in manifest["shards"]),
     }
     n = table.num_rows
-    if n == 0 or sample <= 0:
+    if n == 0 or sample == 0:
         return stats
     classes = manifest["classes"]
     picks = np.unique(np.linspace(0, n - 1, min(sample, n)).round().astype(int))

@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 from . import schemas
 from .fileio import sha256_file
+from .camera import rigid_mask
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
 from .manifest_check import manifest_problems
 from .tar import TarFormatError, iter_samples_in
@@ -168,9 +169,13 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
         return problems
     if frame_key(record["scene"], record["video"], record["t"]) != key:
         return [f"{where}: record says scene {record['scene']} video {record['video']} t {record['t']}, key disagrees"]
-    pose = np.array(record["cam2world"], np.float32).ravel()
-    if not np.allclose(np.array(row["cam2world"], np.float32), pose) or (row["width"], row["height"]) != (record["width"], record["height"]):
+    pose = np.array(record["cam2world"], np.float64).ravel()  # float64: a wild value must not warn in a cast
+    with np.errstate(invalid="ignore"):
+        same_pose = np.allclose(np.array(row["cam2world"], np.float64), pose, rtol=1e-6, atol=1e-6)  # the row is float32
+    if not same_pose or (row["width"], row["height"]) != (record["width"], record["height"]):
         return [f"{where}: index row's pose or size differs from the record"]
+    if not rigid_mask(pose)[0]:
+        return [f"{where}: record's cam2world is not a rigid transform"]
     if decode:
         rgb = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
         return _check_images(f, where, members, [rgb, "depth.png", "inst.png"], (record["height"], record["width"]),

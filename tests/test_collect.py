@@ -97,6 +97,8 @@ def test_verify_refuses_what_is_not_a_dataset(tmp_path):
     (["--scene-range", "2:9"], "--scene-range"),
     (["--scene-range", "a:b"], "--scene-range"),
     (["--workers", "0"], "--workers"),
+    (["--scenes", str(10**20)], "--scenes must be at most 1000000"),  # hung building its scene list
+    (["--seed", "-1"], "--seed must be at least 0"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
@@ -220,3 +222,9 @@ def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_th
     result = run("stats", root, "--sample", 0)
     assert result.exit_code == 0, result.output
     assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output
+
+
+def test_stats_refuses_a_negative_sample(tiny_dataset):
+    result = run("stats", tiny_dataset, "--sample", -1)  # it dropped the class statistics silently
+    assert result.exit_code == 2 and "--sample must be at least 0" in result.output
+    assert len(result.output.strip().splitlines()) == 1

@@ -131,6 +131,8 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
     (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
     (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
     (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "intrinsics must be finite"),
+    (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", [[1e308, -1e308, 0, 0], [1e308, 1e308, 0, 0],
+                                                                      [0, 0, 1, 0], [0, 0, 0, 1]]), "not a rotation"),
 ])
 def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
     doc = json.loads((exported / "transforms.json").read_text())
@@ -362,3 +364,34 @@ def test_slam_poses_a_little_off_orthonormal_are_orthonormalised_and_reported(ti
     np.savetxt(src / "frame-000004.pose.txt", pose)
     line = one_line(ingest_rgbd(src, tmp_path / "e"))
     assert "frame-000004" in line and "not a rotation" in line
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scene", 9, "--video", 0], "no scene 9; it holds scenes [[0, 3]]"),
+    (["--scene", 1, "--video", 7], "scene 1 has no video 7; its videos are [0, 1]"),
+    (["--scene", 1], "scene 1 has videos [0, 1]: pick one with --video"),
+    (["--video", 1], "pick a scene with --scene"),
+])
+def test_export_of_a_video_that_does_not_exist_lists_what_does(tiny_dataset, tmp_path, args, message):
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "x", *args)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
+
+
+def test_export_into_an_older_export_replaces_it_whole(tiny_dataset, exported, tmp_path):
+    before = sorted(p.name for p in (exported / "images").iterdir())
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", exported, "--scene", 2, "--video", 1)
+    assert result.exit_code == 0, result.output
+    doc = json.loads((exported / "transforms.json").read_text())
+    images = sorted(p.name for p in (exported / "images").iterdir())
+    assert images == sorted(f["file_path"].split("/")[1] for f in doc["frames"]) and not set(images) & set(before)
+    assert sorted(p.name for p in (exported / "depth").iterdir()) == sorted(f["depth_file_path"].split("/")[1] for f in doc["frames"])
+
+
+def test_export_refuses_a_folder_that_holds_something_else(tiny_dataset, tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "mine", "--scene", 0, "--video", 0)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and "not an export" in lines[0], result.output
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir() if p.name != ".nrc.lock") == ["notes.txt"]

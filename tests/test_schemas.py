@@ -53,3 +53,22 @@ def test_index_schema_mismatch_is_named():
     table = pa.table({"key": ["x"], "scene": pa.array([1], pa.int64())})
     with pytest.raises(schemas.SchemaError, match="'scene' is int64"):
         schemas.check_index_schema(table.schema, "frames", "frames.parquet")
+
+
+@pytest.mark.parametrize("mutate,where,reason", [
+    (lambda m: m.__setitem__("kind", "framez"), "kind", "'frames' or 'pairs'"),
+    (lambda m: m["counts"].__setitem__("scenes", "x" * 500), "counts/scenes", "not of type 'integer'"),
+    (lambda m: m.__setitem__("shards", ["x" * 5000]), "shards/0", "not of type 'object'"),
+    (lambda m: m["shards"][1].__setitem__("sha256", "y" * 300), "shards/1/sha256", "does not match"),
+    (lambda m: m.__setitem__("index", {"a": list(range(500))}), "index", "required property"),
+    (lambda m: m.__setitem__("zzz", 1), "(top level)", "'zzz' was unexpected"),
+    (lambda m: m["generator"].pop("seed"), "generator", "'seed' is a required property"),
+])
+def test_a_bad_manifest_is_refused_in_a_short_line_with_where_and_what(tiny_dataset, mutate, where, reason):
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    mutate(manifest)
+    with pytest.raises(schemas.SchemaError) as e:
+        schemas.validate(manifest, "manifest", where="DATA/manifest.json")
+    message = str(e.value)
+    assert message.startswith(f"DATA/manifest.json: not a valid manifest record: at {where}: "), message
+    assert reason in message and "\n" not in message and len(message) < 200, message

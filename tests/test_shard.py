@@ -332,3 +332,43 @@ def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prin
     assert f"pairs {truth['pairs']} " in result.output
     for name in manifest["splits"]:
         assert f"{name:<6} {truth[name]:>9} pairs" in result.output
+
+
+def test_preview_names_the_shard_and_pair_of_a_broken_record(tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    row = pq.read_table(out / "pairs.parquet").to_pylist()[0]
+    tar = out / row["shard"]
+    data = bytearray(tar.read_bytes())
+    data[row["json_offset"]:row["json_offset"] + row["json_size"]] = b"{" * row["json_size"]
+    tar.write_bytes(bytes(data))
+    result = run("preview", out, "--out", tmp_path / "sheet.png", "--split", row["split"])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert f"{tar}: pair {row['key']}" in lines[0]
+
+
+@pytest.mark.parametrize("name,magic", [("sheet.jpg", b"\xff\xd8"), ("sheet.jpeg", b"\xff\xd8"), ("sheet.png", b"\x89PNG")])
+def test_preview_encodes_by_the_extension(tiny_pairs, tmp_path, name, magic):
+    result = run("preview", tiny_pairs, "--out", tmp_path / name, "--n", 2)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / name).read_bytes().startswith(magic)  # a .jpg held PNG bytes
+
+
+@pytest.mark.parametrize("name", ["sheet.gif", "sheet"])
+def test_preview_refuses_an_extension_it_cannot_write(tiny_pairs, tmp_path, name):
+    result = run("preview", tiny_pairs, "--out", tmp_path / name, "--n", 2)
+    assert result.exit_code == 2 and "--out" in result.output and ".png" in result.output
+    assert not (tmp_path / name).exists()
+
+
+@pytest.mark.parametrize("scale", [1.5, 1e300])  # a scaled rotation; one that overflows float32 (numpy warned)
+def test_a_frame_pose_that_is_not_rigid_is_named_by_verify_and_refused_by_shard(tmp_path, scale):
+    poses = [pose_from_heading([0.25 * i, 1.5, 0], 30.0 * i) for i in range(6)]
+    poses[2][:3, :3] *= scale
+    data = write_frames(tmp_path / "d", poses)
+    result = run("verify", data)
+    assert result.exit_code == 1 and "s000000_v00_t0002" in result.output and "Warning" not in result.output, result.output
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 3, "--split", "train=1", "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert "frames.parquet: frame s000000_v00_t0002" in lines[0] and "not a rigid transform" in lines[0]

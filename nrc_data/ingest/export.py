@@ -1,16 +1,24 @@
-"""``nrc-data export --format transforms-json``: frames out to a nerfstudio transforms.json."""
+"""``nrc-data export --format transforms-json``: frames out to a nerfstudio transforms.json.
+
+An export is written whole: into an empty folder, or over an older export (marked by
+``.nrc-export``), which is cleared first so that none of its images survive; a folder holding
+anything else is refused, never emptied.
+"""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..camera import GL_TO_CV
 from ..fileio import write_bytes_atomic, write_json_atomic
-from ..frames import DatasetError, FrameReader, load_index, load_manifest
-from ..lock import output_lock
+from ..frames import DatasetError, FrameReader, load_index, load_manifest, scene_ranges
+from ..lock import LOCK_NAME, output_lock
+
+MARKER = ".nrc-export"  # written first: an export, finished or interrupted, that may be replaced
 
 
 def export_transforms_json(data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
@@ -19,15 +27,48 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
     data, out = Path(data), Path(out)
     manifest = load_manifest(data, kind="frames")
     rows = load_index(data, manifest).to_pylist()
-    videos = sorted({(r["scene"], r["video"]) for r in rows})
-    if scene is None and video is None and len(videos) == 1:
-        scene, video = videos[0]
-    if (scene, video) not in videos:
-        raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with --scene and --video "
-                           f"(for example --scene {videos[0][0]} --video {videos[0][1]})")
+    scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
     with output_lock(out, "nrc-data export"):
+        _clear_older_export(out)
+        write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video})
         return _write_export(data, out, rows)
+
+
+def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, video: int | None) -> tuple[int, int]:
+    """The (scene, video) asked for among ``videos`` (sorted), either left out where only one
+    fits; DatasetError saying what exists otherwise."""
+    scenes = sorted({s for s, _ in videos})
+    if scene is None and len(scenes) == 1:
+        scene = scenes[0]
+    if scene is None:
+        if video is None and len(videos) > 1:
+            raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with --scene and --video "
+                               f"(for example --scene {videos[0][0]} --video {videos[0][1]})")
+        raise DatasetError(f"{data}: pick a scene with --scene (it holds scenes {scene_ranges(scenes)})")
+    of_scene = [v for s, v in videos if s == scene]
+    if not of_scene:
+        raise DatasetError(f"{data}: no scene {scene}; it holds scenes {scene_ranges(scenes)}")
+    if video is None and len(of_scene) > 1:
+        raise DatasetError(f"{data}: scene {scene} has videos {of_scene}: pick one with --video")
+    if video is not None and video not in of_scene:
+        raise DatasetError(f"{data}: scene {scene} has no video {video}; its videos are {of_scene}")
+    return scene, of_scene[0] if video is None else video
+
+
+def _clear_older_export(out: Path) -> None:
+    """Empty ``out`` of an older export; DatasetError if it holds anything that is not one."""
+    entries = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
+    if not entries:
+        return
+    if MARKER not in entries:
+        listed = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise DatasetError(f"{out}: not empty and not an export (holds {listed}); export into an empty or new folder")
+    (out / "transforms.json").unlink(missing_ok=True)  # first: a half-cleared folder is no export
+    for name in entries:
+        if name not in (MARKER, "transforms.json"):
+            path = out / name
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
 
 
 def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
@@ -47,5 +88,5 @@ def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
                 write_bytes_atomic(out / entry["depth_file_path"], reader.read(row, "depth"))
             frames.append(entry)
     doc = {"camera_model": "OPENCV", "depth_unit_scale_factor": 1e-3, "frames": frames}
-    write_json_atomic(out / "transforms.json", doc)
+    write_json_atomic(out / "transforms.json", doc)  # last: its presence means the export is complete
     return out / "transforms.json"
