@@ -86,7 +86,8 @@ def encode_png16(image: np.ndarray) -> bytes:
 
 def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
     """(H, W) metres to (H, W) uint16 millimetres; beyond 65.535 m counts as invalid (0)."""
-    mm = np.rint(depth_m / DEPTH_SCALE)
+    with np.errstate(over="ignore"):  # past float32's range: inf, invalid like any other far value
+        mm = np.rint(depth_m / DEPTH_SCALE)
     mm[(mm > 65535) | ~np.isfinite(mm) | (mm < 0)] = 0
     return mm.astype(np.uint16)
 

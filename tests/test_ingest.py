@@ -259,7 +259,7 @@ def test_a_depth_unit_scale_that_is_not_a_positive_number_is_refused(exported, t
     assert "transforms.json" in line and "depth_unit_scale_factor" in line
 
 
-@pytest.mark.parametrize("scale", [1.0, 1e300, 1e-7])  # metres for millimetres; absurd; below 1 mm
+@pytest.mark.parametrize("scale", [1.0, 5e33, 1e300, 1e-7])  # metres for millimetres; past float32 (numpy warned); below 1 mm
 def test_a_depth_unit_scale_that_loses_most_depth_is_refused_naming_the_frame(exported, tmp_path, scale):
     edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", scale))
     line = one_line(ingest_tj(exported, tmp_path / "d"))
