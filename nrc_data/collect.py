@@ -23,7 +23,7 @@ from .sim.objects import CLASS_NAMES
 from .sim.render import BoxRenderer
 from .sim.scene import make_scene, scene_rng
 
-MAX_SCENES = 1_000_000
+MAX_SCENES = 1_000_000  # scene ids in keys (s000000) and shard names hold 6 digits
 SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames
 
 

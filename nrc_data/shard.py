@@ -117,7 +117,7 @@ class FrameIndex:
         cam2world = flat.reshape(-1, 4, 4).astype(np.float64)
         rigid = rigid_mask(cam2world)
         if not rigid.all():  # angles, baselines and co-visibility assume rigid poses
-            raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))]} "
+            raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))].as_py()} "
                                f"has a cam2world that is not a rigid transform; see nrc-data verify {root}")
         return cls(table, scene, video, t, cam2world,
                    has_depth=table.column("depth_offset").null_count == 0 and len(table) > 0,

@@ -19,8 +19,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
+from .camera import check_pinhole, rigid_mask
 from .fileio import sha256_file
-from .camera import rigid_mask
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
 from .manifest_check import manifest_problems
 from .tar import TarFormatError, iter_samples_in
@@ -176,6 +176,13 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
         return [f"{where}: index row's pose or size differs from the record"]
     if not rigid_mask(pose)[0]:
         return [f"{where}: record's cam2world is not a rigid transform"]
+    K = np.array(record["K"], np.float64)
+    if not np.allclose([row["fx"], row["fy"], row["cx"], row["cy"]], K[[0, 1, 0, 1], [0, 1, 2, 2]], rtol=1e-9):
+        return [f"{where}: index row's fx fy cx cy differ from the record's K"]
+    try:
+        check_pinhole(K)
+    except ValueError as e:
+        return [f"{where}: record's K: {e}"]
     if decode:
         rgb = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
         return _check_images(f, where, members, [rgb, "depth.png", "inst.png"], (record["height"], record["width"]),

@@ -28,16 +28,17 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0) -> Path:
+def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None) -> Path:
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
-    of depth 2 m (or no depth), random colours; for tests with known answers."""
+    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
+    with known answers."""
     import numpy as np
 
     from nrc_data.camera import intrinsics_from_fov
     from nrc_data.frames import DEPTH_SCALE, Frame, FrameStore
 
     w, h = size
-    K = intrinsics_from_fov(w, h, fov)
+    K = np.asarray(intrinsics_from_fov(w, h, fov) if K is None else K, float)
     rng = np.random.default_rng(0)
     store = FrameStore(root)
     store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
@@ -111,3 +112,19 @@ def start_paused_run(pause_at: str, gate: Path, *args):
         time.sleep(0.01)
     assert proc.poll() is None and reached.exists(), proc.communicate()
     return proc
+
+
+def refused_while_another_runs(run, pause_at: str, gate: Path, first: list, second: list) -> str:
+    """Start ``nrc-data FIRST`` paused at ``pause_at`` (holding its --out), run ``SECOND`` with
+    ``run`` meanwhile, then let the first finish; return the second's output line. The second
+    must fail with one line and exit status 2, the first succeed."""
+    proc = start_paused_run(pause_at, gate, *first)
+    try:
+        result = run(*second)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+    finally:
+        gate.touch()
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return lines[0]

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import TINY, start_paused_run, tiny_config, tree_bytes
+from conftest import TINY, refused_while_another_runs, tiny_config, tree_bytes
 from nrc_data.collect import collect
 from nrc_data.merge import merge
 
@@ -183,20 +183,25 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
 
 
 def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tmp_path):
-    out, gate = tmp_path / "d", tmp_path / "gate"
-    first = start_paused_run("nrc_data.collect:render_scene", gate, "collect", "--out", out, *ARGS, "--no-progress")
-    try:
-        other = [*ARGS[:4], "--actions", 5, *ARGS[6:]]  # other arguments: it would claim the directory
-        result = run("collect", "--out", out, *other, "--no-progress")
-        lines = result.output.strip().splitlines()
-        assert result.exit_code == 2 and len(lines) == 1, result.output
-        assert str(out) in lines[0] and "in use by another run" in lines[0] and "nrc-data collect" in lines[0]
-    finally:
-        gate.touch()
-        _, err = first.communicate(timeout=300)
-    assert first.returncode == 0, err
+    out = tmp_path / "d"
+    other = [*ARGS[:4], "--actions", 5, *ARGS[6:]]  # other arguments: it would claim the directory
+    line = refused_while_another_runs(run, "nrc_data.collect:render_scene", tmp_path / "gate",
+                                      ["collect", "--out", out, *ARGS, "--no-progress"],
+                                      ["collect", "--out", out, *other, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data collect" in line
     assert run("verify", out).exit_code == 0
     assert tree_bytes(out) == tree_bytes(tiny_dataset)
+
+
+@pytest.mark.parametrize("K", [[[40.0, 0.5, 24.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]],   # skew
+                               [[40.0, 0.0, 24.0], [0.0, 40.0, 24.0], [0.0, 0.1, 1.0]]])  # last row
+def test_verify_refuses_intrinsics_that_the_index_cannot_hold(tmp_path, K):
+    from conftest import write_frames
+    from nrc_data.camera import pose_from_heading
+
+    root = write_frames(tmp_path / "d", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, size=(48, 48), K=K)
+    result = run("verify", root)
+    assert result.exit_code == 1 and "s000000_v00_t0000: record's K" in result.output, result.output
 
 
 def _edit_manifest(root, path, value):

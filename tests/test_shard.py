@@ -12,7 +12,7 @@ import webdataset as wds
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import start_paused_run, tree_bytes, write_frames
+from conftest import refused_while_another_runs, start_paused_run, tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
 from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
 from nrc_data.preview import warp_source_to_target
@@ -269,18 +269,11 @@ def test_bench_loader_prints_one_json_line_of_its_figures(tiny_pairs):
 
 
 def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
-    out, gate = tmp_path / "p", tmp_path / "gate"
-    first = start_paused_run("nrc_data.shard:write_pair_shard", gate, "shard", tiny_dataset, "--out", out, *TINY_ARGS,
-                             "--no-progress")
-    try:
-        result = run("shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress")
-        lines = result.output.strip().splitlines()
-        assert result.exit_code == 2 and len(lines) == 1, result.output
-        assert str(out) in lines[0] and "in use by another run" in lines[0] and "nrc-data shard" in lines[0]
-    finally:
-        gate.touch()
-        _, err = first.communicate(timeout=300)
-    assert first.returncode == 0, err
+    out = tmp_path / "p"
+    line = refused_while_another_runs(run, "nrc_data.shard:write_pair_shard", tmp_path / "gate",
+                                      ["shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress"],
+                                      ["shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data shard" in line
     assert run("verify", out).exit_code == 0
     assert tree_bytes(out) == tree_bytes(tiny_pairs)
 

@@ -45,7 +45,7 @@ class ImportReport:
     """the largest max |R^T R - I| of a source pose"""
     largest_deviation_frame: str = ""
 
-    def add_pose(self, matrix, name: str) -> np.ndarray:
+    def checked_pose(self, matrix, name: str) -> np.ndarray:
         """The (4, 4) pose ``matrix`` orthonormalised, its deviation recorded; IngestError naming
         frame ``name`` unless it is a rigid transform."""
         try:
@@ -59,6 +59,7 @@ class ImportReport:
         return pose
 
     def lines(self) -> list[str]:
+        """One line per kind of thing left out or repaired (none when nothing was)."""
         out = []
         if self.skipped:
             out.append(f"skipped {len(self.skipped)} frame(s), first: {self.skipped[0]}")

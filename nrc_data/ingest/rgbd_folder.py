@@ -70,7 +70,7 @@ def _pose(files: FrameFiles, name: str, report: ImportReport) -> np.ndarray:
         matrix = np.loadtxt(files.pose, dtype=np.float64)
     except ValueError as e:
         raise IngestError(f"{name}: {files.pose.name} is not a 4x4 matrix ({e})") from None
-    return report.add_pose(matrix, name)  # ScanNet marks lost tracking with -inf poses
+    return report.checked_pose(matrix, name)  # ScanNet marks lost tracking with -inf poses
 
 
 def read_frames(src: Path, K: np.ndarray, skip_invalid: bool, report: ImportReport) -> Iterator[SourceFrame]:

@@ -139,7 +139,7 @@ def _read_frame(doc: dict, entry: dict, base: Path, name: str, depth_scale: floa
         depth = read_depth_png(depth_path, name, depth_scale)
         if dist is not None:
             depth = undistort(depth, K, dist, cv2.INTER_NEAREST)  # never blend depths
-    pose = report.add_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, name)
+    pose = report.checked_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, name)
     return SourceFrame(name, rgb, depth, K, pose)
 
 
