@@ -17,11 +17,13 @@ import numpy as np
 
 from .camera import intrinsics_from_fov, pose_from_heading
 from .frames import DEPTH_SCALE, Frame, FrameStore
+from .lock import output_lock
 from .planner import FreeSpace, PlannerConfig, plan_video, start_states
 from .sim.objects import CLASS_NAMES
 from .sim.render import BoxRenderer
 from .sim.scene import make_scene, scene_rng
 
+MAX_SCENES = 1_000_000  # scene ids in keys (s000000) and shard names hold 6 digits
 SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames
 
 
@@ -44,9 +46,11 @@ class CollectConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8)):
+        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8), ("seed", 0)):
             if getattr(self, name) < low:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+        if self.scenes > MAX_SCENES:
+            raise ValueError(f"--scenes must be at most {MAX_SCENES} (keys and shard names hold 6 digits), got {self.scenes}")
         if self.resolution > 4096:
             raise ValueError(f"--resolution must be at most 4096, got {self.resolution}")
         if self.videos_per_scene > 100:
@@ -137,11 +141,17 @@ def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None, wo
     """Collect the scenes of ``scene_range`` (default: all) into ``root``; return the manifest.
 
     Scenes already complete in ``root`` are skipped. ``progress(done_frames, total_frames)`` is
-    called as frames are written.
+    called as frames are written. ``root`` is locked for the run (lock.DirectoryBusy if another
+    run holds it).
     """
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
-    scene_range = range(cfg.scenes) if scene_range is None else scene_range
+    with output_lock(root, "nrc-data collect"):
+        return _collect(root, cfg, range(cfg.scenes) if scene_range is None else scene_range, workers, progress)
+
+
+def _collect(root: Path, cfg: CollectConfig, scene_range: range, workers: int,
+             progress: Callable[[int, int], None] | None) -> dict:
     store = FrameStore(root)
     store.claim(cfg.generator())
     store.shards.remove_stale_temps("frames")

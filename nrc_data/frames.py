@@ -86,9 +86,17 @@ def encode_png16(image: np.ndarray) -> bytes:
 
 def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
     """(H, W) metres to (H, W) uint16 millimetres; beyond 65.535 m counts as invalid (0)."""
-    mm = np.rint(depth_m / DEPTH_SCALE)
+    with np.errstate(over="ignore"):  # past float32's range: inf, invalid like any other far value
+        mm = np.rint(depth_m / DEPTH_SCALE)
     mm[(mm > 65535) | ~np.isfinite(mm) | (mm < 0)] = 0
     return mm.astype(np.uint16)
+
+
+def depth_range_loss(depth_m: np.ndarray) -> tuple[int, int]:
+    """(valid, lost) of a (H, W) metres map: its depths > 0 (inf included, NaN not), and how
+    many of those ``depth_to_png16`` stores as 0 = no depth (past 65.535 m, or under 0.5 mm)."""
+    valid = depth_m > 0
+    return int(valid.sum()), int((valid & (depth_to_png16(depth_m) == 0)).sum())
 
 
 def decode_rgb(data: bytes) -> np.ndarray:

@@ -1,6 +1,8 @@
 """``nrc-data shard``: turn a frame dataset into posed frame-pair shards.
 
-Four steps, each resumable:
+Every frame shard is first checked against the source manifest's sha256 (in parallel; sha256 runs
+at ~450 MB/s per core here): a damaged frame must never become pairs, where a JPEG's damage would
+be invisible behind the pair shard's own, fresh sha256. Then four steps, each resumable:
 
 1. plan: sliding windows over every video, pairs drawn per window with the seed, the angle
    filter (index rows only, no image is read);
@@ -28,8 +30,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
+from .camera import rigid_mask
 from .fileio import atomic_path, sha256_file, write_json_atomic
 from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
+from .lock import output_lock
 from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
 from .store import ShardStore
 
@@ -64,6 +68,9 @@ class ShardConfig:
         for name in ("stride", "pairs_per_window", "pairs_per_shard"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.pairs_per_window > self.window * (self.window - 1):
+            raise ValueError(f"--pairs-per-window {self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
+                             f"ordered pairs of a window of {self.window}")
         if self.max_angle is not None and not 0 <= self.max_angle <= 180:
             raise ValueError(f"--max-angle must be in [0, 180] degrees, got {self.max_angle}")
         if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
@@ -107,7 +114,12 @@ class FrameIndex:
         if not np.array_equal(order, np.arange(len(order))):
             table, scene, video, t = table.take(order), scene[order], video[order], t[order]
         flat = table.column("cam2world").combine_chunks().flatten().to_numpy()
-        return cls(table, scene, video, t, flat.reshape(-1, 4, 4).astype(np.float64),
+        cam2world = flat.reshape(-1, 4, 4).astype(np.float64)
+        rigid = rigid_mask(cam2world)
+        if not rigid.all():  # angles, baselines and co-visibility assume rigid poses
+            raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))].as_py()} "
+                               f"has a cam2world that is not a rigid transform; see nrc-data verify {root}")
+        return cls(table, scene, video, t, cam2world,
                    has_depth=table.column("depth_offset").null_count == 0 and len(table) > 0,
                    has_inst=table.column("inst_offset").null_count == 0 and len(table) > 0)
 
@@ -126,16 +138,34 @@ class FrameIndex:
         return table.take(pa.array(indices, pa.int64())).to_pydict()
 
 
+# --- 0. check the source ------------------------------------------------------------------------
+
+def check_frame_shards(data_root: Path, source: dict, workers: int = 1, progress: Progress | None = None) -> None:
+    """DatasetError naming the first frame shard of the manifest ``source`` that is missing or
+    whose bytes differ from its sha256."""
+    entries = source["shards"]
+    jobs = ((str(data_root), entry["path"], entry["sha256"]) for entry in entries)
+    report = progress or (lambda stage, done, total: None)
+    _run_jobs(_check_frame_shard, jobs, len(entries), workers, lambda done: report("check", done, len(entries)))
+
+
+def _check_frame_shard(data_root: str, rel: str, sha256: str) -> None:
+    path, manifest = Path(data_root) / rel, Path(data_root) / "manifest.json"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing (listed in {manifest})")
+    if sha256_file(path) != sha256:
+        raise DatasetError(f"{path}: sha256 differs from {manifest}'s (a damaged or changed frame shard); "
+                           f"no pairs are made from it, see nrc-data verify {data_root}")
+
+
 # --- 1. plan -----------------------------------------------------------------------------------
 
 def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> dict[str, np.ndarray]:
     """Candidate pairs as arrays: src, tgt (frame rows), scene, video, angle_deg, baseline_m.
 
     Video (scene, video) draws with its own generator, so its pairs never depend on others."""
+    check_window(index, cfg)
     videos = index.videos()
-    longest = max((n for *_, n in videos), default=0)
-    if longest < cfg.window:
-        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
     chunks = []
     for scene, video, first, n in videos:
         pairs = draw_pairs(n, cfg.window, cfg.stride, cfg.pairs_per_window, np.random.default_rng([cfg.seed, scene, video]))
@@ -148,6 +178,13 @@ def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> dict[str, np.ndarray
         "angle_deg": np.round(optical_axis_angles(index.cam2world[src], index.cam2world[tgt]), 4),
         "baseline_m": np.round(baselines(index.cam2world[src], index.cam2world[tgt]), 5),
     }
+
+
+def check_window(index: FrameIndex, cfg: ShardConfig) -> None:
+    """ValueError unless some video is at least a window long."""
+    longest = max((n for *_, n in index.videos()), default=0)
+    if longest < cfg.window:
+        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
 
 
 def select(plan: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
@@ -347,17 +384,25 @@ def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameInde
 # --- the whole command ------------------------------------------------------------------------
 
 def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progress: Progress | None = None) -> dict:
-    """Shard the frame dataset at ``data_root`` into ``out``; return the pair manifest."""
+    """Shard the frame dataset at ``data_root`` into ``out`` (locked meanwhile: lock.DirectoryBusy
+    if another run holds it); return the pair manifest."""
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
     data_root, out = Path(data_root), Path(out)
-    report = progress or (lambda stage, done, total: None)
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
     fields = _fields(cfg, index, data_root)
+    check_window(index, cfg)  # bad arguments before the frame shards' check
+    with output_lock(out, "nrc-data shard"):
+        return _shard(data_root, out, cfg, source, index, fields, workers, progress or (lambda stage, done, total: None))
+
+
+def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: FrameIndex, fields: list[str],
+           workers: int, report: Progress) -> dict:
     config = cfg.record(fields)
     store = ShardStore(out, "pairs")
     _claim(out, config, sha256_file(data_root / "manifest.json"))
+    check_frame_shards(data_root, source, workers, report)
     splits = split_scenes(sorted({int(s) for s in index.scene}), dict(cfg.split), cfg.seed)
     ordered = _load_or_make_plan(data_root, out, index, cfg, splits, workers, report)
     store.remove_stale_temps(*splits)

@@ -2,8 +2,9 @@
 
 Every shard: present, its size and sha256 as listed, its tar well formed, its samples as many
 as listed, each sample's fields complete and its json record valid, and each index row
-pointing at exactly the bytes of its field. Problems are collected, one line each, naming the
-file and what is wrong.
+pointing at exactly the bytes of its field; the manifest's own figures (counts, scene ranges,
+settings) against the index (``manifest_check``). Problems are collected, one line each,
+naming the file and what is wrong.
 """
 
 from __future__ import annotations
@@ -14,11 +15,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
+from .camera import check_pinhole, rigid_mask
 from .fileio import sha256_file
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
+from .manifest_check import manifest_problems
 from .tar import TarFormatError, iter_samples_in
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
@@ -44,7 +48,12 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     manifest = load_manifest(root)
     kind = manifest["kind"]
     report = Report(kind, shards=len(manifest["shards"]))
-    rows_by_shard = _check_index(root, manifest, report)
+    table = _check_index(root, manifest, report)
+    if table is not None:
+        report.problems.extend(manifest_problems(manifest, table, str(root / "manifest.json")))
+    rows_by_shard: dict[str, list[dict]] = {}
+    for row in table.to_pylist() if table is not None else []:
+        rows_by_shard.setdefault(row["shard"], []).append(row)
     jobs = [(str(root), kind, entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
@@ -68,12 +77,13 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 SHARD_GLOB = {"frames": "frames/*.tar", "pairs": "*/*.tar"}
 
 
-def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[dict]]:
+def _check_index(root: Path, manifest: dict, report: Report) -> pa.Table | None:
+    """The index, if it can be read; its problems added to ``report``."""
     entry = manifest["index"]
     path = root / entry["path"]
     if not path.is_file():
         report.problems.append(f"{path}: missing (listed in the manifest)")
-        return {}
+        return None
     if sha256_file(path) != entry["sha256"]:
         report.problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
     try:
@@ -81,16 +91,13 @@ def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[d
         schemas.check_index_schema(table.schema, manifest["kind"], str(path))
     except (OSError, schemas.SchemaError, ValueError) as e:
         report.problems.append(f"{path}: unreadable index: {e}")
-        return {}
+        return None
     if table.num_rows != entry["rows"]:
         report.problems.append(f"{path}: {table.num_rows} rows, the manifest says {entry['rows']}")
-    by_shard: dict[str, list[dict]] = {}
-    for row in table.to_pylist():
-        by_shard.setdefault(row["shard"], []).append(row)
     listed = {e["path"] for e in manifest["shards"]}
-    for shard in sorted(set(by_shard) - listed):
+    for shard in sorted(set(table.column("shard").unique().to_pylist()) - listed):
         report.problems.append(f"{path}: rows point at {shard}, which the manifest does not list")
-    return by_shard
+    return table
 
 
 def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
@@ -162,9 +169,20 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
         return problems
     if frame_key(record["scene"], record["video"], record["t"]) != key:
         return [f"{where}: record says scene {record['scene']} video {record['video']} t {record['t']}, key disagrees"]
-    pose = np.array(record["cam2world"], np.float32).ravel()
-    if not np.allclose(np.array(row["cam2world"], np.float32), pose) or (row["width"], row["height"]) != (record["width"], record["height"]):
+    pose = np.array(record["cam2world"], np.float64).ravel()  # float64: a wild value must not warn in a cast
+    with np.errstate(invalid="ignore"):
+        same_pose = np.allclose(np.array(row["cam2world"], np.float64), pose, rtol=1e-6, atol=1e-6)  # the row is float32
+    if not same_pose or (row["width"], row["height"]) != (record["width"], record["height"]):
         return [f"{where}: index row's pose or size differs from the record"]
+    if not rigid_mask(pose)[0]:
+        return [f"{where}: record's cam2world is not a rigid transform"]
+    K = np.array(record["K"], np.float64)
+    if not np.allclose([row["fx"], row["fy"], row["cx"], row["cy"]], K[[0, 1, 0, 1], [0, 1, 2, 2]], rtol=1e-9):
+        return [f"{where}: index row's fx fy cx cy differ from the record's K"]
+    try:
+        check_pinhole(K)
+    except ValueError as e:
+        return [f"{where}: record's K: {e}"]
     if decode:
         rgb = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
         return _check_images(f, where, members, [rgb, "depth.png", "inst.png"], (record["height"], record["width"]),

@@ -28,16 +28,17 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0) -> Path:
+def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None) -> Path:
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
-    of depth 2 m (or no depth), random colours; for tests with known answers."""
+    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
+    with known answers."""
     import numpy as np
 
     from nrc_data.camera import intrinsics_from_fov
     from nrc_data.frames import DEPTH_SCALE, Frame, FrameStore
 
     w, h = size
-    K = intrinsics_from_fov(w, h, fov)
+    K = np.asarray(intrinsics_from_fov(w, h, fov) if K is None else K, float)
     rng = np.random.default_rng(0)
     store = FrameStore(root)
     store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
@@ -73,3 +74,57 @@ def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
     return run / "checkpoints" / "last.pt"
+
+
+# A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:
+# a run caught mid-way (holding its --out) at a known point, for tests of two runs at once.
+_PAUSED_RUN = """
+import importlib, pathlib, sys, time
+module, name, gate = sys.argv[1:4]
+mod = importlib.import_module(module)
+original = getattr(mod, name)
+def paused(*args, **kwargs):
+    pathlib.Path(gate + ".reached").touch()
+    while not pathlib.Path(gate).exists():
+        time.sleep(0.01)
+    return original(*args, **kwargs)
+setattr(mod, name, paused)
+from cli.data import main
+main(sys.argv[4:], prog_name="nrc-data")
+"""
+
+
+def start_paused_run(pause_at: str, gate: Path, *args):
+    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function")
+    until the file ``gate`` exists; return it once it waits there."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    module, name = pause_at.split(":")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(gate), *map(str, args)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    reached = Path(f"{gate}.reached")
+    deadline = time.time() + 120
+    while not reached.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    assert proc.poll() is None and reached.exists(), proc.communicate()
+    return proc
+
+
+def refused_while_another_runs(run, pause_at: str, gate: Path, first: list, second: list) -> str:
+    """Start ``nrc-data FIRST`` paused at ``pause_at`` (holding its --out), run ``SECOND`` with
+    ``run`` meanwhile, then let the first finish; return the second's output line. The second
+    must fail with one line and exit status 2, the first succeed."""
+    proc = start_paused_run(pause_at, gate, *first)
+    try:
+        result = run(*second)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+    finally:
+        gate.touch()
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return lines[0]

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import TINY, tiny_config, tree_bytes
+from conftest import TINY, refused_while_another_runs, tiny_config, tree_bytes
 from nrc_data.collect import collect
 from nrc_data.merge import merge
 
@@ -97,6 +97,8 @@ def test_verify_refuses_what_is_not_a_dataset(tmp_path):
     (["--scene-range", "2:9"], "--scene-range"),
     (["--scene-range", "a:b"], "--scene-range"),
     (["--workers", "0"], "--workers"),
+    (["--scenes", str(10**20)], "--scenes must be at most 1000000"),  # hung building its scene list
+    (["--seed", "-1"], "--seed must be at least 0"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
@@ -178,3 +180,56 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
         collect(tmp_path / "d", tiny_config(scenes=1, actions=2))
     monkeypatch.undo()
     collect(tmp_path / "d", tiny_config(scenes=1, actions=3))  # other arguments, nothing finished: fine
+
+
+def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tmp_path):
+    out = tmp_path / "d"
+    other = [*ARGS[:4], "--actions", 5, *ARGS[6:]]  # other arguments: it would claim the directory
+    line = refused_while_another_runs(run, "nrc_data.collect:render_scene", tmp_path / "gate",
+                                      ["collect", "--out", out, *ARGS, "--no-progress"],
+                                      ["collect", "--out", out, *other, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data collect" in line
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_dataset)
+
+
+@pytest.mark.parametrize("K", [[[40.0, 0.5, 24.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]],   # skew
+                               [[40.0, 0.0, 24.0], [0.0, 40.0, 24.0], [0.0, 0.1, 1.0]]])  # last row
+def test_verify_refuses_intrinsics_that_the_index_cannot_hold(tmp_path, K):
+    from conftest import write_frames
+    from nrc_data.camera import pose_from_heading
+
+    root = write_frames(tmp_path / "d", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, size=(48, 48), K=K)
+    result = run("verify", root)
+    assert result.exit_code == 1 and "s000000_v00_t0000: record's K" in result.output, result.output
+
+
+def _edit_manifest(root, path, value):
+    manifest = json.loads((root / "manifest.json").read_text())
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "scenes"), 9), (("counts", "videos"), 11), (("counts", "frames"), 70), (("scene_ranges",), [[0, 9]]),
+    (("generator", "actions"), 300), (("generator", "resolution"), 256), (("generator", "videos_per_scene"), 3),
+    (("generator", "scenes"), 2), (("generator", "fov"), 60.0),
+])
+def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_dataset, tmp_path, path, value):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    _edit_manifest(root, path, value)
+    result = run("verify", root)
+    assert result.exit_code == 1, result.output
+    assert f"{root / 'manifest.json'}: {'.'.join(path)} is" in result.output
+    result = run("stats", root, "--sample", 0)
+    assert result.exit_code == 0, result.output
+    assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output
+
+
+def test_stats_refuses_a_negative_sample(tiny_dataset):
+    result = run("stats", tiny_dataset, "--sample", -1)  # it dropped the class statistics silently
+    assert result.exit_code == 2 and "--sample must be at least 0" in result.output
+    assert len(result.output.strip().splitlines()) == 1

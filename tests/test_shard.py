@@ -2,6 +2,7 @@
 
 import json
 import shutil
+import signal
 
 import cv2
 import numpy as np
@@ -11,7 +12,7 @@ import webdataset as wds
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import tree_bytes, write_frames
+from conftest import refused_while_another_runs, start_paused_run, tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
 from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
 from nrc_data.preview import warp_source_to_target
@@ -265,3 +266,102 @@ def test_bench_loader_prints_one_json_line_of_its_figures(tiny_pairs):
         assert figures[name] > 0, name
     assert figures["pairs_per_s"]["0"] > 0
     assert figures["ratio_vs_decode_limit"] > 0
+
+
+def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
+    out = tmp_path / "p"
+    line = refused_while_another_runs(run, "nrc_data.shard:write_pair_shard", tmp_path / "gate",
+                                      ["shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress"],
+                                      ["shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data shard" in line
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
+    out = tmp_path / "p"
+    first = start_paused_run("nrc_data.shard:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
+                             *TINY_ARGS, "--no-progress")
+    first.send_signal(signal.SIGKILL)  # mid-run, holding the lock, plan and co-visibility written
+    assert first.wait() == -signal.SIGKILL
+    result = run("shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_damaged_frame_shard_is_refused_naming_it_before_any_pair_is_made(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = pq.read_table(data / "frames.parquet").to_pylist()[30]  # a frame of scene 1
+    tar = data / row["shard"]
+    damaged = bytearray(tar.read_bytes())
+    damaged[row["rgb_offset"] + row["rgb_size"] // 2] ^= 0x04  # inside a JPEG: it would still decode
+    tar.write_bytes(bytes(damaged))
+    result = run("shard", data, "--out", tmp_path / "p", *TINY_ARGS, "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert f"{tar}: sha256 differs" in lines[0]
+    assert not list((tmp_path / "p").glob("*/*.tar")) and not (tmp_path / "p/parts/covisibility").exists()
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "train"), 99), (("counts", "pairs"), 45), (("counts", "after_covisibility_filter"), 99),
+    (("splits", "train"), [0, 1]), (("config", "window"), 2), (("config", "max_angle"), 1.0),
+    (("config", "min_covisibility"), 0.99), (("config", "fields"), ["rgb"]),
+])
+def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_pairs, tmp_path, path, value):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    manifest = json.loads((out / "manifest.json").read_text())
+    truth = {name: manifest["counts"][name] for name in ("pairs", *manifest["splits"])}
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    result = run("verify", out)
+    assert result.exit_code == 1, result.output
+    assert f"{out / 'manifest.json'}: {'.'.join(path)}" in result.output
+    result = run("stats", out)
+    assert result.exit_code == 0, result.output
+    assert f"pairs {truth['pairs']} " in result.output
+    for name in manifest["splits"]:
+        assert f"{name:<6} {truth[name]:>9} pairs" in result.output
+
+
+def test_preview_names_the_shard_and_pair_of_a_broken_record(tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    row = pq.read_table(out / "pairs.parquet").to_pylist()[0]
+    tar = out / row["shard"]
+    data = bytearray(tar.read_bytes())
+    data[row["json_offset"]:row["json_offset"] + row["json_size"]] = b"{" * row["json_size"]
+    tar.write_bytes(bytes(data))
+    result = run("preview", out, "--out", tmp_path / "sheet.png", "--split", row["split"])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert f"{tar}: pair {row['key']}" in lines[0]
+
+
+@pytest.mark.parametrize("name,magic", [("sheet.jpg", b"\xff\xd8"), ("sheet.jpeg", b"\xff\xd8"), ("sheet.png", b"\x89PNG")])
+def test_preview_encodes_by_the_extension(tiny_pairs, tmp_path, name, magic):
+    result = run("preview", tiny_pairs, "--out", tmp_path / name, "--n", 2)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / name).read_bytes().startswith(magic)  # a .jpg held PNG bytes
+
+
+@pytest.mark.parametrize("name", ["sheet.gif", "sheet"])
+def test_preview_refuses_an_extension_it_cannot_write(tiny_pairs, tmp_path, name):
+    result = run("preview", tiny_pairs, "--out", tmp_path / name, "--n", 2)
+    assert result.exit_code == 2 and "--out" in result.output and ".png" in result.output
+    assert not (tmp_path / name).exists()
+
+
+@pytest.mark.parametrize("scale", [1.5, 1e300])  # a scaled rotation; one that overflows float32 (numpy warned)
+def test_a_frame_pose_that_is_not_rigid_is_named_by_verify_and_refused_by_shard(tmp_path, scale):
+    poses = [pose_from_heading([0.25 * i, 1.5, 0], 30.0 * i) for i in range(6)]
+    poses[2][:3, :3] *= scale
+    data = write_frames(tmp_path / "d", poses)
+    result = run("verify", data)
+    assert result.exit_code == 1 and "s000000_v00_t0002" in result.output and "Warning" not in result.output, result.output
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 3, "--split", "train=1", "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert "frames.parquet: frame s000000_v00_t0002" in lines[0] and "not a rigid transform" in lines[0]
