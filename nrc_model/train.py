@@ -201,8 +201,11 @@ def log_row(path: Path, row: dict) -> None:
 
 # --- the loop -------------------------------------------------------------------------------------
 
-def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None) -> dict:
-    """Train; return the last metrics row. ``progress(row)`` is called after every step."""
+def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
+          stop: Callable[[dict], bool] | None = None) -> dict:
+    """Train; return the last metrics row. ``progress(row)`` is called after every step;
+    ``stop(row)`` too, before that step's checkpoint: True ends training there, with
+    checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank)."""
     out = Path(cfg.out)
     device, rank, world = setup_device(cfg)
     master = rank == 0
@@ -247,12 +250,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
         truncate_metrics(out / "metrics.jsonl", start)
         write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg), "model": mcfg.to_dict(),
                                                 "world_size": world})
-    step, row = start, {}
+    step, row, stopping = start, {}, False
     interrupted = _InterruptFlag()
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if cfg.amp and device.type == "cuda" else contextlib.nullcontext()
     try:
         epoch = start  # a resumed run draws fresh data: a new epoch seed per resume point
-        while step < cfg.steps and not interrupted.set:
+        while step < cfg.steps and not interrupted.set and not stopping:
             loader.set_epoch(epoch)
             epoch += 1
             for batch in loader:
@@ -267,15 +270,16 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
                 pairs_per_s = cfg.batch_size * world / (time.perf_counter() - tic)
                 row = {"step": step, "loss": float(result["loss"].detach()), "psnr": float(result["psnr"]),
                        "active_codes": model.codebook.active_codes(), "pairs_per_s": round(pairs_per_s, 2)}
+                stopping = stop is not None and stop(row)
                 if master:
                     log_row(out / "metrics.jsonl", row)
-                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                    if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
                         save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg)
                         if step % cfg.checkpoint_every == 0:
                             save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg)
                 if progress:
                     progress(row)
-                if step >= cfg.steps or interrupted.set:
+                if step >= cfg.steps or interrupted.set or stopping:
                     break
     except Exception:
         if not interrupted.set:  # a real error; an interrupted loader's workers also end here

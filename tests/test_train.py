@@ -65,6 +65,15 @@ def test_resume_continues_without_repeating_a_step(tiny_pairs, tmp_path):
     assert load_checkpoint(run / "checkpoints/last.pt")["step"] == 12
 
 
+def test_stop_ends_training_at_its_step_with_a_checkpoint_there(tiny_pairs, tmp_path):
+    run = tmp_path / "run"
+    last = train(tiny(tiny_pairs, run, steps=50), stop=lambda row: row["step"] == 3)
+    assert last["step"] == 3 and [r["step"] for r in rows(run)] == [1, 2, 3]
+    assert load_checkpoint(run / "checkpoints/last.pt")["step"] == 3  # not a multiple of checkpoint_every
+    train(tiny(tiny_pairs, run, steps=5), resume=True)
+    assert [r["step"] for r in rows(run)] == [1, 2, 3, 4, 5]
+
+
 def test_a_config_file_and_flags_merge_section_by_section(tiny_pairs, tmp_path):
     (tmp_path / "c.json").write_text(json.dumps({"steps": 7, "model": {"codebook": {"lam": 20.0}}}))
     cfg = resolve_config({"shards": str(tiny_pairs), "out": str(tmp_path), "model": {"render": {"coarse": 8}}},
