@@ -101,20 +101,42 @@ def with_split_options(fn):
 @main.command()
 @with_split_options
 @click.option("--out", required=True, help="output directory")
+@click.option("--verbose", is_flag=True, help="also print the per-class table (OUT/classes.json)")
 @one_line_errors
-def segment(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
+def segment(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out, verbose):
     """Unsupervised segmentation: each frame's feature cells assigned to the nearest active
-    code. Writes OUT/masks/<key>.png (16-bit code per pixel), OUT/vis/<key>.png (image, ground
-    truth, prediction) and OUT/metrics.json (ARI, FG-ARI, per frame, baselines)."""
-    from nrc_model.evaluate import segment as run
+    code, scored with the baselines (k-means on colour fitted over all frames, per-frame
+    k-means on colour and on colour + position, random). Writes OUT/masks/<key>.png (16-bit
+    code per pixel), OUT/vis/<key>.png (image, ground truth, prediction), OUT/metrics.json
+    (ARI and FG-ARI against instances and classes, per frame and mean; NMI and purity against
+    classes over all frames pooled), OUT/classes.json (per class: its code, the code's share
+    of it and purity) and OUT/categories.png (the most used codes' crops, from different
+    scenes, with their majority class)."""
+    from nrc_model.eval.segment import segment as run
 
     bar = ProgressBar("segment", "frame", enabled=not no_progress)
     metrics = run(checkpoint, frames, out, split_from=split_from, split=split, protocol=protocol,
                   max_frames=max_frames, device=device, progress=bar)
     bar.close()
-    click.echo(format_table([("NRC", metrics["ari"], metrics["fg_ari"])] +
-                            [(name, b["ari"], b["fg_ari"]) for name, b in metrics["baselines"].items()],
-                            ("method", "ARI", "FG-ARI")))
+    click.echo(segment_table(metrics))
+    if verbose:
+        classes = json.loads((Path(out) / "classes.json").read_text())["classes"]
+        click.echo(f"\nper class, {metrics['frames']} frames pooled (OUT/classes.json):")
+        click.echo(format_table([(c["class_name"], c["share"], c["code"], c["code_share_of_class"], c["code_purity"])
+                                 for c in classes], ("class", "share", "its code", "code's share", "code purity")))
+
+
+def segment_table(metrics: dict, extra: tuple[str, dict] | None = None) -> str:
+    """segment's table of NRC and the baselines; ``extra``: (header, value by method name)."""
+    from nrc_model.eval.segment import table
+
+    header, rows = table(metrics)
+    if extra:
+        header, rows = header + (extra[0],), [r + (extra[1].get(r[0].removesuffix(" *")),) for r in rows]
+    title = f"{metrics['frames']} frames, protocol {metrics['protocol']}, {metrics['active_codes']} active codes"
+    return "\n".join([title, format_table(rows, header),
+                      "ARI, FG-ARI: per frame the better of instance and class level; NMI, purity: all frames pooled",
+                      "* labels per frame, no identity across frames: NMI and purity pool unrelated labels"])
 
 
 @main.command("depth-order")
@@ -127,7 +149,7 @@ def depth_order(checkpoint, frames, split_from, split, protocol, max_frames, dev
     """Depth ordering (the paper's protocol): which of two objects is nearer, from NRC's rendered
     depth over the segment that best overlaps each object. Writes OUT with accuracy, n_pairs
     and the same for a k-means baseline."""
-    from nrc_model.evaluate import depth_order as run
+    from nrc_model.eval.depth_order import depth_order as run
 
     bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
     result = run(checkpoint, frames, out, split_from=split_from, split=split, pairs=pairs, protocol=protocol,
@@ -154,7 +176,7 @@ def format_table(rows, header) -> str:
 def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
     """Draw the codebook: one row per active code with crops of the largest regions assigned
     to it, from different frames (the paper's Figure 1)."""
-    from nrc_model.evaluate import codebook_sheet
+    from nrc_model.eval.figures import codebook_sheet
 
     max_frames = 64 if max_frames is None else max_frames
     click.echo(f"wrote {codebook_sheet(checkpoint, frames, out, split_from, split, max_frames, device=device)}")
@@ -165,7 +187,7 @@ def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device
 @one_line_errors
 def curves(run):
     """Plot RUN/metrics.jsonl (loss, PSNR, active codes over steps) into RUN/curves.png."""
-    from nrc_model.evaluate import curves as draw
+    from nrc_model.eval.figures import curves as draw
 
     click.echo(f"wrote {draw(run)}")
 
@@ -178,7 +200,7 @@ def curves(run):
 def export_features(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out, grid):
     """Frozen per-frame features for downstream policies: the categorical code of every feature
     cell and pooled instance codes, in OUT/features.parquet (with OUT/meta.json)."""
-    from nrc_model.evaluate import export_features as run
+    from nrc_model.eval.features import export_features as run
 
     bar = ProgressBar("export-features", "frame", enabled=not no_progress)
     meta = run(checkpoint, frames, out, split_from, split, max_frames, grid, device, progress=bar)
@@ -191,11 +213,13 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
 @click.option("--depth-order", "do_json", required=True, help="output file of nrc-model depth-order")
 @one_line_errors
 def report(seg_dir, do_json):
-    """One table: ARI, FG-ARI and depth-order accuracy for NRC and the baselines."""
+    """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
+    across frames) and depth-order accuracy, for NRC and the baselines."""
     seg = json.loads((Path(seg_dir) / "metrics.json").read_text())
+    if "ari_class" not in seg:
+        raise ValueError(f"{Path(seg_dir) / 'metrics.json'}: written by an older nrc-model segment; run segment again")
     do = json.loads(Path(do_json).read_text())
-    rows = [("NRC", seg["ari"], seg["fg_ari"], do["accuracy"])]
-    for name, b in seg["baselines"].items():
-        rows.append((name, b["ari"], b["fg_ari"], do["baseline"]["accuracy"] if name == "kmeans_rgb" else None))
-    click.echo(f"{seg['frames']} frames, protocol {seg['protocol']}, {do['n_pairs']} object pairs")
-    click.echo(format_table(rows, ("method", "ARI", "FG-ARI", "depth order")))
+    depth = {"NRC": do["accuracy"], "kmeans_rgb": do["baseline"]["accuracy"]}
+    click.echo(f"{do['n_pairs']} object pairs for depth order")
+    click.echo(segment_table(seg, ("depth order", depth)))
+

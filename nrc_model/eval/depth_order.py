@@ -1,0 +1,102 @@
+"""Depth ordering (the paper's protocol): which of two objects is nearer the camera, from the
+depth NRC's decoder renders and the segment that best overlaps each object."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from nrc_data.camera import pixel_rays
+from nrc_data.fileio import write_json_atomic
+
+from ..model import NRC
+from .baselines import kmeans_labels
+from .codes import frames_with_codes, load_model
+from .frames import Frame, select_frames
+from .metrics import depth_order_accuracy
+from .protocol import check_protocol, protocol_masks
+
+
+
+@torch.no_grad()
+def depth_map(model: NRC, frame: Frame, stride: int = 4, chunk: int = 4096) -> np.ndarray:
+    """(H, W) float32 z-depth (metres) rendered by the decoder from the frame's own view:
+    expected termination depth of rays through every ``stride``-th pixel, upsampled."""
+    device = next(model.parameters()).device
+    h, w = frame.rgb.shape[:2]
+    if stride > min(h, w):
+        raise ValueError(f"--stride {stride} is larger than frame {frame.key} ({w} x {h} px); at most {min(h, w)}")
+    K = np.array(frame.record["K"], np.float64)
+    pose = np.array(frame.record["cam2world"], np.float64)
+    vv, uu = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
+    origins, dirs = pixel_rays(K, pose, uu.ravel(), vv.ravel())
+    t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32, device=device)
+    batch = {"src": t(frame.rgb.transpose(2, 0, 1) / 255.0)[None], "K_src": t(K)[None], "src_cam2world": t(pose)[None]}
+    features = model.encode(batch["src"])
+    depths = []
+    for i in range(0, len(dirs), chunk):
+        result = model.render_rays(features, batch, t(origins[i:i + chunk])[None], t(dirs[i:i + chunk])[None])
+        depths.append(result.get("fine_depth", result["coarse_depth"])[0].cpu().numpy())
+    along = np.concatenate(depths)
+    z = along * (dirs @ pose[:3, 2])  # distance along the unit ray -> z-depth
+    small = z.reshape(vv.shape).astype(np.float32)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)
+
+
+def object_depths(frame: Frame, segments: np.ndarray, pred_depth: np.ndarray, protocol: str,
+                  min_pixels: int = 20) -> list[tuple[float, float]]:
+    """(ground truth, predicted) depth per object of a frame, by the paper's protocol: truth is
+    the mean depth over the object's mask, the prediction the mean predicted depth over the
+    segment with the largest IoU with that mask. Walls, floors and ceilings are not objects."""
+    _, objects = protocol_masks(frame, protocol)  # objects: not walls, floors or ceilings
+    out = []
+    seg_ids = np.unique(segments)
+    for obj in np.unique(frame.inst[objects]):
+        mask = (frame.inst == obj) & (frame.depth > 0)
+        if mask.sum() < min_pixels:
+            continue
+        ious = [((segments == s) & mask).sum() / ((segments == s) | mask).sum() for s in seg_ids]
+        best = segments == seg_ids[int(np.argmax(ious))]
+        out.append((float(frame.depth[mask].mean()), float(pred_depth[best].mean())))
+    return out
+
+
+def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None, split: str = "test",
+                pairs: int = 2000, protocol: str = "paper", max_frames: int | None = None, stride: int = 4,
+                seed: int = 0, device: str = "cpu", progress: Callable[[int, int], None] | None = None) -> dict:
+    """Depth-ordering accuracy over object pairs; NRC's segments and a k-means baseline, both
+    with NRC's rendered depth. Writes ``out`` (JSON)."""
+    if pairs < 1:
+        raise ValueError(f"--pairs must be at least 1, got {pairs}")
+    if stride < 1:
+        raise ValueError(f"--stride must be at least 1, got {stride}")
+    check_protocol(protocol)
+    model = load_model(checkpoint, device)
+    rows = select_frames(frames_root, split_from, split, max_frames)
+    k = model.codebook.active_codes()
+    candidates = {"nrc": [], "kmeans_rgb": []}
+    for frame, codes in frames_with_codes(model, frames_root, rows, ("depth", "inst"), progress):
+        pred = depth_map(model, frame, stride)
+        for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, seed))):
+            objs = object_depths(frame, segments, pred, protocol)
+            for i in range(len(objs)):
+                for j in range(i + 1, len(objs)):
+                    if objs[i][0] != objs[j][0]:
+                        candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
+    rng = np.random.default_rng(seed)
+    result = {"protocol": protocol, "frames": len(rows), "checkpoint": str(checkpoint)}
+    for name, cands in candidates.items():
+        picked = [cands[i] for i in rng.permutation(len(cands))[:pairs]]
+        acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])
+        ties = sum(p[1] == p[2] for p in picked)
+        entry = {"accuracy": None if acc != acc else acc, "n_pairs": len(picked), "ties": ties}
+        if name == "nrc":
+            result.update(entry)
+        else:
+            result["baseline"] = {"name": "kmeans_rgb segments with NRC depth", **entry}
+    write_json_atomic(Path(out), result)
+    return result

@@ -1,0 +1,161 @@
+"""Figures: the codebook made visible (a row of crops per code, from different scenes), the
+same for segmentation's most used codes labelled with their majority class
+(``categories.png``), label maps in colour, and training curves."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from nrc_data.fileio import write_bytes_atomic
+from nrc_data.frames import DatasetError
+
+from .codes import frames_with_codes, load_model
+from .frames import select_frames
+
+FONT = cv2.FONT_HERSHEY_PLAIN
+
+
+def colourise(labels: np.ndarray) -> np.ndarray:
+    """(H, W) labels -> (H, W, 3) uint8, a stable colour per label."""
+    lab = labels.astype(np.int64)
+    h = (lab * 2654435761) & 0xFFFFFF
+    rgb = np.stack([(h >> 16) & 255, (h >> 8) & 255, h & 255], -1).astype(np.uint8)
+    rgb[lab == 0] = rgb[lab == 0] // 3  # keep label 0 dark but visible
+    return rgb
+
+
+def png(image: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W, 3) RGB or (H, W) image."""
+    ok, buf = cv2.imencode(".png", image[..., ::-1] if image.ndim == 3 else image)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+class CodeCrops:
+    """For each code, crops (tile, tile, 3) around the largest region it covers in a frame,
+    collected as frames stream by: the largest regions of different scenes first (round robin
+    over scenes), at most ``per_code`` kept per code."""
+
+    def __init__(self, per_code: int = 8, crop: int = 32, tile: int = 48):
+        self.per_code, self.crop, self.tile = per_code, crop, tile
+        self._found: dict[int, list[tuple[int, int, np.ndarray]]] = {}  # code -> (area, scene, crop)
+
+    def add(self, rgb: np.ndarray, codes: np.ndarray, scene: int) -> None:
+        """Offer the regions of a frame: image (H, W, 3) uint8, code map (H, W)."""
+        for c in np.unique(codes):
+            n, _, stats, centroids = cv2.connectedComponentsWithStats((codes == c).astype(np.uint8))
+            if n > 1:
+                j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+                pool = self._found.setdefault(int(c), [])
+                pool.append((int(stats[j, cv2.CC_STAT_AREA]), scene, self._cut(rgb, *centroids[j])))
+                self._found[int(c)] = self._ranked(pool)[:self.per_code]
+
+    def _cut(self, rgb: np.ndarray, cx: float, cy: float) -> np.ndarray:
+        h, w = rgb.shape[:2]
+        x0 = int(np.clip(cx - self.crop / 2, 0, max(0, w - self.crop)))
+        y0 = int(np.clip(cy - self.crop / 2, 0, max(0, h - self.crop)))
+        patch = rgb[y0:y0 + self.crop, x0:x0 + self.crop]
+        return cv2.resize(patch, (self.tile, self.tile), interpolation=cv2.INTER_NEAREST)
+
+    @staticmethod
+    def _ranked(pool: list) -> list:
+        """Largest first within each scene, then by (rank in its scene, -area): one crop from
+        every scene before a second from any."""
+        rank: dict[int, int] = {}
+        keyed = []
+        for area, scene, patch in sorted(pool, key=lambda p: -p[0]):
+            keyed.append(((rank.get(scene, 0), -area), (area, scene, patch)))
+            rank[scene] = rank.get(scene, 0) + 1
+        return [p for _, p in sorted(keyed, key=lambda kp: kp[0])]
+
+    def crops(self, code: int) -> list[np.ndarray]:
+        return [patch for _, _, patch in self._found.get(code, [])]
+
+    def scenes(self, code: int) -> int:
+        """How many scenes the kept crops of ``code`` come from."""
+        return len({scene for _, scene, _ in self._found.get(code, [])})
+
+
+def code_sheet(rows: list[tuple[list[str], list[np.ndarray]]], crops: int, tile: int) -> np.ndarray:
+    """(H, W, 3) uint8 sheet: one row per (text lines, crops (tile, tile, 3)), the text at
+    the left, the crops beside it."""
+    lines = [line for text, _ in rows for line in text]
+    label_w = 8 + max([cv2.getTextSize(line, FONT, 0.9, 1)[0][0] for line in lines] or [60])
+    sheet = np.full((max(1, len(rows)) * (tile + 4) + 4, label_w + crops * (tile + 4), 3), 255, np.uint8)
+    for r, (text, patches) in enumerate(rows):
+        y = 4 + r * (tile + 4)
+        for i, line in enumerate(text):
+            colour = (0, 0, 0) if i == 0 else (90, 90, 90)
+            cv2.putText(sheet, line, (4, y + 12 + 13 * i), FONT, 0.9 if i == 0 else 0.8, colour, 1, cv2.LINE_AA)
+        for n, patch in enumerate(patches[:crops]):
+            x = label_w + n * (tile + 4)
+            sheet[y:y + tile, x:x + tile] = patch
+    return sheet
+
+
+def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
+                   split: str = "test", max_frames: int | None = 64, crops: int = 8, crop: int = 32,
+                   tile: int = 48, device: str = "cpu") -> Path:
+    """A PNG with one row per active code: crops of the largest regions assigned to it, from
+    different scenes first, and the code's share of the pixels (the paper's Figure 1)."""
+    model = load_model(checkpoint, device)
+    rows = select_frames(frames_root, split_from, split, max_frames)
+    k = model.codebook.active_codes()
+    picker = CodeCrops(crops, crop, tile)
+    pixels = np.zeros(k, np.int64)
+    for frame, codes in frames_with_codes(model, frames_root, rows):
+        picker.add(frame.rgb, codes, frame.record["scene"])
+        pixels += np.bincount(codes.ravel(), minlength=k)[:k]
+    share = pixels / max(1, pixels.sum())
+    sheet = code_sheet([([f"code {c}", f"{100 * share[c]:.1f}%"], picker.crops(c)) for c in range(k)], crops, tile)
+    write_bytes_atomic(Path(out), png(sheet))
+    return Path(out)
+
+
+def categories_sheet(picker: CodeCrops, codes: list[dict], top: int = 16) -> np.ndarray:
+    """The ``top`` most used codes (``codes``: rows of segment's code table, most used first),
+    each with its crops, its majority class and purity, its share of the pixels."""
+    rows = [([f"code {c['code']}: {c['majority_class_name']}",
+              f"purity {100 * c['purity']:.0f}%  share {100 * c['share']:.1f}%",
+              _count(picker.scenes(c["code"]), "scene") + " shown"], picker.crops(c["code"])) for c in codes[:top]]
+    return code_sheet(rows, picker.per_code, picker.tile)
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def curves(run: Path, out: Path | None = None) -> Path:
+    """RUN/curves.png: loss, PSNR and active codes over steps, from RUN/metrics.jsonl."""
+    run = Path(run)
+    path = run / "metrics.jsonl"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing; is {run} a run directory of nrc-model train?")
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not rows:
+        raise DatasetError(f"{path}: no rows yet")
+    steps = np.array([r["step"] for r in rows], float)
+    panel_w, panel_h, pad = 360, 180, 30
+    sheet = np.full((3 * panel_h, panel_w, 3), 255, np.uint8)
+    for p, name in enumerate(("loss", "psnr", "active_codes")):
+        values = np.array([r[name] for r in rows], float)
+        top = p * panel_h
+        lo, hi = float(values.min()), float(values.max())
+        span = hi - lo or 1.0
+        x = pad + (steps - steps.min()) / max(1.0, steps.max() - steps.min()) * (panel_w - 2 * pad)
+        y = top + panel_h - pad - (values - lo) / span * (panel_h - 2 * pad)
+        cv2.rectangle(sheet, (pad, top + pad), (panel_w - pad, top + panel_h - pad), (200, 200, 200), 1)
+        cv2.polylines(sheet, [np.stack([x, y], 1).astype(np.int32)], False, (235, 190, 170), 1, cv2.LINE_AA)
+        smooth = np.convolve(y - top, np.ones(min(25, len(y))) / min(25, len(y)), mode="valid") + top  # a moving mean
+        xs = x[len(x) - len(smooth):] if len(smooth) else x
+        cv2.polylines(sheet, [np.stack([xs, smooth], 1).astype(np.int32)], False, (200, 60, 30), 2, cv2.LINE_AA)
+        cv2.putText(sheet, f"{name}  {lo:.4g} .. {hi:.4g}   steps {int(steps.min())}..{int(steps.max())}",
+                    (pad, top + pad - 8), FONT, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    out = Path(out) if out else run / "curves.png"
+    write_bytes_atomic(out, png(sheet))
+    return out

@@ -1,0 +1,59 @@
+"""What is scored and against what truth: the pixels of a frame a protocol evaluates, its
+foreground, and the two ground truths (instance ids, and the class id of each pixel's
+instance)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .frames import Frame
+
+# The paper's protocol: the 20 largest THOR categories it lists, and the ceiling. Wall, Sofa,
+# ShelvingUnit, FloorLamp and HousePlant are not in its list.
+PAPER_CLASSES = ("ArmChair", "Bathtub", "BathtubBasin", "Bed", "Cabinet", "Drawer", "Dresser", "Chair",
+                 "CounterTop", "Curtains", "Desk", "Desktop", "CoffeeTable", "DiningTable", "SideTable", "Floor",
+                 "Fridge", "Television", "TVStand", "Toilet", "Ceiling")
+PROTOCOLS = ("paper", "all")
+BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")  # left out of FG-ARI and of the objects of depth ordering
+
+
+def check_protocol(protocol: str) -> None:
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+
+
+def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]:
+    """(evaluated pixels, foreground pixels) (H, W) bool for a frame under a protocol."""
+    check_protocol(protocol)
+    classes = {int(k): v["class_name"] for k, v in frame.record["instances"].items()}
+    ids = np.unique(frame.inst)
+    keep = {int(i) for i in ids if i and (protocol == "all" or classes.get(int(i)) in PAPER_CLASSES)}
+    fg = {int(i) for i in keep if classes.get(int(i)) not in BACKGROUND_CLASSES}
+    return np.isin(frame.inst, list(keep)), np.isin(frame.inst, list(fg))
+
+
+def class_map(frame: Frame) -> np.ndarray:
+    """(H, W) int64 class id of each pixel's instance (0 for void and for instances the
+    frame's record does not name)."""
+    lookup = np.zeros(int(frame.inst.max(initial=0)) + 1, np.int64)
+    for k, v in frame.record["instances"].items():
+        if int(k) < len(lookup):
+            lookup[int(k)] = int(v["class_id"])
+    return lookup[frame.inst]
+
+
+@dataclass
+class Truth:
+    """A frame's ground truth under a protocol. All (H, W)."""
+
+    instances: np.ndarray  # instance ids
+    classes: np.ndarray  # class id of each pixel's instance
+    scored: np.ndarray  # bool: the pixels the protocol evaluates
+    foreground: np.ndarray  # bool: the scored pixels that are not Wall, Floor or Ceiling
+
+
+def frame_truth(frame: Frame, protocol: str) -> Truth:
+    scored, foreground = protocol_masks(frame, protocol)
+    return Truth(frame.inst, class_map(frame), scored, foreground)

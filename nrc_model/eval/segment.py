@@ -1,0 +1,160 @@
+"""Unsupervised segmentation, scored as the paper reads it and across scenes.
+
+Every method (NRC's codes and each baseline) labels every pixel of every evaluated frame.
+Per frame: ARI and FG-ARI against instance ids and against class ids, and the paper's reading
+("segmentations at both the class and instance level are correct"): per frame the larger of
+the two. Across frames: NMI and purity of the labels against class ids over the scored pixels
+of all frames pooled, from contingency tables accumulated as the frames stream by.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from nrc_data.fileio import write_bytes_atomic, write_json_atomic
+
+from .baselines import PER_FRAME_BASELINES, GlobalColourKMeans
+from .codes import frames_with_codes, load_model
+from .figures import CodeCrops, categories_sheet, colourise, png
+from .frames import read_images, select_frames
+from .metrics import Contingency, adjusted_rand_index, normalized_mutual_info, purity
+from .protocol import Truth, check_protocol, frame_truth
+
+PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
+POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")
+GLOBAL_KMEANS = "kmeans_global_rgb"
+
+
+def _ari(true: np.ndarray, labels: np.ndarray, mask: np.ndarray) -> float:
+    return adjusted_rand_index(true[mask], labels[mask]) if mask.any() else float("nan")
+
+
+def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
+    """The per-frame scores of a labeling (H, W) of a frame; NaN where no pixel is scored."""
+    s = {"ari_instance": _ari(truth.instances, labels, truth.scored),
+         "fg_ari_instance": _ari(truth.instances, labels, truth.foreground),
+         "ari_class": _ari(truth.classes, labels, truth.scored),
+         "fg_ari_class": _ari(truth.classes, labels, truth.foreground)}
+    s["ari"] = max(s["ari_instance"], s["ari_class"])  # both NaN or neither (the same pixels)
+    s["fg_ari"] = max(s["fg_ari_instance"], s["fg_ari_class"])
+    return {name: s[name] for name in PER_FRAME_METRICS}
+
+
+def _finite_or_none(v: float) -> float | None:
+    return None if v != v else float(v)
+
+
+class MethodScores:
+    """One method's scores as frames stream by: per-frame rows, and the pooled (label, class)
+    counts of the scored pixels and of the foreground pixels."""
+
+    def __init__(self, shared_labels: bool):
+        self.shared_labels = shared_labels  # do labels mean the same in every frame?
+        self.per_frame: list[dict] = []
+        self.scored, self.foreground = Contingency(), Contingency()
+
+    def add(self, key: str, truth: Truth, labels: np.ndarray) -> None:
+        self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in score_frame(truth, labels).items()}})
+        self.scored.add(labels[truth.scored], truth.classes[truth.scored])
+        self.foreground.add(labels[truth.foreground], truth.classes[truth.foreground])
+
+    def summary(self) -> dict:
+        """Means of the per-frame scores (frames without a score left out), pooled scores
+        (None without pixels), the per-frame rows."""
+        out = {}
+        for name in PER_FRAME_METRICS:
+            v = [r[name] for r in self.per_frame if r[name] is not None]
+            out[name] = float(np.mean(v)) if v else None
+        pooled = {"category_nmi": (self.scored, normalized_mutual_info),
+                  "category_nmi_fg": (self.foreground, normalized_mutual_info),
+                  "code_purity_fg": (self.foreground, purity)}
+        for name, (counts, metric) in pooled.items():
+            out[name] = metric(counts.table()[2]) if counts.pixels else None
+        return {**out, "shared_labels": self.shared_labels, "per_frame": self.per_frame}
+
+
+def code_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
+    """Per label, most used first: its pixels, share, majority class and purity (the share of
+    its pixels in that class)."""
+    labels, classes, table = counts.table()
+    total = max(1, int(table.sum()))
+    rows = []
+    for i in np.argsort(-table.sum(1), kind="stable"):
+        n, j = int(table[i].sum()), int(table[i].argmax())
+        rows.append({"code": int(labels[i]), "pixels": n, "share": n / total, "majority_class": int(classes[j]),
+                     "majority_class_name": class_names.get(int(classes[j]), "?"), "purity": int(table[i, j]) / n})
+    return rows
+
+
+def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
+    """Per class, largest first: its pixels, share, the code holding most of them, that code's
+    share of the class, and the code's purity."""
+    labels, classes, table = counts.table()
+    total = max(1, int(table.sum()))
+    rows = []
+    for j in np.argsort(-table.sum(0), kind="stable"):
+        n, i = int(table[:, j].sum()), int(table[:, j].argmax())
+        rows.append({"class_id": int(classes[j]), "class_name": class_names.get(int(classes[j]), "?"), "pixels": n,
+                     "share": n / total, "code": int(labels[i]), "code_share_of_class": int(table[i, j]) / n,
+                     "code_purity": int(table[i, j]) / int(table[i].sum())})
+    return rows
+
+
+def segment(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None, split: str = "test",
+            protocol: str = "paper", max_frames: int | None = None, seed: int = 0, device: str = "cpu",
+            kmeans_samples: int = 100_000, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Segment frames with the codebook and score NRC and the baselines; write OUT/masks/,
+    OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png; return the metrics.
+    classes.json and categories.png describe NRC's codes on every pixel with an instance (a
+    protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold)."""
+    check_protocol(protocol)
+    model = load_model(checkpoint, device)
+    rows = select_frames(frames_root, split_from, split, max_frames)
+    k = model.codebook.active_codes()
+    global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, kmeans_samples, seed)
+    baselines = {GLOBAL_KMEANS: lambda f, k, rng: global_kmeans.labels(f.rgb), **PER_FRAME_BASELINES}
+    scores = {"nrc": MethodScores(shared_labels=True),
+              **{name: MethodScores(shared_labels=name == GLOBAL_KMEANS) for name in baselines}}
+    rng = np.random.default_rng(seed)
+    crops = CodeCrops()
+    described = Contingency()  # NRC's codes against classes on every pixel with an instance: what a code holds
+    class_names: dict[int, str] = {}
+    out = Path(out)
+    for frame, codes in frames_with_codes(model, frames_root, rows, ("inst",), progress):
+        truth = frame_truth(frame, protocol)
+        class_names.update({int(v["class_id"]): v["class_name"] for v in frame.record["instances"].values()})
+        scores["nrc"].add(frame.key, truth, codes)
+        described.add(codes[frame.inst > 0], truth.classes[frame.inst > 0])
+        for name, make in baselines.items():
+            scores[name].add(frame.key, truth, make(frame, k, rng))
+        crops.add(frame.rgb, codes, frame.record["scene"])
+        write_bytes_atomic(out / "masks" / f"{frame.key}.png", png(codes))
+        vis = np.concatenate([frame.rgb, colourise(frame.inst), colourise(codes.astype(np.int64) + 1)], 1)
+        write_bytes_atomic(out / "vis" / f"{frame.key}.png", png(vis))
+    codes_used = code_table(described, class_names)
+    write_json_atomic(out / "classes.json", {
+        "method": "nrc", "pixels": "every pixel with an instance of the evaluated frames, whatever the protocol",
+        "classes": class_table(described, class_names), "codes": codes_used})
+    write_bytes_atomic(out / "categories.png", png(categories_sheet(crops, codes_used)))
+    metrics = {"protocol": protocol, "checkpoint": str(checkpoint), "frames": len(rows), "active_codes": k,
+               **scores.pop("nrc").summary(),
+               "baselines": {name: s.summary() for name, s in scores.items()},
+               "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": kmeans_samples, "seed": seed}}
+    write_json_atomic(out / "metrics.json", metrics)
+    return metrics
+
+
+TABLE_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
+                 ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
+                 ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
+
+
+def table(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
+    """(header, rows) of segment's table from a metrics.json: the method (a per-frame one
+    marked *), then TABLE_COLUMNS, for NRC and each baseline."""
+    methods = [("NRC", metrics)] + list(metrics["baselines"].items())
+    rows = [(name if s["shared_labels"] else name + " *", *(s[key] for _, key in TABLE_COLUMNS)) for name, s in methods]
+    return ("method", *(h for h, _ in TABLE_COLUMNS)), rows
