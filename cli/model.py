@@ -223,3 +223,68 @@ def report(seg_dir, do_json):
     click.echo(f"{do['n_pairs']} object pairs for depth order")
     click.echo(segment_table(seg, ("depth order", depth)))
 
+
+@main.command()
+@click.option("--shards", required=True, help="pair dataset directory (train split), as for train")
+@click.option("--frames", required=True, help="the frame dataset the pairs were made from")
+@click.option("--split-from", required=True, help="the pair dataset whose --split scenes are evaluated")
+@click.option("--split", default="test", show_default=True, help="split of --split-from")
+@click.option("--out", required=True, help="ablation directory (rerun the command to resume)")
+@click.option("--preset", type=click.Choice(["tiny", "paper"]), default="tiny", show_default=True)
+@click.option("--steps", type=int, default=None, help="optimizer steps per row  [default: the preset's]")
+@click.option("--minutes", type=float, default=None, help="wall-clock training minutes per row, instead of --steps")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--fixed-codes", type=int, default=25, show_default=True, help="codebook size of the fixed rows")
+@click.option("--protocol", type=click.Choice(["paper", "all"]), default="paper", show_default=True)
+@click.option("--max-frames", type=int, default=None, help="evaluate at most this many frames, evenly spaced")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--workers", type=int, default=2, show_default=True, help="loader workers of training")
+@click.option("--no-progress", is_flag=True, help="no progress bars")
+@one_line_errors
+def ablate(shards, frames, split_from, split, out, preset, steps, minutes, seed, fixed_codes, protocol, max_frames,
+           device, workers, no_progress):
+    """The paper's ablation (Table 5): train NRC with a fixed codebook (--fixed-codes) or a
+    learned number of codes, each without and with the variation module, on the same data,
+    seed and budget; evaluate each with segment. Writes OUT/ablation.json (a row per variant:
+    ARI, FG-ARI, NMI, active codes, final PSNR, steps), OUT/<variant>/ (its run) and
+    OUT/<variant>/seg/; prints the table. Rerun to resume: finished rows are kept, an
+    interrupted one resumes its training."""
+    from nrc_model.eval.ablate import TABLE_COLUMNS, AblationConfig, AblationProgress, ablate as run, table_rows
+
+    class Bars(AblationProgress):
+        bar = None
+
+        def row(self, index, variant, status):
+            self.close()
+            click.echo(f"ablate: row {index + 1}/4, {variant.label}: {status}", err=True)
+            if status in ("trains", "resumes training"):
+                self.bar = tqdm(total=100, desc=variant.name, unit="%", disable=no_progress, smoothing=0.1,
+                                bar_format="{l_bar}{bar}| {n:.0f}% [{elapsed}<{remaining}{postfix}]")
+            elif status == "evaluates":
+                self.bar = ProgressBar("segment", "frame", enabled=not no_progress)
+
+        def step(self, row, fraction):
+            self.bar.n = 100 * fraction
+            self.bar.set_postfix(step=row["step"], psnr=f"{row['psnr']:.2f}", codes=row["active_codes"], refresh=False)
+            self.bar.refresh()
+
+        def frames(self, done, total):
+            self.bar(done, total)
+
+        def close(self):
+            if self.bar is not None:
+                self.bar.close()
+                self.bar = None
+
+    cfg = AblationConfig(shards=shards, frames=frames, split_from=split_from, out=out, preset=preset, steps=steps,
+                         minutes=minutes, seed=seed, fixed_codes=fixed_codes, workers=workers, device=device,
+                         split=split, protocol=protocol, max_frames=max_frames)
+    bars = Bars()
+    try:
+        result = run(cfg, bars)
+    except KeyboardInterrupt:
+        bars.close()
+        click.echo("nrc-model ablate: interrupted; rerun the same command to resume", err=True)
+        sys.exit(130)
+    bars.close()
+    click.echo(format_table(table_rows(result), ("variant",) + tuple(h for h, _ in TABLE_COLUMNS)))

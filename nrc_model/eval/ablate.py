@@ -1,0 +1,221 @@
+"""The paper's ablation (Table 5): a fixed codebook of 25 codes or a learned number of codes,
+without and with the variation module; four runs on the same data, seed and budget, each
+scored by ``segment`` on the test split.
+
+``OUT/ablation.json`` holds the arguments and a row per finished variant, written after each,
+so that a rerun skips finished rows; a row interrupted in training resumes it (train's
+``--resume``), one that finished training but not its evaluation is only evaluated. Each row
+trains in ``OUT/<variant>/`` (a run directory of ``nrc-model train``) and is evaluated into
+``OUT/<variant>/seg/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from nrc_data.fileio import write_json_atomic
+from nrc_data.lock import output_lock
+
+from ..train import TrainConfig, load_checkpoint, resolve_config, train
+from .frames import select_frames
+from .segment import segment
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str  # its directory under OUT
+    label: str  # its row in the paper's Table 5
+    learned_size: bool
+    variation: bool
+
+
+VARIANTS = (
+    Variant("fixed", "NRC", learned_size=False, variation=False),
+    Variant("learned", "NRC + Learned # of Codes", learned_size=True, variation=False),
+    Variant("fixed_variation", "NRC + Variation Module", learned_size=False, variation=True),
+    Variant("learned_variation", "NRC + Variation Module + Learned # of Codes", learned_size=True, variation=True),
+)
+UNLIMITED_STEPS = 10**9  # a --minutes budget ends training, not a step count
+PSNR_WINDOW = 50  # final PSNR: the mean over the last steps (a single batch's PSNR is noisy)
+
+
+@dataclass
+class AblationConfig:
+    shards: str
+    """pair dataset directory (train split), as for nrc-model train"""
+    frames: str
+    """the frame dataset the pairs were made from, to evaluate on"""
+    split_from: str
+    """the pair dataset whose --split scenes are evaluated"""
+    out: str
+    """ablation directory: ablation.json and a run directory per variant"""
+    preset: str = "tiny"
+    """model and training defaults of every row"""
+    steps: int | None = None
+    """optimizer steps per row (default: the preset's); exclusive with minutes"""
+    minutes: float | None = None
+    """wall-clock training budget per row, instead of steps"""
+    seed: int = 0
+    fixed_codes: int = 25
+    """codebook size of the fixed rows (the paper: 25)"""
+    workers: int = 2
+    """loader worker processes of training"""
+    device: str = "auto"
+    """auto, cpu or cuda, for training and evaluation"""
+    split: str = "test"
+    protocol: str = "paper"
+    max_frames: int | None = None
+    """evaluate at most this many frames, evenly spaced"""
+
+    def __post_init__(self):
+        if self.steps is not None and self.minutes is not None:
+            raise ValueError("--steps and --minutes: give one budget, not both")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"--steps must be at least 1, got {self.steps}")
+        if self.minutes is not None and not (0 < self.minutes < math.inf):
+            raise ValueError(f"--minutes must be a positive number, got {self.minutes}")
+
+
+class AblationProgress:
+    """What an ablation reports as it goes; the methods do nothing here (override them)."""
+
+    def row(self, index: int, variant: Variant, status: str) -> None:
+        """Row ``index`` (0-based) of ``variant`` enters a stage: trains, resumes, evaluates, done."""
+
+    def step(self, row: dict, fraction: float) -> None:
+        """A training step's metrics row; ``fraction`` of the row's budget spent."""
+
+    def frames(self, done: int, total: int) -> None:
+        """Evaluation progress in frames."""
+
+
+class TimeBudget:
+    """A row's training time, counted over its interrupted and resumed runs (saved in
+    ROW/budget.json at each checkpoint and on interruption); as train's ``stop``, it ends
+    training once ``minutes`` are spent (never, without minutes)."""
+
+    def __init__(self, path: Path, minutes: float | None, checkpoint_every: int):
+        self.path, self.minutes, self.checkpoint_every = path, minutes, checkpoint_every
+        self.before = json.loads(path.read_text())["seconds"] if path.exists() else 0.0
+        self.started = time.monotonic()
+
+    def seconds(self) -> float:
+        return self.before + time.monotonic() - self.started
+
+    def spent(self) -> bool:
+        return self.minutes is not None and self.seconds() >= self.minutes * 60
+
+    def save(self) -> None:
+        write_json_atomic(self.path, {"seconds": round(self.seconds(), 3)})
+
+    def __call__(self, row: dict) -> bool:
+        spent = self.spent()
+        if spent or row["step"] % self.checkpoint_every == 0:  # as train writes last.pt
+            self.save()
+        return spent
+
+
+def final_psnr(run: Path) -> float:
+    """The mean PSNR of a run's last ``PSNR_WINDOW`` logged steps."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    psnr = [r["psnr"] for r in rows[-PSNR_WINDOW:]]
+    return sum(psnr) / len(psnr)
+
+
+def train_config(cfg: AblationConfig, variant: Variant) -> TrainConfig:
+    """The training configuration of a variant's row: the same for every row but the model."""
+    model = {"variation": {"enabled": variant.variation}}
+    if not variant.learned_size:
+        model["codebook"] = {"learned_size": False, "fixed_codes": cfg.fixed_codes}
+    steps = UNLIMITED_STEPS if cfg.minutes is not None else cfg.steps
+    return resolve_config({"shards": cfg.shards, "out": str(Path(cfg.out) / variant.name), "preset": cfg.preset,
+                           "steps": steps, "seed": cfg.seed, "workers": cfg.workers, "device": cfg.device,
+                           "model": model}, None)
+
+
+def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: AblationProgress) -> dict:
+    """Train (or resume) a variant's run to its budget; ROW/trained.json says it is done."""
+    run = Path(cfg.out) / variant.name
+    done_file = run / "trained.json"
+    if done_file.exists():
+        return json.loads(done_file.read_text())
+    tcfg = train_config(cfg, variant)
+    budget = TimeBudget(run / "budget.json", cfg.minutes, tcfg.checkpoint_every)
+    last = run / "checkpoints" / "last.pt"
+    resume = last.exists()
+    finished = resume and (budget.spent() or load_checkpoint(last)["step"] >= tcfg.steps)  # killed before trained.json
+    if not finished:
+        progress.row(index, variant, "resumes training" if resume else "trains")
+
+        def step(row):
+            fraction = budget.seconds() / (cfg.minutes * 60) if cfg.minutes else row["step"] / tcfg.steps
+            progress.step(row, min(1.0, fraction))
+
+        try:
+            train(tcfg, resume=resume, progress=step, stop=budget)
+        finally:  # an interrupted row resumes with the time it has left
+            budget.save()
+    seconds = budget.before if finished else budget.seconds()
+    trained = {"step": load_checkpoint(last)["step"], "train_seconds": round(seconds, 3)}
+    write_json_atomic(done_file, trained)
+    return trained
+
+
+def _evaluate_row(cfg: AblationConfig, variant: Variant, device: str, progress: AblationProgress) -> dict:
+    """A trained row scored by segment on the evaluation split (into ROW/seg/)."""
+    run = Path(cfg.out) / variant.name
+    seg = segment(run / "checkpoints" / "last.pt", Path(cfg.frames), run / "seg", split_from=Path(cfg.split_from),
+                  split=cfg.split, protocol=cfg.protocol, max_frames=cfg.max_frames, seed=cfg.seed, device=device,
+                  progress=progress.frames)
+    return {"label": variant.label, "learned_size": variant.learned_size, "variation": variant.variation,
+            "fixed_codes": None if variant.learned_size else cfg.fixed_codes, "final_psnr": final_psnr(run),
+            "active_codes": seg["active_codes"], "frames": seg["frames"],
+            **{name: seg[name] for name in ("ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi",
+                                            "category_nmi_fg", "code_purity_fg")}}
+
+
+def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dict:
+    """Train and evaluate the four variants that are not done yet; return ablation.json's content."""
+    progress = progress or AblationProgress()
+    out = Path(cfg.out)
+    settings = dataclasses.asdict(cfg)
+    del settings["out"], settings["workers"], settings["device"]  # how, not what: free to change on resume
+    for variant in VARIANTS:  # bad arguments refused now, not after hours of training
+        train_config(cfg, variant)
+    select_frames(Path(cfg.frames), Path(cfg.split_from), cfg.split, cfg.max_frames)
+    with output_lock(out, "nrc-model ablate"):
+        path = out / "ablation.json"
+        result = json.loads(path.read_text()) if path.exists() else {"config": settings, "rows": {}}
+        if result["config"] != settings:
+            changed = sorted(k for k in settings if result["config"].get(k) != settings[k])
+            raise ValueError(f"{out}: holds an ablation made with other arguments ({', '.join(changed)}); "
+                             "use another --out")
+        write_json_atomic(path, result)
+        device = cfg.device if cfg.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"  # segment's
+        for index, variant in enumerate(VARIANTS):
+            if variant.name in result["rows"]:
+                progress.row(index, variant, "done")
+                continue
+            trained = _train_row(cfg, variant, index, progress)
+            progress.row(index, variant, "evaluates")
+            result["rows"][variant.name] = {**_evaluate_row(cfg, variant, device, progress), **trained}
+            write_json_atomic(path, result)
+            progress.row(index, variant, "done")
+    return result
+
+
+TABLE_COLUMNS = (("ARI", "ari"), ("FG-ARI class", "fg_ari_class"), ("NMI fg", "category_nmi_fg"),
+                 ("codes", "active_codes"), ("PSNR", "final_psnr"), ("steps", "step"))
+
+
+def table_rows(result: dict) -> list[tuple]:
+    """The rows of ablation.json in the paper's order: (label, *TABLE_COLUMNS values)."""
+    rows = [result["rows"][v.name] for v in VARIANTS if v.name in result["rows"]]
+    return [(r["label"], *(r[key] for _, key in TABLE_COLUMNS)) for r in rows]
