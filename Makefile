@@ -28,7 +28,7 @@ demo: $(STAMP)
 	.venv/bin/nrc-model train --shards $(DEMO)/pairs --out $(DEMO)/run --preset tiny --steps 300
 	.venv/bin/nrc-model curves $(DEMO)/run
 	.venv/bin/nrc-model codebook --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --out $(DEMO)/codebook.png
-	.venv/bin/nrc-model segment --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --split test --out $(DEMO)/seg
+	.venv/bin/nrc-model segment --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --split test --out $(DEMO)/seg --verbose
 	.venv/bin/nrc-model depth-order --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --split test --pairs 2000 --out $(DEMO)/depth_order.json
 	.venv/bin/nrc-model report --segment $(DEMO)/seg --depth-order $(DEMO)/depth_order.json
 
