@@ -120,8 +120,9 @@ def segment(checkpoint, frames, split_from, split, protocol, max_frames, device,
     bar.close()
     click.echo(segment_table(metrics))
     if verbose:
-        classes = json.loads((Path(out) / "classes.json").read_text())["classes"]
-        click.echo(f"\nper class, {metrics['frames']} frames pooled (OUT/classes.json):")
+        path = Path(out) / "classes.json"
+        click.echo(f"\nNRC's codes per class, every pixel with an instance of {metrics['frames']} frames ({path}):")
+        classes = json.loads(path.read_text())["classes"]
         click.echo(format_table([(c["class_name"], c["share"], c["code"], c["code_share_of_class"], c["code_purity"])
                                  for c in classes], ("class", "share", "its code", "code's share", "code purity")))
 
