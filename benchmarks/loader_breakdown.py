@@ -38,7 +38,7 @@ class FromMemory(PairStream):
         super().__init__(urls, cfg)
         self.samples, self.shuffled = samples, shuffle
 
-    def encoded_samples(self, rng, reader, readers, pairs):
+    def resampled_samples(self, rng, pairs):
         stream = itertools.cycle(self.samples)
         return wds.shuffle(1000, initial=1000, rng=rng)(stream) if self.shuffled else stream
 
@@ -71,7 +71,7 @@ def main() -> None:
         if child.exitcode != 0:
             raise SystemExit(f"making the benchmark's dataset failed (exit code {child.exitcode})")
         pairs = tmp / "pairs"
-        urls, count = resolve_shards(pairs)
+        urls, _ = resolve_shards(pairs)
         samples = list(read_samples(urls))
         cfg = LoaderConfig(batch_size=BATCH, epoch_pairs=BATCH * (BATCHES + 1))
         runs = {

@@ -3,15 +3,24 @@ ranks (torchrun / DDP).
 
 A pipeline of small stages, webdataset style, each a generator over samples:
 
-    shard_stream -> read_samples -> shuffle (encoded) -> decode_into_slabs (each pair decoded
-        straight into its row of a reusable batch buffer, rays sampled) -> converted to the
-        batch types (in a worker: by the main process)
+    shards (resampled, or a reader's block in order) -> read_samples -> shuffle (encoded) ->
+        decode_into_slabs (each pair decoded straight into its row of a reusable batch buffer,
+        rays sampled) -> converted to the batch types (in a worker: by the main process)
 
-Epochs: resampled shards with a fixed epoch length. Every (rank, worker) draws shards at random,
-with replacement, from the whole list with its own generator (seed, epoch, rank, worker), and
-yields an exact share of the rank's batches. So every rank gets data and all ranks yield the
-same number of batches whatever the number and sizes of the shards: no rank runs dry and hangs
-a collective. The price: within one epoch a pair may come twice and another not at all.
+A reader is one DataLoader worker of one rank (or the rank itself without workers).
+
+Shuffled (training): resampled shards with a fixed epoch length. Every reader draws shards at
+random, with replacement, from the whole list with its own generator (seed, epoch, rank,
+worker), and yields an exact share of the rank's batches. So every rank gets data and all ranks
+yield the same number of full batches whatever the number and sizes of the shards: no rank
+runs dry and hangs a collective. The price: within one epoch a pair may come twice and another
+not at all.
+
+In order (evaluation): every pair exactly once. The pairs are numbered in order (shards in
+order, samples in shard order; the counts per shard come from the manifest or the tar headers)
+and cut into batches, the last one short; each rank takes a contiguous run of whole batches
+(ranks differ by at most one batch), split contiguously between its workers, and each reader
+reads only the shards its pairs lie in, skipping the samples outside its block.
 """
 
 from __future__ import annotations
@@ -52,7 +61,7 @@ from .slabs import (
     mixed_sizes_error,
     store_row,
 )
-from .tar import TarFormatError, iter_samples_in
+from .tar import TarFormatError, count_samples, iter_samples_in
 
 __all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
 
@@ -71,8 +80,9 @@ class MixedSizes(Exception):
 
 # --- shard lists --------------------------------------------------------------------------------
 
-def resolve_shards(spec, split: str = "train") -> tuple[list[str], int | None]:
-    """Shard URLs of ``spec`` and, when a manifest says so, how many pairs they hold.
+def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
+    """Shard URLs of ``spec`` and, per shard, the pairs it holds when its pair dataset's manifest
+    says so (None otherwise; ``count_pairs`` counts local tars from their headers).
 
     ``spec``: a pair dataset directory (its ``split`` shards), a brace pattern
     (``pairs-{000000..000009}.tar``), a glob, a path or any URL webdataset opens (``pipe:``,
@@ -82,8 +92,8 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], int | None]:
         for item in spec:
             u, c = resolve_shards(item, split)
             urls += u
-            counts.append(c)
-        return _nonempty(urls, spec), (None if None in counts else sum(counts))
+            counts += c
+        return _nonempty(urls, spec), counts
     spec = str(spec)
     path = Path(spec)
     if path.is_dir():
@@ -91,16 +101,20 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], int | None]:
         entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
         if not entries:
             raise DatasetError(f"{path}: no shards in split {split!r} (splits: {', '.join(manifest['splits'])})")
-        return [str(path / e["path"]) for e in entries], sum(e["samples"] for e in entries)
+        return [str(path / e["path"]) for e in entries], [e["samples"] for e in entries]
     if "{" in spec and ".." in spec:
         urls = list(wds.shardlists.expand_urls(spec))
-    elif "://" not in spec and not spec.startswith("pipe:") and any(c in spec for c in "*?["):
+    elif _is_local(spec) and any(c in spec for c in "*?["):
         urls = sorted(glob.glob(spec))
-    elif "://" not in spec and not spec.startswith("pipe:") and not path.exists():
+    elif _is_local(spec) and not path.exists():
         raise DatasetError(f"{spec}: no such shard or pair dataset directory")
     else:
         urls = [spec]
-    return _nonempty(urls, spec), _count_from_manifest(urls)
+    return _nonempty(urls, spec), [_count_from_manifest(url) for url in urls]
+
+
+def _is_local(url: str) -> bool:
+    return "://" not in url and not url.startswith("pipe:")
 
 
 def _nonempty(urls: list[str], spec) -> list[str]:
@@ -109,54 +123,73 @@ def _nonempty(urls: list[str], spec) -> list[str]:
     return urls
 
 
-def _count_from_manifest(urls: list[str]) -> int | None:
-    """Pairs in local shards, from the manifest of the pair dataset they lie in."""
-    total = 0
-    for url in urls:
-        path = Path(url)
-        manifest = path.parent.parent / "manifest.json"
-        if not path.is_file() or not manifest.is_file():
-            return None
-        entries = {e["path"]: e["samples"] for e in json.loads(manifest.read_text()).get("shards", [])}
-        rel = f"{path.parent.name}/{path.name}"
-        if rel not in entries:
-            return None
-        total += entries[rel]
-    return total
+def _count_from_manifest(url: str) -> int | None:
+    """Pairs in a local shard, from the manifest of the pair dataset it lies in."""
+    path = Path(url)
+    manifest = path.parent.parent / "manifest.json"
+    if not path.is_file() or not manifest.is_file():
+        return None
+    entries = {e["path"]: e["samples"] for e in json.loads(manifest.read_text()).get("shards", [])}
+    return entries.get(f"{path.parent.name}/{path.name}")
+
+
+def count_pairs(urls: Sequence[str], counts: Sequence[int | None]) -> list[int | None]:
+    """``counts`` with the unknown ones of local files counted from their tar headers (fast: the
+    data is never read); None stays for remote shards."""
+    return [count_samples(url) if n is None and _is_local(url) and Path(url).is_file() else n
+            for url, n in zip(urls, counts)]
 
 
 # --- stages ------------------------------------------------------------------------------------
 
-def shard_stream(urls: Sequence[str], rng: random.Random, shuffle: bool, start: int = 0, step: int = 1) -> Iterator[str]:
-    """Endless shard URLs: drawn with replacement when shuffling; else every ``step``-th shard
-    from ``start`` (one reader of ``step``: readers share out the shards, none twice)."""
-    i = start
+def resampled_shards(urls: Sequence[str], rng: random.Random) -> Iterator[str]:
+    """Endless shard URLs, drawn with replacement."""
     while True:
-        if shuffle:
-            yield urls[rng.randrange(len(urls))]
-        else:
-            yield urls[i % len(urls)]
-            i += step
+        yield urls[rng.randrange(len(urls))]
 
 
-def read_samples(urls: Iterable[str]) -> Iterator[dict]:
+def read_samples(urls: Iterable[str], distinct: int | None = None) -> Iterator[dict]:
     """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
     parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
-    left after its last good sample."""
+    left after its last good sample. With ``distinct``, the number of different shards an
+    endless ``urls`` draws from: once that many have been read in a row without a sample,
+    DatasetError (the stream would otherwise never end)."""
+    dry: set[str] = set()  # shards read since the last sample
     for url in urls:
         try:
             with wds.gopen(url) as stream:
                 buf = stream.read()
         except OSError as e:
             raise DatasetError(f"{url}: cannot read shard ({e})") from None
+        dry.add(url)
         try:
             for key, members in iter_samples_in(buf, url):
+                dry.clear()
                 sample = {"__key__": key, "__url__": url}
                 for field, offset, size in members:
                     sample[field] = buf[offset:offset + size]
                 yield sample
         except TarFormatError as e:
             warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=2)
+        if distinct is not None and len(dry) >= distinct:
+            named = ", ".join(sorted(dry)[:3]) + (", ..." if len(dry) > 3 else "")
+            raise DatasetError(f"no sample in any of the {len(dry)} shards, each empty or damaged: {named}")
+
+
+def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int) -> Iterator[dict]:
+    """Samples ``start`` to ``stop`` of the shards' samples in order: only the shards they lie
+    in are read (``counts``: each shard's samples), the samples outside skipped; without
+    ``counts``, the shards are read from the first. A shard that delivers fewer samples than
+    counted (damaged) shifts nothing: its block just comes short."""
+    if counts is None:
+        yield from itertools.islice(read_samples(urls), start, stop)
+        return
+    first = 0
+    for url, n in zip(urls, counts):
+        lo, hi = max(start, first) - first, min(stop, first + n) - first
+        if lo < hi:
+            yield from itertools.islice(read_samples([url]), lo, hi)
+        first += n
 
 
 def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
@@ -232,7 +265,10 @@ def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:
     rays_d (R, 3) (origins, unit directions, world), rays_rgb (R, 3) in [0, 1], rays_uv (R, 2)
     pixel indices (column, row), and rays_depth (R,) z-depth in metres when the target has depth."""
     h, w, _ = pair["tgt"].shape
-    flat = rng.choice(h * w, size=min(n_rays, h * w), replace=False)
+    if n_rays > h * w:
+        raise ValueError(f"{pair['__url__']}: sample {pair['__key__']}: {n_rays} rays per pair is more than its "
+                         f"target image's {h} x {w} = {h * w} pixels")
+    flat = rng.choice(h * w, size=n_rays, replace=False)
     v, u = np.divmod(flat, w)
     origins, dirs = pixel_rays(pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64), u, v)
     pair["rays_o"], pair["rays_d"] = origins.astype(np.float32), dirs.astype(np.float32)
@@ -248,7 +284,8 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
     ``ring`` (copying decoded pairs into the slab cost ~10% of the loader's time at 128 px);
     the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
     are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
-    reported with a warning naming the sample and its shard. Yields keys, URLs and the slot."""
+    reported with a warning naming the sample and its shard. Yields keys, URLs and the slot;
+    a finite ``samples`` ends with a short batch (its slab's first rows) if need be."""
     keys: list[str] = []
     urls: list[str] = []
     slot, slab, in_place, copied = 0, {}, [], []  # set by each batch's first pair
@@ -274,6 +311,8 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
         if len(keys) == cfg.batch_size:
             yield {"__key__": keys, "__url__": urls, "__slot__": slot}
             keys, urls = [], []
+    if keys:
+        yield {"__key__": keys, "__url__": urls, "__slot__": slot}
 
 
 # --- the dataset and the loader ----------------------------------------------------------------
@@ -289,10 +328,10 @@ class LoaderConfig:
     batch_size: int
     """pairs per batch (per rank)"""
     epoch_pairs: int
-    """pairs per epoch, all ranks together"""
+    """pairs per epoch, all ranks together; in order: the first ``epoch_pairs`` pairs, each once"""
     shuffle: bool = True
-    """resample shards and shuffle samples; False: each (rank, worker) reads every
-    (world x workers)-th shard in order, so each pair comes once when shards divide evenly"""
+    """resample shards and shuffle samples (every rank the same number of full batches); False:
+    every pair once, in order (ranks may differ by a batch, the last batch may be short)"""
     seed: int = 0
     shuffle_buffer: int = 1000
     """encoded samples held for shuffling (128 px pairs: ~15 kB each)"""
@@ -317,58 +356,79 @@ class LoaderConfig:
             raise ValueError(f"unknown maps {sorted(unknown)} (choose from {', '.join(MAP_FIELDS)})")
 
 
-class PairStream(torch.utils.data.IterableDataset):
-    """Batches of one epoch for this rank, split exactly between the DataLoader's workers."""
+def _share(n: int, i: int, parts: int) -> range:
+    """Part ``i`` of ``parts`` of range(n): contiguous, sizes differing by at most one."""
+    return range(n * i // parts, n * (i + 1) // parts)
 
-    def __init__(self, urls: list[str], cfg: LoaderConfig):
-        self.urls, self.cfg, self.epoch = list(urls), cfg, 0
+
+class PairStream(torch.utils.data.IterableDataset):
+    """Batches of one epoch for this rank, split exactly between the DataLoader's workers.
+
+    ``counts``: the pairs of each shard, for reading in order (None: unknown, as for remote
+    shards: each reader then reads from the first shard up to its block)."""
+
+    def __init__(self, urls: list[str], cfg: LoaderConfig, counts: list[int] | None = None):
+        self.urls, self.cfg, self.epoch, self.counts = list(urls), cfg, 0, counts
         # Set in the main process before workers start: they do not see its process group.
         self.rank_world: tuple[int, int] | None = None
         # Per worker, a semaphore counting its free slabs (set by PairLoader).
         self.free_slabs: list | None = None
         self.slabs_per_worker = 1
 
-    def batches_per_rank(self, world: int) -> int:
-        return max(1, self.cfg.epoch_pairs // (world * self.cfg.batch_size))
-
-    def encoded_samples(self, rng: random.Random, reader: int, readers: int, pairs: int) -> Iterator[dict]:
-        """The encoded samples of reader ``reader`` of ``readers`` (a rank's worker), which will
-        deliver ``pairs``: its shards read whole, then shuffled in a buffer."""
+    def rank_batches(self, rank: int, world: int) -> range:
+        """The batches of rank ``rank``: shuffled, a count shared by all ranks; in order, the
+        rank's contiguous run of the epoch's batches (the last one short if need be)."""
         cfg = self.cfg
-        stream = read_samples(shard_stream(self.urls, rng, cfg.shuffle, start=reader, step=readers))
         if cfg.shuffle:
-            # No more buffered than this reader will deliver a few times over (short epochs).
-            size = min(cfg.shuffle_buffer, 4 * pairs)
-            stream = wds.shuffle(size, initial=size, rng=rng)(stream)
-        return stream
+            return range(max(1, cfg.epoch_pairs // (world * cfg.batch_size)))
+        return _share(-(-cfg.epoch_pairs // cfg.batch_size), rank, world)
+
+    def resampled_samples(self, rng: random.Random, pairs: int) -> Iterator[dict]:
+        """The encoded samples of a reader that will deliver ``pairs``: whole shards drawn
+        with replacement, shuffled in a buffer."""
+        stream = read_samples(resampled_shards(self.urls, rng), distinct=len(set(self.urls)))
+        # No more buffered than this reader will deliver a few times over (short epochs).
+        size = min(self.cfg.shuffle_buffer, 4 * pairs)
+        return wds.shuffle(size, initial=size, rng=rng)(stream)
 
     def __iter__(self):
         cfg = self.cfg
         rank, world = self.rank_world or rank_and_world()
         info = torch.utils.data.get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
-        total = self.batches_per_rank(world)
-        mine = total // workers + (worker < total % workers)
-        if mine == 0:
+        batches = _share(len(self.rank_batches(rank, world)), worker, workers)
+        if not batches:
             return
         seed = [cfg.seed, self.epoch, rank, worker]
-        rng = random.Random(str(seed))
-        stream = self.encoded_samples(rng, rank * workers + worker, world * workers, mine * cfg.batch_size)
-        skipped = [0]
-        if info is None:  # one slab, converted before the next batch fills it
-            ring = SlabRing(1)
-            pin = cfg.pin_memory and torch.cuda.is_available()
-        elif self.free_slabs is None:
-            raise RuntimeError("a PairStream with DataLoader workers needs PairLoader (make_loader), which hands slabs back")
+        if cfg.shuffle:
+            stream = self.resampled_samples(random.Random(str(seed)), len(batches) * cfg.batch_size)
         else:
-            ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
-        reported = 0
-        # islice: a batch past this worker's share is never decoded (nor holds a slab).
+            first = self.rank_batches(rank, world).start + batches.start
+            stream = read_block(self.urls, self.counts, first * cfg.batch_size,
+                                min((first + len(batches)) * cfg.batch_size, cfg.epoch_pairs))
+        if info is None:  # one slab, converted before the next batch fills it
+            yield from self._batches(stream, len(batches), SlabRing(1), seed, None)
+            return
+        if self.free_slabs is None:
+            raise RuntimeError("a PairStream with DataLoader workers needs PairLoader (make_loader), which hands slabs back")
+        ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
+        try:
+            yield from self._batches(stream, len(batches), ring, seed, worker)
+        except (ValueError, OSError) as e:  # bad data: passed on whole, raised as one line (PairLoader)
+            yield {"__error__": (type(e), str(e))}
+
+    def _batches(self, stream: Iterable[dict], count: int, ring: SlabRing, seed: list, worker: int | None) -> Iterator[dict]:
+        """Up to ``count`` batches decoded from ``stream``, converted here (``worker`` None) or
+        handed to the main process in their slabs."""
+        cfg = self.cfg
+        pin = cfg.pin_memory and torch.cuda.is_available()
+        skipped, reported = [0], 0
+        # islice: a batch past this reader's share is never decoded (nor holds a slab).
         batches = decode_into_slabs(stream, cfg, ring, skipped, np.random.default_rng(seed))
-        for batch in itertools.islice(batches, mine):
+        for batch in itertools.islice(batches, count):
             slot = batch.pop("__slot__")
-            if info is None:
-                batch.update(convert_slab(ring.arrays[slot], cfg.compact, pin))
+            if worker is None:
+                batch.update(convert_slab(ring.arrays[slot], cfg.compact, pin, rows=len(batch["__key__"])))
             else:  # converted by the main process (SlabReader)
                 batch.update(__worker__=worker, __slot__=slot, __slab__=ring.hand_over(slot))
             batch["__skipped__"] = skipped[0] - reported  # corrupt samples since the last batch
@@ -386,9 +446,11 @@ PREFETCH_FACTOR = 2  # batches each worker has ready or in the making (torch's d
 class PairLoader:
     """A torch DataLoader over a PairStream with a fixed number of batches per epoch.
 
-    ``len(loader)`` is the batches per epoch on this rank; ``set_epoch(e)`` reseeds the
-    shuffles; ``skipped`` counts the corrupt samples skipped so far. With workers, batches come
-    through reusable shared slabs (see SlabRing) and are converted here."""
+    ``len(loader)`` is the batches per epoch on this rank (in order, fewer when corrupt samples
+    empty a reader's last batch); ``set_epoch(e)`` reseeds the shuffles; ``skipped`` counts the
+    corrupt samples skipped so far. With workers, batches come through reusable shared slabs
+    (see SlabRing) and are converted here; a worker's error on bad data is raised here as it
+    would be without workers (one line, not torch's traceback of the worker)."""
 
     def __init__(self, stream: PairStream, num_workers: int, prefetch_factor: int = PREFETCH_FACTOR):
         self.stream, self.num_workers = stream, num_workers
@@ -398,14 +460,16 @@ class PairLoader:
         stream.slabs_per_worker = prefetch_factor + 1
         kwargs = {"prefetch_factor": prefetch_factor} if num_workers > 0 else {}
         # Batches are made whole by the stream: the default conversion pass would only cost time.
+        # Its own generator: each epoch's iterator draws a seed from it, which from torch's global
+        # one would shift what the training loop draws (and a resumed run's draws).
         self.loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers,
-                                                  collate_fn=as_is, **kwargs)
+                                                  collate_fn=as_is, generator=torch.Generator(), **kwargs)
 
     def set_epoch(self, epoch: int) -> None:
         self.stream.epoch = epoch
 
     def __len__(self) -> int:
-        return self.stream.batches_per_rank(rank_and_world()[1])
+        return len(self.stream.rank_batches(*rank_and_world()))
 
     def __iter__(self):
         stream, cfg = self.stream, self.stream.cfg
@@ -415,12 +479,22 @@ class PairLoader:
         reader = SlabReader(free, cfg.compact, cfg.pin_memory and torch.cuda.is_available())
         try:
             for batch in self.loader:
+                if "__error__" in batch:
+                    raise _rebuilt(*batch["__error__"])
                 self.skipped += int(batch.pop("__skipped__"))
                 yield reader.read(batch) if "__slot__" in batch else batch
         finally:  # wake workers waiting for a slab, so that they see the loader shut down
             for sem in free:
                 for _ in range(stream.slabs_per_worker):
                     sem.release()
+
+
+def _rebuilt(kind: type, message: str) -> Exception:
+    """A worker's exception, of its own type where that takes a message alone."""
+    try:
+        return kind(message)
+    except Exception:
+        return DatasetError(message)
 
 
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
@@ -436,17 +510,33 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``
     converts on the device.
-    ``epoch_pairs`` defaults to the pairs the shards hold (from their manifest); remote shards
-    need it given. ``pin_memory`` allocates batches page-locked (when CUDA is available)."""
-    urls, count = resolve_shards(shards, split)
-    if epoch_pairs is None:
-        if count is None:
-            raise ValueError("epoch_pairs is needed: the shards' pair count is not known from a manifest")
-        epoch_pairs = count
+    ``shuffle=True`` (training): resampled shards, every rank the same number of full batches
+    of ``epoch_pairs`` (see the module's docstring). ``shuffle=False`` (evaluation): the first
+    ``epoch_pairs`` pairs in order, each exactly once, whatever the workers and ranks; the last
+    batch may be short, and under DDP ranks may get a batch fewer than others: run no
+    collective per batch (gather results after the loop).
+    ``epoch_pairs`` defaults to the pairs the shards hold: from their manifest, or counted from
+    the headers of local tars; remote shards need it given (in order: the pairs they hold, read
+    from the first shard by every reader). ``pin_memory`` allocates batches page-locked (when
+    CUDA is available)."""
+    urls, counts = resolve_shards(shards, split)
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
+    if epoch_pairs is None or not shuffle:
+        counts = count_pairs(urls, counts)
+    known = None if None in counts else counts
+    total = None if known is None else sum(known)
+    named = urls[0] if len(urls) == 1 else f"{urls[0]} and {len(urls) - 1} more shards"
+    if total == 0:
+        raise DatasetError(f"{named}: the shards hold no pairs")
+    if epoch_pairs is None:
+        if total is None:
+            remote = next(url for url, n in zip(urls, counts) if n is None)
+            raise ValueError(f"epoch_pairs is needed: {remote} is not a local file, its pairs cannot be counted")
+        epoch_pairs = total
+    if not shuffle and total is not None and epoch_pairs > total:
+        raise ValueError(f"epoch_pairs {epoch_pairs} is more than the {total} pairs in {named} (in order, each comes once)")
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
                        shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
                        pin_memory=pin_memory)
-    return PairLoader(PairStream(urls, cfg), num_workers=num_workers)
-
+    return PairLoader(PairStream(urls, cfg, known), num_workers=num_workers)

@@ -58,13 +58,16 @@ def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, t
     return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
 
 
-def convert_slab(slab: dict[str, np.ndarray], compact: bool = False, pin: bool = False) -> dict[str, torch.Tensor]:
+def convert_slab(slab: dict[str, np.ndarray], compact: bool = False, pin: bool = False,
+                 rows: int | None = None) -> dict[str, torch.Tensor]:
     """Batch tensors from a slab's fields (B, ...), converting types on the way: images
     (B, 3, H, W) float32 in [0, 1], depth float32 metres, ids int64; ``compact`` keeps images
     uint8 and maps uint16 (a quarter of the bytes; ``expand_compact`` converts). ``pin``:
-    page-locked memory, for fast copies to a GPU."""
+    page-locked memory, for fast copies to a GPU. ``rows``: the slab's first rows only (a
+    short batch)."""
     out = {}
     for name, arrays in slab.items():
+        arrays = arrays[:rows]
         shape, dtype, convert = _batch_layout(name, arrays[0], compact)
         tensor = torch.empty((len(arrays), *shape), dtype=dtype, pin_memory=pin)
         convert(arrays, tensor.numpy())
@@ -170,6 +173,6 @@ class SlabReader:
         worker, slot, tensors = batch.pop("__worker__"), batch.pop("__slot__"), batch.pop("__slab__")
         if tensors is not None:
             self.slabs[worker, slot] = {name: t.numpy() for name, t in tensors.items()}
-        batch.update(convert_slab(self.slabs[worker, slot], self.compact, self.pin))
+        batch.update(convert_slab(self.slabs[worker, slot], self.compact, self.pin, rows=len(batch["__key__"])))
         self.free[worker].release()
         return batch

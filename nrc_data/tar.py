@@ -9,6 +9,7 @@ without Python's ``tarfile`` (several times faster) and checks each header's che
 from __future__ import annotations
 
 import hashlib
+import mmap
 import re
 import tarfile
 from typing import BinaryIO, Iterator
@@ -229,6 +230,23 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
         yield sample
     if error is not None:
         raise error
+
+
+def count_samples(path) -> int:
+    """The samples of a tar file that ``iter_samples_in`` yields (those before any damage),
+    from its headers only: the file is mapped, not read, so its data pages are never copied
+    (as wids counts plain WebDataset shards)."""
+    with open(path, "rb") as f:
+        if f.seek(0, 2) == 0:
+            return 0  # mmap refuses an empty file; it holds no sample either
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            n = 0
+            try:
+                for _ in iter_samples_in(buf, str(path)):
+                    n += 1
+            except TarFormatError:
+                pass  # the reader reports the damage when it gets there
+            return n
 
 
 _FILES = (b"0", b"\0", b"7")  # regular and contiguous files

@@ -16,6 +16,7 @@ import torch.multiprocessing as torch_mp
 import webdataset as wds
 
 from nrc_data.frames import DatasetError
+import nrc_data.loader as loader_module
 from nrc_data.loader import make_loader, resolve_shards
 from nrc_data.tar import TarShardWriter
 
@@ -108,14 +109,6 @@ def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
     assert [k for b in loader for k in b["__key__"]] != keys
 
 
-def test_in_order_reading_gives_each_worker_its_own_shards(tiny_pairs):
-    urls, _ = resolve_shards(tiny_pairs, "train")
-    two = urls[:2]  # two full shards of 10 pairs for two workers
-    loader = make_loader(two, batch_size=1, num_workers=2, shuffle=False, epoch_pairs=20)
-    keys = [k for b in loader for k in b["__key__"]]
-    assert len(keys) == 20 and len(set(keys)) == 20  # every pair once: no shard read twice
-
-
 def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
     assert ordered == sorted(ordered)
@@ -155,13 +148,13 @@ def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, work
     samples = first_shard_samples(tiny_pairs)
     bad = samples[2]["__key__"]
     path = write_shard(tmp_path / "bad.tar", samples, lambda key, name, data: spoil(data) if key == bad and name == member else data)
-    n = (len(samples) - 1) // batch_size * batch_size
-    loader = make_loader(path, batch_size=batch_size, num_workers=workers, shuffle=False, epoch_pairs=n)
+    loader = make_loader(path, batch_size=batch_size, num_workers=workers, shuffle=False)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         batches = list(loader)
-    good = [s for s in samples if s["__key__"] != bad][:n]
+    good = [s for s in samples if s["__key__"] != bad]
     assert [k for b in batches for k in b["__key__"]] == [s["__key__"] for s in good]
+    assert len(batches) == -(-len(good) // batch_size)  # batches filled past the corrupt sample
     assert loader.skipped == 1
     if workers == 0:  # a worker's warning goes to its own stderr
         assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
@@ -172,11 +165,15 @@ def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, work
         np.testing.assert_allclose(batch["K_src"][i].numpy(), json.loads(sample["json"])["K_src"], atol=1e-5)
 
 
-def test_a_missing_required_field_is_a_clear_error(tiny_pairs, tmp_path):
+def test_a_missing_required_field_is_a_clear_error_with_workers_or_without(tiny_pairs, tmp_path):
     shard = write_shard(tmp_path / "nojson.tar", first_shard_samples(tiny_pairs),
                         lambda key, name, data: None if name == "json" else data)
-    with pytest.raises(DatasetError, match="lacks its json field"):
-        next(iter(make_loader(shard, batch_size=1, num_workers=0, epoch_pairs=4)))
+    messages = []
+    for workers in (0, 1):
+        with pytest.raises(DatasetError, match="lacks its json field") as e:
+            next(iter(make_loader(shard, batch_size=1, num_workers=workers, epoch_pairs=4, shuffle=False)))
+        messages.append(str(e.value))
+    assert messages[0] == messages[1] and "\n" not in messages[1]  # not torch's traceback of the worker
 
 
 def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
@@ -228,15 +225,15 @@ def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
 
 
 def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
-    urls, count = resolve_shards(tiny_pairs, "train")
+    urls, counts = resolve_shards(tiny_pairs, "train")
     manifest = json.loads((tiny_pairs / "manifest.json").read_text())
-    assert count == manifest["counts"]["train"] and len(urls) == len(list((tiny_pairs / "train").glob("*.tar")))
+    assert sum(counts) == manifest["counts"]["train"] and len(urls) == len(list((tiny_pairs / "train").glob("*.tar")))
     n = len(urls) - 1
-    braces, brace_count = resolve_shards(str(tiny_pairs / f"train/pairs-{{000000..{n:06d}}}.tar"))
-    assert braces == urls and brace_count == count
+    braces, brace_counts = resolve_shards(str(tiny_pairs / f"train/pairs-{{000000..{n:06d}}}.tar"))
+    assert braces == urls and brace_counts == counts
     assert resolve_shards(str(tiny_pairs / "train/*.tar"))[0] == urls
-    assert resolve_shards([urls[0], urls[1:]])[0] == urls
-    assert resolve_shards(f"pipe:cat {urls[0]}") == ([f"pipe:cat {urls[0]}"], None)
+    assert resolve_shards([urls[0], urls[1:]]) == (urls, counts)
+    assert resolve_shards(f"pipe:cat {urls[0]}") == ([f"pipe:cat {urls[0]}"], [None])
     with pytest.raises(DatasetError, match="matches no shards"):
         resolve_shards(str(tiny_pairs / "nope/*.tar"))
     with pytest.raises(DatasetError, match="no shards in split"):
@@ -246,9 +243,9 @@ def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
 
 
 def test_pipe_urls_stream(tiny_pairs):
-    urls, count = resolve_shards(tiny_pairs, "val")
-    loader = make_loader([f"pipe:cat {u}" for u in urls], batch_size=2, num_workers=0, epoch_pairs=count, shuffle=False)
-    assert sum(len(b["__key__"]) for b in loader) == (count // 2) * 2
+    urls, counts = resolve_shards(tiny_pairs, "val")
+    loader = make_loader([f"pipe:cat {u}" for u in urls], batch_size=2, num_workers=0, epoch_pairs=sum(counts), shuffle=False)
+    assert sum(len(b["__key__"]) for b in loader) == sum(counts)
 
 
 def _rank_main(rank, world, init, shards, out, epoch_pairs):
@@ -271,3 +268,123 @@ def test_two_ranks_over_three_uneven_shards_yield_equal_batch_counts(tiny_pairs,
     torch_mp.spawn(_rank_main, args=(2, f"file://{tmp_path}/init", shards, str(tmp_path), 8), nprocs=2, join=True)
     counts = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
     assert counts[0] == counts[1] == {"batches": 2, "len": 2}
+
+
+# --- in order: every pair exactly once -------------------------------------------------------
+
+LAYOUTS = {"one shard": [10], "uneven, one empty": [5, 2, 0, 3], "more readers than shards": [6, 4]}
+
+
+def write_layout(tmp_path, samples, sizes):
+    """Consecutive runs of ``samples`` as shards of ``sizes`` (plain tars, no manifest)."""
+    bounds = np.cumsum([0, *sizes])
+    return [write_shard(tmp_path / f"part-{i}.tar", samples[a:b]) for i, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+
+
+def load_as_rank(monkeypatch, rank, world, shards, **kwargs):
+    """The batches rank ``rank`` of ``world`` gets, and its ``len(loader)`` (ranks simulated
+    through rank_and_world, which the loader asks in the main process)."""
+    monkeypatch.setattr(loader_module, "rank_and_world", lambda: (rank, world))
+    loader = make_loader(shards, shuffle=False, **kwargs)
+    return list(loader), len(loader)
+
+
+@pytest.mark.filterwarnings("ignore:This DataLoader will create 3 worker processes")
+@pytest.mark.parametrize("workers", [0, 1, 2, 3])
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_in_order_every_pair_comes_exactly_once_for_any_workers_ranks_and_batch_size(tiny_pairs, tmp_path, monkeypatch,
+                                                                                    layout, workers):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, LAYOUTS[layout])
+    keys = [s["__key__"] for s in samples]
+    for world in (1, 2, 3):
+        for batch_size in (1, 3, 4):
+            got, lengths = [], []
+            for rank in range(world):
+                batches, length = load_as_rank(monkeypatch, rank, world, shards, batch_size=batch_size,
+                                               num_workers=workers, maps=("depth",))
+                where = (world, rank, batch_size)
+                assert len(batches) == length, where  # len(loader): the batches this rank yields
+                sizes = [len(b["__key__"]) for b in batches]
+                assert all(n == batch_size for n in sizes[:-1]) and all(b["src"].shape[0] == n for b, n in zip(batches, sizes)), where
+                got += [k for b in batches for k in b["__key__"]]
+                lengths.append(length)
+            assert sorted(got) == keys and len(got) == len(keys), (world, batch_size)
+            assert sum(lengths) == -(-len(keys) // batch_size) and max(lengths) - min(lengths) <= 1
+    # A short last batch holds its own pairs' data, row for row.
+    last = load_as_rank(monkeypatch, 0, 1, shards, batch_size=4, num_workers=workers)[0][-1]
+    by_key = {s["__key__"]: s for s in samples}
+    assert len(last["__key__"]) == 2
+    for i, key in enumerate(last["__key__"]):
+        depth = cv2.imdecode(np.frombuffer(by_key[key]["src_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_allclose(last["src_depth"][i].numpy(), depth * 0.001, atol=1e-6)
+
+
+def test_in_order_with_one_reader_keeps_the_shards_order(tiny_pairs):
+    ordered = [k for b in make_loader(tiny_pairs, batch_size=3, num_workers=0, shuffle=False) for k in b["__key__"]]
+    assert ordered == list(all_records(tiny_pairs))
+
+
+@pytest.mark.parametrize("split", ["train", "val"])
+def test_in_order_a_split_of_a_pair_dataset_comes_whole(tiny_pairs, split):
+    # The issue's case: a split's shards, two workers, a batch size that leaves a short batch.
+    import pyarrow.parquet as pq
+
+    index = pq.read_table(tiny_pairs / "pairs.parquet").to_pylist()
+    loader = make_loader(tiny_pairs, split=split, batch_size=4, num_workers=2, shuffle=False)
+    keys = [k for b in loader for k in b["__key__"]]
+    assert sorted(keys) == sorted(r["key"] for r in index if r["split"] == split)
+    assert len(keys) == len(set(keys)) and len(loader) == -(-len(keys) // 4)
+
+
+def test_in_order_epoch_pairs_takes_the_first_pairs_and_no_more_than_there_are(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, [4, 6])
+    loader = make_loader(shards, batch_size=3, num_workers=2, shuffle=False, epoch_pairs=7)
+    assert sorted(k for b in loader for k in b["__key__"]) == [s["__key__"] for s in samples[:7]]
+    with pytest.raises(ValueError, match="epoch_pairs 11 is more than the 10 pairs"):
+        make_loader(shards, batch_size=3, shuffle=False, epoch_pairs=11)
+
+
+def test_in_order_remote_shards_need_epoch_pairs_and_then_come_once(tiny_pairs, tmp_path, monkeypatch):
+    samples = first_shard_samples(tiny_pairs)
+    shards = [f"pipe:cat {s}" for s in write_layout(tmp_path, samples, [3, 0, 7])]
+    with pytest.raises(ValueError, match="epoch_pairs is needed"):
+        make_loader(shards, batch_size=2, shuffle=False)
+    got = []
+    for rank in range(2):
+        got += [k for b in load_as_rank(monkeypatch, rank, 2, shards, batch_size=3, num_workers=2, epoch_pairs=10)[0]
+                for k in b["__key__"]]
+    assert sorted(got) == [s["__key__"] for s in samples]
+
+
+# --- plain WebDataset tars: counted from their headers ---------------------------------------
+
+def test_plain_tars_are_counted_from_their_headers(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, [7, 3])
+    loader = make_loader(shards, batch_size=2, num_workers=0)  # no manifest, no epoch_pairs
+    assert len(loader) == 5 and sum(len(b["__key__"]) for b in loader) == 10
+    # A tar written by webdataset's own TarWriter (its member order, its headers) counts too.
+    with wds.TarWriter(str(tmp_path / "wds.tar")) as sink:
+        for s in samples[:4]:
+            sink.write({k: v for k, v in s.items() if k != "__url__"})
+    assert len(make_loader(str(tmp_path / "wds.tar"), batch_size=1, num_workers=0, shuffle=False)) == 4
+    # A tar damaged in its fourth sample's first header counts the samples the reader delivers
+    # (the third is left out too: it may lack members).
+    data = bytearray(open(shards[0], "rb").read())
+    key = samples[3]["__key__"].encode()
+    starts = [i for i in range(0, len(data), 512) if data[i:i + len(key) + 1] == key + b"."]
+    data[starts[0] + 148] ^= 0x01  # a header checksum
+    (tmp_path / "damaged.tar").write_bytes(bytes(data))
+    loader = make_loader(str(tmp_path / "damaged.tar"), batch_size=1, num_workers=0, shuffle=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        keys = [k for b in loader for k in b["__key__"]]
+    assert keys == [s["__key__"] for s in samples[:2]] and len(loader) == 2
+
+
+def test_shards_that_hold_no_pair_are_refused(tiny_pairs, tmp_path):
+    empty = write_shard(tmp_path / "empty.tar", [])
+    with pytest.raises(DatasetError, match="hold no pairs"):
+        make_loader([empty, empty], batch_size=2)
