@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import sys
+import time
 
 import click
 from tqdm import tqdm
@@ -28,17 +29,61 @@ def one_line_errors(fn):
 
 
 class ProgressBar:
-    """A tqdm bar fed with (done, total) counts."""
+    """Progress fed with (done, total) counts, and figures to show beside them: a tqdm bar where
+    stderr is a terminal; elsewhere (a log file, a pipe: tqdm's redraws would make one endless
+    line) a short line every ``EVERY_PERCENT`` % or ``EVERY_S`` seconds, and the last state at
+    the end."""
+
+    EVERY_PERCENT, EVERY_S = 5, 10.0
 
     def __init__(self, desc: str, unit: str, enabled: bool = True):
-        self.bar = None
         self.desc, self.unit, self.enabled = desc, unit, enabled
+        self.bar = None
+        self.file = None  # stderr, as it is when the first count comes (CliRunner swaps it)
+        self.start = time.monotonic()
+        self.shown = self.latest = None  # lines mode: the (done, total, figures) last printed, and last given
+        self.shown_at = 0.0
 
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is None:
-            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, disable=not self.enabled, smoothing=0.1)
-        self.bar.update(done - self.bar.n)
+    def __call__(self, done: int, total: int, **figures) -> None:
+        if not self.enabled:
+            return
+        if self.file is None:
+            self.file = sys.stderr
+            if _is_terminal(self.file):
+                self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, smoothing=0.1, file=self.file)
+        if self.bar is not None:
+            if figures:
+                self.bar.set_postfix(figures, refresh=False)
+            self.bar.update(done - self.bar.n)
+            return
+        self.latest = (done, total, figures)
+        if self.shown is None or self._due(done, total):
+            self._print()
+
+    def _due(self, done: int, total: int) -> bool:
+        shown_done, shown_total, _ = self.shown
+        step = max(1, total * self.EVERY_PERCENT // 100)
+        return (done // step > shown_done // step or done == total != shown_done or total != shown_total
+                or time.monotonic() - self.shown_at >= self.EVERY_S)
+
+    def _print(self) -> None:
+        done, total, figures = self.latest
+        percent = f" ({100 * done // total}%)" if total else ""
+        extra = "".join(f", {name} {value}" for name, value in figures.items())
+        units = self.unit + ("es" if self.unit.endswith(("ch", "sh", "s", "x")) else "s")
+        print(f"{self.desc}: {done}/{total} {units}{percent}, {time.monotonic() - self.start:.0f} s{extra}",
+              file=self.file, flush=True)
+        self.shown, self.shown_at = self.latest, time.monotonic()
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+        elif self.latest is not None and self.latest != self.shown:
+            self._print()
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False

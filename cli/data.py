@@ -8,7 +8,6 @@ from pathlib import Path
 
 import click
 import numpy as np
-from tqdm import tqdm
 
 from cli.common import ProgressBar, one_line_errors
 
@@ -188,8 +187,13 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
     except ValueError:
         raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
     loader_runs = loader_runs_per_round(counts) * rounds
-    bar = tqdm(total=loader_runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
-    figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=lambda: bar.update(1))
+    bar, done = ProgressBar("bench-loader", "batch", enabled=not no_progress), [0]
+
+    def on_batch():
+        done[0] += 1
+        bar(done[0], loader_runs * batches)
+
+    figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=on_batch)
     bar.close()
     click.echo(json.dumps({"pairs": str(pairs), **figures}))
 
