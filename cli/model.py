@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from cli.common import ProgressBar, one_line_errors
 from nrc_model.train import resolve_config, train as train_model
@@ -56,17 +55,15 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
            "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
-    cfg = resolve_config(cli, config_file)
+    cfg = resolve_config(cli, config_file, resume=resume)
     if resume and model:
         click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)
     master = int(os.environ.get("RANK", "0")) == 0
-    bar = tqdm(total=cfg.steps, desc="train", unit="step", disable=no_progress or not master)
+    bar = ProgressBar("train", "step", enabled=not no_progress and master)
 
     def progress(row):
-        bar.n = row["step"]
-        bar.set_postfix(loss=f"{row['loss']:.4f}", psnr=f"{row['psnr']:.2f}", codes=row["active_codes"],
-                        pairs_s=row["pairs_per_s"], refresh=False)
-        bar.refresh()
+        bar(row["step"], cfg.steps, loss=f"{row['loss']:.4f}", psnr=f"{row['psnr']:.2f}", codes=row["active_codes"],
+            pairs_s=row["pairs_per_s"])
 
     try:
         row = train_model(cfg, resume=resume, progress=progress)

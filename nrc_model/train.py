@@ -1,9 +1,11 @@
 """``nrc-model train``: the training loop, top to bottom.
 
-config -> device and DDP -> data -> model (scratch, --init-from, or --resume) -> optimizer ->
-loop (step, log, checkpoint). Only rank 0 writes. Checkpoints are explicit dicts written
-atomically; --resume restores model, optimizer, step, RNG states and forces the architecture
-from the checkpoint; Ctrl-C saves a checkpoint first.
+config -> device and DDP -> data -> the run directory's lock (rank 0) -> model (scratch,
+--init-from, or --resume) -> optimizer -> loop (step, log, checkpoint). Only rank 0 writes.
+Checkpoints are explicit dicts written atomically; --resume restores model, optimizer, step and
+the random generators' states, forces the architecture from the checkpoint and takes the run's
+recorded settings where none are given anew; Ctrl-C saves a checkpoint first. A non-finite
+loss stops the run before anything of it is saved.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import signal
 import threading
@@ -24,6 +27,7 @@ import torch.distributed as dist
 
 from nrc_data.fileio import atomic_path, write_json_atomic
 from nrc_data.loader import make_loader
+from nrc_data.lock import output_lock
 
 from .config import PRESETS, ModelConfig, preset_model
 from .model import NRC
@@ -62,9 +66,11 @@ class TrainConfig:
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
 
-def resolve_config(cli: dict, config_file: str | None) -> TrainConfig:
+def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
     """Preset defaults, then the --config JSON file, then command-line values (not None); the
-    model overrides merge section by section."""
+    model overrides merge section by section. With ``resume``, the settings the run's last
+    checkpoint was trained with come between the preset's defaults and the file (over them
+    when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
     file_values = {}
     if config_file:
         try:
@@ -73,13 +79,22 @@ def resolve_config(cli: dict, config_file: str | None) -> TrainConfig:
             raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
         if not isinstance(file_values, dict):
             raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
-    preset = cli.get("preset") or file_values.get("preset") or "tiny"
+    given = {k: v for k, v in cli.items() if v is not None}
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    recorded = {}
+    if resume:
+        out = given.get("out", file_values.get("out", ""))
+        recorded = load_checkpoint(Path(out) / "checkpoints" / "last.pt")["train_config"]
+        recorded = {k: v for k, v in recorded.items() if k in fields}
+    explicit = given.get("preset") or file_values.get("preset")
+    preset = explicit or recorded.get("preset") or "tiny"
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
-    given = {k: v for k, v in cli.items() if v is not None}
+    defaults = PRESETS[preset]["train"]
+    base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
     model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
-    values = {**PRESETS[preset]["train"], **file_values, **given, "model": model, "preset": preset}
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
+    values = {**base, **file_values, **given, "model": model, "preset": preset}
     unknown = set(values) - set(fields)
     if unknown:
         raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
@@ -91,6 +106,8 @@ def resolve_config(cli: dict, config_file: str | None) -> TrainConfig:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
+    if not (math.isfinite(cfg.lr) and cfg.lr > 0):
+        raise ValueError(f"--lr must be a positive finite number, got {cfg.lr}")
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
     model_config(cfg)  # validates the model overrides now, not after the data is loaded
@@ -142,7 +159,23 @@ def setup_device(cfg: TrainConfig) -> tuple[torch.device, int, int]:
     return torch.device("cpu"), rank, world
 
 
-def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig) -> None:
+def rng_state(device: torch.device) -> dict:
+    """This process's random generators (what the model draws: stratified and importance
+    samples): torch's CPU generator, and the device's when it is CUDA."""
+    state = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def restore_rng(state: dict, device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
+    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
     state = {
         "version": CHECKPOINT_VERSION,
         "model": model.state_dict(),
@@ -150,9 +183,15 @@ def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConf
         "model_config": model.cfg.to_dict(),
         "train_config": dataclasses.asdict(cfg),
         "step": step,
+        "rng": rng,
     }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
+
+
+# What load_checkpoint requires; "rng" too is saved, but checkpoints older than it lack it
+# (a resume from one reseeds from seed, rank and step).
+CHECKPOINT_KEYS = ("model", "optimizer", "model_config", "train_config", "step")
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -165,7 +204,10 @@ def load_checkpoint(path: Path) -> dict:
         raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
-    model = state.get("model", {})
+    missing = [key for key in CHECKPOINT_KEYS if key not in state]
+    if missing:
+        raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
+    model = state["model"]
     if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
         model["codebook.drawn"] = model.pop("codebook.active_seen")
     return state
@@ -206,6 +248,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     out = Path(cfg.out)
     device, rank, world = setup_device(cfg)
     master = rank == 0
+    # data first: bad shards are refused before anything is written
+    loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
+                         seed=cfg.seed, maps=())
+    # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
+    with output_lock(out, "nrc-model train") if master else contextlib.nullcontext():
+        return _train_locked(cfg, resume, progress, loader, device, rank, world)
+
+
+def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], None] | None, loader,
+                  device: torch.device, rank: int, world: int) -> dict:
+    out = Path(cfg.out)
+    master = rank == 0
     ckpt_dir = out / "checkpoints"
 
     # model: from scratch, from an encoder checkpoint, or resumed (architecture from the file)
@@ -231,23 +285,22 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
+        for group in optimizer.param_groups:  # the lr asked for now, not the one saved
+            group["lr"] = cfg.lr
         start = state["step"]
-        # Each rank reseeds from (seed, rank, step): resumed ranks draw neither rank 0's numbers
-        # nor those of steps already taken.
-        torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
+        saved_rng = state.get("rng") or []
+        if rank < len(saved_rng):
+            restore_rng(saved_rng[rank], device)
+        else:  # none saved for this rank: reseed from (seed, rank, step), not rank 0's numbers
+            torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
         if start >= cfg.steps:
             raise ValueError(f"{out}: already at step {start}; pass a larger --steps to go on")
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    # data: every rank the same number of batches per epoch (resampled shards)
-    loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
-                         seed=cfg.seed, maps=())
     if master:
-        out.mkdir(parents=True, exist_ok=True)
         truncate_metrics(out / "metrics.jsonl", start)
-        write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg), "model": mcfg.to_dict(),
-                                                "world_size": world})
     step, row = start, {}
+    saved = start if state is not None else None  # the step checkpoints/last.pt holds
     interrupted = _InterruptFlag()
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if cfg.amp and device.type == "cuda" else contextlib.nullcontext()
     try:
@@ -265,14 +318,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
                 optimizer.step()
                 step += 1
                 pairs_per_s = cfg.batch_size * world / (time.perf_counter() - tic)
-                row = {"step": step, "loss": float(result["loss"].detach()), "psnr": float(result["psnr"]),
+                loss = float(result["loss"].detach())  # the host sync the metrics row makes anyway
+                if not math.isfinite(loss):
+                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", saved))
+                row = {"step": step, "loss": loss, "psnr": float(result["psnr"]),
                        "active_codes": model.codebook.active_codes(), "pairs_per_s": round(pairs_per_s, 2)}
                 if master:
+                    if step == start + 1:  # validated and one step taken: the run exists
+                        write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg),
+                                                                "model": mcfg.to_dict(), "world_size": world})
                     log_row(out / "metrics.jsonl", row)
-                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                        save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg)
-                        if step % cfg.checkpoint_every == 0:
-                            save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg)
+                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                    checkpoint(model, optimizer, step, cfg, ckpt_dir, device, world, master, saved)
+                    saved = step
                 if progress:
                     progress(row)
                 if step >= cfg.steps or interrupted.set:
@@ -286,9 +344,41 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
             dist.destroy_process_group()
     if interrupted.set:
         if master and step > start:  # whole steps only: Ctrl-C is honoured between steps
-            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg)
+            check_finite(model, step, saved)
+            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, [rng_state(device)])
         raise KeyboardInterrupt
     return row
+
+
+class NonFiniteLoss(ValueError):
+    """The loss (or the weights) became NaN or infinite: the run stops, its checkpoints kept."""
+
+
+def checkpoint(model: NRC, optimizer, step: int, cfg: TrainConfig, ckpt_dir: Path, device: torch.device,
+               world: int, master: bool, saved: int | None) -> None:
+    """checkpoints/last.pt (and step-NNNNNNN.pt every --checkpoint-every steps), with every rank's
+    random generators (all ranks call this at the same steps). Weights that are no longer finite
+    are never saved; ``saved``: the step last.pt holds."""
+    check_finite(model, step, saved)
+    rng = [rng_state(device)]
+    if world > 1:
+        rng = [None] * world
+        dist.all_gather_object(rng, rng_state(device))
+    if master:
+        save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, rng)
+        if step % cfg.checkpoint_every == 0:
+            save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg, rng)
+
+
+def check_finite(model: NRC, step: int, saved: int | None) -> None:
+    """NonFiniteLoss unless every weight is finite (one host sync: called at checkpoints only)."""
+    if not bool(torch.stack([p.detach().isfinite().all() for p in model.parameters()]).all()):
+        raise NonFiniteLoss(_stopped(step, "the weights are no longer finite", saved))
+
+
+def _stopped(step: int, what: str, saved: int | None) -> str:
+    kept = "no checkpoint written" if saved is None else f"checkpoints/last.pt kept at step {saved}"
+    return f"step {step}: {what}; stopped ({kept}); a smaller --lr may help"
 
 
 class _InterruptFlag:

@@ -1,8 +1,15 @@
 """nrc-model train: the loss falls, checkpoints round-trip, resume continues, DDP syncs."""
 
+import io
 import json
 import os
+import re
+import shutil
 import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -74,7 +81,7 @@ def test_a_config_file_and_flags_merge_section_by_section(tiny_pairs, tmp_path):
 
 def test_init_from_copies_the_encoder(tiny_pairs, tmp_path):
     train(tiny(tiny_pairs, tmp_path / "a", steps=2))
-    train(tiny(tiny_pairs, tmp_path / "b", steps=1, lr=0.0, init_from=str(tmp_path / "a/checkpoints/last.pt")))
+    train(tiny(tiny_pairs, tmp_path / "b", steps=1, lr=1e-30, init_from=str(tmp_path / "a/checkpoints/last.pt")))
     a = load_checkpoint(tmp_path / "a/checkpoints/last.pt")["model"]
     b = load_checkpoint(tmp_path / "b/checkpoints/last.pt")["model"]
     assert torch.equal(a["encoder.conv1.0.weight"], b["encoder.conv1.0.weight"])
@@ -146,3 +153,190 @@ def test_two_ranks_on_gloo_train_in_sync_and_only_rank_0_writes(tiny_pairs, tmp_
     assert sums[0] == pytest.approx(sums[1], rel=1e-9, abs=1e-9)
     assert [r["step"] for r in rows(tmp_path / "run")] == [1, 2, 3, 4]
     assert json.loads((tmp_path / "run/config.json").read_text())["world_size"] == 2
+
+
+# --- failures: one line, nothing half-made left, no hang --------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def train_process(*args, **popen):
+    """``nrc-model train ARGS`` in its own process (a hang fails the test through a timeout)."""
+    cmd = [sys.executable, "-c", "from cli.model import main; main(prog_name='nrc-model')", "train", *map(str, args)]
+    return subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **popen)
+
+
+def finish(proc, timeout=180):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError(f"nrc-model train still running after {timeout} s") from None
+    return proc.returncode, out, err
+
+
+def one_line_error(err: str, *words, warned: bool = False) -> bool:
+    """``err`` is one error line holding ``words`` (after warnings about damaged shards, if
+    ``warned``), no traceback."""
+    lines = err.strip().splitlines()
+    if warned:
+        assert "Traceback" not in err and all("UserWarning" in w for w in lines[:-1:2]), err
+        lines = lines[-1:]
+    return len(lines) == 1 and lines[0].startswith("nrc-model train: error:") and all(w in lines[0] for w in words)
+
+
+def copy_pairs(tiny_pairs, root, edit):
+    """A copy of the tiny pair dataset whose train shards' tar bytes went through ``edit``
+    (the manifest left as it was)."""
+    shutil.copytree(tiny_pairs, root)
+    for tar in sorted((root / "train").glob("*.tar")):
+        tar.write_bytes(edit(tar.read_bytes()))
+    return root
+
+
+def without_json(data: bytes) -> bytes:
+    """The tar with its samples' json members dropped."""
+    from nrc_data.tar import TarShardWriter, iter_samples_in
+
+    out = io.BytesIO()
+    writer = TarShardWriter(out)
+    for key, members in iter_samples_in(data):
+        for field, offset, size in members:
+            if field != "json":
+                writer.add(f"{key}.{field}", data[offset:offset + size])
+    writer.close()
+    return out.getvalue()
+
+
+def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_path):
+    from nrc_data.tar import TarShardWriter
+
+    with open(tmp_path / "empty.tar", "wb") as f:
+        TarShardWriter(f).close()
+    (tmp_path / "zero.tar").write_bytes(b"")
+    damaged = copy_pairs(tiny_pairs, tmp_path / "damaged", lambda data: b"\x01" + data[1:])  # each first header
+    cases = [(tmp_path / "empty.tar", "hold no pairs"), (tmp_path / "zero.tar", "hold no pairs"),
+             (damaged, "no sample in any of the 3 shards")]  # the manifest's counts say 10 each
+    for shards, says in cases:
+        code, _, err = finish(train_process("--shards", shards, "--out", tmp_path / "run", "--steps", 2, "--no-progress"))
+        assert code == 2 and one_line_error(err, says, warned=shards == damaged), (shards, err)
+        assert not (tmp_path / "run/config.json").exists()
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_an_error_in_the_loader_is_one_line_with_workers_too_and_leaves_no_config(tiny_pairs, tmp_path, workers):
+    shards = copy_pairs(tiny_pairs, tmp_path / "nojson", without_json)
+    run = tmp_path / "run"
+    code, _, err = finish(train_process("--shards", shards, "--out", run, "--workers", workers, "--no-progress"))
+    assert code == 2 and one_line_error(err, "lacks its json field"), err
+    assert not (run / "config.json").exists()  # a run that never took a step leaves none
+    # More rays than a 48 x 48 image has pixels: refused once the images are seen, not capped.
+    code, _, err = finish(train_process("--shards", tiny_pairs, "--out", run, "--workers", workers, "--rays", 100000000,
+                                        "--no-progress"))
+    assert code == 2 and one_line_error(err, "100000000 rays", "2304 pixels"), err
+    assert not (run / "config.json").exists()
+
+
+def test_a_second_run_on_the_same_out_is_refused_and_a_killed_one_resumes_at_once(tiny_pairs, tmp_path):
+    run = tmp_path / "run"
+    first = train_process("--shards", tiny_pairs, "--out", run, "--steps", 100000, "--checkpoint-every", 2,
+                          "--workers", 0, "--no-progress")
+    try:
+        deadline = time.time() + 120
+        while not (run / "checkpoints/last.pt").exists() and time.time() < deadline and first.poll() is None:
+            time.sleep(0.05)
+        assert (run / "checkpoints/last.pt").exists(), first.stderr.read() if first.poll() is not None else "no checkpoint"
+        second = run_cli("train", "--shards", tiny_pairs, "--out", run, "--steps", 3, "--workers", 0, "--no-progress",
+                         "--resume")
+        assert second.exit_code == 2 and str(run) in second.output and "in use by another run" in second.output
+        assert len(second.output.strip().splitlines()) == 1
+    finally:
+        first.kill()
+        first.wait()
+    step = load_checkpoint(run / "checkpoints/last.pt")["step"]
+    resumed = run_cli("train", "--shards", tiny_pairs, "--out", run, "--steps", step + 2, "--workers", 0,
+                      "--no-progress", "--resume")
+    assert resumed.exit_code == 0, resumed.output
+    assert load_checkpoint(run / "checkpoints/last.pt")["step"] == step + 2
+
+
+def test_a_checkpoint_without_its_model_is_one_line_naming_the_file(tiny_pairs, tmp_path):
+    torch.save({"version": 1, "step": 3, "optimizer": {}}, tmp_path / "bad.pt")
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0,
+                     "--no-progress", "--init-from", tmp_path / "bad.pt")
+    assert result.exit_code == 2 and str(tmp_path / "bad.pt") in result.output and "model" in result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output
+
+
+# --- learning rates, non-finite losses ---------------------------------------------------------
+
+def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--shards", tiny_pairs, "--out", run, "--workers", 0, "--no-progress"]
+    assert run_cli(*args, "--steps", 2, "--lr", 2e-3).exit_code == 0
+
+    def used():
+        state = load_checkpoint(run / "checkpoints/last.pt")
+        lrs = {group["lr"] for group in state["optimizer"]["param_groups"]}
+        return lrs, json.loads((run / "config.json").read_text())["train"]["lr"]
+
+    assert used() == ({2e-3}, 2e-3)
+    assert run_cli(*args, "--steps", 4, "--resume").exit_code == 0
+    assert used() == ({2e-3}, 2e-3)  # not the preset's 1e-3: the run's own
+    assert run_cli(*args, "--steps", 6, "--resume", "--lr", 5e-4).exit_code == 0
+    assert used() == ({5e-4}, 5e-4)
+    result = run_cli(*args, "--steps", 8, "--resume", "--preset", "paper")
+    assert result.exit_code == 0, result.output
+    assert used() == ({1e-4}, 1e-4)  # the paper preset's
+
+
+def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoint(tiny_pairs, tmp_path):
+    args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--workers", 0, "--no-progress"]
+    for lr in ["inf", "nan", "0", "-1e-3"]:
+        result = run_cli(*args, "--steps", 2, "--lr", lr)
+        assert result.exit_code == 2 and "--lr must be a positive finite number" in result.output, (lr, result.output)
+    assert run_cli(*args, "--steps", 2).exit_code == 0
+    good = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
+    result = run_cli(*args, "--steps", 40, "--resume", "--lr", 1e10, "--checkpoint-every", 1)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and re.search(r"error: step \d+: the (loss is nan|loss is inf|weights)", lines[0]), result.output
+    last = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
+    assert last["step"] >= good["step"] and f"kept at step {last['step']}" in lines[0]
+    assert all(torch.isfinite(v).all() for v in last["model"].values() if v.is_floating_point())
+    assert all(r["loss"] == r["loss"] for r in rows(tmp_path / "run"))  # no NaN row logged
+
+
+# --- random generators ---------------------------------------------------------------------------
+
+def test_a_resumed_run_draws_on_from_the_saved_generator_state(tiny_pairs, tmp_path, monkeypatch):
+    import nrc_model.train as t
+
+    drawn = []  # torch's generator state as each step's forward pass begins
+
+    class Spy(t.NRC):
+        def forward(self, batch):
+            drawn.append(torch.get_rng_state())
+            return super().forward(batch)
+
+    monkeypatch.setattr(t, "NRC", Spy)
+    train(tiny(tiny_pairs, tmp_path / "whole", steps=3))
+    whole = drawn[:]
+    drawn.clear()
+    train(tiny(tiny_pairs, tmp_path / "cut", steps=2))
+    saved = load_checkpoint(tmp_path / "cut/checkpoints/last.pt")["rng"][0]["torch"]
+    train(tiny(tiny_pairs, tmp_path / "cut", steps=3), resume=True)
+    assert torch.equal(drawn[2], saved) and torch.equal(drawn[2], whole[2])  # step 3 as if never stopped
+
+
+# --- progress in a log ---------------------------------------------------------------------------
+
+def test_progress_into_a_log_is_a_bounded_number_of_short_lines(tiny_pairs, tmp_path):
+    # CliRunner's stderr is no terminal, as a log file is not (see test_progress.py for the bound).
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 6, "--workers", 0)
+    assert result.exit_code == 0, result.output
+    lines = result.stderr.split("\n")
+    assert "\r" not in result.stderr and max(map(len, lines)) < 120, result.stderr[:500]
+    progress = [line for line in lines if line.startswith("train: ")]
+    assert len(progress) == 6 and progress[-1].startswith("train: 6/6 steps (100%)") and "loss" in progress[-1]
