@@ -172,8 +172,7 @@ def test_a_depth_png_damaged_inside_a_pair_shard_is_skipped_and_counted_by_the_l
                         zlib.decompress(body[2:-4], -15)  # the stream still inflates: only checksums tell
                 writer.add(f"{s['__key__']}.{name}", data)
         writer.close()
-    loader = make_loader(str(tmp_path / "bad.tar"), batch_size=1, num_workers=0, shuffle=False,
-                         epoch_pairs=len(samples) - 1)
+    loader = make_loader(str(tmp_path / "bad.tar"), batch_size=1, num_workers=0, shuffle=False)
     with pytest.warns(UserWarning, match=bad):
         keys = [k for batch in loader for k in batch["__key__"]]
     assert sorted(keys) == sorted(s["__key__"] for s in samples if s["__key__"] != bad)
