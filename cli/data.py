@@ -15,7 +15,6 @@ from cli.common import ProgressBar, one_line_errors
 from nrc_data.collect import CollectConfig, parse_scene_range
 from nrc_data.collect import collect as collect_frames
 from nrc_data.frames import load_manifest
-from nrc_data.loader_bench import bench_loader as run_loader_bench, loader_runs_per_round
 from nrc_data.merge import merge as merge_datasets
 from nrc_data.planner import PlannerConfig
 from nrc_data.pairs import parse_split
@@ -187,6 +186,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
         counts = tuple(int(w) for w in workers.split(","))
     except ValueError:
         raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
+    from nrc_data.loader_bench import bench_loader as run_loader_bench, loader_runs_per_round  # torch: only here
+
     loader_runs = loader_runs_per_round(counts) * rounds
     bar = tqdm(total=loader_runs * batches, desc="bench-loader", unit="batch", disable=no_progress)
     figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=lambda: bar.update(1))
