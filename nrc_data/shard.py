@@ -167,12 +167,20 @@ def measure_scene(data_root: str, rows: list[dict], pairs: np.ndarray) -> np.nda
     with FrameReader(Path(data_root)) as reader:
         for p, (s, t) in enumerate(pairs):
             if t not in depth_cache:
-                record_scale = json.loads(reader.read(rows[t], "json"))["depth_scale"]
-                depth_cache[t] = decode_png16(reader.read(rows[t], "depth")).astype(np.float64) * record_scale
+                depth_cache[t] = _depth_m(reader, Path(data_root), rows[t])
             src, tgt = rows[s], rows[t]
             out[p] = covisibility(depth_cache[t], _intrinsics(tgt), _pose(tgt), _intrinsics(src), _pose(src),
                                   (src["width"], src["height"]))
     return out
+
+
+def _depth_m(reader: FrameReader, data_root: Path, row: dict) -> np.ndarray:
+    """(H, W) float64 depth in metres of the frame ``row``; DatasetError naming it if damaged."""
+    try:
+        scale = json.loads(reader.read(row, "json"))["depth_scale"]
+        return decode_png16(reader.read(row, "depth")).astype(np.float64) * scale
+    except (ValueError, KeyError, TypeError) as e:
+        raise DatasetError(f"{data_root / row['shard']}: frame {row['key']}: bad depth or record ({e})") from None
 
 
 def _pose(row: dict) -> np.ndarray:

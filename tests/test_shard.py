@@ -178,6 +178,18 @@ def test_a_damaged_frame_index_is_named(tiny_dataset, tmp_path):
     assert result.exit_code == 2 and "frames.parquet: sha256 differs" in result.output
 
 
+def test_a_damaged_depth_map_is_named_by_its_shard_and_frame(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = next(r for r in pq.read_table(data / "frames.parquet").to_pylist() if r["key"] == "s000001_v00_t0004")
+    tar = data / row["shard"]
+    raw = bytearray(tar.read_bytes())
+    raw[row["depth_offset"]:row["depth_offset"] + row["depth_size"]] = bytes(row["depth_size"])
+    tar.write_bytes(bytes(raw))
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 5, "--pairs-per-window", 5, "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert f"{tar}: frame s000001_v00_t0004: bad depth" in result.output
+
+
 def test_bad_sources_are_refused(tiny_pairs, tmp_path):
     result = run("shard", tmp_path / "missing", "--out", tmp_path / "p")
     assert result.exit_code == 2 and "no such dataset" in result.output
