@@ -1,5 +1,6 @@
 # make demo: the main job end to end on the embedded simulator.  make test: the test suite.
-# Both set up .venv on first use (CPU PyTorch from torch==2.13.0, then the project).
+# Both set up .venv on first use (CPU PyTorch from torch==2.13.0, then the project with its test
+# and ray extras).
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 DEMO    ?= demo
@@ -10,7 +11,7 @@ $(STAMP): pyproject.toml
 	python3 -m venv .venv
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,ray]'  # ray: CI runs the --executor ray tests on a local Ray
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -10,10 +11,11 @@ import click
 import numpy as np
 from tqdm import tqdm
 
-from cli.common import ProgressBar, one_line_errors
+from cli.common import ProgressBar, executor_options, one_line_errors
 
 from nrc_data.collect import CollectConfig, parse_scene_range
 from nrc_data.collect import collect as collect_frames
+from nrc_data.executor import ExecutorConfig
 from nrc_data.frames import load_manifest
 from nrc_data.merge import merge as merge_datasets
 from nrc_data.planner import PlannerConfig
@@ -23,6 +25,17 @@ from nrc_data.shard import ShardConfig
 from nrc_data.shard import shard as shard_pairs
 from nrc_data.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.verify import verify as verify_dataset
+
+
+@contextlib.contextmanager
+def resumable(command: str, kept: str):
+    """Ctrl-C ends the command with one line saying how to resume, and exit status 130."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        click.echo(f"nrc-data {command}: interrupted; finished {kept} are kept, run the same command to resume",
+                   err=True)
+        sys.exit(130)
 
 
 @click.group()
@@ -36,31 +49,27 @@ def main():
 @click.option("--videos-per-scene", default=10, show_default=True, help="videos per scene, each from its own start")
 @click.option("--actions", default=300, show_default=True, help="actions (= frames) per video")
 @click.option("--seed", default=0, show_default=True, help="dataset seed; scene s depends on (seed, s) only")
-@click.option("--workers", default=1, show_default=True, help="processes; the output does not depend on it")
 @click.option("--resolution", default=128, show_default=True, help="image width and height in pixels")
 @click.option("--fov", default=90.0, show_default=True, help="vertical field of view, degrees")
 @click.option("--scene-range", default=None, metavar="A:B", help="collect only scenes A..B-1 (to split across machines)")
 @click.option("--look-updown", is_flag=True, help="let the planner tilt the camera too (LookUp / LookDown)")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
-def collect(out, scenes, videos_per_scene, actions, seed, workers, resolution, fov, scene_range, look_updown, no_progress):
+@executor_options()
+def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, fov, scene_range, look_updown,
+            no_progress):
     """Walk a heuristic planner through procedural indoor scenes and record its videos.
 
     Writes OUT/frames/frames-<scene>.tar (WebDataset: rgb.jpg, depth.png, inst.png, json per
     frame), OUT/frames.parquet and OUT/manifest.json. Run the same command again after an
-    interruption to resume; it redoes only unfinished scenes.
+    interruption to resume; it redoes only unfinished scenes. One job per scene, in local
+    processes or (--executor ray) on a Ray cluster, whose nodes must all see OUT.
     """
     cfg = CollectConfig(scenes=scenes, videos_per_scene=videos_per_scene, actions=actions, seed=seed,
                         resolution=resolution, fov=fov, planner=PlannerConfig(look_updown=look_updown))
     scene_range = parse_scene_range(scene_range, scenes)
-    bar = ProgressBar("collect", "frame", enabled=not no_progress)
-    try:
-        manifest = collect_frames(out, cfg, scene_range, workers=workers, progress=bar)
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo("nrc-data collect: interrupted; finished scenes are kept, run the same command to resume", err=True)
-        sys.exit(130)
-    bar.close()
+    with resumable("collect", "scenes"), ProgressBar("collect", "frame", enabled=not no_progress) as bar:
+        manifest = collect_frames(out, cfg, scene_range, executor=executor, progress=bar)
     c = manifest["counts"]
     click.echo(f"{out}: {c['scenes']} scenes, {c['videos']} videos, {c['frames']} frames, scene ranges {manifest['scene_ranges']}")
 
@@ -106,17 +115,19 @@ def merge(sources, out):
 @click.option("--pairs-per-shard", default=1000, show_default=True, help="pairs per output tar")
 @click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
 @click.option("--seed", default=0, show_default=True, help="seed for pair drawing, splits and shuffling")
-@click.option("--workers", default=1, show_default=True, help="processes; the output does not depend on it")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
+@executor_options()
 def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split_text, pairs_per_shard,
-          fields, seed, workers, no_progress):
+          fields, seed, executor, no_progress):
     """Turn the frame dataset DATA into posed frame-pair shards.
 
     Writes OUT/{train,val,test}/pairs-*.tar (WebDataset: src.jpg, tgt.jpg, src_depth.png,
     tgt_depth.png, src_inst.png, tgt_inst.png, json per pair), OUT/pairs.parquet and
     OUT/manifest.json. Splits are disjoint by scene. Run the same command again after an
-    interruption to resume.
+    interruption to resume. Co-visibility is measured one job per scene and shards are written
+    one job per shard, in local processes or (--executor ray) on a Ray cluster, whose nodes
+    must all see DATA and OUT.
     """
     cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
                       min_covisibility=min_covisibility, split=tuple(parse_split(split_text).items()),
@@ -128,17 +139,15 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
         if stage not in bars:
             for bar in bars.values():
                 bar.close()
-            bars[stage] = ProgressBar(f"shard: {stage}", "scene" if stage == "measure" else "shard", enabled=not no_progress)
+            bars[stage] = ProgressBar(f"shard: {stage}", "pair", enabled=not no_progress)
         bars[stage](done, total)
 
-    try:
-        manifest = shard_pairs(data, out, cfg, workers=workers, progress=progress)
-    except KeyboardInterrupt:
-        click.echo("nrc-data shard: interrupted; finished shards are kept, run the same command to resume", err=True)
-        sys.exit(130)
-    finally:
-        for bar in bars.values():
-            bar.close()
+    with resumable("shard", "shards"):
+        try:
+            manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress)
+        finally:
+            for bar in bars.values():
+                bar.close()
     c = manifest["counts"]
     per_split = ", ".join(f"{name} {c[name]}" for name in manifest["splits"])
     click.echo(f"{out}: {c['pairs']} pairs ({per_split}) in {len(manifest['shards'])} shards, "
@@ -213,21 +222,29 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.option("--resolution", default=128, show_default=True, help="ai2thor: image width and height")
 @click.option("--fov", default=90.0, show_default=True, help="ai2thor: vertical field of view, degrees")
 @click.option("--seed", default=0, show_default=True, help="ai2thor: planner seed")
+@click.option("--no-progress", is_flag=True, help="ai2thor: no progress bar")
 @one_line_errors
-def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, videos_per_scene, actions, resolution, fov, seed):
+@executor_options(gpus=True)
+def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, videos_per_scene, actions, resolution, fov,
+           seed, no_progress, executor):
     """Import a posed image sequence SRC as a frame dataset (one scene, one video, frames in
-    the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json."""
+    the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json.
+    With --format ai2thor, one shard per THOR scene, one job per scene (each with its own THOR
+    controller) in local processes or (--executor ray) on a Ray cluster."""
     from nrc_data.ingest import rgbd_folder, transforms_json
     from nrc_data.ingest.common import parse_size
 
     size = parse_size(resize)
+    if fmt != "ai2thor" and executor != ExecutorConfig():
+        raise ValueError("--executor, --workers and --ray-* apply to --format ai2thor only")
     if fmt == "ai2thor":
-        from nrc_data.ingest.ai2thor import collect_thor, make_controller
+        from nrc_data.ingest.ai2thor import collect_thor, controller_factory
 
         cfg = PlannerConfig()
         scenes = [name.strip() for name in str(src).split(",") if name.strip()]
-        manifest = collect_thor(make_controller(resolution, resolution, fov, cfg), out, scenes, videos_per_scene,
-                                actions, cfg, seed)
+        make_controller = controller_factory(resolution, resolution, fov, cfg)
+        with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
+            manifest = collect_thor(make_controller, out, scenes, videos_per_scene, actions, cfg, seed, executor, bar)
     elif fmt == "transforms-json":
         manifest, skipped = transforms_json.ingest(src, out, size, skip_missing)
         if skipped:

@@ -7,8 +7,6 @@ only the scenes whose shard is missing.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
@@ -16,6 +14,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .camera import intrinsics_from_fov, pose_from_heading
+from .executor import ExecutorConfig, open_executor, tally
 from .frames import DEPTH_SCALE, Frame, FrameStore
 from .planner import FreeSpace, PlannerConfig, plan_video, start_states
 from .sim.objects import CLASS_NAMES
@@ -108,80 +107,24 @@ def class_table() -> dict[str, str]:
     return {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
 
 
-def _counted(frames: Iterator[Frame], on_frame: Callable[[], None]) -> Iterator[Frame]:
-    for frame in frames:
-        yield frame
-        on_frame()
-
-
-_worker_counter = None  # the shared frame counter, in a worker process
-
-
-def _init_worker(counter) -> None:
-    global _worker_counter
-    _worker_counter = counter
-
-
-def _count_in_worker() -> None:
-    with _worker_counter.get_lock():
-        _worker_counter.value += 1
-
-
 def _collect_scene(root: str, cfg: CollectConfig, index: int) -> dict:
-    frames = _counted(render_scene(cfg, index), _count_in_worker)
-    return FrameStore(Path(root)).write_shard(index, frames, cfg.jpeg_quality)
+    return FrameStore(Path(root)).write_shard(index, render_scene(cfg, index), cfg.jpeg_quality)
 
 
-def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None, workers: int = 1,
-            progress: Callable[[int, int], None] | None = None) -> dict:
+def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None,
+            executor: ExecutorConfig = ExecutorConfig(), progress: Callable[[int, int], None] | None = None) -> dict:
     """Collect the scenes of ``scene_range`` (default: all) into ``root``; return the manifest.
 
-    Scenes already complete in ``root`` are skipped. ``progress(done_frames, total_frames)`` is
-    called as frames are written.
+    Scenes already complete in ``root`` are skipped; one job per scene runs on ``executor``.
+    ``progress(done_frames, total_frames)`` is called as scenes are written.
     """
-    if workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {workers}")
     scene_range = range(cfg.scenes) if scene_range is None else scene_range
     store = FrameStore(root)
     store.claim(cfg.generator())
     store.shards.remove_stale_temps("frames")
     done = set(store.completed_scenes())
     todo = [s for s in scene_range if s not in done]
-    total = len(todo) * cfg.videos_per_scene * cfg.actions
-    report = progress or (lambda done_frames, total_frames: None)
-    report(0, total)
-    if workers == 1 or len(todo) <= 1:
-        written = 0
-
-        def on_frame() -> None:
-            nonlocal written
-            written += 1
-            report(written, total)
-
-        for index in todo:
-            store.write_shard(index, _counted(render_scene(cfg, index), on_frame), cfg.jpeg_quality)
-    else:
-        _collect_parallel(root, cfg, todo, workers, total, report)
-    report(total, total)
+    add = tally(progress or (lambda done_frames, total_frames: None), len(todo) * cfg.videos_per_scene * cfg.actions)
+    with open_executor(executor, store.root) as run:
+        run.map(_collect_scene, ((str(root), cfg, index) for index in todo), lambda entry: add(entry["samples"]))
     return store.finalize(class_table())
-
-
-def _collect_parallel(root: Path, cfg: CollectConfig, todo: list[int], workers: int, total: int, report) -> None:
-    ctx = mp.get_context("spawn")  # no fork of the parent's threads (progress bar) or state
-    counter = ctx.Value("q", 0)
-    with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(counter,)) as pool:
-        pending = [pool.apply_async(_collect_scene, (str(root), cfg, index)) for index in todo]
-        try:
-            while pending:
-                time.sleep(0.2)
-                report(counter.value, total)
-                still = []
-                for job in pending:
-                    if job.ready():
-                        job.get()  # re-raises a worker's error here
-                    else:
-                        still.append(job)
-                pending = still
-        except BaseException:
-            pool.terminate()
-            raise

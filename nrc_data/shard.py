@@ -4,23 +4,24 @@ Four steps, each resumable:
 
 1. plan: sliding windows over every video, pairs drawn per window with the seed, the angle
    filter (index rows only, no image is read);
-2. measure: co-visibility of each candidate from its target's depth (per scene, in parallel,
-   cached in PAIRS/parts/covisibility/), then the co-visibility filter;
+2. measure: co-visibility of each candidate from its target's depth (one job per scene, cached
+   in PAIRS/parts/covisibility/), then the co-visibility filter;
 3. order: scenes split by the seed, the pairs of each split permuted by the seed and cut into
    shards, so that every shard mixes many scenes and videos; the plan is saved;
-4. write: each shard reads the frames it needs by offset and copies their encoded bytes,
-   never decoding them; then PAIRS/pairs.parquet and PAIRS/manifest.json.
+4. write: one job per shard reads the frames it needs by offset and copies their encoded
+   bytes, never decoding them; then PAIRS/pairs.parquet and PAIRS/manifest.json.
+
+The jobs of steps 2 and 4 run on an executor (nrc_data.executor: this process, local workers or
+a Ray cluster); the bytes written do not depend on which.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import shutil
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable
 
 import numpy as np
 import orjson
@@ -28,6 +29,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
+from .executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
 from .fileio import atomic_path, sha256_file, write_json_atomic
 from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
 from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
@@ -187,15 +189,16 @@ def _pose(row: dict) -> np.ndarray:
     return np.array(row["cam2world"], np.float64).reshape(4, 4)
 
 
-def _measure_job(data_root: str, cache: str, rows: list[dict], pairs: np.ndarray) -> None:
+def _measure_job(data_root: str, cache: str, rows: list[dict], pairs: np.ndarray) -> int:
     values = measure_scene(data_root, rows, pairs)
     with atomic_path(Path(cache)) as tmp:
         with open(tmp, "wb") as f:
             np.save(f, values)
+    return len(values)
 
 
-def measure(data_root: Path, out: Path, index: FrameIndex, plan: dict, workers: int, progress: Progress) -> np.ndarray:
-    """Co-visibility of every candidate, scene by scene, each scene cached once measured."""
+def measure(data_root: Path, out: Path, index: FrameIndex, plan: dict, run: Executor, progress: Progress) -> np.ndarray:
+    """Co-visibility of every candidate, one job per scene, each scene cached once measured."""
     cache_dir = out / "parts" / "covisibility"
     scenes = np.unique(plan["scene"])
     todo = [int(s) for s in scenes if not (cache_dir / f"scene-{int(s):06d}.npy").is_file()]
@@ -206,42 +209,13 @@ def measure(data_root: Path, out: Path, index: FrameIndex, plan: dict, workers: 
             frames, local = np.unique(np.stack([plan["src"][members], plan["tgt"][members]], 1), return_inverse=True)
             yield str(data_root), str(cache_dir / f"scene-{scene:06d}.npy"), index.rows(frames), local.reshape(-1, 2)
 
-    _run_jobs(_measure_job, jobs(), len(todo), workers, lambda done: progress("measure", done, len(todo)))
+    add = tally(lambda done, total: progress("measure", done, total), int(np.isin(plan["scene"], todo).sum()))
+    run.map(_measure_job, jobs(), add)
     values = np.zeros(len(plan["scene"]), np.float64)
     for scene in scenes:
         members = np.flatnonzero(plan["scene"] == scene)
         values[members] = np.load(cache_dir / f"scene-{int(scene):06d}.npy")
     return values
-
-
-def _run_jobs(fn, jobs: Iterable[tuple], total: int, workers: int, report: Callable[[int], None]) -> None:
-    """Run ``fn(*job)`` for each of ``total`` jobs, in worker processes when ``workers`` > 1.
-
-    Jobs are made lazily and at most two per worker wait at a time, so memory stays bounded."""
-    report(0)
-    if workers <= 1 or total <= 1:
-        for done, job in enumerate(jobs, 1):
-            fn(*job)
-            report(done)
-        return
-    n = min(workers, total)
-    with mp.get_context("spawn").Pool(n) as pool:
-        pending: deque = deque()
-        done = 0
-        try:
-            for job in jobs:
-                pending.append(pool.apply_async(fn, job))
-                while len(pending) >= 2 * n or (pending and pending[0].ready()):
-                    pending.popleft().get()  # re-raises a worker's error
-                    done += 1
-                    report(done)
-            while pending:
-                pending.popleft().get()
-                done += 1
-                report(done)
-        except BaseException:
-            pool.terminate()
-            raise
 
 
 # --- 3. order ----------------------------------------------------------------------------------
@@ -330,8 +304,9 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
 
 
 def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameIndex, fields: list[str],
-                 workers: int = 1, report: Progress | None = None) -> list[str]:
-    """Write every shard of the plan ``ordered`` not yet complete; return all shard paths."""
+                 run: Executor = LocalExecutor(), report: Progress | None = None) -> list[str]:
+    """Write every shard of the plan ``ordered`` not yet complete, one job per shard; return all
+    shard paths."""
     report = report or (lambda stage, done, total: None)
     store = ShardStore(out, "pairs")
     shard_col = ordered.column("shard").to_numpy(zero_copy_only=False)
@@ -348,16 +323,17 @@ def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameInde
             yield (str(data_root), str(out), rel, pairs, index.columns(pairs.column("src"), needed),
                    index.columns(pairs.column("tgt"), needed), fields)
 
-    _run_jobs(write_pair_shard, jobs(), len(todo), workers, lambda done: report("write", done, len(todo)))
+    add = tally(lambda done, total: report("write", done, total), sum(int(bounds[rel][1]) for rel in todo))
+    run.map(write_pair_shard, jobs(), lambda entry: add(entry["samples"]))
     return list(bounds)
 
 
 # --- the whole command ------------------------------------------------------------------------
 
-def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progress: Progress | None = None) -> dict:
-    """Shard the frame dataset at ``data_root`` into ``out``; return the pair manifest."""
-    if workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {workers}")
+def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig = ExecutorConfig(),
+          progress: Progress | None = None) -> dict:
+    """Shard the frame dataset at ``data_root`` into ``out``, measuring and writing on
+    ``executor``; return the pair manifest. ``progress(step, pairs done, pairs)`` per step."""
     data_root, out = Path(data_root), Path(out)
     report = progress or (lambda stage, done, total: None)
     source = load_manifest(data_root, kind="frames")
@@ -367,10 +343,10 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, workers: int = 1, progre
     store = ShardStore(out, "pairs")
     _claim(out, config, sha256_file(data_root / "manifest.json"))
     splits = split_scenes(sorted({int(s) for s in index.scene}), dict(cfg.split), cfg.seed)
-    ordered = _load_or_make_plan(data_root, out, index, cfg, splits, workers, report)
-    store.remove_stale_temps(*splits)
-
-    shards = write_shards(data_root, out, ordered, index, fields, workers, report)
+    with open_executor(executor, out, inputs=[data_root]) as run:
+        ordered = _load_or_make_plan(data_root, out, index, cfg, splits, run, report)
+        store.remove_stale_temps(*splits)
+        shards = write_shards(data_root, out, ordered, index, fields, run, report)
 
     entries, index_entry = store.write_index(shards, "pairs.parquet")
     split_col = ordered.column("split").to_numpy(zero_copy_only=False)
@@ -416,7 +392,7 @@ def _claim(out: Path, config: dict, source_sha: str) -> None:
     write_json_atomic(path, want)
 
 
-def _load_or_make_plan(data_root, out, index, cfg, splits, workers, report) -> pa.Table:
+def _load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report) -> pa.Table:
     path = out / "parts" / "plan.parquet"
     if path.is_file():
         return pq.read_table(path)
@@ -426,7 +402,7 @@ def _load_or_make_plan(data_root, out, index, cfg, splits, workers, report) -> p
         plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
     counts["after_angle_filter"] = len(plan["src"])
     if index.has_depth:
-        plan["covisibility"] = measure(data_root, out, index, plan, workers, report)
+        plan["covisibility"] = measure(data_root, out, index, plan, run, report)
         if cfg.min_covisibility is not None:
             plan = select(plan, plan["covisibility"] >= cfg.min_covisibility)
     else:

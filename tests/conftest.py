@@ -73,3 +73,25 @@ def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
     return run / "checkpoints" / "last.pt"
+
+
+@pytest.fixture(scope="session")
+def ray_cluster() -> str:
+    """A local Ray of 2 CPUs for the whole session (the library's Ray runs in this process reuse
+    it); its address, for a test's own CLI process to connect to as another driver."""
+    import logging
+    import os
+
+    ray = pytest.importorskip("ray")
+    # Workers import the job functions the tests define (pickled by reference) from tests/.
+    saved = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(Path(__file__).parent), saved]))
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    finally:
+        if saved is None:
+            del os.environ["PYTHONPATH"]
+        else:
+            os.environ["PYTHONPATH"] = saved
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()

@@ -76,10 +76,13 @@ class FakeController:
     def last_event(self):
         return self._event(True)
 
+    def stop(self):
+        self.scene = None
+
 
 def test_the_planner_drives_a_thor_controller_into_a_consistent_dataset(tmp_path):
     cfg = PlannerConfig(look_updown=True)
-    manifest = collect_thor(FakeController(), tmp_path / "d", ["Fake0", "Fake1"], videos=2, actions=30, cfg=cfg)
+    manifest = collect_thor(FakeController, tmp_path / "d", ["Fake0", "Fake1"], videos=2, actions=30, cfg=cfg)
     assert manifest["counts"] == {"scenes": 2, "videos": 4, "frames": 120}
     assert verify(tmp_path / "d", decode=True).ok
     assert "Wall" in manifest["classes"].values() and "Floor" in manifest["classes"].values()
@@ -119,17 +122,19 @@ def test_the_planner_yaw_of_a_thor_rotation_gives_the_same_camera(theta, phi):
 
 def test_a_resumed_thor_collection_keeps_class_ids(tmp_path):
     cfg = PlannerConfig()
-    first = collect_thor(FakeController(), tmp_path / "a", ["Fake0", "Fake1"], videos=1, actions=5, cfg=cfg)
+    first = collect_thor(FakeController, tmp_path / "a", ["Fake0", "Fake1"], videos=1, actions=5, cfg=cfg)
     (tmp_path / "a/frames/frames-000001.tar").unlink()
-    again = collect_thor(FakeController(), tmp_path / "a", ["Fake0", "Fake1"], videos=1, actions=5, cfg=cfg)
+    again = collect_thor(FakeController, tmp_path / "a", ["Fake0", "Fake1"], videos=1, actions=5, cfg=cfg)
     assert again == first
 
 
 def test_the_live_thor_controller_when_installed(tmp_path):
-    ai2thor = pytest.importorskip("ai2thor.controller")
-    controller = ai2thor.Controller(scene="FloorPlan1", width=64, height=64, gridSize=0.25, rotateStepDegrees=30,
-                                    renderDepthImage=True, renderInstanceSegmentation=True, snapToGrid=False)
-    manifest = collect_thor(controller, tmp_path / "d", ["FloorPlan1"], videos=1, actions=10, cfg=PlannerConfig())
+    pytest.importorskip("ai2thor.controller")
+    from nrc_data.ingest.ai2thor import controller_factory
+
+    cfg = PlannerConfig()
+    manifest = collect_thor(controller_factory(64, 64, 90.0, cfg), tmp_path / "d", ["FloorPlan1"], videos=1,
+                            actions=10, cfg=cfg)
     assert manifest["counts"]["frames"] == 10 and verify(tmp_path / "d").ok
 
 

@@ -9,18 +9,24 @@ rotation is [M r, -M u, M f] (determinant +1). ``fieldOfView`` is vertical.
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 import json
 import math
 import zlib
 from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
+from ..executor import ExecutorConfig, open_executor, tally
 from ..frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
 from ..planner import AgentState, Explorer, ReachableSpace, start_states
 from ..sim.objects import CLASS_IDS
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
+THOR_MISSING = "--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"
 
 
 def thor_intrinsics(fov_deg: float, width: int, height: int) -> np.ndarray:
@@ -136,16 +142,34 @@ def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, acti
             event = controller.step(action=action, **_action_args(action, cfg))
 
 
-def collect_thor(controller, out, scene_names: list[str], videos: int, actions: int, cfg, seed: int = 0) -> dict:
-    """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect."""
+def _thor_scene_job(make_controller: Callable[[], Any], root: str, scene_name: str, scene: int, videos: int,
+                    actions: int, cfg, seed: int) -> dict:
+    """One scene's shard, on a controller of its own (a job may run in any process or node)."""
+    controller = make_controller()
+    try:
+        frames = thor_scene_frames(controller, scene_name, scene, videos, actions, cfg, seed)
+        return FrameStore(Path(root)).write_shard(scene, frames, 95)
+    finally:
+        controller.stop()
+
+
+def collect_thor(make_controller: Callable[[], Any], out, scene_names: list[str], videos: int, actions: int, cfg,
+                 seed: int = 0, executor: ExecutorConfig = ExecutorConfig(),
+                 progress: Callable[[int, int], None] | None = None) -> dict:
+    """Collect THOR scenes into a frame dataset, one shard per scene, resumable like collect.
+
+    One job per scene runs on ``executor``, each with a controller from ``make_controller()``
+    (picklable, for worker processes and Ray tasks). ``progress(done_frames, total_frames)``."""
     store = FrameStore(out)
     store.claim({"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
                  "actions": actions, "planner": asdict(cfg)})
     store.shards.remove_stale_temps("frames")
     done = set(store.completed_scenes())
-    for scene, name in enumerate(scene_names):
-        if scene not in done:
-            store.write_shard(scene, thor_scene_frames(controller, name, scene, videos, actions, cfg, seed), 95)
+    todo = [(scene, name) for scene, name in enumerate(scene_names) if scene not in done]
+    add = tally(progress or (lambda done_frames, total_frames: None), len(todo) * videos * actions)
+    jobs = ((make_controller, str(store.root), name, scene, videos, actions, cfg, seed) for scene, name in todo)
+    with open_executor(executor, store.root) as run:
+        run.map(_thor_scene_job, jobs, lambda entry: add(entry["samples"]))
     seen: dict[str, str] = {}
     with FrameReader(store.root) as reader:
         for scene in store.completed_scenes():
@@ -155,12 +179,20 @@ def collect_thor(controller, out, scene_names: list[str], videos: int, actions: 
     return store.finalize(dict(sorted(seen.items(), key=lambda kv: int(kv[0]))))
 
 
+def controller_factory(width: int, height: int, fov: float, cfg) -> Callable[[], Any]:
+    """A picklable maker of AI2-THOR controllers set up for collection; ValueError at once if
+    AI2-THOR (the ``thor`` extra) is not installed here."""
+    if importlib.util.find_spec("ai2thor") is None:
+        raise ValueError(THOR_MISSING)
+    return functools.partial(make_controller, width, height, fov, cfg)
+
+
 def make_controller(width: int, height: int, fov: float, cfg):
     """An AI2-THOR controller set up for collection (needs the ``thor`` extra: ai2thor)."""
     try:
         from ai2thor.controller import Controller
     except ImportError:
-        raise ValueError("--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)") from None
+        raise ValueError(THOR_MISSING) from None
     return Controller(width=width, height=height, fieldOfView=fov, gridSize=cfg.move_step,
                       rotateStepDegrees=cfg.rotate_step, snapToGrid=False, renderDepthImage=True,
                       renderInstanceSegmentation=True)
