@@ -319,7 +319,8 @@ def write_shards(data_root: Path, out: Path, ordered: pa.Table, index: FrameInde
     def jobs():
         for rel in todo:
             start, n = bounds[rel]
-            pairs = ordered.slice(int(start), int(n))
+            # A copy: a slice would take the whole plan's buffers along into every job's pickle.
+            pairs = ordered.take(np.arange(start, start + n))
             yield (str(data_root), str(out), rel, pairs, index.columns(pairs.column("src"), needed),
                    index.columns(pairs.column("tgt"), needed), fields)
 

@@ -1,6 +1,7 @@
 """nrc-data shard / verify / stats / preview on pair datasets, as a user runs them."""
 
 import json
+import pickle
 import shutil
 
 import cv2
@@ -13,9 +14,9 @@ from click.testing import CliRunner
 from cli.data import main
 from conftest import tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
-from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
+from nrc_data.frames import camera_json, decode_png16, decode_rgb, load_manifest, read_field
 from nrc_data.preview import warp_source_to_target
-from nrc_data.shard import ShardConfig, shard
+from nrc_data.shard import FrameIndex, ShardConfig, shard, write_shards
 
 TINY_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
              "--split", "train=0.34,val=0.33,test=0.33"]
@@ -107,6 +108,24 @@ def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tiny_pairs, tmp_pat
     result = run("shard", tiny_dataset, "--out", tmp_path / "p", *TINY_ARGS, "--workers", 2, "--no-progress")
     assert result.exit_code == 0, result.output
     assert tree_bytes(tmp_path / "p") == tree_bytes(tiny_pairs)
+
+
+def test_a_write_job_carries_its_own_pairs_not_the_whole_plan(tiny_dataset, tiny_pairs, tmp_path):
+    # A job's arguments are pickled to its worker: a slice of the plan would take all its buffers
+    # along, so that every job grew with the dataset.
+    ordered = pq.read_table(tiny_pairs / "parts/plan.parquet")
+    index = FrameIndex.load(tiny_dataset, load_manifest(tiny_dataset))
+    sizes = []
+
+    class Recording:
+        def map(self, fn, jobs, on_result):
+            for job in jobs:
+                sizes.append(len(pickle.dumps(job[3])))
+                on_result(fn(*job))
+
+    write_shards(tiny_dataset, tmp_path / "p", ordered, index, ["rgb"], Recording())
+    assert len(sizes) == len(set(ordered.column("shard").to_pylist())) > 3
+    assert max(sizes) < len(pickle.dumps(ordered)) / 2
 
 
 def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
