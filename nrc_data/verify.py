@@ -9,14 +9,15 @@ file and what is wrong.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import pyarrow.parquet as pq
 
 from . import schemas
+from .executor import LocalExecutor
 from .fileio import sha256_file
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
 from .tar import TarFormatError, iter_samples_in
@@ -39,22 +40,40 @@ class Report:
 
 
 def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
-    """Verify the frame or pair dataset at ``root``; DatasetError if it is not a dataset."""
+    """Verify the frame or pair dataset at ``root``; DatasetError if it is not a dataset.
+
+    The index is read one shard's rows at a time, and at most two shards per worker wait to be
+    checked, so memory does not grow with the dataset."""
     root = Path(root)
     manifest = load_manifest(root)
     kind = manifest["kind"]
     report = Report(kind, shards=len(manifest["shards"]))
-    rows_by_shard = _check_index(root, manifest, report)
-    jobs = [(str(root), kind, entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
-    if workers > 1 and len(jobs) > 1:
-        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            results = pool.starmap(_check_shard, jobs)
-    else:
-        results = [_check_shard(*job) for job in jobs]
-    for samples, problems in results:
+    entries = {e["path"]: e for e in manifest["shards"]}
+    index_problems: list[str] = []
+    results: dict[str, tuple[int, list[str]]] = {}
+
+    def jobs():
+        seen = set()
+        for shard, rows in _index_rows_by_shard(root, manifest, index_problems):
+            if shard in seen:
+                index_problems.append(f"{root / manifest['index']['path']}: the rows of {shard} are not together")
+            elif shard not in entries:
+                index_problems.append(f"{root / manifest['index']['path']}: rows point at {shard}, which the "
+                                      "manifest does not list")
+            else:
+                yield str(root), kind, entries[shard], rows, decode
+            seen.add(shard)
+        for path, entry in entries.items():
+            if path not in seen:
+                yield str(root), kind, entry, [], decode
+
+    LocalExecutor(workers).map(_check_shard, jobs(), lambda result: results.__setitem__(*result))
+    report.problems.extend(index_problems)
+    for path in entries:
+        samples, problems = results[path]
         report.samples += samples
         report.problems.extend(problems)
-    listed = {e["path"] for e in manifest["shards"]}
+    listed = set(entries)
     for tar in sorted(root.glob(SHARD_GLOB[kind])):
         if tar.relative_to(root).as_posix() not in listed:
             report.problems.append(f"{tar}: a shard the manifest does not list")
@@ -68,33 +87,42 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 SHARD_GLOB = {"frames": "frames/*.tar", "pairs": "*/*.tar"}
 
 
-def _check_index(root: Path, manifest: dict, report: Report) -> dict[str, list[dict]]:
+def _index_rows_by_shard(root: Path, manifest: dict, problems: list[str]) -> Iterator[tuple[str, list[dict]]]:
+    """(shard, its index rows) for each run of rows pointing at one shard, read one row group
+    (one shard's part, as ShardStore writes the index) at a time; the index file's own problems
+    go to ``problems`` (then no rows, or no more, come)."""
     entry = manifest["index"]
     path = root / entry["path"]
     if not path.is_file():
-        report.problems.append(f"{path}: missing (listed in the manifest)")
-        return {}
+        problems.append(f"{path}: missing (listed in the manifest)")
+        return
     if sha256_file(path) != entry["sha256"]:
-        report.problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
+        problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
     try:
-        table = pq.read_table(path)
-        schemas.check_index_schema(table.schema, manifest["kind"], str(path))
+        index = pq.ParquetFile(path)
+        schemas.check_index_schema(index.schema_arrow, manifest["kind"], str(path))
+        if index.metadata.num_rows != entry["rows"]:
+            problems.append(f"{path}: {index.metadata.num_rows} rows, the manifest says {entry['rows']}")
+        shard, rows = None, []
+        for group in range(index.num_row_groups):  # a part's rows each (iter_batches reads ahead of use)
+            for row in index.read_row_group(group).to_pylist():
+                if row["shard"] != shard:
+                    if rows:
+                        yield shard, rows
+                    shard, rows = row["shard"], []
+                rows.append(row)
+        if rows:
+            yield shard, rows
     except (OSError, schemas.SchemaError, ValueError) as e:
-        report.problems.append(f"{path}: unreadable index: {e}")
-        return {}
-    if table.num_rows != entry["rows"]:
-        report.problems.append(f"{path}: {table.num_rows} rows, the manifest says {entry['rows']}")
-    by_shard: dict[str, list[dict]] = {}
-    for row in table.to_pylist():
-        by_shard.setdefault(row["shard"], []).append(row)
-    listed = {e["path"] for e in manifest["shards"]}
-    for shard in sorted(set(by_shard) - listed):
-        report.problems.append(f"{path}: rows point at {shard}, which the manifest does not list")
-    return by_shard
+        problems.append(f"{path}: unreadable index: {e}")
 
 
-def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
-    """(samples found, problems) for one shard."""
+def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[str, tuple[int, list[str]]]:
+    """(the shard's path in the manifest, (samples found, problems))."""
+    return entry["path"], _shard_problems(root, kind, entry, rows, decode)
+
+
+def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
     path = Path(root) / entry["path"]
     if not path.is_file():
         return 0, [f"{path}: missing (listed in the manifest)"]

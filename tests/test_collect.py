@@ -79,6 +79,27 @@ def test_verify_names_the_file_and_the_problem(tiny_dataset, tmp_path, damage, e
     assert result.exit_code == 1 and expected in result.output
 
 
+def test_verify_reads_an_index_whose_row_groups_cut_across_shards(tiny_dataset, tmp_path):
+    import pyarrow.parquet as pq
+
+    from nrc_data.fileio import sha256_file, write_json_atomic
+    from nrc_data.verify import verify
+
+    def rewrite(root, table, **options):
+        pq.write_table(table, root / "frames.parquet", **options)
+        manifest = json.loads((root / "manifest.json").read_text())
+        manifest["index"]["sha256"] = sha256_file(root / "frames.parquet")
+        write_json_atomic(root / "manifest.json", manifest)
+
+    root = _copy(tiny_dataset, tmp_path / "d")
+    table = pq.read_table(root / "frames.parquet")
+    rewrite(root, table, row_group_size=5)  # 24 rows a shard: groups straddle shards
+    report = verify(root, workers=2)
+    assert report.ok and report.samples == 72
+    rewrite(root, table.take(list(range(0, 72, 2)) + list(range(1, 72, 2))))
+    assert "frames.parquet: the rows of frames/frames-000000.tar are not together" in "\n".join(verify(root).problems)
+
+
 def test_verify_refuses_what_is_not_a_dataset(tmp_path):
     result = run("verify", tmp_path)
     assert result.exit_code == 2 and "manifest.json: missing" in result.output
