@@ -130,7 +130,9 @@ class LocalExecutor:
     def map(self, fn: Callable[..., Any], jobs: Iterable[Job], on_result: OnResult) -> None:
         if self.workers == 1:
             for job in jobs:
-                on_result(fn(*job))
+                result = fn(*job)
+                del job  # before the next job is made: one job's arguments in memory at a time
+                on_result(result)
             return
         # spawn: no fork of this process's threads (a progress bar's) or state
         pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_exit_with_parent)
