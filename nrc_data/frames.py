@@ -426,8 +426,7 @@ class FrameStore:
         """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
         scenes = self.completed_scenes()
         shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], "frames.parquet")
-        ids = pq.read_table(self.root / index["path"], columns=["scene", "video"])
-        videos = len(set(zip(ids.column("scene").to_pylist(), ids.column("video").to_pylist())))
+        videos = _count_videos(self.root / index["path"])
         manifest = {
             "kind": "frames",
             "schema_version": 1,
@@ -441,3 +440,14 @@ class FrameStore:
         schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
         write_json_atomic(self.root / "manifest.json", manifest)
         return manifest
+
+
+def _count_videos(index_path: Path) -> int:
+    """Distinct (scene, video) in an index, read one row group (one shard's part) at a time:
+    memory does not grow with the dataset (every row's ids as Python objects took ~40 B each)."""
+    index, videos = pq.ParquetFile(index_path), set()
+    for group in range(index.num_row_groups):
+        ids = index.read_row_group(group, columns=["scene", "video"])
+        key = ids.column("scene").to_numpy().astype(np.int64) * 1000 + ids.column("video").to_numpy()
+        videos.update(np.unique(key).tolist())
+    return len(videos)
