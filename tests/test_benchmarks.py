@@ -1,5 +1,6 @@
 """The benchmark scripts refuse bad options in one line, before making any data."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -10,9 +11,34 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("script, args", [("loader.py", ["--rounds", "0"]), ("loader.py", ["--batches", "-1"]),
-                                          ("loader_breakdown.py", ["--rounds", "0"])])
+                                          ("loader_breakdown.py", ["--rounds", "0"]), ("scale.py", ["--frames", "10"]),
+                                          ("scale.py", ["--frames", "100", "--workers", "0"])])
 def test_a_bad_count_is_a_one_line_error(script, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True,
                             text=True, timeout=120, cwd=ROOT)
     assert result.returncode != 0 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and "at least 1" in result.stderr
+
+
+def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--frames", "100",
+                             "--resolution", "32", "--workers", "1", "--out", str(tmp_path / "s")],
+                            capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) == 1
+    figures = json.loads(lines[0])
+    stages = {"collect": "frames", "shard": "pairs", "verify": "samples", "loader": "pairs"}
+    assert sorted(figures["sizes"]) == ["10", "100"]
+    for size in figures["sizes"].values():
+        for stage, unit in stages.items():
+            f = size[stage]
+            assert f[unit] > 0 and f["seconds"] > 0 and f["peak_rss_mb"] > 10 and f["bytes_on_disk"] > 0
+            assert abs(f[f"{unit}_per_s"] - f[unit] / f["seconds"]) < 0.1 + 0.01 * f[f"{unit}_per_s"]
+    assert figures["sizes"]["100"]["collect"]["frames"] == 100 and figures["sizes"]["10"]["collect"]["frames"] == 10
+    small, large = figures["sizes"]["10"], figures["sizes"]["100"]
+    for stage, unit in stages.items():
+        per_item = (large[stage]["seconds"] / large[stage][unit]) / (small[stage]["seconds"] / small[stage][unit])
+        assert abs(figures["growth"][stage]["time_per_item"] - per_item) < 0.01
+        assert set(figures["growth"][stage]) == {"time_per_item", "peak_rss", "cpu_time_per_item"}
+    assert figures["all_goals_met"] == all(figures["goals"].values()) and len(figures["goals"]) == 7
