@@ -2,12 +2,15 @@
 
 A manifest's counts, scene ranges and settings are written once, from the data; a reader must
 not take them on trust (an edited or stale figure would verify, and ``stats`` would print it).
-Everything here works on index columns as arrays: seconds at the paper's 1.5M frames.
+``IndexFigures`` gathers what the index shows one table at a time (verify feeds it one row
+group, one shard's part, at a time: memory does not grow with the index), working on columns
+as arrays: seconds at the paper's 1.5M frames.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 import pyarrow as pa
@@ -15,103 +18,155 @@ import pyarrow as pa
 from .frames import scene_ranges
 
 PLAN_COUNTS = ("candidates", "after_angle_filter", "after_covisibility_filter")  # pair counts that are not splits
+MAP_FIELDS = ("depth", "inst")
 
 
 def _ints(table: pa.Table, column: str) -> np.ndarray:
     return table.column(column).to_numpy().astype(np.int64)
 
 
-def frame_figures(table: pa.Table) -> dict:
-    """{"counts": {scenes, videos, frames}, "scene_ranges"} of a frame index."""
-    scene, video = _ints(table, "scene"), _ints(table, "video")
-    scenes = np.unique(scene)
-    return {"counts": {"scenes": len(scenes), "videos": len(np.unique(scene * 100 + video)), "frames": table.num_rows},
-            "scene_ranges": scene_ranges(scenes.tolist())}
+class IndexFigures:
+    """The figures of ``manifest``'s index, gathered from its rows with ``add(table)``."""
+
+    def __init__(self, manifest: dict):
+        self.manifest, self.kind, self.rows = manifest, manifest["kind"], 0
+        self.videos: Counter = Counter()  # frames: (scene, video) -> frames
+        self.split_pairs: Counter = Counter()  # pairs: split -> pairs
+        self.split_scenes: dict[str, set[int]] = {}  # pairs: split -> the scenes its pairs come from
+        self.extreme: dict[str, tuple[float, str]] = {}  # pairs: check -> (its worst value, that pair's key)
+        self.maps: dict[str, set[bool]] = {f: set() for f in MAP_FIELDS}  # pairs: does a row hold the field?
+        self.contradictions: dict[str, str] = {}  # frames: setting -> the first row contradicting it
+        self.complete = False  # set by the reader once every row of the index was added
+
+    def add(self, table: pa.Table) -> "IndexFigures":
+        self.rows += table.num_rows
+        if table.num_rows:
+            (self._add_frames if self.kind == "frames" else self._add_pairs)(table)
+        return self
+
+    def figures(self) -> dict:
+        """frames: {"counts": {scenes, videos, frames}, "scene_ranges"}; pairs: {"pairs": rows,
+        <split>: rows of that split, ...} for the manifest's splits."""
+        if self.kind == "pairs":
+            return {"pairs": self.rows, **{name: self.split_pairs[name] for name in self.manifest["splits"]}}
+        scenes = sorted({s for s, _ in self.videos})
+        return {"counts": {"scenes": len(scenes), "videos": len(self.videos), "frames": self.rows},
+                "scene_ranges": scene_ranges(scenes)}
+
+    # --- gathering ---------------------------------------------------------------------------
+
+    def _add_frames(self, table: pa.Table) -> None:
+        scene, video = _ints(table, "scene"), _ints(table, "video")
+        ids, counts = np.unique(scene * 100 + video, return_counts=True)
+        self.videos.update({(int(i // 100), int(i % 100)): int(n) for i, n in zip(ids, counts)})
+        generator = self.manifest["generator"]
+        width, height = _ints(table, "width"), _ints(table, "height")
+        resolution = generator.get("resolution")
+        if isinstance(resolution, int):
+            self._contradiction("resolution", table, (width != resolution) | (height != resolution),
+                                lambda i: f"frame {{key}} is {width[i]}x{height[i]}")
+        fov = generator.get("fov")
+        if isinstance(fov, (int, float)) and 0 < fov < 180:
+            fy = table.column("fy").to_numpy()
+            expected = height / 2.0 / math.tan(math.radians(fov) / 2.0)
+            self._contradiction("fov", table, ~np.isclose(fy, expected, rtol=1e-6),
+                                lambda i: f"frame {{key}} has fy {fy[i]:.6g} (a {fov} degree field of view "
+                                          f"gives {expected[i]:.6g})")
+
+    def _contradiction(self, setting: str, table: pa.Table, bad: np.ndarray, describe) -> None:
+        if setting not in self.contradictions and bad.any():
+            i = int(np.argmax(bad))
+            self.contradictions[setting] = describe(i).format(key=table.column("key")[i].as_py())
+
+    def _add_pairs(self, table: pa.Table) -> None:
+        split, scene = table.column("split").to_numpy(zero_copy_only=False), _ints(table, "scene")
+        for name in np.unique(split).tolist():
+            self.split_pairs[name] += int((split == name).sum())
+            self.split_scenes.setdefault(name, set()).update(np.unique(scene[split == name]).tolist())
+        key = table.column("key")
+        self._extreme("gap", np.abs(_ints(table, "src_t") - _ints(table, "tgt_t")), key, max)
+        self._extreme("angle", table.column("angle_deg").to_numpy(), key, max)
+        self._extreme("covisibility", table.column("covisibility").fill_null(-1.0).to_numpy(), key, min)
+        for field in MAP_FIELDS:
+            nulls = table.column(f"src_{field}_offset").null_count
+            if nulls < table.num_rows:
+                self.maps[field].add(True)  # a pair holds the field
+            if nulls:
+                self.maps[field].add(False)  # a pair lacks it
+
+    def _extreme(self, check: str, values: np.ndarray, key, pick) -> None:
+        i = int(np.argmax(values) if pick is max else np.argmin(values))
+        seen = self.extreme.get(check)
+        if seen is None or pick(values[i], seen[0]) != seen[0]:
+            self.extreme[check] = (values[i].item(), key[i].as_py())
 
 
-def pair_figures(table: pa.Table, splits: dict) -> dict:
-    """{"pairs": rows, <split>: rows of that split, ...} of a pair index."""
-    split = table.column("split").to_numpy(zero_copy_only=False)
-    return {"pairs": table.num_rows, **{name: int((split == name).sum()) for name in splits}}
-
-
-def manifest_problems(manifest: dict, table: pa.Table, where: str) -> list[str]:
+def manifest_problems(manifest: dict, figures: IndexFigures, where: str) -> list[str]:
     """One line per figure of ``manifest`` (its file is ``where``) that its index contradicts."""
     if manifest["kind"] == "frames":
-        return _frame_problems(manifest, table, where)
-    return _pair_problems(manifest, table, where)
+        return _frame_problems(manifest, figures, where)
+    return _pair_problems(manifest, figures, where)
 
 
-def _frame_problems(manifest: dict, table: pa.Table, where: str) -> list[str]:
-    figures = frame_figures(table)
+def _frame_problems(manifest: dict, figures: IndexFigures, where: str) -> list[str]:
+    shown = figures.figures()
     problems = [f"{where}: counts.{name} is {manifest['counts'][name]} but the index holds {value}"
-                for name, value in figures["counts"].items()
+                for name, value in shown["counts"].items()
                 if name != "frames" and manifest["counts"][name] != value]  # frames: against the shards, by verify
-    if manifest["scene_ranges"] != figures["scene_ranges"]:
+    if manifest["scene_ranges"] != shown["scene_ranges"]:
         problems.append(f"{where}: scene_ranges is {manifest['scene_ranges']} but the index holds scenes "
-                        f"{figures['scene_ranges']}")
-    if table.num_rows:
-        problems += _generator_problems(manifest["generator"], table, where)
+                        f"{shown['scene_ranges']}")
+    if figures.rows:
+        problems += _generator_problems(manifest["generator"], figures, where)
     return problems
 
 
-def _generator_problems(generator: dict, table: pa.Table, where: str) -> list[str]:
+def _generator_problems(generator: dict, figures: IndexFigures, where: str) -> list[str]:
     """The settings a backend records (procedural, ai2thor) that the index shows."""
-    scene, video = _ints(table, "scene"), _ints(table, "video")
     problems = []
-    videos, first, frames = np.unique(scene * 100 + video, return_index=True, return_counts=True)
     actions = generator.get("actions")
-    if isinstance(actions, int) and (frames != actions).any():
-        i = first[np.argmax(frames != actions)]
-        problems.append(f"{where}: generator.actions is {actions} but video {video[i]} of scene {scene[i]} holds "
-                        f"{frames[np.argmax(frames != actions)]} frames")
+    wrong = [(sv, n) for sv, n in sorted(figures.videos.items()) if n != actions]
+    if isinstance(actions, int) and wrong:
+        (scene, video), n = wrong[0]
+        problems.append(f"{where}: generator.actions is {actions} but video {video} of scene {scene} holds {n} frames")
     per_scene = generator.get("videos_per_scene")
-    scenes, counts = np.unique(videos // 100, return_counts=True)
-    if isinstance(per_scene, int) and (counts != per_scene).any():
-        k = np.argmax(counts != per_scene)
-        problems.append(f"{where}: generator.videos_per_scene is {per_scene} but scene {scenes[k]} holds {counts[k]} videos")
-    resolution = generator.get("resolution")
-    width, height = _ints(table, "width"), _ints(table, "height")
-    if isinstance(resolution, int) and ((width != resolution) | (height != resolution)).any():
-        i = np.argmax((width != resolution) | (height != resolution))
-        problems.append(f"{where}: generator.resolution is {resolution} but frame {table.column('key')[int(i)].as_py()} is "
-                        f"{width[i]}x{height[i]}")
+    videos = Counter(scene for scene, _ in figures.videos)
+    wrong = [(scene, n) for scene, n in sorted(videos.items()) if n != per_scene]
+    if isinstance(per_scene, int) and wrong:
+        problems.append(f"{where}: generator.videos_per_scene is {per_scene} but scene {wrong[0][0]} holds "
+                        f"{wrong[0][1]} videos")
+    for setting in ("resolution", "fov"):
+        if setting in figures.contradictions:
+            problems.append(f"{where}: generator.{setting} is {generator[setting]} but {figures.contradictions[setting]}")
     total = generator.get("scenes")
     total = len(total) if isinstance(total, list) else total  # ai2thor lists scene names
-    if isinstance(total, int) and scene.max() >= total:
-        problems.append(f"{where}: generator.scenes is {generator['scenes']!r} but the index holds scene {scene.max()}")
-    fov = generator.get("fov")
-    if isinstance(fov, (int, float)) and 0 < fov < 180:
-        fy = table.column("fy").to_numpy()
-        expected = height / 2.0 / math.tan(math.radians(fov) / 2.0)
-        if not np.allclose(fy, expected, rtol=1e-6):
-            i = np.argmax(~np.isclose(fy, expected, rtol=1e-6))
-            problems.append(f"{where}: generator.fov is {fov} but frame {table.column('key')[int(i)].as_py()} has fy {fy[i]:.6g} "
-                            f"(a {fov} degree field of view gives {expected[i]:.6g})")
+    last = max(scene for scene, _ in figures.videos)
+    if isinstance(total, int) and last >= total:
+        problems.append(f"{where}: generator.scenes is {generator['scenes']!r} but the index holds scene {last}")
     return problems
 
 
-def _pair_problems(manifest: dict, table: pa.Table, where: str) -> list[str]:
+def _pair_problems(manifest: dict, figures: IndexFigures, where: str) -> list[str]:
     counts, splits, config = manifest["counts"], manifest["splits"], manifest["config"]
-    figures = pair_figures(table, splits)
-    problems = [f"{where}: counts.{name} is {counts.get(name)} but the index holds {figures[name]} {name} pairs"
-                for name in splits if counts.get(name) != figures[name]]
+    shown = figures.figures()
+    problems = [f"{where}: counts.{name} is {counts.get(name)} but the index holds {shown[name]} {name} pairs"
+                for name in splits if counts.get(name) != shown[name]]
     problems += [f"{where}: counts.{name} is not a split of splits {sorted(splits)}"
                  for name in counts if name not in splits and name not in ("pairs", *PLAN_COUNTS)]
-    if "after_covisibility_filter" in counts and counts["after_covisibility_filter"] != table.num_rows:
+    if "after_covisibility_filter" in counts and counts["after_covisibility_filter"] != figures.rows:
         problems.append(f"{where}: counts.after_covisibility_filter is {counts['after_covisibility_filter']} but the "
-                        f"index holds {table.num_rows} pairs (what the last filter kept)")
+                        f"index holds {figures.rows} pairs (what the last filter kept)")
     plan = [counts[name] for name in PLAN_COUNTS if name in counts]
     if plan != sorted(plan, reverse=True):
         problems.append(f"{where}: counts.{', counts.'.join(PLAN_COUNTS)} must not grow from one filter to the next, "
                         f"got {plan}")
-    problems += _split_problems(splits, table, where)
-    if table.num_rows:
-        problems += _config_problems(config, table, where)
+    problems += _split_problems(splits, figures, where)
+    if figures.rows:
+        problems += _config_problems(config, figures, where)
     return problems
 
 
-def _split_problems(splits: dict, table: pa.Table, where: str) -> list[str]:
+def _split_problems(splits: dict, figures: IndexFigures, where: str) -> list[str]:
     problems = []
     owner: dict[int, str] = {}
     for name, scenes in splits.items():
@@ -120,36 +175,29 @@ def _split_problems(splits: dict, table: pa.Table, where: str) -> list[str]:
                 problems.append(f"{where}: splits.{name} shares scene {s} with splits.{owner[s]}")
                 return problems
             owner[s] = name
-    split = table.column("split").to_numpy(zero_copy_only=False)
-    scene = _ints(table, "scene")
-    for name in np.unique(split).tolist():
+    for name, scenes in sorted(figures.split_scenes.items()):
         if name not in splits:
             problems.append(f"{where}: the index holds pairs of split {name!r}, which splits does not list")
             continue
-        stray = np.setdiff1d(np.unique(scene[split == name]), np.array(splits[name], np.int64))
-        if len(stray):
+        stray = sorted(scenes - set(splits[name]))
+        if stray:
             problems.append(f"{where}: splits.{name} lacks scene {stray[0]}, which its pairs come from")
     return problems
 
 
-def _config_problems(config: dict, table: pa.Table, where: str) -> list[str]:
+def _config_problems(config: dict, figures: IndexFigures, where: str) -> list[str]:
     """The sharder's settings that every pair must meet."""
     problems = []
-    key = table.column("key")
-    gap = np.abs(_ints(table, "src_t") - _ints(table, "tgt_t"))
-    if gap.max() >= config["window"]:
-        problems.append(f"{where}: config.window is {config['window']} but pair {key[int(np.argmax(gap))].as_py()} is "
-                        f"{gap.max()} frames apart")
-    angle = table.column("angle_deg").to_numpy()
-    if config["max_angle"] is not None and angle.max() > config["max_angle"]:
-        problems.append(f"{where}: config.max_angle is {config['max_angle']} but pair {key[int(np.argmax(angle))].as_py()} "
-                        f"has angle_deg {angle.max()}")
-    covis = table.column("covisibility").fill_null(-1.0).to_numpy()
-    if config["min_covisibility"] is not None and covis.min() < config["min_covisibility"]:
-        problems.append(f"{where}: config.min_covisibility is {config['min_covisibility']} but pair "
-                        f"{key[int(np.argmin(covis))].as_py()} has covisibility {covis.min() if covis.min() >= 0 else None}")
-    for field in ("depth", "inst"):
-        held = table.column(f"src_{field}_offset").null_count == 0
+    (gap, gap_key), (angle, angle_key), (covis, covis_key) = (figures.extreme[c] for c in ("gap", "angle", "covisibility"))
+    if gap >= config["window"]:
+        problems.append(f"{where}: config.window is {config['window']} but pair {gap_key} is {gap} frames apart")
+    if config["max_angle"] is not None and angle > config["max_angle"]:
+        problems.append(f"{where}: config.max_angle is {config['max_angle']} but pair {angle_key} has angle_deg {angle}")
+    if config["min_covisibility"] is not None and covis < config["min_covisibility"]:
+        problems.append(f"{where}: config.min_covisibility is {config['min_covisibility']} but pair {covis_key} has "
+                        f"covisibility {covis if covis >= 0 else None}")
+    for field in MAP_FIELDS:
+        held = figures.maps[field] == {True}  # every pair holds it
         if held != (field in config["fields"]):
             problems.append(f"{where}: config.fields is {config['fields']} but the shards "
                             f"{'hold' if held else 'lack'} {field} maps")

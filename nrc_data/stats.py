@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .frames import decode_png16, load_index, load_manifest, read_field
-from .manifest_check import frame_figures, pair_figures
+from .manifest_check import IndexFigures
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
@@ -26,7 +26,7 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
     per_video = Counter(zip(table.column("scene").to_pylist(), table.column("video").to_pylist()))
     lengths = list(per_video.values()) or [0]
     stats = {
-        **frame_figures(table),
+        **IndexFigures(manifest).add(table).figures(),
         "frames_per_video": {"min": min(lengths), "max": max(lengths)},
         "actions": dict(sorted(Counter(table.column("action").to_pylist()).items())),
         "bytes": sum((root / e["path"]).stat().st_size for e in manifest["shards"]),
@@ -84,11 +84,12 @@ def pair_stats(root: Path) -> dict:
     """Counts per split and histograms of angle, baseline and co-visibility from pairs.parquet."""
     root = Path(root)
     manifest = load_manifest(root, kind="pairs")
-    table = load_index(root, manifest).select(["split", "scene", "angle_deg", "baseline_m", "covisibility"])
+    index = load_index(root, manifest)
+    counts = IndexFigures(manifest).add(index).figures()
+    table = index.select(["split", "scene", "angle_deg", "baseline_m", "covisibility"])
     split = table.column("split").to_numpy(zero_copy_only=False)
     covis = table.column("covisibility").to_numpy(zero_copy_only=False)
     covis = covis[np.array([c is not None and c == c for c in covis], bool)].astype(np.float64) if len(covis) else covis
-    counts = pair_figures(table, manifest["splits"])
     scene = table.column("scene").to_numpy()
     return {
         "counts": counts,

@@ -10,19 +10,19 @@ naming the file and what is wrong.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import schemas
 from .camera import check_pinhole, rigid_mask
+from .executor import LocalExecutor
 from .fileio import sha256_file
 from .frames import decode_png16, decode_rgb, frame_key, load_manifest
-from .manifest_check import manifest_problems
+from .manifest_check import IndexFigures, manifest_problems
 from .tar import TarFormatError, iter_samples_in
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
@@ -43,27 +43,44 @@ class Report:
 
 
 def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
-    """Verify the frame or pair dataset at ``root``; DatasetError if it is not a dataset."""
+    """Verify the frame or pair dataset at ``root``; DatasetError if it is not a dataset.
+
+    The index is read one shard's rows at a time, and at most two shards per worker wait to be
+    checked, so memory does not grow with the dataset."""
     root = Path(root)
     manifest = load_manifest(root)
     kind = manifest["kind"]
     report = Report(kind, shards=len(manifest["shards"]))
-    table = _check_index(root, manifest, report)
-    if table is not None:
-        report.problems.extend(manifest_problems(manifest, table, str(root / "manifest.json")))
-    rows_by_shard: dict[str, list[dict]] = {}
-    for row in table.to_pylist() if table is not None else []:
-        rows_by_shard.setdefault(row["shard"], []).append(row)
-    jobs = [(str(root), kind, entry, rows_by_shard.get(entry["path"], []), decode) for entry in manifest["shards"]]
-    if workers > 1 and len(jobs) > 1:
-        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            results = pool.starmap(_check_shard, jobs)
-    else:
-        results = [_check_shard(*job) for job in jobs]
-    for samples, problems in results:
+    entries = {e["path"]: e for e in manifest["shards"]}
+    index_problems: list[str] = []
+    results: dict[str, tuple[int, list[str]]] = {}
+
+    figures = IndexFigures(manifest)
+
+    def jobs():
+        seen = set()
+        for shard, rows in _index_rows_by_shard(root, manifest, index_problems, figures):
+            if shard in seen:
+                index_problems.append(f"{root / manifest['index']['path']}: the rows of {shard} are not together")
+            elif shard not in entries:
+                index_problems.append(f"{root / manifest['index']['path']}: rows point at {shard}, which the "
+                                      "manifest does not list")
+            else:
+                yield str(root), kind, entries[shard], rows, decode
+            seen.add(shard)
+        for path, entry in entries.items():
+            if path not in seen:
+                yield str(root), kind, entry, [], decode
+
+    LocalExecutor(workers).map(_check_shard, jobs(), lambda result: results.__setitem__(*result))
+    report.problems.extend(index_problems)
+    if figures.complete:  # the figures of a whole, readable index
+        report.problems.extend(manifest_problems(manifest, figures, str(root / "manifest.json")))
+    for path in entries:
+        samples, problems = results[path]
         report.samples += samples
         report.problems.extend(problems)
-    listed = {e["path"] for e in manifest["shards"]}
+    listed = set(entries)
     for tar in sorted(root.glob(SHARD_GLOB[kind])):
         if tar.relative_to(root).as_posix() not in listed:
             report.problems.append(f"{tar}: a shard the manifest does not list")
@@ -77,31 +94,47 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 SHARD_GLOB = {"frames": "frames/*.tar", "pairs": "*/*.tar"}
 
 
-def _check_index(root: Path, manifest: dict, report: Report) -> pa.Table | None:
-    """The index, if it can be read; its problems added to ``report``."""
+def _index_rows_by_shard(root: Path, manifest: dict, problems: list[str],
+                         figures: IndexFigures) -> Iterator[tuple[str, list[dict]]]:
+    """(shard, its index rows) for each run of rows pointing at one shard, read one row group
+    (one shard's part, as ShardStore writes the index) at a time, each group also added to
+    ``figures`` (``figures.complete`` once the whole index is read); the index file's own
+    problems go to ``problems`` (then no rows, or no more, come)."""
     entry = manifest["index"]
     path = root / entry["path"]
     if not path.is_file():
-        report.problems.append(f"{path}: missing (listed in the manifest)")
-        return None
+        problems.append(f"{path}: missing (listed in the manifest)")
+        return
     if sha256_file(path) != entry["sha256"]:
-        report.problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
+        problems.append(f"{path}: sha256 differs from the manifest's (file changed or corrupt)")
     try:
-        table = pq.read_table(path)
-        schemas.check_index_schema(table.schema, manifest["kind"], str(path))
+        index = pq.ParquetFile(path)
+        schemas.check_index_schema(index.schema_arrow, manifest["kind"], str(path))
+        if index.metadata.num_rows != entry["rows"]:
+            problems.append(f"{path}: {index.metadata.num_rows} rows, the manifest says {entry['rows']}")
+        shard, rows = None, []
+        for group in range(index.num_row_groups):  # a part's rows each (iter_batches reads ahead of use)
+            table = index.read_row_group(group)
+            figures.add(table)
+            for row in table.to_pylist():
+                if row["shard"] != shard:
+                    if rows:
+                        yield shard, rows
+                    shard, rows = row["shard"], []
+                rows.append(row)
+        if rows:
+            yield shard, rows
+        figures.complete = True
     except (OSError, schemas.SchemaError, ValueError) as e:
-        report.problems.append(f"{path}: unreadable index: {e}")
-        return None
-    if table.num_rows != entry["rows"]:
-        report.problems.append(f"{path}: {table.num_rows} rows, the manifest says {entry['rows']}")
-    listed = {e["path"] for e in manifest["shards"]}
-    for shard in sorted(set(table.column("shard").unique().to_pylist()) - listed):
-        report.problems.append(f"{path}: rows point at {shard}, which the manifest does not list")
-    return table
+        problems.append(f"{path}: unreadable index: {e}")
 
 
-def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
-    """(samples found, problems) for one shard."""
+def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[str, tuple[int, list[str]]]:
+    """(the shard's path in the manifest, (samples found, problems))."""
+    return entry["path"], _shard_problems(root, kind, entry, rows, decode)
+
+
+def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
     path = Path(root) / entry["path"]
     if not path.is_file():
         return 0, [f"{path}: missing (listed in the manifest)"]

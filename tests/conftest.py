@@ -28,6 +28,19 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def resign_shard(root: Path, rel: str) -> None:
+    """Make the manifest of the frame dataset ``root`` list the sha256 of shard ``rel`` as it
+    now is: damage that gets past shard's check of the frame shards (to test what comes after)."""
+    import hashlib
+    import json
+
+    manifest = json.loads((root / "manifest.json").read_text())
+    for entry in manifest["shards"]:
+        if entry["path"] == rel:
+            entry["sha256"] = hashlib.sha256((root / rel).read_bytes()).hexdigest()
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
 def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None) -> Path:
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
     of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
@@ -128,3 +141,25 @@ def refused_while_another_runs(run, pause_at: str, gate: Path, first: list, seco
         _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     return lines[0]
+
+
+@pytest.fixture(scope="session")
+def ray_cluster() -> str:
+    """A local Ray of 2 CPUs for the whole session (the library's Ray runs in this process reuse
+    it); its address, for a test's own CLI process to connect to as another driver."""
+    import logging
+    import os
+
+    ray = pytest.importorskip("ray")
+    # Workers import the job functions the tests define (pickled by reference) from tests/.
+    saved = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(Path(__file__).parent), saved]))
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    finally:
+        if saved is None:
+            del os.environ["PYTHONPATH"]
+        else:
+            os.environ["PYTHONPATH"] = saved
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()

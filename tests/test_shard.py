@@ -1,6 +1,7 @@
 """nrc-data shard / verify / stats / preview on pair datasets, as a user runs them."""
 
 import json
+import pickle
 import shutil
 import signal
 
@@ -12,11 +13,11 @@ import webdataset as wds
 from click.testing import CliRunner
 
 from cli.data import main
-from conftest import refused_while_another_runs, start_paused_run, tree_bytes, write_frames
+from conftest import refused_while_another_runs, resign_shard, start_paused_run, tree_bytes, write_frames
 from nrc_data.camera import pose_from_heading
-from nrc_data.frames import camera_json, decode_png16, decode_rgb, read_field
+from nrc_data.frames import camera_json, decode_png16, decode_rgb, load_manifest, read_field
 from nrc_data.preview import warp_source_to_target
-from nrc_data.shard import ShardConfig, shard
+from nrc_data.shard import FrameIndex, ShardConfig, shard, write_shards
 
 TINY_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
              "--split", "train=0.34,val=0.33,test=0.33"]
@@ -110,6 +111,24 @@ def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tiny_pairs, tmp_pat
     assert tree_bytes(tmp_path / "p") == tree_bytes(tiny_pairs)
 
 
+def test_a_write_job_carries_its_own_pairs_not_the_whole_plan(tiny_dataset, tiny_pairs, tmp_path):
+    # A job's arguments are pickled to its worker: a slice of the plan would take all its buffers
+    # along, so that every job grew with the dataset.
+    ordered = pq.read_table(tiny_pairs / "parts/plan.parquet")
+    index = FrameIndex.load(tiny_dataset, load_manifest(tiny_dataset))
+    sizes = []
+
+    class Recording:
+        def map(self, fn, jobs, on_result):
+            for job in jobs:
+                sizes.append(len(pickle.dumps(job[3])))
+                on_result(fn(*job))
+
+    write_shards(tiny_dataset, tmp_path / "p", ordered, index, ["rgb"], Recording())
+    assert len(sizes) == len(set(ordered.column("shard").to_pylist())) > 3
+    assert max(sizes) < len(pickle.dumps(ordered)) / 2
+
+
 def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
     out = shutil.copytree(tiny_pairs, tmp_path / "p")
     # Killed while writing: two shards gone (one left as a temp file), no manifest.
@@ -177,6 +196,19 @@ def test_a_damaged_frame_index_is_named(tiny_dataset, tmp_path):
     (data / "frames.parquet").write_bytes(bytes(index))
     result = run("shard", data, "--out", tmp_path / "p")
     assert result.exit_code == 2 and "frames.parquet: sha256 differs" in result.output
+
+
+def test_a_damaged_depth_map_is_named_by_its_shard_and_frame(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = next(r for r in pq.read_table(data / "frames.parquet").to_pylist() if r["key"] == "s000001_v00_t0004")
+    tar = data / row["shard"]
+    raw = bytearray(tar.read_bytes())
+    raw[row["depth_offset"]:row["depth_offset"] + row["depth_size"]] = bytes(row["depth_size"])
+    tar.write_bytes(bytes(raw))
+    resign_shard(data, row["shard"])  # past shard's frame check: the measure step meets it
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 5, "--pairs-per-window", 5, "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert f"{tar}: frame s000001_v00_t0004: bad depth" in result.output
 
 
 def test_bad_sources_are_refused(tiny_pairs, tmp_path):
