@@ -38,7 +38,7 @@ class FromMemory(PairStream):
         super().__init__(urls, cfg)
         self.samples, self.shuffled = samples, shuffle
 
-    def resampled_samples(self, rng, pairs):
+    def resampled_samples(self, rng, pairs, watch):  # no shard is read: the watch hears nothing
         stream = itertools.cycle(self.samples)
         return wds.shuffle(1000, initial=1000, rng=rng)(stream) if self.shuffled else stream
 

@@ -148,32 +148,67 @@ def resampled_shards(urls: Sequence[str], rng: random.Random) -> Iterator[str]:
         yield urls[rng.randrange(len(urls))]
 
 
-def read_samples(urls: Iterable[str], distinct: int | None = None) -> Iterator[dict]:
+class NothingDecodes:
+    """Watches an endless (resampled) stream for shards that can never deliver a pair: once every
+    one of its shards has been read and found empty, or holding only samples that were skipped
+    as corrupt, and no pair was decoded meanwhile, DatasetError (the stream would otherwise skip
+    them for ever). Shards do not change, so a key is counted once however often it is read."""
+
+    def __init__(self, urls: Sequence[str]):
+        self.urls = set(urls)
+        self.decoded = False  # a pair decoded: the stream delivers, watching ends
+        self.samples: dict[str, int] = {}  # url -> samples a read of it yields
+        self.corrupt: dict[str, set[str]] = {}  # url -> keys skipped as corrupt
+        self.dead: set[str] = set()  # shards known to hold no sample that decodes
+
+    def read(self, url: str, samples: int) -> None:
+        """A read of ``url`` ended after ``samples`` samples."""
+        self.samples[url] = samples
+        self._check(url)
+
+    def skipped(self, sample: dict) -> None:
+        """``sample`` did not decode."""
+        if not self.decoded:
+            self.corrupt.setdefault(sample["__url__"], set()).add(sample["__key__"])
+            self._check(sample["__url__"])
+
+    def good(self) -> None:
+        if not self.decoded:
+            self.decoded, self.corrupt = True, {}
+
+    def _check(self, url: str) -> None:
+        if self.decoded or url not in self.samples or len(self.corrupt.get(url, ())) < self.samples[url]:
+            return
+        self.dead.add(url)
+        if self.dead >= self.urls:
+            named = ", ".join(sorted(self.dead)[:3]) + (", ..." if len(self.dead) > 3 else "")
+            what = " decodes; each is empty, damaged or holds only corrupt samples" if self.corrupt else \
+                ", each empty or damaged"
+            raise DatasetError(f"no sample in any of the {len(self.dead)} shards{what}: {named}")
+
+
+def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> Iterator[dict]:
     """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
     parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
-    left after its last good sample. With ``distinct``, the number of different shards an
-    endless ``urls`` draws from: once that many have been read in a row without a sample,
-    DatasetError (the stream would otherwise never end)."""
-    dry: set[str] = set()  # shards read since the last sample
+    left after its last good sample. ``watch`` hears how many samples each read yielded."""
     for url in urls:
         try:
             with wds.gopen(url) as stream:
                 buf = stream.read()
         except OSError as e:
             raise DatasetError(f"{url}: cannot read shard ({e})") from None
-        dry.add(url)
+        n = 0
         try:
             for key, members in iter_samples_in(buf, url):
-                dry.clear()
                 sample = {"__key__": key, "__url__": url}
                 for field, offset, size in members:
                     sample[field] = buf[offset:offset + size]
+                n += 1
                 yield sample
         except TarFormatError as e:
             warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=2)
-        if distinct is not None and len(dry) >= distinct:
-            named = ", ".join(sorted(dry)[:3]) + (", ..." if len(dry) > 3 else "")
-            raise DatasetError(f"no sample in any of the {len(dry)} shards, each empty or damaged: {named}")
+        if watch is not None:
+            watch.read(url, n)
 
 
 def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int) -> Iterator[dict]:
@@ -279,12 +314,13 @@ def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:
 
 
 def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing, skipped: list[int],
-                      rng: np.random.Generator) -> Iterator[dict]:
+                      rng: np.random.Generator, watch: NothingDecodes | None = None) -> Iterator[dict]:
     """Batches of ``cfg.batch_size`` pairs, each decoded straight into its row of a slab of
     ``ring`` (copying decoded pairs into the slab cost ~10% of the loader's time at 128 px);
     the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
     are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
-    reported with a warning naming the sample and its shard. Yields keys, URLs and the slot;
+    reported with a warning naming the sample and its shard (and told ``watch``, as are the
+    pairs that decode). Yields keys, URLs and the slot;
     a finite ``samples`` ends with a short batch (its slab's first rows) if need be."""
     keys: list[str] = []
     urls: list[str] = []
@@ -296,9 +332,13 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
         except CorruptSample as e:
             skipped[0] += 1
             warnings.warn(f"skipping corrupt sample: {e}", stacklevel=2)
+            if watch is not None:
+                watch.skipped(sample)
             continue
         except MixedSizes as e:
             raise mixed_sizes_error(sample, e.name, e.found, keys[0], slab[e.name]) from None
+        if watch is not None:
+            watch.good()
         if cfg.rays:
             add_rays(pair, cfg.rays, rng)
         if not row:
@@ -383,10 +423,10 @@ class PairStream(torch.utils.data.IterableDataset):
             return range(max(1, cfg.epoch_pairs // (world * cfg.batch_size)))
         return _share(-(-cfg.epoch_pairs // cfg.batch_size), rank, world)
 
-    def resampled_samples(self, rng: random.Random, pairs: int) -> Iterator[dict]:
+    def resampled_samples(self, rng: random.Random, pairs: int, watch: NothingDecodes) -> Iterator[dict]:
         """The encoded samples of a reader that will deliver ``pairs``: whole shards drawn
         with replacement, shuffled in a buffer."""
-        stream = read_samples(resampled_shards(self.urls, rng), distinct=len(set(self.urls)))
+        stream = read_samples(resampled_shards(self.urls, rng), watch)
         # No more buffered than this reader will deliver a few times over (short epochs).
         size = min(self.cfg.shuffle_buffer, 4 * pairs)
         return wds.shuffle(size, initial=size, rng=rng)(stream)
@@ -400,31 +440,34 @@ class PairStream(torch.utils.data.IterableDataset):
         if not batches:
             return
         seed = [cfg.seed, self.epoch, rank, worker]
+        watch = None  # in order, the stream ends by itself
         if cfg.shuffle:
-            stream = self.resampled_samples(random.Random(str(seed)), len(batches) * cfg.batch_size)
+            watch = NothingDecodes(self.urls)
+            stream = self.resampled_samples(random.Random(str(seed)), len(batches) * cfg.batch_size, watch)
         else:
             first = self.rank_batches(rank, world).start + batches.start
             stream = read_block(self.urls, self.counts, first * cfg.batch_size,
                                 min((first + len(batches)) * cfg.batch_size, cfg.epoch_pairs))
         if info is None:  # one slab, converted before the next batch fills it
-            yield from self._batches(stream, len(batches), SlabRing(1), seed, None)
+            yield from self._batches(stream, len(batches), SlabRing(1), seed, None, watch)
             return
         if self.free_slabs is None:
             raise RuntimeError("a PairStream with DataLoader workers needs PairLoader (make_loader), which hands slabs back")
         ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
         try:
-            yield from self._batches(stream, len(batches), ring, seed, worker)
+            yield from self._batches(stream, len(batches), ring, seed, worker, watch)
         except (ValueError, OSError) as e:  # bad data: passed on whole, raised as one line (PairLoader)
             yield {"__error__": (type(e), str(e))}
 
-    def _batches(self, stream: Iterable[dict], count: int, ring: SlabRing, seed: list, worker: int | None) -> Iterator[dict]:
+    def _batches(self, stream: Iterable[dict], count: int, ring: SlabRing, seed: list, worker: int | None,
+                 watch: NothingDecodes | None) -> Iterator[dict]:
         """Up to ``count`` batches decoded from ``stream``, converted here (``worker`` None) or
-        handed to the main process in their slabs."""
+        handed to the main process in their slabs; ``watch``: see NothingDecodes."""
         cfg = self.cfg
         pin = cfg.pin_memory and torch.cuda.is_available()
         skipped, reported = [0], 0
         # islice: a batch past this reader's share is never decoded (nor holds a slab).
-        batches = decode_into_slabs(stream, cfg, ring, skipped, np.random.default_rng(seed))
+        batches = decode_into_slabs(stream, cfg, ring, skipped, np.random.default_rng(seed), watch)
         for batch in itertools.islice(batches, count):
             slot = batch.pop("__slot__")
             if worker is None:

@@ -205,18 +205,29 @@ def copy_pairs(tiny_pairs, root, edit):
     return root
 
 
-def without_json(data: bytes) -> bytes:
-    """The tar with its samples' json members dropped."""
+def edit_members(data: bytes, edit) -> bytes:
+    """The tar with each member's bytes through ``edit(field, bytes)``; None drops the member."""
     from nrc_data.tar import TarShardWriter, iter_samples_in
 
     out = io.BytesIO()
     writer = TarShardWriter(out)
     for key, members in iter_samples_in(data):
         for field, offset, size in members:
-            if field != "json":
-                writer.add(f"{key}.{field}", data[offset:offset + size])
+            member = edit(field, data[offset:offset + size])
+            if member is not None:
+                writer.add(f"{key}.{field}", member)
     writer.close()
     return out.getvalue()
+
+
+def without_json(data: bytes) -> bytes:
+    """The tar with its samples' json members dropped."""
+    return edit_members(data, lambda field, member: None if field == "json" else member)
+
+
+def every_target_cut(data: bytes) -> bytes:
+    """The tar, intact, with every sample's target JPEG cut short: no sample decodes."""
+    return edit_members(data, lambda field, member: member[:100] if field == "tgt.jpg" else member)
 
 
 def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_path):
@@ -226,11 +237,13 @@ def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_pa
         TarShardWriter(f).close()
     (tmp_path / "zero.tar").write_bytes(b"")
     damaged = copy_pairs(tiny_pairs, tmp_path / "damaged", lambda data: b"\x01" + data[1:])  # each first header
+    corrupt = copy_pairs(tiny_pairs, tmp_path / "corrupt", every_target_cut)  # tars intact, no sample decodes
     cases = [(tmp_path / "empty.tar", "hold no pairs"), (tmp_path / "zero.tar", "hold no pairs"),
-             (damaged, "no sample in any of the 3 shards")]  # the manifest's counts say 10 each
+             (damaged, "no sample in any of the 3 shards"),  # the manifest's counts say 10 each
+             (corrupt, "no sample in any of the 3 shards decodes")]
     for shards, says in cases:
         code, _, err = finish(train_process("--shards", shards, "--out", tmp_path / "run", "--steps", 2, "--no-progress"))
-        assert code == 2 and one_line_error(err, says, warned=shards == damaged), (shards, err)
+        assert code == 2 and one_line_error(err, says, warned=shards in (damaged, corrupt)), (shards, err)
         assert not (tmp_path / "run/config.json").exists()
 
 
