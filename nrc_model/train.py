@@ -174,6 +174,22 @@ def restore_rng(state: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(state["cuda"], device)
 
 
+def restore_training_state(state: dict, path: Path, optimizer, rank: int, device: torch.device) -> None:
+    """Adam's state and this rank's random generators (if saved) from a checkpoint ``state``
+    read from ``path``; ValueError naming the file for what does not fit."""
+    try:
+        optimizer.load_state_dict(state["optimizer"])
+    except (ValueError, KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"{path}: its optimizer state does not fit its model ({state_dict_error(e)})") from None
+    saved = state.get("rng") or []
+    if rank < len(saved):
+        try:
+            restore_rng(saved[rank], device)
+        except (ValueError, KeyError, TypeError, RuntimeError) as e:
+            raise ValueError(f"{path}: its rng state for rank {rank} is not a generator's "
+                             f"({state_dict_error(e)})") from None
+
+
 def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
     """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
     state = {
@@ -189,9 +205,9 @@ def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConf
         torch.save(state, tmp)
 
 
-# What load_checkpoint requires; "rng" too is saved, but checkpoints older than it lack it
-# (a resume from one reseeds from seed, rank and step).
-CHECKPOINT_KEYS = ("model", "optimizer", "model_config", "train_config", "step")
+# What load_checkpoint requires, and of what type; "rng" (a list) too is saved, but checkpoints
+# older than it lack it (a resume from one reseeds from seed, rank and step).
+CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "train_config": dict, "step": int}
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -207,10 +223,26 @@ def load_checkpoint(path: Path) -> dict:
     missing = [key for key in CHECKPOINT_KEYS if key not in state]
     if missing:
         raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
+    kinds = {**CHECKPOINT_KEYS, "rng": list}
+    wrong = [key for key, kind in kinds.items() if key in state and not isinstance(state[key], kind)]
+    if wrong or isinstance(state["step"], bool) or state["step"] < 0:
+        bad = ", ".join(f"{key} {type(state[key]).__name__}" for key in wrong) or f"step {state['step']!r}"
+        raise ValueError(f"{path}: not a valid nrc checkpoint ({bad})")
     model = state["model"]
     if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
         model["codebook.drawn"] = model.pop("codebook.active_seen")
     return state
+
+
+def model_from_checkpoint(state: dict, path: Path) -> NRC:
+    """The model (on the CPU) of a checkpoint ``state`` read from ``path``; ValueError naming
+    the file when its weights do not fit its model config (as a checkpoint of older code's)."""
+    try:
+        model = NRC(ModelConfig.from_dict(state["model_config"]))
+        model.load_state_dict(state["model"])
+    except (ValueError, RuntimeError, TypeError, KeyError) as e:
+        raise ValueError(f"{path}: does not fit its model config ({state_dict_error(e)})") from None
+    return model
 
 
 def state_dict_error(e: Exception) -> str:
@@ -268,15 +300,15 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
 
     # model: from scratch, from an encoder checkpoint, or resumed (architecture from the file)
     state = None
+    torch.manual_seed(cfg.seed + rank)
     if resume:
         state = load_checkpoint(ckpt_dir / "last.pt")
-        mcfg = ModelConfig.from_dict(state["model_config"])
+        model = model_from_checkpoint(state, ckpt_dir / "last.pt").to(device)
     else:
         if (ckpt_dir / "last.pt").exists():
             raise ValueError(f"{out}: holds a run already; pass --resume to continue it, or use another --out")
-        mcfg = model_config(cfg)
-    torch.manual_seed(cfg.seed + rank)
-    model = NRC(mcfg).to(device)
+        model = NRC(model_config(cfg)).to(device)
+    mcfg = model.cfg
     if cfg.init_from and state is None:
         init = load_checkpoint(Path(cfg.init_from))
         encoder = {k.removeprefix("encoder."): v for k, v in init["model"].items() if k.startswith("encoder.")}
@@ -287,15 +319,11 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = 0
     if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
+        restore_training_state(state, ckpt_dir / "last.pt", optimizer, rank, device)
         for group in optimizer.param_groups:  # the lr asked for now, not the one saved
             group["lr"] = cfg.lr
         start = state["step"]
-        saved_rng = state.get("rng") or []
-        if rank < len(saved_rng):
-            restore_rng(saved_rng[rank], device)
-        else:  # none saved for this rank: reseed from (seed, rank, step), not rank 0's numbers
+        if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
             torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
         if start >= cfg.steps:
             raise ValueError(f"{out}: already at step {start}; pass a larger --steps to go on")

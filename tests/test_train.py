@@ -292,6 +292,28 @@ def test_a_checkpoint_without_its_model_is_one_line_naming_the_file(tiny_pairs, 
     assert len(result.output.strip().splitlines()) == 1, result.output
 
 
+@pytest.mark.parametrize("spoil, says", [
+    (lambda s: s["model"].pop("encoder.conv1.0.weight"), "does not fit its model config"),  # older code's weights
+    (lambda s: s["model_config"]["codebook"].update(max_codes=7), "does not fit its model config"),
+    (lambda s: s.update(model_config=5), "model_config"),
+    (lambda s: s.update(train_config=5), "train_config"),
+    (lambda s: s.update(step="3"), "step"),
+    (lambda s: s["optimizer"]["param_groups"].clear(), "optimizer"),
+    (lambda s: s.update(rng=[{"torch": torch.zeros(3)}]), "rng"),
+])
+def test_resuming_a_checkpoint_that_does_not_fit_is_one_line_naming_it(tiny_checkpoint, tiny_pairs, tmp_path, spoil,
+                                                                       says):
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    spoil(state)
+    last = tmp_path / "run/checkpoints/last.pt"
+    last.parent.mkdir(parents=True)
+    torch.save(state, last)
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--steps", 9, "--resume",
+                     "--workers", 0, "--no-progress")
+    assert result.exit_code == 2 and str(last) in result.output and says in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output
+
+
 # --- learning rates, non-finite losses ---------------------------------------------------------
 
 def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tmp_path):

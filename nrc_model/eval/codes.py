@@ -10,20 +10,14 @@ import cv2
 import numpy as np
 import torch
 
-from ..config import ModelConfig
 from ..model import NRC
-from ..train import load_checkpoint, state_dict_error
+from ..train import load_checkpoint, model_from_checkpoint
 from .frames import Frame, read_frames
 
 
 def load_model(checkpoint: Path, device: str = "cpu") -> NRC:
     """The model of a checkpoint, in eval mode; ValueError naming the file if it does not fit."""
-    state = load_checkpoint(Path(checkpoint))
-    try:
-        model = NRC(ModelConfig.from_dict(state["model_config"]))
-        model.load_state_dict(state["model"])
-    except (ValueError, RuntimeError, TypeError) as e:
-        raise ValueError(f"{checkpoint}: does not fit its model config ({state_dict_error(e)})") from None
+    model = model_from_checkpoint(load_checkpoint(Path(checkpoint)), checkpoint)
     if device not in ("cpu", "cuda"):
         raise ValueError(f"--device must be cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
