@@ -65,9 +65,9 @@ class ShardConfig:
     def __post_init__(self):
         if self.window < 2:
             raise ValueError(f"--window must be at least 2, got {self.window}")
-        for name in ("stride", "pairs_per_window", "pairs_per_shard"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        for name, low in (("stride", 1), ("pairs_per_window", 1), ("pairs_per_shard", 1), ("seed", 0)):
+            if getattr(self, name) < low:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
         if self.pairs_per_window > self.window * (self.window - 1):
             raise ValueError(f"--pairs-per-window {self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
                              f"ordered pairs of a window of {self.window}")

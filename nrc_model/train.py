@@ -66,6 +66,10 @@ class TrainConfig:
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
 
+FLOAT32_MAX = float(torch.finfo(torch.float32).max)
+MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
+
+
 def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
     """Preset defaults, then the --config JSON file, then command-line values (not None); the
     model overrides merge section by section. With ``resume``, the settings the run's last
@@ -106,8 +110,10 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
-    if not (math.isfinite(cfg.lr) and cfg.lr > 0):
-        raise ValueError(f"--lr must be a positive finite number, got {cfg.lr}")
+    if not 0 < cfg.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
+        raise ValueError(f"--lr must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), got {cfg.lr}")
+    if not 0 <= cfg.seed <= MAX_SEED:
+        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {cfg.seed}")
     if cfg.device not in ("auto", "cpu", "cuda"):
         raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
     model_config(cfg)  # validates the model overrides now, not after the data is loaded

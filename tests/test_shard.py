@@ -163,6 +163,7 @@ def test_hand_made_poses_give_the_known_angles_and_baselines(tmp_path):
     (["--max-angle", 200], "--max-angle"),
     (["--split", "train=0.5,val=0.2"], "sum to 1"),
     (["--pairs-per-window", 0], "--pairs-per-window"),
+    (["--seed", -1], "--seed must be at least 0"),  # numpy's message named no option
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, args, message):
     result = run("shard", tiny_dataset, "--out", tmp_path / "p", *args)

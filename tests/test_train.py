@@ -338,9 +338,12 @@ def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tm
 
 def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoint(tiny_pairs, tmp_path):
     args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--workers", 0, "--no-progress"]
-    for lr in ["inf", "nan", "0", "-1e-3"]:
+    for lr in ["inf", "nan", "0", "-1e-3", "1e300"]:  # 1e300: past float32, Adam's step overflowed (a traceback)
         result = run_cli(*args, "--steps", 2, "--lr", lr)
         assert result.exit_code == 2 and "--lr must be a positive finite number" in result.output, (lr, result.output)
+    for seed in ["-1", str(2**31)]:  # numpy, torch and OpenCV (segment's k-means) messages named no option
+        result = run_cli(*args, "--steps", 2, "--seed", seed)
+        assert result.exit_code == 2 and "--seed must be in 0..2147483647" in result.output, (seed, result.output)
     assert run_cli(*args, "--steps", 2).exit_code == 0
     good = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     result = run_cli(*args, "--steps", 40, "--resume", "--lr", 1e10, "--checkpoint-every", 1)
