@@ -169,7 +169,7 @@ def format_table(rows, header) -> str:
 
 @main.command()
 @with_split_options
-@click.option("--out", required=True, help="PNG file to write")
+@click.option("--out", required=True, help="image to write: .png, .jpg or .jpeg")
 @one_line_errors
 def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
     """Draw the codebook: one row per active code with crops of the largest regions assigned

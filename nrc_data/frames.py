@@ -70,6 +70,27 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int) -> bytes:
     return buf.tobytes()
 
 
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")  # what a figure (preview, codebook) is written as, by its name
+
+
+def check_image_name(path: Path) -> Path:
+    """``path`` as a Path; ValueError naming ``--out`` unless its extension is an image's."""
+    path = Path(path)
+    if path.suffix.lower() not in IMAGE_EXTENSIONS:
+        raise ValueError(f"--out {path}: must end in {', '.join(IMAGE_EXTENSIONS)} "
+                         "(the image is encoded by its extension)")
+    return path
+
+
+def encode_image_as(path: Path, rgb: np.ndarray) -> bytes:
+    """(H, W, 3) uint8 RGB encoded as ``path``'s extension says (PNG or JPEG)."""
+    suffix = check_image_name(path).suffix.lower()
+    ok, buf = cv2.imencode(suffix, np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError(f"{suffix} encoding failed")
+    return buf.tobytes()
+
+
 # Rows left unfiltered: on depth and instance maps libpng's adaptive filters (Paeth mostly)
 # made files no smaller (depth 1787 vs 1494 bytes at 128 px, ids 834 vs 862) and decoding
 # 1.5-1.8x slower (the loader's largest cost), encoding 2.7x slower. OpenCV < 4.11 lacks the flag.

@@ -15,11 +15,11 @@ import pyarrow.compute as pc
 
 from .camera import backproject_depth, project_points
 from .fileio import write_bytes_atomic
-from .frames import DEPTH_SCALE, DatasetError, FrameReader, decode_png16, decode_rgb, load_index, load_manifest
+from .frames import (DEPTH_SCALE, DatasetError, FrameReader, check_image_name, decode_png16, decode_rgb,
+                     encode_image_as, load_index, load_manifest)
 
 GAP = 4
 LABEL_H = 14
-EXTENSIONS = (".png", ".jpg", ".jpeg")  # the sheet is encoded by its name's
 
 
 def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w) -> tuple[np.ndarray, np.ndarray]:
@@ -85,9 +85,7 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
     (.png, .jpg, .jpeg)."""
     if n < 1:
         raise ValueError(f"--n must be at least 1, got {n}")
-    root, out = Path(root), Path(out)
-    if out.suffix.lower() not in EXTENSIONS:
-        raise ValueError(f"--out {out}: must end in {', '.join(EXTENSIONS)} (the sheet is encoded by its extension)")
+    root, out = Path(root), check_image_name(out)
     load_manifest(root, kind="pairs")
     tiles = []
     with FrameReader(root) as reader:
@@ -107,8 +105,5 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
         r, c = divmod(i, columns)
         y, x = LABEL_H + r * (th + GAP), c * (tw + GAP)
         sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
-    ok, encoded = cv2.imencode(out.suffix.lower(), sheet[..., ::-1])
-    if not ok:
-        raise RuntimeError(f"{out.suffix} encoding failed")
-    write_bytes_atomic(out, encoded.tobytes())
+    write_bytes_atomic(out, encode_image_as(out, sheet))
     return out

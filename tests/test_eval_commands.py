@@ -187,6 +187,17 @@ def test_codebook_curves_features_and_report(tiny_checkpoint, tiny_dataset, tmp_
     assert result.exit_code == 2 and "older nrc-model segment" in result.output
 
 
+def test_codebook_is_encoded_as_its_name_says(tiny_checkpoint, tiny_dataset, tmp_path):
+    signatures = {"book.png": b"\x89PNG", "book.jpg": b"\xff\xd8\xff", "book.JPEG": b"\xff\xd8\xff"}
+    for name, signature in signatures.items():
+        result = run("codebook", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 2,
+                     "--out", tmp_path / name)
+        assert result.exit_code == 0 and (tmp_path / name).read_bytes().startswith(signature), (name, result.output)
+    result = run("codebook", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--out", tmp_path / "book.webp")
+    assert result.exit_code == 2 and "--out" in result.output and ".jpg" in result.output
+    assert not (tmp_path / "book.webp").exists()
+
+
 def test_codebook_features_and_report_refuse_bad_input(tiny_checkpoint, tiny_dataset, tmp_path):
     cases = [
         (["codebook", "--checkpoint", tmp_path / "none.pt", "--frames", tiny_dataset, "--out", tmp_path / "b.png"], "no such checkpoint"),

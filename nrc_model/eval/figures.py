@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from nrc_data.fileio import write_bytes_atomic
-from nrc_data.frames import DatasetError
+from nrc_data.frames import DatasetError, check_image_name, encode_image_as
 
 from .codes import frames_with_codes, load_model
 from .frames import select_frames
@@ -101,8 +101,10 @@ def code_sheet(rows: list[tuple[list[str], list[np.ndarray]]], crops: int, tile:
 def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
                    split: str = "test", max_frames: int | None = 64, crops: int = 8, crop: int = 32,
                    tile: int = 48, device: str = "cpu") -> Path:
-    """A PNG with one row per active code: crops of the largest regions assigned to it, from
-    different scenes first, and the code's share of the pixels (the paper's Figure 1)."""
+    """An image (PNG or JPEG, as ``out``'s extension says) with one row per active code: crops
+    of the largest regions assigned to it, from different scenes first, and the code's share of
+    the pixels (the paper's Figure 1)."""
+    out = check_image_name(out)
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)
     k = model.codebook.active_codes()
@@ -113,8 +115,8 @@ def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: P
         pixels += np.bincount(codes.ravel(), minlength=k)[:k]
     share = pixels / max(1, pixels.sum())
     sheet = code_sheet([([f"code {c}", f"{100 * share[c]:.1f}%"], picker.crops(c)) for c in range(k)], crops, tile)
-    write_bytes_atomic(Path(out), png(sheet))
-    return Path(out)
+    write_bytes_atomic(out, encode_image_as(out, sheet))
+    return out
 
 
 def categories_sheet(picker: CodeCrops, codes: list[dict], top: int = 16) -> np.ndarray:
