@@ -133,6 +133,8 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
     (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "intrinsics must be finite"),
     (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", [[1e308, -1e308, 0, 0], [1e308, 1e308, 0, 0],
                                                                       [0, 0, 1, 0], [0, 0, 0, 1]]), "not a rotation"),
+    (lambda doc, d: doc["frames"][2].__setitem__("file_path", 5), "file_path must be a path"),  # was a TypeError traceback
+    (lambda doc, d: doc["frames"][2].__setitem__("depth_file_path", ["a.png"]), "depth_file_path must be a path"),
 ])
 def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
     doc = json.loads((exported / "transforms.json").read_text())

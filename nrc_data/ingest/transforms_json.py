@@ -115,6 +115,9 @@ def _read_frame(doc: dict, entry: dict, base: Path, name: str, depth_scale: floa
     """One listed frame (with its depth when ``depth_scale`` is given); MissingFile if a file is."""
     if "file_path" not in entry or "transform_matrix" not in entry:
         raise IngestError(f"{name}: needs file_path and transform_matrix")
+    for key in ("file_path", "depth_file_path"):
+        if key in entry and not isinstance(entry[key], str):
+            raise IngestError(f"{name}: {key} must be a path relative to the file, got {entry[key]!r}")
     try:
         matrix = np.array(entry["transform_matrix"], float)
     except (TypeError, ValueError):
