@@ -90,3 +90,40 @@ def test_a_minutes_budget_ends_each_row_by_the_clock(tiny_dataset, tiny_pairs, t
     both = run(*args(tiny_dataset, tiny_pairs, tmp_path / "b", "--minutes", 1, "--steps", 2))
     assert both.exit_code == 2 and "give one budget" in both.output
     assert run(*args(tiny_dataset, tiny_pairs, tmp_path / "c", "--minutes", "nan")).exit_code == 2
+
+
+class FakeClock:
+    """time.monotonic advancing one second per call: a row's time budget without waiting."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def monotonic(self):
+        self.now += 1.0
+        return self.now
+
+
+class FailAt(AblationProgress):
+    """Records the budget fractions of row 0's steps; fails its training at ``step``."""
+
+    def __init__(self, step):
+        self.fail_step, self.fractions = step, []
+
+    def step(self, row, fraction):
+        self.fractions.append(fraction)
+        if row["step"] == self.fail_step:
+            raise RuntimeError("a crash before the row's first checkpoint")
+
+
+def test_a_row_that_restarts_from_scratch_gets_its_whole_time_budget_again(tiny_dataset, tiny_pairs, tmp_path,
+                                                                           monkeypatch):
+    # A row whose run died before its first checkpoint (a crash, a kill as last.pt was being
+    # written) restarts from step 0: the time of the steps thrown away must not count.
+    monkeypatch.setattr("nrc_model.eval.ablate.time", FakeClock())
+    cfg = AblationConfig(shards=str(tiny_pairs), frames=str(tiny_dataset), split_from=str(tiny_pairs),
+                         out=str(tmp_path / "abl"), minutes=100, workers=0, max_frames=2)
+    attempts = [FailAt(3), FailAt(3)]
+    for attempt in attempts:
+        with pytest.raises(RuntimeError, match="crash"):
+            ablate(cfg, attempt)
+    assert attempts[1].fractions == attempts[0].fractions  # each from no time spent

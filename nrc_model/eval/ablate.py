@@ -97,13 +97,25 @@ class AblationProgress:
 
 
 class TimeBudget:
-    """A row's training time, counted over its interrupted and resumed runs (saved in
-    ROW/budget.json at each checkpoint and on interruption); as train's ``stop``, it ends
-    training once ``minutes`` are spent (never, without minutes)."""
+    """A row's training time, counted over its interrupted and resumed runs; as train's
+    ``stop``, it ends training once ``minutes`` are spent (never, without minutes).
 
-    def __init__(self, path: Path, minutes: float | None, checkpoint_every: int):
-        self.path, self.minutes, self.checkpoint_every = path, minutes, checkpoint_every
-        self.before = json.loads(path.read_text())["seconds"] if path.exists() else 0.0
+    ROW/budget.json maps each step at which train writes last.pt to the seconds spent by then
+    (saved as train is about to write it, and when a run ends otherwise). A run resuming from
+    last.pt at step s goes on from the seconds of step s, and a run starting from scratch from
+    none: time spent on steps that a kill or a failure threw away is never counted."""
+
+    def __init__(self, path: Path, minutes: float | None, checkpoint_every: int, steps: int,
+                 resumed_step: int | None):
+        self.path, self.minutes, self.checkpoint_every, self.steps = path, minutes, checkpoint_every, steps
+        self.at_step: dict[int, float] = {}
+        if resumed_step is not None and path.exists():
+            saved = json.loads(path.read_text())
+            self.at_step = {int(k): v for k, v in saved.get("seconds_at_step", {}).items() if int(k) <= resumed_step}
+            if not self.at_step and "seconds" in saved:  # written before steps were recorded
+                self.at_step = {resumed_step: saved["seconds"]}
+        self.step = resumed_step or 0
+        self.before = self.at_step[max(self.at_step)] if self.at_step else 0.0
         self.started = time.monotonic()
 
     def seconds(self) -> float:
@@ -113,11 +125,14 @@ class TimeBudget:
         return self.minutes is not None and self.seconds() >= self.minutes * 60
 
     def save(self) -> None:
-        write_json_atomic(self.path, {"seconds": round(self.seconds(), 3)})
+        """Record the seconds spent by the last step seen."""
+        self.at_step[self.step] = round(self.seconds(), 3)
+        write_json_atomic(self.path, {"seconds_at_step": {str(k): v for k, v in sorted(self.at_step.items())}})
 
     def __call__(self, row: dict) -> bool:
+        self.step = row["step"]
         spent = self.spent()
-        if spent or row["step"] % self.checkpoint_every == 0:  # as train writes last.pt
+        if spent or row["step"] % self.checkpoint_every == 0 or row["step"] == self.steps:  # as train writes last.pt
             self.save()
         return spent
 
@@ -147,10 +162,11 @@ def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: Abla
     if done_file.exists():
         return json.loads(done_file.read_text())
     tcfg = train_config(cfg, variant)
-    budget = TimeBudget(run / "budget.json", cfg.minutes, tcfg.checkpoint_every)
     last = run / "checkpoints" / "last.pt"
     resume = last.exists()
-    finished = resume and (budget.spent() or load_checkpoint(last)["step"] >= tcfg.steps)  # killed before trained.json
+    step = load_checkpoint(last)["step"] if resume else None
+    budget = TimeBudget(run / "budget.json", cfg.minutes, tcfg.checkpoint_every, tcfg.steps, step)
+    finished = resume and (budget.spent() or step >= tcfg.steps)  # killed before trained.json
     if not finished:
         progress.row(index, variant, "resumes training" if resume else "trains")
 
