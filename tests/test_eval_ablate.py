@@ -92,6 +92,20 @@ def test_a_minutes_budget_ends_each_row_by_the_clock(tiny_dataset, tiny_pairs, t
     assert run(*args(tiny_dataset, tiny_pairs, tmp_path / "c", "--minutes", "nan")).exit_code == 2
 
 
+def test_a_first_run_that_failed_before_any_training_does_not_bind_the_out_to_its_arguments(tiny_dataset, tiny_pairs,
+                                                                                            tmp_path):
+    out = tmp_path / "abl"
+    bad = args(tiny_dataset, tiny_pairs, out, "--steps", 1)
+    bad[bad.index("--shards") + 1] = tmp_path / "nope"
+    typo = run(*bad)  # fails at the first row's training, after ablation.json was written
+    assert typo.exit_code == 2 and "nope" in typo.output
+    fixed = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 1))  # was: "holds an ablation made with other arguments"
+    assert fixed.exit_code == 0, fixed.output
+    assert json.loads((out / "ablation.json").read_text())["config"]["shards"] == str(tiny_pairs)
+    other = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 2))  # rows made: other arguments are refused
+    assert other.exit_code == 2 and "other arguments (steps)" in other.output
+
+
 class FakeClock:
     """time.monotonic advancing one second per call: a row's time budget without waiting."""
 

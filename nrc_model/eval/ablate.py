@@ -197,6 +197,11 @@ def _evaluate_row(cfg: AblationConfig, variant: Variant, device: str, progress: 
                                             "category_nmi_fg", "code_purity_fg")}}
 
 
+def _trained_some(run: Path) -> bool:
+    """Has a row's run directory kept any training (a checkpoint)?"""
+    return (run / "trained.json").exists() or (run / "checkpoints" / "last.pt").exists()
+
+
 def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dict:
     """Train and evaluate the four variants that are not done yet; return ablation.json's content."""
     progress = progress or AblationProgress()
@@ -210,9 +215,11 @@ def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dic
         path = out / "ablation.json"
         result = json.loads(path.read_text()) if path.exists() else {"config": settings, "rows": {}}
         if result["config"] != settings:
-            changed = sorted(k for k in settings if result["config"].get(k) != settings[k])
-            raise ValueError(f"{out}: holds an ablation made with other arguments ({', '.join(changed)}); "
-                             "use another --out")
+            if result["rows"] or any(_trained_some(out / v.name) for v in VARIANTS):
+                changed = sorted(k for k in settings if result["config"].get(k) != settings[k])
+                raise ValueError(f"{out}: holds an ablation made with other arguments ({', '.join(changed)}); "
+                                 "use another --out")
+            result = {"config": settings, "rows": {}}  # a run that failed before making anything binds nothing
         write_json_atomic(path, result)
         device = cfg.device if cfg.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"  # segment's
         for index, variant in enumerate(VARIANTS):
