@@ -1,7 +1,8 @@
 """``nrc-data stats``: what a dataset holds, from its index and a sample of its frames.
 
 Counts and scene ranges are derived from the index (checked against the manifest's sha256),
-never copied from the manifest, whose figures ``verify`` checks."""
+class names from the frames' records, never copied from the manifest, whose figures ``verify``
+checks."""
 
 from __future__ import annotations
 
@@ -34,7 +35,6 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
     n = table.num_rows
     if n == 0 or sample == 0:
         return stats
-    classes = manifest["classes"]
     picks = np.unique(np.linspace(0, n - 1, min(sample, n)).round().astype(int))
     pixels: Counter = Counter()
     depths, instances_per_frame, total = [], [], 0
@@ -45,7 +45,7 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
             inst = decode_png16(read_field(root, row, "inst"))
             ids, counts = np.unique(inst, return_counts=True)
             for i, c in zip(ids.tolist(), counts.tolist()):
-                name = classes[str(record["instances"][str(i)]["class_id"])] if i else "void"
+                name = record["instances"][str(i)]["class_name"] if i else "void"  # the frame's, not the manifest's
                 pixels[name] += c
             total += inst.size
             instances_per_frame.append(len(record["instances"]))

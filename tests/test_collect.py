@@ -229,6 +229,14 @@ def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_th
     assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output
 
 
+def test_stats_names_classes_as_the_frames_do_not_as_an_edited_manifest_does(tiny_dataset, tmp_path):
+    root = _copy(tiny_dataset, tmp_path / "d")
+    manifest = json.loads((root / "manifest.json").read_text())
+    _edit_manifest(root, ("classes",), {k: f"Renamed{k}" for k in manifest["classes"]})
+    result = run("stats", root, "--sample", 8)
+    assert result.exit_code == 0 and "Wall" in result.output and "Renamed" not in result.output, result.output
+
+
 def test_stats_refuses_a_negative_sample(tiny_dataset):
     result = run("stats", tiny_dataset, "--sample", -1)  # it dropped the class statistics silently
     assert result.exit_code == 2 and "--sample must be at least 0" in result.output
