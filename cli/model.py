@@ -213,10 +213,11 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
 def report(seg_dir, do_json):
     """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
     across frames) and depth-order accuracy, for NRC and the baselines."""
-    seg = json.loads((Path(seg_dir) / "metrics.json").read_text())
-    if "ari_class" not in seg:
-        raise ValueError(f"{Path(seg_dir) / 'metrics.json'}: written by an older nrc-model segment; run segment again")
-    do = json.loads(Path(do_json).read_text())
+    from nrc_data.fileio import read_json_object
+    from nrc_model.eval.segment import TABLE_KEYS
+
+    seg = read_json_object(Path(seg_dir) / "metrics.json", TABLE_KEYS, "nrc-model segment")
+    do = read_json_object(do_json, ("accuracy", "n_pairs", "baseline"), "nrc-model depth-order")
     depth = {"NRC": do["accuracy"], "kmeans_rgb": do["baseline"]["accuracy"]}
     click.echo(f"{do['n_pairs']} object pairs for depth order")
     click.echo(segment_table(seg, ("depth order", depth)))

@@ -53,6 +53,22 @@ def write_json_atomic(path: Path, obj) -> None:
     write_bytes_atomic(path, dumps_json(obj).encode())
 
 
+def read_json_object(path: Path, keys: tuple[str, ...], writer: str) -> dict:
+    """The JSON object in ``path``, a result file the command ``writer`` wrote; ValueError
+    naming the file if it is not JSON, not an object, or lacks one of ``keys``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_bytes())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable JSON file ({e})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: not a JSON object")
+    missing = [key for key in keys if key not in doc]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)} (written by an older {writer}, or not by it; run it again)")
+    return doc
+
+
 def remove_stale_temps(directory: Path) -> int:
     """Delete temporary files an interrupted run left in ``directory``; return how many."""
     n = 0

@@ -198,6 +198,29 @@ def test_codebook_is_encoded_as_its_name_says(tiny_checkpoint, tiny_dataset, tmp
     assert not (tmp_path / "book.webp").exists()
 
 
+def test_report_and_curves_name_a_broken_input_file(tiny_checkpoint, tiny_dataset, tmp_path):
+    seg = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 2,
+              "--out", tmp_path / "seg", "--no-progress")
+    assert seg.exit_code == 0, seg.output
+    depth = {"{": "not a readable JSON file", "[1]": "not a JSON object",
+             '{"n_pairs": 3}': "no accuracy, baseline (written by an older nrc-model depth-order"}
+    for text, says in depth.items():  # a KeyError traceback, or a JSON error naming no file
+        (tmp_path / "do.json").write_text(text)
+        result = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
+        assert result.exit_code == 2 and f"{tmp_path / 'do.json'}: " in result.output and says in result.output, \
+            (text, result.output)
+        assert len(result.output.strip().splitlines()) == 1
+    (tmp_path / "run").mkdir()
+    logs = {"garbage\n": "line 1 is not JSON",
+            '{"step": 1, "loss": 0.1, "psnr": 9, "active_codes": 3}\n{"step": 2}\n': "line 2 lacks loss, psnr"}
+    for text, says in logs.items():
+        (tmp_path / "run/metrics.jsonl").write_text(text)
+        result = run("curves", tmp_path / "run")
+        where = f"{tmp_path / 'run/metrics.jsonl'}: "
+        assert result.exit_code == 2 and where in result.output and says in result.output, (text, result.output)
+        assert len(result.output.strip().splitlines()) == 1
+
+
 def test_codebook_features_and_report_refuse_bad_input(tiny_checkpoint, tiny_dataset, tmp_path):
     cases = [
         (["codebook", "--checkpoint", tmp_path / "none.pt", "--frames", tiny_dataset, "--out", tmp_path / "b.png"], "no such checkpoint"),

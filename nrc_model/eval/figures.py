@@ -132,19 +132,32 @@ def _count(n: int, noun: str) -> str:
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
+CURVES = ("step", "loss", "psnr", "active_codes")  # what curves reads of each metrics row
+
+
 def curves(run: Path, out: Path | None = None) -> Path:
     """RUN/curves.png: loss, PSNR and active codes over steps, from RUN/metrics.jsonl."""
     run = Path(run)
     path = run / "metrics.jsonl"
     if not path.is_file():
         raise DatasetError(f"{path}: missing; is {run} a run directory of nrc-model train?")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise DatasetError(f"{path}: line {n} is not JSON ({e})") from None
+            missing = [k for k in CURVES if not isinstance(rows[-1], dict) or k not in rows[-1]]
+            if missing:
+                raise DatasetError(f"{path}: line {n} lacks {', '.join(missing)}; "
+                                   "is it a metrics log of nrc-model train?")
     if not rows:
         raise DatasetError(f"{path}: no rows yet")
     steps = np.array([r["step"] for r in rows], float)
     panel_w, panel_h, pad = 360, 180, 30
     sheet = np.full((3 * panel_h, panel_w, 3), 255, np.uint8)
-    for p, name in enumerate(("loss", "psnr", "active_codes")):
+    for p, name in enumerate(CURVES[1:]):
         values = np.array([r[name] for r in rows], float)
         top = p * panel_h
         lo, hi = float(values.min()), float(values.max())

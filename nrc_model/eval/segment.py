@@ -150,6 +150,7 @@ def segment(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | N
 TABLE_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
                  ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
                  ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
+TABLE_KEYS = ("frames", "protocol", "active_codes", "baselines", *(key for _, key in TABLE_COLUMNS))  # what it reads
 
 
 def table(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
