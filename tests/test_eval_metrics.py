@@ -6,7 +6,7 @@ from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster import contingency_matrix
 
 from nrc_model.eval.metrics import (Contingency, adjusted_rand_index, contingency_table, depth_order_accuracy,
-                                    foreground_ari, normalized_mutual_info, purity)
+                                    masked_ari, normalized_mutual_info, purity)
 
 
 def random_labelings(seed):
@@ -95,12 +95,12 @@ def test_ari_is_invariant_to_label_names_and_shape():
         adjusted_rand_index(np.zeros(3), np.zeros(4))
 
 
-def test_fg_ari_uses_only_foreground_and_is_nan_without_it():
+def test_masked_ari_uses_only_the_masked_pixels_and_is_nan_without_them():
     inst = np.array([1, 1, 2, 2, 9, 9])
     pred = np.array([0, 0, 1, 1, 0, 1])
     fg = np.array([True, True, True, True, False, False])
-    assert foreground_ari(inst, pred, fg) == 1.0
-    assert np.isnan(foreground_ari(inst, pred, np.zeros(6, bool)))
+    assert masked_ari(inst, pred, fg) == 1.0
+    assert np.isnan(masked_ari(inst, pred, np.zeros(6, bool)))
 
 
 def test_depth_order_accuracy_counts_ties_half():

@@ -2,8 +2,8 @@
 
 ARI follows scikit-learn's ``adjusted_rand_score`` exactly, special cases included: when both
 labelings put every pixel in one cluster (or each pixel in its own), the agreement is perfect
-and ARI is 1.0. FG-ARI is ARI over foreground pixels only; a frame with no foreground pixel
-has no FG-ARI (NaN), and means skip it.
+and ARI is 1.0. FG-ARI is ARI over foreground pixels only (``masked_ari``); a frame with no
+foreground pixel has no FG-ARI (NaN), and means skip it.
 
 NMI and purity are computed from a contingency table (pixel counts by predicted label and
 class), so that a whole evaluation can be pooled frame by frame (``Contingency``) without
@@ -50,11 +50,12 @@ def adjusted_rand_index(true: np.ndarray, pred: np.ndarray) -> float:
     return (sum_cells - expected) / (maximum - expected)
 
 
-def foreground_ari(instances: np.ndarray, pred: np.ndarray, foreground: np.ndarray) -> float:
-    """ARI over the pixels where ``foreground`` (bool) holds; NaN when there are none."""
-    if not foreground.any():
+def masked_ari(true: np.ndarray, pred: np.ndarray, mask: np.ndarray) -> float:
+    """ARI over the pixels where ``mask`` (bool) holds (the scored, or the foreground ones);
+    NaN when there are none."""
+    if not mask.any():
         return float("nan")
-    return adjusted_rand_index(instances[foreground], pred[foreground])
+    return adjusted_rand_index(true[mask], pred[mask])
 
 
 def _entropy(counts: np.ndarray) -> float:

@@ -20,7 +20,7 @@ from .baselines import PER_FRAME_BASELINES, GlobalColourKMeans
 from .codes import frames_with_codes, load_model
 from .figures import CodeCrops, categories_sheet, colourise, png
 from .frames import read_images, select_frames
-from .metrics import Contingency, adjusted_rand_index, normalized_mutual_info, purity
+from .metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from .protocol import Truth, check_protocol, frame_truth
 
 PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
@@ -28,16 +28,12 @@ POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")
 GLOBAL_KMEANS = "kmeans_global_rgb"
 
 
-def _ari(true: np.ndarray, labels: np.ndarray, mask: np.ndarray) -> float:
-    return adjusted_rand_index(true[mask], labels[mask]) if mask.any() else float("nan")
-
-
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
     """The per-frame scores of a labeling (H, W) of a frame; NaN where no pixel is scored."""
-    s = {"ari_instance": _ari(truth.instances, labels, truth.scored),
-         "fg_ari_instance": _ari(truth.instances, labels, truth.foreground),
-         "ari_class": _ari(truth.classes, labels, truth.scored),
-         "fg_ari_class": _ari(truth.classes, labels, truth.foreground)}
+    s = {"ari_instance": masked_ari(truth.instances, labels, truth.scored),
+         "fg_ari_instance": masked_ari(truth.instances, labels, truth.foreground),
+         "ari_class": masked_ari(truth.classes, labels, truth.scored),
+         "fg_ari_class": masked_ari(truth.classes, labels, truth.foreground)}
     s["ari"] = max(s["ari_instance"], s["ari_class"])  # both NaN or neither (the same pixels)
     s["fg_ari"] = max(s["fg_ari_instance"], s["fg_ari_class"])
     return {name: s[name] for name in PER_FRAME_METRICS}
