@@ -4,7 +4,8 @@ Every command that writes a directory (collect, ingest, merge, shard, train) hol
 exclusive ``flock`` on ``OUT/.nrc.lock`` while it runs. A second run on the same directory is
 refused at once with one line naming the directory and the run holding it. The kernel drops
 the lock when its process ends, however it ends (SIGKILL included), so a killed run never
-leaves a stale lock behind: the same command resumes at once.
+leaves a stale lock behind: the same command resumes at once (processes it forked, such as
+DataLoader workers, close their copy of the descriptor, so they do not hold it).
 
 The file holds a line describing the holder (command, pid, host, start time) while the lock
 is held, and is emptied when the run ends, so a finished directory's bytes do not depend on
@@ -25,6 +26,20 @@ from .frames import DatasetError
 
 LOCK_NAME = ".nrc.lock"
 
+# The descriptors of the locks this process holds. A forked child (a DataLoader worker) shares
+# each one's open file, and with it the flock: a killed run's workers would hold its directory
+# until they notice and exit (seconds), refusing an immediate resume. The child closes them.
+_HELD: set[int] = set()
+
+
+def _close_held_in_child() -> None:
+    for fd in _HELD:
+        os.close(fd)
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_close_held_in_child)
+
 
 class DirectoryBusy(DatasetError):
     """Another run holds the output directory."""
@@ -37,6 +52,7 @@ def output_lock(root: Path, command: str):
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    owner = os.getpid()  # a forked child unwinding this block must not touch fd: it closed its copy
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -47,12 +63,16 @@ def output_lock(root: Path, command: str):
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
+        _HELD.add(fd)
         try:
             yield
         finally:
-            os.ftruncate(fd, 0)
+            if os.getpid() == owner:
+                _HELD.discard(fd)
+                os.ftruncate(fd, 0)
     finally:
-        os.close(fd)  # closing the descriptor releases the lock
+        if os.getpid() == owner:
+            os.close(fd)  # closing the descriptor releases the lock
 
 
 def _holder(fd: int) -> str:

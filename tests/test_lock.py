@@ -46,6 +46,26 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
         pass
 
 
+HOLD_WITH_CHILD = ("import os, sys, time; from nrc_data.lock import output_lock\n"
+                   "with output_lock(sys.argv[1], 'nrc-model train'):\n"
+                   "    if os.fork() == 0:\n"  # as a DataLoader worker is forked: it outlives a killed parent a while
+                   "        time.sleep(60); os._exit(0)\n"
+                   "    print('held', flush=True); time.sleep(60)\n")
+
+
+def test_a_killed_holder_leaves_no_lock_behind_in_the_children_it_forked(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_WITH_CHILD, str(tmp_path / "out")], stdout=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        with output_lock(tmp_path / "out", "nrc-model train"):  # at once, its forked child still running
+            pass
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the child
+
+
 def test_the_lock_file_is_empty_once_a_run_ends(tmp_path):
     with output_lock(tmp_path / "out", "nrc-data collect"):
         assert b"nrc-data collect" in (tmp_path / "out" / LOCK_NAME).read_bytes()
