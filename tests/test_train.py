@@ -205,18 +205,29 @@ def copy_pairs(tiny_pairs, root, edit):
     return root
 
 
-def without_json(data: bytes) -> bytes:
-    """The tar with its samples' json members dropped."""
+def edit_members(data: bytes, edit) -> bytes:
+    """The tar with each member's bytes through ``edit(field, bytes)``; None drops the member."""
     from nrc_data.tar import TarShardWriter, iter_samples_in
 
     out = io.BytesIO()
     writer = TarShardWriter(out)
     for key, members in iter_samples_in(data):
         for field, offset, size in members:
-            if field != "json":
-                writer.add(f"{key}.{field}", data[offset:offset + size])
+            member = edit(field, data[offset:offset + size])
+            if member is not None:
+                writer.add(f"{key}.{field}", member)
     writer.close()
     return out.getvalue()
+
+
+def without_json(data: bytes) -> bytes:
+    """The tar with its samples' json members dropped."""
+    return edit_members(data, lambda field, member: None if field == "json" else member)
+
+
+def every_target_cut(data: bytes) -> bytes:
+    """The tar, intact, with every sample's target JPEG cut short: no sample decodes."""
+    return edit_members(data, lambda field, member: member[:100] if field == "tgt.jpg" else member)
 
 
 def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_path):
@@ -226,11 +237,13 @@ def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_pa
         TarShardWriter(f).close()
     (tmp_path / "zero.tar").write_bytes(b"")
     damaged = copy_pairs(tiny_pairs, tmp_path / "damaged", lambda data: b"\x01" + data[1:])  # each first header
+    corrupt = copy_pairs(tiny_pairs, tmp_path / "corrupt", every_target_cut)  # tars intact, no sample decodes
     cases = [(tmp_path / "empty.tar", "hold no pairs"), (tmp_path / "zero.tar", "hold no pairs"),
-             (damaged, "no sample in any of the 3 shards")]  # the manifest's counts say 10 each
+             (damaged, "no sample in any of the 3 shards"),  # the manifest's counts say 10 each
+             (corrupt, "no sample in any of the 3 shards decodes")]
     for shards, says in cases:
         code, _, err = finish(train_process("--shards", shards, "--out", tmp_path / "run", "--steps", 2, "--no-progress"))
-        assert code == 2 and one_line_error(err, says, warned=shards == damaged), (shards, err)
+        assert code == 2 and one_line_error(err, says, warned=shards in (damaged, corrupt)), (shards, err)
         assert not (tmp_path / "run/config.json").exists()
 
 
@@ -279,6 +292,28 @@ def test_a_checkpoint_without_its_model_is_one_line_naming_the_file(tiny_pairs, 
     assert len(result.output.strip().splitlines()) == 1, result.output
 
 
+@pytest.mark.parametrize("spoil, says", [
+    (lambda s: s["model"].pop("encoder.conv1.0.weight"), "does not fit its model config"),  # older code's weights
+    (lambda s: s["model_config"]["codebook"].update(max_codes=7), "does not fit its model config"),
+    (lambda s: s.update(model_config=5), "model_config"),
+    (lambda s: s.update(train_config=5), "train_config"),
+    (lambda s: s.update(step="3"), "step"),
+    (lambda s: s["optimizer"]["param_groups"].clear(), "optimizer"),
+    (lambda s: s.update(rng=[{"torch": torch.zeros(3)}]), "rng"),
+])
+def test_resuming_a_checkpoint_that_does_not_fit_is_one_line_naming_it(tiny_checkpoint, tiny_pairs, tmp_path, spoil,
+                                                                       says):
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    spoil(state)
+    last = tmp_path / "run/checkpoints/last.pt"
+    last.parent.mkdir(parents=True)
+    torch.save(state, last)
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--steps", 9, "--resume",
+                     "--workers", 0, "--no-progress")
+    assert result.exit_code == 2 and str(last) in result.output and says in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output
+
+
 # --- learning rates, non-finite losses ---------------------------------------------------------
 
 def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tmp_path):
@@ -303,9 +338,12 @@ def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tm
 
 def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoint(tiny_pairs, tmp_path):
     args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--workers", 0, "--no-progress"]
-    for lr in ["inf", "nan", "0", "-1e-3"]:
+    for lr in ["inf", "nan", "0", "-1e-3", "1e300"]:  # 1e300: past float32, Adam's step overflowed (a traceback)
         result = run_cli(*args, "--steps", 2, "--lr", lr)
         assert result.exit_code == 2 and "--lr must be a positive finite number" in result.output, (lr, result.output)
+    for seed in ["-1", str(2**31)]:  # numpy, torch and OpenCV (segment's k-means) messages named no option
+        result = run_cli(*args, "--steps", 2, "--seed", seed)
+        assert result.exit_code == 2 and "--seed must be in 0..2147483647" in result.output, (seed, result.output)
     assert run_cli(*args, "--steps", 2).exit_code == 0
     good = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     result = run_cli(*args, "--steps", 40, "--resume", "--lr", 1e10, "--checkpoint-every", 1)
