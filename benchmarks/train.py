@@ -80,7 +80,7 @@ def timed(fn, device, repeat: int) -> float:
 def train_throughput(preset: str, device, steps: int) -> dict:
     cfg = preset_model(preset)
     model = NRC(cfg).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    opt = torch.optim.Adam(model.param_groups(1e-4), lr=1e-4)
     batch = batch_for(box_room(8), 4, 128, device)
 
     def step():

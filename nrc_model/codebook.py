@@ -2,10 +2,21 @@
 learnable score grows (the paper's "Assigning + Learning Codes" and "Adding Categorical Codes").
 
 Forward: code i (1-based) is on when T(sigmoid(s - i^2 / lambda), 1/2) = 1, i.e. s > i^2 /
-lambda; among the k codes on plus one more (whose gate is 0 in the forward pass, and which lets
-the straight-through estimator move s), each feature takes the argmax of softmax(-||l_i - f||),
-exactly one-hot. Backward: the softmax (times the gates' sigmoid) stands in for the argmax,
-so gradients reach the codes, the features and s.
+lambda; each feature takes the argmax of softmax(-||l_i - f||) over the k codes on, exactly
+one-hot. Backward: the softmax stands in for the argmax (straight-through), so gradients reach
+the codes and the features.
+
+How s learns. The paper keeps one code more than the k on, gated off in the forward pass, for
+the straight-through estimator to move s. As the paper states it, nothing tells s that this
+code would help: off in the forward pass it is never trained, and the gradient through its
+gate only says whether its untrained value would (measured: s drifts with the penalty, and on
+a task that needs 16 codes from 4 the size never grows; tests/test_codebook_size.py). So the
+extra code is given a what-if (``extra_code``, used by ``NRC.field``): the points whose
+features are nearer to it than to any code that is on are decoded with it too, its gate takes
+the first-order change of the loss were they to switch to it, and it learns in the shadow from
+the gradient those points would give it. s then rises when the next code would render its
+points better, against the penalty on s; the gates of the codes already on carry no gradient
+(they would only pull s back whenever a code has just switched on).
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -28,75 +40,152 @@ class CodebookConfig:
     """lambda: code i is on when s > i^2 / lambda (not given in the paper)"""
     init_score: float = 10.0
     """initial s: 10 codes on with lambda 10 (not given in the paper)"""
-    score_weight: float = 1e-3
-    """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not given)"""
+    score_weight: float = 1e-5
+    """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not
+    given). The what-if's gradient on s is of the order of 3e-5 a step (measured on the tiny
+    preset: a mean-reduced L2 loss of ~0.01, over a code's share of the points), so a weight
+    of 1e-3 (our first choice) outweighs any gain and only ever shrinks the codebook"""
+    score_lr: float | None = 0.02
+    """Adam learning rate of s; None: the model's. With lambda 10 the paper's ~54 codes need
+    s near 290, and Adam moves a parameter by about its learning rate a step: at 1e-4 that
+    is ~30 over the paper's 300k steps, so s needs a rate of its own to reach them (at 0.02,
+    ~15k steps of steady gain)"""
+    seed_from: str = "features"
+    """where a code starts when it joins the codebook: "features", a feature of the current
+    batch picked as k-means++ does (far from the codes already there), so that it lies among
+    features it can take; or "normal", N(0, 1) as the paper says, which lies far from the
+    encoder's features (ReLU outputs: measured 10 away, 0.5 between the nearest two codes), so
+    that a new code takes no feature and the what-if that lets s grow never engages"""
+    reseed_after: int = 50
+    """re-seed (as seed_from says) a code that no feature took for this many training passes
+    (a step with a fine pass makes two); 0: never"""
 
     def __post_init__(self):
         if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
             raise ValueError("codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
+        if self.score_lr is not None and not self.score_lr > 0:
+            raise ValueError(f"codebook: score_lr must be positive, got {self.score_lr}")
+        if self.seed_from not in ("normal", "features"):
+            raise ValueError(f"codebook: seed_from must be 'normal' or 'features', got {self.seed_from!r}")
+        if self.reseed_after < 0:
+            raise ValueError(f"codebook: reseed_after must be >= 0, got {self.reseed_after}")
         if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
             raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
 
 
-def straight_through_step(x: torch.Tensor, threshold: float) -> torch.Tensor:
-    """T(x, t): 1 where x > t, else 0, in the forward pass; the identity's gradient backward."""
-    hard = (x > threshold).to(x.dtype)
-    return hard + (x - x.detach())  # parenthesised: exactly hard in the forward pass
+def straight_through_what_if(out: torch.Tensor, out_extra: torch.Tensor, gate: torch.Tensor) -> torch.Tensor:
+    """``out`` (..., C) in the forward pass. Backward: ``gate`` (0 forward) receives the
+    first-order change of the loss were ``out`` replaced by ``out_extra`` (what the points
+    would give with the extra code), <dL/d out, out_extra - out>; ``out_extra`` receives
+    dL/d out, the gradient it would get were it the output (how the extra code learns while
+    off). The extra terms are exactly zero forward."""
+    return out + gate * (out_extra - out.detach()) + (out_extra - out_extra.detach())
 
 
 class CodebookAssigner(nn.Module):
     def __init__(self, dim: int, cfg: CodebookConfig):
         super().__init__()
         self.cfg = cfg
-        self.codes = nn.Parameter(torch.randn(cfg.max_codes, dim))  # new codes: N(0, 1)
+        self.codes = nn.Parameter(torch.randn(cfg.max_codes, dim))  # drawn again as each code joins
         self.score = nn.Parameter(torch.tensor(float(cfg.init_score)), requires_grad=cfg.learned_size)
         self.register_buffer("drawn", torch.tensor(0, dtype=torch.long))  # codes drawn fresh so far
+        self.register_buffer("draws", torch.tensor(0, dtype=torch.long))  # draws of any kind: seeds each
+        self.register_buffer("idle", torch.zeros(cfg.max_codes, dtype=torch.long))  # passes since last taken
+        self._drawn = 0  # ``drawn`` on the host, so that a pass need not read it from the device
+        self._passes = 0  # training passes of this process: idle codes are looked for every 10th
 
-    def gates(self) -> torch.Tensor:
-        """(K_max,) gate per code: 1 / 0 forward, sigmoid gradient backward. Code 1 is always on
-        (a codebook needs a code), whatever s."""
-        if not self.cfg.learned_size:
-            g = torch.zeros(self.cfg.max_codes, device=self.codes.device)
-            g[: self.cfg.fixed_codes] = 1.0
-            return g
-        i = torch.arange(1, self.cfg.max_codes + 1, device=self.codes.device, dtype=self.score.dtype)
-        g = straight_through_step(torch.sigmoid(self.score - i * i / self.cfg.lam), 0.5)
-        first = 1.0 + (g[:1] - g[:1].detach())
-        return torch.cat([first, g[1:]])
+    def gate(self, i: int, k: int) -> torch.Tensor:
+        """() The gate T(sigmoid(s - (i + 1)^2 / lambda), 1/2) of code i (0-based) when k
+        codes are on: 1 or 0 forward, the sigmoid's gradient backward (the straight-through
+        estimator), through which s learns."""
+        sig = torch.sigmoid(self.score - (i + 1) ** 2 / self.cfg.lam)
+        return float(i < k) + (sig - sig.detach())
 
     def active_codes(self) -> int:
         """k: the codes on now."""
-        return int((self.gates().detach() > 0.5).sum())
+        return self.codes_on(float(self.score.detach()))
 
-    def _draw_new_codes(self, kept: int) -> None:
-        """A code is drawn from N(0, 1) when it first joins the kept codes (as the extra one
-        that lets s grow), so it is a fresh code when it switches on. The generator is seeded
-        by the code's index, so every DDP rank draws the same values."""
-        if self.training and kept > int(self.drawn):
-            with torch.no_grad():
-                for i in range(int(self.drawn), kept):
-                    g = torch.Generator().manual_seed(0x5EED + i)
-                    self.codes[i].copy_(torch.randn(self.codes.shape[1], generator=g))
-                self.drawn.fill_(kept)
+    def codes_on(self, score: float) -> int:
+        """The codes on at score s (host arithmetic; the gates' forward pass): code 1 always,
+        code i when sigmoid(s - i^2 / lambda) > 1/2, i.e. s > i^2 / lambda."""
+        if not self.cfg.learned_size:
+            return self.cfg.fixed_codes
+        return max(1, sum(1 for i in range(1, self.cfg.max_codes + 1) if score > i * i / self.cfg.lam))
+
+    @torch.no_grad()
+    def _seed(self, i: int, others: torch.Tensor, features: torch.Tensor) -> None:
+        """Give code ``i`` a fresh value: N(0, 1), or (``seed_from = "features"``) one of the
+        ``features`` (N, D) drawn with probability proportional to its squared distance to the
+        nearest of ``others`` (M, D) (k-means++ seeding). The generator is seeded by the count
+        of draws, and under DDP rank 0's value is sent to every rank, so all ranks agree."""
+        g = torch.Generator().manual_seed(0x5EED + int(self.draws))
+        self.draws += 1
+        if self.cfg.seed_from == "normal":
+            value = torch.randn(self.codes.shape[1], generator=g).to(self.codes)
+        else:
+            x = features.detach().float().cpu()
+            weight = torch.cdist(x, others.float().cpu()).min(-1).values.square() if len(others) else torch.ones(len(x))
+            if not weight.sum() > 0:  # every feature sits on a code: any will do
+                weight = torch.ones(len(x))
+            value = x[torch.multinomial(weight, 1, generator=g)[0]].to(self.codes)
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            torch.distributed.broadcast(value, 0)
+        self.codes[i] = value
+        self.idle[i] = 0
+
+    def _maintain(self, k: int, kept: int, features: torch.Tensor) -> None:
+        """Before a training pass: draw the codes joining the kept set (each as it first joins,
+        as the extra code that lets s grow, so it is fresh when it switches on), and re-seed
+        active codes idle for ``reseed_after`` passes."""
+        for i in range(self._drawn, kept):
+            self._seed(i, self.codes[:i].detach(), features)
+        if kept > self._drawn:
+            self._drawn = kept
+            self.drawn.fill_(kept)
+        self._passes += 1
+        if self.cfg.reseed_after and self._passes % 10 == 0:  # a host sync: not every pass
+            for i in torch.nonzero(self.idle[:k] >= self.cfg.reseed_after).flatten().tolist():
+                others = torch.cat([self.codes[:i], self.codes[i + 1:k]]).detach()
+                self._seed(i, others, features)
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """features (..., D) -> assigned codes (..., D), code index (...,), one-hot assignment
-        (..., K) over the kept codes (k on plus one)."""
-        gates = self.gates()
-        k = int((gates.detach() > 0.5).sum())
-        kept = min(k + 1, self.cfg.max_codes) if self.cfg.learned_size else k
-        self._draw_new_codes(kept)
-        codes, g = self.codes[:kept], gates[:kept]
+        """features (..., D) -> assigned codes (..., D), code index (...,) and the one-hot
+        assignment (..., k) over the k codes that are on."""
+        k = self.active_codes()
         flat = features.reshape(-1, features.shape[-1])
-        dist = torch.cdist(flat, codes)  # (N, kept) L2 distances
-        soft = torch.softmax(-dist, dim=-1) * g  # the extra code's gate is 0 forward
-        soft = soft / soft.sum(-1, keepdim=True).clamp_min(1e-12)
-        index = soft.detach().argmax(-1)
-        hard = torch.nn.functional.one_hot(index, kept).to(soft.dtype)
-        assign = hard + (soft - soft.detach())  # exactly one-hot forward, softmax backward
+        if self.training:
+            self._maintain(k, min(k + 1, self.cfg.max_codes) if self.cfg.learned_size else k, flat)
+        codes = self.codes[:k]
+        dist = torch.cdist(flat, codes)  # (N, k) L2 distances
+        soft = torch.softmax(-dist, dim=-1)
+        index = dist.detach().argmin(-1)
+        assign = F.one_hot(index, k).to(soft.dtype) + (soft - soft.detach())  # one-hot forward, softmax backward
         chosen = assign @ codes
+        if self.training:
+            self.idle[:k] += 1
+            self.idle[:k][torch.bincount(index, minlength=k) > 0] = 0
         shape = features.shape[:-1]
-        return chosen.reshape(*shape, -1), index.reshape(shape), assign.reshape(*shape, kept)
+        return chosen.reshape(*shape, -1), index.reshape(shape), assign.reshape(*shape, k)
+
+    def extra_code(self, features: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """The code next in line after the ``k`` codes on, for the what-if that lets s learn
+        (see ``NRC.field``): a mask (...,) of the features nearer to it than to any code that
+        is on (those it would take), the code (D,) and its gate () (0 forward, sigmoid gradient
+        backward). None when the size is fixed or every code is on."""
+        if not self.cfg.learned_size or k >= self.cfg.max_codes:
+            return None
+        extra = self.codes[k]
+        x = features.detach()
+        nearest = torch.cdist(x.reshape(-1, x.shape[-1]), self.codes[:k + 1].detach()).argmin(-1)
+        return (nearest == k).reshape(x.shape[:-1]), extra, self.gate(k, k)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Checkpoints made before re-seeding existed: every draw was a new code, none idle.
+        if prefix + "drawn" in state_dict:
+            state_dict.setdefault(prefix + "draws", state_dict[prefix + "drawn"].clone())
+            state_dict.setdefault(prefix + "idle", torch.zeros_like(self.idle))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._drawn = int(self.drawn)
 
     def nearest(self, features: torch.Tensor) -> torch.Tensor:
         """(..., D) -> (...,) index of the nearest code that is on (segmentation, inference)."""

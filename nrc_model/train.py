@@ -322,12 +322,12 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
             model.encoder.load_state_dict(encoder)
         except RuntimeError as e:
             raise ValueError(f"{cfg.init_from}: its encoder does not fit this config ({state_dict_error(e)})") from None
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    optimizer = torch.optim.Adam(model.param_groups(cfg.lr), lr=cfg.lr)
     start = 0
     if state is not None:
         restore_training_state(state, ckpt_dir / "last.pt", optimizer, rank, device)
-        for group in optimizer.param_groups:  # the lr asked for now, not the one saved
-            group["lr"] = cfg.lr
+        for group, fresh in zip(optimizer.param_groups, model.param_groups(cfg.lr)):
+            group["lr"] = fresh["lr"]  # the lr asked for now, not the one saved
         start = state["step"]
         if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
             torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)

@@ -65,7 +65,7 @@ def test_assignment_is_exactly_one_hot_and_picks_the_nearest_active_code():
     chosen, index, assign = cb(f)
     k = cb.active_codes()
     assert k == 9  # s = 10 > i^2 / 10 for i = 1..9
-    assert assign.shape == (50, k + 1) and torch.equal(assign.sum(-1), torch.ones(50))
+    assert assign.shape == (50, k) and torch.equal(assign.sum(-1), torch.ones(50))
     assert set(assign.unique().tolist()) <= {0.0, 1.0}
     nearest = torch.cdist(f, cb.codes[:k]).argmin(-1)
     assert torch.equal(index, nearest) and torch.equal(chosen, cb.codes[nearest])
@@ -90,7 +90,7 @@ def test_active_codes_follow_the_score(score, expected):
 
 
 def test_new_codes_are_drawn_once_as_the_extra_code_and_alike_on_every_rank():
-    a, b = codebook(init_score=2.5), codebook(init_score=2.5)
+    a, b = codebook(init_score=2.5, seed_from="normal"), codebook(init_score=2.5, seed_from="normal")
     torch.manual_seed(123)  # another rank's seed: the drawn codes must not depend on it
     b.codes.data.normal_()
     a(torch.randn(3, 16)), b(torch.randn(3, 16))
@@ -100,6 +100,26 @@ def test_new_codes_are_drawn_once_as_the_extra_code_and_alike_on_every_rank():
     a.score.data.fill_(10.0)
     a(torch.randn(3, 16))
     assert torch.equal(a.codes[:kept], before)  # earlier codes keep their values
+
+
+def test_codes_seeded_from_features_are_features_far_from_the_codes_there():
+    cb = codebook(init_score=2.5)  # 4 on, 5 drawn
+    far = torch.full((1, 16), 50.0)
+    features = torch.cat([torch.randn(200, 16), far])
+    cb(features)
+    drawn = cb.codes[: int(cb.drawn)]
+    assert all(any(torch.equal(code, f) for f in features) for code in drawn)  # each one of the features
+    assert any(torch.equal(code, far[0]) for code in drawn)  # k-means++ finds the outlier
+
+
+def test_an_idle_code_is_reseeded_among_the_features():
+    cb = codebook(init_score=2.5, reseed_after=10)
+    features = torch.randn(64, 16)
+    cb(features)
+    cb.codes.data[1] = 1000.0  # no feature will ever take it
+    for _ in range(20):
+        cb(features)
+    assert any(torch.equal(cb.codes[1], f) for f in features) and int(cb.idle[1]) < 10
 
 
 def test_the_penalty_lowers_the_score_and_a_fixed_codebook_has_no_score():

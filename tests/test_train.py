@@ -322,18 +322,19 @@ def test_resume_applies_the_lr_given_and_keeps_the_runs_otherwise(tiny_pairs, tm
     assert run_cli(*args, "--steps", 2, "--lr", 2e-3).exit_code == 0
 
     def used():
+        """(the model's lr, the score's, config.json's lr)"""
         state = load_checkpoint(run / "checkpoints/last.pt")
-        lrs = {group["lr"] for group in state["optimizer"]["param_groups"]}
-        return lrs, json.loads((run / "config.json").read_text())["train"]["lr"]
+        model, score = (group["lr"] for group in state["optimizer"]["param_groups"])
+        return model, score, json.loads((run / "config.json").read_text())["train"]["lr"]
 
-    assert used() == ({2e-3}, 2e-3)
+    assert used() == (2e-3, 0.02, 2e-3)  # s at its own rate (codebook.score_lr)
     assert run_cli(*args, "--steps", 4, "--resume").exit_code == 0
-    assert used() == ({2e-3}, 2e-3)  # not the preset's 1e-3: the run's own
+    assert used() == (2e-3, 0.02, 2e-3)  # not the preset's 1e-3: the run's own
     assert run_cli(*args, "--steps", 6, "--resume", "--lr", 5e-4).exit_code == 0
-    assert used() == ({5e-4}, 5e-4)
+    assert used() == (5e-4, 0.02, 5e-4)
     result = run_cli(*args, "--steps", 8, "--resume", "--preset", "paper")
     assert result.exit_code == 0, result.output
-    assert used() == ({1e-4}, 1e-4)  # the paper preset's
+    assert used() == (1e-4, 0.02, 1e-4)  # the paper preset's
 
 
 def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoint(tiny_pairs, tmp_path):
