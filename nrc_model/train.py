@@ -291,7 +291,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     master = rank == 0
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
-                         seed=cfg.seed, maps=())
+                         seed=cfg.seed, maps=(), pin_memory=device.type == "cuda")
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(out, "nrc-model train") if master else contextlib.nullcontext():
         return _train_locked(cfg, resume, progress, stop, loader, device, rank, world)
@@ -346,6 +346,7 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
         while step < cfg.steps and not interrupted.set and not stopping:
             loader.set_epoch(epoch)
             epoch += 1
+            waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
                 batch = batch_to(batch, device)
@@ -355,12 +356,17 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
                 result["loss"].backward()
                 optimizer.step()
                 step += 1
-                pairs_per_s = cfg.batch_size * world / (time.perf_counter() - tic)
-                loss = float(result["loss"].detach())  # the host sync the metrics row makes anyway
+                # The step's one host sync: what the metrics row logs, read together.
+                loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"],
+                                                 model.codebook.score.detach()]).tolist()
+                done = time.perf_counter()
                 if not math.isfinite(loss):
                     raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", saved))
-                row = {"step": step, "loss": loss, "psnr": float(result["psnr"]),
-                       "active_codes": model.codebook.active_codes(), "pairs_per_s": round(pairs_per_s, 2)}
+                row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": model.codebook.codes_on(score),
+                       "score": round(score, 4), "pairs_per_s": round(cfg.batch_size * world / (done - tic), 2),
+                       "data_s": round(tic - waited_from, 5)}
+                if device.type == "cuda":
+                    row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
                 stopping = stop is not None and stop(row)
                 if master:
                     if step == start + 1:  # validated and one step taken: the run exists
@@ -374,6 +380,7 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
                     progress(row)
                 if step >= cfg.steps or interrupted.set or stopping:
                     break
+                waited_from = time.perf_counter()
     except Exception:
         if not interrupted.set:  # a real error; an interrupted loader's workers also end here
             raise
