@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from cli.common import ProgressBar, one_line_errors
+from nrc_model.config import PRESETS
 from nrc_model.train import resolve_config, train as train_model
 
 
@@ -21,7 +22,7 @@ def main():
 @main.command()
 @click.option("--shards", required=True, help="pair dataset directory (train split), brace pattern, glob or URLs")
 @click.option("--out", required=True, help="run directory")
-@click.option("--preset", type=click.Choice(["tiny", "paper"]), default=None, help="defaults: tiny (CPU, minutes) or paper (GPU)  [default: tiny]")
+@click.option("--preset", type=click.Choice(sorted(PRESETS)), default=None, help="defaults: tiny (CPU, a minute), small (CPU, the category recipe) or paper (GPU)  [default: tiny]")
 @click.option("--steps", type=int, default=None, help="optimizer steps in all (resume goes on to this)")
 @click.option("--batch-size", type=int, default=None, help="pairs per step per rank")
 @click.option("--rays", type=int, default=None, help="target rays per pair")
@@ -229,7 +230,7 @@ def report(seg_dir, do_json):
 @click.option("--split-from", required=True, help="the pair dataset whose --split scenes are evaluated")
 @click.option("--split", default="test", show_default=True, help="split of --split-from")
 @click.option("--out", required=True, help="ablation directory (rerun the command to resume)")
-@click.option("--preset", type=click.Choice(["tiny", "paper"]), default="tiny", show_default=True)
+@click.option("--preset", type=click.Choice(sorted(PRESETS)), default="tiny", show_default=True)
 @click.option("--steps", type=int, default=None, help="optimizer steps per row  [default: the preset's]")
 @click.option("--minutes", type=float, default=None, help="wall-clock training minutes per row, instead of --steps")
 @click.option("--seed", type=int, default=0, show_default=True)

@@ -1,0 +1,141 @@
+"""Does NRC find categories? Train a recipe for a fixed time on a fixed procedural dataset and
+score its codes against every baseline on the dataset's test scenes: one JSON line.
+
+The protocol, fixed before any tuning (tuning used another seed's dataset):
+- data: `nrc-data collect` of SCENES scenes x 4 videos x 100 actions at 128 px with seed 2026,
+  sharded with `--window 5 --max-angle 30 --split train=0.8,test=0.2` (scenes disjoint);
+  training reads only the train split, and only images and camera poses;
+- evaluation: `nrc-model segment` on EVAL_FRAMES frames evenly spaced over the test scenes,
+  protocol `all` (every pixel with an instance: all 19 furniture categories count, which the
+  paper's THOR list would cut to 15), seed 0;
+- curves: the category scores of NRC at checkpoints along the run, on CURVE_FRAMES of them
+  (DIR/run-.../quality_curves.png draws them, with each baseline's final score as a level).
+
+    python benchmarks/quality.py [--minutes 20] [--out DIR] [--preset small] [--scenes 60] [--device cuda]
+
+DIR (default: a temporary folder) keeps the data between runs (collect and shard resume and
+refuse other arguments); the run directory DIR/run-<preset>-<minutes>m is trained afresh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nrc_data.collect import CollectConfig, collect
+from nrc_data.executor import ExecutorConfig
+from nrc_data.fileio import write_bytes_atomic
+from nrc_data.shard import ShardConfig, shard
+from nrc_model.config import PRESETS
+from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.figures import plot_panels, png
+from nrc_model.eval.frames import select_frames
+from nrc_model.eval.segment import MethodScores, segment
+from nrc_model.eval.protocol import frame_truth
+from nrc_model.train import resolve_config, train
+
+SEED, VIDEOS, ACTIONS, RESOLUTION = 2026, 4, 100, 128
+SPLIT = (("train", 0.8), ("test", 0.2))
+PROTOCOL, EVAL_FRAMES, CURVE_FRAMES, CURVE_POINTS = "all", 300, 100, 8
+SCORES = ("ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi", "category_nmi_fg")
+
+
+def make_data(root: Path, scenes: int) -> tuple[Path, Path]:
+    """The benchmark's frame and pair datasets under ``root`` (made once, then reused; the
+    bytes do not depend on the worker count)."""
+    frames, pairs = root / "frames", root / "pairs"
+    local = ExecutorConfig(workers=max(1, min(16, os.cpu_count() or 1)))
+    collect(frames, CollectConfig(scenes=scenes, videos_per_scene=VIDEOS, actions=ACTIONS, seed=SEED,
+                                  resolution=RESOLUTION), executor=local)
+    shard(frames, pairs, ShardConfig(window=5, max_angle=30.0, split=SPLIT, seed=SEED), executor=local)
+    return frames, pairs
+
+
+def nrc_scores(checkpoint: Path, frames: Path, rows: list[dict]) -> dict:
+    """NRC's scores alone (no baselines): a point of the curves."""
+    model = load_model(checkpoint)
+    scores = MethodScores(shared_labels=True)
+    for frame, codes in frames_with_codes(model, frames, rows, ("inst",)):
+        scores.add(frame.key, frame_truth(frame, PROTOCOL), codes)
+    summary = scores.summary()
+    return {"active_codes": model.codebook.active_codes(), **{k: summary[k] for k in SCORES}}
+
+
+def rounded(scores: dict) -> dict:
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in scores.items()}
+
+
+class Clock:
+    """Stops training after ``minutes`` of wall clock; logs the steps at which to checkpoint."""
+
+    def __init__(self, minutes: float):
+        self.seconds, self.start, self.rows = minutes * 60, time.monotonic(), []
+
+    def __call__(self, row: dict) -> bool:
+        self.rows.append(row)
+        return time.monotonic() - self.start >= self.seconds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=20.0, help="training budget, wall clock")
+    ap.add_argument("--out", type=Path, default=None, help="keeps the data and the run (default: a temporary folder)")
+    ap.add_argument("--preset", default="small", choices=sorted(PRESETS))
+    ap.add_argument("--scenes", type=int, default=60, help="scenes of the dataset (80%% train, 20%% test)")
+    ap.add_argument("--workers", type=int, default=2, help="loader workers")
+    ap.add_argument("--curve-every", type=int, default=500, help="steps between the checkpoints the curves score")
+    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    ap.add_argument("--data-only", action="store_true", help="make (or check) the dataset under --out, then stop")
+    args = ap.parse_args()
+    if not args.minutes > 0 or args.scenes < 5 or args.curve_every < 1:
+        sys.exit("quality.py: need --minutes > 0, --scenes >= 5 (a test split needs scenes), --curve-every >= 1")
+    out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
+    frames, pairs = make_data(out / "data", args.scenes)
+    if args.data_only:
+        return
+    run = out / f"run-{args.preset}-{args.minutes:g}m"
+    shutil.rmtree(run, ignore_errors=True)
+    # The budget is time, not steps: train "forever" and let the clock stop it.
+    cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": 10**9,
+                          "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device}, None)
+    clock = Clock(args.minutes)
+    last = train(cfg, stop=clock)
+    budget_s = time.monotonic() - clock.start
+    checkpoints = sorted((run / "checkpoints").glob("step-*.pt"))
+    keep = np.unique(np.linspace(0, len(checkpoints) - 1, CURVE_POINTS).round().astype(int)) if checkpoints else []
+    picked = [checkpoints[i] for i in keep]
+    for p in set(checkpoints) - set(picked):
+        p.unlink()
+    curve_rows = select_frames(frames, pairs, "test", CURVE_FRAMES)
+    curve = [rounded({"step": int(p.stem.split("-")[1]), **nrc_scores(p, frames, curve_rows)}) for p in picked]
+    device = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
+    metrics = segment(run / "checkpoints" / "last.pt", frames, run / "seg", split_from=pairs, split="test",
+                      protocol=PROTOCOL, max_frames=EVAL_FRAMES, device=device)
+    methods = {"nrc": rounded({k: metrics[k] for k in SCORES}),
+               **{name: rounded({k: b[k] for k in SCORES}) for name, b in metrics["baselines"].items()}}
+    if curve:  # the category scores along the run, each baseline's final score as a level
+        panels = [(name, [c["step"] for c in curve], [c[name] for c in curve],
+                   {m: methods[m][name] for m in methods if m not in ("nrc", "random")})
+                  for name in ("category_nmi_fg", "fg_ari_class", "category_nmi")]
+        panels.append(("active_codes", [c["step"] for c in curve], [c["active_codes"] for c in curve], {}))
+        write_bytes_atomic(run / "quality_curves.png", png(plot_panels(panels, panel_w=480)))
+    print(json.dumps({
+        "benchmark": "quality", "preset": args.preset, "budget_s": round(budget_s, 1), "steps": last["step"],
+        "active_codes_first": clock.rows[0]["active_codes"], "active_codes_last": last["active_codes"],
+        "psnr_last": round(float(np.mean([r["psnr"] for r in clock.rows[-50:]])), 3),
+        "checkpoint": str(run / "checkpoints" / "last.pt"), "eval_frames": metrics["frames"], "protocol": PROTOCOL,
+        "methods": methods, "curve": curve,
+    }))
+
+
+if __name__ == "__main__":
+    main()
