@@ -135,8 +135,46 @@ def _count(n: int, noun: str) -> str:
 CURVES = ("step", "loss", "psnr", "active_codes")  # what curves reads of each metrics row
 
 
+def plot_panels(panels: list[tuple[str, list, list, dict[str, float]]], smooth: int = 1,
+                panel_w: int = 360, panel_h: int = 180, pad: int = 30) -> np.ndarray:
+    """(H, W, 3) uint8: one panel per (title, steps, values, references) stacked: the values
+    over the steps (with a moving mean of ``smooth`` points over them) and each reference (a
+    name and a value, e.g. a baseline's score) as a dashed level."""
+    sheet = np.full((len(panels) * panel_h, panel_w, 3), 255, np.uint8)
+    for p, (title, steps, values, references) in enumerate(panels):
+        steps, values = np.asarray(steps, float), np.asarray(values, float)
+        top = p * panel_h
+        levels = np.concatenate([values, list(references.values())])
+        lo, hi = float(levels.min()), float(levels.max())
+        span = hi - lo or 1.0
+        x = pad + (steps - steps.min()) / max(1.0, steps.max() - steps.min()) * (panel_w - 2 * pad)
+        level_y = lambda v: top + panel_h - pad - (v - lo) / span * (panel_h - 2 * pad)
+        y = level_y(values)
+        cv2.rectangle(sheet, (pad, top + pad), (panel_w - pad, top + panel_h - pad), (200, 200, 200), 1)
+        for name, value in references.items():
+            for x0 in range(pad, panel_w - pad, 8):
+                cv2.line(sheet, (x0, int(level_y(value))), (min(x0 + 4, panel_w - pad), int(level_y(value))), (90, 140, 90), 1)
+            label = f"{name} {value:.3g}"
+            (w, _), _ = cv2.getTextSize(label, FONT, 0.7, 1)
+            cv2.putText(sheet, label, (panel_w - pad - w - 2, int(level_y(value)) + 12), FONT, 0.7, (90, 140, 90), 1,
+                        cv2.LINE_AA)
+        cv2.polylines(sheet, [np.stack([x, y], 1).astype(np.int32)], False, (235, 190, 170), 1, cv2.LINE_AA)
+        if smooth > 1:
+            n = min(smooth, len(y))
+            mean = np.convolve(y - top, np.ones(n) / n, mode="valid") + top
+            cv2.polylines(sheet, [np.stack([x[len(x) - len(mean):], mean], 1).astype(np.int32)], False, (200, 60, 30),
+                          2, cv2.LINE_AA)
+        else:
+            for xi, yi in zip(x, y):
+                cv2.circle(sheet, (int(xi), int(yi)), 3, (200, 60, 30), -1, cv2.LINE_AA)
+        cv2.putText(sheet, f"{title}  {values.min():.4g} .. {values.max():.4g}   steps {int(steps.min())}..{int(steps.max())}",
+                    (pad, top + pad - 8), FONT, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    return sheet
+
+
 def curves(run: Path, out: Path | None = None) -> Path:
-    """RUN/curves.png: loss, PSNR and active codes over steps, from RUN/metrics.jsonl."""
+    """RUN/curves.png: loss, PSNR, active codes and the score s over steps, from
+    RUN/metrics.jsonl (s only where the run logged it)."""
     run = Path(run)
     path = run / "metrics.jsonl"
     if not path.is_file():
@@ -154,23 +192,9 @@ def curves(run: Path, out: Path | None = None) -> Path:
                                    "is it a metrics log of nrc-model train?")
     if not rows:
         raise DatasetError(f"{path}: no rows yet")
-    steps = np.array([r["step"] for r in rows], float)
-    panel_w, panel_h, pad = 360, 180, 30
-    sheet = np.full((3 * panel_h, panel_w, 3), 255, np.uint8)
-    for p, name in enumerate(CURVES[1:]):
-        values = np.array([r[name] for r in rows], float)
-        top = p * panel_h
-        lo, hi = float(values.min()), float(values.max())
-        span = hi - lo or 1.0
-        x = pad + (steps - steps.min()) / max(1.0, steps.max() - steps.min()) * (panel_w - 2 * pad)
-        y = top + panel_h - pad - (values - lo) / span * (panel_h - 2 * pad)
-        cv2.rectangle(sheet, (pad, top + pad), (panel_w - pad, top + panel_h - pad), (200, 200, 200), 1)
-        cv2.polylines(sheet, [np.stack([x, y], 1).astype(np.int32)], False, (235, 190, 170), 1, cv2.LINE_AA)
-        smooth = np.convolve(y - top, np.ones(min(25, len(y))) / min(25, len(y)), mode="valid") + top  # a moving mean
-        xs = x[len(x) - len(smooth):] if len(smooth) else x
-        cv2.polylines(sheet, [np.stack([xs, smooth], 1).astype(np.int32)], False, (200, 60, 30), 2, cv2.LINE_AA)
-        cv2.putText(sheet, f"{name}  {lo:.4g} .. {hi:.4g}   steps {int(steps.min())}..{int(steps.max())}",
-                    (pad, top + pad - 8), FONT, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    names = list(CURVES[1:]) + (["score"] if all("score" in r for r in rows) else [])  # s: logged since 0.4
+    steps = [r["step"] for r in rows]
+    sheet = plot_panels([(name, steps, [r[name] for r in rows], {}) for name in names], smooth=25)
     out = Path(out) if out else run / "curves.png"
     write_bytes_atomic(out, png(sheet))
     return out
