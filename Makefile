@@ -26,7 +26,7 @@ demo: $(STAMP)
 	.venv/bin/nrc-data verify $(DEMO)/pairs
 	.venv/bin/nrc-data stats $(DEMO)/pairs
 	.venv/bin/nrc-data preview $(DEMO)/pairs --out $(DEMO)/preview.png --n 16
-	.venv/bin/nrc-model train --shards $(DEMO)/pairs --out $(DEMO)/run --preset tiny --steps 300
+	.venv/bin/nrc-model train --shards $(DEMO)/pairs --out $(DEMO)/run --preset small --steps 300
 	.venv/bin/nrc-model curves $(DEMO)/run
 	.venv/bin/nrc-model codebook --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --out $(DEMO)/codebook.png
 	.venv/bin/nrc-model segment --checkpoint $(DEMO)/run/checkpoints/last.pt --frames $(DEMO)/frames --split-from $(DEMO)/pairs --split test --out $(DEMO)/seg --verbose
