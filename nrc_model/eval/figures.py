@@ -192,7 +192,7 @@ def curves(run: Path, out: Path | None = None) -> Path:
                                    "is it a metrics log of nrc-model train?")
     if not rows:
         raise DatasetError(f"{path}: no rows yet")
-    names = list(CURVES[1:]) + (["score"] if all("score" in r for r in rows) else [])  # s: logged since 0.4
+    names = list(CURVES[1:]) + (["score"] if all("score" in r for r in rows) else [])  # older runs did not log s
     steps = [r["step"] for r in rows]
     sheet = plot_panels([(name, steps, [r[name] for r in rows], {}) for name in names], smooth=25)
     out = Path(out) if out else run / "curves.png"
