@@ -93,6 +93,7 @@ class CodebookAssigner(nn.Module):
         self.register_buffer("idle", torch.zeros(cfg.max_codes, dtype=torch.long))  # passes since last taken
         self._drawn = 0  # ``drawn`` on the host, so that a pass need not read it from the device
         self._passes = 0  # training passes of this process: idle codes are looked for every 10th
+        self._known = (-1, 0)  # (s's version counter, k): k as last read from s on the host
 
     def gate(self, i: int, k: int) -> torch.Tensor:
         """() The gate T(sigmoid(s - (i + 1)^2 / lambda), 1/2) of code i (0-based) when k
@@ -102,8 +103,16 @@ class CodebookAssigner(nn.Module):
         return float(i < k) + (sig - sig.detach())
 
     def active_codes(self) -> int:
-        """k: the codes on now."""
-        return self.codes_on(float(self.score.detach()))
+        """k: the codes on now. Read from s on the device only when s has changed since the
+        last read (or since ``know_score``): a pass on a GPU then needs no host sync for k."""
+        if self._known[0] != self.score._version:
+            self.know_score(float(self.score.detach()))
+        return self._known[1]
+
+    def know_score(self, score: float) -> None:
+        """Tell the codebook the value of s just read on the host (the training loop reads
+        it with the loss once a step), so that the next passes take k from it."""
+        self._known = (self.score._version, self.codes_on(score))
 
     def codes_on(self, score: float) -> int:
         """The codes on at score s (host arithmetic; the gates' forward pass): code 1 always,
@@ -163,7 +172,8 @@ class CodebookAssigner(nn.Module):
         chosen = assign @ codes
         if self.training:
             self.idle[:k] += 1
-            self.idle[:k][torch.bincount(index, minlength=k) > 0] = 0
+            taken = torch.zeros(k, dtype=torch.bool, device=index.device).index_fill_(0, index, True)
+            self.idle[:k].masked_fill_(taken, 0)  # masks, not boolean indexing: no host sync
         shape = features.shape[:-1]
         return chosen.reshape(*shape, -1), index.reshape(shape), assign.reshape(*shape, k)
 

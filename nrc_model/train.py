@@ -359,6 +359,7 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
                 # The step's one host sync: what the metrics row logs, read together.
                 loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"],
                                                  model.codebook.score.detach()]).tolist()
+                model.codebook.know_score(score)  # the next step's k, without reading s again
                 done = time.perf_counter()
                 if not math.isfinite(loss):
                     raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", saved))

@@ -97,9 +97,23 @@ def test_new_codes_are_drawn_once_as_the_extra_code_and_alike_on_every_rank():
     kept = a.active_codes() + 1
     assert torch.equal(a.codes[:kept], b.codes[:kept]) and int(a.drawn) == kept
     before = a.codes[:kept].clone()
-    a.score.data.fill_(10.0)
+    with torch.no_grad():
+        a.score.fill_(10.0)
     a(torch.randn(3, 16))
-    assert torch.equal(a.codes[:kept], before)  # earlier codes keep their values
+    assert a.active_codes() > kept and torch.equal(a.codes[:kept], before)  # earlier codes keep their values
+
+
+def test_active_codes_follow_every_change_of_s_without_rereading_it():
+    cb = codebook(init_score=2.5)
+    assert cb.active_codes() == cb.codes_on(2.5)
+    opt = torch.optim.SGD([cb.score], lr=1.0)
+    cb.score.grad = torch.tensor(-5.0)  # s: 2.5 -> 7.5
+    opt.step()
+    assert cb.active_codes() == cb.codes_on(7.5) > cb.codes_on(2.5)
+    cb.know_score(7.5)  # what the training loop read: taken as is
+    assert cb.active_codes() == cb.codes_on(7.5)
+    cb.load_state_dict({**cb.state_dict(), "score": torch.tensor(2.5)})
+    assert cb.active_codes() == cb.codes_on(2.5)
 
 
 def test_codes_seeded_from_features_are_features_far_from_the_codes_there():
