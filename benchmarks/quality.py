@@ -11,10 +11,11 @@ The protocol, fixed before any tuning (tuning used another seed's dataset):
 - curves: the category scores of NRC at checkpoints along the run, on CURVE_FRAMES of them
   (DIR/run-.../quality_curves.png draws them, with each baseline's final score as a level).
 
-    python benchmarks/quality.py [--minutes 20] [--out DIR] [--preset small] [--scenes 60] [--device cuda]
+    python benchmarks/quality.py [--minutes 20] [--out DIR] [--preset small] [--config C] [--scenes 60] [--device cuda]
 
 DIR (default: a temporary folder) keeps the data between runs (collect and shard resume and
-refuse other arguments); the run directory DIR/run-<preset>-<minutes>m is trained afresh.
+refuse other arguments); the run directory DIR/run-<preset>-<minutes>m (-<C's name> with
+--config, train's JSON of overrides) is trained afresh.
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=20.0, help="training budget, wall clock")
     ap.add_argument("--out", type=Path, default=None, help="keeps the data and the run (default: a temporary folder)")
     ap.add_argument("--preset", default="small", choices=sorted(PRESETS))
+    ap.add_argument("--config", type=Path, default=None, help="JSON of TrainConfig overrides, as train's --config")
     ap.add_argument("--scenes", type=int, default=60, help="scenes of the dataset (80%% train, 20%% test)")
     ap.add_argument("--workers", type=int, default=2, help="loader workers")
     ap.add_argument("--curve-every", type=int, default=500, help="steps between the checkpoints the curves score")
@@ -98,15 +100,18 @@ def main() -> None:
     args = ap.parse_args()
     if not args.minutes > 0 or args.scenes < 5 or args.curve_every < 1:
         sys.exit("quality.py: need --minutes > 0, --scenes >= 5 (a test split needs scenes), --curve-every >= 1")
+    if args.config and not args.config.is_file():
+        sys.exit(f"quality.py: {args.config}: no such file")
     out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
     frames, pairs = make_data(out / "data", args.scenes)
     if args.data_only:
         return
-    run = out / f"run-{args.preset}-{args.minutes:g}m"
+    run = out / f"run-{args.preset}-{args.minutes:g}m{'-' + args.config.stem if args.config else ''}"
     shutil.rmtree(run, ignore_errors=True)
     # The budget is time, not steps: train "forever" and let the clock stop it.
     cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": 10**9,
-                          "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device}, None)
+                          "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device},
+                         str(args.config) if args.config else None)
     clock = Clock(args.minutes)
     last = train(cfg, stop=clock)
     budget_s = time.monotonic() - clock.start
@@ -129,7 +134,7 @@ def main() -> None:
         panels.append(("active_codes", [c["step"] for c in curve], [c["active_codes"] for c in curve], {}))
         write_bytes_atomic(run / "quality_curves.png", png(plot_panels(panels, panel_w=480)))
     print(json.dumps({
-        "benchmark": "quality", "preset": args.preset, "budget_s": round(budget_s, 1), "steps": last["step"],
+        "benchmark": "quality", "preset": args.preset, "config": str(args.config) if args.config else None, "budget_s": round(budget_s, 1), "steps": last["step"],
         "active_codes_first": clock.rows[0]["active_codes"], "active_codes_last": last["active_codes"],
         "psnr_last": round(float(np.mean([r["psnr"] for r in clock.rows[-50:]])), 3),
         "checkpoint": str(run / "checkpoints" / "last.pt"), "eval_frames": metrics["frames"], "protocol": PROTOCOL,
