@@ -48,29 +48,24 @@ class ModelConfig:
 # tiny's model seeing 8 source views a step (at 64 rays each, the same rays a step): of the
 # choices tried on 2 cores (encoder width, learning rate, samples, resolution, batch, eps; see
 # BENCHMARKS.md) the only one that scored better on categories, and that within the noise.
+TINY_MODEL = {
+    "encoder": {"width": 8, "blocks": (1, 1, 1)},
+    "codebook": {"max_codes": 32},
+    "variation": {"hidden": 32},
+    "decoder": {"hidden": 64, "blocks": 2, "frequencies": 4},
+    "render": {"coarse": 16, "fine": 0},
+}
 PRESETS: dict[str, dict] = {
     "paper": {
         "model": {},
         "train": {"batch_size": 4, "rays": 128, "lr": 1e-4, "steps": 300000},
     },
     "tiny": {
-        "model": {
-            "encoder": {"width": 8, "blocks": (1, 1, 1)},
-            "codebook": {"max_codes": 32},
-            "variation": {"hidden": 32},
-            "decoder": {"hidden": 64, "blocks": 2, "frequencies": 4},
-            "render": {"coarse": 16, "fine": 0},
-        },
+        "model": TINY_MODEL,
         "train": {"batch_size": 4, "rays": 128, "lr": 1e-3, "steps": 300},
     },
     "small": {
-        "model": {
-            "encoder": {"width": 8, "blocks": (1, 1, 1)},
-            "codebook": {"max_codes": 64},
-            "variation": {"hidden": 32},
-            "decoder": {"hidden": 64, "blocks": 2, "frequencies": 4},
-            "render": {"coarse": 16, "fine": 0},
-        },
+        "model": {**TINY_MODEL, "codebook": {"max_codes": 64}},
         "train": {"batch_size": 8, "rays": 64, "lr": 1e-3, "steps": 20000},
     },
 }
