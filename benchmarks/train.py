@@ -3,6 +3,8 @@ number of objects): one JSON line.
 
 - tiny (and, on a GPU, paper) preset: pairs/s and rays/s of full training steps (forward,
   backward, Adam) on batches of 128 px pairs;
+- what_if_cost: the tiny step's time over the same step with a fixed codebook of as many codes
+  (no what-if decode of the next code's points: what letting the size learn costs);
 - render_cost_ratio_30_vs_2_objects: NRC rendering the same rays from a source view of a
   30-object scene over a 2-object scene (codes are assigned per point: one decode per point);
 - slot_baseline_ratio: the same ratio for a slot-composition renderer of the same decoder size
@@ -14,6 +16,7 @@ number of objects): one JSON line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -77,8 +80,12 @@ def timed(fn, device, repeat: int) -> float:
     return (time.perf_counter() - start) / repeat
 
 
-def train_throughput(preset: str, device, steps: int) -> dict:
+def train_throughput(preset: str, device, steps: int, fixed_size: bool = False) -> dict:
     cfg = preset_model(preset)
+    if fixed_size:  # the codes the learned size starts with, fixed: the step without the what-if
+        k = NRC(cfg).codebook.active_codes()
+        cfg = dataclasses.replace(cfg, codebook=dataclasses.replace(cfg.codebook, learned_size=False, fixed_codes=k))
+    torch.manual_seed(0)
     model = NRC(cfg).to(device)
     opt = torch.optim.Adam(model.param_groups(1e-4), lr=1e-4)
     batch = batch_for(box_room(8), 4, 128, device)
@@ -149,6 +156,8 @@ def main() -> None:
     torch.manual_seed(0)
     result = {"benchmark": "train", "device": str(device), "threads": torch.get_num_threads(),
               "tiny": train_throughput("tiny", device, 10)}
+    fixed = train_throughput("tiny", device, 10, fixed_size=True)
+    result["what_if_cost"] = round(fixed["pairs_per_s"] / result["tiny"]["pairs_per_s"], 3)
     if device.type == "cuda":
         result["paper"] = train_throughput("paper", device, 10)
     else:
