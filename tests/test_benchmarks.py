@@ -53,7 +53,6 @@ def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_dat
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and result.stderr.startswith("quality.py: ")
 
 
-@pytest.mark.slow
 def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path):
     config = tmp_path / "small.json"
     config.write_text(json.dumps({"batch_size": 2, "rays": 16}))
