@@ -157,6 +157,10 @@ def test_ctrl_c_stops_the_running_jobs_and_starts_no_more(executor, tmp_path, re
             time.sleep(0.05)
         _thread.interrupt_main()
 
+    # Ctrl-C as Python's default handler takes it, also where the runner inherited SIGINT
+    # ignored (a job started in the background by a non-interactive shell).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
     threading.Thread(target=interrupt_once_started, daemon=True).start()
     with pytest.raises(KeyboardInterrupt):
         with open_executor(executor, tmp_path / "out") as run:
