@@ -12,7 +12,8 @@ is redone by a retry or by the next run.
   resume); Ctrl-C stops the workers.
 - ``ray``: one task per job on a Ray cluster (``ray_address``, else ``RAY_ADDRESS``, else a
   local Ray started for the run). A task whose worker process or node dies is retried
-  (``max_retries``); Ctrl-C, or a job's error, cancels the outstanding tasks. At the start a
+  (``max_retries``); Ctrl-C cancels the outstanding tasks (after a job's error they end on
+  their own, see ``RayExecutor.map``). At the start a
   task on every node that can run the jobs checks that it sees the output directory and the
   inputs as the driver does, so that no node writes shards where the driver never finds them.
 
@@ -305,9 +306,15 @@ class RayExecutor:
                     pending = self._finish_one(pending, on_result)
             while pending:
                 pending = self._finish_one(pending, on_result)
-        except BaseException:  # Ctrl-C, or a job's error: the cluster's outstanding tasks stop
-            for ref in pending:
-                self.ray.cancel(ref, force=True)
+        except BaseException as e:
+            # Ctrl-C: the cluster's outstanding tasks stop. A job's error leaves them to end on
+            # their own (each writes its file atomically; the next run keeps or redoes it): a
+            # cancel that races a task's completion can abort the driver inside Ray ("Tried to
+            # complete task that was not pending", Ray 2.61), which would hide the error.
+            if isinstance(e, KeyboardInterrupt) and pending:
+                _, running = self.ray.wait(pending, num_returns=len(pending), timeout=0)
+                for ref in running:  # not those already done: the narrower that race
+                    self.ray.cancel(ref, force=True)
             raise
 
     def _finish_one(self, pending: list, on_result: OnResult) -> list:
