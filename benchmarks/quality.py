@@ -35,6 +35,7 @@ import torch
 from nrc_data.collect import CollectConfig, collect
 from nrc_data.executor import ExecutorConfig
 from nrc_data.fileio import write_bytes_atomic
+from nrc_data.lock import output_lock
 from nrc_data.shard import ShardConfig, shard
 from nrc_model.config import PRESETS
 from nrc_model.eval.codes import frames_with_codes, load_model
@@ -103,6 +104,14 @@ def main() -> None:
     if args.config and not args.config.is_file():
         sys.exit(f"quality.py: {args.config}: no such file")
     out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
+    try:
+        with output_lock(out, "benchmarks/quality.py"):  # a second run would delete this one's run
+            benchmark(args, out)
+    except ValueError as e:  # DatasetError and DirectoryBusy too: another run on --out, a bad --config
+        sys.exit(f"quality.py: {e}")
+
+
+def benchmark(args, out: Path) -> None:
     frames, pairs = make_data(out / "data", args.scenes)
     if args.data_only:
         return

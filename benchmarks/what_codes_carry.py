@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -74,6 +75,15 @@ def main() -> None:
     ap.add_argument("--max-frames", type=int, default=150)
     ap.add_argument("--depth-frames", type=int, default=30, help="frames whose depth is rendered (slow on a CPU)")
     args = ap.parse_args()
+    if args.max_frames < 1 or args.depth_frames < 1:
+        sys.exit("what_codes_carry.py: need --max-frames >= 1 and --depth-frames >= 1")
+    try:
+        print(json.dumps(what_codes_carry(args)))
+    except ValueError as e:  # DatasetError too: a missing checkpoint, frames or split
+        sys.exit(f"what_codes_carry.py: {e}")
+
+
+def what_codes_carry(args) -> dict:
     model = load_model(args.checkpoint)
     k = model.codebook.active_codes()
     rows = select_frames(args.frames, args.split_from, args.split, args.max_frames)
@@ -108,7 +118,7 @@ def main() -> None:
                        "abs_rel_constant_per_frame": round(float(np.concatenate(rel_constant).mean()), 4),
                        "correlation": round(float(np.corrcoef(pred, true)[0, 1]), 4),
                        "rendered_sd_m": round(float(pred.std()), 3), "true_sd_m": round(float(true.std()), 3)}
-    print(json.dumps(result))
+    return result
 
 
 if __name__ == "__main__":

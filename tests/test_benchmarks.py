@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from nrc_data.lock import output_lock
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -70,3 +72,33 @@ def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tm
     assert all(set(m) == scores and all(-1 <= v <= 1 for v in m.values()) for m in q["methods"].values())
     assert 1 <= len(q["curve"]) <= 8 and all(scores <= set(c) for c in q["curve"])
     assert q["active_codes_first"] >= 1 and q["active_codes_last"] >= 1
+
+
+def test_the_quality_benchmark_refuses_an_out_another_run_holds(tmp_path):
+    with output_lock(tmp_path / "q", "another quality.py"):
+        result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q")],
+                                capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and result.stdout == "" and not (tmp_path / "q" / "data").exists()
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()]
+    assert f"{tmp_path / 'q'}: in use by another run" in result.stderr
+
+
+def test_what_codes_carry_reports_codes_features_and_depth_in_one_json_line(tiny_checkpoint, tiny_dataset, tiny_pairs):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "what_codes_carry.py"), str(tiny_checkpoint),
+                             "--frames", str(tiny_dataset), "--split-from", str(tiny_pairs), "--max-frames", "4",
+                             "--depth-frames", "2"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
+    assert figures["frames"] == 4 and figures["codes"] >= 1
+    assert all(0 <= v <= 1 for v in figures["nmi"].values()) and "colour" in figures["features_class_nmi_fg"]
+    assert figures["depth"]["abs_rel"] >= 0 and -1 <= figures["depth"]["correlation"] <= 1
+
+
+@pytest.mark.parametrize("args, message", [(["--max-frames", "0"], "need --max-frames >= 1"),
+                                           ([], "missing.pt: no such checkpoint")])
+def test_what_codes_carry_refuses_bad_input_in_one_line(tmp_path, args, message):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "what_codes_carry.py"), str(tmp_path / "missing.pt"),
+                             "--frames", str(tmp_path), "--split-from", str(tmp_path), *args],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and result.stdout == ""
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
