@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from nrc_data.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
-from nrc_data.collect import CollectConfig, collect
-from nrc_data.frames import Frame, encode_frame
-from nrc_data.planner import FreeSpace, PlannerConfig, plan_video, start_states
+from nrc_data.contract.frames import Frame, encode_frame
+from nrc_data.contract.tar import TarShardWriter
+from nrc_data.geometry.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
+from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
 from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import make_scene, scene_rng
-from nrc_data.tar import TarShardWriter
+from nrc_data.sources.collect import CollectConfig, collect
 
 
 def naive_render_depth(scene, dirs_cam, pose):

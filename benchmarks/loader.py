@@ -24,9 +24,9 @@ import numpy as np
 import torch
 import webdataset as wds
 
-from nrc_data.collect import CollectConfig, collect
-from nrc_data.loader_bench import bench_loader, loader_pairs_per_s
-from nrc_data.shard import ShardConfig, shard
+from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.loading.bench import bench_loader, loader_pairs_per_s
+from nrc_data.sources.collect import CollectConfig, collect
 
 
 class PerFilePairs(torch.utils.data.Dataset):

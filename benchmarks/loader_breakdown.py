@@ -23,10 +23,10 @@ from pathlib import Path
 
 import webdataset as wds
 
-from nrc_data.collect import CollectConfig, collect
-from nrc_data.loader import LoaderConfig, PairLoader, PairStream, read_samples, resolve_shards
-from nrc_data.loader_bench import decode_limit_pairs_per_s
-from nrc_data.shard import ShardConfig, shard
+from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.loading.bench import decode_limit_pairs_per_s
+from nrc_data.loading.loader import LoaderConfig, PairLoader, PairStream, read_samples, resolve_shards
+from nrc_data.sources.collect import CollectConfig, collect
 
 BATCH, BATCHES = 16, 150
 

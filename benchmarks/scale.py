@@ -47,7 +47,7 @@ PAPER_ACTIONS, PAPER_VIDEOS = 300, 10
 
 LOADER_EPOCH = """
 import sys
-from nrc_data.loader import make_loader
+from nrc_data.loading import make_loader
 loader = make_loader(sys.argv[1], batch_size=int(sys.argv[2]), num_workers=2, split="train")
 print(sum(len(batch["__key__"]) for batch in loader))
 """

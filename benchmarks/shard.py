@@ -29,15 +29,23 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nrc_data import schemas
-from nrc_data.camera import pose_from_heading
-from nrc_data.fileio import sha256_file
-from nrc_data.collect import CollectConfig, collect
-from nrc_data.frames import FrameReader, frame_key, load_manifest
-from nrc_data.shard import (FrameIndex, ShardConfig, check_frame_shards, order_pairs, plan_candidates, select, shard,
-                             write_shards)
-from nrc_data.pairs import split_scenes
-from nrc_data.tar import TarShardWriter
+from nrc_data.contract import schemas
+from nrc_data.contract.frames import FrameReader, frame_key, load_manifest
+from nrc_data.contract.tar import TarShardWriter
+from nrc_data.datasets.shard import (
+    FrameIndex,
+    ShardConfig,
+    check_frame_shards,
+    order_pairs,
+    plan_candidates,
+    select,
+    shard,
+    write_shards,
+)
+from nrc_data.geometry.camera import pose_from_heading
+from nrc_data.geometry.pairs import split_scenes
+from nrc_data.run.fileio import sha256_file
+from nrc_data.sources.collect import CollectConfig, collect
 
 
 def synthetic_index(path: Path, scenes: int, videos: int, frames: int) -> int:

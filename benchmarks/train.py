@@ -23,7 +23,7 @@ import time
 import numpy as np
 import torch
 
-from nrc_data.camera import intrinsics_from_fov, pixel_rays, pose_from_heading
+from nrc_data.geometry.camera import intrinsics_from_fov, pixel_rays, pose_from_heading
 from nrc_data.sim.materials import Material, material_arrays
 from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import Scene

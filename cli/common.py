@@ -10,9 +10,9 @@ import time
 import click
 from tqdm import tqdm
 
-from nrc_data.executor import EXECUTORS, ExecutorConfig, ExecutorError
-from nrc_data.frames import DatasetError
-from nrc_data.tar import TarFormatError
+from nrc_data.contract.frames import DatasetError
+from nrc_data.contract.tar import TarFormatError
+from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
 
 
 def one_line_errors(fn):

@@ -11,19 +11,18 @@ import click
 import numpy as np
 
 from cli.common import ProgressBar, executor_options, one_line_errors
-
-from nrc_data.collect import CollectConfig, parse_scene_range
-from nrc_data.collect import collect as collect_frames
-from nrc_data.executor import ExecutorConfig
-from nrc_data.frames import load_manifest
-from nrc_data.merge import merge as merge_datasets
-from nrc_data.planner import PlannerConfig
-from nrc_data.pairs import parse_split
-from nrc_data.preview import preview as draw_preview
-from nrc_data.shard import ShardConfig
-from nrc_data.shard import shard as shard_pairs
-from nrc_data.stats import format_pair_stats, format_stats, frame_stats, pair_stats
-from nrc_data.verify import verify as verify_dataset
+from nrc_data.contract.frames import load_manifest
+from nrc_data.datasets.merge import merge as merge_datasets
+from nrc_data.datasets.preview import preview as draw_preview
+from nrc_data.datasets.shard import ShardConfig
+from nrc_data.datasets.shard import shard as shard_pairs
+from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
+from nrc_data.datasets.verify import verify as verify_dataset
+from nrc_data.geometry.pairs import parse_split
+from nrc_data.run.executor import ExecutorConfig
+from nrc_data.sim.planner import PlannerConfig
+from nrc_data.sources.collect import CollectConfig, parse_scene_range
+from nrc_data.sources.collect import collect as collect_frames
 
 
 @contextlib.contextmanager
@@ -194,7 +193,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
         counts = tuple(int(w) for w in workers.split(","))
     except ValueError:
         raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
-    from nrc_data.loader_bench import bench_loader as run_loader_bench, loader_runs_per_round  # torch: only here
+    from nrc_data.loading.bench import bench_loader as run_loader_bench  # torch: only here
+    from nrc_data.loading.bench import loader_runs_per_round
 
     loader_runs = loader_runs_per_round(counts) * rounds
     bar, done = ProgressBar("bench-loader", "batch", enabled=not no_progress), [0]
@@ -236,15 +236,15 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
     the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json.
     With --format ai2thor, one shard per THOR scene, one job per scene (each with its own THOR
     controller) in local processes or (--executor ray) on a Ray cluster."""
-    from nrc_data.ingest import rgbd_folder, transforms_json
-    from nrc_data.ingest.common import parse_size
+    from nrc_data.sources.formats import rgbd_folder, transforms_json
+    from nrc_data.sources.imports import parse_size
 
     size = parse_size(resize)
     if fmt != "ai2thor" and executor != ExecutorConfig():
         raise ValueError("--executor, --workers and --ray-* apply to --format ai2thor only")
     report = None
     if fmt == "ai2thor":
-        from nrc_data.ingest.ai2thor import collect_thor, controller_factory
+        from nrc_data.sources.thor import collect_thor, controller_factory
 
         cfg = PlannerConfig()
         scenes = [name.strip() for name in str(src).split(",") if name.strip()]
@@ -277,6 +277,6 @@ def export(data, fmt, out, scene, video):
     """Export one video of the frame dataset DATA for other NeRF tools (one transforms.json is
     one scene): OUT/transforms.json (OpenGL camera-to-world, per-frame intrinsics),
     OUT/images/, OUT/depth/ (16-bit mm)."""
-    from nrc_data.ingest.export import export_transforms_json
+    from nrc_data.sources.export import export_transforms_json
 
     click.echo(f"wrote {export_transforms_json(data, out, scene, video)}")

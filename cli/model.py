@@ -11,7 +11,8 @@ import click
 
 from cli.common import ProgressBar, one_line_errors
 from nrc_model.config import PRESETS
-from nrc_model.train import resolve_config, train as train_model
+from nrc_model.train import resolve_config
+from nrc_model.train import train as train_model
 
 
 @click.group()
@@ -214,7 +215,7 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
 def report(seg_dir, do_json):
     """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
     across frames) and depth-order accuracy, for NRC and the baselines."""
-    from nrc_data.fileio import read_json_object
+    from nrc_data.run.fileio import read_json_object
     from nrc_model.eval.segment import TABLE_KEYS
 
     seg = read_json_object(Path(seg_dir) / "metrics.json", TABLE_KEYS, "nrc-model segment")
@@ -249,7 +250,8 @@ def ablate(shards, frames, split_from, split, out, preset, steps, minutes, seed,
     ARI, FG-ARI, NMI, active codes, final PSNR, steps), OUT/<variant>/ (its run) and
     OUT/<variant>/seg/; prints the table. Rerun to resume: finished rows are kept, an
     interrupted one resumes its training."""
-    from nrc_model.eval.ablate import TABLE_COLUMNS, AblationConfig, AblationProgress, ablate as run, table_rows
+    from nrc_model.eval.ablate import TABLE_COLUMNS, AblationConfig, AblationProgress, table_rows
+    from nrc_model.eval.ablate import ablate as run
 
     class Bars(AblationProgress):
         bar = None

@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from .codebook import CodebookConfig
-from .decoder import DecoderConfig
-from .encoder import EncoderConfig
-from .render import RenderConfig
-from .variation import VariationConfig
+from nrc_model.codebook import CodebookConfig
+from nrc_model.decoder import DecoderConfig
+from nrc_model.encoder import EncoderConfig
+from nrc_model.render import RenderConfig
+from nrc_model.variation import VariationConfig
 
 
 @dataclass

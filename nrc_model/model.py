@@ -7,13 +7,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .codebook import CodebookAssigner, straight_through_what_if
-from .config import ModelConfig
-from .decoder import NeRFDecoder
-from .encoder import SpatialEncoder
-from .projection import sample_source_features
-from .render import composite, importance_samples, stratified_samples
-from .variation import VariationModule
+from nrc_model.codebook import CodebookAssigner, straight_through_what_if
+from nrc_model.config import ModelConfig
+from nrc_model.decoder import NeRFDecoder
+from nrc_model.encoder import SpatialEncoder
+from nrc_model.projection import sample_source_features
+from nrc_model.render import composite, importance_samples, stratified_samples
+from nrc_model.variation import VariationModule
 
 
 def frozen(module: nn.Module, *args):

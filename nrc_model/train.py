@@ -25,12 +25,11 @@ from typing import Callable
 import torch
 import torch.distributed as dist
 
-from nrc_data.fileio import atomic_path, write_json_atomic
-from nrc_data.loader import make_loader
-from nrc_data.lock import output_lock
-
-from .config import PRESETS, ModelConfig, preset_model
-from .model import NRC
+from nrc_data.loading import make_loader
+from nrc_data.run.fileio import atomic_path, write_json_atomic
+from nrc_data.run.lock import output_lock
+from nrc_model.config import PRESETS, ModelConfig, preset_model
+from nrc_model.model import NRC
 
 CHECKPOINT_VERSION = 1
 

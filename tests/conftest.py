@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from nrc_data.collect import CollectConfig, collect
+from nrc_data.sources.collect import CollectConfig, collect
 
 TINY = dict(scenes=3, videos_per_scene=2, actions=12, seed=7, resolution=48)
 
@@ -47,8 +47,8 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     with known answers."""
     import numpy as np
 
-    from nrc_data.camera import intrinsics_from_fov
-    from nrc_data.frames import DEPTH_SCALE, Frame, FrameStore
+    from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore
+    from nrc_data.geometry.camera import intrinsics_from_fov
 
     w, h = size
     K = np.asarray(intrinsics_from_fov(w, h, fov) if K is None else K, float)
@@ -71,7 +71,7 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
 @pytest.fixture(scope="session")
 def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
     """Pairs of the tiny dataset: window 5, 2 pairs per window, 10 pairs per shard."""
-    from nrc_data.shard import ShardConfig, shard
+    from nrc_data.datasets.shard import ShardConfig, shard
 
     out = tmp_path_factory.mktemp("pairs") / "pairs"
     shard(tiny_dataset, out, ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=10, seed=3,

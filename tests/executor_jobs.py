@@ -5,9 +5,9 @@ import os
 import time
 from pathlib import Path
 
-from nrc_data.collect import render_scene
-from nrc_data.executor import read_on_node
-from nrc_data.frames import DatasetError, FrameStore
+from nrc_data.contract.frames import DatasetError, FrameStore
+from nrc_data.run.executor import read_on_node
+from nrc_data.sources.collect import render_scene
 
 
 def square(x):

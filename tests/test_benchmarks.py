@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from nrc_data.lock import output_lock
+from nrc_data.run.lock import output_lock
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from nrc_data import camera
+from nrc_data.geometry import camera
 
 
 def test_intrinsics_centre_the_principal_point_and_match_the_fov():

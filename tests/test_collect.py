@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from conftest import TINY, refused_while_another_runs, tiny_config, tree_bytes
 
 from cli.data import main
-from conftest import TINY, refused_while_another_runs, tiny_config, tree_bytes
-from nrc_data.collect import collect
-from nrc_data.merge import merge
+from nrc_data.datasets.merge import merge
+from nrc_data.sources.collect import collect
 
 ARGS = ["--scenes", str(TINY["scenes"]), "--videos-per-scene", str(TINY["videos_per_scene"]),
         "--actions", str(TINY["actions"]), "--seed", str(TINY["seed"]), "--resolution", str(TINY["resolution"])]
@@ -82,8 +82,8 @@ def test_verify_names_the_file_and_the_problem(tiny_dataset, tmp_path, damage, e
 def test_verify_reads_an_index_whose_row_groups_cut_across_shards(tiny_dataset, tmp_path):
     import pyarrow.parquet as pq
 
-    from nrc_data.fileio import sha256_file, write_json_atomic
-    from nrc_data.verify import verify
+    from nrc_data.datasets.verify import verify
+    from nrc_data.run.fileio import sha256_file, write_json_atomic
 
     def rewrite(root, table, **options):
         pq.write_table(table, root / "frames.parquet", **options)
@@ -190,7 +190,7 @@ def test_stats_prints_counts_and_classes(tiny_dataset):
 
 
 def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
-    import nrc_data.collect as c
+    import nrc_data.sources.collect as c
 
     def broken(cfg, index):
         raise MemoryError("simulated")
@@ -206,7 +206,7 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
 def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tmp_path):
     out = tmp_path / "d"
     other = [*ARGS[:4], "--actions", 5, *ARGS[6:]]  # other arguments: it would claim the directory
-    line = refused_while_another_runs(run, "nrc_data.collect:render_scene", tmp_path / "gate",
+    line = refused_while_another_runs(run, "nrc_data.sources.collect:render_scene", tmp_path / "gate",
                                       ["collect", "--out", out, *ARGS, "--no-progress"],
                                       ["collect", "--out", out, *other, "--no-progress"])
     assert str(out) in line and "in use by another run" in line and "nrc-data collect" in line
@@ -218,7 +218,8 @@ def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_inta
                                [[40.0, 0.0, 24.0], [0.0, 40.0, 24.0], [0.0, 0.1, 1.0]]])  # last row
 def test_verify_refuses_intrinsics_that_the_index_cannot_hold(tmp_path, K):
     from conftest import write_frames
-    from nrc_data.camera import pose_from_heading
+
+    from nrc_data.geometry.camera import pose_from_heading
 
     root = write_frames(tmp_path / "d", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, size=(48, 48), K=K)
     result = run("verify", root)

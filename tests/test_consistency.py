@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 
-from nrc_data.camera import backproject_depth, project_points
-from nrc_data.frames import decode_png16, read_field
+from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.geometry.camera import backproject_depth, project_points
 
 
 def load(root, row):

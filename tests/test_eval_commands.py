@@ -9,10 +9,10 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import write_frames
 
 from cli.model import main
-from conftest import write_frames
-from nrc_data.camera import pose_from_heading
+from nrc_data.geometry.camera import pose_from_heading
 from nrc_model.eval.depth_order import object_depths
 from nrc_model.eval.frames import Frame
 from nrc_model.eval.protocol import frame_truth, protocol_masks

@@ -1,4 +1,4 @@
-"""Where jobs run (nrc_data.executor): local processes or a Ray cluster give the same bytes,
+"""Where jobs run (nrc_data.run.executor): local processes or a Ray cluster give the same bytes,
 the same one-line errors and the same progress; Ray retries a task whose worker dies, Ctrl-C
 stops the cluster's tasks, a killed driver resumes, and a node that cannot see the output is
 refused. The Ray tests run on one local Ray of 2 CPUs for the session (conftest.ray_cluster)."""
@@ -17,17 +17,17 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
-
-import nrc_data.collect
-from cli.data import main
 from conftest import resign_shard, tiny_config, tree_bytes
 from executor_jobs import blind, dies_once_mid_scene, exit_at_once, refuse_three, sleep_recording_pid, square
-from nrc_data.collect import collect
-from nrc_data.executor import ExecutorConfig, ExecutorError, open_executor
-from nrc_data.frames import DatasetError
-from nrc_data.shard import ShardConfig, shard
 from test_collect import ARGS
 from test_shard import TINY_ARGS
+
+import nrc_data.sources.collect
+from cli.data import main
+from nrc_data.contract.frames import DatasetError
+from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.run.executor import ExecutorConfig, ExecutorError, open_executor
+from nrc_data.sources.collect import collect
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCAL = [ExecutorConfig(), ExecutorConfig(workers=2)]
@@ -123,9 +123,10 @@ def test_shard_on_ray_writes_the_bytes_of_one_local_process_with_one_bar_per_ste
 
 
 def test_thor_ingest_on_ray_writes_the_bytes_of_one_local_process(ray_cluster, tmp_path):
-    from nrc_data.ingest.ai2thor import collect_thor
-    from nrc_data.planner import PlannerConfig
     from test_thor import FakeController
+
+    from nrc_data.sim.planner import PlannerConfig
+    from nrc_data.sources.thor import collect_thor
 
     args = (["Fake0", "Fake1", "Fake2"], 2, 6, PlannerConfig())
     collect_thor(FakeController, tmp_path / "local", *args)
@@ -139,8 +140,8 @@ def test_thor_ingest_on_ray_writes_the_bytes_of_one_local_process(ray_cluster, t
 
 def test_a_task_whose_worker_dies_is_retried_to_the_same_bytes(tiny_dataset, ray_cluster, tmp_path, monkeypatch):
     marker = tmp_path / "died"
-    monkeypatch.setattr(nrc_data.collect, "_collect_scene",
-                        functools.partial(dies_once_mid_scene, str(marker), nrc_data.collect._collect_scene))
+    monkeypatch.setattr(nrc_data.sources.collect, "_collect_scene",
+                        functools.partial(dies_once_mid_scene, str(marker), nrc_data.sources.collect._collect_scene))
     collect(tmp_path / "d", tiny_config(), executor=RAY)
     assert marker.exists()  # the worker did die, half way through scene 1
     assert tree_bytes(tmp_path / "d") == tree_bytes(tiny_dataset)

@@ -10,10 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from nrc_data.camera import backproject_depth, check_rigid, project_points
-from nrc_data.frames import decode_png16, read_field
-from nrc_data.ingest.ai2thor import thor_cam2world, thor_intrinsics
-from nrc_data.ingest.common import SourceFrame, resize_frame
+from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
+from nrc_data.sources.imports import SourceFrame, resize_frame
+from nrc_data.sources.thor import thor_cam2world, thor_intrinsics
 
 
 def run(*args):

@@ -16,10 +16,10 @@ import torch.distributed as dist
 import torch.multiprocessing as torch_mp
 import webdataset as wds
 
-from nrc_data.frames import DatasetError
-import nrc_data.loader as loader_module
-from nrc_data.loader import make_loader, resolve_shards
-from nrc_data.tar import TarShardWriter
+import nrc_data.loading.loader as loader_module
+from nrc_data.contract.frames import DatasetError
+from nrc_data.contract.tar import TarShardWriter
+from nrc_data.loading.loader import make_loader, resolve_shards
 
 
 def all_records(pairs_root, split="train"):

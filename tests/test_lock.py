@@ -10,10 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from nrc_data.ingest.ai2thor import collect_thor
-from nrc_data.lock import LOCK_NAME, DirectoryBusy, output_lock
+from nrc_data.run.lock import LOCK_NAME, DirectoryBusy, output_lock
+from nrc_data.sources.thor import collect_thor
 
-HOLD = ("import sys, time; from nrc_data.lock import output_lock\n"
+HOLD = ("import sys, time; from nrc_data.run.lock import output_lock\n"
         "with output_lock(sys.argv[1], 'nrc-data collect'):\n"
         "    print('held', flush=True); time.sleep(60)\n")
 
@@ -46,7 +46,7 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
         pass
 
 
-HOLD_WITH_CHILD = ("import os, sys, time; from nrc_data.lock import output_lock\n"
+HOLD_WITH_CHILD = ("import os, sys, time; from nrc_data.run.lock import output_lock\n"
                    "with output_lock(sys.argv[1], 'nrc-model train'):\n"
                    "    if os.fork() == 0:\n"  # as a DataLoader worker is forked: it outlives a killed parent a while
                    "        time.sleep(60); os._exit(0)\n"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from nrc_data.camera import intrinsics_from_fov, pose_from_heading
+from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
 from nrc_model.codebook import CodebookAssigner, CodebookConfig
 from nrc_model.config import ModelConfig, preset_model
 from nrc_model.decoder import DecoderConfig, NeRFDecoder, positional_encoding

@@ -7,9 +7,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from nrc_data.frames import decode_png16, read_field
-from nrc_data.pairs import (covisibility, draw_pairs, optical_axis_angles, parse_split, split_scenes,
-                            window_starts)
+from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.geometry.pairs import (
+    covisibility,
+    draw_pairs,
+    optical_axis_angles,
+    parse_split,
+    split_scenes,
+    window_starts,
+)
 
 
 def test_windows_slide_by_the_stride_and_stay_inside_the_video():

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from nrc_data.planner import FreeSpace, PlannerConfig, plan_video, start_states, step
 from nrc_data.sim.layout import CELL
+from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states, step
 from nrc_data.sim.scene import make_scene, scene_rng
 
 CFG = PlannerConfig()

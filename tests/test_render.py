@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from nrc_data.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
+from nrc_data.geometry.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
 from nrc_data.sim.materials import Material, material_arrays
 from nrc_data.sim.objects import CLASS_IDS
 from nrc_data.sim.render import BoxRenderer

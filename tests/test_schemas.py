@@ -7,8 +7,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from nrc_data import schemas
-from nrc_data.frames import read_field
+from nrc_data.contract import schemas
+from nrc_data.contract.frames import read_field
 
 
 def first_record(root):

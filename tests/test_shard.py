@@ -11,13 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 import webdataset as wds
 from click.testing import CliRunner
+from conftest import refused_while_another_runs, resign_shard, start_paused_run, tree_bytes, write_frames
 
 from cli.data import main
-from conftest import refused_while_another_runs, resign_shard, start_paused_run, tree_bytes, write_frames
-from nrc_data.camera import pose_from_heading
-from nrc_data.frames import camera_json, decode_png16, decode_rgb, load_manifest, read_field
-from nrc_data.preview import warp_source_to_target
-from nrc_data.shard import FrameIndex, ShardConfig, shard, write_shards
+from nrc_data.contract.frames import camera_json, decode_png16, decode_rgb, load_manifest, read_field
+from nrc_data.datasets.preview import warp_source_to_target
+from nrc_data.datasets.shard import FrameIndex, ShardConfig, shard, write_shards
+from nrc_data.geometry.camera import pose_from_heading
 
 TINY_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
              "--split", "train=0.34,val=0.33,test=0.33"]
@@ -260,7 +260,7 @@ def test_stats_and_preview(tiny_pairs, tmp_path):
 
 
 def test_histograms_count_values_on_a_threshold_in_the_bin_that_ends_there():
-    from nrc_data.stats import _histogram
+    from nrc_data.datasets.stats import _histogram
 
     hist = _histogram(np.array([0.0, 0.0, 10.0, 10.5, 30.0, 30.0, 35.0]), np.arange(0, 50, 10))
     assert hist == [(0.0, 10.0, 3), (10.0, 20.0, 1), (20.0, 30.0, 2), (30.0, 40.0, 1)]
@@ -303,7 +303,7 @@ def test_bench_loader_prints_one_json_line_of_its_figures(tiny_pairs):
 
 def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
     out = tmp_path / "p"
-    line = refused_while_another_runs(run, "nrc_data.shard:write_pair_shard", tmp_path / "gate",
+    line = refused_while_another_runs(run, "nrc_data.datasets.shard:write_pair_shard", tmp_path / "gate",
                                       ["shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress"],
                                       ["shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress"])
     assert str(out) in line and "in use by another run" in line and "nrc-data shard" in line
@@ -313,7 +313,7 @@ def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact
 
 def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
     out = tmp_path / "p"
-    first = start_paused_run("nrc_data.shard:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
+    first = start_paused_run("nrc_data.datasets.shard:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
                              *TINY_ARGS, "--no-progress")
     first.send_signal(signal.SIGKILL)  # mid-run, holding the lock, plan and co-visibility written
     assert first.wait() == -signal.SIGKILL

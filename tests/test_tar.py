@@ -7,7 +7,7 @@ import tarfile
 import pytest
 import webdataset as wds
 
-from nrc_data.tar import (
+from nrc_data.contract.tar import (
     TarFormatError,
     TarShardWriter,
     _tarfile_header,
@@ -170,7 +170,7 @@ SAMPLES = [(f"p{i:09d}", [("src.jpg", bytes([i]) * (700 + i)), ("json", b'{"i":%
 
 
 def write_with(tmp_path, name):
-    from nrc_data import schemas, store
+    from nrc_data.contract import schemas, store
 
     shards = store.ShardStore(tmp_path / name, "pairs")
     shards.write_shard("train/pairs-000000.tar", SAMPLES, lambda spans: schemas.index_schema("pairs").empty_table())
@@ -178,7 +178,7 @@ def write_with(tmp_path, name):
 
 
 def test_flushing_as_it_writes_leaves_the_same_shard(tmp_path, monkeypatch):
-    from nrc_data import store
+    from nrc_data.contract import store
 
     once = write_with(tmp_path, "once")
     monkeypatch.setattr(store, "FLUSH_BYTES", 1000)  # a background flush every sample or two
@@ -190,13 +190,13 @@ def test_flushing_as_it_writes_leaves_the_same_shard(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("failing", ["fsync_path", "fdatasync"])
 def test_a_shard_whose_flush_fails_is_not_completed(tmp_path, monkeypatch, failing):
-    from nrc_data import store
+    from nrc_data.contract import store
 
     def fail(*args):
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(store, "FLUSH_BYTES", 1000)
-    monkeypatch.setattr(*(("nrc_data.store.fsync_path", fail) if failing == "fsync_path" else ("os.fdatasync", fail)))
+    monkeypatch.setattr(*(("nrc_data.contract.store.fsync_path", fail) if failing == "fsync_path" else ("os.fdatasync", fail)))
     with pytest.raises(OSError, match="Input/output"):
         write_with(tmp_path, "d")
     assert not store.ShardStore(tmp_path / "d", "pairs").is_complete("train/pairs-000000.tar")

@@ -9,13 +9,12 @@ import pyarrow.parquet as pq
 import pytest
 from test_consistency import load
 
-from nrc_data.camera import backproject_depth, project_points
-
-from nrc_data.ingest.ai2thor import collect_thor, thor_cam2world, thor_intrinsics
-from nrc_data.planner import FreeSpace, PlannerConfig
+from nrc_data.datasets.verify import verify
+from nrc_data.geometry.camera import backproject_depth, project_points
+from nrc_data.sim.planner import FreeSpace, PlannerConfig
 from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import make_scene
-from nrc_data.verify import verify
+from nrc_data.sources.thor import collect_thor, thor_cam2world, thor_intrinsics
 
 
 class FakeController:
@@ -112,8 +111,8 @@ def test_the_planner_drives_a_thor_controller_into_a_consistent_dataset(tmp_path
 
 @pytest.mark.parametrize("theta,phi", [(0.0, 0.0), (90.0, 0.0), (210.0, 30.0), (300.0, -30.0)])
 def test_the_planner_yaw_of_a_thor_rotation_gives_the_same_camera(theta, phi):
-    from nrc_data.camera import pose_from_heading
-    from nrc_data.ingest.ai2thor import planner_yaw
+    from nrc_data.geometry.camera import pose_from_heading
+    from nrc_data.sources.thor import planner_yaw
 
     thor = thor_cam2world({"x": 1.0, "y": 1.5, "z": 2.0}, theta, phi)
     ours = pose_from_heading([1.0, 1.5, -2.0], planner_yaw(theta), phi)
@@ -130,7 +129,7 @@ def test_a_resumed_thor_collection_keeps_class_ids(tmp_path):
 
 def test_the_live_thor_controller_when_installed(tmp_path):
     pytest.importorskip("ai2thor.controller")
-    from nrc_data.ingest.ai2thor import controller_factory
+    from nrc_data.sources.thor import controller_factory
 
     cfg = PlannerConfig()
     manifest = collect_thor(controller_factory(64, 64, 90.0, cfg), tmp_path / "d", ["FloorPlan1"], videos=1,

@@ -17,8 +17,8 @@ import torch.multiprocessing as torch_mp
 from click.testing import CliRunner
 
 from cli.model import main
-from nrc_model.model import NRC
 from nrc_model.config import ModelConfig
+from nrc_model.model import NRC
 from nrc_model.train import TrainConfig, load_checkpoint, resolve_config, train
 
 
@@ -207,7 +207,7 @@ def copy_pairs(tiny_pairs, root, edit):
 
 def edit_members(data: bytes, edit) -> bytes:
     """The tar with each member's bytes through ``edit(field, bytes)``; None drops the member."""
-    from nrc_data.tar import TarShardWriter, iter_samples_in
+    from nrc_data.contract.tar import TarShardWriter, iter_samples_in
 
     out = io.BytesIO()
     writer = TarShardWriter(out)
@@ -231,7 +231,7 @@ def every_target_cut(data: bytes) -> bytes:
 
 
 def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_path):
-    from nrc_data.tar import TarShardWriter
+    from nrc_data.contract.tar import TarShardWriter
 
     with open(tmp_path / "empty.tar", "wb") as f:
         TarShardWriter(f).close()

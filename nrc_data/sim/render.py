@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import invert_pose, pixel_directions
+from nrc_data.geometry.camera import invert_pose, pixel_directions
+
 from .materials import CHECKER, PLAIN, PLANKS, SPECKLE, STRIPES
 from .scene import Scene, class_ids
 

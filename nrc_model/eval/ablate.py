@@ -20,12 +20,11 @@ from pathlib import Path
 
 import torch
 
-from nrc_data.fileio import write_json_atomic
-from nrc_data.lock import output_lock
-
-from ..train import TrainConfig, load_checkpoint, resolve_config, train
-from .frames import select_frames
-from .segment import segment
+from nrc_data.run.fileio import write_json_atomic
+from nrc_data.run.lock import output_lock
+from nrc_model.eval.frames import select_frames
+from nrc_model.eval.segment import segment
+from nrc_model.train import TrainConfig, load_checkpoint, resolve_config, train
 
 
 @dataclass(frozen=True)

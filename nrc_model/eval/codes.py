@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import torch
 
-from ..model import NRC
-from ..train import load_checkpoint, model_from_checkpoint
-from .frames import Frame, read_frames
+from nrc_model.eval.frames import Frame, read_frames
+from nrc_model.model import NRC
+from nrc_model.train import load_checkpoint, model_from_checkpoint
 
 
 def load_model(checkpoint: Path, device: str = "cpu") -> NRC:

@@ -10,16 +10,14 @@ import cv2
 import numpy as np
 import torch
 
-from nrc_data.camera import pixel_rays
-from nrc_data.fileio import write_json_atomic
-
-from ..model import NRC
-from .baselines import kmeans_labels
-from .codes import frames_with_codes, load_model
-from .frames import Frame, select_frames
-from .metrics import depth_order_accuracy
-from .protocol import check_protocol, protocol_masks
-
+from nrc_data.geometry.camera import pixel_rays
+from nrc_data.run.fileio import write_json_atomic
+from nrc_model.eval.baselines import kmeans_labels
+from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.frames import Frame, select_frames
+from nrc_model.eval.metrics import depth_order_accuracy
+from nrc_model.eval.protocol import check_protocol, protocol_masks
+from nrc_model.model import NRC
 
 
 @torch.no_grad()

@@ -11,10 +11,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from nrc_data.fileio import atomic_path, sha256_file, write_json_atomic
-
-from .codes import images_tensor, load_model
-from .frames import read_frames, select_frames
+from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
+from nrc_model.eval.codes import images_tensor, load_model
+from nrc_model.eval.frames import read_frames, select_frames
 
 
 @torch.no_grad()

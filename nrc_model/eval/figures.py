@@ -10,11 +10,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nrc_data.fileio import write_bytes_atomic
-from nrc_data.frames import DatasetError, check_image_name, encode_image_as
-
-from .codes import frames_with_codes, load_model
-from .frames import select_frames
+from nrc_data.contract.frames import DatasetError, check_image_name, encode_image_as
+from nrc_data.run.fileio import write_bytes_atomic
+from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.frames import select_frames
 
 FONT = cv2.FONT_HERSHEY_PLAIN
 

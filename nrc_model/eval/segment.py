@@ -14,14 +14,13 @@ from typing import Callable
 
 import numpy as np
 
-from nrc_data.fileio import write_bytes_atomic, write_json_atomic
-
-from .baselines import PER_FRAME_BASELINES, GlobalColourKMeans
-from .codes import frames_with_codes, load_model
-from .figures import CodeCrops, categories_sheet, colourise, png
-from .frames import read_images, select_frames
-from .metrics import Contingency, masked_ari, normalized_mutual_info, purity
-from .protocol import Truth, check_protocol, frame_truth
+from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
+from nrc_model.eval.baselines import PER_FRAME_BASELINES, GlobalColourKMeans
+from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
+from nrc_model.eval.frames import read_images, select_frames
+from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
+from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
 
 PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
 POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")

@@ -11,9 +11,16 @@ from typing import Iterator
 
 import numpy as np
 
-from ..camera import check_pinhole
-from .common import (ImportReport, IngestError, MissingFile, SourceFrame, read_depth_png, read_image,
-                     write_dataset)
+from nrc_data.geometry.camera import check_pinhole
+from nrc_data.sources.imports import (
+    ImportReport,
+    IngestError,
+    MissingFile,
+    SourceFrame,
+    read_depth_png,
+    read_image,
+    write_dataset,
+)
 
 _FILE = re.compile(r"^(frame-(\d+))\.(color\.(?:jpg|jpeg|png)|depth\.png|pose\.txt)$")
 

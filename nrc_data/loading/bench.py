@@ -9,7 +9,8 @@ from typing import Callable
 
 import numpy as np
 
-from .frames import decode_png16
+from nrc_data.contract.frames import decode_png16
+
 from .loader import (
     PREFETCH_FACTOR,
     LoaderConfig,

@@ -22,7 +22,7 @@ import socket
 import time
 from pathlib import Path
 
-from .frames import DatasetError
+from nrc_data.contract.frames import DatasetError
 
 LOCK_NAME = ".nrc.lock"
 

@@ -20,11 +20,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..executor import ExecutorConfig, open_executor, tally
-from ..frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
-from ..lock import output_lock
-from ..planner import AgentState, Explorer, ReachableSpace, start_states
-from ..sim.objects import CLASS_IDS
+from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
+from nrc_data.run.executor import ExecutorConfig, open_executor, tally
+from nrc_data.run.lock import output_lock
+from nrc_data.sim.objects import CLASS_IDS
+from nrc_data.sim.planner import AgentState, Explorer, ReachableSpace, start_states
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
 THOR_MISSING = "--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"
@@ -67,7 +67,7 @@ STRUCTURE = {"wall": "Wall", "floor": "Floor", "ceiling": "Ceiling"}
 
 
 def planner_yaw(rotation_y_deg: float) -> float:
-    """The planner's yaw (nrc_data.camera's convention) of a THOR agent's rotation.y."""
+    """The planner's yaw (nrc_data.geometry.camera's convention) of a THOR agent's rotation.y."""
     return (180.0 - rotation_y_deg) % 360.0
 
 

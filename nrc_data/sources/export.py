@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import GL_TO_CV
-from ..fileio import write_bytes_atomic, write_json_atomic
-from ..frames import DatasetError, FrameReader, load_index, load_manifest, scene_ranges
-from ..lock import LOCK_NAME, output_lock
+from nrc_data.contract.frames import DatasetError, FrameReader, load_index, load_manifest, scene_ranges
+from nrc_data.geometry.camera import GL_TO_CV
+from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
+from nrc_data.run.lock import LOCK_NAME, output_lock
 
 MARKER = ".nrc-export"  # written first: an export, finished or interrupted, that may be replaced
 

@@ -12,9 +12,17 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from ..camera import opengl_to_opencv
-from ..fileio import sha256_file
-from .common import ImportReport, IngestError, MissingFile, SourceFrame, read_depth_png, read_image, write_dataset
+from nrc_data.geometry.camera import opengl_to_opencv
+from nrc_data.run.fileio import sha256_file
+from nrc_data.sources.imports import (
+    ImportReport,
+    IngestError,
+    MissingFile,
+    SourceFrame,
+    read_depth_png,
+    read_image,
+    write_dataset,
+)
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y",
                   "k1", "k2", "k3", "k4", "p1", "p2", "camera_model")

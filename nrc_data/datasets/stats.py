@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .frames import decode_png16, load_index, load_manifest, read_field
-from .manifest_check import IndexFigures
+from nrc_data.contract.frames import decode_png16, load_index, load_manifest, read_field
+from nrc_data.contract.manifest_check import IndexFigures
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:

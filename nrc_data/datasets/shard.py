@@ -13,7 +13,7 @@ be invisible behind the pair shard's own, fresh sha256. Then four steps, each re
 4. write: one job per shard reads the frames it needs by offset and copies their encoded
    bytes, never decoding them; then PAIRS/pairs.parquet and PAIRS/manifest.json.
 
-The check's jobs and those of steps 2 and 4 run on an executor (nrc_data.executor: this process, local workers or
+The check's jobs and those of steps 2 and 4 run on an executor (nrc_data.run.executor: this process, local workers or
 a Ray cluster); the bytes written do not depend on which.
 """
 
@@ -30,14 +30,14 @@ import orjson
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from . import schemas
-from .camera import rigid_mask
-from .executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
-from .fileio import atomic_path, sha256_file, write_json_atomic
-from .frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
-from .lock import output_lock
-from .pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
-from .store import ShardStore
+from nrc_data.contract import schemas
+from nrc_data.contract.frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
+from nrc_data.contract.store import ShardStore
+from nrc_data.geometry.camera import rigid_mask
+from nrc_data.geometry.pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
+from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
+from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
+from nrc_data.run.lock import output_lock
 
 FIELD_CHOICES = ("rgb", "depth", "inst")
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))

@@ -13,14 +13,14 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .camera import intrinsics_from_fov, pose_from_heading
-from .executor import ExecutorConfig, open_executor, tally
-from .frames import DEPTH_SCALE, Frame, FrameStore
-from .lock import output_lock
-from .planner import FreeSpace, PlannerConfig, plan_video, start_states
-from .sim.objects import CLASS_NAMES
-from .sim.render import BoxRenderer
-from .sim.scene import make_scene, scene_rng
+from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore
+from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
+from nrc_data.run.executor import ExecutorConfig, open_executor, tally
+from nrc_data.run.lock import output_lock
+from nrc_data.sim.objects import CLASS_NAMES
+from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
+from nrc_data.sim.render import BoxRenderer
+from nrc_data.sim.scene import make_scene, scene_rng
 
 MAX_SCENES = 1_000_000  # scene ids in keys (s000000) and shard names hold 6 digits
 SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames

@@ -13,10 +13,19 @@ import cv2
 import numpy as np
 import pyarrow.compute as pc
 
-from .camera import backproject_depth, project_points
-from .fileio import write_bytes_atomic
-from .frames import (DEPTH_SCALE, DatasetError, FrameReader, check_image_name, decode_png16, decode_rgb,
-                     encode_image_as, load_index, load_manifest)
+from nrc_data.contract.frames import (
+    DEPTH_SCALE,
+    DatasetError,
+    FrameReader,
+    check_image_name,
+    decode_png16,
+    decode_rgb,
+    encode_image_as,
+    load_index,
+    load_manifest,
+)
+from nrc_data.geometry.camera import backproject_depth, project_points
+from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4
 LABEL_H = 14

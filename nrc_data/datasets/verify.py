@@ -17,13 +17,13 @@ from typing import Iterator
 import numpy as np
 import pyarrow.parquet as pq
 
-from . import schemas
-from .camera import check_pinhole, rigid_mask
-from .executor import LocalExecutor
-from .fileio import sha256_file
-from .frames import decode_png16, decode_rgb, frame_key, load_manifest
-from .manifest_check import IndexFigures, manifest_problems
-from .tar import TarFormatError, iter_samples_in
+from nrc_data.contract import schemas
+from nrc_data.contract.frames import decode_png16, decode_rgb, frame_key, load_manifest
+from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
+from nrc_data.contract.tar import TarFormatError, iter_samples_in
+from nrc_data.geometry.camera import check_pinhole, rigid_mask
+from nrc_data.run.executor import LocalExecutor
+from nrc_data.run.fileio import sha256_file
 
 FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
 PAIR_FIELDS = {"src.jpg", "src.png", "tgt.jpg", "tgt.png", "src_depth.png", "tgt_depth.png",

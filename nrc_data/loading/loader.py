@@ -40,8 +40,7 @@ import simplejpeg
 import torch
 import webdataset as wds
 
-from .camera import pixel_rays
-from .frames import (
+from nrc_data.contract.frames import (
     DEPTH_SCALE,
     DatasetError,
     ImageShapeError,
@@ -51,6 +50,9 @@ from .frames import (
     into_buffer,
     load_manifest,
 )
+from nrc_data.contract.tar import TarFormatError, count_samples, iter_samples_in
+from nrc_data.geometry.camera import pixel_rays
+
 from .slabs import (
     IMAGE_FIELDS,
     MAP_FIELDS,
@@ -61,7 +63,6 @@ from .slabs import (
     mixed_sizes_error,
     store_row,
 )
-from .tar import TarFormatError, count_samples, iter_samples_in
 
 __all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
 

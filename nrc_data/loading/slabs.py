@@ -18,7 +18,7 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from .frames import DEPTH_SCALE, DatasetError
+from nrc_data.contract.frames import DEPTH_SCALE, DatasetError
 
 IMAGE_FIELDS = ("src", "tgt")
 MAP_FIELDS = {"depth": ("src_depth", "tgt_depth"), "inst": ("src_inst", "tgt_inst")}

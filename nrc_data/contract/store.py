@@ -17,8 +17,9 @@ from typing import Callable, Iterable
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from nrc_data.run.fileio import atomic_path, fsync_path, remove_stale_temps, sha256_file
+
 from . import schemas
-from .fileio import atomic_path, fsync_path, remove_stale_temps, sha256_file
 from .tar import TarShardWriter
 
 FLUSH_BYTES = 4 << 20  # a shard goes to disk in steps of this while it is written

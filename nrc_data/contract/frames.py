@@ -27,8 +27,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from nrc_data.run.fileio import sha256_file, write_json_atomic
+
 from . import schemas
-from .fileio import sha256_file, write_json_atomic
 from .store import ShardStore
 
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)

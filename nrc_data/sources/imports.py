@@ -10,9 +10,9 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from ..camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
-from ..frames import DEPTH_SCALE, DatasetError, Frame, FrameStore, depth_range_loss
-from ..lock import output_lock
+from nrc_data.contract.frames import DEPTH_SCALE, DatasetError, Frame, FrameStore, depth_range_loss
+from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
+from nrc_data.run.lock import output_lock
 
 
 class IngestError(DatasetError):

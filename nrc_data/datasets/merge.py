@@ -11,10 +11,10 @@ import hashlib
 import shutil
 from pathlib import Path
 
-from .fileio import atomic_path
-from .collect import class_table
-from .frames import DatasetError, FrameStore
-from .lock import output_lock
+from nrc_data.contract.frames import DatasetError, FrameStore
+from nrc_data.run.fileio import atomic_path
+from nrc_data.run.lock import output_lock
+from nrc_data.sources.collect import class_table
 
 
 def merge(sources: list[Path], out: Path) -> dict:

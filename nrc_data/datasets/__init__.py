@@ -1,0 +1,1 @@
+"""The dataset commands: shard (frames into pairs), merge, verify, stats, preview."""

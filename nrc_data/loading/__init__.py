@@ -1,0 +1,7 @@
+"""The streaming loader: pair shards into training batches (workers, ranks, slabs, rays).
+
+``make_loader`` is the entry point; ``expand_compact`` converts compact batches on the device."""
+
+from .loader import expand_compact, make_loader
+
+__all__ = ["expand_compact", "make_loader"]

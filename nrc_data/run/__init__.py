@@ -1,0 +1,1 @@
+"""Running jobs: executors (local processes, Ray), output locks, atomic files."""

@@ -1,0 +1,1 @@
+"""Where frames come from: the procedural collector, importers of real captures, THOR, and export."""

@@ -1,0 +1,1 @@
+"""One importer per capture format, each reading a source into checked frames."""
