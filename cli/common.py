@@ -10,13 +10,15 @@ import time
 import click
 from tqdm import tqdm
 
-from nrc_data.contract.frames import DatasetError
 from nrc_data.contract.tar import TarFormatError
+from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
 
 
 def one_line_errors(fn):
-    """Bad input ends the command with one line on stderr and exit status 2."""
+    """Bad input ends the command with one line on stderr and exit status 2. A ConfigError names
+    its field; the line names the option that sets it (``--videos-per-scene``) where the
+    command has one."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -24,10 +26,27 @@ def one_line_errors(fn):
             return fn(*args, **kwargs)
         except (ValueError, DatasetError, TarFormatError, OSError, ExecutorError) as e:
             ctx = click.get_current_context()
-            click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: error: {e}", err=True)
+            click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: error: {_in_cli_terms(e, ctx)}", err=True)
             sys.exit(2)
 
     return wrapper
+
+
+def _in_cli_terms(error: Exception, ctx: click.Context) -> str:
+    """The error's line, a ConfigError's field named as the command's option for it."""
+    if isinstance(error, ConfigError):
+        option = option_for(ctx.command, error.field)
+        if option is not None:
+            return f"{option} {error.message}"
+    return str(error)
+
+
+def option_for(command: click.Command, field: str) -> str | None:
+    """The command's option that sets config field ``field`` (its parameter of that name), if any."""
+    for param in command.params:
+        if isinstance(param, click.Option) and param.name == field:
+            return max(param.opts, key=len)
+    return None
 
 
 class ProgressBar:

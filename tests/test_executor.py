@@ -24,8 +24,8 @@ from test_shard import TINY_ARGS
 
 import nrc_data.sources.collect
 from cli.data import main
-from nrc_data.contract.frames import DatasetError
 from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import ExecutorConfig, ExecutorError, open_executor
 from nrc_data.sources.collect import collect
 

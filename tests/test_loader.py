@@ -17,9 +17,9 @@ import torch.multiprocessing as torch_mp
 import webdataset as wds
 
 import nrc_data.loading.loader as loader_module
-from nrc_data.contract.frames import DatasetError
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.loading.loader import make_loader, resolve_shards
+from nrc_data.run.errors import DatasetError
 
 
 def all_records(pairs_root, split="train"):

@@ -27,6 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file, write_json_atomic
 
 from . import schemas
@@ -34,10 +35,6 @@ from .store import ShardStore
 
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
 FIELDS = ("rgb", "depth", "inst", "json")
-
-
-class DatasetError(ValueError):
-    """A dataset directory that is missing, of another kind, or inconsistent."""
 
 
 def frame_key(scene: int, video: int, t: int) -> str:

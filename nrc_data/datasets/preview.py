@@ -15,7 +15,6 @@ import pyarrow.compute as pc
 
 from nrc_data.contract.frames import (
     DEPTH_SCALE,
-    DatasetError,
     FrameReader,
     check_image_name,
     decode_png16,
@@ -25,6 +24,7 @@ from nrc_data.contract.frames import (
     load_manifest,
 )
 from nrc_data.geometry.camera import backproject_depth, project_points
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4

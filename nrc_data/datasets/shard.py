@@ -31,10 +31,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.frames import DatasetError, FrameReader, camera_json, decode_png16, load_index, load_manifest
+from nrc_data.contract.frames import FrameReader, camera_json, decode_png16, load_index, load_manifest
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.camera import rigid_mask
 from nrc_data.geometry.pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
 from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock

@@ -42,7 +42,6 @@ import webdataset as wds
 
 from nrc_data.contract.frames import (
     DEPTH_SCALE,
-    DatasetError,
     ImageShapeError,
     check_shape,
     decode_png16,
@@ -52,6 +51,7 @@ from nrc_data.contract.frames import (
 )
 from nrc_data.contract.tar import TarFormatError, count_samples, iter_samples_in
 from nrc_data.geometry.camera import pixel_rays
+from nrc_data.run.errors import DatasetError
 
 from .slabs import (
     IMAGE_FIELDS,

@@ -18,7 +18,8 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from nrc_data.contract.frames import DEPTH_SCALE, DatasetError
+from nrc_data.contract.frames import DEPTH_SCALE
+from nrc_data.run.errors import DatasetError
 
 IMAGE_FIELDS = ("src", "tgt")
 MAP_FIELDS = {"depth": ("src_depth", "tgt_depth"), "inst": ("src_inst", "tgt_inst")}

@@ -22,7 +22,7 @@ import socket
 import time
 from pathlib import Path
 
-from nrc_data.contract.frames import DatasetError
+from .errors import DatasetError
 
 LOCK_NAME = ".nrc.lock"
 

@@ -10,8 +10,9 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from nrc_data.contract.frames import DEPTH_SCALE, DatasetError, Frame, FrameStore, depth_range_loss
+from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore, depth_range_loss
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.lock import output_lock
 
 

@@ -10,7 +10,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.frames import DatasetError, FrameReader, decode_png16, decode_rgb, load_index, load_manifest
+from nrc_data.contract.frames import FrameReader, decode_png16, decode_rgb, load_index, load_manifest
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file
 
 

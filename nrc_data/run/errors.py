@@ -1,0 +1,21 @@
+"""The errors bad input raises, as opposed to bugs.
+
+The commands print these as one line and exit with status 2. The library names what is wrong
+in its own terms (a file, a record, a config field); the CLI names the option a user typed:
+a ``ConfigError`` carries its field, which the CLI maps to the option that sets it.
+"""
+
+from __future__ import annotations
+
+
+class DatasetError(ValueError):
+    """A dataset directory that is missing, of another kind, or inconsistent."""
+
+
+class ConfigError(ValueError):
+    """A setting outside its range. ``field`` names it as its config dataclass does
+    (``videos_per_scene``); the message reads after the name ("must be at least 1, got 0")."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field} {message}")
+        self.field, self.message = field, message
