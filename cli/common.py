@@ -4,8 +4,10 @@ options choosing where a command's jobs run."""
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
+import traceback
 
 import click
 from tqdm import tqdm
@@ -14,11 +16,14 @@ from nrc_data.contract.tar import TarFormatError
 from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
 
+TRACEBACK_VARIABLE = "NRC_TRACEBACK"  # set to 1: one-line errors show their traceback too
+
 
 def one_line_errors(fn):
     """Bad input ends the command with one line on stderr and exit status 2. A ConfigError names
     its field; the line names the option that sets it (``--videos-per-scene``) where the
-    command has one."""
+    command has one. With ``NRC_TRACEBACK=1`` in the environment the traceback comes first: a
+    bug that raises ValueError or OSError would otherwise pass for bad input."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -26,6 +31,8 @@ def one_line_errors(fn):
             return fn(*args, **kwargs)
         except (ValueError, DatasetError, TarFormatError, OSError, ExecutorError) as e:
             ctx = click.get_current_context()
+            if os.environ.get(TRACEBACK_VARIABLE, "") not in ("", "0"):
+                traceback.print_exc(file=sys.stderr)
             click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: error: {_in_cli_terms(e, ctx)}", err=True)
             sys.exit(2)
 
