@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nrc_data.contract.frames import Frame, encode_frame
+from nrc_data.contract.records import Frame, encode_frame
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.geometry.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states

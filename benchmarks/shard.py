@@ -30,7 +30,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.frames import FrameReader, frame_key, load_manifest
+from nrc_data.contract.fields import frame_key
+from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.datasets.shard import (
     FrameIndex,

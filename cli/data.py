@@ -11,7 +11,7 @@ import click
 import numpy as np
 
 from cli.common import ProgressBar, executor_options, one_line_errors
-from nrc_data.contract.frames import load_manifest
+from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig

@@ -47,7 +47,9 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     with known answers."""
     import numpy as np
 
-    from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore
+    from nrc_data.contract.fields import DEPTH_SCALE
+    from nrc_data.contract.records import Frame
+    from nrc_data.contract.writer import FrameStore
     from nrc_data.geometry.camera import intrinsics_from_fov
 
     w, h = size

@@ -5,7 +5,7 @@ import os
 import time
 from pathlib import Path
 
-from nrc_data.contract.frames import FrameStore
+from nrc_data.contract.writer import FrameStore
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import read_on_node
 from nrc_data.sources.collect import render_scene

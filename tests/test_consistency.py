@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 
-from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.reader import read_field
 from nrc_data.geometry.camera import backproject_depth, project_points
 
 

@@ -10,7 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from cli.data import main
-from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.reader import read_field
 from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
 from nrc_data.sources.imports import SourceFrame, resize_frame
 from nrc_data.sources.thor import thor_cam2world, thor_intrinsics

@@ -7,7 +7,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from nrc_data.contract.frames import decode_png16, read_field
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.reader import read_field
 from nrc_data.geometry.pairs import (
     covisibility,
     draw_pairs,

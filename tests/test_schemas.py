@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from nrc_data.contract import schemas
-from nrc_data.contract.frames import read_field
+from nrc_data.contract.reader import read_field
 
 
 def first_record(root):

@@ -14,7 +14,10 @@ from click.testing import CliRunner
 from conftest import refused_while_another_runs, resign_shard, start_paused_run, tree_bytes, write_frames
 
 from cli.data import main
-from nrc_data.contract.frames import camera_json, decode_png16, decode_rgb, load_manifest, read_field
+from nrc_data.contract.codecs import decode_png16, decode_rgb
+from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.reader import read_field
+from nrc_data.contract.records import camera_json
 from nrc_data.datasets.preview import warp_source_to_target
 from nrc_data.datasets.shard import FrameIndex, ShardConfig, shard, write_shards
 from nrc_data.geometry.camera import pose_from_heading

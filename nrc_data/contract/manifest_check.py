@@ -15,7 +15,7 @@ from collections import Counter
 import numpy as np
 import pyarrow as pa
 
-from .frames import scene_ranges
+from nrc_data.contract.manifest import scene_ranges
 
 PLAN_COUNTS = ("candidates", "after_angle_filter", "after_covisibility_filter")  # pair counts that are not splits
 MAP_FIELDS = ("depth", "inst")

@@ -11,7 +11,7 @@ import hashlib
 import shutil
 from pathlib import Path
 
-from nrc_data.contract.frames import FrameStore
+from nrc_data.contract.writer import FrameStore
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import atomic_path
 from nrc_data.run.lock import output_lock

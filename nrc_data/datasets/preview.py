@@ -13,16 +13,10 @@ import cv2
 import numpy as np
 import pyarrow.compute as pc
 
-from nrc_data.contract.frames import (
-    DEPTH_SCALE,
-    FrameReader,
-    check_image_name,
-    decode_png16,
-    decode_rgb,
-    encode_image_as,
-    load_index,
-    load_manifest,
-)
+from nrc_data.contract.codecs import check_image_name, decode_png16, decode_rgb, encode_image_as
+from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth, project_points
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic

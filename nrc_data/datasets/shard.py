@@ -31,7 +31,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.frames import FrameReader, camera_json, decode_png16, load_index, load_manifest
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.reader import FrameReader
+from nrc_data.contract.records import camera_json
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.camera import rigid_mask
 from nrc_data.geometry.pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes

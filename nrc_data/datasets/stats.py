@@ -12,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from nrc_data.contract.frames import decode_png16, load_index, load_manifest, read_field
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures
+from nrc_data.contract.reader import read_field
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:

@@ -18,7 +18,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.frames import decode_png16, decode_rgb, frame_key, load_manifest
+from nrc_data.contract.codecs import decode_png16, decode_rgb
+from nrc_data.contract.fields import frame_key
+from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask

@@ -9,12 +9,11 @@ from typing import Callable
 
 import numpy as np
 
-from nrc_data.contract.frames import decode_png16
+from nrc_data.contract.codecs import decode_image, decode_png16
 
 from .loader import (
     PREFETCH_FACTOR,
     LoaderConfig,
-    decode_image,
     decode_into_slabs,
     decode_pair,
     make_loader,

@@ -36,19 +36,12 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 import orjson
-import simplejpeg
 import torch
 import webdataset as wds
 
-from nrc_data.contract.frames import (
-    DEPTH_SCALE,
-    ImageShapeError,
-    check_shape,
-    decode_png16,
-    decode_rgb,
-    into_buffer,
-    load_manifest,
-)
+from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
+from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.tar import TarFormatError, count_samples, iter_samples_in
 from nrc_data.geometry.camera import pixel_rays
 from nrc_data.run.errors import DatasetError
@@ -226,24 +219,6 @@ def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, st
         if lo < hi:
             yield from itertools.islice(read_samples([url]), lo, hi)
         first += n
-
-
-def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
-    """Encoded RGB to (H, W, 3) uint8: JPEG with simplejpeg (the fastest decoder measured here),
-    anything else with OpenCV; into ``out`` (H, W, 3) uint8 when given (ImageShapeError if
-    the image has another shape)."""
-    if data[:2] != b"\xff\xd8":
-        return into_buffer(decode_rgb(data), out)
-    try:
-        img = simplejpeg.decode_jpeg(data, colorspace="RGB", buffer=out)
-    except ValueError:
-        if out is not None:  # too large for ``out``, or corrupt (then this raises ValueError)
-            img = simplejpeg.decode_jpeg(data, colorspace="RGB")
-            raise ImageShapeError(img.shape, out.shape) from None
-        raise
-    if out is not None:  # a smaller image is decoded into the start of ``out``
-        check_shape(img.shape, out)
-    return img
 
 
 CAMERA_FIELDS = {"K_src": (3, 3), "K_tgt": (3, 3), "src_cam2world": (4, 4), "tgt_cam2world": (4, 4)}

@@ -18,7 +18,7 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from nrc_data.contract.frames import DEPTH_SCALE
+from nrc_data.contract.fields import DEPTH_SCALE
 from nrc_data.run.errors import DatasetError
 
 IMAGE_FIELDS = ("src", "tgt")

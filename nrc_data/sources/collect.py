@@ -13,7 +13,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore
+from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.records import Frame
+from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
 from nrc_data.run.executor import ExecutorConfig, open_executor, tally
 from nrc_data.run.lock import output_lock

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nrc_data.contract.frames import FrameReader, load_index, load_manifest, scene_ranges
+from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
+from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import GL_TO_CV
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic

@@ -10,7 +10,10 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameStore, depth_range_loss
+from nrc_data.contract.codecs import depth_range_loss
+from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.records import Frame
+from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.lock import output_lock

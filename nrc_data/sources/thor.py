@@ -20,7 +20,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from nrc_data.contract.frames import DEPTH_SCALE, Frame, FrameReader, FrameStore
+from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.reader import FrameReader
+from nrc_data.contract.records import Frame
+from nrc_data.contract.writer import FrameStore
 from nrc_data.run.executor import ExecutorConfig, open_executor, tally
 from nrc_data.run.lock import output_lock
 from nrc_data.sim.objects import CLASS_IDS

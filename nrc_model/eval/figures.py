@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nrc_data.contract.frames import check_image_name, encode_image_as
+from nrc_data.contract.codecs import check_image_name, encode_image_as
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 from nrc_model.eval.codes import frames_with_codes, load_model

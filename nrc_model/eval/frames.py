@@ -10,7 +10,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.frames import FrameReader, decode_png16, decode_rgb, load_index, load_manifest
+from nrc_data.contract.codecs import decode_png16, decode_rgb
+from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.reader import FrameReader
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file
 

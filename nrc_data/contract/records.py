@@ -1,0 +1,99 @@
+"""Frames and their records: the ``Frame`` every source yields and every reader returns, its
+encoding into tar fields, and its row in the Parquet index."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from . import schemas
+from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
+from .fields import frame_key
+
+
+@dataclass
+class Frame:
+    """One rendered or imported frame.
+
+
+    rgb (H, W, 3) uint8 RGB; depth (H, W) float32 z-depth in metres, 0 = invalid, or None;
+    inst (H, W) uint16 instance ids, 0 = void, or None; record: the frame's json field.
+    """
+
+
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    inst: np.ndarray | None
+    record: dict
+
+
+def dumps_record(record: dict) -> bytes:
+    return dumps_json_value(record)
+
+
+def camera_json(raw: bytes) -> tuple[bytes, bytes]:
+    """The JSON text of a frame record's ``K`` and ``cam2world``, cut out of the record
+    without parsing it: the sharder's hot path, where parsing every frame's record (its floats
+    and its instances) and formatting the floats again cost ~15% of writing pairs. Records our
+    writer did not lay out (no single ``"K":[[`` ... ``]]``) are parsed. ValueError for
+    non-finite values (which strict JSON readers, the loader's included, refuse)."""
+    fragments = []
+    for marker in (b'"K":[[', b'"cam2world":[['):
+        start = raw.find(marker)
+        end = raw.find(b"]]", start)
+        if start < 0 or end < 0 or raw.find(marker, start + 1) >= 0:
+            record = json.loads(raw)
+            fragments = [dumps_json_value(record["K"]), dumps_json_value(record["cam2world"])]
+            break
+        fragments.append(raw[start + len(marker) - 2:end + 2])
+    if any(b"N" in f or b"I" in f for f in fragments):  # NaN, Infinity: json.dumps writes them so
+        raise ValueError("K or cam2world holds a non-finite value")
+    return fragments[0], fragments[1]
+
+
+def dumps_json_value(value) -> bytes:
+    return json.dumps(value, separators=(",", ":")).encode()
+
+
+def encode_frame(frame: Frame, jpeg_quality: int = 90) -> list[tuple[str, bytes]]:
+    """The tar fields of one frame sample, in their order in the shard."""
+    fields = [("rgb.jpg", encode_rgb_jpeg(frame.rgb, jpeg_quality))]
+    if frame.depth is not None:
+        fields.append(("depth.png", encode_png16(depth_to_png16(frame.depth))))
+    if frame.inst is not None:
+        fields.append(("inst.png", encode_png16(frame.inst)))
+    fields.append(("json", dumps_record(frame.record)))
+    return fields
+
+
+def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> dict:
+    """One frames.parquet row; ``offsets`` maps a field name ("rgb.jpg", ...) to (offset, size)."""
+    K = record["K"]
+    rgb_name = next(name for name in offsets if name.startswith("rgb."))
+    row = {
+        "key": frame_key(record["scene"], record["video"], record["t"]),
+        "scene": record["scene"],
+        "video": record["video"],
+        "t": record["t"],
+        "action": record["action"],
+        "width": record["width"],
+        "height": record["height"],
+        "fx": K[0][0],
+        "fy": K[1][1],
+        "cx": K[0][2],
+        "cy": K[1][2],
+        "cam2world": [v for r in record["cam2world"] for v in r],
+        "shard": shard,
+        "rgb_name": rgb_name,
+    }
+    for field, name in (("rgb", rgb_name), ("depth", "depth.png"), ("inst", "inst.png"), ("json", "json")):
+        offset, size = offsets.get(name, (None, None))
+        row[f"{field}_offset"], row[f"{field}_size"] = offset, size
+    return row
+
+
+def rows_to_table(rows: list[dict]) -> pa.Table:
+    return pa.Table.from_pylist(rows, schema=schemas.index_schema("frames"))

@@ -1,0 +1,144 @@
+"""The frame store: a frame dataset directory of the contract, written one shard per scene.
+
+```
+DATA/manifest.json              kind "frames": generator, counts, shards with sha256
+DATA/frames.parquet             one row per frame, with each field's offset inside its tar
+DATA/frames/frames-000007.tar   one shard per scene, the samples of each video in order
+DATA/parts/frames/frames-000007.parquet  the shard's index rows and checksum (for resume and merge)
+DATA/parts/generator.json       the configuration every shard of DATA was made with
+```
+
+Shards and parts are written by ``store.ShardStore`` (part first, both atomically), so a run
+killed at any moment leaves complete shards or none. ``finalize`` derives frames.parquet and the manifest from
+the parts, so they depend only on which shards exist, never on how or where they were made.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from nrc_data.run.errors import DatasetError
+from nrc_data.run.fileio import write_json_atomic
+
+from . import schemas
+from .fields import frame_key, shard_name
+from .manifest import scene_ranges
+from .records import Frame, encode_frame, index_row, rows_to_table
+from .store import ShardStore
+
+
+class FrameStore:
+    """A frame dataset directory being written, one shard per scene."""
+
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.shards = ShardStore(self.root, "frames")
+        self.frames_dir = self.root / "frames"
+
+
+    @staticmethod
+    def shard_rel(scene: int) -> str:
+        return f"frames/{shard_name(scene)}.tar"
+
+
+    def shard_path(self, scene: int) -> Path:
+        return self.shards.path(self.shard_rel(scene))
+
+
+    def part_path(self, scene: int) -> Path:
+        return self.shards.part_path(self.shard_rel(scene))
+
+
+    @property
+    def generator_path(self) -> Path:
+        return self.root / "parts" / "generator.json"
+
+
+    def read_generator(self) -> dict | None:
+        if not self.generator_path.is_file():
+            return None
+        return json.loads(self.generator_path.read_text())
+
+
+    def claim(self, generator: dict) -> None:
+        """Tie this directory to ``generator``; DatasetError if it holds another's frames. A
+        claim with no finished shard yet (a run that failed early) is simply replaced."""
+        existing = self.read_generator()
+        if existing is None:
+            if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
+                raise DatasetError(f"{self.root}: holds frames without {self.generator_path.name}; use another --out")
+        elif existing != generator and (self.completed_scenes() or (self.root / "manifest.json").exists()):
+            diff = sorted(k for k in set(existing) | set(generator) if existing.get(k) != generator.get(k))
+            raise DatasetError(
+                f"{self.root}: holds a dataset made with other arguments (differs in {', '.join(diff)}); "
+                "use another --out or the same arguments"
+            )
+        if existing != generator:
+            write_json_atomic(self.generator_path, generator)
+
+
+    def completed_scenes(self) -> list[int]:
+        scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))
+        return sorted(s for s in scenes if self.shards.is_complete(self.shard_rel(s)))
+
+
+    def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
+        """Write one scene's frames as a shard and its part; return the shard entry."""
+        rel = self.shard_rel(scene)
+        records = []
+
+
+        def samples():
+            for frame in frames:
+                r = frame.record
+                records.append(r)
+                yield frame_key(r["scene"], r["video"], r["t"]), encode_frame(frame, jpeg_quality)
+
+
+        def make_index(spans):
+            return rows_to_table([index_row(r, rel, offsets) for r, offsets in zip(records, spans)])
+
+
+        return self.shards.write_shard(rel, samples(), make_index)
+
+
+    def read_part(self, scene: int) -> tuple[pa.Table, dict]:
+        return self.shards.read_part(self.shard_rel(scene))
+
+
+    def finalize(self, classes: dict[str, str]) -> dict:
+        """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
+        scenes = self.completed_scenes()
+        shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], "frames.parquet")
+        videos = _count_videos(self.root / index["path"])
+        manifest = {
+            "kind": "frames",
+            "schema_version": 1,
+            "generator": self.read_generator(),
+            "scene_ranges": scene_ranges(scenes),
+            "counts": {"scenes": len(scenes), "videos": videos, "frames": index["rows"]},
+            "classes": classes,
+            "index": index,
+            "shards": shards,
+        }
+        schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
+        write_json_atomic(self.root / "manifest.json", manifest)
+        return manifest
+
+
+def _count_videos(index_path: Path) -> int:
+    """Distinct (scene, video) in an index, read one row group (one shard's part) at a time:
+    memory does not grow with the dataset (every row's ids as Python objects took ~40 B each)."""
+    index, videos = pq.ParquetFile(index_path), set()
+    for group in range(index.num_row_groups):
+        ids = index.read_row_group(group, columns=["scene", "video"])
+        key = ids.column("scene").to_numpy().astype(np.int64) * 1000 + ids.column("video").to_numpy()
+        videos.update(np.unique(key).tolist())
+    return len(videos)
