@@ -92,7 +92,6 @@ def decode_png16(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     """16-bit PNG bytes to (H, W) uint16, without the 8-bit conversion of generic decoders;
     into ``out`` (H, W) uint16 when given (ValueError if its shape differs).
 
-
     The PNGs this project writes (grey, 16 bits, rows unfiltered) are inflated with zlib and
     byte-swapped by numpy straight into the output: 1.3x faster than OpenCV, whose libpng swaps
     in a pass of its own (the loader's largest cost after JPEG). Others go to OpenCV."""
@@ -177,7 +176,6 @@ def into_buffer(img: np.ndarray, out: np.ndarray | None) -> np.ndarray:
 
 class ImageShapeError(ValueError):
     """An image of another shape than the buffer it is decoded into."""
-
 
     def __init__(self, shape: tuple, expected: tuple):
         super().__init__(f"image of shape {tuple(shape)}, expected {tuple(expected)}")

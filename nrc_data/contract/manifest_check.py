@@ -15,10 +15,10 @@ from collections import Counter
 import numpy as np
 import pyarrow as pa
 
-from nrc_data.contract.manifest import scene_ranges
+from .fields import MAPS
+from .manifest import scene_ranges
 
 PLAN_COUNTS = ("candidates", "after_angle_filter", "after_covisibility_filter")  # pair counts that are not splits
-MAP_FIELDS = ("depth", "inst")
 
 
 def _ints(table: pa.Table, column: str) -> np.ndarray:
@@ -34,7 +34,7 @@ class IndexFigures:
         self.split_pairs: Counter = Counter()  # pairs: split -> pairs
         self.split_scenes: dict[str, set[int]] = {}  # pairs: split -> the scenes its pairs come from
         self.extreme: dict[str, tuple[float, str]] = {}  # pairs: check -> (its worst value, that pair's key)
-        self.maps: dict[str, set[bool]] = {f: set() for f in MAP_FIELDS}  # pairs: does a row hold the field?
+        self.maps: dict[str, set[bool]] = {f: set() for f in MAPS}  # pairs: does a row hold the field?
         self.contradictions: dict[str, str] = {}  # frames: setting -> the first row contradicting it
         self.complete = False  # set by the reader once every row of the index was added
 
@@ -87,7 +87,7 @@ class IndexFigures:
         self._extreme("gap", np.abs(_ints(table, "src_t") - _ints(table, "tgt_t")), key, max)
         self._extreme("angle", table.column("angle_deg").to_numpy(), key, max)
         self._extreme("covisibility", table.column("covisibility").fill_null(-1.0).to_numpy(), key, min)
-        for field in MAP_FIELDS:
+        for field in MAPS:
             nulls = table.column(f"src_{field}_offset").null_count
             if nulls < table.num_rows:
                 self.maps[field].add(True)  # a pair holds the field
@@ -196,7 +196,7 @@ def _config_problems(config: dict, figures: IndexFigures, where: str) -> list[st
     if config["min_covisibility"] is not None and covis < config["min_covisibility"]:
         problems.append(f"{where}: config.min_covisibility is {config['min_covisibility']} but pair {covis_key} has "
                         f"covisibility {covis if covis >= 0 else None}")
-    for field in MAP_FIELDS:
+    for field in MAPS:
         held = figures.maps[field] == {True}  # every pair holds it
         if held != (field in config["fields"]):
             problems.append(f"{where}: config.fields is {config['fields']} but the shards "

@@ -11,11 +11,9 @@ from nrc_data.run.errors import DatasetError
 class FrameReader:
     """Reads fields of indexed frames by offset, one ``pread`` each, keeping shards open."""
 
-
     def __init__(self, root: Path):
         self.root = Path(root)
         self._fds: dict[str, int] = {}
-
 
     def read(self, row: dict, field: str) -> bytes:
         """The bytes of one field ("rgb", "depth", "inst", "json") of an index row."""
@@ -23,7 +21,6 @@ class FrameReader:
         if offset is None:
             raise KeyError(f"frame {row['key']} has no {field} field")
         return self.read_span(row["shard"], offset, size)
-
 
     def read_span(self, shard: str, offset: int, size: int) -> bytes:
         """``size`` bytes at ``offset`` of the shard at relative path ``shard``."""
@@ -35,16 +32,13 @@ class FrameReader:
             raise DatasetError(f"{self.root / shard}: truncated reading {size} bytes at {offset}")
         return data
 
-
     def close(self) -> None:
         for fd in self._fds.values():
             os.close(fd)
         self._fds.clear()
 
-
     def __enter__(self):
         return self
-
 
     def __exit__(self, *exc):
         self.close()

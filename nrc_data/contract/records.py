@@ -11,18 +11,16 @@ import pyarrow as pa
 
 from . import schemas
 from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
-from .fields import frame_key
+from .fields import DEPTH, FIELDS, INST, MAPS, RECORD, RGB, frame_key
 
 
 @dataclass
 class Frame:
     """One rendered or imported frame.
 
-
     rgb (H, W, 3) uint8 RGB; depth (H, W) float32 z-depth in metres, 0 = invalid, or None;
     inst (H, W) uint16 instance ids, 0 = void, or None; record: the frame's json field.
     """
-
 
     rgb: np.ndarray
     depth: np.ndarray | None
@@ -59,20 +57,20 @@ def dumps_json_value(value) -> bytes:
 
 
 def encode_frame(frame: Frame, jpeg_quality: int = 90) -> list[tuple[str, bytes]]:
-    """The tar fields of one frame sample, in their order in the shard."""
-    fields = [("rgb.jpg", encode_rgb_jpeg(frame.rgb, jpeg_quality))]
+    """The tar members of one frame sample, in their order in the shard."""
+    members = [(RGB.members()[0], encode_rgb_jpeg(frame.rgb, jpeg_quality))]
     if frame.depth is not None:
-        fields.append(("depth.png", encode_png16(depth_to_png16(frame.depth))))
+        members.append((DEPTH.members()[0], encode_png16(depth_to_png16(frame.depth))))
     if frame.inst is not None:
-        fields.append(("inst.png", encode_png16(frame.inst)))
-    fields.append(("json", dumps_record(frame.record)))
-    return fields
+        members.append((INST.members()[0], encode_png16(frame.inst)))
+    members.append((RECORD, dumps_record(frame.record)))
+    return members
 
 
 def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> dict:
-    """One frames.parquet row; ``offsets`` maps a field name ("rgb.jpg", ...) to (offset, size)."""
+    """One frames.parquet row; ``offsets`` maps a member name ("rgb.jpg", ...) to (offset, size)."""
     K = record["K"]
-    rgb_name = next(name for name in offsets if name.startswith("rgb."))
+    rgb_name = next(name for name in offsets if name in RGB.members())
     row = {
         "key": frame_key(record["scene"], record["video"], record["t"]),
         "scene": record["scene"],
@@ -89,9 +87,10 @@ def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> 
         "shard": shard,
         "rgb_name": rgb_name,
     }
-    for field, name in (("rgb", rgb_name), ("depth", "depth.png"), ("inst", "inst.png"), ("json", "json")):
-        offset, size = offsets.get(name, (None, None))
-        row[f"{field}_offset"], row[f"{field}_size"] = offset, size
+    members = {RGB.name: rgb_name, **{name: FIELDS[name].members()[0] for name in MAPS}, RECORD: RECORD}
+    for column, member in members.items():
+        offset, size = offsets.get(member, (None, None))
+        row[f"{column}_offset"], row[f"{column}_size"] = offset, size
     return row
 
 

@@ -27,7 +27,7 @@ from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_json_atomic
 
 from . import schemas
-from .fields import frame_key, shard_name
+from .fields import SCHEMA_VERSION, frame_key, shard_name
 from .manifest import scene_ranges
 from .records import Frame, encode_frame, index_row, rows_to_table
 from .store import ShardStore
@@ -36,36 +36,29 @@ from .store import ShardStore
 class FrameStore:
     """A frame dataset directory being written, one shard per scene."""
 
-
     def __init__(self, root: Path):
         self.root = Path(root)
         self.shards = ShardStore(self.root, "frames")
         self.frames_dir = self.root / "frames"
 
-
     @staticmethod
     def shard_rel(scene: int) -> str:
         return f"frames/{shard_name(scene)}.tar"
 
-
     def shard_path(self, scene: int) -> Path:
         return self.shards.path(self.shard_rel(scene))
 
-
     def part_path(self, scene: int) -> Path:
         return self.shards.part_path(self.shard_rel(scene))
-
 
     @property
     def generator_path(self) -> Path:
         return self.root / "parts" / "generator.json"
 
-
     def read_generator(self) -> dict | None:
         if not self.generator_path.is_file():
             return None
         return json.loads(self.generator_path.read_text())
-
 
     def claim(self, generator: dict) -> None:
         """Tie this directory to ``generator``; DatasetError if it holds another's frames. A
@@ -83,17 +76,14 @@ class FrameStore:
         if existing != generator:
             write_json_atomic(self.generator_path, generator)
 
-
     def completed_scenes(self) -> list[int]:
         scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))
         return sorted(s for s in scenes if self.shards.is_complete(self.shard_rel(s)))
-
 
     def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
         """Write one scene's frames as a shard and its part; return the shard entry."""
         rel = self.shard_rel(scene)
         records = []
-
 
         def samples():
             for frame in frames:
@@ -101,17 +91,13 @@ class FrameStore:
                 records.append(r)
                 yield frame_key(r["scene"], r["video"], r["t"]), encode_frame(frame, jpeg_quality)
 
-
         def make_index(spans):
             return rows_to_table([index_row(r, rel, offsets) for r, offsets in zip(records, spans)])
 
-
         return self.shards.write_shard(rel, samples(), make_index)
-
 
     def read_part(self, scene: int) -> tuple[pa.Table, dict]:
         return self.shards.read_part(self.shard_rel(scene))
-
 
     def finalize(self, classes: dict[str, str]) -> dict:
         """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
@@ -120,7 +106,7 @@ class FrameStore:
         videos = _count_videos(self.root / index["path"])
         manifest = {
             "kind": "frames",
-            "schema_version": 1,
+            "schema_version": SCHEMA_VERSION,
             "generator": self.read_generator(),
             "scene_ranges": scene_ranges(scenes),
             "counts": {"scenes": len(scenes), "videos": videos, "frames": index["rows"]},

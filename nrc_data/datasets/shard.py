@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
 from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.fields import DEPTH, FIELDS, INST, PAIR_FIELDS, RECORD, RGB, SCHEMA_VERSION, SIDES, pair_key
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import camera_json
@@ -43,7 +44,6 @@ from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_
 from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock
 
-FIELD_CHOICES = ("rgb", "depth", "inst")
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -82,10 +82,10 @@ class ShardConfig:
         if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
             raise ValueError(f"--min-covisibility must be in [0, 1], got {self.min_covisibility}")
         if self.fields is not None:
-            unknown = [f for f in self.fields if f not in FIELD_CHOICES]
+            unknown = [f for f in self.fields if f not in FIELDS]
             if unknown:
-                raise ValueError(f"--fields: unknown field {unknown[0]!r} (choose from {', '.join(FIELD_CHOICES)})")
-            if "rgb" not in self.fields:
+                raise ValueError(f"--fields: unknown field {unknown[0]!r} (choose from {', '.join(FIELDS)})")
+            if RGB.name not in self.fields:
                 raise ValueError("--fields must include rgb")
 
     def record(self, fields: list[str]) -> dict:
@@ -287,10 +287,8 @@ def order_pairs(plan: dict, splits: dict[str, list[int]], cfg: ShardConfig) -> p
 
 # --- 4. write ----------------------------------------------------------------------------------
 
-_MEMBERS = (("rgb", "src", "tgt"), ("depth", "src_depth", "tgt_depth"), ("inst", "src_inst", "tgt_inst"))
-
-
-PAIR_COLUMNS = ("src", "tgt", "src_depth", "tgt_depth", "src_inst", "tgt_inst", "json")
+# The pair index's columns that point into a shard (each has _offset and _size).
+PAIR_COLUMNS = (*PAIR_FIELDS, RECORD)
 
 
 def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, src: dict[str, list],
@@ -301,7 +299,7 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
     each pair's source and target. Columns, not row dicts: this loop is the sharder's hot path.
     """
     plan = pairs.to_pydict()
-    keys = [f"p{i:09d}" for i in plan["pair_id"]]
+    keys = [pair_key(i) for i in plan["pair_id"]]
     with FrameReader(Path(data_root)) as reader:
         def cameras(frames: dict, i: int) -> tuple[bytes, bytes]:
             try:
@@ -310,17 +308,18 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
                 raise DatasetError(f"{Path(data_root) / frames['shard'][i]}: frame {frames['key'][i]}: bad record ({e})") from None
 
         spans_of = {side: [(frames[f"{f}_offset"], frames[f"{f}_size"]) for f in fields] for side, frames in (("src", src), ("tgt", tgt))}
-        suffixes = [f"_{f}.png" for f in fields[1:]]  # rgb first: its extension comes from the frame
+        # rgb first: its extension is the frame's; the maps' members are named as the table says
+        map_members = {side: [FIELDS[f].pair_members(side)[0] for f in fields[1:]] for side in SIDES}
 
         def members(side: str, frames: dict, i: int) -> list[tuple[str, bytes]]:
             shard = frames["shard"][i]
-            names = [side + frames["rgb_name"][i][3:]] + [side + suffix for suffix in suffixes]
+            names = [side + frames["rgb_name"][i][len(RGB.name):]] + map_members[side]
             return [(name, reader.read_span(shard, offsets[i], sizes[i])) for name, (offsets, sizes) in zip(names, spans_of[side])]
 
         def samples():
             for i, key in enumerate(keys):
                 record = orjson.dumps({
-                    "schema_version": 1, "pair_id": plan["pair_id"][i], "scene": plan["scene"][i],
+                    "schema_version": SCHEMA_VERSION, "pair_id": plan["pair_id"][i], "scene": plan["scene"][i],
                     "video": plan["video"][i], "src_t": src["t"][i], "tgt_t": tgt["t"][i],
                     "src_key": src["key"][i], "tgt_key": tgt["key"][i],
                     "angle_deg": plan["angle_deg"][i], "baseline_m": plan["baseline_m"][i],
@@ -330,7 +329,7 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
                 (k_src, pose_src), (k_tgt, pose_tgt) = cameras(src, i), cameras(tgt, i)
                 record = b"".join((record[:-1], b',"K_src":', k_src, b',"K_tgt":', k_tgt, b',"src_cam2world":',
                                    pose_src, b',"tgt_cam2world":', pose_tgt, b"}"))
-                yield key, members("src", src, i) + members("tgt", tgt, i) + [("json", record)]
+                yield key, members("src", src, i) + members("tgt", tgt, i) + [(RECORD, record)]
 
         def make_index(spans):
             columns = {"key": keys, **{c: plan[c] for c in ("pair_id", "split", "scene", "video")},
@@ -405,7 +404,7 @@ def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: Fr
     counts = {"pairs": ordered.num_rows, **{name: int((split_col == name).sum()) for name in splits}}
     counts.update(_plan_counts(out))
     manifest = {
-        "kind": "pairs", "schema_version": 1,
+        "kind": "pairs", "schema_version": SCHEMA_VERSION,
         "source": {"manifest_sha256": sha256_file(data_root / "manifest.json"), "path": str(data_root)},
         "config": config, "splits": splits, "counts": counts, "index": index_entry, "shards": entries,
     }
@@ -415,15 +414,15 @@ def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: Fr
 
 
 def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
-    available = {"rgb": True, "depth": index.has_depth, "inst": index.has_inst}
+    available = {RGB.name: True, DEPTH.name: index.has_depth, INST.name: index.has_inst}
     if cfg.min_covisibility is not None and not index.has_depth:
         raise ValueError(f"--min-covisibility needs depth, and {data_root} has no depth maps")
     if cfg.fields is None:
-        return [f for f in FIELD_CHOICES if available[f]]
+        return [f for f in FIELDS if available[f]]
     for f in cfg.fields:
         if not available[f]:
             raise ValueError(f"--fields {f}: {data_root} has no {f} maps")
-    return [f for f in FIELD_CHOICES if f in cfg.fields]
+    return [f for f in FIELDS if f in cfg.fields]
 
 
 def _claim(out: Path, config: dict, source_sha: str) -> None:

@@ -19,7 +19,18 @@ import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
 from nrc_data.contract.codecs import decode_png16, decode_rgb
-from nrc_data.contract.fields import frame_key
+from nrc_data.contract.fields import (
+    FIELDS,
+    INST,
+    PAIR_IMAGES,
+    RECORD,
+    RGB,
+    SIDES,
+    frame_key,
+    frame_members,
+    pair_key,
+    pair_members,
+)
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
@@ -27,9 +38,7 @@ from nrc_data.geometry.camera import check_pinhole, rigid_mask
 from nrc_data.run.executor import LocalExecutor
 from nrc_data.run.fileio import sha256_file
 
-FRAME_FIELDS = {"rgb.jpg", "rgb.png", "depth.png", "inst.png", "json"}
-PAIR_FIELDS = {"src.jpg", "src.png", "tgt.jpg", "tgt.png", "src_depth.png", "tgt_depth.png",
-               "src_inst.png", "tgt_inst.png", "json"}
+FRAME_MEMBERS, PAIR_MEMBERS = frame_members(), pair_members()
 
 
 @dataclass
@@ -194,10 +203,10 @@ def _read_record(f, where: str, members: dict, schema: str) -> tuple[dict | None
 
 
 def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
-    unknown = set(members) - FRAME_FIELDS
+    unknown = set(members) - FRAME_MEMBERS
     if unknown:
         return [f"{where}: unknown fields {sorted(unknown)}"]
-    if "json" not in members or not ({"rgb.jpg", "rgb.png"} & set(members)):
+    if RECORD not in members or not (set(RGB.members()) & set(members)):
         return [f"{where}: lacks its rgb or json field"]
     record, problems = _read_record(f, where, members, "frame")
     if record is None:
@@ -219,24 +228,22 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
     except ValueError as e:
         return [f"{where}: record's K: {e}"]
     if decode:
-        rgb = "rgb.jpg" if "rgb.jpg" in members else "rgb.png"
-        return _check_images(f, where, members, [rgb, "depth.png", "inst.png"], (record["height"], record["width"]),
-                             record["instances"])
+        names = [m for f in FIELDS.values() for m in f.members()]
+        return _check_images(f, where, members, names, (record["height"], record["width"]), record["instances"])
     return []
 
 
 def _check_pair_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
-    unknown = set(members) - PAIR_FIELDS
+    unknown = set(members) - PAIR_MEMBERS
     if unknown:
         return [f"{where}: unknown fields {sorted(unknown)}"]
-    src = next((m for m in ("src.jpg", "src.png") if m in members), None)
-    tgt = next((m for m in ("tgt.jpg", "tgt.png") if m in members), None)
-    if "json" not in members or src is None or tgt is None:
+    src, tgt = (next((m for m in RGB.pair_members(side) if m in members), None) for side in SIDES)
+    if RECORD not in members or src is None or tgt is None:
         return [f"{where}: lacks its src, tgt or json field"]
     record, problems = _read_record(f, where, members, "pair")
     if record is None:
         return problems
-    if f"p{record['pair_id']:09d}" != key:
+    if pair_key(record["pair_id"]) != key:
         return [f"{where}: record's pair_id {record['pair_id']} disagrees with the key"]
     if shard.split("/")[0] != record["split"]:
         return [f"{where}: record's split {record['split']!r} but the shard lies in {shard.split('/')[0]}/"]
@@ -244,7 +251,8 @@ def _check_pair_sample(f, where: str, key: str, members: dict, row: dict, shard:
         return [f"{where}: index row's frames or split differ from the record"]
     if decode:
         shape = decode_rgb(_read(f, members[src])).shape[:2]
-        return _check_images(f, where, members, [src, tgt, "src_depth.png", "tgt_depth.png", "src_inst.png", "tgt_inst.png"], shape, None)
+        names = [m for f in FIELDS.values() for side in SIDES for m in f.pair_members(side)]
+        return _check_images(f, where, members, names, shape, None)
     return []
 
 
@@ -276,10 +284,10 @@ def _check_images(f, where: str, members: dict, names: list[str], shape: tuple[i
             if name not in members:
                 continue
             data = _read(f, members[name])
-            image = decode_png16(data) if name.endswith("depth.png") or name.endswith("inst.png") else decode_rgb(data)
+            image = decode_rgb(data) if name.split(".")[0] in PAIR_IMAGES + (RGB.name,) else decode_png16(data)
             if image.shape[:2] != shape:
                 return [f"{where}: {name} is {image.shape[1]}x{image.shape[0]}, expected {shape[1]}x{shape[0]}"]
-            if name == "inst.png" and instances is not None:
+            if name in INST.members() and instances is not None:
                 if set(np.unique(image).tolist()) - {0} != {int(k) for k in instances}:
                     return [f"{where}: inst.png's instance ids differ from the record's instances"]
     except ValueError as e:

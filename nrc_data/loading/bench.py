@@ -10,6 +10,7 @@ from typing import Callable
 import numpy as np
 
 from nrc_data.contract.codecs import decode_image, decode_png16
+from nrc_data.contract.fields import PAIR_FIELDS, PAIR_IMAGES
 
 from .loader import (
     PREFETCH_FACTOR,
@@ -20,7 +21,7 @@ from .loader import (
     read_samples,
     resolve_shards,
 )
-from .slabs import IMAGE_FIELDS, MAP_FIELDS, SlabRing, convert_slab
+from .slabs import SlabRing, convert_slab
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
@@ -49,8 +50,8 @@ def decode_limit_pairs_per_s(shards, pairs: int, batch_size: int | None = None) 
     stream = read_samples(urls * (pairs // 10 + 1))
     while len(samples) < pairs:
         samples.append(next(stream))
-    names = [(name, decode_image if name in IMAGE_FIELDS else decode_png16, (f"{name}.jpg", f"{name}.png"))
-             for name in (*IMAGE_FIELDS, *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])]
+    names = [(name, decode_image if name in PAIR_IMAGES else decode_png16, (f"{name}.jpg", f"{name}.png"))
+             for name in PAIR_FIELDS]
     ring = []
     if batch_size:
         first = decode_pair(samples[0])

@@ -40,22 +40,13 @@ import torch
 import webdataset as wds
 
 from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
-from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.tar import TarFormatError, count_samples, iter_samples_in
 from nrc_data.geometry.camera import pixel_rays
 from nrc_data.run.errors import DatasetError
 
-from .slabs import (
-    IMAGE_FIELDS,
-    MAP_FIELDS,
-    SlabReader,
-    SlabRing,
-    convert_slab,
-    expand_compact,
-    mixed_sizes_error,
-    store_row,
-)
+from .slabs import SlabReader, SlabRing, convert_slab, expand_compact, mixed_sizes_error, store_row
 
 __all__ = ["expand_compact", "make_loader", "resolve_shards"]  # expand_compact: see slabs.py
 
@@ -221,10 +212,9 @@ def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, st
         first += n
 
 
-CAMERA_FIELDS = {"K_src": (3, 3), "K_tgt": (3, 3), "src_cam2world": (4, 4), "tgt_cam2world": (4, 4)}
-DECODED_FIELDS = (*IMAGE_FIELDS, *MAP_FIELDS["depth"], *MAP_FIELDS["inst"], *CAMERA_FIELDS)  # by decode_pair
-_MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name)
-                 for name in (*IMAGE_FIELDS, "json", *MAP_FIELDS["depth"], *MAP_FIELDS["inst"])}
+DECODED_FIELDS = (*PAIR_FIELDS, *PAIR_CAMERAS)  # by decode_pair
+# A field's member may carry any image extension, or none (plain WebDataset tars made elsewhere).
+_MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name) for name in (*PAIR_FIELDS, RECORD)}
 
 
 def _field(sample: dict, name: str, required: bool) -> bytes | None:
@@ -244,21 +234,21 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
 
     With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
     its arrays (MixedSizes if an image or map has another shape)."""
-    images = [_field(sample, name, required=True) for name in IMAGE_FIELDS]
-    text = _field(sample, "json", required=True)
+    images = [_field(sample, name, required=True) for name in PAIR_IMAGES]
+    text = _field(sample, RECORD, required=True)
     out = out or {}
     pair = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
     name = ""
     try:
         record = orjson.loads(text)
-        for name, data in zip(IMAGE_FIELDS, images):
+        for name, data in zip(PAIR_IMAGES, images):
             pair[name] = decode_image(data, out.get(name))
         for m in maps:
-            for name in MAP_FIELDS[m]:
+            for name in PAIR_MAPS[m]:
                 data = _field(sample, name, required=False)
                 if data is not None:
                     pair[name] = decode_png16(data, out.get(name))
-        for name, shape in CAMERA_FIELDS.items():
+        for name, shape in PAIR_CAMERAS.items():
             pair[name] = value = np.array(record[name], np.float32)
             if value.shape != shape:
                 raise ValueError(f"{name} of shape {value.shape}, not {shape}")
@@ -367,9 +357,9 @@ class LoaderConfig:
             raise ValueError(f"epoch_pairs must be at least 1, got {self.epoch_pairs}")
         if self.rays is not None and self.rays < 1:
             raise ValueError(f"rays must be at least 1, got {self.rays}")
-        unknown = set(self.maps) - set(MAP_FIELDS)
+        unknown = set(self.maps) - set(PAIR_MAPS)
         if unknown:
-            raise ValueError(f"unknown maps {sorted(unknown)} (choose from {', '.join(MAP_FIELDS)})")
+            raise ValueError(f"unknown maps {sorted(unknown)} (choose from {', '.join(PAIR_MAPS)})")
 
 
 def _share(n: int, i: int, parts: int) -> range:

@@ -18,12 +18,8 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.fields import DEPTH_SCALE, PAIR_IMAGES, PAIR_MAPS
 from nrc_data.run.errors import DatasetError
-
-IMAGE_FIELDS = ("src", "tgt")
-MAP_FIELDS = {"depth": ("src_depth", "tgt_depth"), "inst": ("src_inst", "tgt_inst")}
-
 
 # --- converting to the documented types --------------------------------------------------------
 
@@ -47,14 +43,14 @@ def _convert_channels_first(slab: np.ndarray, out: np.ndarray) -> None:
 
 def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, torch.dtype, object]:
     """Per-pair shape, batch dtype and converter of a decoded field."""
-    if name in IMAGE_FIELDS:
+    if name in PAIR_IMAGES:
         h, w, c = first.shape
         return ((c, h, w), torch.uint8, _convert_channels_first) if compact else ((c, h, w), torch.float32, _convert_images)
-    if name in MAP_FIELDS["depth"] + MAP_FIELDS["inst"] and compact:
+    if name in PAIR_MAPS["depth"] + PAIR_MAPS["inst"] and compact:
         return first.shape, torch.uint16, _convert_copy
-    if name in MAP_FIELDS["depth"]:
+    if name in PAIR_MAPS["depth"]:
         return first.shape, torch.float32, _convert_depths
-    if name in MAP_FIELDS["inst"]:
+    if name in PAIR_MAPS["inst"]:
         return first.shape, torch.int64, _convert_copy
     return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
 
@@ -80,12 +76,12 @@ def expand_compact(batch: dict) -> dict:
     """A compact batch (see ``make_loader(compact=True)``) in the documented types, on the
     tensors' own device: images to float32 in [0, 1], depth to float32 metres, ids to int64."""
     out = dict(batch)
-    for name in IMAGE_FIELDS:
+    for name in PAIR_IMAGES:
         out[name] = batch[name].float() / 255.0
-    for name in MAP_FIELDS["depth"]:
+    for name in PAIR_MAPS["depth"]:
         if name in batch:
             out[name] = batch[name].to(torch.int32).float() * DEPTH_SCALE
-    for name in MAP_FIELDS["inst"]:
+    for name in PAIR_MAPS["inst"]:
         if name in batch:
             out[name] = batch[name].to(torch.int64)
     return out
