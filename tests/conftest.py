@@ -47,8 +47,7 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     with known answers."""
     import numpy as np
 
-    from nrc_data.contract.fields import DEPTH_SCALE
-    from nrc_data.contract.records import Frame
+    from nrc_data.contract.records import Frame, frame_record
     from nrc_data.contract.writer import FrameStore
     from nrc_data.geometry.camera import intrinsics_from_fov
 
@@ -59,9 +58,7 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
     frames = []
     for t, pose in enumerate(poses):
-        record = {"schema_version": 1, "scene": 0, "video": 0, "t": t, "action": "Test", "width": w, "height": h,
-                  "K": K.tolist(), "cam2world": np.asarray(pose, float).tolist(), "depth_scale": DEPTH_SCALE,
-                  "instances": {"1": {"class_id": 1, "class_name": "Wall"}}}
+        record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}})
         frames.append(Frame(rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
                             np.full((h, w), 2.0, np.float32) if depth else None,
                             np.ones((h, w), np.uint16), record))

@@ -12,9 +12,9 @@ from click.testing import CliRunner
 from conftest import write_frames
 
 from cli.model import main
+from nrc_data.contract.records import Frame
 from nrc_data.geometry.camera import pose_from_heading
 from nrc_model.eval.depth_order import object_depths
-from nrc_model.eval.frames import Frame
 from nrc_model.eval.protocol import frame_truth, protocol_masks
 from nrc_model.eval.segment import score_frame
 
@@ -26,7 +26,7 @@ def hand_made():
     """A 4x8 frame: wall, floor, sofa and bed in vertical bands at depths 1, 2, 3, 4 m."""
     inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
     depth = inst.astype(np.float32)
-    return Frame("k", np.zeros((4, 8, 3), np.uint8), inst, depth, {"instances": CLASSES})
+    return Frame(np.zeros((4, 8, 3), np.uint8), depth, inst, {"instances": CLASSES}, "k")
 
 
 def test_the_paper_protocol_keeps_its_categories_and_fg_drops_structure():

@@ -5,8 +5,15 @@ import pytest
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster import contingency_matrix
 
-from nrc_model.eval.metrics import (Contingency, adjusted_rand_index, contingency_table, depth_order_accuracy,
-                                    masked_ari, normalized_mutual_info, purity)
+from nrc_model.eval.metrics import (
+    Contingency,
+    adjusted_rand_index,
+    contingency_table,
+    depth_order_accuracy,
+    masked_ari,
+    normalized_mutual_info,
+    purity,
+)
 
 
 def random_labelings(seed):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
+from nrc_data.contract.records import Frame
 from nrc_model.eval.baselines import GlobalColourKMeans
-from nrc_model.eval.frames import Frame
 from nrc_model.eval.protocol import frame_truth
 from nrc_model.eval.segment import MethodScores, class_table, code_table, score_frame
 
@@ -19,7 +19,7 @@ NAMES = {1: "Floor", 8: "Chair", 9: "DiningTable"}
 def frame(bands, key="k", scene=0):
     """A 4 x 2*len(bands) frame: vertical bands of instance ids, 2 pixels wide."""
     inst = np.repeat(np.repeat(np.array([bands], np.uint16), 2, 1), 4, 0)
-    return Frame(key, np.zeros((*inst.shape, 3), np.uint8), inst, None, {"instances": INSTANCES, "scene": scene})
+    return Frame(np.zeros((*inst.shape, 3), np.uint8), None, inst, {"instances": INSTANCES, "scene": scene}, key)
 
 
 def labels_of(f, mapping):

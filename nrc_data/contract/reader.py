@@ -1,22 +1,35 @@
-"""Reading indexed frames by offset: one ``pread`` a field, shards kept open."""
+"""Reading indexed frames and pairs by offset: one ``pread`` a field, shards kept open.
+
+``frame(row)`` and ``pair(row)`` decode what an index row points at into ``Frame``s, naming the
+shard and key of a field that does not decode; ``read`` gives a field's bytes as stored.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
 
 from nrc_data.run.errors import DatasetError
 
+from .codecs import decode_png16, decode_rgb
+from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, RECORD, RGB, SIDES
+from .records import Frame
+
 
 class FrameReader:
-    """Reads fields of indexed frames by offset, one ``pread`` each, keeping shards open."""
+    """Reads fields of indexed frames (or pairs) by offset, one ``pread`` each, keeping shards open."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
         self._fds: dict[str, int] = {}
 
     def read(self, row: dict, field: str) -> bytes:
-        """The bytes of one field ("rgb", "depth", "inst", "json") of an index row."""
+        """The bytes of one field ("rgb", "depth", "inst", "json"; a pair's "src", "tgt_depth", ...)
+        of an index row."""
         offset, size = row[f"{field}_offset"], row[f"{field}_size"]
         if offset is None:
             raise KeyError(f"frame {row['key']} has no {field} field")
@@ -31,6 +44,54 @@ class FrameReader:
         if len(data) != size:
             raise DatasetError(f"{self.root / shard}: truncated reading {size} bytes at {offset}")
         return data
+
+    def frame(self, row: dict, fields: Sequence[str] = tuple(FIELDS), depth_dtype=np.float64) -> Frame:
+        """The frame of a frames.parquet ``row``: its record, and each of ``fields`` it holds
+        decoded (None where it has none, or was not asked for); depth in metres as
+        ``depth_dtype``. DatasetError naming the shard and frame if a field does not decode."""
+        record = self._decoded(row, RECORD, "frame", json.loads)
+        return self._frame(row, "frame", {name: name for name in fields}, record, row["key"],
+                           lambda: record["depth_scale"], depth_dtype)
+
+    def pair(self, row: dict, fields: Sequence[str] = tuple(FIELDS),
+             depth_dtype=np.float64) -> tuple[Frame, Frame, dict]:
+        """(source, target, pair record) of a pairs.parquet ``row``, as ``frame`` decodes a frame;
+        each side's record holds its ids (scene, video, t), ``K`` and ``cam2world``."""
+        record = self._decoded(row, RECORD, "pair", json.loads)
+        frames = []
+        for side in SIDES:
+            try:
+                side_record = {"scene": record["scene"], "video": record["video"], "t": record[f"{side}_t"],
+                               "K": record[f"K_{side}"], "cam2world": record[f"{side}_cam2world"],
+                               "depth_scale": DEPTH_SCALE}
+            except (KeyError, TypeError) as e:
+                raise DatasetError(f"{self.root / row['shard']}: pair {row['key']}: bad {RECORD} field "
+                                   f"(no {e})") from None
+            columns = {name: FIELDS[name].in_pair(side) for name in fields}
+            frames.append(self._frame(row, "pair", columns, side_record, record[f"{side}_key"],
+                                      lambda: DEPTH_SCALE, depth_dtype))
+        return frames[0], frames[1], record
+
+    def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str,
+               depth_scale: Callable[[], float], depth_dtype) -> Frame:
+        """A Frame of the fields ``columns`` maps (field name -> the row's column) to."""
+        def decoded(field, decode):
+            column = columns.get(field.name)
+            return None if column is None else self._decoded(row, column, what, decode)
+
+        rgb = decoded(RGB, decode_rgb)
+        inst = decoded(INST, decode_png16)
+        depth = decoded(DEPTH, lambda data: decode_png16(data).astype(depth_dtype) * depth_scale())
+        return Frame(rgb, depth, inst, record, key)
+
+    def _decoded(self, row: dict, column: str, what: str, decode: Callable[[bytes], object]):
+        """``decode`` of the row's field ``column``; None if the row has none."""
+        if row[f"{column}_offset"] is None:
+            return None
+        try:
+            return decode(self.read(row, column))
+        except (ValueError, KeyError, TypeError) as e:  # a broken image, JSON or record field
+            raise DatasetError(f"{self.root / row['shard']}: {what} {row['key']}: bad {column} field ({e})") from None
 
     def close(self) -> None:
         for fd in self._fds.values():

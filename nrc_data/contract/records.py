@@ -11,21 +11,38 @@ import pyarrow as pa
 
 from . import schemas
 from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
-from .fields import DEPTH, FIELDS, INST, MAPS, RECORD, RGB, frame_key
+from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, MAPS, RECORD, RGB, SCHEMA_VERSION, frame_key
 
 
 @dataclass
 class Frame:
-    """One rendered or imported frame.
+    """One frame, as a source yields it to be written and as a reader returns it.
 
-    rgb (H, W, 3) uint8 RGB; depth (H, W) float32 z-depth in metres, 0 = invalid, or None;
-    inst (H, W) uint16 instance ids, 0 = void, or None; record: the frame's json field.
+    rgb (H, W, 3) uint8 RGB (None where a reader was not asked for it); depth (H, W) float
+    z-depth in metres, 0 = invalid, or None; inst (H, W) uint16 instance ids, 0 = void, or
+    None; record: the frame's json record (for a pair's side, that side's cameras and ids);
+    key: its sample key (by default the record's).
     """
 
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray | None
     inst: np.ndarray | None
     record: dict
+    key: str = ""
+
+    def __post_init__(self):
+        if not self.key:
+            self.key = frame_key(self.record["scene"], self.record["video"], self.record["t"])
+
+
+def frame_record(scene: int, video: int, t: int, action: str, K, cam2world, width: int, height: int,
+                 instances: dict | None = None) -> dict:
+    """A frame's record as the contract lays it out (schemas/frame.schema.json); ``K`` (3, 3) and
+    ``cam2world`` (4, 4) arrays or nested lists, ``instances`` {"<id>": {class_id, class_name}}."""
+    return {"schema_version": SCHEMA_VERSION, "scene": scene, "video": video, "t": t, "action": action,
+            "width": width, "height": height, "K": np.asarray(K, np.float64).tolist(),
+            "cam2world": np.asarray(cam2world, np.float64).tolist(), "depth_scale": DEPTH_SCALE,
+            "instances": {} if instances is None else instances}
 
 
 def dumps_record(record: dict) -> bytes:

@@ -6,15 +6,14 @@ target's depth: where poses, intrinsics and depth agree, the warp looks like the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pyarrow.compute as pc
 
-from nrc_data.contract.codecs import check_image_name, decode_png16, decode_rgb, encode_image_as
-from nrc_data.contract.fields import DEPTH_SCALE
+from nrc_data.contract.codecs import check_image_name, encode_image_as
+from nrc_data.contract.fields import DEPTH, RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth, project_points
@@ -58,27 +57,17 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([band, image], 0)
 
 
-def _field(reader: FrameReader, row: dict, column: str) -> bytes | None:
-    if row[f"{column}_offset"] is None:
-        return None
-    return reader.read({"key": row["key"], "shard": row["shard"], f"{column}_offset": row[f"{column}_offset"],
-                        f"{column}_size": row[f"{column}_size"]}, column)
-
-
 def _tile(reader: FrameReader, row: dict) -> np.ndarray:
     """One pair's strip: source | target | source warped into the target, with its label."""
-    record = json.loads(_field(reader, row, "json"))
-    src, tgt = decode_rgb(_field(reader, row, "src")), decode_rgb(_field(reader, row, "tgt"))
-    depth_bytes = _field(reader, row, "tgt_depth")
-    if depth_bytes is not None:
-        depth = decode_png16(depth_bytes).astype(np.float64) * DEPTH_SCALE
-        warped, _ = warp_source_to_target(src, depth, record["K_src"], record["src_cam2world"],
-                                          record["K_tgt"], record["tgt_cam2world"])
+    src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name))
+    if tgt.depth is not None:
+        warped, _ = warp_source_to_target(src.rgb, tgt.depth, src.record["K"], src.record["cam2world"],
+                                          tgt.record["K"], tgt.record["cam2world"])
     else:
-        warped = np.zeros_like(tgt)
-    h = max(src.shape[0], tgt.shape[0])
+        warped = np.zeros_like(tgt.rgb)
+    h = max(src.rgb.shape[0], tgt.rgb.shape[0])
     gap = np.full((h, 2, 3), 255, np.uint8)
-    strip = np.concatenate([src, gap, tgt, gap, warped], 1)
+    strip = np.concatenate([src.rgb, gap, tgt.rgb, gap, warped], 1)
     cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
     return _label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}")
 

@@ -31,7 +31,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.codecs import decode_png16
 from nrc_data.contract.fields import DEPTH, FIELDS, INST, PAIR_FIELDS, RECORD, RGB, SCHEMA_VERSION, SIDES, pair_key
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
@@ -212,20 +211,11 @@ def measure_scene(data_root: str, rows: list[dict], pairs: np.ndarray) -> np.nda
     with FrameReader(Path(data_root)) as reader:
         for p, (s, t) in enumerate(pairs):
             if t not in depth_cache:
-                depth_cache[t] = _depth_m(reader, Path(data_root), rows[t])
+                depth_cache[t] = reader.frame(rows[t], fields=(DEPTH.name,)).depth
             src, tgt = rows[s], rows[t]
             out[p] = covisibility(depth_cache[t], _intrinsics(tgt), _pose(tgt), _intrinsics(src), _pose(src),
                                   (src["width"], src["height"]))
     return out
-
-
-def _depth_m(reader: FrameReader, data_root: Path, row: dict) -> np.ndarray:
-    """(H, W) float64 depth in metres of the frame ``row``; DatasetError naming it if damaged."""
-    try:
-        scale = json.loads(reader.read(row, "json"))["depth_scale"]
-        return decode_png16(reader.read(row, "depth")).astype(np.float64) * scale
-    except (ValueError, KeyError, TypeError) as e:
-        raise DatasetError(f"{data_root / row['shard']}: frame {row['key']}: bad depth or record ({e})") from None
 
 
 def _pose(row: dict) -> np.ndarray:

@@ -6,16 +6,15 @@ checks."""
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.fields import DEPTH, INST
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures
-from nrc_data.contract.reader import read_field
+from nrc_data.contract.reader import FrameReader
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
@@ -41,19 +40,18 @@ def frame_stats(root: Path, sample: int = 64) -> dict:
     pixels: Counter = Counter()
     depths, instances_per_frame, total = [], [], 0
     rows = table.take(picks).to_pylist()
-    for row in rows:
-        record = json.loads(read_field(root, row, "json"))
-        if row["inst_offset"] is not None:
-            inst = decode_png16(read_field(root, row, "inst"))
-            ids, counts = np.unique(inst, return_counts=True)
-            for i, c in zip(ids.tolist(), counts.tolist()):
-                name = record["instances"][str(i)]["class_name"] if i else "void"  # the frame's, not the manifest's
-                pixels[name] += c
-            total += inst.size
-            instances_per_frame.append(len(record["instances"]))
-        if row["depth_offset"] is not None:
-            d = decode_png16(read_field(root, row, "depth")).astype(np.float64) * record["depth_scale"]
-            depths.append(d[d > 0])
+    with FrameReader(root) as reader:
+        for row in rows:
+            frame = reader.frame(row, fields=(INST.name, DEPTH.name))
+            if frame.inst is not None:
+                ids, counts = np.unique(frame.inst, return_counts=True)
+                for i, c in zip(ids.tolist(), counts.tolist()):
+                    name = frame.record["instances"][str(i)]["class_name"] if i else "void"  # the frame's, not the manifest's
+                    pixels[name] += c
+                total += frame.inst.size
+                instances_per_frame.append(len(frame.record["instances"]))
+            if frame.depth is not None:
+                depths.append(frame.depth[frame.depth > 0])
     if total:
         stats["class_pixels_pct"] = {k: round(100.0 * v / total, 2) for k, v in pixels.most_common()}
         stats["instances_per_frame_mean"] = round(float(np.mean(instances_per_frame)), 2)

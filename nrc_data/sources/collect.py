@@ -13,8 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.fields import DEPTH_SCALE
-from nrc_data.contract.records import Frame
+from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
 from nrc_data.run.executor import ExecutorConfig, open_executor, tally
@@ -90,7 +89,6 @@ def render_scene(cfg: CollectConfig, index: int) -> Iterator[Frame]:
     K = intrinsics_from_fov(res, res, cfg.fov)
     renderer = BoxRenderer(scene, K, res, res)
     starts = start_states(free, cfg.videos_per_scene, cfg.planner.rotate_step, scene_rng(cfg.seed, index, 1))
-    K_list = K.tolist()
     for video, start in enumerate(starts):
         states, actions = plan_video(free, start, cfg.actions, cfg.planner, scene_rng(cfg.seed, index, 2 + video))
         for t, (state, action) in enumerate(zip(states, actions)):
@@ -101,11 +99,7 @@ def render_scene(cfg: CollectConfig, index: int) -> Iterator[Frame]:
                 str(int(i)): {"class_id": int(renderer.class_of_instance[i]), "class_name": scene.instance_class[int(i)]}
                 for i in ids if i
             }
-            record = {
-                "schema_version": 1, "scene": index, "video": video, "t": t, "action": action,
-                "width": res, "height": res, "K": K_list, "cam2world": pose.tolist(),
-                "depth_scale": DEPTH_SCALE, "instances": instances,
-            }
+            record = frame_record(index, video, t, action, K, pose, res, res, instances)
             yield Frame(out.rgb, out.depth, out.instance, record)
 
 

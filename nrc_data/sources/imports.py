@@ -11,8 +11,7 @@ import cv2
 import numpy as np
 
 from nrc_data.contract.codecs import depth_range_loss
-from nrc_data.contract.fields import DEPTH_SCALE
-from nrc_data.contract.records import Frame
+from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
 from nrc_data.run.errors import DatasetError
@@ -31,6 +30,10 @@ class MissingFile(IngestError):
 # refused: a wrong depth unit loses (nearly) all of every frame's, while a right one loses at
 # most the odd reading past 65.535 m, which is dropped and counted.
 MAX_DEPTH_LOSS = 0.5
+
+# Frames from outside (real captures, THOR) are stored as JPEG at this quality, above collect's
+# 90: their images are re-encoded once on the way in and never again.
+SOURCE_JPEG_QUALITY = 95
 
 
 @dataclass
@@ -163,9 +166,7 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None, repo
             shape = (h, w)
         elif (h, w) != shape:
             raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass --resize")
-        record = {"schema_version": 1, "scene": 0, "video": 0, "t": t, "action": "Imported", "width": w, "height": h,
-                  "K": src.K.tolist(), "cam2world": src.cam2world.tolist(), "depth_scale": DEPTH_SCALE, "instances": {}}
-        yield Frame(src.rgb, src.depth, None, record)
+        yield Frame(src.rgb, src.depth, None, frame_record(0, 0, t, "Imported", src.K, src.cam2world, w, h))
 
 
 def _count_depth_loss(src: SourceFrame, report: ImportReport) -> None:
@@ -179,7 +180,7 @@ def _count_depth_loss(src: SourceFrame, report: ImportReport) -> None:
 
 
 def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, report: ImportReport,
-                  jpeg_quality: int = 95) -> dict:
+                  jpeg_quality: int = SOURCE_JPEG_QUALITY) -> dict:
     """Write the imported frames as a frame dataset with one shard (``out`` locked meanwhile);
     return its manifest. What was dropped goes into ``report``."""
     with output_lock(Path(out), "nrc-data ingest"):

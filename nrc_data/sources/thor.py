@@ -20,14 +20,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from nrc_data.contract.fields import DEPTH_SCALE
 from nrc_data.contract.reader import FrameReader
-from nrc_data.contract.records import Frame
+from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.run.executor import ExecutorConfig, open_executor, tally
 from nrc_data.run.lock import output_lock
 from nrc_data.sim.objects import CLASS_IDS
 from nrc_data.sim.planner import AgentState, Explorer, ReachableSpace, start_states
+from nrc_data.sources.imports import SOURCE_JPEG_QUALITY
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
 THOR_MISSING = "--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"
@@ -110,9 +110,7 @@ def thor_frame(event, scene: int, video: int, t: int, action: str, ids: dict[str
         name = _class_name(obj, types)
         instances[str(iid)] = {"class_id": thor_class_id(name), "class_name": name}
         lut[j] = iid
-    record = {"schema_version": 1, "scene": scene, "video": video, "t": t, "action": action, "width": w, "height": h,
-              "K": K.tolist(), "cam2world": pose.tolist(), "depth_scale": DEPTH_SCALE,
-              "instances": dict(sorted(instances.items(), key=lambda kv: int(kv[0])))}
+    record = frame_record(scene, video, t, action, K, pose, w, h, dict(sorted(instances.items(), key=lambda kv: int(kv[0]))))
     inst = lut[inverse.ravel()].reshape(h, w)
     return Frame(np.ascontiguousarray(event.frame, np.uint8), np.asarray(event.depth_frame, np.float32), inst, record)
 
@@ -152,7 +150,7 @@ def _thor_scene_job(make_controller: Callable[[], Any], root: str, scene_name: s
     controller = make_controller()
     try:
         frames = thor_scene_frames(controller, scene_name, scene, videos, actions, cfg, seed)
-        return FrameStore(Path(root)).write_shard(scene, frames, 95)
+        return FrameStore(Path(root)).write_shard(scene, frames, SOURCE_JPEG_QUALITY)
     finally:
         controller.stop()
 

@@ -14,7 +14,7 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
-from nrc_model.eval.frames import Frame
+from nrc_data.contract.records import Frame
 
 
 def kmeans(x: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

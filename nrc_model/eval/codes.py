@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import torch
 
-from nrc_model.eval.frames import Frame, read_frames
+from nrc_data.contract.records import Frame
+from nrc_model.eval.frames import read_frames
 from nrc_model.model import NRC
 from nrc_model.train import load_checkpoint, model_from_checkpoint
 

@@ -10,11 +10,12 @@ import cv2
 import numpy as np
 import torch
 
+from nrc_data.contract.records import Frame
 from nrc_data.geometry.camera import pixel_rays
 from nrc_data.run.fileio import write_json_atomic
 from nrc_model.eval.baselines import kmeans_labels
 from nrc_model.eval.codes import frames_with_codes, load_model
-from nrc_model.eval.frames import Frame, select_frames
+from nrc_model.eval.frames import select_frames
 from nrc_model.eval.metrics import depth_order_accuracy
 from nrc_model.eval.protocol import check_protocol, protocol_masks
 from nrc_model.model import NRC

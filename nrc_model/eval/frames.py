@@ -3,27 +3,17 @@ decoded, a damaged field named by its shard and frame key."""
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Iterator
 
 import numpy as np
 
-from nrc_data.contract.codecs import decode_png16, decode_rgb
+from nrc_data.contract.fields import RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
+from nrc_data.contract.records import Frame
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file
-
-
-@dataclass
-class Frame:
-    key: str
-    rgb: np.ndarray  # (H, W, 3) uint8
-    inst: np.ndarray | None  # (H, W) uint16
-    depth: np.ndarray | None  # (H, W) float32 metres, 0 = none
-    record: dict
 
 
 def select_frames(frames: Path, split_from: Path | None = None, split: str = "test",
@@ -50,18 +40,10 @@ def select_frames(frames: Path, split_from: Path | None = None, split: str = "te
     return rows
 
 
-def _decoded(reader: FrameReader, row: dict, field: str, decode: Callable[[bytes], object]):
-    """A field of a frame decoded; DatasetError naming the shard and the frame if it is damaged."""
-    try:
-        return decode(reader.read(row, field))
-    except ValueError as e:
-        where = f"{reader.root / row['shard']}: frame {row['key']}"
-        raise DatasetError(f"{where}: its {field} field is damaged ({e})") from None
-
-
 def read_frames(root: Path, rows: list[dict], need: tuple[str, ...] = ()) -> list[Frame]:
-    """The frames of index rows, every field they have decoded; ``need``: fields ("depth",
-    "inst") the caller cannot do without (DatasetError if a frame lacks one)."""
+    """The frames of index rows, every field they have decoded (depth as float32 metres);
+    ``need``: fields ("depth", "inst") the caller cannot do without (DatasetError if a frame
+    lacks one)."""
     out = []
     with FrameReader(Path(root)) as reader:
         for row in rows:
@@ -69,12 +51,7 @@ def read_frames(root: Path, rows: list[dict], need: tuple[str, ...] = ()) -> lis
                 if row[f"{field}_offset"] is None:
                     what = {"depth": "depth maps", "inst": "instance maps"}[field]
                     raise DatasetError(f"{root}: frame {row['key']} has no {field} field; this command needs {what}")
-            record = _decoded(reader, row, "json", json.loads)
-            inst = _decoded(reader, row, "inst", decode_png16) if row["inst_offset"] is not None else None
-            depth = None
-            if row["depth_offset"] is not None:
-                depth = _decoded(reader, row, "depth", decode_png16).astype(np.float32) * record["depth_scale"]
-            out.append(Frame(row["key"], _decoded(reader, row, "rgb", decode_rgb), inst, depth, record))
+            out.append(reader.frame(row, depth_dtype=np.float32))
     return out
 
 
@@ -82,4 +59,4 @@ def read_images(root: Path, rows: list[dict]) -> Iterator[np.ndarray]:
     """(H, W, 3) uint8 colour image of each row, in order (the other fields left unread)."""
     with FrameReader(Path(root)) as reader:
         for row in rows:
-            yield _decoded(reader, row, "rgb", decode_rgb)
+            yield reader.frame(row, fields=(RGB.name,)).rgb

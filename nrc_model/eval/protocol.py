@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nrc_model.eval.frames import Frame
+from nrc_data.contract.records import Frame
 
 # The paper's protocol: the 20 largest THOR categories it lists, and the ceiling. Wall, Sofa,
 # ShelvingUnit, FloorLamp and HousePlant are not in its list.
