@@ -11,6 +11,7 @@ from click.testing import CliRunner
 
 from cli.data import main
 from nrc_data.run.lock import LOCK_NAME, DirectoryBusy, output_lock
+from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.thor import collect_thor
 
 HOLD = ("import sys, time; from nrc_data.run.lock import output_lock\n"
@@ -111,7 +112,7 @@ def test_thor_collection_refuses_a_held_directory(tmp_path):
     proc = _holder(tmp_path / "out")
     try:
         with pytest.raises(DirectoryBusy):  # before the controller is touched: None would fail
-            collect_thor(None, tmp_path / "out", ["FloorPlan1"], 1, 2, None)
+            collect_thor(None, tmp_path / "out", ["FloorPlan1"], 1, 2, PlannerConfig())
     finally:
         proc.kill()
         proc.wait()

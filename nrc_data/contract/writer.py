@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.claim import claim_output
 from nrc_data.run.fileio import write_json_atomic
 
 from . import schemas
@@ -61,20 +61,20 @@ class FrameStore:
         return json.loads(self.generator_path.read_text())
 
     def claim(self, generator: dict) -> None:
-        """Tie this directory to ``generator``; DatasetError if it holds another's frames. A
-        claim with no finished shard yet (a run that failed early) is simply replaced."""
-        existing = self.read_generator()
-        if existing is None:
-            if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
-                raise DatasetError(f"{self.root}: holds frames without {self.generator_path.name}; use another --out")
-        elif existing != generator and (self.completed_scenes() or (self.root / "manifest.json").exists()):
+        """Tie this directory to ``generator`` (see run/claim.py); DatasetError if it holds
+        another's frames. A claim with no finished shard yet (a run that failed early) is replaced."""
+        def mismatch(existing: dict) -> str:
             diff = sorted(k for k in set(existing) | set(generator) if existing.get(k) != generator.get(k))
-            raise DatasetError(
-                f"{self.root}: holds a dataset made with other arguments (differs in {', '.join(diff)}); "
-                "use another --out or the same arguments"
-            )
-        if existing != generator:
-            write_json_atomic(self.generator_path, generator)
+            return (f"holds a dataset made with other arguments (differs in {', '.join(diff)}); "
+                    "use another --out or the same arguments")
+
+        def foreign() -> str | None:
+            if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
+                return f"holds frames without {self.generator_path.name}; use another --out"
+            return None
+
+        claim_output(self.root, self.generator_path, generator, foreign=foreign, mismatch=mismatch,
+                     started=lambda: bool(self.completed_scenes()) or (self.root / "manifest.json").exists())
 
     def completed_scenes(self) -> list[int]:
         scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))

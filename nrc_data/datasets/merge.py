@@ -14,8 +14,8 @@ from pathlib import Path
 from nrc_data.contract.writer import FrameStore
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import atomic_path
-from nrc_data.run.lock import output_lock
 from nrc_data.sources.collect import class_table
+from nrc_data.sources.driver import SceneJob, write_scenes
 
 
 def merge(sources: list[Path], out: Path) -> dict:
@@ -31,30 +31,24 @@ def merge(sources: list[Path], out: Path) -> dict:
         if generator is not None and g != generator:
             raise DatasetError(f"{store.root}: made with other arguments than {stores[0].root}; only ranges of one collection merge")
         generator = g
-    with output_lock(Path(out), "nrc-data merge"):
-        return _merge_into(FrameStore(Path(out)), stores, generator)
-
-
-def _merge_into(target: FrameStore, stores: list[FrameStore], generator: dict) -> dict:
-    target.claim(generator)
-    owner: dict[int, Path] = {scene: target.root for scene in target.completed_scenes()}
+    owner: dict[int, FrameStore] = {}  # the source each scene is copied from
     for store in stores:
         for scene in store.completed_scenes():
-            if scene in owner:
-                if owner[scene] == target.root or _same_shard(store, FrameStore(owner[scene]), scene):
-                    continue
-                raise DatasetError(f"{store.shard_path(scene)}: scene {scene} also in {owner[scene]} with other bytes")
-            _copy_scene(store, target, scene)
-            owner[scene] = store.root
-    return target.finalize(class_table())
+            if scene in owner and not _same_shard(store, owner[scene], scene):
+                raise DatasetError(f"{store.shard_path(scene)}: scene {scene} also in {owner[scene].root} with other bytes")
+            owner.setdefault(scene, store)
+    jobs = [SceneJob(scene, (str(store.root), scene)) for scene, store in sorted(owner.items())]
+    return write_scenes(Path(out), "nrc-data merge", generator, _copy_scene, jobs, class_table())
 
 
 def _same_shard(a: FrameStore, b: FrameStore, scene: int) -> bool:
     return a.read_part(scene)[1]["sha256"] == b.read_part(scene)[1]["sha256"]
 
 
-def _copy_scene(src: FrameStore, dst: FrameStore, scene: int) -> None:
-    """Copy a shard and its part, part first, each atomically; check the shard's sha256."""
+def _copy_scene(root: str, source: str, scene: int) -> dict:
+    """Copy a shard and its part, part first, each atomically; check the shard's sha256; return
+    its entry."""
+    src, dst = FrameStore(Path(source)), FrameStore(Path(root))
     _, entry = src.read_part(scene)
     with atomic_path(dst.part_path(scene)) as tmp:
         shutil.copyfile(src.part_path(scene), tmp)
@@ -66,3 +60,4 @@ def _copy_scene(src: FrameStore, dst: FrameStore, scene: int) -> None:
                 fout.write(block)
         if digest.hexdigest() != entry["sha256"]:
             raise DatasetError(f"{src.shard_path(scene)}: sha256 differs from its part's record (corrupt shard)")
+    return entry

@@ -38,6 +38,7 @@ from nrc_data.contract.records import camera_json
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.camera import rigid_mask
 from nrc_data.geometry.pairs import baselines, covisibility, draw_pairs, optical_axis_angles, split_scenes
+from nrc_data.run.claim import claim_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
 from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
@@ -416,21 +417,20 @@ def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
 
 
 def _claim(out: Path, config: dict, source_sha: str) -> None:
-    """Tie ``out`` to this config and source; refuse one made otherwise. A claim with no plan
-    yet (a run that failed early) is replaced, and its co-visibility caches with it."""
-    path = out / "parts" / "config.json"
-    want = {"config": config, "source_manifest_sha256": source_sha}
-    if path.is_file():
-        have = json.loads(path.read_text())
-        if have == want:
-            return
-        if (out / "parts" / "plan.parquet").exists() or (out / "manifest.json").exists():
-            what = "another frame dataset" if have.get("source_manifest_sha256") != source_sha else "other arguments"
-            raise DatasetError(f"{out}: holds pairs made from {what}; use another --out or the same arguments")
-        shutil.rmtree(out / "parts" / "covisibility", ignore_errors=True)
-    elif (out / "manifest.json").exists():
-        raise DatasetError(f"{out}: holds a dataset this command did not make; use another --out")
-    write_json_atomic(path, want)
+    """Tie ``out`` to this config and source (see run/claim.py); refuse one made otherwise. A
+    claim with no plan yet (a run that failed early) is replaced, and its co-visibility caches
+    with it."""
+    def mismatch(have: dict) -> str:
+        what = "another frame dataset" if have.get("source_manifest_sha256") != source_sha else "other arguments"
+        return f"holds pairs made from {what}; use another --out or the same arguments"
+
+    def foreign() -> str | None:
+        return "holds a dataset this command did not make; use another --out" if (out / "manifest.json").exists() else None
+
+    claim_output(out, out / "parts" / "config.json", {"config": config, "source_manifest_sha256": source_sha},
+                 started=lambda: (out / "parts" / "plan.parquet").exists() or (out / "manifest.json").exists(),
+                 foreign=foreign, mismatch=mismatch,
+                 release=lambda: shutil.rmtree(out / "parts" / "covisibility", ignore_errors=True))
 
 
 def _load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report) -> pa.Table:

@@ -16,12 +16,12 @@ import numpy as np
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
-from nrc_data.run.executor import ExecutorConfig, open_executor, tally
-from nrc_data.run.lock import output_lock
+from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
 from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import make_scene, scene_rng
+from nrc_data.sources.driver import SceneJob, write_scenes
 
 MAX_SCENES = 1_000_000  # scene ids in keys (s000000) and shard names hold 6 digits
 SIM_VERSION = 2  # bump whenever the same arguments would render or encode different frames
@@ -119,18 +119,7 @@ def collect(root: Path, cfg: CollectConfig, scene_range: range | None = None,
     ``progress(done_frames, total_frames)`` is called as scenes are written. ``root`` is locked
     for the run (lock.DirectoryBusy if another run holds it).
     """
-    with output_lock(root, "nrc-data collect"):
-        return _collect(root, cfg, range(cfg.scenes) if scene_range is None else scene_range, executor, progress)
-
-
-def _collect(root: Path, cfg: CollectConfig, scene_range: range, executor: ExecutorConfig,
-             progress: Callable[[int, int], None] | None) -> dict:
-    store = FrameStore(root)
-    store.claim(cfg.generator())
-    store.shards.remove_stale_temps("frames")
-    done = set(store.completed_scenes())
-    todo = [s for s in scene_range if s not in done]
-    add = tally(progress or (lambda done_frames, total_frames: None), len(todo) * cfg.videos_per_scene * cfg.actions)
-    with open_executor(executor, store.root) as run:
-        run.map(_collect_scene, ((str(root), cfg, index) for index in todo), lambda entry: add(entry["samples"]))
-    return store.finalize(class_table())
+    scenes = range(cfg.scenes) if scene_range is None else scene_range
+    jobs = [SceneJob(index, (cfg, index), cfg.videos_per_scene * cfg.actions) for index in scenes]
+    return write_scenes(root, "nrc-data collect", cfg.generator(), _collect_scene, jobs, class_table(), executor,
+                        progress)

@@ -15,7 +15,7 @@ from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.lock import output_lock
+from nrc_data.sources.driver import SceneJob, write_scenes
 
 
 class IngestError(DatasetError):
@@ -183,13 +183,12 @@ def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], si
                   jpeg_quality: int = SOURCE_JPEG_QUALITY) -> dict:
     """Write the imported frames as a frame dataset with one shard (``out`` locked meanwhile);
     return its manifest. What was dropped goes into ``report``."""
-    with output_lock(Path(out), "nrc-data ingest"):
-        store = FrameStore(Path(out))
-        store.claim(generator)
-        store.shards.remove_stale_temps("frames")
-        if not store.completed_scenes():
-            entry = store.write_shard(0, to_frames(sources, size, report), jpeg_quality)
-            if entry["samples"] == 0:
-                store.shard_path(0).unlink()
-                raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
-        return store.finalize({})
+    def import_scene(root: str, scene: int) -> dict:
+        store = FrameStore(Path(root))
+        entry = store.write_shard(scene, to_frames(sources, size, report), jpeg_quality)
+        if entry["samples"] == 0:
+            store.shard_path(scene).unlink()
+            raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
+        return entry
+
+    return write_scenes(out, "nrc-data ingest", generator, import_scene, [SceneJob(0, (0,))], {})

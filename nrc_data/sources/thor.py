@@ -23,10 +23,10 @@ import numpy as np
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
-from nrc_data.run.executor import ExecutorConfig, open_executor, tally
-from nrc_data.run.lock import output_lock
+from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_IDS
 from nrc_data.sim.planner import AgentState, Explorer, ReachableSpace, start_states
+from nrc_data.sources.driver import SceneJob, write_scenes
 from nrc_data.sources.imports import SOURCE_JPEG_QUALITY
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
@@ -144,7 +144,7 @@ def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, acti
             event = controller.step(action=action, **_action_args(action, cfg))
 
 
-def _thor_scene_job(make_controller: Callable[[], Any], root: str, scene_name: str, scene: int, videos: int,
+def _thor_scene_job(root: str, make_controller: Callable[[], Any], scene_name: str, scene: int, videos: int,
                     actions: int, cfg, seed: int) -> dict:
     """One scene's shard, on a controller of its own (a job may run in any process or node)."""
     controller = make_controller()
@@ -163,29 +163,22 @@ def collect_thor(make_controller: Callable[[], Any], out, scene_names: list[str]
 
     One job per scene runs on ``executor``, each with a controller from ``make_controller()``
     (picklable, for worker processes and Ray tasks). ``progress(done_frames, total_frames)``."""
-    with output_lock(out, "nrc-data ingest"):
-        return _collect_thor(make_controller, FrameStore(out), scene_names, videos, actions, cfg, seed, executor,
-                             progress)
+    generator = {"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
+                 "actions": actions, "planner": asdict(cfg)}
+    jobs = [SceneJob(scene, (make_controller, name, scene, videos, actions, cfg, seed), videos * actions)
+            for scene, name in enumerate(scene_names)]
+    return write_scenes(out, "nrc-data ingest", generator, _thor_scene_job, jobs, _seen_classes, executor, progress)
 
 
-def _collect_thor(make_controller, store: FrameStore, scene_names: list[str], videos: int, actions: int, cfg,
-                  seed: int, executor: ExecutorConfig, progress: Callable[[int, int], None] | None) -> dict:
-    store.claim({"backend": "ai2thor", "seed": seed, "scenes": scene_names, "videos_per_scene": videos,
-                 "actions": actions, "planner": asdict(cfg)})
-    store.shards.remove_stale_temps("frames")
-    done = set(store.completed_scenes())
-    todo = [(scene, name) for scene, name in enumerate(scene_names) if scene not in done]
-    add = tally(progress or (lambda done_frames, total_frames: None), len(todo) * videos * actions)
-    jobs = ((make_controller, str(store.root), name, scene, videos, actions, cfg, seed) for scene, name in todo)
-    with open_executor(executor, store.root) as run:
-        run.map(_thor_scene_job, jobs, lambda entry: add(entry["samples"]))
+def _seen_classes(store: FrameStore) -> dict[str, str]:
+    """The class table of the scenes written: every class their frames' records name."""
     seen: dict[str, str] = {}
     with FrameReader(store.root) as reader:
         for scene in store.completed_scenes():
             for row in store.read_part(scene)[0].to_pylist():
                 for inst in json.loads(reader.read(row, "json"))["instances"].values():
                     seen[str(inst["class_id"])] = inst["class_name"]
-    return store.finalize(dict(sorted(seen.items(), key=lambda kv: int(kv[0]))))
+    return dict(sorted(seen.items(), key=lambda kv: int(kv[0])))
 
 
 def controller_factory(width: int, height: int, fov: float, cfg) -> Callable[[], Any]:
