@@ -25,7 +25,9 @@ import webdataset as wds
 
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.loading.bench import decode_limit_pairs_per_s
-from nrc_data.loading.loader import LoaderConfig, PairLoader, PairStream, read_samples, resolve_shards
+from nrc_data.loading.dataset import LoaderConfig, PairLoader, PairStream
+from nrc_data.loading.shards import resolve_shards
+from nrc_data.loading.stages import read_samples
 from nrc_data.sources.collect import CollectConfig, collect
 
 BATCH, BATCHES = 16, 150

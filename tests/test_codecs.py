@@ -10,7 +10,7 @@ import pytest
 
 from nrc_data.contract.codecs import ImageShapeError, _decode_unfiltered_png16, decode_image, decode_png16, encode_png16
 from nrc_data.contract.tar import TarShardWriter
-from nrc_data.loading.loader import make_loader
+from nrc_data.loading import make_loader
 
 
 def depth_like(h=40, w=56, seed=0):

@@ -16,9 +16,10 @@ import torch.distributed as dist
 import torch.multiprocessing as torch_mp
 import webdataset as wds
 
-import nrc_data.loading.loader as loader_module
+import nrc_data.loading.dataset as dataset_module
 from nrc_data.contract.tar import TarShardWriter
-from nrc_data.loading.loader import make_loader, resolve_shards
+from nrc_data.loading import make_loader
+from nrc_data.loading.shards import resolve_shards
 from nrc_data.run.errors import DatasetError
 
 
@@ -285,7 +286,7 @@ def write_layout(tmp_path, samples, sizes):
 def load_as_rank(monkeypatch, rank, world, shards, **kwargs):
     """The batches rank ``rank`` of ``world`` gets, and its ``len(loader)`` (ranks simulated
     through rank_and_world, which the loader asks in the main process)."""
-    monkeypatch.setattr(loader_module, "rank_and_world", lambda: (rank, world))
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (rank, world))
     loader = make_loader(shards, shuffle=False, **kwargs)
     return list(loader), len(loader)
 

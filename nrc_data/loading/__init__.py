@@ -2,6 +2,7 @@
 
 ``make_loader`` is the entry point; ``expand_compact`` converts compact batches on the device."""
 
-from .loader import expand_compact, make_loader
+from .dataset import make_loader
+from .slabs import expand_compact
 
 __all__ = ["expand_compact", "make_loader"]

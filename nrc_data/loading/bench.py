@@ -12,16 +12,11 @@ import numpy as np
 from nrc_data.contract.codecs import decode_image, decode_png16
 from nrc_data.contract.fields import PAIR_FIELDS, PAIR_IMAGES
 
-from .loader import (
-    PREFETCH_FACTOR,
-    LoaderConfig,
-    decode_into_slabs,
-    decode_pair,
-    make_loader,
-    read_samples,
-    resolve_shards,
-)
+from .dataset import PREFETCH_FACTOR, LoaderConfig, make_loader
+from .decode import decode_into_slabs, decode_pair
+from .shards import resolve_shards
 from .slabs import SlabRing, convert_slab
+from .stages import read_samples
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,

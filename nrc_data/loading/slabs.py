@@ -23,6 +23,7 @@ from nrc_data.run.errors import DatasetError
 
 # --- converting to the documented types --------------------------------------------------------
 
+
 def _convert_images(slab: np.ndarray, out: np.ndarray) -> None:
     # (B, H, W, 3) uint8 -> (B, 3, H, W) float32 in [0, 1], in one pass over the whole batch
     # (row by row measured 1.4x slower)

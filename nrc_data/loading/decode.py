@@ -1,0 +1,147 @@
+"""Decoding pair samples: encoded members straight into the rows of a batch's slab, rays sampled.
+
+A corrupt sample raises ``CorruptSample`` (skipped and counted by ``decode_into_slabs``); a pair
+whose images are of another size than its batch's raises ``MixedSizes``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
+
+import numpy as np
+import orjson
+
+from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
+from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD
+from nrc_data.geometry.camera import pixel_rays
+from nrc_data.run.errors import DatasetError
+
+from .slabs import SlabRing, mixed_sizes_error, store_row
+from .stages import NothingDecodes
+
+if TYPE_CHECKING:
+    from .dataset import LoaderConfig
+
+
+class CorruptSample(ValueError):
+    """A sample whose bytes do not decode: skipped and counted, never delivered."""
+
+
+class MixedSizes(Exception):
+    """A pair whose field ``name`` (``found``: shape and dtype) does not fit its batch's slab."""
+
+    def __init__(self, name: str, found: str):
+        super().__init__(name, found)
+        self.name, self.found = name, found
+
+
+DECODED_FIELDS = (*PAIR_FIELDS, *PAIR_CAMERAS)  # by decode_pair
+
+
+# A field's member may carry any image extension, or none (plain WebDataset tars made elsewhere).
+_MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name) for name in (*PAIR_FIELDS, RECORD)}
+
+
+def _field(sample: dict, name: str, required: bool) -> bytes | None:
+    for key in _MEMBER_NAMES[name]:
+        if key in sample:
+            return sample[key]
+    if required:
+        raise DatasetError(f"{sample['__url__']}: sample {sample['__key__']} lacks its {name} field")
+    return None
+
+
+def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict[str, np.ndarray] | None = None) -> dict:
+    """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
+    bytes): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world
+    (4, 4) float32; and for each of ``maps`` the sample holds, src_depth, tgt_depth, src_inst,
+    tgt_inst (H, W) uint16 (converted to the batch's types out of a slab, see slabs.py).
+
+    With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
+    its arrays (MixedSizes if an image or map has another shape)."""
+    images = [_field(sample, name, required=True) for name in PAIR_IMAGES]
+    text = _field(sample, RECORD, required=True)
+    out = out or {}
+    pair = {"__key__": sample["__key__"], "__url__": sample["__url__"]}
+    name = ""
+    try:
+        record = orjson.loads(text)
+        for name, data in zip(PAIR_IMAGES, images):
+            pair[name] = decode_image(data, out.get(name))
+        for m in maps:
+            for name in PAIR_MAPS[m]:
+                data = _field(sample, name, required=False)
+                if data is not None:
+                    pair[name] = decode_png16(data, out.get(name))
+        for name, shape in PAIR_CAMERAS.items():
+            pair[name] = value = np.array(record[name], np.float32)
+            if value.shape != shape:
+                raise ValueError(f"{name} of shape {value.shape}, not {shape}")
+            if name in out:
+                out[name][...] = value
+    except ImageShapeError as e:
+        raise MixedSizes(name, f"{e.shape} {out[name].dtype}") from None
+    except (ValueError, KeyError, TypeError, RuntimeError) as e:  # simplejpeg raises ValueError
+        raise CorruptSample(f"{sample['__url__']}: sample {sample['__key__']}: {e}") from None
+    return pair
+
+
+def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:
+    """Add ``n_rays`` target rays to a decoded pair, pixels drawn without replacement: rays_o,
+    rays_d (R, 3) (origins, unit directions, world), rays_rgb (R, 3) in [0, 1], rays_uv (R, 2)
+    pixel indices (column, row), and rays_depth (R,) z-depth in metres when the target has depth."""
+    h, w, _ = pair["tgt"].shape
+    if n_rays > h * w:
+        raise ValueError(f"{pair['__url__']}: sample {pair['__key__']}: {n_rays} rays per pair is more than its "
+                         f"target image's {h} x {w} = {h * w} pixels")
+    flat = rng.choice(h * w, size=n_rays, replace=False)
+    v, u = np.divmod(flat, w)
+    origins, dirs = pixel_rays(pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64), u, v)
+    pair["rays_o"], pair["rays_d"] = origins.astype(np.float32), dirs.astype(np.float32)
+    pair["rays_rgb"] = pair["tgt"][v, u].astype(np.float32) / 255.0
+    pair["rays_uv"] = np.stack([u, v], -1).astype(np.int64)
+    if "tgt_depth" in pair:
+        pair["rays_depth"] = pair["tgt_depth"][v, u].astype(np.float32) * DEPTH_SCALE
+
+
+def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing, skipped: list[int],
+                      rng: np.random.Generator, watch: NothingDecodes | None = None) -> Iterator[dict]:
+    """Batches of ``cfg.batch_size`` pairs, each decoded straight into its row of a slab of
+    ``ring`` (copying decoded pairs into the slab cost ~10% of the loader's time at 128 px);
+    the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
+    are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
+    reported with a warning naming the sample and its shard (and told ``watch``, as are the
+    pairs that decode). Yields keys, URLs and the slot;
+    a finite ``samples`` ends with a short batch (its slab's first rows) if need be."""
+    keys: list[str] = []
+    urls: list[str] = []
+    slot, slab, in_place, copied = 0, {}, [], []  # set by each batch's first pair
+    for sample in samples:
+        row = len(keys)
+        try:
+            pair = decode_pair(sample, cfg.maps, {name: slab[name][row] for name in in_place} if row else None)
+        except CorruptSample as e:
+            skipped[0] += 1
+            warnings.warn(f"skipping corrupt sample: {e}", stacklevel=2)
+            if watch is not None:
+                watch.skipped(sample)
+            continue
+        except MixedSizes as e:
+            raise mixed_sizes_error(sample, e.name, e.found, keys[0], slab[e.name]) from None
+        if watch is not None:
+            watch.good()
+        if cfg.rays:
+            add_rays(pair, cfg.rays, rng)
+        if not row:
+            slot, slab = ring.acquire(pair, cfg.batch_size)
+            in_place = [name for name in DECODED_FIELDS if name in slab]
+            copied = [name for name in slab if name not in in_place]  # rays
+        store_row(pair, slab, row, keys[0] if keys else pair["__key__"], copied if row else slab)
+        keys.append(pair["__key__"])
+        urls.append(pair["__url__"])
+        if len(keys) == cfg.batch_size:
+            yield {"__key__": keys, "__url__": urls, "__slot__": slot}
+            keys, urls = [], []
+    if keys:
+        yield {"__key__": keys, "__url__": urls, "__slot__": slot}

@@ -1,0 +1,75 @@
+"""Which shards a loader reads: a pair dataset's split, a brace pattern, a glob, paths or URLs,
+and how many pairs each holds (from the pair dataset's manifest, or counted from tar headers)."""
+
+from __future__ import annotations
+
+import glob
+import json
+from pathlib import Path
+from typing import Sequence
+
+import webdataset as wds
+
+from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.tar import count_samples
+from nrc_data.run.errors import DatasetError
+
+
+def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
+    """Shard URLs of ``spec`` and, per shard, the pairs it holds when its pair dataset's manifest
+    says so (None otherwise; ``count_pairs`` counts local tars from their headers).
+
+    ``spec``: a pair dataset directory (its ``split`` shards), a brace pattern
+    (``pairs-{000000..000009}.tar``), a glob, a path or any URL webdataset opens (``pipe:``,
+    fsspec), or a list of those."""
+    if isinstance(spec, (list, tuple)):
+        urls, counts = [], []
+        for item in spec:
+            u, c = resolve_shards(item, split)
+            urls += u
+            counts += c
+        return _nonempty(urls, spec), counts
+    spec = str(spec)
+    path = Path(spec)
+    if path.is_dir():
+        manifest = load_manifest(path, kind="pairs")
+        entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
+        if not entries:
+            raise DatasetError(f"{path}: no shards in split {split!r} (splits: {', '.join(manifest['splits'])})")
+        return [str(path / e["path"]) for e in entries], [e["samples"] for e in entries]
+    if "{" in spec and ".." in spec:
+        urls = list(wds.shardlists.expand_urls(spec))
+    elif _is_local(spec) and any(c in spec for c in "*?["):
+        urls = sorted(glob.glob(spec))
+    elif _is_local(spec) and not path.exists():
+        raise DatasetError(f"{spec}: no such shard or pair dataset directory")
+    else:
+        urls = [spec]
+    return _nonempty(urls, spec), [_count_from_manifest(url) for url in urls]
+
+
+def _is_local(url: str) -> bool:
+    return "://" not in url and not url.startswith("pipe:")
+
+
+def _nonempty(urls: list[str], spec) -> list[str]:
+    if not urls:
+        raise DatasetError(f"{spec}: matches no shards")
+    return urls
+
+
+def _count_from_manifest(url: str) -> int | None:
+    """Pairs in a local shard, from the manifest of the pair dataset it lies in."""
+    path = Path(url)
+    manifest = path.parent.parent / "manifest.json"
+    if not path.is_file() or not manifest.is_file():
+        return None
+    entries = {e["path"]: e["samples"] for e in json.loads(manifest.read_text()).get("shards", [])}
+    return entries.get(f"{path.parent.name}/{path.name}")
+
+
+def count_pairs(urls: Sequence[str], counts: Sequence[int | None]) -> list[int | None]:
+    """``counts`` with the unknown ones of local files counted from their tar headers (fast: the
+    data is never read); None stays for remote shards."""
+    return [count_samples(url) if n is None and _is_local(url) and Path(url).is_file() else n
+            for url, n in zip(urls, counts)]

@@ -1,0 +1,103 @@
+"""The loader's reading stages, webdataset style: generators over shard URLs and samples.
+
+Shards resampled with replacement (training) or a reader's block of pairs in order
+(evaluation); each shard read whole and split into samples by the lean tar parser;
+``NothingDecodes`` watches an endless stream for shards that can never deliver a pair.
+"""
+
+from __future__ import annotations
+
+import itertools
+import random
+import warnings
+from typing import Iterable, Iterator, Sequence
+
+import webdataset as wds
+
+from nrc_data.contract.tar import TarFormatError, iter_samples_in
+from nrc_data.run.errors import DatasetError
+
+
+def resampled_shards(urls: Sequence[str], rng: random.Random) -> Iterator[str]:
+    """Endless shard URLs, drawn with replacement."""
+    while True:
+        yield urls[rng.randrange(len(urls))]
+
+
+class NothingDecodes:
+    """Watches an endless (resampled) stream for shards that can never deliver a pair: once every
+    one of its shards has been read and found empty, or holding only samples that were skipped
+    as corrupt, and no pair was decoded meanwhile, DatasetError (the stream would otherwise skip
+    them for ever). Shards do not change, so a key is counted once however often it is read."""
+
+    def __init__(self, urls: Sequence[str]):
+        self.urls = set(urls)
+        self.decoded = False  # a pair decoded: the stream delivers, watching ends
+        self.samples: dict[str, int] = {}  # url -> samples a read of it yields
+        self.corrupt: dict[str, set[str]] = {}  # url -> keys skipped as corrupt
+        self.dead: set[str] = set()  # shards known to hold no sample that decodes
+
+    def read(self, url: str, samples: int) -> None:
+        """A read of ``url`` ended after ``samples`` samples."""
+        self.samples[url] = samples
+        self._check(url)
+
+    def skipped(self, sample: dict) -> None:
+        """``sample`` did not decode."""
+        if not self.decoded:
+            self.corrupt.setdefault(sample["__url__"], set()).add(sample["__key__"])
+            self._check(sample["__url__"])
+
+    def good(self) -> None:
+        if not self.decoded:
+            self.decoded, self.corrupt = True, {}
+
+    def _check(self, url: str) -> None:
+        if self.decoded or url not in self.samples or len(self.corrupt.get(url, ())) < self.samples[url]:
+            return
+        self.dead.add(url)
+        if self.dead >= self.urls:
+            named = ", ".join(sorted(self.dead)[:3]) + (", ..." if len(self.dead) > 3 else "")
+            what = " decodes; each is empty, damaged or holds only corrupt samples" if self.corrupt else \
+                ", each empty or damaged"
+            raise DatasetError(f"no sample in any of the {len(self.dead)} shards{what}: {named}")
+
+
+def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> Iterator[dict]:
+    """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
+    parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
+    left after its last good sample. ``watch`` hears how many samples each read yielded."""
+    for url in urls:
+        try:
+            with wds.gopen(url) as stream:
+                buf = stream.read()
+        except OSError as e:
+            raise DatasetError(f"{url}: cannot read shard ({e})") from None
+        n = 0
+        try:
+            for key, members in iter_samples_in(buf, url):
+                sample = {"__key__": key, "__url__": url}
+                for field, offset, size in members:
+                    sample[field] = buf[offset:offset + size]
+                n += 1
+                yield sample
+        except TarFormatError as e:
+            warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=2)
+        if watch is not None:
+            watch.read(url, n)
+
+
+def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int) -> Iterator[dict]:
+    """Samples ``start`` to ``stop`` of the shards' samples in order: only the shards they lie
+    in are read (``counts``: each shard's samples), the samples outside skipped; without
+    ``counts``, the shards are read from the first. A shard that delivers fewer samples than
+    counted (damaged) shifts nothing: its block just comes short."""
+    if counts is None:
+        yield from itertools.islice(read_samples(urls), start, stop)
+        return
+    first = 0
+    for url, n in zip(urls, counts):
+        lo, hi = max(start, first) - first, min(stop, first + n) - first
+        if lo < hi:
+            yield from itertools.islice(read_samples([url]), lo, hi)
+        first += n
