@@ -4,6 +4,7 @@ skipped and counted."""
 import datetime
 import json
 import os
+import shutil
 import signal
 import warnings
 import zlib
@@ -242,6 +243,16 @@ def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
         resolve_shards(tiny_pairs, "holdout")
     with pytest.raises(ValueError, match="epoch_pairs"):
         make_loader(f"pipe:cat {urls[0]}", batch_size=2)
+
+
+def test_shards_of_a_pair_dataset_are_counted_from_its_checked_manifest(tiny_pairs, tmp_path):
+    copy = tmp_path / "pairs"
+    shutil.copytree(tiny_pairs, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["shards"][0]["samples"] = "many"  # a damaged manifest must not be taken for counts
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"manifest.json: not a valid manifest record: at shards/0/samples"):
+        resolve_shards(str(copy / "train/*.tar"))
 
 
 def test_pipe_urls_stream(tiny_pairs):

@@ -4,7 +4,6 @@ and how many pairs each holds (from the pair dataset's manifest, or counted from
 from __future__ import annotations
 
 import glob
-import json
 from pathlib import Path
 from typing import Sequence
 
@@ -45,7 +44,7 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | No
         raise DatasetError(f"{spec}: no such shard or pair dataset directory")
     else:
         urls = [spec]
-    return _nonempty(urls, spec), [_count_from_manifest(url) for url in urls]
+    return _nonempty(urls, spec), _counts_from_manifests(urls)
 
 
 def _is_local(url: str) -> bool:
@@ -58,14 +57,22 @@ def _nonempty(urls: list[str], spec) -> list[str]:
     return urls
 
 
-def _count_from_manifest(url: str) -> int | None:
-    """Pairs in a local shard, from the manifest of the pair dataset it lies in."""
-    path = Path(url)
-    manifest = path.parent.parent / "manifest.json"
-    if not path.is_file() or not manifest.is_file():
-        return None
-    entries = {e["path"]: e["samples"] for e in json.loads(manifest.read_text()).get("shards", [])}
-    return entries.get(f"{path.parent.name}/{path.name}")
+def _counts_from_manifests(urls: Sequence[str]) -> list[int | None]:
+    """Pairs in each local shard, from the manifest of the pair dataset it lies in (read and
+    checked once per dataset, as for a dataset directory: a damaged one is an error); None for
+    a shard outside any pair dataset."""
+    samples: dict[Path, dict[str, int]] = {}
+    counts = []
+    for url in urls:
+        path = Path(url)
+        root = path.parent.parent
+        if not path.is_file() or not (root / "manifest.json").is_file():
+            counts.append(None)
+            continue
+        if root not in samples:
+            samples[root] = {e["path"]: e["samples"] for e in load_manifest(root, kind="pairs")["shards"]}
+        counts.append(samples[root].get(f"{path.parent.name}/{path.name}"))
+    return counts
 
 
 def count_pairs(urls: Sequence[str], counts: Sequence[int | None]) -> list[int | None]:
