@@ -34,16 +34,11 @@ from nrc_data.contract.fields import frame_key
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.tar import TarShardWriter
-from nrc_data.datasets.shard import (
-    FrameIndex,
-    ShardConfig,
-    check_frame_shards,
-    order_pairs,
-    plan_candidates,
-    select,
-    shard,
-    write_shards,
-)
+from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.datasets.shard.command import check_frame_shards
+from nrc_data.datasets.shard.index import FrameIndex
+from nrc_data.datasets.shard.plan import order_pairs, plan_candidates, select
+from nrc_data.datasets.shard.write import write_shards
 from nrc_data.geometry.camera import pose_from_heading
 from nrc_data.geometry.pairs import split_scenes
 from nrc_data.run.fileio import sha256_file

@@ -19,7 +19,9 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.reader import read_field
 from nrc_data.contract.records import camera_json
 from nrc_data.datasets.preview import warp_source_to_target
-from nrc_data.datasets.shard import FrameIndex, ShardConfig, shard, write_shards
+from nrc_data.datasets.shard import ShardConfig, shard
+from nrc_data.datasets.shard.index import FrameIndex
+from nrc_data.datasets.shard.write import write_shards
 from nrc_data.geometry.camera import pose_from_heading
 
 TINY_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
@@ -306,7 +308,7 @@ def test_bench_loader_prints_one_json_line_of_its_figures(tiny_pairs):
 
 def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
     out = tmp_path / "p"
-    line = refused_while_another_runs(run, "nrc_data.datasets.shard:write_pair_shard", tmp_path / "gate",
+    line = refused_while_another_runs(run, "nrc_data.datasets.shard.write:write_pair_shard", tmp_path / "gate",
                                       ["shard", tiny_dataset, "--out", out, *TINY_ARGS, "--no-progress"],
                                       ["shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress"])
     assert str(out) in line and "in use by another run" in line and "nrc-data shard" in line
@@ -316,7 +318,7 @@ def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact
 
 def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
     out = tmp_path / "p"
-    first = start_paused_run("nrc_data.datasets.shard:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
+    first = start_paused_run("nrc_data.datasets.shard.write:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
                              *TINY_ARGS, "--no-progress")
     first.send_signal(signal.SIGKILL)  # mid-run, holding the lock, plan and co-visibility written
     assert first.wait() == -signal.SIGKILL
