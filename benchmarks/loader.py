@@ -105,7 +105,7 @@ def main() -> None:
         if child.exitcode != 0:
             raise SystemExit(f"making the benchmark's datasets failed (exit code {child.exitcode})")
         pairs = tmp / "pairs"
-        figures = bench_loader(pairs, args.batches, args.batch_size, rounds=args.rounds)
+        figures = bench_loader(pairs, args.batches, args.batch_size, (0, 1, 2), args.rounds)
         with_rays = one = naive = 0.0
         for _ in range(args.rounds):  # the naive loader interleaved with ours
             with_rays = max(with_rays, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128))

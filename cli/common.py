@@ -3,8 +3,11 @@ options choosing where a command's jobs run."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import inspect
 import os
+import re
 import sys
 import time
 import traceback
@@ -13,17 +16,18 @@ import click
 from tqdm import tqdm
 
 from nrc_data.contract.tar import TarFormatError
-from nrc_data.run.errors import ConfigError, DatasetError
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
 
 TRACEBACK_VARIABLE = "NRC_TRACEBACK"  # set to 1: one-line errors show their traceback too
 
 
 def one_line_errors(fn):
-    """Bad input ends the command with one line on stderr and exit status 2. A ConfigError names
-    its field; the line names the option that sets it (``--videos-per-scene``) where the
-    command has one. With ``NRC_TRACEBACK=1`` in the environment the traceback comes first: a
-    bug that raises ValueError or OSError would otherwise pass for bad input."""
+    """Bad input ends the command with one line on stderr and exit status 2. A setting the
+    library names by its field in backquotes (`` `videos_per_scene` ``) is named as the
+    command's option for it (``--videos-per-scene``). With ``NRC_TRACEBACK=1`` in the
+    environment the traceback comes first: a bug that raises ValueError or OSError would
+    otherwise pass for bad input."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -39,21 +43,44 @@ def one_line_errors(fn):
     return wrapper
 
 
+_FIELD = re.compile(r"`(\w+)`")  # a setting named in a library message
+
+
 def _in_cli_terms(error: Exception, ctx: click.Context) -> str:
-    """The error's line, a ConfigError's field named as the command's option for it."""
-    if isinstance(error, ConfigError):
-        option = option_for(ctx.command, error.field)
-        if option is not None:
-            return f"{option} {error.message}"
-    return str(error)
+    """The error's line with each setting it names as the command's option for it (the
+    option whose parameter has the field's name), or as the bare field name."""
+    options = {}
+    for param in ctx.command.params:
+        if isinstance(param, click.Option):
+            flag = max(param.opts, key=len)
+            options[param.name] = options[flag.lstrip("-").replace("-", "_")] = flag
+    return _FIELD.sub(lambda m: options.get(m.group(1), m.group(1)), str(error))
 
 
-def option_for(command: click.Command, field: str) -> str | None:
-    """The command's option that sets config field ``field`` (its parameter of that name), if any."""
-    for param in command.params:
-        if isinstance(param, click.Option) and param.name == field:
-            return max(param.opts, key=len)
-    return None
+class FieldOption(click.Option):
+    """An option whose default is written in one place only: a config dataclass's field, or a
+    library function's parameter (``source``, a pair of the owner and the name)."""
+
+    def __init__(self, *decls, source: tuple, as_text=None, **kwargs):
+        super().__init__(*decls, **kwargs)
+        self.source, self.as_text = source, as_text
+
+
+def default_of(owner, name: str):
+    """The default of field ``name`` of the dataclass ``owner``, or of parameter ``name`` of the
+    function ``owner``."""
+    if dataclasses.is_dataclass(owner):
+        field = next(f for f in dataclasses.fields(owner) if f.name == name)
+        return field.default_factory() if field.default is dataclasses.MISSING else field.default
+    return inspect.signature(owner).parameters[name].default
+
+
+def field_option(*decls, source: tuple, as_text=None, **kwargs):
+    """``click.option`` with its default from ``source`` (see FieldOption), shown in --help;
+    ``as_text`` writes a default that the option takes as text (a split, a list)."""
+    default = default_of(*source)
+    return click.option(*decls, cls=FieldOption, source=source, as_text=as_text, show_default=True,
+                        default=as_text(default) if as_text else default, **kwargs)
 
 
 class ProgressBar:
@@ -132,23 +159,23 @@ def executor_options(gpus: bool = False):
 
     def decorate(fn):
         @functools.wraps(fn)
-        def wrapper(*args, executor, workers, ray_address, ray_gpus_per_task=0.0, **kwargs):
-            config = ExecutorConfig(kind=executor, workers=workers, ray_address=ray_address,
-                                    gpus_per_task=ray_gpus_per_task)
+        def wrapper(*args, executor, workers, ray_address, **kwargs):
+            gpus = {"gpus_per_task": kwargs.pop("ray_gpus_per_task")} if "ray_gpus_per_task" in kwargs else {}
+            config = ExecutorConfig(kind=executor, workers=workers, ray_address=ray_address, **gpus)
             return fn(*args, executor=config, **kwargs)
 
         options = [
-            click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True,
+            field_option("--executor", type=click.Choice(EXECUTORS), source=(ExecutorConfig, "kind"),
                          help="where the jobs run: local processes, or tasks on a Ray cluster; the output "
                               "does not depend on it"),
-            click.option("--workers", default=1, show_default=True,
+            field_option("--workers", source=(ExecutorConfig, "workers"),
                          help="--executor local: processes; the output does not depend on it"),
             click.option("--ray-address", default=None, metavar="ADDR",
                          help="--executor ray: the cluster (default: $RAY_ADDRESS, else a local Ray started "
                               "for the run)"),
         ]
         if gpus:
-            options.append(click.option("--ray-gpus-per-task", type=float, default=0.0, show_default=True,
+            options.append(field_option("--ray-gpus-per-task", type=float, source=(ExecutorConfig, "gpus_per_task"),
                                         metavar="F", help="--executor ray: GPUs each task reserves "
                                                           "(0.25: four per GPU)"))
         for option in reversed(options):

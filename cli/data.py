@@ -5,12 +5,12 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import click
-import numpy as np
 
-from cli.common import ProgressBar, executor_options, one_line_errors
+from cli.common import ProgressBar, executor_options, field_option, one_line_errors
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
@@ -18,11 +18,13 @@ from nrc_data.datasets.shard import ShardConfig
 from nrc_data.datasets.shard import shard as shard_pairs
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
-from nrc_data.geometry.pairs import parse_split
-from nrc_data.run.executor import ExecutorConfig
+from nrc_data.geometry.pairs import format_split, parse_split
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
+from nrc_data.sources.formats import FORMATS
+from nrc_data.sources.formats import ingest as import_source
+from nrc_data.sources.imports import IngestOptions, parse_size
 
 
 @contextlib.contextmanager
@@ -43,12 +45,13 @@ def main():
 
 @main.command()
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="dataset directory to write (or resume)")
-@click.option("--scenes", default=500, show_default=True, help="scenes in the dataset")
-@click.option("--videos-per-scene", default=10, show_default=True, help="videos per scene, each from its own start")
-@click.option("--actions", default=300, show_default=True, help="actions (= frames) per video")
-@click.option("--seed", default=0, show_default=True, help="dataset seed; scene s depends on (seed, s) only")
-@click.option("--resolution", default=128, show_default=True, help="image width and height in pixels")
-@click.option("--fov", default=90.0, show_default=True, help="vertical field of view, degrees")
+@field_option("--scenes", source=(CollectConfig, "scenes"), help="scenes in the dataset")
+@field_option("--videos-per-scene", source=(CollectConfig, "videos_per_scene"),
+              help="videos per scene, each from its own start")
+@field_option("--actions", source=(CollectConfig, "actions"), help="actions (= frames) per video")
+@field_option("--seed", source=(CollectConfig, "seed"), help="dataset seed; scene s depends on (seed, s) only")
+@field_option("--resolution", source=(CollectConfig, "resolution"), help="image width and height in pixels")
+@field_option("--fov", source=(CollectConfig, "fov"), help="vertical field of view, degrees")
 @click.option("--scene-range", default=None, metavar="A:B", help="collect only scenes A..B-1 (to split across machines)")
 @click.option("--look-updown", is_flag=True, help="let the planner tilt the camera too (LookUp / LookDown)")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
@@ -74,7 +77,7 @@ def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, 
 
 @main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--workers", default=1, show_default=True, help="processes checking shards in parallel")
+@field_option("--workers", source=(verify_dataset, "workers"), help="processes checking shards in parallel")
 @click.option("--decode", is_flag=True, help="also decode every image and check its size and instance ids")
 @one_line_errors
 def verify(dataset, workers, decode):
@@ -104,19 +107,19 @@ def merge(sources, out):
 @main.command()
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
-@click.option("--window", default=5, show_default=True, help="frames per sliding window")
-@click.option("--stride", default=1, show_default=True, help="frames between window starts")
-@click.option("--pairs-per-window", default=1, show_default=True, help="(source, target) pairs drawn per window")
+@field_option("--window", source=(ShardConfig, "window"), help="frames per sliding window")
+@field_option("--stride", source=(ShardConfig, "stride"), help="frames between window starts")
+@field_option("--pairs-per-window", source=(ShardConfig, "pairs_per_window"), help="(source, target) pairs drawn per window")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
-@click.option("--split", "split_text", default="train=0.9,val=0.05,test=0.05", show_default=True, help="fractions of scenes per split")
-@click.option("--pairs-per-shard", default=1000, show_default=True, help="pairs per output tar")
+@field_option("--split", source=(ShardConfig, "split"), as_text=format_split, help="fractions of scenes per split")
+@field_option("--pairs-per-shard", source=(ShardConfig, "pairs_per_shard"), help="pairs per output tar")
 @click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
-@click.option("--seed", default=0, show_default=True, help="seed for pair drawing, splits and shuffling")
+@field_option("--seed", source=(ShardConfig, "seed"), help="seed for pair drawing, splits and shuffling")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split_text, pairs_per_shard,
+def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split, pairs_per_shard,
           fields, seed, executor, no_progress):
     """Turn the frame dataset DATA into posed frame-pair shards.
 
@@ -128,7 +131,7 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
     must all see DATA and OUT.
     """
     cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
-                      min_covisibility=min_covisibility, split=tuple(parse_split(split_text).items()),
+                      min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
                       pairs_per_shard=pairs_per_shard, seed=seed,
                       fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
     bars: dict[str, ProgressBar] = {}
@@ -154,7 +157,8 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
 
 @main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--sample", default=64, show_default=True, help="frames decoded for class and depth statistics (frame datasets; 0: counts only)")
+@field_option("--sample", source=(frame_stats, "sample"),
+              help="frames decoded for class and depth statistics (frame datasets; 0: counts only)")
 @one_line_errors
 def stats(dataset, sample):
     """Print what a dataset holds. Frames: counts, actions, class pixel shares, depth range.
@@ -168,8 +172,8 @@ def stats(dataset, sample):
 @main.command()
 @click.argument("pairs", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
-@click.option("--n", default=16, show_default=True, help="pairs to draw")
-@click.option("--split", default="train", show_default=True, help="split to draw from")
+@field_option("--n", source=(draw_preview, "n"), help="pairs to draw")
+@field_option("--split", source=(draw_preview, "split"), help="split to draw from")
 @one_line_errors
 def preview(pairs, out, n, split):
     """Draw a contact sheet of pairs: source, target, and the source warped into the target
@@ -177,12 +181,24 @@ def preview(pairs, out, n, split):
     click.echo(f"wrote {draw_preview(pairs, out, n=n, split=split)}")
 
 
+@dataclass(frozen=True)
+class BenchLoaderSettings:
+    """What bench-loader measures unless told otherwise. The command owns these settings (the
+    library's bench_loader takes each one), so that they are known without importing torch."""
+
+    batches: int = 50
+    batch_size: int = 16
+    workers: tuple[int, ...] = (0, 1, 2)
+    rounds: int = 3
+
+
 @main.command("bench-loader")
 @click.argument("pairs", type=click.Path(path_type=Path))
-@click.option("--batches", default=50, show_default=True, help="batches timed per measurement")
-@click.option("--batch-size", default=16, show_default=True, help="pairs per batch")
-@click.option("--workers", default="0,1,2", show_default=True, help="worker counts to measure")
-@click.option("--rounds", default=3, show_default=True, help="interleaved runs; each figure is the best")
+@field_option("--batches", source=(BenchLoaderSettings, "batches"), help="batches timed per measurement")
+@field_option("--batch-size", source=(BenchLoaderSettings, "batch_size"), help="pairs per batch")
+@field_option("--workers", source=(BenchLoaderSettings, "workers"), as_text=lambda counts: ",".join(map(str, counts)),
+              help="worker counts to measure")
+@field_option("--rounds", source=(BenchLoaderSettings, "rounds"), help="interleaved runs; each figure is the best")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
@@ -210,9 +226,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 
 @main.command()
 @click.argument("src", type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["transforms-json", "rgbd-folder", "ai2thor"]), required=True,
-              help="transforms-json: nerfstudio / instant-ngp; rgbd-folder: 7-Scenes / ScanNet-export style; "
-                   "ai2thor: SRC is a comma-separated list of THOR scenes, collected live by the planner")
+@click.option("--format", "fmt", type=click.Choice(list(FORMATS)), required=True,
+              help="; ".join(f"{name}: {importer.help}" for name, importer in FORMATS.items()))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
 @click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
 @click.option("--skip-missing", is_flag=True, help="skip (and count) frames missing their image or depth file, or "
@@ -222,11 +237,11 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.option("--fy", type=float, default=None)
 @click.option("--cx", type=float, default=None)
 @click.option("--cy", type=float, default=None)
-@click.option("--videos-per-scene", default=10, show_default=True, help="ai2thor: videos per scene")
-@click.option("--actions", default=300, show_default=True, help="ai2thor: actions (= frames) per video")
-@click.option("--resolution", default=128, show_default=True, help="ai2thor: image width and height")
-@click.option("--fov", default=90.0, show_default=True, help="ai2thor: vertical field of view, degrees")
-@click.option("--seed", default=0, show_default=True, help="ai2thor: planner seed")
+@field_option("--videos-per-scene", source=(IngestOptions, "videos_per_scene"), help="ai2thor: videos per scene")
+@field_option("--actions", source=(IngestOptions, "actions"), help="ai2thor: actions (= frames) per video")
+@field_option("--resolution", source=(IngestOptions, "resolution"), help="ai2thor: image width and height")
+@field_option("--fov", source=(IngestOptions, "fov"), help="ai2thor: vertical field of view, degrees")
+@field_option("--seed", source=(IngestOptions, "seed"), help="ai2thor: planner seed")
 @click.option("--no-progress", is_flag=True, help="ai2thor: no progress bar")
 @one_line_errors
 @executor_options(gpus=True)
@@ -236,31 +251,11 @@ def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, vide
     the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json.
     With --format ai2thor, one shard per THOR scene, one job per scene (each with its own THOR
     controller) in local processes or (--executor ray) on a Ray cluster."""
-    from nrc_data.sources.formats import rgbd_folder, transforms_json
-    from nrc_data.sources.imports import parse_size
-
-    size = parse_size(resize)
-    if fmt != "ai2thor" and executor != ExecutorConfig():
-        raise ValueError("--executor, --workers and --ray-* apply to --format ai2thor only")
-    report = None
-    if fmt == "ai2thor":
-        from nrc_data.sources.thor import collect_thor, controller_factory
-
-        cfg = PlannerConfig()
-        scenes = [name.strip() for name in str(src).split(",") if name.strip()]
-        make_controller = controller_factory(resolution, resolution, fov, cfg)
-        with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
-            manifest = collect_thor(make_controller, out, scenes, videos_per_scene, actions, cfg, seed, executor, bar)
-    elif fmt == "transforms-json":
-        manifest, report = transforms_json.ingest(src, out, size, skip_missing)
-    else:
-        if intrinsics is not None:
-            K = rgbd_folder.read_intrinsics(intrinsics)
-        elif None not in (fx, fy, cx, cy):
-            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        else:
-            raise ValueError("rgbd-folder needs --intrinsics FILE or all of --fx --fy --cx --cy")
-        manifest, report = rgbd_folder.ingest(src, out, K, size, skip_missing)
+    options = IngestOptions(size=parse_size(resize), skip_missing=skip_missing, intrinsics=intrinsics,
+                            fx=fx, fy=fy, cx=cx, cy=cy, videos_per_scene=videos_per_scene, actions=actions,
+                            resolution=resolution, fov=fov, seed=seed)
+    with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
+        manifest, report = import_source(fmt, src, out, options, executor, bar)
     for line in report.lines() if report else []:
         click.echo(line, err=True)
     click.echo(f"{out}: {manifest['counts']['frames']} frames")

@@ -95,5 +95,5 @@ def test_splits_are_disjoint_cover_every_scene_and_follow_the_seed():
 
 @pytest.mark.parametrize("text", ["train=0.9,val=0.2", "train", "train=x", "Train=1", "a=0.5,a=0.5"])
 def test_bad_split_specs_are_refused(text):
-    with pytest.raises(ValueError, match="--split"):
+    with pytest.raises(ValueError, match="`split`"):
         parse_split(text)

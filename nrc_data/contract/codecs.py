@@ -12,6 +12,8 @@ import cv2
 import numpy as np
 import simplejpeg
 
+from nrc_data.run.errors import ConfigError
+
 from .fields import DEPTH_SCALE
 
 
@@ -29,7 +31,7 @@ def check_image_name(path: Path) -> Path:
     """``path`` as a Path; ValueError naming ``--out`` unless its extension is an image's."""
     path = Path(path)
     if path.suffix.lower() not in IMAGE_EXTENSIONS:
-        raise ValueError(f"--out {path}: must end in {', '.join(IMAGE_EXTENSIONS)} "
+        raise ConfigError("out", f"{path}: must end in {', '.join(IMAGE_EXTENSIONS)} "
                          "(the image is encoded by its extension)")
     return path
 

@@ -66,11 +66,11 @@ class FrameStore:
         def mismatch(existing: dict) -> str:
             diff = sorted(k for k in set(existing) | set(generator) if existing.get(k) != generator.get(k))
             return (f"holds a dataset made with other arguments (differs in {', '.join(diff)}); "
-                    "use another --out or the same arguments")
+                    "use another `out` or the same arguments")
 
         def foreign() -> str | None:
             if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
-                return f"holds frames without {self.generator_path.name}; use another --out"
+                return f"holds frames without {self.generator_path.name}; use another `out`"
             return None
 
         claim_output(self.root, self.generator_path, generator, foreign=foreign, mismatch=mismatch,

@@ -17,7 +17,7 @@ from nrc_data.contract.fields import DEPTH, RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth, project_points
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4
@@ -76,7 +76,7 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
     """Draw ``n`` pairs of ``split`` as a contact sheet at ``out``, encoded by its extension
     (.png, .jpg, .jpeg)."""
     if n < 1:
-        raise ValueError(f"--n must be at least 1, got {n}")
+        raise ConfigError("n", f"must be at least 1, got {n}")
     root, out = Path(root), check_image_name(out)
     load_manifest(root, kind="pairs")
     tiles = []

@@ -15,13 +15,14 @@ from nrc_data.contract.fields import DEPTH, INST
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures
 from nrc_data.contract.reader import FrameReader
+from nrc_data.run.errors import ConfigError
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
     """Counts from the index; class coverage and depth from ``sample`` evenly spaced frames
     (0: counts only)."""
     if sample < 0:
-        raise ValueError(f"--sample must be at least 0 (0: counts only), got {sample}")
+        raise ConfigError("sample", f"must be at least 0 (0: counts only), got {sample}")
     root = Path(root)
     manifest = load_manifest(root, kind="frames")
     table = load_index(root, manifest)

@@ -11,6 +11,8 @@ import re
 
 import numpy as np
 
+from nrc_data.run.errors import ConfigError
+
 from .camera import backproject_depth, project_points
 
 
@@ -27,7 +29,7 @@ def draw_pairs(n_frames: int, window: int, stride: int, pairs_per_window: int, r
     starts = window_starts(n_frames, window, stride)
     ordered = np.array([(a, b) for a in range(window) for b in range(window) if a != b])  # (O, 2)
     if pairs_per_window > len(ordered):
-        raise ValueError(f"--pairs-per-window {pairs_per_window} exceeds the {len(ordered)} ordered pairs of a window of {window}")
+        raise ConfigError("pairs_per_window", f"{pairs_per_window} exceeds the {len(ordered)} ordered pairs of a window of {window}")
     if len(starts) == 0:
         return np.zeros((0, 2), np.int64)
     picks = np.argsort(rng.random((len(starts), len(ordered))), axis=1)[:, :pairs_per_window]  # (Wn, P)
@@ -76,11 +78,16 @@ def parse_split(text: str) -> dict[str, float]:
         except ValueError:
             fraction = -1.0
         if not sep or not _SPLIT_NAME.match(name) or not 0 <= fraction <= 1 or name in out:
-            raise ValueError(f"--split must look like train=0.9,val=0.05,test=0.05, got {text!r}")
+            raise ConfigError("split", f"must look like train=0.9,val=0.05,test=0.05, got {text!r}")
         out[name] = fraction
     if not math.isclose(sum(out.values()), 1.0, abs_tol=1e-6):
-        raise ValueError(f"--split fractions must sum to 1, got {sum(out.values()):g} in {text!r}")
+        raise ConfigError("split", f"fractions must sum to 1, got {sum(out.values()):g} in {text!r}")
     return out
+
+
+def format_split(split) -> str:
+    """(name, fraction) pairs (or a dict) as ``parse_split`` reads them: ``"train=0.9,val=0.05,test=0.05"``."""
+    return ",".join(f"{name}={fraction:g}" for name, fraction in dict(split).items())
 
 
 def split_scenes(scenes: list[int], split: dict[str, float], seed: int) -> dict[str, list[int]]:

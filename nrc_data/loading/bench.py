@@ -84,8 +84,8 @@ def loader_runs_per_round(workers: tuple[int, ...]) -> int:
     return len(set(workers) | {1}) + 1
 
 
-def bench_loader(shards, batches: int = 50, batch_size: int = 16, workers: tuple[int, ...] = (0, 1, 2),
-                 rounds: int = 3, on_batch: Callable[[], None] | None = None) -> dict:
+def bench_loader(shards, batches: int, batch_size: int, workers: tuple[int, ...], rounds: int,
+                 on_batch: Callable[[], None] | None = None) -> dict:
     """The loader's figures on ``shards``: pairs/s per worker count, and for one worker the
     ratio to the decode limit, with the documented batch types and with ``compact`` ones.
     Each figure is the best of ``rounds`` runs, interleaved, so that a slow spell of a shared

@@ -1,8 +1,9 @@
 """The errors bad input raises, as opposed to bugs.
 
 The commands print these as one line and exit with status 2. The library names what is wrong
-in its own terms (a file, a record, a config field); the CLI names the option a user typed:
-a ``ConfigError`` carries its field, which the CLI maps to the option that sets it.
+in its own terms: a file, a record, a setting by its field name in backquotes (`` `window` must
+be at least 2``); the CLI names the option a user typed for that field (``--window must be at
+least 2``). A ``ConfigError`` is a setting out of its range, written so.
 """
 
 from __future__ import annotations
@@ -17,5 +18,5 @@ class ConfigError(ValueError):
     (``videos_per_scene``); the message reads after the name ("must be at least 1, got 0")."""
 
     def __init__(self, field: str, message: str):
-        super().__init__(f"{field} {message}")
+        super().__init__(f"`{field}`{'' if message[:1] in ':,' else ' '}{message}")
         self.field, self.message = field, message

@@ -37,10 +37,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
+from .errors import ConfigError
 from .fileio import sha256_file, write_bytes_atomic
 
 EXECUTORS = ("local", "ray")
-RAY_MISSING = "--executor ray needs Ray: pip install 'nrc[ray]'"
+RAY_MISSING = "`executor` ray needs Ray: pip install 'nrc[ray]'"
 PROBE_NAME = ".nrc-probe"  # in the output directory while the nodes check that they see it
 PROBE_TIMEOUT_S = 120.0
 CONNECT_TIMEOUT_S = 10.0
@@ -71,20 +72,20 @@ class ExecutorConfig:
 
     def __post_init__(self):
         if self.kind not in EXECUTORS:
-            raise ValueError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
+            raise ValueError(f"`executor` must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
         if self.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {self.workers}")
+            raise ConfigError("workers", f"must be at least 1, got {self.workers}")
         if not self.gpus_per_task >= 0:
-            raise ValueError(f"--ray-gpus-per-task must be at least 0, got {self.gpus_per_task}")
+            raise ValueError(f"`ray_gpus_per_task` must be at least 0, got {self.gpus_per_task}")
         if self.max_retries < 0:
             raise ValueError(f"max_retries must be at least 0, got {self.max_retries}")
         if self.kind == "local":
             if self.ray_address is not None:
-                raise ValueError("--ray-address needs --executor ray")
+                raise ValueError("`ray_address` needs `executor` ray")
             if self.gpus_per_task:
-                raise ValueError("--ray-gpus-per-task needs --executor ray")
+                raise ValueError("`ray_gpus_per_task` needs `executor` ray")
         elif self.workers != 1:
-            raise ValueError("--workers is for --executor local; a Ray run uses the cluster's CPUs (and GPUs)")
+            raise ValueError("`workers` is for `executor` local; a Ray run uses the cluster's CPUs (and GPUs)")
 
 
 class Executor(Protocol):
@@ -199,7 +200,7 @@ def _ray_session(cfg: ExecutorConfig):
         # bar and its one-line errors.
         ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False, **options)
     except (ConnectionError, ValueError, RuntimeError) as e:
-        raise ExecutorError(f"--ray-address {address}: cannot connect to a Ray cluster ({_first_line(e)})") from None
+        raise ExecutorError(f"`ray_address` {address}: cannot connect to a Ray cluster ({_first_line(e)})") from None
     try:
         yield ray
     finally:
@@ -215,7 +216,7 @@ def _check_reachable(address: str) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
     except OSError as e:
-        raise ExecutorError(f"--ray-address {address}: no Ray cluster answers there ({e.strerror or e}); start one "
+        raise ExecutorError(f"`ray_address` {address}: no Ray cluster answers there ({e.strerror or e}); start one "
                             "with `ray start --head`, or check the address") from None
 
 
@@ -233,7 +234,7 @@ def _task_nodes(ray, cfg: ExecutorConfig) -> list[dict]:
     if not nodes:
         need = f"1 CPU and {cfg.gpus_per_task:g} GPU" if cfg.gpus_per_task else "1 CPU"
         raise ExecutorError(f"no node of the Ray cluster has {need} free for a task (resources: "
-                            f"{ray.cluster_resources()}); add nodes or lower --ray-gpus-per-task")
+                            f"{ray.cluster_resources()}); add nodes or lower `ray_gpus_per_task`")
     return nodes
 
 

@@ -58,7 +58,7 @@ def output_lock(root: Path, command: str):
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise DirectoryBusy(f"{root}: in use by another run ({_holder(fd)}); wait for it to end, "
-                                "or use another --out") from None
+                                "or use another `out`") from None
         holder = {"command": command, "pid": os.getpid(), "host": socket.gethostname(),
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         os.ftruncate(fd, 0)

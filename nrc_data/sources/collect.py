@@ -16,6 +16,7 @@ import numpy as np
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
@@ -48,17 +49,17 @@ class CollectConfig:
     def __post_init__(self):
         for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8), ("seed", 0)):
             if getattr(self, name) < low:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
         if self.scenes > MAX_SCENES:
-            raise ValueError(f"--scenes must be at most {MAX_SCENES} (keys and shard names hold 6 digits), got {self.scenes}")
+            raise ConfigError("scenes", f"must be at most {MAX_SCENES} (keys and shard names hold 6 digits), got {self.scenes}")
         if self.resolution > 4096:
-            raise ValueError(f"--resolution must be at most 4096, got {self.resolution}")
+            raise ConfigError("resolution", f"must be at most 4096, got {self.resolution}")
         if self.videos_per_scene > 100:
-            raise ValueError(f"--videos-per-scene must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
+            raise ConfigError("videos_per_scene", f"must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
         if self.actions > 10000:
-            raise ValueError(f"--actions must be at most 10000 (keys hold 4 digits), got {self.actions}")
+            raise ConfigError("actions", f"must be at most 10000 (keys hold 4 digits), got {self.actions}")
         if not 1 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg quality must be in 1..100, got {self.jpeg_quality}")
+            raise ConfigError("jpeg_quality", f"must be in 1..100, got {self.jpeg_quality}")
         intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov
 
     def generator(self) -> dict:
@@ -75,9 +76,9 @@ def parse_scene_range(text: str | None, scenes: int) -> range:
         start = int(start_s) if start_s else 0
         stop = int(stop_s) if stop_s else scenes
     except ValueError:
-        raise ValueError(f"--scene-range must look like A:B with integers, got {text!r}") from None
+        raise ConfigError("scene_range", f"must look like A:B with integers, got {text!r}") from None
     if not sep or not 0 <= start < stop <= scenes:
-        raise ValueError(f"--scene-range {text!r} must satisfy 0 <= A < B <= --scenes ({scenes})")
+        raise ConfigError("scene_range", f"{text!r} must satisfy 0 <= A < B <= `scenes` ({scenes})")
     return range(start, stop)
 
 

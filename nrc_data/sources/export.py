@@ -45,14 +45,14 @@ def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, vid
         scene = scenes[0]
     if scene is None:
         if video is None and len(videos) > 1:
-            raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with --scene and --video "
-                               f"(for example --scene {videos[0][0]} --video {videos[0][1]})")
-        raise DatasetError(f"{data}: pick a scene with --scene (it holds scenes {scene_ranges(scenes)})")
+            raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with `scene` and `video` "
+                               f"(for example `scene` {videos[0][0]} `video` {videos[0][1]})")
+        raise DatasetError(f"{data}: pick a scene with `scene` (it holds scenes {scene_ranges(scenes)})")
     of_scene = [v for s, v in videos if s == scene]
     if not of_scene:
         raise DatasetError(f"{data}: no scene {scene}; it holds scenes {scene_ranges(scenes)}")
     if video is None and len(of_scene) > 1:
-        raise DatasetError(f"{data}: scene {scene} has videos {of_scene}: pick one with --video")
+        raise DatasetError(f"{data}: scene {scene} has videos {of_scene}: pick one with `video`")
     if video is not None and video not in of_scene:
         raise DatasetError(f"{data}: scene {scene} has no video {video}; its videos are {of_scene}")
     return scene, of_scene[0] if video is None else video

@@ -14,7 +14,8 @@ from nrc_data.contract.codecs import depth_range_loss
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.errors import ConfigError, DatasetError
+from nrc_data.sources.collect import CollectConfig
 from nrc_data.sources.driver import SceneJob, write_scenes
 
 
@@ -90,6 +91,33 @@ class SourceFrame:
     cam2world: np.ndarray  # (4, 4) OpenCV
 
 
+@dataclass(frozen=True)
+class IngestOptions:
+    """How ``nrc-data ingest`` imports a source; each format reads the options it has a use for."""
+
+    size: tuple[int, int] | None = None
+    """resize images (and intrinsics) to (W, H); None: as they are"""
+    skip_missing: bool = False
+    """skip (and count) frames missing a file or (rgbd-folder) with an invalid pose, instead of refusing"""
+    intrinsics: Path | None = None
+    """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file"""
+    fx: float | None = None
+    """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels"""
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    videos_per_scene: int = CollectConfig.videos_per_scene
+    """ai2thor: videos per scene (as collect's)"""
+    actions: int = CollectConfig.actions
+    """ai2thor: actions (= frames) per video"""
+    resolution: int = CollectConfig.resolution
+    """ai2thor: image width and height"""
+    fov: float = CollectConfig.fov
+    """ai2thor: vertical field of view, degrees"""
+    seed: int = CollectConfig.seed
+    """ai2thor: the planner's seed"""
+
+
 def parse_size(text: str | None) -> tuple[int, int] | None:
     """``"WxH"`` to (W, H)."""
     if text is None:
@@ -97,9 +125,9 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--resize must look like 320x240, got {text!r}") from None
+        raise ConfigError("resize", f"must look like 320x240, got {text!r}") from None
     if w < 8 or h < 8 or w > 4096 or h > 4096:
-        raise ValueError(f"--resize must be between 8x8 and 4096x4096, got {text!r}")
+        raise ConfigError("resize", f"must be between 8x8 and 4096x4096, got {text!r}")
     return w, h
 
 
@@ -165,7 +193,7 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None, repo
         if shape is None:
             shape = (h, w)
         elif (h, w) != shape:
-            raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass --resize")
+            raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass `resize`")
         yield Frame(src.rgb, src.depth, None, frame_record(0, 0, t, "Imported", src.K, src.cam2world, w, h))
 
 

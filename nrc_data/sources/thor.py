@@ -25,12 +25,12 @@ from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_IDS
-from nrc_data.sim.planner import AgentState, Explorer, ReachableSpace, start_states
+from nrc_data.sim.planner import AgentState, Explorer, PlannerConfig, ReachableSpace, start_states
 from nrc_data.sources.driver import SceneJob, write_scenes
-from nrc_data.sources.imports import SOURCE_JPEG_QUALITY
+from nrc_data.sources.imports import SOURCE_JPEG_QUALITY, IngestOptions
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
-THOR_MISSING = "--format ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"
+THOR_MISSING = "`format` ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"
 
 
 def thor_intrinsics(fov_deg: float, width: int, height: int) -> np.ndarray:
@@ -168,6 +168,17 @@ def collect_thor(make_controller: Callable[[], Any], out, scene_names: list[str]
     jobs = [SceneJob(scene, (make_controller, name, scene, videos, actions, cfg, seed), videos * actions)
             for scene, name in enumerate(scene_names)]
     return write_scenes(out, "nrc-data ingest", generator, _thor_scene_job, jobs, _seen_classes, executor, progress)
+
+
+def ingest(src, out, options: IngestOptions, executor: ExecutorConfig = ExecutorConfig(),
+           progress: Callable[[int, int], None] | None = None) -> dict:
+    """``nrc-data ingest SCENES --format ai2thor``: ``src`` names THOR scenes, comma-separated,
+    collected live with the planner and the options' videos, actions, resolution, fov and seed."""
+    cfg = PlannerConfig()
+    scenes = [name.strip() for name in str(src).split(",") if name.strip()]
+    make_controller = controller_factory(options.resolution, options.resolution, options.fov, cfg)
+    return collect_thor(make_controller, out, scenes, options.videos_per_scene, options.actions, cfg, options.seed,
+                        executor, progress)
 
 
 def _seen_classes(store: FrameStore) -> dict[str, str]:

@@ -22,3 +22,22 @@ def test_nrc_traceback_shows_where_the_error_came_from_then_the_same_line(tmp_pa
     assert lines[0] == "Traceback (most recent call last):"
     assert any("__post_init__" in line for line in lines)  # the frame that raised it
     assert lines[-1] == "nrc-data collect: error: --actions must be at least 1, got 0"
+
+
+def test_the_library_names_settings_and_the_cli_names_its_options(tmp_path):
+    import pytest
+
+    from nrc_data.datasets.shard import ShardConfig
+    with pytest.raises(ValueError, match="^`window` must be at least 2, got 1$"):
+        ShardConfig(window=1)
+    result = CliRunner().invoke(main, ["shard", str(tmp_path), "--out", str(tmp_path / "p"), "--window", "1"],
+                                prog_name="nrc-data")
+    assert result.stderr.splitlines() == ["nrc-data shard: error: --window must be at least 2, got 1"]
+
+
+def test_a_setting_named_by_its_long_option_maps_though_its_parameter_is_named_otherwise(tmp_path):
+    # ingest's --format is the parameter fmt; the library says `format`
+    result = CliRunner().invoke(main, ["ingest", str(tmp_path), "--format", "transforms-json", "--out",
+                                       str(tmp_path / "o"), "--workers", "2"], prog_name="nrc-data")
+    assert result.exit_code == 2
+    assert "--executor, --workers and the ray options apply to --format ai2thor only" in result.stderr

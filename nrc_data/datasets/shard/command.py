@@ -11,7 +11,7 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.pairs import split_scenes
 from nrc_data.run.claim import claim_output
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
 from nrc_data.run.fileio import sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock
@@ -86,12 +86,12 @@ def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: Fr
 def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
     available = {RGB.name: True, DEPTH.name: index.has_depth, INST.name: index.has_inst}
     if cfg.min_covisibility is not None and not index.has_depth:
-        raise ValueError(f"--min-covisibility needs depth, and {data_root} has no depth maps")
+        raise ConfigError("min_covisibility", f"needs depth, and {data_root} has no depth maps")
     if cfg.fields is None:
         return [f for f in FIELDS if available[f]]
     for f in cfg.fields:
         if not available[f]:
-            raise ValueError(f"--fields {f}: {data_root} has no {f} maps")
+            raise ConfigError("fields", f"{f}: {data_root} has no {f} maps")
     return [f for f in FIELDS if f in cfg.fields]
 
 
@@ -101,10 +101,10 @@ def _claim(out: Path, config: dict, source_sha: str) -> None:
     with it."""
     def mismatch(have: dict) -> str:
         what = "another frame dataset" if have.get("source_manifest_sha256") != source_sha else "other arguments"
-        return f"holds pairs made from {what}; use another --out or the same arguments"
+        return f"holds pairs made from {what}; use another `out` or the same arguments"
 
     def foreign() -> str | None:
-        return "holds a dataset this command did not make; use another --out" if (out / "manifest.json").exists() else None
+        return "holds a dataset this command did not make; use another `out`" if (out / "manifest.json").exists() else None
 
     claim_output(out, out / "parts" / "config.json", {"config": config, "source_manifest_sha256": source_sha},
                  started=lambda: (out / "parts" / "plan.parquet").exists() or (out / "manifest.json").exists(),

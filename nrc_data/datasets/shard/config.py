@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from nrc_data.contract.fields import FIELDS, RGB
+from nrc_data.run.errors import ConfigError
 
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
 
@@ -31,23 +32,23 @@ class ShardConfig:
 
     def __post_init__(self):
         if self.window < 2:
-            raise ValueError(f"--window must be at least 2, got {self.window}")
+            raise ConfigError("window", f"must be at least 2, got {self.window}")
         for name, low in (("stride", 1), ("pairs_per_window", 1), ("pairs_per_shard", 1), ("seed", 0)):
             if getattr(self, name) < low:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {getattr(self, name)}")
+                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
         if self.pairs_per_window > self.window * (self.window - 1):
-            raise ValueError(f"--pairs-per-window {self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
+            raise ConfigError("pairs_per_window", f"{self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
                              f"ordered pairs of a window of {self.window}")
         if self.max_angle is not None and not 0 <= self.max_angle <= 180:
-            raise ValueError(f"--max-angle must be in [0, 180] degrees, got {self.max_angle}")
+            raise ConfigError("max_angle", f"must be in [0, 180] degrees, got {self.max_angle}")
         if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
-            raise ValueError(f"--min-covisibility must be in [0, 1], got {self.min_covisibility}")
+            raise ConfigError("min_covisibility", f"must be in [0, 1], got {self.min_covisibility}")
         if self.fields is not None:
             unknown = [f for f in self.fields if f not in FIELDS]
             if unknown:
-                raise ValueError(f"--fields: unknown field {unknown[0]!r} (choose from {', '.join(FIELDS)})")
+                raise ConfigError("fields", f": unknown field {unknown[0]!r} (choose from {', '.join(FIELDS)})")
             if RGB.name not in self.fields:
-                raise ValueError("--fields must include rgb")
+                raise ConfigError("fields", "must include rgb")
 
     def record(self, fields: list[str]) -> dict:
         """The manifest's config: every argument the pairs depend on."""

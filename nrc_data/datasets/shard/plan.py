@@ -13,6 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.geometry.pairs import baselines, draw_pairs, optical_axis_angles
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.executor import Executor
 from nrc_data.run.fileio import atomic_path
 
@@ -45,7 +46,7 @@ def check_window(index: FrameIndex, cfg: ShardConfig) -> None:
     """ValueError unless some video is at least a window long."""
     longest = max((n for *_, n in index.videos()), default=0)
     if longest < cfg.window:
-        raise ValueError(f"--window {cfg.window} is longer than every video (the longest has {longest} frames)")
+        raise ConfigError("window", f"{cfg.window} is longer than every video (the longest has {longest} frames)")
 
 
 def select(plan: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
@@ -91,7 +92,7 @@ def load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report)
         plan["covisibility"] = np.full(len(plan["src"]), np.nan)
     counts["after_covisibility_filter"] = len(plan["src"])
     if len(plan["src"]) == 0:
-        raise ValueError(f"the filters leave no pairs ({_describe(counts)}); loosen --max-angle or --min-covisibility")
+        raise ValueError(f"the filters leave no pairs ({_describe(counts)}); loosen `max_angle` or `min_covisibility`")
     table = order_pairs(plan, splits, cfg)
     table = table.replace_schema_metadata({"nrc_counts": json.dumps(counts)})
     with atomic_path(path) as tmp:

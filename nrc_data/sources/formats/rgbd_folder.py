@@ -15,6 +15,7 @@ from nrc_data.geometry.camera import check_pinhole
 from nrc_data.sources.imports import (
     ImportReport,
     IngestError,
+    IngestOptions,
     MissingFile,
     SourceFrame,
     read_depth_png,
@@ -102,9 +103,19 @@ def read_frames(src: Path, K: np.ndarray, skip_invalid: bool, report: ImportRepo
         yield SourceFrame(name, read_image(files.color, name), depth, K.copy(), pose)
 
 
-def ingest(src: Path, out: Path, K: np.ndarray, size=None, skip_invalid: bool = False) -> tuple[dict, ImportReport]:
+def intrinsics_of(options: IngestOptions) -> np.ndarray:
+    """(3, 3) K from the options: their intrinsics file, or fx fy cx cy."""
+    if options.intrinsics is not None:
+        return read_intrinsics(options.intrinsics)
+    if None in (options.fx, options.fy, options.cx, options.cy):
+        raise ValueError("rgbd-folder needs `intrinsics` FILE or all of `fx` `fy` `cx` `cy`")
+    return np.array([[options.fx, 0.0, options.cx], [0.0, options.fy, options.cy], [0.0, 0.0, 1.0]])
+
+
+def ingest(src: Path, out: Path, options: IngestOptions) -> tuple[dict, ImportReport]:
     """Import a folder; return the manifest and what was skipped (a missing file, an invalid
-    pose: with ``skip_invalid``), dropped or repaired."""
+    pose: with ``skip_missing``), dropped or repaired."""
+    K, size, skip_invalid = intrinsics_of(options), options.size, options.skip_missing
     generator = {"backend": "rgbd-folder", "seed": 0, "source": str(src), "frames": len(list_frames(src)),
                  "K": K.tolist(), "resize": list(size) if size else None, "skip_invalid": skip_invalid}
     report = ImportReport()

@@ -17,6 +17,7 @@ from nrc_data.run.fileio import sha256_file
 from nrc_data.sources.imports import (
     ImportReport,
     IngestError,
+    IngestOptions,
     MissingFile,
     SourceFrame,
     read_depth_png,
@@ -114,7 +115,7 @@ def read_frames(path: Path, skip_missing: bool, report: ImportReport) -> Iterato
             yield _read_frame(doc, entry, path.parent, name, depth_scale if with_depth else None, report)
         except MissingFile as e:
             if not skip_missing:
-                raise IngestError(f"{e} (pass --skip-missing to skip such frames)") from None
+                raise IngestError(f"{e} (pass `skip_missing` to skip such frames)") from None
             report.skipped.append(str(e))
 
 
@@ -165,9 +166,10 @@ def _resolve(base: Path, rel: str) -> Path | None:
     return None
 
 
-def ingest(src: Path, out: Path, size=None, skip_missing: bool = False) -> tuple[dict, ImportReport]:
+def ingest(src: Path, out: Path, options: IngestOptions = IngestOptions()) -> tuple[dict, ImportReport]:
     """Import a transforms.json; return the manifest and what was skipped (frames missing a
     file, with ``skip_missing``), dropped or repaired."""
+    size, skip_missing = options.size, options.skip_missing
     path = locate(src)
     generator = {"backend": "transforms-json", "seed": 0, "source": str(path), "source_sha256": sha256_file(path),
                  "resize": list(size) if size else None, "skip_missing": skip_missing}
