@@ -37,13 +37,13 @@ from nrc_data.run.executor import ExecutorConfig
 from nrc_data.run.fileio import write_bytes_atomic
 from nrc_data.run.lock import output_lock
 from nrc_data.sources.collect import CollectConfig, collect
-from nrc_model.config import PRESETS
+from nrc_model.configs import PRESETS, resolve_config
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.figures import plot_panels, png
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.protocol import frame_truth
 from nrc_model.eval.segment import MethodScores, segment
-from nrc_model.train import resolve_config, train
+from nrc_model.train import train
 
 SEED, VIDEOS, ACTIONS, RESOLUTION = 2026, 4, 100, 128
 SPLIT = (("train", 0.8), ("test", 0.2))

@@ -27,7 +27,7 @@ from nrc_data.geometry.camera import intrinsics_from_fov, pixel_rays, pose_from_
 from nrc_data.sim.materials import Material, material_arrays
 from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import Scene
-from nrc_model.config import preset_model
+from nrc_model.configs import preset_model
 from nrc_model.decoder import NeRFDecoder
 from nrc_model.model import NRC
 from nrc_model.render import composite, stratified_samples

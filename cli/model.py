@@ -10,8 +10,7 @@ from pathlib import Path
 import click
 
 from cli.common import ProgressBar, one_line_errors
-from nrc_model.config import PRESETS
-from nrc_model.train import resolve_config
+from nrc_model.configs import PRESETS, resolve_config
 from nrc_model.train import train as train_model
 
 

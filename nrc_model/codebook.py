@@ -21,56 +21,11 @@ points better, against the penalty on s; the gates of the codes already on carry
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-
-@dataclass
-class CodebookConfig:
-    max_codes: int = 128
-    """capacity: the most codes that can ever be on"""
-    learned_size: bool = True
-    """learn the number of codes with the score s; False: a fixed codebook of fixed_codes"""
-    fixed_codes: int = 25
-    """codes of a fixed codebook (the paper's ablation default)"""
-    lam: float = 10.0
-    """lambda: code i is on when s > i^2 / lambda (not given in the paper)"""
-    init_score: float = 10.0
-    """initial s: 10 codes on with lambda 10 (not given in the paper)"""
-    score_weight: float = 1e-5
-    """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not
-    given). The what-if's gradient on s is of the order of 3e-5 a step (measured on the tiny
-    preset: a mean-reduced L2 loss of ~0.01, over a code's share of the points), so a weight
-    of 1e-3 (our first choice) outweighs any gain and only ever shrinks the codebook"""
-    score_lr: float | None = 0.02
-    """Adam learning rate of s; None: the model's. With lambda 10 the paper's ~54 codes need
-    s near 290, and Adam moves a parameter by about its learning rate a step: at 1e-4 that
-    is ~30 over the paper's 300k steps, so s needs a rate of its own to reach them (at 0.02,
-    ~15k steps of steady gain)"""
-    seed_from: str = "features"
-    """where a code starts when it joins the codebook: "features", a feature of the current
-    batch picked as k-means++ does (far from the codes already there), so that it lies among
-    features it can take; or "normal", N(0, 1) as the paper says, which lies far from the
-    encoder's features (ReLU outputs: measured 10 away, 0.5 between the nearest two codes), so
-    that a new code takes no feature and the what-if that lets s grow never engages"""
-    reseed_after: int = 50
-    """re-seed (as seed_from says) a code that no feature took for this many training passes
-    (a step with a fine pass makes two); 0: never"""
-
-    def __post_init__(self):
-        if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
-            raise ValueError("codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
-        if self.score_lr is not None and not self.score_lr > 0:
-            raise ValueError(f"codebook: score_lr must be positive, got {self.score_lr}")
-        if self.seed_from not in ("normal", "features"):
-            raise ValueError(f"codebook: seed_from must be 'normal' or 'features', got {self.seed_from!r}")
-        if self.reseed_after < 0:
-            raise ValueError(f"codebook: reseed_after must be >= 0, got {self.reseed_after}")
-        if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
-            raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
+from nrc_model.configs import CodebookConfig
 
 
 def straight_through_what_if(out: torch.Tensor, out_extra: torch.Tensor, gate: torch.Tensor) -> torch.Tensor:

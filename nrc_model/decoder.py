@@ -3,27 +3,11 @@ style of pixelNeRF, with point and direction given in the source camera's frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-
-@dataclass
-class DecoderConfig:
-    hidden: int = 512
-    """width of the MLP"""
-    blocks: int = 3
-    """residual blocks (the paper: a 3-layer decoder, hidden 512)"""
-    frequencies: int = 6
-    """positional-encoding frequencies of the point (with the point itself)"""
-    view_dirs: bool = True
-    """condition on the viewing direction"""
-
-    def __post_init__(self):
-        if self.hidden < 1 or self.blocks < 1 or self.frequencies < 0:
-            raise ValueError(f"decoder: need hidden >= 1, blocks >= 1, frequencies >= 0, got {self.hidden}, {self.blocks}, {self.frequencies}")
+from nrc_model.configs import DecoderConfig
 
 
 def positional_encoding(x: torch.Tensor, frequencies: int) -> torch.Tensor:

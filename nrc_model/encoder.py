@@ -3,28 +3,11 @@ downloaded weights): conv1 and layer1..3 features, each upsampled to H/2 and con
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-
-@dataclass
-class EncoderConfig:
-    width: int = 64
-    """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
-    blocks: tuple[int, int, int] = (3, 4, 6)
-    """basic blocks in layer1..3 (ResNet34: 3, 4, 6)"""
-
-    @property
-    def out_channels(self) -> int:
-        """d: conv1 + layer1 + layer2 + layer3 = 8 width (512 for ResNet34)."""
-        return 8 * self.width
-
-    def __post_init__(self):
-        if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
-            raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+from nrc_model.configs import EncoderConfig
 
 
 class BasicBlock(nn.Module):

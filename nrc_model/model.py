@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from nrc_model.codebook import CodebookAssigner, straight_through_what_if
-from nrc_model.config import ModelConfig
+from nrc_model.configs import ModelConfig
 from nrc_model.decoder import NeRFDecoder
 from nrc_model.encoder import SpatialEncoder
 from nrc_model.projection import sample_source_features

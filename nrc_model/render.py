@@ -3,32 +3,7 @@ expected termination depth."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
-
-
-@dataclass
-class RenderConfig:
-    near: float = 0.4
-    """metres from the target camera where rays start (the paper: 0.4)"""
-    far: float = 5.5
-    """metres where rays end (the paper: 5.5)"""
-    coarse: int = 64
-    """stratified samples per ray"""
-    fine: int = 32
-    """importance samples per ray from the coarse weights; 0: no fine pass"""
-    outside: str = "border"
-    """points behind the source camera or outside its image: "border" decodes them from the
-    border features (pixelNeRF); "empty" makes them empty space (sigma 0)"""
-
-    def __post_init__(self):
-        if not 0 <= self.near < self.far:
-            raise ValueError(f"render: need 0 <= near < far, got near {self.near}, far {self.far}")
-        if self.coarse < 1 or self.fine < 0:
-            raise ValueError(f"render: need coarse samples >= 1 and fine samples >= 0, got {self.coarse}, {self.fine}")
-        if self.outside not in ("border", "empty"):
-            raise ValueError(f"render: outside must be 'border' or 'empty', got {self.outside!r}")
 
 
 def stratified_samples(near: float, far: float, n: int, shape: tuple[int, ...], device, jitter: bool) -> torch.Tensor:

@@ -14,11 +14,9 @@ import contextlib
 import dataclasses
 import json
 import math
-import os
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -28,231 +26,14 @@ import torch.distributed as dist
 from nrc_data.loading import make_loader
 from nrc_data.run.fileio import atomic_path, write_json_atomic
 from nrc_data.run.lock import output_lock
-from nrc_model.config import PRESETS, ModelConfig, preset_model
+from nrc_model.checkpoint import (load_checkpoint, model_from_checkpoint, restore_training_state, save_checkpoint,
+                                  state_dict_error)
+from nrc_model.configs import TrainConfig, model_config
+from nrc_model.distributed import rng_state, setup_device
 from nrc_model.model import NRC
-
-CHECKPOINT_VERSION = 1
-
-
-@dataclass
-class TrainConfig:
-    shards: str = ""
-    """pair dataset directory (train split), brace pattern, glob or URLs"""
-    out: str = ""
-    """run directory: config.json, metrics.jsonl, checkpoints/"""
-    preset: str = "tiny"
-    """model and training defaults: tiny (CPU, minutes) or paper"""
-    steps: int = 300
-    """optimizer steps in all (a resumed run goes on to this count)"""
-    batch_size: int = 4
-    """pairs per step per rank"""
-    rays: int = 128
-    """target rays per pair"""
-    lr: float = 1e-4
-    """Adam learning rate (the paper: 1e-4)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-    amp: bool = False
-    """bfloat16 autocast on CUDA"""
-    seed: int = 0
-    workers: int = 2
-    """loader worker processes per rank"""
-    checkpoint_every: int = 1000
-    """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
-    init_from: str | None = None
-    """start the encoder from this checkpoint's encoder"""
-    model: dict = field(default_factory=dict)
-    """overrides of the preset's model config, by section (encoder, codebook, ...)"""
-
-
-FLOAT32_MAX = float(torch.finfo(torch.float32).max)
-MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
-
-
-def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
-    """Preset defaults, then the --config JSON file, then command-line values (not None); the
-    model overrides merge section by section. With ``resume``, the settings the run's last
-    checkpoint was trained with come between the preset's defaults and the file (over them
-    when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
-    file_values = {}
-    if config_file:
-        try:
-            file_values = json.loads(Path(config_file).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
-        if not isinstance(file_values, dict):
-            raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
-    given = {k: v for k, v in cli.items() if v is not None}
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    recorded = {}
-    if resume:
-        out = given.get("out", file_values.get("out", ""))
-        recorded = load_checkpoint(Path(out) / "checkpoints" / "last.pt")["train_config"]
-        recorded = {k: v for k, v in recorded.items() if k in fields}
-    explicit = given.get("preset") or file_values.get("preset")
-    preset = explicit or recorded.get("preset") or "tiny"
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
-    defaults = PRESETS[preset]["train"]
-    base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
-    model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
-    model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
-    values = {**base, **file_values, **given, "model": model, "preset": preset}
-    unknown = set(values) - set(fields)
-    if unknown:
-        raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
-    for name, value in values.items():
-        _check_type(name, value, fields[name].type, config_file)
-    cfg = TrainConfig(**values)
-    for name in ("steps", "batch_size", "rays", "checkpoint_every"):
-        if getattr(cfg, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
-    if cfg.workers < 0:
-        raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
-    if not 0 < cfg.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
-        raise ValueError(f"--lr must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), got {cfg.lr}")
-    if not 0 <= cfg.seed <= MAX_SEED:
-        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {cfg.seed}")
-    if cfg.device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
-    model_config(cfg)  # validates the model overrides now, not after the data is loaded
-    return cfg
-
-
-def _merge_sections(base: dict, over: dict, where) -> dict:
-    if not isinstance(base, dict) or not all(isinstance(v, dict) for v in base.values()):
-        raise ValueError(f"{where or 'config'}: 'model' must map sections (encoder, codebook, ...) to objects")
-    out = {k: dict(v) for k, v in base.items()}
-    for section, values in over.items():
-        out.setdefault(section, {}).update(values)
-    return out
-
-
-_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "dict": (dict,),
-          "str | None": (str, type(None))}
-
-
-def _check_type(name: str, value, annotation: str, where) -> None:
-    allowed = _TYPES.get(str(annotation))
-    ok = allowed is None or (isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed))
-    if not ok:
-        raise ValueError(f"{where or 'config'}: {name} must be {annotation}, got {value!r}")
-
-
-def model_config(cfg: TrainConfig) -> ModelConfig:
-    base = preset_model(cfg.preset).to_dict()
-    for section, values in cfg.model.items():
-        base.setdefault(section, {}).update(values)
-    return ModelConfig.from_dict(base)
 
 
 # --- small named helpers ------------------------------------------------------------------------
-
-def setup_device(cfg: TrainConfig) -> tuple[torch.device, int, int]:
-    """(device, rank, world size); joins the process group when run under torchrun."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device here")
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if want_cuda else "gloo")
-    if want_cuda:
-        local = int(os.environ.get("LOCAL_RANK", "0"))
-        torch.cuda.set_device(local)
-        return torch.device("cuda", local), rank, world
-    return torch.device("cpu"), rank, world
-
-
-def rng_state(device: torch.device) -> dict:
-    """This process's random generators (what the model draws: stratified and importance
-    samples): torch's CPU generator, and the device's when it is CUDA."""
-    state = {"torch": torch.get_rng_state()}
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def restore_rng(state: dict, device: torch.device) -> None:
-    torch.set_rng_state(state["torch"])
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"], device)
-
-
-def restore_training_state(state: dict, path: Path, optimizer, rank: int, device: torch.device) -> None:
-    """Adam's state and this rank's random generators (if saved) from a checkpoint ``state``
-    read from ``path``; ValueError naming the file for what does not fit."""
-    try:
-        optimizer.load_state_dict(state["optimizer"])
-    except (ValueError, KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{path}: its optimizer state does not fit its model ({state_dict_error(e)})") from None
-    saved = state.get("rng") or []
-    if rank < len(saved):
-        try:
-            restore_rng(saved[rank], device)
-        except (ValueError, KeyError, TypeError, RuntimeError) as e:
-            raise ValueError(f"{path}: its rng state for rank {rank} is not a generator's "
-                             f"({state_dict_error(e)})") from None
-
-
-def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
-    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
-    state = {
-        "version": CHECKPOINT_VERSION,
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "model_config": model.cfg.to_dict(),
-        "train_config": dataclasses.asdict(cfg),
-        "step": step,
-        "rng": rng,
-    }
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
-
-
-# What load_checkpoint requires, and of what type; "rng" (a list) too is saved, but checkpoints
-# older than it lack it (a resume from one reseeds from seed, rank and step).
-CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "train_config": dict, "step": int}
-
-
-def load_checkpoint(path: Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # torch raises several types for a damaged file
-        raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
-    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
-    missing = [key for key in CHECKPOINT_KEYS if key not in state]
-    if missing:
-        raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
-    kinds = {**CHECKPOINT_KEYS, "rng": list}
-    wrong = [key for key, kind in kinds.items() if key in state and not isinstance(state[key], kind)]
-    if wrong or isinstance(state["step"], bool) or state["step"] < 0:
-        bad = ", ".join(f"{key} {type(state[key]).__name__}" for key in wrong) or f"step {state['step']!r}"
-        raise ValueError(f"{path}: not a valid nrc checkpoint ({bad})")
-    model = state["model"]
-    if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
-        model["codebook.drawn"] = model.pop("codebook.active_seen")
-    return state
-
-
-def model_from_checkpoint(state: dict, path: Path) -> NRC:
-    """The model (on the CPU) of a checkpoint ``state`` read from ``path``; ValueError naming
-    the file when its weights do not fit its model config (as a checkpoint of older code's)."""
-    try:
-        model = NRC(ModelConfig.from_dict(state["model_config"]))
-        model.load_state_dict(state["model"])
-    except (ValueError, RuntimeError, TypeError, KeyError) as e:
-        raise ValueError(f"{path}: does not fit its model config ({state_dict_error(e)})") from None
-    return model
-
-
-def state_dict_error(e: Exception) -> str:
-    """torch's load_state_dict error on one line, with the keys that do not fit."""
-    return " ".join(line.strip() for line in str(e).splitlines())[:300]
 
 
 def batch_to(batch: dict, device: torch.device) -> dict:
@@ -286,7 +67,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     ``stop(row)`` too, before that step's checkpoint: True ends training there, with
     checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank)."""
     out = Path(cfg.out)
-    device, rank, world = setup_device(cfg)
+    device, rank, world = setup_device(cfg.device)
     master = rank == 0
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,

@@ -3,24 +3,10 @@ l_instance = l + eps * G([l, f]) / ||G([l, f])||."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
-
-@dataclass
-class VariationConfig:
-    enabled: bool = True
-    """model intra-code variation (the paper's ablation turns it off)"""
-    eps: float = 1.0
-    """norm of the perturbation (not given in the paper)"""
-    hidden: int = 512
-    """channels of G's hidden layers"""
-
-    def __post_init__(self):
-        if self.eps <= 0 or self.hidden < 1:
-            raise ValueError(f"variation: need eps > 0 and hidden >= 1, got {self.eps}, {self.hidden}")
+from nrc_model.configs import VariationConfig
 
 
 class VariationModule(nn.Module):

@@ -82,7 +82,8 @@ def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     """A tiny-preset checkpoint after a few steps on the tiny pairs."""
-    from nrc_model.train import resolve_config, train
+    from nrc_model.configs import resolve_config
+    from nrc_model.train import train
 
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))

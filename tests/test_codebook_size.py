@@ -6,7 +6,8 @@ from the assigned code alone by a small MLP, with the extra code's what-if as NR
 import pytest
 import torch
 
-from nrc_model.codebook import CodebookAssigner, CodebookConfig, straight_through_what_if
+from nrc_model.codebook import CodebookAssigner, straight_through_what_if
+from nrc_model.configs import CodebookConfig
 from nrc_model.model import frozen
 
 CLUSTERS, DIM = 16, 8

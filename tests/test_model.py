@@ -8,14 +8,14 @@ import pytest
 import torch
 
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
-from nrc_model.codebook import CodebookAssigner, CodebookConfig
-from nrc_model.config import ModelConfig, preset_model
-from nrc_model.decoder import DecoderConfig, NeRFDecoder, positional_encoding
-from nrc_model.encoder import EncoderConfig, SpatialEncoder
+from nrc_model.codebook import CodebookAssigner
+from nrc_model.configs import CodebookConfig, DecoderConfig, EncoderConfig, ModelConfig, VariationConfig, preset_model
+from nrc_model.decoder import NeRFDecoder, positional_encoding
+from nrc_model.encoder import SpatialEncoder
 from nrc_model.model import NRC
 from nrc_model.projection import project, sample_source_features, world_to_camera
 from nrc_model.render import composite, importance_samples, stratified_samples
-from nrc_model.variation import VariationConfig, VariationModule
+from nrc_model.variation import VariationModule
 
 
 def test_encoder_gives_8_width_channels_at_half_resolution():

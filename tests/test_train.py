@@ -17,9 +17,10 @@ import torch.multiprocessing as torch_mp
 from click.testing import CliRunner
 
 from cli.model import main
-from nrc_model.config import ModelConfig
+from nrc_model.checkpoint import load_checkpoint
+from nrc_model.configs import ModelConfig, TrainConfig, resolve_config
 from nrc_model.model import NRC
-from nrc_model.train import TrainConfig, load_checkpoint, resolve_config, train
+from nrc_model.train import train
 
 
 def tiny(tiny_pairs, out, **kw):
@@ -359,16 +360,14 @@ def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoi
 # --- random generators ---------------------------------------------------------------------------
 
 def test_a_resumed_run_draws_on_from_the_saved_generator_state(tiny_pairs, tmp_path, monkeypatch):
-    import nrc_model.train as t
-
     drawn = []  # torch's generator state as each step's forward pass begins
+    forward = NRC.forward
 
-    class Spy(t.NRC):
-        def forward(self, batch):
-            drawn.append(torch.get_rng_state())
-            return super().forward(batch)
+    def spy(self, batch):
+        drawn.append(torch.get_rng_state())
+        return forward(self, batch)
 
-    monkeypatch.setattr(t, "NRC", Spy)
+    monkeypatch.setattr(NRC, "forward", spy)  # the class's: a resumed model is built by the checkpoint module
     train(tiny(tiny_pairs, tmp_path / "whole", steps=3))
     whole = drawn[:]
     drawn.clear()

@@ -24,7 +24,9 @@ from nrc_data.run.fileio import write_json_atomic
 from nrc_data.run.lock import output_lock
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.segment import segment
-from nrc_model.train import TrainConfig, load_checkpoint, resolve_config, train
+from nrc_model.checkpoint import load_checkpoint
+from nrc_model.configs import TrainConfig, resolve_config
+from nrc_model.train import train
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import torch
 
 from nrc_model.eval.frames import Frame, read_frames
 from nrc_model.model import NRC
-from nrc_model.train import load_checkpoint, model_from_checkpoint
+from nrc_model.checkpoint import load_checkpoint, model_from_checkpoint
 
 
 def load_model(checkpoint: Path, device: str = "cpu") -> NRC:

@@ -1,0 +1,91 @@
+"""The checkpoint: an explicit dict, written atomically, read back with its keys and types
+checked. Version 1 holds: version, model (the state dict), optimizer (Adam's), model_config,
+train_config (the TrainConfig as a dict), step, and rng (each rank's random generators)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from nrc_data.run.fileio import atomic_path
+from nrc_model.configs import ModelConfig, TrainConfig
+from nrc_model.distributed import restore_rng
+from nrc_model.model import NRC
+
+CHECKPOINT_VERSION = 1
+# What load_checkpoint requires, and of what type; "rng" (a list) too is saved, but checkpoints
+# older than it lack it (a resume from one reseeds from seed, rank and step).
+CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "train_config": dict, "step": int}
+
+
+def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
+    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
+    state = {
+        "version": CHECKPOINT_VERSION,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "model_config": model.cfg.to_dict(),
+        "train_config": dataclasses.asdict(cfg),
+        "step": step,
+        "rng": rng,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # torch raises several types for a damaged file
+        raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
+    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
+    missing = [key for key in CHECKPOINT_KEYS if key not in state]
+    if missing:
+        raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
+    kinds = {**CHECKPOINT_KEYS, "rng": list}
+    wrong = [key for key, kind in kinds.items() if key in state and not isinstance(state[key], kind)]
+    if wrong or isinstance(state["step"], bool) or state["step"] < 0:
+        bad = ", ".join(f"{key} {type(state[key]).__name__}" for key in wrong) or f"step {state['step']!r}"
+        raise ValueError(f"{path}: not a valid nrc checkpoint ({bad})")
+    model = state["model"]
+    if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
+        model["codebook.drawn"] = model.pop("codebook.active_seen")
+    return state
+
+
+def model_from_checkpoint(state: dict, path: Path) -> NRC:
+    """The model (on the CPU) of a checkpoint ``state`` read from ``path``; ValueError naming
+    the file when its weights do not fit its model config (as a checkpoint of older code's)."""
+    try:
+        model = NRC(ModelConfig.from_dict(state["model_config"]))
+        model.load_state_dict(state["model"])
+    except (ValueError, RuntimeError, TypeError, KeyError) as e:
+        raise ValueError(f"{path}: does not fit its model config ({state_dict_error(e)})") from None
+    return model
+
+
+def restore_training_state(state: dict, path: Path, optimizer, rank: int, device: torch.device) -> None:
+    """Adam's state and this rank's random generators (if saved) from a checkpoint ``state``
+    read from ``path``; ValueError naming the file for what does not fit."""
+    try:
+        optimizer.load_state_dict(state["optimizer"])
+    except (ValueError, KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"{path}: its optimizer state does not fit its model ({state_dict_error(e)})") from None
+    saved = state.get("rng") or []
+    if rank < len(saved):
+        try:
+            restore_rng(saved[rank], device)
+        except (ValueError, KeyError, TypeError, RuntimeError) as e:
+            raise ValueError(f"{path}: its rng state for rank {rank} is not a generator's "
+                             f"({state_dict_error(e)})") from None
+
+
+def state_dict_error(e: Exception) -> str:
+    """torch's load_state_dict error on one line, with the keys that do not fit."""
+    return " ".join(line.strip() for line in str(e).splitlines())[:300]

@@ -1,0 +1,303 @@
+"""The configuration, one dataclass per part of the model and one for training, and the
+presets (as data). Imports no torch: the command line reads its defaults here."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass
+class EncoderConfig:
+    width: int = 64
+    """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
+    blocks: tuple[int, int, int] = (3, 4, 6)
+    """basic blocks in layer1..3 (ResNet34: 3, 4, 6)"""
+
+    @property
+    def out_channels(self) -> int:
+        """d: conv1 + layer1 + layer2 + layer3 = 8 width (512 for ResNet34)."""
+        return 8 * self.width
+
+    def __post_init__(self):
+        if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
+            raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+
+
+@dataclass
+class CodebookConfig:
+    max_codes: int = 128
+    """capacity: the most codes that can ever be on"""
+    learned_size: bool = True
+    """learn the number of codes with the score s; False: a fixed codebook of fixed_codes"""
+    fixed_codes: int = 25
+    """codes of a fixed codebook (the paper's ablation default)"""
+    lam: float = 10.0
+    """lambda: code i is on when s > i^2 / lambda (not given in the paper)"""
+    init_score: float = 10.0
+    """initial s: 10 codes on with lambda 10 (not given in the paper)"""
+    score_weight: float = 1e-5
+    """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not
+    given). The what-if's gradient on s is of the order of 3e-5 a step (measured on the tiny
+    preset: a mean-reduced L2 loss of ~0.01, over a code's share of the points), so a weight
+    of 1e-3 (our first choice) outweighs any gain and only ever shrinks the codebook"""
+    score_lr: float | None = 0.02
+    """Adam learning rate of s; None: the model's. With lambda 10 the paper's ~54 codes need
+    s near 290, and Adam moves a parameter by about its learning rate a step: at 1e-4 that
+    is ~30 over the paper's 300k steps, so s needs a rate of its own to reach them (at 0.02,
+    ~15k steps of steady gain)"""
+    seed_from: str = "features"
+    """where a code starts when it joins the codebook: "features", a feature of the current
+    batch picked as k-means++ does (far from the codes already there), so that it lies among
+    features it can take; or "normal", N(0, 1) as the paper says, which lies far from the
+    encoder's features (ReLU outputs: measured 10 away, 0.5 between the nearest two codes), so
+    that a new code takes no feature and the what-if that lets s grow never engages"""
+    reseed_after: int = 50
+    """re-seed (as seed_from says) a code that no feature took for this many training passes
+    (a step with a fine pass makes two); 0: never"""
+
+    def __post_init__(self):
+        if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
+            raise ValueError("codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
+        if self.score_lr is not None and not self.score_lr > 0:
+            raise ValueError(f"codebook: score_lr must be positive, got {self.score_lr}")
+        if self.seed_from not in ("normal", "features"):
+            raise ValueError(f"codebook: seed_from must be 'normal' or 'features', got {self.seed_from!r}")
+        if self.reseed_after < 0:
+            raise ValueError(f"codebook: reseed_after must be >= 0, got {self.reseed_after}")
+        if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
+            raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
+
+
+@dataclass
+class VariationConfig:
+    enabled: bool = True
+    """model intra-code variation (the paper's ablation turns it off)"""
+    eps: float = 1.0
+    """norm of the perturbation (not given in the paper)"""
+    hidden: int = 512
+    """channels of G's hidden layers"""
+
+    def __post_init__(self):
+        if self.eps <= 0 or self.hidden < 1:
+            raise ValueError(f"variation: need eps > 0 and hidden >= 1, got {self.eps}, {self.hidden}")
+
+
+@dataclass
+class DecoderConfig:
+    hidden: int = 512
+    """width of the MLP"""
+    blocks: int = 3
+    """residual blocks (the paper: a 3-layer decoder, hidden 512)"""
+    frequencies: int = 6
+    """positional-encoding frequencies of the point (with the point itself)"""
+    view_dirs: bool = True
+    """condition on the viewing direction"""
+
+    def __post_init__(self):
+        if self.hidden < 1 or self.blocks < 1 or self.frequencies < 0:
+            raise ValueError(f"decoder: need hidden >= 1, blocks >= 1, frequencies >= 0, got {self.hidden}, {self.blocks}, {self.frequencies}")
+
+
+@dataclass
+class RenderConfig:
+    near: float = 0.4
+    """metres from the target camera where rays start (the paper: 0.4)"""
+    far: float = 5.5
+    """metres where rays end (the paper: 5.5)"""
+    coarse: int = 64
+    """stratified samples per ray"""
+    fine: int = 32
+    """importance samples per ray from the coarse weights; 0: no fine pass"""
+    outside: str = "border"
+    """points behind the source camera or outside its image: "border" decodes them from the
+    border features (pixelNeRF); "empty" makes them empty space (sigma 0)"""
+
+    def __post_init__(self):
+        if not 0 <= self.near < self.far:
+            raise ValueError(f"render: need 0 <= near < far, got near {self.near}, far {self.far}")
+        if self.coarse < 1 or self.fine < 0:
+            raise ValueError(f"render: need coarse samples >= 1 and fine samples >= 0, got {self.coarse}, {self.fine}")
+        if self.outside not in ("border", "empty"):
+            raise ValueError(f"render: outside must be 'border' or 'empty', got {self.outside!r}")
+
+
+@dataclass
+class ModelConfig:
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    codebook: CodebookConfig = field(default_factory=CodebookConfig)
+    variation: VariationConfig = field(default_factory=VariationConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        parts = {"encoder": EncoderConfig, "codebook": CodebookConfig, "variation": VariationConfig,
+                 "decoder": DecoderConfig, "render": RenderConfig}
+        unknown = set(d) - set(parts)
+        if unknown:
+            raise ValueError(f"model config: unknown sections {sorted(unknown)}")
+        kwargs = {}
+        for name, part in parts.items():
+            values = dict(d.get(name, {}))
+            known = {f.name for f in dataclasses.fields(part)}
+            bad = set(values) - known
+            if bad:
+                raise ValueError(f"model config: unknown {name} fields {sorted(bad)}")
+            if "blocks" in values and isinstance(values["blocks"], list):
+                values["blocks"] = tuple(values["blocks"])
+            kwargs[name] = part(**values)
+        return cls(**kwargs)
+
+
+# Presets: "paper" is the paper's configuration (a GPU job); "tiny" trains on 2 CPU cores in
+# minutes with a loss that visibly falls; "small", the CPU recipe of benchmarks/quality.py, is
+# tiny's model seeing 8 source views a step (at 64 rays each, the same rays a step): of the
+# choices tried on 2 cores (encoder width, learning rate, samples, resolution, batch, eps; see
+# BENCHMARKS.md) the only one that scored better on categories, and that within the noise.
+TINY_MODEL = {
+    "encoder": {"width": 8, "blocks": (1, 1, 1)},
+    "codebook": {"max_codes": 32},
+    "variation": {"hidden": 32},
+    "decoder": {"hidden": 64, "blocks": 2, "frequencies": 4},
+    "render": {"coarse": 16, "fine": 0},
+}
+PRESETS: dict[str, dict] = {
+    "paper": {
+        "model": {},
+        "train": {"batch_size": 4, "rays": 128, "lr": 1e-4, "steps": 300000},
+    },
+    "tiny": {
+        "model": TINY_MODEL,
+        "train": {"batch_size": 4, "rays": 128, "lr": 1e-3, "steps": 300},
+    },
+    "small": {
+        "model": {**TINY_MODEL, "codebook": {"max_codes": 64}},
+        "train": {"batch_size": 8, "rays": 64, "lr": 1e-3, "steps": 20000},
+    },
+}
+
+
+def preset_model(name: str) -> ModelConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+    return ModelConfig.from_dict(PRESETS[name]["model"])
+
+
+@dataclass
+class TrainConfig:
+    shards: str = ""
+    """pair dataset directory (train split), brace pattern, glob or URLs"""
+    out: str = ""
+    """run directory: config.json, metrics.jsonl, checkpoints/"""
+    preset: str = "tiny"
+    """model and training defaults: tiny (CPU, minutes) or paper"""
+    steps: int = 300
+    """optimizer steps in all (a resumed run goes on to this count)"""
+    batch_size: int = 4
+    """pairs per step per rank"""
+    rays: int = 128
+    """target rays per pair"""
+    lr: float = 1e-4
+    """Adam learning rate (the paper: 1e-4)"""
+    device: str = "auto"
+    """auto, cpu or cuda"""
+    amp: bool = False
+    """bfloat16 autocast on CUDA"""
+    seed: int = 0
+    workers: int = 2
+    """loader worker processes per rank"""
+    checkpoint_every: int = 1000
+    """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
+    init_from: str | None = None
+    """start the encoder from this checkpoint's encoder"""
+    model: dict = field(default_factory=dict)
+    """overrides of the preset's model config, by section (encoder, codebook, ...)"""
+
+
+FLOAT32_MAX = float.fromhex("0x1.fffffep+127")  # float32's largest (torch.finfo(torch.float32).max)
+MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
+
+
+def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
+    """Preset defaults, then the --config JSON file, then command-line values (not None); the
+    model overrides merge section by section. With ``resume``, the settings the run's last
+    checkpoint was trained with come between the preset's defaults and the file (over them
+    when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
+    file_values = {}
+    if config_file:
+        try:
+            file_values = json.loads(Path(config_file).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
+        if not isinstance(file_values, dict):
+            raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
+    given = {k: v for k, v in cli.items() if v is not None}
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    recorded = {}
+    if resume:
+        out = given.get("out", file_values.get("out", ""))
+        from nrc_model.checkpoint import load_checkpoint  # torch: only a resume needs it
+
+        recorded = load_checkpoint(Path(out) / "checkpoints" / "last.pt")["train_config"]
+        recorded = {k: v for k, v in recorded.items() if k in fields}
+    explicit = given.get("preset") or file_values.get("preset")
+    preset = explicit or recorded.get("preset") or "tiny"
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
+    defaults = PRESETS[preset]["train"]
+    base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
+    model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
+    model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
+    values = {**base, **file_values, **given, "model": model, "preset": preset}
+    unknown = set(values) - set(fields)
+    if unknown:
+        raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
+    for name, value in values.items():
+        _check_type(name, value, fields[name].type, config_file)
+    cfg = TrainConfig(**values)
+    for name in ("steps", "batch_size", "rays", "checkpoint_every"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
+    if cfg.workers < 0:
+        raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
+    if not 0 < cfg.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
+        raise ValueError(f"--lr must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), got {cfg.lr}")
+    if not 0 <= cfg.seed <= MAX_SEED:
+        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {cfg.seed}")
+    if cfg.device not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
+    model_config(cfg)  # validates the model overrides now, not after the data is loaded
+    return cfg
+
+
+def _merge_sections(base: dict, over: dict, where) -> dict:
+    if not isinstance(base, dict) or not all(isinstance(v, dict) for v in base.values()):
+        raise ValueError(f"{where or 'config'}: 'model' must map sections (encoder, codebook, ...) to objects")
+    out = {k: dict(v) for k, v in base.items()}
+    for section, values in over.items():
+        out.setdefault(section, {}).update(values)
+    return out
+
+
+_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "dict": (dict,),
+          "str | None": (str, type(None))}
+
+
+def _check_type(name: str, value, annotation: str, where) -> None:
+    allowed = _TYPES.get(str(annotation))
+    ok = allowed is None or (isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed))
+    if not ok:
+        raise ValueError(f"{where or 'config'}: {name} must be {annotation}, got {value!r}")
+
+
+def model_config(cfg: TrainConfig) -> ModelConfig:
+    base = preset_model(cfg.preset).to_dict()
+    for section, values in cfg.model.items():
+        base.setdefault(section, {}).update(values)
+    return ModelConfig.from_dict(base)
