@@ -8,6 +8,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nrc_model.typed import from_dict
+
 
 @dataclass
 class EncoderConfig:
@@ -136,23 +138,10 @@ class ModelConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelConfig":
-        parts = {"encoder": EncoderConfig, "codebook": CodebookConfig, "variation": VariationConfig,
-                 "decoder": DecoderConfig, "render": RenderConfig}
-        unknown = set(d) - set(parts)
-        if unknown:
-            raise ValueError(f"model config: unknown sections {sorted(unknown)}")
-        kwargs = {}
-        for name, part in parts.items():
-            values = dict(d.get(name, {}))
-            known = {f.name for f in dataclasses.fields(part)}
-            bad = set(values) - known
-            if bad:
-                raise ValueError(f"model config: unknown {name} fields {sorted(bad)}")
-            if "blocks" in values and isinstance(values["blocks"], list):
-                values["blocks"] = tuple(values["blocks"])
-            kwargs[name] = part(**values)
-        return cls(**kwargs)
+    def from_dict(cls, d: dict, where: str = "model config") -> "ModelConfig":
+        """The config of a dict of sections (as ``to_dict`` gives, or a JSON file's lists);
+        ValueError naming ``where`` and the key for an unknown key or a value of the wrong type."""
+        return from_dict(cls, d, where)
 
 
 # Presets: "paper" is the paper's configuration (a GPU job); "tiny" trains on 2 CPU cores in
@@ -255,12 +244,7 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
     model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
     model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
     values = {**base, **file_values, **given, "model": model, "preset": preset}
-    unknown = set(values) - set(fields)
-    if unknown:
-        raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
-    for name, value in values.items():
-        _check_type(name, value, fields[name].type, config_file)
-    cfg = TrainConfig(**values)
+    cfg = from_dict(TrainConfig, values, config_file or "config")
     for name in ("steps", "batch_size", "rays", "checkpoint_every"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
@@ -283,17 +267,6 @@ def _merge_sections(base: dict, over: dict, where) -> dict:
     for section, values in over.items():
         out.setdefault(section, {}).update(values)
     return out
-
-
-_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "dict": (dict,),
-          "str | None": (str, type(None))}
-
-
-def _check_type(name: str, value, annotation: str, where) -> None:
-    allowed = _TYPES.get(str(annotation))
-    ok = allowed is None or (isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed))
-    if not ok:
-        raise ValueError(f"{where or 'config'}: {name} must be {annotation}, got {value!r}")
 
 
 def model_config(cfg: TrainConfig) -> ModelConfig:
