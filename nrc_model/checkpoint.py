@@ -86,6 +86,17 @@ def restore_training_state(state: dict, path: Path, optimizer, rank: int, device
                              f"({state_dict_error(e)})") from None
 
 
+def load_encoder(model: NRC, path: Path) -> None:
+    """Copy the encoder weights of the checkpoint at ``path`` into ``model``'s encoder;
+    ValueError naming the file when they do not fit it."""
+    init = load_checkpoint(Path(path))
+    encoder = {k.removeprefix("encoder."): v for k, v in init["model"].items() if k.startswith("encoder.")}
+    try:
+        model.encoder.load_state_dict(encoder)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: its encoder does not fit this config ({state_dict_error(e)})") from None
+
+
 def state_dict_error(e: Exception) -> str:
     """torch's load_state_dict error on one line, with the keys that do not fit."""
     return " ".join(line.strip() for line in str(e).splitlines())[:300]

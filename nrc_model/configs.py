@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nrc_model.run_dir import last_checkpoint
 from nrc_model.typed import from_dict
 
 
@@ -233,7 +234,7 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
         out = given.get("out", file_values.get("out", ""))
         from nrc_model.checkpoint import load_checkpoint  # torch: only a resume needs it
 
-        recorded = load_checkpoint(Path(out) / "checkpoints" / "last.pt")["train_config"]
+        recorded = load_checkpoint(last_checkpoint(out))["train_config"]
         recorded = {k: v for k, v in recorded.items() if k in fields}
     explicit = given.get("preset") or file_values.get("preset")
     preset = explicit or recorded.get("preset") or "tiny"

@@ -39,3 +39,18 @@ def restore_rng(state: dict, device: torch.device) -> None:
     torch.set_rng_state(state["torch"])
     if device.type == "cuda" and "cuda" in state:
         torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def gather_rng(device: torch.device, world: int) -> list[dict]:
+    """Every rank's ``rng_state``, by rank (all ranks must call it together)."""
+    if world == 1:
+        return [rng_state(device)]
+    states = [None] * world
+    dist.all_gather_object(states, rng_state(device))
+    return states
+
+
+def teardown(world: int) -> None:
+    """Leave the process group, if this run joined one."""
+    if world > 1 and dist.is_initialized():
+        dist.destroy_process_group()

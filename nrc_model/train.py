@@ -1,162 +1,134 @@
 """``nrc-model train``: the training loop, top to bottom.
 
-config -> device and DDP -> data -> the run directory's lock (rank 0) -> model (scratch,
---init-from, or --resume) -> optimizer -> loop (step, log, checkpoint). Only rank 0 writes.
-Checkpoints are explicit dicts written atomically; --resume restores model, optimizer, step and
-the random generators' states, forces the architecture from the checkpoint and takes the run's
-recorded settings where none are given anew; Ctrl-C saves a checkpoint first. A non-finite
-loss stops the run before anything of it is saved.
+config (``configs.resolve_config``) -> device and DDP -> data -> the run directory's lock
+(rank 0) -> model (from scratch, its encoder from ``init_from``, or resumed) -> optimizer ->
+loop (step, log, checkpoint). Only rank 0 writes. Checkpoints are explicit dicts written
+atomically (``checkpoint.py``); a resume restores model, optimizer, step and the random
+generators' states, and forces the architecture from the checkpoint; Ctrl-C saves a checkpoint
+first. A non-finite loss stops the run before anything of it is saved.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import math
 import signal
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import torch
-import torch.distributed as dist
 
 from nrc_data.loading import make_loader
-from nrc_data.run.fileio import atomic_path, write_json_atomic
 from nrc_data.run.lock import output_lock
-from nrc_model.checkpoint import (load_checkpoint, model_from_checkpoint, restore_training_state, save_checkpoint,
-                                  state_dict_error)
+from nrc_model.checkpoint import (load_checkpoint, load_encoder, model_from_checkpoint, restore_training_state,
+                                  save_checkpoint)
 from nrc_model.configs import TrainConfig, model_config
-from nrc_model.distributed import rng_state, setup_device
+from nrc_model.distributed import gather_rng, rng_state, setup_device, teardown
 from nrc_model.model import NRC
+from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, truncate_metrics, write_run_config
 
-
-# --- small named helpers ------------------------------------------------------------------------
-
-
-def batch_to(batch: dict, device: torch.device) -> dict:
-    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-
-
-def truncate_metrics(path: Path, step: int) -> None:
-    """Keep the rows up to ``step``: steps logged after the last checkpoint are redone."""
-    if path.exists():
-        rows = []
-        for line in path.read_text().splitlines():
-            try:
-                if json.loads(line)["step"] <= step:
-                    rows.append(line)
-            except (json.JSONDecodeError, KeyError, TypeError):
-                pass  # a line cut short by a kill
-        with atomic_path(path) as tmp:
-            tmp.write_text("".join(r + "\n" for r in rows))
-
-
-def log_row(path: Path, row: dict) -> None:
-    with open(path, "a") as f:
-        f.write(json.dumps(row) + "\n")
-
-
-# --- the loop -------------------------------------------------------------------------------------
 
 def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
           stop: Callable[[dict], bool] | None = None) -> dict:
     """Train; return the last metrics row. ``progress(row)`` is called after every step;
     ``stop(row)`` too, before that step's checkpoint: True ends training there, with
     checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank)."""
-    out = Path(cfg.out)
     device, rank, world = setup_device(cfg.device)
-    master = rank == 0
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda")
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
-    with output_lock(out, "nrc-model train") if master else contextlib.nullcontext():
-        return _train_locked(cfg, resume, progress, stop, loader, device, rank, world)
+    with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
+        run = build_or_resume(cfg, resume, device, rank, world)
+        return loop(run, loader, progress, stop)
 
 
-def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], None] | None,
-                  stop: Callable[[dict], bool] | None, loader,
-                  device: torch.device, rank: int, world: int) -> dict:
-    out = Path(cfg.out)
-    master = rank == 0
-    ckpt_dir = out / "checkpoints"
+@dataclass
+class Run:
+    """What the loop works on: the model (and its DDP wrapper), Adam, where it runs, the step
+    it starts from and the step checkpoints/last.pt holds (None: none written yet)."""
 
-    # model: from scratch, from an encoder checkpoint, or resumed (architecture from the file)
-    state = None
+    cfg: TrainConfig
+    model: NRC
+    ddp: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    device: torch.device
+    rank: int
+    world: int
+    start: int
+    saved: int | None
+
+    @property
+    def master(self) -> bool:
+        return self.rank == 0
+
+
+def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int) -> Run:
+    """The model and Adam: from scratch (the encoder from ``init_from``, if given), or resumed
+    from OUT's last checkpoint (its architecture, weights, Adam's state, step and generators)."""
+    last = last_checkpoint(cfg.out)
     torch.manual_seed(cfg.seed + rank)
     if resume:
-        state = load_checkpoint(ckpt_dir / "last.pt")
-        model = model_from_checkpoint(state, ckpt_dir / "last.pt").to(device)
+        state = load_checkpoint(last)
+        model = model_from_checkpoint(state, last).to(device)
     else:
-        if (ckpt_dir / "last.pt").exists():
-            raise ValueError(f"{out}: holds a run already; pass --resume to continue it, or use another --out")
-        model = NRC(model_config(cfg)).to(device)
-    mcfg = model.cfg
-    if cfg.init_from and state is None:
-        init = load_checkpoint(Path(cfg.init_from))
-        encoder = {k.removeprefix("encoder."): v for k, v in init["model"].items() if k.startswith("encoder.")}
-        try:
-            model.encoder.load_state_dict(encoder)
-        except RuntimeError as e:
-            raise ValueError(f"{cfg.init_from}: its encoder does not fit this config ({state_dict_error(e)})") from None
+        if last.exists():
+            raise ValueError(f"{cfg.out}: holds a run already; pass --resume to continue it, or use another --out")
+        state, model = None, NRC(model_config(cfg)).to(device)
+        if cfg.init_from:
+            load_encoder(model, cfg.init_from)
     optimizer = torch.optim.Adam(model.param_groups(cfg.lr), lr=cfg.lr)
-    start = 0
-    if state is not None:
-        restore_training_state(state, ckpt_dir / "last.pt", optimizer, rank, device)
-        for group, fresh in zip(optimizer.param_groups, model.param_groups(cfg.lr)):
-            group["lr"] = fresh["lr"]  # the lr asked for now, not the one saved
-        start = state["step"]
-        if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
-            torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
-        if start >= cfg.steps:
-            raise ValueError(f"{out}: already at step {start}; pass a larger --steps to go on")
+    step = 0 if state is None else resumed_step(state, last, cfg, model, optimizer, rank, device)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step)
 
-    if master:
-        truncate_metrics(out / "metrics.jsonl", start)
-    step, row, stopping = start, {}, False
-    saved = start if state is not None else None  # the step checkpoints/last.pt holds
+
+def resumed_step(state: dict, path: Path, cfg: TrainConfig, model: NRC, optimizer, rank: int,
+                 device: torch.device) -> int:
+    """Restore Adam's state (at the lr asked for now, not the one saved) and this rank's
+    generators from a checkpoint ``state`` read from ``path``; return its step."""
+    restore_training_state(state, path, optimizer, rank, device)
+    for group, fresh in zip(optimizer.param_groups, model.param_groups(cfg.lr)):
+        group["lr"] = fresh["lr"]
+    step = state["step"]
+    if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
+        torch.manual_seed(hash((cfg.seed, rank, step)) & 0x7FFFFFFF)
+    if step >= cfg.steps:
+        raise ValueError(f"{cfg.out}: already at step {step}; pass a larger --steps to go on")
+    return step
+
+
+def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callable[[dict], bool] | None) -> dict:
+    """Steps from ``run.start`` to ``cfg.steps`` (or until ``stop`` says so), an epoch of the
+    loader after another; each step logged, checkpoints at their steps. Ctrl-C ends the loop
+    between steps, with checkpoints/last.pt saved, and raises KeyboardInterrupt."""
+    cfg = run.cfg
+    if run.master:
+        truncate_metrics(cfg.out, run.start)
+    step, row, stopping = run.start, {}, False
     interrupted = _InterruptFlag()
-    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if cfg.amp and device.type == "cuda" else contextlib.nullcontext()
+    amp = cfg.amp and run.device.type == "cuda"
+    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if amp else contextlib.nullcontext()
     try:
-        epoch = start  # a resumed run draws fresh data: a new epoch seed per resume point
+        epoch = run.start  # a resumed run draws fresh data: a new epoch seed per resume point
         while step < cfg.steps and not interrupted.set and not stopping:
             loader.set_epoch(epoch)
             epoch += 1
             waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
-                batch = batch_to(batch, device)
-                with autocast:
-                    result = ddp(batch)
-                optimizer.zero_grad(set_to_none=True)
-                result["loss"].backward()
-                optimizer.step()
+                loss, psnr, score = train_step(run, batch_to(batch, run.device), autocast)
                 step += 1
-                # The step's one host sync: what the metrics row logs, read together.
-                loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"],
-                                                 model.codebook.score.detach()]).tolist()
-                model.codebook.know_score(score)  # the next step's k, without reading s again
                 done = time.perf_counter()
                 if not math.isfinite(loss):
-                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", saved))
-                row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": model.codebook.codes_on(score),
-                       "score": round(score, 4), "pairs_per_s": round(cfg.batch_size * world / (done - tic), 2),
-                       "data_s": round(tic - waited_from, 5)}
-                if device.type == "cuda":
-                    row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
+                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", run.saved))
+                row = metrics_row(run, step, loss, psnr, score, data_s=tic - waited_from, step_s=done - tic)
                 stopping = stop is not None and stop(row)
-                if master:
-                    if step == start + 1:  # validated and one step taken: the run exists
-                        write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg),
-                                                                "model": mcfg.to_dict(), "world_size": world})
-                    log_row(out / "metrics.jsonl", row)
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
-                    checkpoint(model, optimizer, step, cfg, ckpt_dir, device, world, master, saved)
-                    saved = step
+                log_and_checkpoint(run, step, row, stopping)
                 if progress:
                     progress(row)
                 if step >= cfg.steps or interrupted.set or stopping:
@@ -167,34 +139,73 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
             raise
     finally:
         interrupted.restore()
-        if world > 1 and dist.is_initialized():
-            dist.destroy_process_group()
+        teardown(run.world)
     if interrupted.set:
-        if master and step > start:  # whole steps only: Ctrl-C is honoured between steps
-            check_finite(model, step, saved)
-            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, [rng_state(device)])
+        if run.master and step > run.start:  # whole steps only: Ctrl-C is honoured between steps
+            check_finite(run.model, step, run.saved)
+            save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, [rng_state(run.device)])
         raise KeyboardInterrupt
     return row
 
 
+def batch_to(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def train_step(run: Run, batch: dict, autocast) -> tuple[float, float, float]:
+    """One optimizer step on ``batch``; (loss, psnr, the codebook's score s), read from the
+    device together: the step's one host sync."""
+    with autocast:
+        result = run.ddp(batch)
+    run.optimizer.zero_grad(set_to_none=True)
+    result["loss"].backward()
+    run.optimizer.step()
+    codebook = run.model.codebook
+    loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"], codebook.score.detach()]).tolist()
+    codebook.know_score(score)  # the next step's k, without reading s again
+    return loss, psnr, score
+
+
+def metrics_row(run: Run, step: int, loss: float, psnr: float, score: float, data_s: float, step_s: float) -> dict:
+    """A row of the metrics log: the step's figures, throughput over all ranks, the time
+    spent waiting for the batch (and on CUDA, the peak memory)."""
+    row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": run.model.codebook.codes_on(score),
+           "score": round(score, 4), "pairs_per_s": round(run.cfg.batch_size * run.world / step_s, 2),
+           "data_s": round(data_s, 5)}
+    if run.device.type == "cuda":
+        row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(run.device) / 2**20, 1)
+    return row
+
+
+def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool) -> None:
+    """Rank 0 logs the row (and after the first step, writes config.json: validated and one
+    step taken, the run exists); every rank checkpoints at the checkpoint steps, at the last
+    step and when stopping."""
+    cfg = run.cfg
+    if run.master:
+        if step == run.start + 1:
+            write_run_config(cfg.out, dataclasses.asdict(cfg), run.model.cfg.to_dict(), run.world)
+        log_row(cfg.out, row)
+    if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
+        checkpoint(run, step)
+
+
+def checkpoint(run: Run, step: int) -> None:
+    """checkpoints/last.pt (and step-NNNNNNN.pt every checkpoint_every steps), with every rank's
+    random generators (all ranks call this at the same steps). Weights that are no longer finite
+    are never saved."""
+    check_finite(run.model, step, run.saved)
+    rng = gather_rng(run.device, run.world)
+    if run.master:
+        cfg = run.cfg
+        save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, rng)
+        if step % cfg.checkpoint_every == 0:
+            save_checkpoint(numbered_checkpoint(cfg.out, step), run.model, run.optimizer, step, cfg, rng)
+    run.saved = step
+
+
 class NonFiniteLoss(ValueError):
     """The loss (or the weights) became NaN or infinite: the run stops, its checkpoints kept."""
-
-
-def checkpoint(model: NRC, optimizer, step: int, cfg: TrainConfig, ckpt_dir: Path, device: torch.device,
-               world: int, master: bool, saved: int | None) -> None:
-    """checkpoints/last.pt (and step-NNNNNNN.pt every --checkpoint-every steps), with every rank's
-    random generators (all ranks call this at the same steps). Weights that are no longer finite
-    are never saved; ``saved``: the step last.pt holds."""
-    check_finite(model, step, saved)
-    rng = [rng_state(device)]
-    if world > 1:
-        rng = [None] * world
-        dist.all_gather_object(rng, rng_state(device))
-    if master:
-        save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, rng)
-        if step % cfg.checkpoint_every == 0:
-            save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg, rng)
 
 
 def check_finite(model: NRC, step: int, saved: int | None) -> None:
@@ -225,4 +236,3 @@ class _InterruptFlag:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
-

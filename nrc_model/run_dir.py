@@ -1,0 +1,48 @@
+"""A run directory of ``nrc-model train``: config.json (the settings of its latest start),
+metrics.jsonl (the metrics log: a row per step) and checkpoints/ (last.pt, written with every
+checkpoint, and step-NNNNNNN.pt every checkpoint_every steps). Imports no torch."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from nrc_data.run.fileio import atomic_path, write_json_atomic
+
+
+def last_checkpoint(out) -> Path:
+    """OUT/checkpoints/last.pt: the checkpoint a resume starts from."""
+    return Path(out) / "checkpoints" / "last.pt"
+
+
+def numbered_checkpoint(out, step: int) -> Path:
+    return Path(out) / "checkpoints" / f"step-{step:07d}.pt"
+
+
+def metrics_log(out) -> Path:
+    return Path(out) / "metrics.jsonl"
+
+
+def write_run_config(out, train: dict, model: dict, world: int) -> None:
+    """OUT/config.json: the training and model settings of a run and its number of ranks."""
+    write_json_atomic(Path(out) / "config.json", {"train": train, "model": model, "world_size": world})
+
+
+def truncate_metrics(out, step: int) -> None:
+    """Keep the metrics log's rows up to ``step``: steps logged after the last checkpoint are redone."""
+    path = metrics_log(out)
+    if path.exists():
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                if json.loads(line)["step"] <= step:
+                    rows.append(line)
+            except (json.JSONDecodeError, KeyError, TypeError):
+                pass  # a line cut short by a kill
+        with atomic_path(path) as tmp:
+            tmp.write_text("".join(r + "\n" for r in rows))
+
+
+def log_row(out, row: dict) -> None:
+    with open(metrics_log(out), "a") as f:
+        f.write(json.dumps(row) + "\n")
