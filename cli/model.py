@@ -11,6 +11,7 @@ import click
 
 from cli.common import ProgressBar, one_line_errors
 from nrc_model.configs import PRESETS, resolve_config
+from nrc_model.train import RunExists
 from nrc_model.train import train as train_model
 
 
@@ -68,6 +69,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
 
     try:
         row = train_model(cfg, resume=resume, progress=progress)
+    except RunExists as e:
+        raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
     except KeyboardInterrupt:
         bar.close()
         click.echo("nrc-model train: interrupted; checkpoints/last.pt saved, --resume continues", err=True)
@@ -274,6 +277,8 @@ def ablate(shards, frames, split_from, split, out, preset, steps, minutes, seed,
                 self.bar.close()
                 self.bar = None
 
+    if steps is not None and minutes is not None:
+        raise ValueError("--steps and --minutes: give one budget, not both")
     cfg = AblationConfig(shards=shards, frames=frames, split_from=split_from, out=out, preset=preset, steps=steps,
                          minutes=minutes, seed=seed, fixed_codes=fixed_codes, workers=workers, device=device,
                          split=split, protocol=protocol, max_frames=max_frames)

@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nrc_data.run.errors import ConfigError
 from nrc_model.run_dir import last_checkpoint
 from nrc_model.typed import from_dict
 
@@ -150,6 +151,7 @@ class ModelConfig:
 # tiny's model seeing 8 source views a step (at 64 rays each, the same rays a step): of the
 # choices tried on 2 cores (encoder width, learning rate, samples, resolution, batch, eps; see
 # BENCHMARKS.md) the only one that scored better on categories, and that within the noise.
+# A preset's "train" section sets every TrainConfig field that PRESET_FIELDS names.
 TINY_MODEL = {
     "encoder": {"width": 8, "blocks": (1, 1, 1)},
     "codebook": {"max_codes": 32},
@@ -157,6 +159,7 @@ TINY_MODEL = {
     "decoder": {"hidden": 64, "blocks": 2, "frequencies": 4},
     "render": {"coarse": 16, "fine": 0},
 }
+TINY_TRAIN = {"batch_size": 4, "rays": 128, "lr": 1e-3, "steps": 300}
 PRESETS: dict[str, dict] = {
     "paper": {
         "model": {},
@@ -164,42 +167,57 @@ PRESETS: dict[str, dict] = {
     },
     "tiny": {
         "model": TINY_MODEL,
-        "train": {"batch_size": 4, "rays": 128, "lr": 1e-3, "steps": 300},
+        "train": TINY_TRAIN,
     },
     "small": {
         "model": {**TINY_MODEL, "codebook": {"max_codes": 64}},
         "train": {"batch_size": 8, "rays": 64, "lr": 1e-3, "steps": 20000},
     },
 }
+PRESET_FIELDS = tuple(TINY_TRAIN)  # the TrainConfig fields a preset sets
 
 
 def preset_model(name: str) -> ModelConfig:
+    check_preset(name)
+    return ModelConfig.from_dict(PRESETS[name]["model"])
+
+
+def check_preset(name: str) -> None:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
-    return ModelConfig.from_dict(PRESETS[name]["model"])
+
+
+FLOAT32_MAX = float.fromhex("0x1.fffffep+127")  # float32's largest (torch.finfo(torch.float32).max)
+MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass
 class TrainConfig:
+    """The settings of a training run. The fields a preset sets (PRESET_FIELDS) default to the
+    tiny preset's; ``resolve_config`` layers a preset, a resumed run's settings, a file and the
+    command line."""
+
     shards: str = ""
     """pair dataset directory (train split), brace pattern, glob or URLs"""
     out: str = ""
     """run directory: config.json, metrics.jsonl, checkpoints/"""
     preset: str = "tiny"
-    """model and training defaults: tiny (CPU, minutes) or paper"""
-    steps: int = 300
+    """model and training defaults: tiny (CPU, a minute), small (CPU, the category recipe) or paper (GPU)"""
+    steps: int = TINY_TRAIN["steps"]
     """optimizer steps in all (a resumed run goes on to this count)"""
-    batch_size: int = 4
+    batch_size: int = TINY_TRAIN["batch_size"]
     """pairs per step per rank"""
-    rays: int = 128
+    rays: int = TINY_TRAIN["rays"]
     """target rays per pair"""
-    lr: float = 1e-4
+    lr: float = TINY_TRAIN["lr"]
     """Adam learning rate (the paper: 1e-4)"""
     device: str = "auto"
     """auto, cpu or cuda"""
     amp: bool = False
     """bfloat16 autocast on CUDA"""
     seed: int = 0
+    """seeds the model's weights, its samples and the loader's shuffle"""
     workers: int = 2
     """loader worker processes per rank"""
     checkpoint_every: int = 1000
@@ -209,56 +227,64 @@ class TrainConfig:
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
+    def __post_init__(self):
+        for name in ("steps", "batch_size", "rays", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(name, f"must be at least 1, got {getattr(self, name)}")
+        if self.workers < 0:
+            raise ConfigError("workers", f"must be at least 0, got {self.workers}")
+        if not 0 < self.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
+            raise ConfigError("lr", f"must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), "
+                                    f"got {self.lr}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError("seed", f"must be in 0..{MAX_SEED}, got {self.seed}")
+        if self.device not in DEVICES:
+            raise ConfigError("device", f"must be auto, cpu or cuda, got {self.device!r}")
+        model_config(self)  # the model overrides too: refused now, not after the data is loaded
 
-FLOAT32_MAX = float.fromhex("0x1.fffffep+127")  # float32's largest (torch.finfo(torch.float32).max)
-MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
+
+def model_config(cfg: TrainConfig) -> ModelConfig:
+    """The preset's model config with the run's overrides, section by section."""
+    base = preset_model(cfg.preset).to_dict()
+    for section, values in cfg.model.items():
+        base.setdefault(section, {}).update(values)
+    return ModelConfig.from_dict(base)
 
 
 def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
-    """Preset defaults, then the --config JSON file, then command-line values (not None); the
-    model overrides merge section by section. With ``resume``, the settings the run's last
+    """Preset defaults, then the JSON file ``config_file``, then command-line values (not None);
+    the model overrides merge section by section. With ``resume``, the settings the run's last
     checkpoint was trained with come between the preset's defaults and the file (over them
     when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
-    file_values = {}
-    if config_file:
-        try:
-            file_values = json.loads(Path(config_file).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
-        if not isinstance(file_values, dict):
-            raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
+    file_values = read_config_file(config_file) if config_file else {}
     given = {k: v for k, v in cli.items() if v is not None}
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     recorded = {}
     if resume:
-        out = given.get("out", file_values.get("out", ""))
         from nrc_model.checkpoint import load_checkpoint  # torch: only a resume needs it
 
-        recorded = load_checkpoint(last_checkpoint(out))["train_config"]
-        recorded = {k: v for k, v in recorded.items() if k in fields}
+        out = given.get("out", file_values.get("out", ""))
+        fields = {f.name for f in dataclasses.fields(TrainConfig)}
+        recorded = {k: v for k, v in load_checkpoint(last_checkpoint(out))["train_config"].items() if k in fields}
     explicit = given.get("preset") or file_values.get("preset")
-    preset = explicit or recorded.get("preset") or "tiny"
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
+    preset = explicit or recorded.get("preset") or TrainConfig.preset
+    check_preset(preset)
     defaults = PRESETS[preset]["train"]
     base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
     model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
     model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
     values = {**base, **file_values, **given, "model": model, "preset": preset}
-    cfg = from_dict(TrainConfig, values, config_file or "config")
-    for name in ("steps", "batch_size", "rays", "checkpoint_every"):
-        if getattr(cfg, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
-    if cfg.workers < 0:
-        raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
-    if not 0 < cfg.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
-        raise ValueError(f"--lr must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), got {cfg.lr}")
-    if not 0 <= cfg.seed <= MAX_SEED:
-        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {cfg.seed}")
-    if cfg.device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
-    model_config(cfg)  # validates the model overrides now, not after the data is loaded
-    return cfg
+    return from_dict(TrainConfig, values, config_file or "config")
+
+
+def read_config_file(path: str) -> dict:
+    """The JSON object of TrainConfig fields in the file at ``path``."""
+    try:
+        values = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable JSON file ({e})") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"{path}: must hold a JSON object of TrainConfig fields")
+    return values
 
 
 def _merge_sections(base: dict, over: dict, where) -> dict:
@@ -268,10 +294,3 @@ def _merge_sections(base: dict, over: dict, where) -> dict:
     for section, values in over.items():
         out.setdefault(section, {}).update(values)
     return out
-
-
-def model_config(cfg: TrainConfig) -> ModelConfig:
-    base = preset_model(cfg.preset).to_dict()
-    for section, values in cfg.model.items():
-        base.setdefault(section, {}).update(values)
-    return ModelConfig.from_dict(base)

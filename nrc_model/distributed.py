@@ -8,6 +8,8 @@ import os
 import torch
 import torch.distributed as dist
 
+from nrc_data.run.errors import ConfigError
+
 
 def setup_device(device: str) -> tuple[torch.device, int, int]:
     """(device, rank, world size) for ``device`` (auto, cpu or cuda); joins the process group
@@ -16,7 +18,7 @@ def setup_device(device: str) -> tuple[torch.device, int, int]:
     rank = int(os.environ.get("RANK", "0"))
     want_cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
     if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device here")
+        raise ConfigError("device", "cuda: no CUDA device here")
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if want_cuda else "gloo")
     if want_cuda:

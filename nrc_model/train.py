@@ -23,6 +23,7 @@ from typing import Callable
 import torch
 
 from nrc_data.loading import make_loader
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.lock import output_lock
 from nrc_model.checkpoint import (load_checkpoint, load_encoder, model_from_checkpoint, restore_training_state,
                                   save_checkpoint)
@@ -77,7 +78,7 @@ def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: 
         model = model_from_checkpoint(state, last).to(device)
     else:
         if last.exists():
-            raise ValueError(f"{cfg.out}: holds a run already; pass --resume to continue it, or use another --out")
+            raise RunExists(cfg.out)
         state, model = None, NRC(model_config(cfg)).to(device)
         if cfg.init_from:
             load_encoder(model, cfg.init_from)
@@ -98,7 +99,7 @@ def resumed_step(state: dict, path: Path, cfg: TrainConfig, model: NRC, optimize
     if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
         torch.manual_seed(hash((cfg.seed, rank, step)) & 0x7FFFFFFF)
     if step >= cfg.steps:
-        raise ValueError(f"{cfg.out}: already at step {step}; pass a larger --steps to go on")
+        raise ConfigError("steps", f"must be more than {step} to go on: {cfg.out} is at step {step} already")
     return step
 
 
@@ -204,6 +205,14 @@ def checkpoint(run: Run, step: int) -> None:
     run.saved = step
 
 
+class RunExists(ValueError):
+    """OUT holds a run already (checkpoints/last.pt) and this one does not resume it."""
+
+    def __init__(self, out):
+        super().__init__(f"{out}: holds a run already; resume it, or train into another run directory")
+        self.out = out
+
+
 class NonFiniteLoss(ValueError):
     """The loss (or the weights) became NaN or infinite: the run stops, its checkpoints kept."""
 
@@ -216,7 +225,7 @@ def check_finite(model: NRC, step: int, saved: int | None) -> None:
 
 def _stopped(step: int, what: str, saved: int | None) -> str:
     kept = "no checkpoint written" if saved is None else f"checkpoints/last.pt kept at step {saved}"
-    return f"step {step}: {what}; stopped ({kept}); a smaller --lr may help"
+    return f"step {step}: {what}; stopped ({kept}); a smaller learning rate may help"
 
 
 class _InterruptFlag:

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import torch
 
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import write_json_atomic
 from nrc_data.run.lock import output_lock
-from nrc_model.eval.frames import select_frames
-from nrc_model.eval.segment import segment
 from nrc_model.checkpoint import load_checkpoint
 from nrc_model.configs import TrainConfig, resolve_config
+from nrc_model.eval.frames import select_frames
+from nrc_model.eval.segment import segment
 from nrc_model.train import train
 
 
@@ -77,11 +78,11 @@ class AblationConfig:
 
     def __post_init__(self):
         if self.steps is not None and self.minutes is not None:
-            raise ValueError("--steps and --minutes: give one budget, not both")
+            raise ValueError("steps and minutes are two budgets: give one, not both")
         if self.steps is not None and self.steps < 1:
-            raise ValueError(f"--steps must be at least 1, got {self.steps}")
+            raise ConfigError("steps", f"must be at least 1, got {self.steps}")
         if self.minutes is not None and not (0 < self.minutes < math.inf):
-            raise ValueError(f"--minutes must be a positive number, got {self.minutes}")
+            raise ConfigError("minutes", f"must be a positive number, got {self.minutes}")
 
 
 class AblationProgress:
@@ -218,8 +219,8 @@ def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dic
         if result["config"] != settings:
             if result["rows"] or any(_trained_some(out / v.name) for v in VARIANTS):
                 changed = sorted(k for k in settings if result["config"].get(k) != settings[k])
-                raise ValueError(f"{out}: holds an ablation made with other arguments ({', '.join(changed)}); "
-                                 "use another --out")
+                raise ConfigError("out", f"{out} holds an ablation made with other arguments ({', '.join(changed)}); "
+                                         "use another")
             result = {"config": settings, "rows": {}}  # a run that failed before making anything binds nothing
         write_json_atomic(path, result)
         device = cfg.device if cfg.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"  # segment's

@@ -10,18 +10,19 @@ import cv2
 import numpy as np
 import torch
 
+from nrc_data.run.errors import ConfigError
+from nrc_model.checkpoint import load_checkpoint, model_from_checkpoint
 from nrc_model.eval.frames import Frame, read_frames
 from nrc_model.model import NRC
-from nrc_model.checkpoint import load_checkpoint, model_from_checkpoint
 
 
 def load_model(checkpoint: Path, device: str = "cpu") -> NRC:
     """The model of a checkpoint, in eval mode; ValueError naming the file if it does not fit."""
     model = model_from_checkpoint(load_checkpoint(Path(checkpoint)), checkpoint)
     if device not in ("cpu", "cuda"):
-        raise ValueError(f"--device must be cpu or cuda, got {device!r}")
+        raise ConfigError("device", f"must be cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device here")
+        raise ConfigError("device", "cuda: no CUDA device here")
     return model.to(device).eval()
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from nrc_data.geometry.camera import pixel_rays
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import write_json_atomic
 from nrc_model.eval.baselines import kmeans_labels
 from nrc_model.eval.codes import frames_with_codes, load_model
@@ -27,7 +28,7 @@ def depth_map(model: NRC, frame: Frame, stride: int = 4, chunk: int = 4096) -> n
     device = next(model.parameters()).device
     h, w = frame.rgb.shape[:2]
     if stride > min(h, w):
-        raise ValueError(f"--stride {stride} is larger than frame {frame.key} ({w} x {h} px); at most {min(h, w)}")
+        raise ConfigError("stride", f"{stride} is larger than frame {frame.key} ({w} x {h} px); at most {min(h, w)}")
     K = np.array(frame.record["K"], np.float64)
     pose = np.array(frame.record["cam2world"], np.float64)
     vv, uu = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
@@ -69,9 +70,9 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
     """Depth-ordering accuracy over object pairs; NRC's segments and a k-means baseline, both
     with NRC's rendered depth. Writes ``out`` (JSON)."""
     if pairs < 1:
-        raise ValueError(f"--pairs must be at least 1, got {pairs}")
+        raise ConfigError("pairs", f"must be at least 1, got {pairs}")
     if stride < 1:
-        raise ValueError(f"--stride must be at least 1, got {stride}")
+        raise ConfigError("stride", f"must be at least 1, got {stride}")
     check_protocol(protocol)
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)

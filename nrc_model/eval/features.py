@@ -11,6 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
 from nrc_model.eval.codes import images_tensor, load_model
 from nrc_model.eval.frames import read_frames, select_frames
@@ -23,7 +24,7 @@ def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: 
     """Per frame: the categorical code of every feature cell and the instance codes average-
     pooled to a ``grid`` x ``grid`` map, in OUT/features.parquet; OUT/meta.json says what."""
     if grid < 1:
-        raise ValueError(f"--grid must be at least 1, got {grid}")
+        raise ConfigError("grid", f"must be at least 1, got {grid}")
     model = load_model(checkpoint, device)
     rows = select_frames(frames_root, split_from, split, max_frames)
     schema = pa.schema([("key", pa.string()), ("scene", pa.int32()), ("video", pa.int16()), ("t", pa.int32()),
@@ -39,7 +40,7 @@ def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: 
                 B, D, h, w = f.shape
                 if grid > min(h, w):  # pooling up to a larger grid only repeats cells (and can take TBs)
                     height, width = frames[0].rgb.shape[:2]
-                    raise ValueError(f"--grid {grid} is larger than the feature map ({w} x {h} cells for {width} x "
+                    raise ConfigError("grid", f"{grid} is larger than the feature map ({w} x {h} cells for {width} x "
                                      f"{height} px frames); at most {min(h, w)}")
                 cells = f.permute(0, 2, 3, 1).reshape(B, h * w, D)
                 codes = model.codebook.nearest(cells)  # (B, h*w)
