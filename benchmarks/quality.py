@@ -39,6 +39,7 @@ from nrc_data.run.lock import output_lock
 from nrc_data.sources.collect import CollectConfig, collect
 from nrc_model.configs import PRESETS, resolve_config
 from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.configs import SegmentConfig
 from nrc_model.eval.figures import plot_panels, png
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.protocol import frame_truth
@@ -132,8 +133,9 @@ def benchmark(args, out: Path) -> None:
     curve_rows = select_frames(frames, pairs, "test", CURVE_FRAMES)
     curve = [rounded({"step": int(p.stem.split("-")[1]), **nrc_scores(p, frames, curve_rows)}) for p in picked]
     device = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
-    metrics = segment(run / "checkpoints" / "last.pt", frames, run / "seg", split_from=pairs, split="test",
-                      protocol=PROTOCOL, max_frames=EVAL_FRAMES, device=device)
+    metrics = segment(SegmentConfig(str(run / "checkpoints" / "last.pt"), str(frames), str(run / "seg"),
+                                    split_from=str(pairs), split="test", protocol=PROTOCOL, max_frames=EVAL_FRAMES,
+                                    device=device))
     methods = {"nrc": rounded({k: metrics[k] for k in SCORES}),
                **{name: rounded({k: b[k] for k in SCORES}) for name, b in metrics["baselines"].items()}}
     if curve:  # the category scores along the run, each baseline's final score as a level

@@ -1,18 +1,49 @@
-"""``nrc-model``: train NRC on pair shards. A thin layer: parse, call the library, print."""
+"""``nrc-model``: train NRC on pair shards. A thin layer: parse, call the library, print.
+
+Options take their defaults and help from the config dataclasses' fields (``field_option``);
+the modules that import torch are imported inside the commands, so ``--help`` loads no torch.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
-from pathlib import Path
+import typing
 
 import click
 
 from cli.common import ProgressBar, one_line_errors
-from nrc_model.configs import PRESETS, resolve_config
-from nrc_model.train import RunExists
-from nrc_model.train import train as train_model
+from nrc_model.configs import DEVICES, PRESETS, CodebookConfig, RenderConfig, TrainConfig, resolve_config
+from nrc_model.eval.configs import (EVAL_DEVICES, PROTOCOLS, AblationConfig, DepthOrderConfig, FeaturesConfig,
+                                    SegmentConfig, SheetConfig)
+from nrc_model.typed import field_docs
+
+RESUMED = "or with --resume the run's"
+
+
+def field_option(cls: type, name: str, *decls: str, fallback: str | None = None, **kwargs):
+    """A click option setting field ``name`` of config dataclass ``cls``: its help the field's
+    docstring, its default the field's (shown) or, with ``fallback``, unset (None) with the help
+    saying what it falls back to; its type the field's. ``decls`` default to ``--name``."""
+    field = next(f for f in dataclasses.fields(cls) if f.name == name)
+    kind = typing.get_type_hints(cls)[name]
+    kind = next((a for a in typing.get_args(kind) if a is not type(None)), kind)  # X | None: X
+    kwargs.setdefault("help", field_docs(cls).get(name, ""))
+    if kind is bool:
+        kwargs.setdefault("is_flag", True)
+    elif kind in (int, float):
+        kwargs.setdefault("type", kind)
+    if fallback is not None:
+        kwargs["help"] += f"  [default: {fallback}]"
+        kwargs["default"] = None
+    elif field.default is not dataclasses.MISSING and "required" not in kwargs:
+        kwargs["default"] = field.default
+        kwargs.setdefault("show_default", field.default is not None)
+    else:
+        kwargs.setdefault("required", True)
+    return click.option(*(decls or ("--" + name.replace("_", "-"),)), **kwargs)
 
 
 @click.group()
@@ -21,23 +52,24 @@ def main():
 
 
 @main.command()
-@click.option("--shards", required=True, help="pair dataset directory (train split), brace pattern, glob or URLs")
-@click.option("--out", required=True, help="run directory")
-@click.option("--preset", type=click.Choice(sorted(PRESETS)), default=None, help="defaults: tiny (CPU, a minute), small (CPU, the category recipe) or paper (GPU)  [default: tiny]")
-@click.option("--steps", type=int, default=None, help="optimizer steps in all (resume goes on to this)")
-@click.option("--batch-size", type=int, default=None, help="pairs per step per rank")
-@click.option("--rays", type=int, default=None, help="target rays per pair")
-@click.option("--samples", type=int, default=None, help="coarse samples per ray")
-@click.option("--fine-samples", type=int, default=None, help="importance samples per ray (0: none)")
-@click.option("--lr", type=float, default=None, help="Adam learning rate")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=None, help="[default: auto]")
-@click.option("--amp", is_flag=True, default=None, help="bfloat16 autocast on CUDA")
-@click.option("--seed", type=int, default=None)
-@click.option("--workers", type=int, default=None, help="loader workers per rank [default: 2]")
-@click.option("--checkpoint-every", type=int, default=None, help="steps between numbered checkpoints [default: 1000]")
-@click.option("--init-from", default=None, help="start the encoder from this checkpoint")
+@field_option(TrainConfig, "shards", required=True)
+@field_option(TrainConfig, "out", required=True)
+@field_option(TrainConfig, "preset", type=click.Choice(sorted(PRESETS)), fallback=f"{TrainConfig.preset}, {RESUMED}")
+@field_option(TrainConfig, "steps", fallback=f"the preset's, {RESUMED}")
+@field_option(TrainConfig, "batch_size", fallback=f"the preset's, {RESUMED}")
+@field_option(TrainConfig, "rays", fallback=f"the preset's, {RESUMED}")
+@field_option(RenderConfig, "coarse", "--samples", fallback="the preset's")
+@field_option(RenderConfig, "fine", "--fine-samples", fallback="the preset's")
+@field_option(TrainConfig, "lr", fallback=f"the preset's, {RESUMED}")
+@field_option(TrainConfig, "device", type=click.Choice(DEVICES), fallback=f"{TrainConfig.device}, {RESUMED}")
+@field_option(TrainConfig, "amp", fallback=f"off, {RESUMED}")
+@field_option(TrainConfig, "seed", fallback=f"{TrainConfig.seed}, {RESUMED}")
+@field_option(TrainConfig, "workers", fallback=f"{TrainConfig.workers}, {RESUMED}")
+@field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
+@field_option(TrainConfig, "init_from")
 @click.option("--no-variation", is_flag=True, help="ablation: no intra-code variation module")
-@click.option("--fixed-codes", type=int, default=None, help="ablation: a fixed codebook of this size")
+@field_option(CodebookConfig, "fixed_codes", help="ablation: a fixed codebook of this size",
+              fallback="the preset's (a learned size)")
 @click.option("--resume", is_flag=True, help="continue the run in --out from checkpoints/last.pt")
 @click.option("--config", "config_file", default=None, help="JSON file of TrainConfig fields (model overrides under 'model')")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
@@ -47,13 +79,10 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
     under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
-    model: dict = {}
-    if samples is not None or fine_samples is not None:
-        model["render"] = {k: v for k, v in (("coarse", samples), ("fine", fine_samples)) if v is not None}
-    if no_variation:
-        model["variation"] = {"enabled": False}
-    if fixed_codes is not None:
-        model["codebook"] = {"learned_size": False, "fixed_codes": fixed_codes}
+    from nrc_model.train import RunExists
+    from nrc_model.train import train as train_model
+
+    model = model_overrides(samples, fine_samples, no_variation, fixed_codes)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
            "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
@@ -80,31 +109,52 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         click.echo(json.dumps(row))
 
 
-split_options = [
-    click.option("--checkpoint", required=True, help="a checkpoint written by nrc-model train"),
-    click.option("--frames", required=True, help="the frame dataset to evaluate on"),
-    click.option("--split-from", default=None, help="a pair dataset made from FRAMES: evaluate the scenes of its --split"),
-    click.option("--split", default="test", show_default=True, help="split of --split-from"),
-    click.option("--protocol", type=click.Choice(["paper", "all"]), default="paper", show_default=True,
-                 help="paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"),
-    click.option("--max-frames", type=int, default=None, help="at most this many frames, evenly spaced"),
-    click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True),
-    click.option("--no-progress", is_flag=True, help="no progress bar"),
-]
+def model_overrides(samples, fine_samples, no_variation, fixed_codes) -> dict:
+    """The model config sections train's model options set (TrainConfig.model)."""
+    model: dict = {}
+    if samples is not None or fine_samples is not None:
+        model["render"] = {k: v for k, v in (("coarse", samples), ("fine", fine_samples)) if v is not None}
+    if no_variation:
+        model["variation"] = {"enabled": False}
+    if fixed_codes is not None:
+        model["codebook"] = {"learned_size": False, "fixed_codes": fixed_codes}
+    return model
 
 
-def with_split_options(fn):
-    for option in reversed(split_options):
-        fn = option(fn)
-    return fn
+def eval_options(cls: type):
+    """The options of an evaluation command that name what it reads (fields of EvalConfig, as
+    ``cls`` sets them), and --no-progress."""
+    options = [
+        field_option(cls, "checkpoint"),
+        field_option(cls, "frames"),
+        field_option(cls, "split_from"),
+        field_option(cls, "split"),
+        field_option(cls, "protocol", type=click.Choice(PROTOCOLS)),
+        field_option(cls, "max_frames"),
+        field_option(cls, "device", type=click.Choice(EVAL_DEVICES)),
+        click.option("--no-progress", is_flag=True, help="no progress bar"),
+    ]
+
+    def decorate(fn):
+        for option in reversed(options):
+            fn = option(fn)
+        return fn
+
+    return decorate
+
+
+def eval_config(cls: type, **values):
+    """``cls`` from a command's arguments (those that are its fields)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: v for k, v in values.items() if k in names})
 
 
 @main.command()
-@with_split_options
-@click.option("--out", required=True, help="output directory")
+@eval_options(SegmentConfig)
+@field_option(SegmentConfig, "out", help="output directory")
 @click.option("--verbose", is_flag=True, help="also print the per-class table (OUT/classes.json)")
 @one_line_errors
-def segment(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out, verbose):
+def segment(no_progress, verbose, **values):
     """Unsupervised segmentation: each frame's feature cells assigned to the nearest active
     code, scored with the baselines (k-means on colour fitted over all frames, per-frame
     k-means on colour and on colour + position, random). Writes OUT/masks/<key>.png (16-bit
@@ -113,75 +163,48 @@ def segment(checkpoint, frames, split_from, split, protocol, max_frames, device,
     classes over all frames pooled), OUT/classes.json (per class: its code, the code's share
     of it and purity) and OUT/categories.png (the most used codes' crops, from different
     scenes, with their majority class)."""
+    from nrc_model.eval.report import classes_table, segment_table
     from nrc_model.eval.segment import segment as run
 
+    cfg = eval_config(SegmentConfig, **values)
     bar = ProgressBar("segment", "frame", enabled=not no_progress)
-    metrics = run(checkpoint, frames, out, split_from=split_from, split=split, protocol=protocol,
-                  max_frames=max_frames, device=device, progress=bar)
+    metrics = run(cfg, progress=bar)
     bar.close()
     click.echo(segment_table(metrics))
     if verbose:
-        path = Path(out) / "classes.json"
-        click.echo(f"\nNRC's codes per class, every pixel with an instance of {metrics['frames']} frames ({path}):")
-        classes = json.loads(path.read_text())["classes"]
-        click.echo(format_table([(c["class_name"], c["share"], c["code"], c["code_share_of_class"], c["code_purity"])
-                                 for c in classes], ("class", "share", "its code", "code's share", "code purity")))
-
-
-def segment_table(metrics: dict, extra: tuple[str, dict] | None = None) -> str:
-    """segment's table of NRC and the baselines; ``extra``: (header, value by method name)."""
-    from nrc_model.eval.segment import table
-
-    header, rows = table(metrics)
-    if extra:
-        header, rows = header + (extra[0],), [r + (extra[1].get(r[0].removesuffix(" *")),) for r in rows]
-    title = f"{metrics['frames']} frames, protocol {metrics['protocol']}, {metrics['active_codes']} active codes"
-    return "\n".join([title, format_table(rows, header),
-                      "ARI, FG-ARI: per frame the better of instance and class level; NMI, purity: all frames pooled",
-                      "* labels per frame, no identity across frames: NMI and purity pool unrelated labels"])
+        click.echo("\n" + classes_table(cfg.out, metrics["frames"]))
 
 
 @main.command("depth-order")
-@with_split_options
-@click.option("--pairs", type=int, default=2000, show_default=True, help="object pairs to score")
-@click.option("--stride", type=int, default=4, show_default=True, help="render depth at every STRIDE-th pixel")
-@click.option("--out", required=True, help="output JSON file")
+@eval_options(DepthOrderConfig)
+@field_option(DepthOrderConfig, "pairs")
+@field_option(DepthOrderConfig, "stride")
+@field_option(DepthOrderConfig, "out", help="output JSON file")
 @one_line_errors
-def depth_order(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, pairs, stride, out):
+def depth_order(no_progress, **values):
     """Depth ordering (the paper's protocol): which of two objects is nearer, from NRC's rendered
     depth over the segment that best overlaps each object. Writes OUT with accuracy, n_pairs
     and the same for a k-means baseline."""
     from nrc_model.eval.depth_order import depth_order as run
+    from nrc_model.eval.report import depth_order_table
 
+    cfg = eval_config(DepthOrderConfig, **values)
     bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
-    result = run(checkpoint, frames, out, split_from=split_from, split=split, pairs=pairs, protocol=protocol,
-                 max_frames=max_frames, stride=stride, device=device, progress=bar)
+    result = run(cfg, progress=bar)
     bar.close()
-    click.echo(format_table([("NRC", result["accuracy"], result["n_pairs"]),
-                             (result["baseline"]["name"], result["baseline"]["accuracy"], result["baseline"]["n_pairs"])],
-                            ("method", "accuracy", "pairs")))
-
-
-def format_table(rows, header) -> str:
-    def cell(v):
-        return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
-
-    cells = [header] + [tuple(cell(v) for v in r) for r in rows]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in cells)
+    click.echo(depth_order_table(result))
 
 
 @main.command()
-@with_split_options
-@click.option("--out", required=True, help="image to write: .png, .jpg or .jpeg")
+@eval_options(SheetConfig)
+@field_option(SheetConfig, "out", help="image to write: .png, .jpg or .jpeg")
 @one_line_errors
-def codebook(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out):
+def codebook(no_progress, **values):
     """Draw the codebook: one row per active code with crops of the largest regions assigned
     to it, from different frames (the paper's Figure 1)."""
     from nrc_model.eval.figures import codebook_sheet
 
-    max_frames = 64 if max_frames is None else max_frames
-    click.echo(f"wrote {codebook_sheet(checkpoint, frames, out, split_from, split, max_frames, device=device)}")
+    click.echo(f"wrote {codebook_sheet(eval_config(SheetConfig, **values))}")
 
 
 @main.command()
@@ -195,19 +218,21 @@ def curves(run):
 
 
 @main.command("export-features")
-@with_split_options
-@click.option("--out", required=True, help="output directory")
-@click.option("--grid", type=int, default=8, show_default=True, help="instance codes pooled to GRID x GRID")
+@eval_options(FeaturesConfig)
+@field_option(FeaturesConfig, "out", help="output directory")
+@field_option(FeaturesConfig, "grid")
 @one_line_errors
-def export_features(checkpoint, frames, split_from, split, protocol, max_frames, device, no_progress, out, grid):
+def export_features(no_progress, **values):
     """Frozen per-frame features for downstream policies: the categorical code of every feature
     cell and pooled instance codes, in OUT/features.parquet (with OUT/meta.json)."""
     from nrc_model.eval.features import export_features as run
 
+    cfg = eval_config(FeaturesConfig, **values)
     bar = ProgressBar("export-features", "frame", enabled=not no_progress)
-    meta = run(checkpoint, frames, out, split_from, split, max_frames, grid, device, progress=bar)
+    meta = run(cfg, progress=bar)
     bar.close()
-    click.echo(f"{out}: {meta['frames']} frames, codes {meta['shapes']['codes']}, instance {meta['shapes']['instance']}")
+    click.echo(f"{cfg.out}: {meta['frames']} frames, codes {meta['shapes']['codes']}, "
+               f"instance {meta['shapes']['instance']}")
 
 
 @main.command()
@@ -217,77 +242,73 @@ def export_features(checkpoint, frames, split_from, split, protocol, max_frames,
 def report(seg_dir, do_json):
     """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
     across frames) and depth-order accuracy, for NRC and the baselines."""
-    from nrc_data.run.fileio import read_json_object
-    from nrc_model.eval.segment import TABLE_KEYS
+    from nrc_model.eval.report import report as table
 
-    seg = read_json_object(Path(seg_dir) / "metrics.json", TABLE_KEYS, "nrc-model segment")
-    do = read_json_object(do_json, ("accuracy", "n_pairs", "baseline"), "nrc-model depth-order")
-    depth = {"NRC": do["accuracy"], "kmeans_rgb": do["baseline"]["accuracy"]}
-    click.echo(f"{do['n_pairs']} object pairs for depth order")
-    click.echo(segment_table(seg, ("depth order", depth)))
+    click.echo(table(seg_dir, do_json))
 
 
 @main.command()
-@click.option("--shards", required=True, help="pair dataset directory (train split), as for train")
-@click.option("--frames", required=True, help="the frame dataset the pairs were made from")
-@click.option("--split-from", required=True, help="the pair dataset whose --split scenes are evaluated")
-@click.option("--split", default="test", show_default=True, help="split of --split-from")
-@click.option("--out", required=True, help="ablation directory (rerun the command to resume)")
-@click.option("--preset", type=click.Choice(sorted(PRESETS)), default="tiny", show_default=True)
-@click.option("--steps", type=int, default=None, help="optimizer steps per row  [default: the preset's]")
-@click.option("--minutes", type=float, default=None, help="wall-clock training minutes per row, instead of --steps")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--fixed-codes", type=int, default=25, show_default=True, help="codebook size of the fixed rows")
-@click.option("--protocol", type=click.Choice(["paper", "all"]), default="paper", show_default=True)
-@click.option("--max-frames", type=int, default=None, help="evaluate at most this many frames, evenly spaced")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--workers", type=int, default=2, show_default=True, help="loader workers of training")
+@field_option(AblationConfig, "shards")
+@field_option(AblationConfig, "frames")
+@field_option(AblationConfig, "split_from")
+@field_option(AblationConfig, "split")
+@field_option(AblationConfig, "out")
+@field_option(AblationConfig, "preset", type=click.Choice(sorted(PRESETS)))
+@field_option(AblationConfig, "steps")
+@field_option(AblationConfig, "minutes")
+@field_option(AblationConfig, "seed")
+@field_option(AblationConfig, "fixed_codes")
+@field_option(AblationConfig, "protocol", type=click.Choice(PROTOCOLS))
+@field_option(AblationConfig, "max_frames")
+@field_option(AblationConfig, "device", type=click.Choice(DEVICES))
+@field_option(AblationConfig, "workers")
 @click.option("--no-progress", is_flag=True, help="no progress bars")
 @one_line_errors
-def ablate(shards, frames, split_from, split, out, preset, steps, minutes, seed, fixed_codes, protocol, max_frames,
-           device, workers, no_progress):
+def ablate(no_progress, **values):
     """The paper's ablation (Table 5): train NRC with a fixed codebook (--fixed-codes) or a
     learned number of codes, each without and with the variation module, on the same data,
     seed and budget; evaluate each with segment. Writes OUT/ablation.json (a row per variant:
     ARI, FG-ARI, NMI, active codes, final PSNR, steps), OUT/<variant>/ (its run) and
     OUT/<variant>/seg/; prints the table. Rerun to resume: finished rows are kept, an
     interrupted one resumes its training."""
-    from nrc_model.eval.ablate import TABLE_COLUMNS, AblationConfig, AblationProgress, table_rows
     from nrc_model.eval.ablate import ablate as run
+    from nrc_model.eval.report import ablation_table
 
-    class Bars(AblationProgress):
-        bar = None
-
-        def row(self, index, variant, status):
-            self.close()
-            click.echo(f"ablate: row {index + 1}/4, {variant.label}: {status}", err=True)
-            if status in ("trains", "resumes training"):
-                self.bar = ProgressBar(variant.name, "%", enabled=not no_progress)
-            elif status == "evaluates":
-                self.bar = ProgressBar("segment", "frame", enabled=not no_progress)
-
-        def step(self, row, fraction):
-            self.bar(int(100 * fraction), 100, step=row["step"], psnr=f"{row['psnr']:.2f}", codes=row["active_codes"])
-
-        def frames(self, done, total):
-            self.bar(done, total)
-
-        def close(self):
-            if self.bar is not None:
-                self.bar.close()
-                self.bar = None
-
-    if steps is not None and minutes is not None:
+    if values["steps"] is not None and values["minutes"] is not None:
         raise ValueError("--steps and --minutes: give one budget, not both")
-    cfg = AblationConfig(shards=shards, frames=frames, split_from=split_from, out=out, preset=preset, steps=steps,
-                         minutes=minutes, seed=seed, fixed_codes=fixed_codes, workers=workers, device=device,
-                         split=split, protocol=protocol, max_frames=max_frames)
-    bars = Bars()
+    bars = AblationBars(enabled=not no_progress)
     try:
-        result = run(cfg, bars)
+        result = run(AblationConfig(**values), bars)
     except KeyboardInterrupt:
         bars.close()
         click.echo("nrc-model ablate: interrupted; rerun the same command to resume", err=True)
         sys.exit(130)
     bars.close()
-    click.echo(format_table(table_rows(result), ("variant",) + tuple(h for h, _ in TABLE_COLUMNS)))
+    click.echo(ablation_table(result))
+
+
+class AblationBars:
+    """An ablation's progress (nrc_model.eval.ablate.AblationProgress): a line per row's stage
+    on stderr and a bar for its training and its evaluation."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.bar = enabled, None
+
+    def row(self, index, variant, status):
+        self.close()
+        click.echo(f"ablate: row {index + 1}/4, {variant.label}: {status}", err=True)
+        if status in ("trains", "resumes training"):
+            self.bar = ProgressBar(variant.name, "%", enabled=self.enabled)
+        elif status == "evaluates":
+            self.bar = ProgressBar("segment", "frame", enabled=self.enabled)
+
+    def step(self, row, fraction):
+        self.bar(int(100 * fraction), 100, step=row["step"], psnr=f"{row['psnr']:.2f}", codes=row["active_codes"])
+
+    def frames(self, done, total):
+        self.bar(done, total)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

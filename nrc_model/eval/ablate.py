@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -25,64 +23,15 @@ from nrc_data.run.fileio import write_json_atomic
 from nrc_data.run.lock import output_lock
 from nrc_model.checkpoint import load_checkpoint
 from nrc_model.configs import TrainConfig, resolve_config
+from nrc_model.eval.configs import VARIANTS, AblationConfig, SegmentConfig, Variant
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.segment import segment
+from nrc_model.run_dir import last_checkpoint
 from nrc_model.train import train
 
 
-@dataclass(frozen=True)
-class Variant:
-    name: str  # its directory under OUT
-    label: str  # its row in the paper's Table 5
-    learned_size: bool
-    variation: bool
-
-
-VARIANTS = (
-    Variant("fixed", "NRC", learned_size=False, variation=False),
-    Variant("learned", "NRC + Learned # of Codes", learned_size=True, variation=False),
-    Variant("fixed_variation", "NRC + Variation Module", learned_size=False, variation=True),
-    Variant("learned_variation", "NRC + Variation Module + Learned # of Codes", learned_size=True, variation=True),
-)
 UNLIMITED_STEPS = 10**9  # a --minutes budget ends training, not a step count
 PSNR_WINDOW = 50  # final PSNR: the mean over the last steps (a single batch's PSNR is noisy)
-
-
-@dataclass
-class AblationConfig:
-    shards: str
-    """pair dataset directory (train split), as for nrc-model train"""
-    frames: str
-    """the frame dataset the pairs were made from, to evaluate on"""
-    split_from: str
-    """the pair dataset whose --split scenes are evaluated"""
-    out: str
-    """ablation directory: ablation.json and a run directory per variant"""
-    preset: str = "tiny"
-    """model and training defaults of every row"""
-    steps: int | None = None
-    """optimizer steps per row (default: the preset's); exclusive with minutes"""
-    minutes: float | None = None
-    """wall-clock training budget per row, instead of steps"""
-    seed: int = 0
-    fixed_codes: int = 25
-    """codebook size of the fixed rows (the paper: 25)"""
-    workers: int = 2
-    """loader worker processes of training"""
-    device: str = "auto"
-    """auto, cpu or cuda, for training and evaluation"""
-    split: str = "test"
-    protocol: str = "paper"
-    max_frames: int | None = None
-    """evaluate at most this many frames, evenly spaced"""
-
-    def __post_init__(self):
-        if self.steps is not None and self.minutes is not None:
-            raise ValueError("steps and minutes are two budgets: give one, not both")
-        if self.steps is not None and self.steps < 1:
-            raise ConfigError("steps", f"must be at least 1, got {self.steps}")
-        if self.minutes is not None and not (0 < self.minutes < math.inf):
-            raise ConfigError("minutes", f"must be a positive number, got {self.minutes}")
 
 
 class AblationProgress:
@@ -164,7 +113,7 @@ def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: Abla
     if done_file.exists():
         return json.loads(done_file.read_text())
     tcfg = train_config(cfg, variant)
-    last = run / "checkpoints" / "last.pt"
+    last = last_checkpoint(run)
     resume = last.exists()
     step = load_checkpoint(last)["step"] if resume else None
     budget = TimeBudget(run / "budget.json", cfg.minutes, tcfg.checkpoint_every, tcfg.steps, step)
@@ -189,9 +138,9 @@ def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: Abla
 def _evaluate_row(cfg: AblationConfig, variant: Variant, device: str, progress: AblationProgress) -> dict:
     """A trained row scored by segment on the evaluation split (into ROW/seg/)."""
     run = Path(cfg.out) / variant.name
-    seg = segment(run / "checkpoints" / "last.pt", Path(cfg.frames), run / "seg", split_from=Path(cfg.split_from),
-                  split=cfg.split, protocol=cfg.protocol, max_frames=cfg.max_frames, seed=cfg.seed, device=device,
-                  progress=progress.frames)
+    seg = segment(SegmentConfig(str(last_checkpoint(run)), cfg.frames, str(run / "seg"), split_from=cfg.split_from,
+                                split=cfg.split, protocol=cfg.protocol, max_frames=cfg.max_frames, seed=cfg.seed,
+                                device=device), progress=progress.frames)
     return {"label": variant.label, "learned_size": variant.learned_size, "variation": variant.variation,
             "fixed_codes": None if variant.learned_size else cfg.fixed_codes, "final_psnr": final_psnr(run),
             "active_codes": seg["active_codes"], "frames": seg["frames"],
@@ -201,7 +150,7 @@ def _evaluate_row(cfg: AblationConfig, variant: Variant, device: str, progress: 
 
 def _trained_some(run: Path) -> bool:
     """Has a row's run directory kept any training (a checkpoint)?"""
-    return (run / "trained.json").exists() or (run / "checkpoints" / "last.pt").exists()
+    return (run / "trained.json").exists() or last_checkpoint(run).exists()
 
 
 def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dict:
@@ -234,13 +183,3 @@ def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dic
             write_json_atomic(path, result)
             progress.row(index, variant, "done")
     return result
-
-
-TABLE_COLUMNS = (("ARI", "ari"), ("FG-ARI class", "fg_ari_class"), ("NMI fg", "category_nmi_fg"),
-                 ("codes", "active_codes"), ("PSNR", "final_psnr"), ("steps", "step"))
-
-
-def table_rows(result: dict) -> list[tuple]:
-    """The rows of ablation.json in the paper's order: (label, *TABLE_COLUMNS values)."""
-    rows = [result["rows"][v.name] for v in VARIANTS if v.name in result["rows"]]
-    return [(r["label"], *(r[key] for _, key in TABLE_COLUMNS)) for r in rows]

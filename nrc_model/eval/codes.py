@@ -12,6 +12,7 @@ import torch
 
 from nrc_data.run.errors import ConfigError
 from nrc_model.checkpoint import load_checkpoint, model_from_checkpoint
+from nrc_model.eval.configs import EVAL_DEVICES
 from nrc_model.eval.frames import Frame, read_frames
 from nrc_model.model import NRC
 
@@ -19,7 +20,7 @@ from nrc_model.model import NRC
 def load_model(checkpoint: Path, device: str = "cpu") -> NRC:
     """The model of a checkpoint, in eval mode; ValueError naming the file if it does not fit."""
     model = model_from_checkpoint(load_checkpoint(Path(checkpoint)), checkpoint)
-    if device not in ("cpu", "cuda"):
+    if device not in EVAL_DEVICES:
         raise ConfigError("device", f"must be cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device", "cuda: no CUDA device here")

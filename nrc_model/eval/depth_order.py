@@ -15,6 +15,7 @@ from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import write_json_atomic
 from nrc_model.eval.baselines import kmeans_labels
 from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.configs import DepthOrderConfig
 from nrc_model.eval.frames import Frame, select_frames
 from nrc_model.eval.metrics import depth_order_accuracy
 from nrc_model.eval.protocol import check_protocol, protocol_masks
@@ -64,32 +65,27 @@ def object_depths(frame: Frame, segments: np.ndarray, pred_depth: np.ndarray, pr
     return out
 
 
-def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None, split: str = "test",
-                pairs: int = 2000, protocol: str = "paper", max_frames: int | None = None, stride: int = 4,
-                seed: int = 0, device: str = "cpu", progress: Callable[[int, int], None] | None = None) -> dict:
+def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Depth-ordering accuracy over object pairs; NRC's segments and a k-means baseline, both
-    with NRC's rendered depth. Writes ``out`` (JSON)."""
-    if pairs < 1:
-        raise ConfigError("pairs", f"must be at least 1, got {pairs}")
-    if stride < 1:
-        raise ConfigError("stride", f"must be at least 1, got {stride}")
-    check_protocol(protocol)
-    model = load_model(checkpoint, device)
-    rows = select_frames(frames_root, split_from, split, max_frames)
+    with NRC's rendered depth. Writes OUT (JSON)."""
+    check_protocol(cfg.protocol)
+    model = load_model(cfg.checkpoint, cfg.device)
+    frames_root = Path(cfg.frames)
+    rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
     candidates = {"nrc": [], "kmeans_rgb": []}
     for frame, codes in frames_with_codes(model, frames_root, rows, ("depth", "inst"), progress):
-        pred = depth_map(model, frame, stride)
-        for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, seed))):
-            objs = object_depths(frame, segments, pred, protocol)
+        pred = depth_map(model, frame, cfg.stride)
+        for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, cfg.seed))):
+            objs = object_depths(frame, segments, pred, cfg.protocol)
             for i in range(len(objs)):
                 for j in range(i + 1, len(objs)):
                     if objs[i][0] != objs[j][0]:
                         candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
-    rng = np.random.default_rng(seed)
-    result = {"protocol": protocol, "frames": len(rows), "checkpoint": str(checkpoint)}
+    rng = np.random.default_rng(cfg.seed)
+    result = {"protocol": cfg.protocol, "frames": len(rows), "checkpoint": str(cfg.checkpoint)}
     for name, cands in candidates.items():
-        picked = [cands[i] for i in rng.permutation(len(cands))[:pairs]]
+        picked = [cands[i] for i in rng.permutation(len(cands))[:cfg.pairs]]
         acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])
         ties = sum(p[1] == p[2] for p in picked)
         entry = {"accuracy": None if acc != acc else acc, "n_pairs": len(picked), "ties": ties}
@@ -97,5 +93,5 @@ def depth_order(checkpoint: Path, frames_root: Path, out: Path, split_from: Path
             result.update(entry)
         else:
             result["baseline"] = {"name": "kmeans_rgb segments with NRC depth", **entry}
-    write_json_atomic(Path(out), result)
+    write_json_atomic(Path(cfg.out), result)
     return result

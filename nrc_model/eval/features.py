@@ -14,22 +14,20 @@ import torch
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import atomic_path, sha256_file, write_json_atomic
 from nrc_model.eval.codes import images_tensor, load_model
+from nrc_model.eval.configs import FeaturesConfig
 from nrc_model.eval.frames import read_frames, select_frames
 
 
 @torch.no_grad()
-def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
-                    split: str = "test", max_frames: int | None = None, grid: int = 8, device: str = "cpu",
-                    progress: Callable[[int, int], None] | None = None) -> dict:
+def export_features(cfg: FeaturesConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Per frame: the categorical code of every feature cell and the instance codes average-
     pooled to a ``grid`` x ``grid`` map, in OUT/features.parquet; OUT/meta.json says what."""
-    if grid < 1:
-        raise ConfigError("grid", f"must be at least 1, got {grid}")
-    model = load_model(checkpoint, device)
-    rows = select_frames(frames_root, split_from, split, max_frames)
+    grid, device, frames_root = cfg.grid, cfg.device, Path(cfg.frames)
+    model = load_model(cfg.checkpoint, device)
+    rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     schema = pa.schema([("key", pa.string()), ("scene", pa.int32()), ("video", pa.int16()), ("t", pa.int32()),
                         ("codes", pa.list_(pa.uint16())), ("instance", pa.list_(pa.float16()))])
-    out = Path(out)
+    out = Path(cfg.out)
     shape = None
     with atomic_path(out / "features.parquet") as tmp:
         with pq.ParquetWriter(tmp, schema) as writer:
@@ -56,7 +54,7 @@ def export_features(checkpoint: Path, frames_root: Path, out: Path, split_from: 
                 }, schema=schema))
                 if progress:
                     progress(min(start + 16, len(rows)), len(rows))
-    meta = {"kind": "features", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(Path(checkpoint)),
+    meta = {"kind": "features", "checkpoint": str(cfg.checkpoint), "checkpoint_sha256": sha256_file(Path(cfg.checkpoint)),
             "frames": len(rows), "shapes": shape,
             "columns": {"codes": "categorical code per feature cell (H/2 x W/2, row-major), uint16",
                         "instance": "instance codes l + eps G([l, f]) average-pooled to grid x grid x D, row-major, float16"}}

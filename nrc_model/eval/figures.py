@@ -14,6 +14,7 @@ from nrc_data.contract.frames import check_image_name, encode_image_as
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.configs import SheetConfig
 from nrc_model.eval.frames import select_frames
 
 FONT = cv2.FONT_HERSHEY_PLAIN
@@ -98,17 +99,16 @@ def code_sheet(rows: list[tuple[list[str], list[np.ndarray]]], crops: int, tile:
     return sheet
 
 
-def codebook_sheet(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None,
-                   split: str = "test", max_frames: int | None = 64, crops: int = 8, crop: int = 32,
-                   tile: int = 48, device: str = "cpu") -> Path:
-    """An image (PNG or JPEG, as ``out``'s extension says) with one row per active code: crops
+def codebook_sheet(cfg: SheetConfig) -> Path:
+    """An image (PNG or JPEG, as OUT's extension says) with one row per active code: crops
     of the largest regions assigned to it, from different scenes first, and the code's share of
     the pixels (the paper's Figure 1)."""
-    out = check_image_name(out)
-    model = load_model(checkpoint, device)
-    rows = select_frames(frames_root, split_from, split, max_frames)
+    out = check_image_name(cfg.out)
+    model = load_model(cfg.checkpoint, cfg.device)
+    frames_root, crops, tile = Path(cfg.frames), cfg.crops, cfg.tile
+    rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
-    picker = CodeCrops(crops, crop, tile)
+    picker = CodeCrops(crops, cfg.crop, tile)
     pixels = np.zeros(k, np.int64)
     for frame, codes in frames_with_codes(model, frames_root, rows):
         picker.add(frame.rgb, codes, frame.record["scene"])

@@ -17,6 +17,7 @@ import numpy as np
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
 from nrc_model.eval.baselines import PER_FRAME_BASELINES, GlobalColourKMeans
 from nrc_model.eval.codes import frames_with_codes, load_model
+from nrc_model.eval.configs import SegmentConfig
 from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
@@ -98,28 +99,26 @@ def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
     return rows
 
 
-def segment(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | None = None, split: str = "test",
-            protocol: str = "paper", max_frames: int | None = None, seed: int = 0, device: str = "cpu",
-            kmeans_samples: int = 100_000, progress: Callable[[int, int], None] | None = None) -> dict:
+def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Segment frames with the codebook and score NRC and the baselines; write OUT/masks/,
     OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png; return the metrics.
     classes.json and categories.png describe NRC's codes on every pixel with an instance (a
     protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold)."""
-    check_protocol(protocol)
-    model = load_model(checkpoint, device)
-    rows = select_frames(frames_root, split_from, split, max_frames)
+    check_protocol(cfg.protocol)
+    model = load_model(cfg.checkpoint, cfg.device)
+    frames_root, out = Path(cfg.frames), Path(cfg.out)
+    rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
-    global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, kmeans_samples, seed)
+    global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, cfg.kmeans_samples, cfg.seed)
     baselines = {GLOBAL_KMEANS: lambda f, k, rng: global_kmeans.labels(f.rgb), **PER_FRAME_BASELINES}
     scores = {"nrc": MethodScores(shared_labels=True),
               **{name: MethodScores(shared_labels=name == GLOBAL_KMEANS) for name in baselines}}
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(cfg.seed)
     crops = CodeCrops()
     described = Contingency()  # NRC's codes against classes on every pixel with an instance: what a code holds
     class_names: dict[int, str] = {}
-    out = Path(out)
     for frame, codes in frames_with_codes(model, frames_root, rows, ("inst",), progress):
-        truth = frame_truth(frame, protocol)
+        truth = frame_truth(frame, cfg.protocol)
         class_names.update({int(v["class_id"]): v["class_name"] for v in frame.record["instances"].values()})
         scores["nrc"].add(frame.key, truth, codes)
         described.add(codes[frame.inst > 0], truth.classes[frame.inst > 0])
@@ -134,23 +133,9 @@ def segment(checkpoint: Path, frames_root: Path, out: Path, split_from: Path | N
         "method": "nrc", "pixels": "every pixel with an instance of the evaluated frames, whatever the protocol",
         "classes": class_table(described, class_names), "codes": codes_used})
     write_bytes_atomic(out / "categories.png", png(categories_sheet(crops, codes_used)))
-    metrics = {"protocol": protocol, "checkpoint": str(checkpoint), "frames": len(rows), "active_codes": k,
+    metrics = {"protocol": cfg.protocol, "checkpoint": str(cfg.checkpoint), "frames": len(rows), "active_codes": k,
                **scores.pop("nrc").summary(),
                "baselines": {name: s.summary() for name, s in scores.items()},
-               "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": kmeans_samples, "seed": seed}}
+               "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": cfg.kmeans_samples, "seed": cfg.seed}}
     write_json_atomic(out / "metrics.json", metrics)
     return metrics
-
-
-TABLE_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
-                 ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
-                 ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
-TABLE_KEYS = ("frames", "protocol", "active_codes", "baselines", *(key for _, key in TABLE_COLUMNS))  # what it reads
-
-
-def table(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
-    """(header, rows) of segment's table from a metrics.json: the method (a per-frame one
-    marked *), then TABLE_COLUMNS, for NRC and each baseline."""
-    methods = [("NRC", metrics)] + list(metrics["baselines"].items())
-    rows = [(name if s["shared_labels"] else name + " *", *(s[key] for _, key in TABLE_COLUMNS)) for name, s in methods]
-    return ("method", *(h for h, _ in TABLE_COLUMNS)), rows
