@@ -10,7 +10,7 @@ How s learns. The paper keeps one code more than the k on, gated off in the forw
 the straight-through estimator to move s. As the paper states it, nothing tells s that this
 code would help: off in the forward pass it is never trained, and the gradient through its
 gate only says whether its untrained value would (measured: s drifts with the penalty, and on
-a task that needs 16 codes from 4 the size never grows; tests/test_codebook_size.py). So the
+a task that needs 16 codes from 4 the size never grows; tests/nrc_model/test_codebook.py). So the
 extra code is given a what-if (``extra_code``, used by ``NRC.field``): the points whose
 features are nearer to it than to any code that is on are decoded with it too, its gate takes
 the first-order change of the loss were they to switch to it, and it learns in the shadow from

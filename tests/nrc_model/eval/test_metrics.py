@@ -1,4 +1,4 @@
-"""Metrics against scikit-learn and on edge cases."""
+"""nrc_model/eval/metrics.py: ARI, NMI, purity and the pooled counts against scikit-learn and on edge cases."""
 
 import numpy as np
 import pytest

@@ -1,0 +1,105 @@
+"""nrc-model segment end to end on the tiny checkpoint: masks, vis, metrics and the tables; bad
+input in one line."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from click.testing import CliRunner
+from conftest import write_frames
+
+from cli.model import main
+from nrc_data.geometry.camera import pose_from_heading
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_segment_writes_masks_at_image_size_vis_and_metrics(tiny_checkpoint, tiny_dataset, tiny_pairs, tmp_path):
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--split-from", tiny_pairs,
+                 "--split", "test", "--protocol", "all", "--out", tmp_path / "seg", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "kmeans_rgb" in result.output and "FG-ARI" in result.output
+    metrics = json.loads((tmp_path / "seg/metrics.json").read_text())
+    test_scenes = json.loads((tiny_pairs / "manifest.json").read_text())["splits"]["test"]
+    assert metrics["frames"] == 24 * len(test_scenes) == len(metrics["per_frame"])
+    assert all(r["key"][1:7] == f"{test_scenes[0]:06d}" for r in metrics["per_frame"])
+    assert set(metrics["baselines"]) == {"kmeans_global_rgb", "kmeans_rgb", "kmeans_rgb_xy", "random"}
+    assert -1 <= metrics["ari"] <= 1 and metrics["protocol"] == "all"
+    key = metrics["per_frame"][0]["key"]
+    mask = cv2.imread(str(tmp_path / f"seg/masks/{key}.png"), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == (48, 48) and mask.dtype == np.uint16
+    assert cv2.imread(str(tmp_path / f"seg/vis/{key}.png")).shape == (48, 144, 3)
+
+
+POOLED_SCORES = ("category_nmi", "category_nmi_fg", "code_purity_fg")
+
+
+def test_segment_scores_every_method_at_both_levels_and_across_frames(tiny_checkpoint, tiny_dataset, tmp_path):
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 8,
+                 "--protocol", "all", "--out", tmp_path / "seg", "--no-progress", "--verbose")
+    assert result.exit_code == 0, result.output
+    for column in ("ARI class", "FG class", "NMI fg", "purity fg", "kmeans_global_rgb", "kmeans_rgb *", "its code"):
+        assert column in result.output
+    metrics = json.loads((tmp_path / "seg/metrics.json").read_text())
+    for scores in [metrics, *metrics["baselines"].values()]:
+        for r in scores["per_frame"]:
+            assert r["ari"] == max(r["ari_instance"], r["ari_class"])
+            if r["fg_ari"] is not None:  # None: no foreground in the frame
+                assert r["fg_ari"] == max(r["fg_ari_instance"], r["fg_ari_class"])
+        assert all(0 <= scores[name] <= 1 for name in POOLED_SCORES)
+        assert scores["ari"] == pytest.approx(np.mean([r["ari"] for r in scores["per_frame"]]))
+    assert metrics["shared_labels"] and metrics["baselines"]["kmeans_global_rgb"]["shared_labels"]
+    assert not metrics["baselines"]["kmeans_rgb"]["shared_labels"]
+    assert metrics["global_kmeans"]["clusters"] == metrics["active_codes"]
+    classes = json.loads((tmp_path / "seg/classes.json").read_text())
+    rows = classes["classes"]
+    assert sum(r["pixels"] for r in rows) == sum(c["pixels"] for c in classes["codes"])
+    assert sum(r["share"] for r in rows) == pytest.approx(1.0)
+    assert all(0 < r["code_share_of_class"] <= 1 and 0 < r["code_purity"] <= 1 for r in rows)
+    assert rows[0]["class_name"] in result.output
+    sheet = cv2.imread(str(tmp_path / "seg/categories.png"))
+    assert sheet.shape[0] >= 52 * min(16, len(classes["codes"]))
+
+
+def test_segment_names_the_shard_and_frame_of_a_damaged_png(tiny_checkpoint, tiny_dataset, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    row = pq.read_table(data / "frames.parquet").to_pylist()[0]
+    with open(data / row["shard"], "r+b") as f:  # a flipped byte in the instance PNG: its CRC no longer holds
+        f.seek(row["inst_offset"] + row["inst_size"] // 2)
+        byte = f.read(1)
+        f.seek(-1, 1)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", data, "--max-frames", 1,
+                 "--out", tmp_path / "seg", "--no-progress")
+    assert result.exit_code == 2, result.output
+    assert str(data / row["shard"]) in result.output and row["key"] in result.output and "inst" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_bad_inputs_get_one_line_errors(tiny_checkpoint, tiny_dataset, tiny_pairs, tmp_path):
+    no_depth = write_frames(tmp_path / "nodepth", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, depth=False)
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    state["model_config"]["encoder"]["groups"] = 4  # a config this code does not know
+    torch.save(state, tmp_path / "other.pt")
+    result = run("segment", "--checkpoint", tmp_path / "other.pt", "--frames", tiny_dataset, "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "unknown encoder fields" in result.output
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    result = run("segment", "--checkpoint", tmp_path / "junk.pt", "--frames", tiny_dataset, "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "junk.pt" in result.output
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", no_depth, "--split-from", tiny_pairs,
+                 "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "another frame dataset" in result.output
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--split-from", tiny_pairs,
+                 "--split", "holdout", "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "no split 'holdout'" in result.output
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--device", "cuda",
+                 "--out", tmp_path / "s")
+    if not torch.cuda.is_available():
+        assert result.exit_code == 2 and "error: --device cuda: no CUDA device here" in result.output

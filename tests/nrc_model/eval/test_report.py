@@ -1,0 +1,58 @@
+"""nrc_model/eval/report.py: the result tables, exactly as the commands print them."""
+
+import json
+
+from nrc_model.eval.configs import VARIANTS
+from nrc_model.eval.report import ablation_table, classes_table, depth_order_table, format_table, report, segment_table
+
+
+def scores(ari, shared=True):
+    return {"ari": ari, "fg_ari": 0.5, "ari_instance": ari, "ari_class": 0.25, "fg_ari_instance": None,
+            "fg_ari_class": 0.5, "category_nmi": 0.125, "category_nmi_fg": 0.0, "code_purity_fg": 1.0,
+            "shared_labels": shared}
+
+
+METRICS = {"frames": 4, "protocol": "all", "active_codes": 9, **scores(0.75),
+           "baselines": {"kmeans_rgb": scores(-0.5, shared=False)}}
+
+
+def test_a_table_pads_columns_and_writes_floats_to_three_decimals_and_none_as_a_dash():
+    assert format_table([("a", 0.12345, None), ("bbbb", 3, 1.0)], ("x", "y", "z")).splitlines() == \
+        ["x     y      z    ", "a     0.123  -    ", "bbbb  3      1.000"]
+
+
+def test_segment_table_is_titled_and_marks_per_frame_methods():
+    lines = segment_table(METRICS).splitlines()
+    assert lines[0] == "4 frames, protocol all, 9 active codes"
+    assert lines[1].split() == ["method", "ARI", "FG-ARI", "ARI", "inst", "ARI", "class", "FG", "inst", "FG", "class",
+                                "NMI", "NMI", "fg", "purity", "fg"]
+    assert lines[2].split() == ["NRC", "0.750", "0.500", "0.750", "0.250", "-", "0.500", "0.125", "0.000", "1.000"]
+    assert lines[3].split()[:3] == ["kmeans_rgb", "*", "-0.500"]
+    assert lines[4].startswith("ARI, FG-ARI: per frame") and lines[5].startswith("* labels per frame")
+
+
+def test_report_adds_the_depth_order_column(tmp_path):
+    (tmp_path / "seg").mkdir()
+    (tmp_path / "seg/metrics.json").write_text(json.dumps(METRICS))
+    (tmp_path / "do.json").write_text(json.dumps({"accuracy": 0.625, "n_pairs": 8, "ties": 0,
+                                                  "baseline": {"name": "k", "accuracy": 0.5, "n_pairs": 8}}))
+    lines = report(tmp_path / "seg", tmp_path / "do.json").splitlines()
+    assert lines[0] == "8 object pairs for depth order" and lines[1] == "4 frames, protocol all, 9 active codes"
+    assert lines[2].endswith("depth order") and lines[3].split()[-1] == "0.625" and lines[4].split()[-1] == "0.500"
+
+
+def test_depth_order_classes_and_ablation_tables(tmp_path):
+    result = {"accuracy": 0.625, "n_pairs": 8, "baseline": {"name": "kmeans_rgb segments with NRC depth",
+                                                           "accuracy": None, "n_pairs": 0}}
+    assert [line.split() for line in depth_order_table(result).splitlines()] == \
+        [["method", "accuracy", "pairs"], ["NRC", "0.625", "8"], ["kmeans_rgb", "segments", "with", "NRC", "depth", "-", "0"]]
+    (tmp_path / "classes.json").write_text(json.dumps({"classes": [
+        {"class_name": "Wall", "share": 0.5, "code": 3, "code_share_of_class": 0.75, "code_purity": 0.5}]}))
+    lines = classes_table(tmp_path, 4).splitlines()
+    assert lines[0] == f"NRC's codes per class, every pixel with an instance of 4 frames ({tmp_path / 'classes.json'}):"
+    assert lines[2].split() == ["Wall", "0.500", "3", "0.750", "0.500"]
+    row = {"label": None, "ari": 0.1, "fg_ari_class": 0.2, "category_nmi_fg": 0.3, "active_codes": 25,
+           "final_psnr": 20.0, "step": 2}
+    rows = {v.name: {**row, "label": v.label} for v in reversed(VARIANTS)}  # the paper's order, whatever the file's
+    lines = ablation_table({"rows": rows}).splitlines()
+    assert [line.split("  ")[0] for line in lines[1:]] == [v.label for v in VARIANTS]

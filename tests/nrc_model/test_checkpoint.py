@@ -1,0 +1,79 @@
+"""nrc_model/checkpoint.py: the format (version 1, its keys), the round trip, checkpoints of
+older code, and files that are not checkpoints."""
+
+import pytest
+import torch
+
+from nrc_model.checkpoint import (CHECKPOINT_KEYS, CHECKPOINT_VERSION, load_checkpoint, load_encoder,
+                                  model_from_checkpoint, save_checkpoint)
+from nrc_model.configs import ModelConfig, TrainConfig, preset_model
+from nrc_model.distributed import rng_state
+from nrc_model.model import NRC
+
+
+def test_the_format_is_version_1_with_exactly_its_keys(tiny_checkpoint):
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    assert CHECKPOINT_VERSION == 1 and state["version"] == 1
+    assert set(state) == {"version", "model", "optimizer", "model_config", "train_config", "step", "rng"}
+    assert set(CHECKPOINT_KEYS) == set(state) - {"version", "rng"}
+    assert set(state["train_config"]) == {f for f in TrainConfig.__dataclass_fields__}
+
+
+def test_checkpoint_round_trip_restores_the_same_model(tiny_checkpoint):
+    state = load_checkpoint(tiny_checkpoint)
+    model = NRC(ModelConfig.from_dict(state["model_config"]))
+    model.load_state_dict(state["model"])
+    again = model_from_checkpoint(torch.load(tiny_checkpoint, weights_only=False), tiny_checkpoint)
+    model.eval(), again.eval()
+    x = torch.rand(1, 3, 48, 48)
+    assert torch.equal(model.encode(x), again.encode(x))
+    assert state["step"] == 3 and state["optimizer"]["state"]
+
+
+def test_save_then_load_gives_back_what_was_saved(tmp_path):
+    torch.manual_seed(0)
+    model = NRC(preset_model("tiny"))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    cfg = TrainConfig(shards="s", out="o")
+    save_checkpoint(tmp_path / "c.pt", model, optimizer, 7, cfg, [rng_state(torch.device("cpu"))])
+    state = load_checkpoint(tmp_path / "c.pt")
+    assert state["step"] == 7 and state["train_config"]["shards"] == "s" and len(state["rng"]) == 1
+    assert state["model_config"] == model.cfg.to_dict()
+    assert all(torch.equal(v, state["model"][k]) for k, v in model.state_dict().items())
+    assert not list(tmp_path.glob("*.tmp*"))  # written atomically, nothing left beside it
+
+
+def test_a_checkpoint_of_the_first_code_loads_with_its_buffer_renamed(tiny_checkpoint, tmp_path):
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    state["model"]["codebook.active_seen"] = state["model"].pop("codebook.drawn")
+    for key in ("codebook.draws", "codebook.idle"):  # written before re-seeding existed
+        del state["model"][key]
+    del state["rng"]
+    torch.save(state, tmp_path / "old.pt")
+    model = model_from_checkpoint(load_checkpoint(tmp_path / "old.pt"), tmp_path / "old.pt")
+    assert int(model.codebook.drawn) == int(model.codebook.draws) > 0
+
+
+@pytest.mark.parametrize("content, says", [
+    (None, "no such checkpoint"),
+    (b"junk", "not a readable checkpoint"),
+    ({"version": 2}, "not an nrc checkpoint (version 1)"),
+    ({"version": 1, "model": {}}, "not a complete nrc checkpoint (no optimizer, model_config, train_config, step)"),
+    ({"version": 1, "model": {}, "optimizer": {}, "model_config": {}, "train_config": {}, "step": True},
+     "not a valid nrc checkpoint (step True)"),
+])
+def test_what_is_not_a_checkpoint_is_refused_naming_the_file(tmp_path, content, says):
+    path = tmp_path / "c.pt"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        torch.save(content, path)
+    with pytest.raises(ValueError) as e:
+        load_checkpoint(path)
+    assert str(e.value).startswith(f"{path}: {says}")
+
+
+def test_an_encoder_that_does_not_fit_is_refused_naming_the_file(tiny_checkpoint):
+    model = NRC(ModelConfig.from_dict({**preset_model("tiny").to_dict(), "encoder": {"width": 16}}))
+    with pytest.raises(ValueError, match=f"{tiny_checkpoint}: its encoder does not fit this config"):
+        load_encoder(model, tiny_checkpoint)

@@ -1,0 +1,89 @@
+"""nrc_model/configs.py: presets as data, the model config's round trip, TrainConfig's ranges
+(errors naming fields), and resolve_config's layers."""
+
+import dataclasses
+import json
+import sys
+
+import pytest
+
+from nrc_data.run.errors import ConfigError
+from nrc_model.configs import (PRESET_FIELDS, PRESETS, ModelConfig, TrainConfig, model_config, preset_model,
+                               resolve_config)
+
+
+def test_model_config_round_trips_and_refuses_unknown_fields():
+    cfg = preset_model("tiny")
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown encoder fields"):
+        ModelConfig.from_dict({"encoder": {"depth": 3}})
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset_model("huge")
+
+
+def test_a_config_file_and_flags_merge_section_by_section(tiny_pairs, tmp_path):
+    (tmp_path / "c.json").write_text(json.dumps({"steps": 7, "model": {"codebook": {"lam": 20.0}}}))
+    cfg = resolve_config({"shards": str(tiny_pairs), "out": str(tmp_path), "model": {"render": {"coarse": 8}}},
+                         str(tmp_path / "c.json"))
+    assert cfg.steps == 7 and cfg.model == {"codebook": {"lam": 20.0}, "render": {"coarse": 8}}
+
+
+def test_the_fields_a_preset_sets_default_to_the_tiny_presets_and_every_preset_sets_them():
+    assert {name: getattr(TrainConfig(), name) for name in PRESET_FIELDS} == PRESETS["tiny"]["train"]
+    assert all(set(preset["train"]) == set(PRESET_FIELDS) for preset in PRESETS.values())
+    assert all(preset_model(name) == ModelConfig.from_dict(preset["model"]) for name, preset in PRESETS.items())
+
+
+@pytest.mark.parametrize("values, field, message", [
+    ({"steps": 0}, "steps", "must be at least 1, got 0"),
+    ({"batch_size": 0}, "batch_size", "must be at least 1, got 0"),
+    ({"checkpoint_every": -2}, "checkpoint_every", "must be at least 1, got -2"),
+    ({"workers": -1}, "workers", "must be at least 0, got -1"),
+    ({"lr": float("inf")}, "lr", "must be a positive finite number (at most float32's 3.4e+38), got inf"),
+    ({"seed": 2**31}, "seed", "must be in 0..2147483647, got 2147483648"),
+    ({"device": "tpu"}, "device", "must be auto, cpu or cuda, got 'tpu'"),
+])
+def test_settings_out_of_range_are_config_errors_naming_their_field(values, field, message):
+    with pytest.raises(ConfigError) as e:
+        TrainConfig(**values)
+    assert (e.value.field, e.value.message) == (field, message)
+
+
+def test_model_overrides_are_checked_with_the_train_config():
+    with pytest.raises(ValueError, match="coarse samples >= 1"):
+        TrainConfig(model={"render": {"coarse": 0}})
+    with pytest.raises(ValueError, match="model config: encoder.width must be int, got '8'"):
+        TrainConfig(model={"encoder": {"width": "8"}})  # was a TypeError's traceback
+    assert model_config(TrainConfig(preset="small", model={"codebook": {"lam": 5.0}})).codebook.max_codes == 64
+
+
+def test_layers_preset_then_file_then_command_line(tmp_path):
+    (tmp_path / "c.json").write_text(json.dumps({"preset": "small", "lr": 5e-4, "rays": 32}))
+    cfg = resolve_config({"out": str(tmp_path), "rays": 16, "lr": None}, str(tmp_path / "c.json"))
+    assert (cfg.preset, cfg.batch_size, cfg.lr, cfg.rays) == ("small", 8, 5e-4, 16)
+    for text, says in [("[1]", "must hold a JSON object"), ('{"steps": "x"}', "c.json: steps must be int, got 'x'"),
+                       ('{"stepz": 3}', "c.json: unknown keys ['stepz']"), ('{"preset": "huge"}', "unknown preset 'huge'"),
+                       ('{"model": {"render": 3}}', "'model' must map sections")]:
+        (tmp_path / "c.json").write_text(text)
+        with pytest.raises(ValueError, match=says.replace("[", r"\[")):
+            resolve_config({}, str(tmp_path / "c.json"))
+
+
+def test_a_resume_takes_the_runs_settings_unless_given_anew_or_a_preset_is(tiny_checkpoint):
+    out = str(tiny_checkpoint.parent.parent)  # trained with the tiny preset, workers 0, seed 0
+    cfg = resolve_config({"out": out, "seed": 5}, None, resume=True)
+    assert (cfg.workers, cfg.seed, cfg.lr, cfg.steps) == (0, 5, 1e-3, 3)
+    cfg = resolve_config({"out": out, "preset": "paper"}, None, resume=True)
+    assert (cfg.workers, cfg.lr, cfg.steps) == (0, 1e-4, 300000)  # the paper preset's over the run's
+
+
+def test_resolving_a_config_imports_no_torch():
+    import subprocess
+
+    code = "import sys, nrc_model.configs, nrc_model.eval.configs; print('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+
+
+def test_a_train_config_round_trips_through_its_dict():
+    cfg = TrainConfig(shards="s", out="o", preset="small", model={"codebook": {"lam": 2.0}})
+    assert resolve_config(dataclasses.asdict(cfg), None) == cfg
