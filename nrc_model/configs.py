@@ -15,6 +15,8 @@ from nrc_model.typed import from_dict
 
 @dataclass
 class EncoderConfig:
+    """The spatial encoder F (encoder.py): pixelNeRF's ResNet34 pyramid."""
+
     width: int = 64
     """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
     blocks: tuple[int, int, int] = (3, 4, 6)
@@ -32,6 +34,8 @@ class EncoderConfig:
 
 @dataclass
 class CodebookConfig:
+    """The codebook (codebook.py): the categorical codes and the score s that sizes them."""
+
     max_codes: int = 128
     """capacity: the most codes that can ever be on"""
     learned_size: bool = True
@@ -77,6 +81,8 @@ class CodebookConfig:
 
 @dataclass
 class VariationConfig:
+    """The variation module G (variation.py): categorical code to instance code."""
+
     enabled: bool = True
     """model intra-code variation (the paper's ablation turns it off)"""
     eps: float = 1.0
@@ -91,6 +97,8 @@ class VariationConfig:
 
 @dataclass
 class DecoderConfig:
+    """The conditional NeRF decoder H (decoder.py)."""
+
     hidden: int = 512
     """width of the MLP"""
     blocks: int = 3
@@ -107,6 +115,8 @@ class DecoderConfig:
 
 @dataclass
 class RenderConfig:
+    """Volume rendering along the target rays (render.py, model.py)."""
+
     near: float = 0.4
     """metres from the target camera where rays start (the paper: 0.4)"""
     far: float = 5.5
@@ -130,6 +140,8 @@ class RenderConfig:
 
 @dataclass
 class ModelConfig:
+    """NRC's parts, a section each (model.py builds NRC from it)."""
+
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     codebook: CodebookConfig = field(default_factory=CodebookConfig)
     variation: VariationConfig = field(default_factory=VariationConfig)
