@@ -1,381 +1,140 @@
 """``nrc-model train``: the training loop, top to bottom.
 
-config -> device and DDP -> data -> the run directory's lock (rank 0) -> model (scratch,
---init-from, or --resume) -> optimizer -> loop (step, log, checkpoint). Only rank 0 writes.
-Checkpoints are explicit dicts written atomically; --resume restores model, optimizer, step and
-the random generators' states, forces the architecture from the checkpoint and takes the run's
-recorded settings where none are given anew; Ctrl-C saves a checkpoint first. A non-finite
-loss stops the run before anything of it is saved.
+config (``configs.resolve_config``) -> device and DDP -> data -> the run directory's lock
+(rank 0) -> model (from scratch, its encoder from ``init_from``, or resumed) -> optimizer ->
+loop (step, log, checkpoint). Only rank 0 writes. Checkpoints are explicit dicts written
+atomically (``checkpoint.py``); a resume restores model, optimizer, step and the random
+generators' states, and forces the architecture from the checkpoint; Ctrl-C saves a checkpoint
+first. A non-finite loss stops the run before anything of it is saved.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import math
-import os
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import torch
-import torch.distributed as dist
 
 from nrc_data.loading import make_loader
-from nrc_data.run.fileio import atomic_path, write_json_atomic
+from nrc_data.run.errors import ConfigError
 from nrc_data.run.lock import output_lock
-from nrc_model.config import PRESETS, ModelConfig, preset_model
+from nrc_model.checkpoint import (
+    load_checkpoint,
+    load_encoder,
+    model_from_checkpoint,
+    restore_training_state,
+    save_checkpoint,
+)
+from nrc_model.configs import TrainConfig, model_config
+from nrc_model.distributed import gather_rng, rng_state, setup_device, teardown
 from nrc_model.model import NRC
+from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, truncate_metrics, write_run_config
 
-CHECKPOINT_VERSION = 1
-
-
-@dataclass
-class TrainConfig:
-    shards: str = ""
-    """pair dataset directory (train split), brace pattern, glob or URLs"""
-    out: str = ""
-    """run directory: config.json, metrics.jsonl, checkpoints/"""
-    preset: str = "tiny"
-    """model and training defaults: tiny (CPU, minutes) or paper"""
-    steps: int = 300
-    """optimizer steps in all (a resumed run goes on to this count)"""
-    batch_size: int = 4
-    """pairs per step per rank"""
-    rays: int = 128
-    """target rays per pair"""
-    lr: float = 1e-4
-    """Adam learning rate (the paper: 1e-4)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-    amp: bool = False
-    """bfloat16 autocast on CUDA"""
-    seed: int = 0
-    workers: int = 2
-    """loader worker processes per rank"""
-    checkpoint_every: int = 1000
-    """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
-    init_from: str | None = None
-    """start the encoder from this checkpoint's encoder"""
-    model: dict = field(default_factory=dict)
-    """overrides of the preset's model config, by section (encoder, codebook, ...)"""
-
-
-FLOAT32_MAX = float(torch.finfo(torch.float32).max)
-MAX_SEED = 2**31 - 1  # what every generator seeded from it takes (OpenCV's, in segment's k-means, the least)
-
-
-def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
-    """Preset defaults, then the --config JSON file, then command-line values (not None); the
-    model overrides merge section by section. With ``resume``, the settings the run's last
-    checkpoint was trained with come between the preset's defaults and the file (over them
-    when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
-    file_values = {}
-    if config_file:
-        try:
-            file_values = json.loads(Path(config_file).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ValueError(f"{config_file}: not a readable JSON file ({e})") from None
-        if not isinstance(file_values, dict):
-            raise ValueError(f"{config_file}: must hold a JSON object of TrainConfig fields")
-    given = {k: v for k, v in cli.items() if v is not None}
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    recorded = {}
-    if resume:
-        out = given.get("out", file_values.get("out", ""))
-        recorded = load_checkpoint(Path(out) / "checkpoints" / "last.pt")["train_config"]
-        recorded = {k: v for k, v in recorded.items() if k in fields}
-    explicit = given.get("preset") or file_values.get("preset")
-    preset = explicit or recorded.get("preset") or "tiny"
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
-    defaults = PRESETS[preset]["train"]
-    base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
-    model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
-    model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
-    values = {**base, **file_values, **given, "model": model, "preset": preset}
-    unknown = set(values) - set(fields)
-    if unknown:
-        raise ValueError(f"{config_file or 'config'}: unknown keys {sorted(unknown)}")
-    for name, value in values.items():
-        _check_type(name, value, fields[name].type, config_file)
-    cfg = TrainConfig(**values)
-    for name in ("steps", "batch_size", "rays", "checkpoint_every"):
-        if getattr(cfg, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
-    if cfg.workers < 0:
-        raise ValueError(f"--workers must be at least 0, got {cfg.workers}")
-    if not 0 < cfg.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
-        raise ValueError(f"--lr must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), got {cfg.lr}")
-    if not 0 <= cfg.seed <= MAX_SEED:
-        raise ValueError(f"--seed must be in 0..{MAX_SEED}, got {cfg.seed}")
-    if cfg.device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"--device must be auto, cpu or cuda, got {cfg.device!r}")
-    model_config(cfg)  # validates the model overrides now, not after the data is loaded
-    return cfg
-
-
-def _merge_sections(base: dict, over: dict, where) -> dict:
-    if not isinstance(base, dict) or not all(isinstance(v, dict) for v in base.values()):
-        raise ValueError(f"{where or 'config'}: 'model' must map sections (encoder, codebook, ...) to objects")
-    out = {k: dict(v) for k, v in base.items()}
-    for section, values in over.items():
-        out.setdefault(section, {}).update(values)
-    return out
-
-
-_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "dict": (dict,),
-          "str | None": (str, type(None))}
-
-
-def _check_type(name: str, value, annotation: str, where) -> None:
-    allowed = _TYPES.get(str(annotation))
-    ok = allowed is None or (isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed))
-    if not ok:
-        raise ValueError(f"{where or 'config'}: {name} must be {annotation}, got {value!r}")
-
-
-def model_config(cfg: TrainConfig) -> ModelConfig:
-    base = preset_model(cfg.preset).to_dict()
-    for section, values in cfg.model.items():
-        base.setdefault(section, {}).update(values)
-    return ModelConfig.from_dict(base)
-
-
-# --- small named helpers ------------------------------------------------------------------------
-
-def setup_device(cfg: TrainConfig) -> tuple[torch.device, int, int]:
-    """(device, rank, world size); joins the process group when run under torchrun."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device here")
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if want_cuda else "gloo")
-    if want_cuda:
-        local = int(os.environ.get("LOCAL_RANK", "0"))
-        torch.cuda.set_device(local)
-        return torch.device("cuda", local), rank, world
-    return torch.device("cpu"), rank, world
-
-
-def rng_state(device: torch.device) -> dict:
-    """This process's random generators (what the model draws: stratified and importance
-    samples): torch's CPU generator, and the device's when it is CUDA."""
-    state = {"torch": torch.get_rng_state()}
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def restore_rng(state: dict, device: torch.device) -> None:
-    torch.set_rng_state(state["torch"])
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"], device)
-
-
-def restore_training_state(state: dict, path: Path, optimizer, rank: int, device: torch.device) -> None:
-    """Adam's state and this rank's random generators (if saved) from a checkpoint ``state``
-    read from ``path``; ValueError naming the file for what does not fit."""
-    try:
-        optimizer.load_state_dict(state["optimizer"])
-    except (ValueError, KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{path}: its optimizer state does not fit its model ({state_dict_error(e)})") from None
-    saved = state.get("rng") or []
-    if rank < len(saved):
-        try:
-            restore_rng(saved[rank], device)
-        except (ValueError, KeyError, TypeError, RuntimeError) as e:
-            raise ValueError(f"{path}: its rng state for rank {rank} is not a generator's "
-                             f"({state_dict_error(e)})") from None
-
-
-def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
-    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
-    state = {
-        "version": CHECKPOINT_VERSION,
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "model_config": model.cfg.to_dict(),
-        "train_config": dataclasses.asdict(cfg),
-        "step": step,
-        "rng": rng,
-    }
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
-
-
-# What load_checkpoint requires, and of what type; "rng" (a list) too is saved, but checkpoints
-# older than it lack it (a resume from one reseeds from seed, rank and step).
-CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "train_config": dict, "step": int}
-
-
-def load_checkpoint(path: Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # torch raises several types for a damaged file
-        raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
-    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
-    missing = [key for key in CHECKPOINT_KEYS if key not in state]
-    if missing:
-        raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
-    kinds = {**CHECKPOINT_KEYS, "rng": list}
-    wrong = [key for key, kind in kinds.items() if key in state and not isinstance(state[key], kind)]
-    if wrong or isinstance(state["step"], bool) or state["step"] < 0:
-        bad = ", ".join(f"{key} {type(state[key]).__name__}" for key in wrong) or f"step {state['step']!r}"
-        raise ValueError(f"{path}: not a valid nrc checkpoint ({bad})")
-    model = state["model"]
-    if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
-        model["codebook.drawn"] = model.pop("codebook.active_seen")
-    return state
-
-
-def model_from_checkpoint(state: dict, path: Path) -> NRC:
-    """The model (on the CPU) of a checkpoint ``state`` read from ``path``; ValueError naming
-    the file when its weights do not fit its model config (as a checkpoint of older code's)."""
-    try:
-        model = NRC(ModelConfig.from_dict(state["model_config"]))
-        model.load_state_dict(state["model"])
-    except (ValueError, RuntimeError, TypeError, KeyError) as e:
-        raise ValueError(f"{path}: does not fit its model config ({state_dict_error(e)})") from None
-    return model
-
-
-def state_dict_error(e: Exception) -> str:
-    """torch's load_state_dict error on one line, with the keys that do not fit."""
-    return " ".join(line.strip() for line in str(e).splitlines())[:300]
-
-
-def batch_to(batch: dict, device: torch.device) -> dict:
-    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-
-
-def truncate_metrics(path: Path, step: int) -> None:
-    """Keep the rows up to ``step``: steps logged after the last checkpoint are redone."""
-    if path.exists():
-        rows = []
-        for line in path.read_text().splitlines():
-            try:
-                if json.loads(line)["step"] <= step:
-                    rows.append(line)
-            except (json.JSONDecodeError, KeyError, TypeError):
-                pass  # a line cut short by a kill
-        with atomic_path(path) as tmp:
-            tmp.write_text("".join(r + "\n" for r in rows))
-
-
-def log_row(path: Path, row: dict) -> None:
-    with open(path, "a") as f:
-        f.write(json.dumps(row) + "\n")
-
-
-# --- the loop -------------------------------------------------------------------------------------
 
 def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
           stop: Callable[[dict], bool] | None = None) -> dict:
     """Train; return the last metrics row. ``progress(row)`` is called after every step;
     ``stop(row)`` too, before that step's checkpoint: True ends training there, with
     checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank)."""
-    out = Path(cfg.out)
-    device, rank, world = setup_device(cfg)
-    master = rank == 0
+    device, rank, world = setup_device(cfg.device)
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda")
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
-    with output_lock(out, "nrc-model train") if master else contextlib.nullcontext():
-        return _train_locked(cfg, resume, progress, stop, loader, device, rank, world)
+    with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
+        run = build_or_resume(cfg, resume, device, rank, world)
+        return loop(run, loader, progress, stop)
 
 
-def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], None] | None,
-                  stop: Callable[[dict], bool] | None, loader,
-                  device: torch.device, rank: int, world: int) -> dict:
-    out = Path(cfg.out)
-    master = rank == 0
-    ckpt_dir = out / "checkpoints"
+@dataclass
+class Run:
+    """What the loop works on: the model (and its DDP wrapper), Adam, where it runs, the step
+    it starts from and the step checkpoints/last.pt holds (None: none written yet)."""
 
-    # model: from scratch, from an encoder checkpoint, or resumed (architecture from the file)
-    state = None
+    cfg: TrainConfig
+    model: NRC
+    ddp: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    device: torch.device
+    rank: int
+    world: int
+    start: int
+    saved: int | None
+
+    @property
+    def master(self) -> bool:
+        return self.rank == 0
+
+
+def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int) -> Run:
+    """The model and Adam: from scratch (the encoder from ``init_from``, if given), or resumed
+    from OUT's last checkpoint (its architecture, weights, Adam's state, step and generators)."""
+    last = last_checkpoint(cfg.out)
     torch.manual_seed(cfg.seed + rank)
     if resume:
-        state = load_checkpoint(ckpt_dir / "last.pt")
-        model = model_from_checkpoint(state, ckpt_dir / "last.pt").to(device)
+        state = load_checkpoint(last)
+        model = model_from_checkpoint(state, last).to(device)
     else:
-        if (ckpt_dir / "last.pt").exists():
-            raise ValueError(f"{out}: holds a run already; pass --resume to continue it, or use another --out")
-        model = NRC(model_config(cfg)).to(device)
-    mcfg = model.cfg
-    if cfg.init_from and state is None:
-        init = load_checkpoint(Path(cfg.init_from))
-        encoder = {k.removeprefix("encoder."): v for k, v in init["model"].items() if k.startswith("encoder.")}
-        try:
-            model.encoder.load_state_dict(encoder)
-        except RuntimeError as e:
-            raise ValueError(f"{cfg.init_from}: its encoder does not fit this config ({state_dict_error(e)})") from None
+        if last.exists():
+            raise RunExists(cfg.out)
+        state, model = None, NRC(model_config(cfg)).to(device)
+        if cfg.init_from:
+            load_encoder(model, cfg.init_from)
     optimizer = torch.optim.Adam(model.param_groups(cfg.lr), lr=cfg.lr)
-    start = 0
-    if state is not None:
-        restore_training_state(state, ckpt_dir / "last.pt", optimizer, rank, device)
-        for group, fresh in zip(optimizer.param_groups, model.param_groups(cfg.lr)):
-            group["lr"] = fresh["lr"]  # the lr asked for now, not the one saved
-        start = state["step"]
-        if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
-            torch.manual_seed(hash((cfg.seed, rank, start)) & 0x7FFFFFFF)
-        if start >= cfg.steps:
-            raise ValueError(f"{out}: already at step {start}; pass a larger --steps to go on")
+    step = 0 if state is None else resumed_step(state, last, cfg, model, optimizer, rank, device)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step)
 
-    if master:
-        truncate_metrics(out / "metrics.jsonl", start)
-    step, row, stopping = start, {}, False
-    saved = start if state is not None else None  # the step checkpoints/last.pt holds
+
+def resumed_step(state: dict, path: Path, cfg: TrainConfig, model: NRC, optimizer, rank: int,
+                 device: torch.device) -> int:
+    """Restore Adam's state (at the lr asked for now, not the one saved) and this rank's
+    generators from a checkpoint ``state`` read from ``path``; return its step."""
+    restore_training_state(state, path, optimizer, rank, device)
+    for group, fresh in zip(optimizer.param_groups, model.param_groups(cfg.lr)):
+        group["lr"] = fresh["lr"]
+    step = state["step"]
+    if rank >= len(state.get("rng") or []):  # none saved for this rank: from (seed, rank, step), not rank 0's
+        torch.manual_seed(hash((cfg.seed, rank, step)) & 0x7FFFFFFF)
+    if step >= cfg.steps:
+        raise ConfigError("steps", f"must be more than {step} to go on: {cfg.out} is at step {step} already")
+    return step
+
+
+def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callable[[dict], bool] | None) -> dict:
+    """Steps from ``run.start`` to ``cfg.steps`` (or until ``stop`` says so), an epoch of the
+    loader after another; each step logged, checkpoints at their steps. Ctrl-C ends the loop
+    between steps, with checkpoints/last.pt saved, and raises KeyboardInterrupt."""
+    cfg = run.cfg
+    if run.master:
+        truncate_metrics(cfg.out, run.start)
+    step, row, stopping = run.start, {}, False
     interrupted = _InterruptFlag()
-    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if cfg.amp and device.type == "cuda" else contextlib.nullcontext()
+    amp = cfg.amp and run.device.type == "cuda"
+    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if amp else contextlib.nullcontext()
     try:
-        epoch = start  # a resumed run draws fresh data: a new epoch seed per resume point
+        epoch = run.start  # a resumed run draws fresh data: a new epoch seed per resume point
         while step < cfg.steps and not interrupted.set and not stopping:
             loader.set_epoch(epoch)
             epoch += 1
             waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
-                batch = batch_to(batch, device)
-                with autocast:
-                    result = ddp(batch)
-                optimizer.zero_grad(set_to_none=True)
-                result["loss"].backward()
-                optimizer.step()
+                loss, psnr, score = train_step(run, batch_to(batch, run.device), autocast)
                 step += 1
-                # The step's one host sync: what the metrics row logs, read together.
-                loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"],
-                                                 model.codebook.score.detach()]).tolist()
-                model.codebook.know_score(score)  # the next step's k, without reading s again
                 done = time.perf_counter()
                 if not math.isfinite(loss):
-                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", saved))
-                row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": model.codebook.codes_on(score),
-                       "score": round(score, 4), "pairs_per_s": round(cfg.batch_size * world / (done - tic), 2),
-                       "data_s": round(tic - waited_from, 5)}
-                if device.type == "cuda":
-                    row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
+                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", run.saved))
+                row = metrics_row(run, step, loss, psnr, score, data_s=tic - waited_from, step_s=done - tic)
                 stopping = stop is not None and stop(row)
-                if master:
-                    if step == start + 1:  # validated and one step taken: the run exists
-                        write_json_atomic(out / "config.json", {"train": dataclasses.asdict(cfg),
-                                                                "model": mcfg.to_dict(), "world_size": world})
-                    log_row(out / "metrics.jsonl", row)
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
-                    checkpoint(model, optimizer, step, cfg, ckpt_dir, device, world, master, saved)
-                    saved = step
+                log_and_checkpoint(run, step, row, stopping)
                 if progress:
                     progress(row)
                 if step >= cfg.steps or interrupted.set or stopping:
@@ -386,34 +145,81 @@ def _train_locked(cfg: TrainConfig, resume: bool, progress: Callable[[dict], Non
             raise
     finally:
         interrupted.restore()
-        if world > 1 and dist.is_initialized():
-            dist.destroy_process_group()
+        teardown(run.world)
     if interrupted.set:
-        if master and step > start:  # whole steps only: Ctrl-C is honoured between steps
-            check_finite(model, step, saved)
-            save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, [rng_state(device)])
+        if run.master and step > run.start:  # whole steps only: Ctrl-C is honoured between steps
+            check_finite(run.model, step, run.saved)
+            save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, [rng_state(run.device)])
         raise KeyboardInterrupt
     return row
 
 
+def batch_to(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def train_step(run: Run, batch: dict, autocast) -> tuple[float, float, float]:
+    """One optimizer step on ``batch``; (loss, psnr, the codebook's score s), read from the
+    device together: the step's one host sync."""
+    with autocast:
+        result = run.ddp(batch)
+    run.optimizer.zero_grad(set_to_none=True)
+    result["loss"].backward()
+    run.optimizer.step()
+    codebook = run.model.codebook
+    loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"], codebook.score.detach()]).tolist()
+    codebook.know_score(score)  # the next step's k, without reading s again
+    return loss, psnr, score
+
+
+def metrics_row(run: Run, step: int, loss: float, psnr: float, score: float, data_s: float, step_s: float) -> dict:
+    """A row of the metrics log: the step's figures, throughput over all ranks, the time
+    spent waiting for the batch (and on CUDA, the peak memory)."""
+    row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": run.model.codebook.codes_on(score),
+           "score": round(score, 4), "pairs_per_s": round(run.cfg.batch_size * run.world / step_s, 2),
+           "data_s": round(data_s, 5)}
+    if run.device.type == "cuda":
+        row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(run.device) / 2**20, 1)
+    return row
+
+
+def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool) -> None:
+    """Rank 0 logs the row (and after the first step, writes config.json: validated and one
+    step taken, the run exists); every rank checkpoints at the checkpoint steps, at the last
+    step and when stopping."""
+    cfg = run.cfg
+    if run.master:
+        if step == run.start + 1:
+            write_run_config(cfg.out, dataclasses.asdict(cfg), run.model.cfg.to_dict(), run.world)
+        log_row(cfg.out, row)
+    if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
+        checkpoint(run, step)
+
+
+def checkpoint(run: Run, step: int) -> None:
+    """checkpoints/last.pt (and step-NNNNNNN.pt every checkpoint_every steps), with every rank's
+    random generators (all ranks call this at the same steps). Weights that are no longer finite
+    are never saved."""
+    check_finite(run.model, step, run.saved)
+    rng = gather_rng(run.device, run.world)
+    if run.master:
+        cfg = run.cfg
+        save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, rng)
+        if step % cfg.checkpoint_every == 0:
+            save_checkpoint(numbered_checkpoint(cfg.out, step), run.model, run.optimizer, step, cfg, rng)
+    run.saved = step
+
+
+class RunExists(ValueError):
+    """OUT holds a run already (checkpoints/last.pt) and this one does not resume it."""
+
+    def __init__(self, out):
+        super().__init__(f"{out}: holds a run already; resume it, or train into another run directory")
+        self.out = out
+
+
 class NonFiniteLoss(ValueError):
     """The loss (or the weights) became NaN or infinite: the run stops, its checkpoints kept."""
-
-
-def checkpoint(model: NRC, optimizer, step: int, cfg: TrainConfig, ckpt_dir: Path, device: torch.device,
-               world: int, master: bool, saved: int | None) -> None:
-    """checkpoints/last.pt (and step-NNNNNNN.pt every --checkpoint-every steps), with every rank's
-    random generators (all ranks call this at the same steps). Weights that are no longer finite
-    are never saved; ``saved``: the step last.pt holds."""
-    check_finite(model, step, saved)
-    rng = [rng_state(device)]
-    if world > 1:
-        rng = [None] * world
-        dist.all_gather_object(rng, rng_state(device))
-    if master:
-        save_checkpoint(ckpt_dir / "last.pt", model, optimizer, step, cfg, rng)
-        if step % cfg.checkpoint_every == 0:
-            save_checkpoint(ckpt_dir / f"step-{step:07d}.pt", model, optimizer, step, cfg, rng)
 
 
 def check_finite(model: NRC, step: int, saved: int | None) -> None:
@@ -424,7 +230,7 @@ def check_finite(model: NRC, step: int, saved: int | None) -> None:
 
 def _stopped(step: int, what: str, saved: int | None) -> str:
     kept = "no checkpoint written" if saved is None else f"checkpoints/last.pt kept at step {saved}"
-    return f"step {step}: {what}; stopped ({kept}); a smaller --lr may help"
+    return f"step {step}: {what}; stopped ({kept}); a smaller learning rate may help"
 
 
 class _InterruptFlag:
@@ -444,4 +250,3 @@ class _InterruptFlag:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
-

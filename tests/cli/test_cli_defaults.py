@@ -9,7 +9,6 @@ import pytest
 from cli.common import FieldOption, default_of
 from cli.data import main as nrc_data
 
-
 UNSET = getattr(click.core, "UNSET", None)  # click 8.2+ marks an option without a default so; 8.1 with None
 
 
