@@ -11,6 +11,8 @@ import re
 import sys
 import time
 import traceback
+import types
+import typing
 
 import click
 from tqdm import tqdm
@@ -58,29 +60,57 @@ def _in_cli_terms(error: Exception, ctx: click.Context) -> str:
 
 
 class FieldOption(click.Option):
-    """An option whose default is written in one place only: a config dataclass's field, or a
-    library function's parameter (``source``, a pair of the owner and the name)."""
+    """An option setting a config dataclass's field or a library function's parameter
+    (``source``: the owner and the name), whose default is written there alone."""
 
     def __init__(self, *decls, source: tuple, as_text=None, **kwargs):
         super().__init__(*decls, **kwargs)
         self.source, self.as_text = source, as_text
 
 
+_NONE = object()  # a field or parameter without a default
+
+
 def default_of(owner, name: str):
     """The default of field ``name`` of the dataclass ``owner``, or of parameter ``name`` of the
-    function ``owner``."""
+    function ``owner`` (``_NONE`` where it has none)."""
     if dataclasses.is_dataclass(owner):
         field = next(f for f in dataclasses.fields(owner) if f.name == name)
-        return field.default_factory() if field.default is dataclasses.MISSING else field.default
-    return inspect.signature(owner).parameters[name].default
+        if field.default is not dataclasses.MISSING:
+            return field.default
+        return _NONE if field.default_factory is dataclasses.MISSING else field.default_factory()
+    default = inspect.signature(owner).parameters[name].default
+    return _NONE if default is inspect.Parameter.empty else default
 
 
-def field_option(*decls, source: tuple, as_text=None, **kwargs):
-    """``click.option`` with its default from ``source`` (see FieldOption), shown in --help;
-    ``as_text`` writes a default that the option takes as text (a split, a list)."""
-    default = default_of(*source)
-    return click.option(*decls, cls=FieldOption, source=source, as_text=as_text, show_default=True,
-                        default=as_text(default) if as_text else default, **kwargs)
+def field_option(owner, name: str, *decls: str, fallback: str | None = None, as_text=None, **kwargs):
+    """A click option setting field (or parameter) ``name`` of ``owner`` (see FieldOption): its
+    default the owner's, shown; with ``fallback``, unset (None) and its help saying what it
+    falls back to (a preset's value, a resumed run's). A dataclass field gives the option its
+    type and, unless ``help`` is given, its docstring as help. ``as_text`` writes a default the
+    option takes as text (a split, a list). ``decls`` default to ``--name``."""
+    default = default_of(owner, name)
+    if dataclasses.is_dataclass(owner):
+        from nrc_model.typed import field_docs  # no torch: the config module's docstrings
+
+        kind = typing.get_type_hints(owner)[name]
+        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
+            kind = next(a for a in typing.get_args(kind) if a is not type(None))
+        kwargs.setdefault("help", field_docs(owner).get(name, ""))
+        if kind is bool:
+            kwargs.setdefault("is_flag", True)
+        elif kind in (int, float):
+            kwargs.setdefault("type", kind)
+    if fallback is not None:
+        kwargs["help"] += f"  [default: {fallback}]"
+        kwargs["default"] = None
+    elif default is _NONE:
+        kwargs.setdefault("required", True)
+    elif "required" not in kwargs:
+        kwargs["default"] = as_text(default) if as_text and default is not None else default
+        kwargs.setdefault("show_default", default is not None)
+    return click.option(*(decls or ("--" + name.replace("_", "-"),)), cls=FieldOption, source=(owner, name),
+                        as_text=as_text, **kwargs)
 
 
 class ProgressBar:
@@ -165,19 +195,17 @@ def executor_options(gpus: bool = False):
             return fn(*args, executor=config, **kwargs)
 
         options = [
-            field_option("--executor", type=click.Choice(EXECUTORS), source=(ExecutorConfig, "kind"),
+            field_option(ExecutorConfig, "kind", "--executor", type=click.Choice(EXECUTORS),
                          help="where the jobs run: local processes, or tasks on a Ray cluster; the output "
                               "does not depend on it"),
-            field_option("--workers", source=(ExecutorConfig, "workers"),
-                         help="--executor local: processes; the output does not depend on it"),
+            field_option(ExecutorConfig, "workers", help="--executor local: processes; the output does not depend on it"),
             click.option("--ray-address", default=None, metavar="ADDR",
                          help="--executor ray: the cluster (default: $RAY_ADDRESS, else a local Ray started "
                               "for the run)"),
         ]
         if gpus:
-            options.append(field_option("--ray-gpus-per-task", type=float, source=(ExecutorConfig, "gpus_per_task"),
-                                        metavar="F", help="--executor ray: GPUs each task reserves "
-                                                          "(0.25: four per GPU)"))
+            options.append(field_option(ExecutorConfig, "gpus_per_task", "--ray-gpus-per-task", metavar="F",
+                                        help="--executor ray: GPUs each task reserves (0.25: four per GPU)"))
         for option in reversed(options):
             wrapper = option(wrapper)
         return wrapper

@@ -45,13 +45,13 @@ def main():
 
 @main.command()
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="dataset directory to write (or resume)")
-@field_option("--scenes", source=(CollectConfig, "scenes"), help="scenes in the dataset")
-@field_option("--videos-per-scene", source=(CollectConfig, "videos_per_scene"),
+@field_option(CollectConfig, "scenes", help="scenes in the dataset")
+@field_option(CollectConfig, "videos_per_scene",
               help="videos per scene, each from its own start")
-@field_option("--actions", source=(CollectConfig, "actions"), help="actions (= frames) per video")
-@field_option("--seed", source=(CollectConfig, "seed"), help="dataset seed; scene s depends on (seed, s) only")
-@field_option("--resolution", source=(CollectConfig, "resolution"), help="image width and height in pixels")
-@field_option("--fov", source=(CollectConfig, "fov"), help="vertical field of view, degrees")
+@field_option(CollectConfig, "actions", help="actions (= frames) per video")
+@field_option(CollectConfig, "seed", help="dataset seed; scene s depends on (seed, s) only")
+@field_option(CollectConfig, "resolution", help="image width and height in pixels")
+@field_option(CollectConfig, "fov", help="vertical field of view, degrees")
 @click.option("--scene-range", default=None, metavar="A:B", help="collect only scenes A..B-1 (to split across machines)")
 @click.option("--look-updown", is_flag=True, help="let the planner tilt the camera too (LookUp / LookDown)")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
@@ -77,7 +77,7 @@ def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, 
 
 @main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@field_option("--workers", source=(verify_dataset, "workers"), help="processes checking shards in parallel")
+@field_option(verify_dataset, "workers", help="processes checking shards in parallel")
 @click.option("--decode", is_flag=True, help="also decode every image and check its size and instance ids")
 @one_line_errors
 def verify(dataset, workers, decode):
@@ -107,15 +107,15 @@ def merge(sources, out):
 @main.command()
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
-@field_option("--window", source=(ShardConfig, "window"), help="frames per sliding window")
-@field_option("--stride", source=(ShardConfig, "stride"), help="frames between window starts")
-@field_option("--pairs-per-window", source=(ShardConfig, "pairs_per_window"), help="(source, target) pairs drawn per window")
+@field_option(ShardConfig, "window", help="frames per sliding window")
+@field_option(ShardConfig, "stride", help="frames between window starts")
+@field_option(ShardConfig, "pairs_per_window", help="(source, target) pairs drawn per window")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
-@field_option("--split", source=(ShardConfig, "split"), as_text=format_split, help="fractions of scenes per split")
-@field_option("--pairs-per-shard", source=(ShardConfig, "pairs_per_shard"), help="pairs per output tar")
+@field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
+@field_option(ShardConfig, "pairs_per_shard", help="pairs per output tar")
 @click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
-@field_option("--seed", source=(ShardConfig, "seed"), help="seed for pair drawing, splits and shuffling")
+@field_option(ShardConfig, "seed", help="seed for pair drawing, splits and shuffling")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
@@ -157,7 +157,7 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
 
 @main.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@field_option("--sample", source=(frame_stats, "sample"),
+@field_option(frame_stats, "sample",
               help="frames decoded for class and depth statistics (frame datasets; 0: counts only)")
 @one_line_errors
 def stats(dataset, sample):
@@ -172,8 +172,8 @@ def stats(dataset, sample):
 @main.command()
 @click.argument("pairs", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
-@field_option("--n", source=(draw_preview, "n"), help="pairs to draw")
-@field_option("--split", source=(draw_preview, "split"), help="split to draw from")
+@field_option(draw_preview, "n", help="pairs to draw")
+@field_option(draw_preview, "split", help="split to draw from")
 @one_line_errors
 def preview(pairs, out, n, split):
     """Draw a contact sheet of pairs: source, target, and the source warped into the target
@@ -194,11 +194,11 @@ class BenchLoaderSettings:
 
 @main.command("bench-loader")
 @click.argument("pairs", type=click.Path(path_type=Path))
-@field_option("--batches", source=(BenchLoaderSettings, "batches"), help="batches timed per measurement")
-@field_option("--batch-size", source=(BenchLoaderSettings, "batch_size"), help="pairs per batch")
-@field_option("--workers", source=(BenchLoaderSettings, "workers"), as_text=lambda counts: ",".join(map(str, counts)),
+@field_option(BenchLoaderSettings, "batches", help="batches timed per measurement")
+@field_option(BenchLoaderSettings, "batch_size", help="pairs per batch")
+@field_option(BenchLoaderSettings, "workers", as_text=lambda counts: ",".join(map(str, counts)),
               help="worker counts to measure")
-@field_option("--rounds", source=(BenchLoaderSettings, "rounds"), help="interleaved runs; each figure is the best")
+@field_option(BenchLoaderSettings, "rounds", help="interleaved runs; each figure is the best")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
@@ -237,11 +237,11 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.option("--fy", type=float, default=None)
 @click.option("--cx", type=float, default=None)
 @click.option("--cy", type=float, default=None)
-@field_option("--videos-per-scene", source=(IngestOptions, "videos_per_scene"), help="ai2thor: videos per scene")
-@field_option("--actions", source=(IngestOptions, "actions"), help="ai2thor: actions (= frames) per video")
-@field_option("--resolution", source=(IngestOptions, "resolution"), help="ai2thor: image width and height")
-@field_option("--fov", source=(IngestOptions, "fov"), help="ai2thor: vertical field of view, degrees")
-@field_option("--seed", source=(IngestOptions, "seed"), help="ai2thor: planner seed")
+@field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
+@field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
+@field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
+@field_option(IngestOptions, "fov", help="ai2thor: vertical field of view, degrees")
+@field_option(IngestOptions, "seed", help="ai2thor: planner seed")
 @click.option("--no-progress", is_flag=True, help="ai2thor: no progress bar")
 @one_line_errors
 @executor_options(gpus=True)

@@ -10,11 +10,10 @@ import dataclasses
 import json
 import os
 import sys
-import typing
 
 import click
 
-from cli.common import ProgressBar, one_line_errors
+from cli.common import ProgressBar, field_option, one_line_errors
 from nrc_model.configs import DEVICES, PRESETS, CodebookConfig, RenderConfig, TrainConfig, resolve_config
 from nrc_model.eval.configs import (
     EVAL_DEVICES,
@@ -25,32 +24,8 @@ from nrc_model.eval.configs import (
     SegmentConfig,
     SheetConfig,
 )
-from nrc_model.typed import field_docs
 
 RESUMED = "or with --resume the run's"
-
-
-def field_option(cls: type, name: str, *decls: str, fallback: str | None = None, **kwargs):
-    """A click option setting field ``name`` of config dataclass ``cls``: its help the field's
-    docstring, its default the field's (shown) or, with ``fallback``, unset (None) with the help
-    saying what it falls back to; its type the field's. ``decls`` default to ``--name``."""
-    field = next(f for f in dataclasses.fields(cls) if f.name == name)
-    kind = typing.get_type_hints(cls)[name]
-    kind = next((a for a in typing.get_args(kind) if a is not type(None)), kind)  # X | None: X
-    kwargs.setdefault("help", field_docs(cls).get(name, ""))
-    if kind is bool:
-        kwargs.setdefault("is_flag", True)
-    elif kind in (int, float):
-        kwargs.setdefault("type", kind)
-    if fallback is not None:
-        kwargs["help"] += f"  [default: {fallback}]"
-        kwargs["default"] = None
-    elif field.default is not dataclasses.MISSING and "required" not in kwargs:
-        kwargs["default"] = field.default
-        kwargs.setdefault("show_default", field.default is not None)
-    else:
-        kwargs.setdefault("required", True)
-    return click.option(*(decls or ("--" + name.replace("_", "-"),)), **kwargs)
 
 
 @click.group()

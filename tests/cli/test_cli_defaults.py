@@ -8,6 +8,7 @@ import pytest
 
 from cli.common import FieldOption, default_of
 from cli.data import main as nrc_data
+from cli.model import main as nrc_model
 
 UNSET = getattr(click.core, "UNSET", None)  # click 8.2+ marks an option without a default so; 8.1 with None
 
@@ -19,10 +20,10 @@ def options_with_defaults(group: click.Group):
                 yield name, param
 
 
-@pytest.mark.parametrize("command, option", list(options_with_defaults(nrc_data)),
+@pytest.mark.parametrize("command, option", [*options_with_defaults(nrc_data), *options_with_defaults(nrc_model)],
                          ids=lambda x: x if isinstance(x, str) else x.name)
 def test_each_default_is_its_library_fields(command, option):
-    assert isinstance(option, FieldOption), f"nrc-data {command} {option.opts[0]} writes its own default"
+    assert isinstance(option, FieldOption), f"{command} {option.opts[0]} writes its own default"
     owner, name = option.source
     expected = default_of(owner, name)
     assert option.default == (option.as_text(expected) if option.as_text else expected)
