@@ -25,5 +25,5 @@ def test_the_paper_protocol_keeps_its_categories_and_fg_drops_structure():
     assert set(np.unique(frame.inst[fg])) == {4}
     evaluated, fg = protocol_masks(frame, "all")
     assert set(np.unique(frame.inst[evaluated])) == {1, 2, 3, 4} and set(np.unique(frame.inst[fg])) == {3, 4}
-    with pytest.raises(ValueError, match="--protocol"):
+    with pytest.raises(ValueError, match="`protocol`"):
         protocol_masks(frame, "coco")

@@ -12,7 +12,7 @@ from nrc_data.contract.fields import RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.fileio import sha256_file
 
 
@@ -22,7 +22,7 @@ def select_frames(frames: Path, split_from: Path | None = None, split: str = "te
     names a pair dataset made from ``frames``; at most ``max_frames``, evenly spaced."""
     frames = Path(frames)
     if max_frames is not None and max_frames < 1:
-        raise ValueError(f"--max-frames must be at least 1, got {max_frames}")
+        raise ConfigError("max_frames", f"must be at least 1, got {max_frames}")
     manifest = load_manifest(frames, kind="frames")
     rows = load_index(frames, manifest).to_pylist()
     if split_from is not None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nrc_data.contract.records import Frame
+from nrc_data.run.errors import ConfigError
 
 # The paper's protocol: the 20 largest THOR categories it lists, and the ceiling. Wall, Sofa,
 # ShelvingUnit, FloorLamp and HousePlant are not in its list.
@@ -21,7 +22,7 @@ BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")  # left out of FG-ARI and of t
 
 def check_protocol(protocol: str) -> None:
     if protocol not in PROTOCOLS:
-        raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+        raise ConfigError("protocol", f"must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
 
 
 def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]:
