@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,14 @@ TINY = dict(scenes=3, videos_per_scene=2, actions=12, seed=7, resolution=48)
 
 def tiny_config(**overrides) -> CollectConfig:
     return CollectConfig(**{**TINY, **overrides})
+
+
+@functools.cache
+def generated_scenes() -> list:
+    """Scenes 0..23 of seed 11, made once for the sim tests (layout, objects, furnish)."""
+    from nrc_data.sim.scene import make_scene
+
+    return [make_scene(11, i) for i in range(24)]
 
 
 @pytest.fixture(scope="session")

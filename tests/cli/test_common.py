@@ -1,4 +1,4 @@
-"""Progress bars: a bar on a terminal, a bounded number of short lines in a log."""
+"""cli/common.py's progress bars: a bar on a terminal, a bounded number of short lines in a log."""
 
 import io
 import sys
