@@ -5,8 +5,11 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+import numpy as np
 import pytest
+import webdataset as wds
 
+from nrc_data.contract.tar import TarShardWriter
 from nrc_data.sources.collect import CollectConfig, collect
 
 TINY = dict(scenes=3, videos_per_scene=2, actions=12, seed=7, resolution=48)
@@ -95,6 +98,46 @@ def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
     return run / "checkpoints" / "last.pt"
+
+
+# --- pair shards made by hand, for the loader's tests ------------------------------------------
+
+def all_records(pairs_root, split="train"):
+    """Every sample of the pair dataset's ``split``, by key."""
+    out = {}
+    for tar in sorted((pairs_root / split).glob("*.tar")):
+        for s in wds.WebDataset(str(tar), shardshuffle=False):
+            out[s["__key__"]] = s
+    return out
+
+
+def write_pair_shard(path, samples, edit=lambda key, name, data: data):
+    """A pair shard of ``samples`` (webdataset dicts), each member's bytes through ``edit``;
+    members ``edit`` returns None for are left out."""
+    with open(path, "wb") as f:
+        writer = TarShardWriter(f)
+        for s in samples:
+            for name in sorted(k for k in s if not k.startswith("__")):
+                data = edit(s["__key__"], name, s[name])
+                if data is not None:
+                    writer.add(f"{s['__key__']}.{name}", data)
+        writer.close()
+    return str(path)
+
+
+def first_shard_samples(pairs_root):
+    """The samples of the pair dataset's first train shard, in order."""
+    return list(wds.WebDataset(str(sorted((pairs_root / "train").glob("*.tar"))[0]), shardshuffle=False))
+
+
+def write_layout(tmp_path, samples, sizes):
+    """Consecutive runs of ``samples`` as shards of ``sizes`` (plain tars, no manifest)."""
+    bounds = np.cumsum([0, *sizes])
+    return [write_pair_shard(tmp_path / f"part-{i}.tar", samples[a:b]) for i, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+
+
+def zero_tail(data):  # a JPEG that no longer decodes
+    return data[:40] + b"\x00" * (len(data) - 40)
 
 
 # A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:

@@ -1,0 +1,172 @@
+"""The streaming loader (loading/dataset.py): batches as documented, exact epochs on every rank,
+every pair once in order, split between ranks and workers."""
+
+import datetime
+import json
+import os
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as torch_mp
+from conftest import all_records, first_shard_samples, write_layout, write_pair_shard
+
+import nrc_data.loading.dataset as dataset_module
+from nrc_data.loading import make_loader
+from nrc_data.run.errors import DatasetError
+
+
+def test_batches_have_the_documented_keys_shapes_and_dtypes(tiny_pairs):
+    loader = make_loader(tiny_pairs, batch_size=3, num_workers=0, rays=16)
+    batch = next(iter(loader))
+    B, H, W = 3, 48, 48
+    expect = {"src": ((B, 3, H, W), torch.float32), "tgt": ((B, 3, H, W), torch.float32),
+              "K_src": ((B, 3, 3), torch.float32), "K_tgt": ((B, 3, 3), torch.float32),
+              "src_cam2world": ((B, 4, 4), torch.float32), "tgt_cam2world": ((B, 4, 4), torch.float32),
+              "src_depth": ((B, H, W), torch.float32), "tgt_depth": ((B, H, W), torch.float32),
+              "src_inst": ((B, H, W), torch.int64), "tgt_inst": ((B, H, W), torch.int64),
+              "rays_o": ((B, 16, 3), torch.float32), "rays_d": ((B, 16, 3), torch.float32),
+              "rays_rgb": ((B, 16, 3), torch.float32), "rays_uv": ((B, 16, 2), torch.int64),
+              "rays_depth": ((B, 16), torch.float32)}
+    for name, (shape, dtype) in expect.items():
+        assert tuple(batch[name].shape) == shape and batch[name].dtype == dtype, name
+    assert len(batch["__key__"]) == B
+    assert 0.0 <= batch["src"].min() and batch["src"].max() <= 1.0
+
+
+def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    loader = make_loader(tiny_pairs, batch_size=4, num_workers=2, seed=5)
+    assert len(loader) == manifest["counts"]["train"] // 4
+    keys = [k for b in loader for k in b["__key__"]]
+    assert len(keys) == len(loader) * 4
+    again = [k for b in make_loader(tiny_pairs, batch_size=4, num_workers=2, seed=5) for k in b["__key__"]]
+    assert keys == again
+    loader.set_epoch(1)
+    assert [k for b in loader for k in b["__key__"]] != keys
+
+
+def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
+    ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
+    assert ordered == sorted(ordered)
+    shuffled = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0) for k in b["__key__"]]
+    assert shuffled != sorted(shuffled)
+
+
+def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
+    loader = make_loader(tiny_pairs, batch_size=1, num_workers=2)
+    for _ in loader:
+        break  # workers may be waiting for a slab the main process holds
+    assert sum(1 for _ in loader) == len(loader)
+
+
+def _rank_main(rank, world, init, shards, out, epoch_pairs):
+    # A short timeout: a rank left waiting in a collective fails the test instead of hanging it.
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=60))
+    loader = make_loader(shards, batch_size=2, num_workers=1, epoch_pairs=epoch_pairs)
+    n = 0
+    for batch in loader:
+        total = torch.tensor([batch["src"].shape[0]])
+        dist.all_reduce(total)  # what DDP does every step: a rank that ran dry would hang here
+        n += 1
+    with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
+        json.dump({"batches": n, "len": len(loader)}, f)
+    dist.destroy_process_group()
+
+
+def test_two_ranks_over_three_uneven_shards_yield_equal_batch_counts(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = [write_pair_shard(tmp_path / f"uneven-{i}.tar", samples[a:b]) for i, (a, b) in enumerate([(0, 5), (5, 7), (7, 8)])]  # 5, 2, 1 pairs
+    torch_mp.spawn(_rank_main, args=(2, f"file://{tmp_path}/init", shards, str(tmp_path), 8), nprocs=2, join=True)
+    counts = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
+    assert counts[0] == counts[1] == {"batches": 2, "len": 2}
+
+
+# --- in order: every pair exactly once -------------------------------------------------------
+
+LAYOUTS = {"one shard": [10], "uneven, one empty": [5, 2, 0, 3], "more readers than shards": [6, 4]}
+
+
+def load_as_rank(monkeypatch, rank, world, shards, **kwargs):
+    """The batches rank ``rank`` of ``world`` gets, and its ``len(loader)`` (ranks simulated
+    through rank_and_world, which the loader asks in the main process)."""
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (rank, world))
+    loader = make_loader(shards, shuffle=False, **kwargs)
+    return list(loader), len(loader)
+
+
+@pytest.mark.filterwarnings("ignore:This DataLoader will create 3 worker processes")
+@pytest.mark.parametrize("workers", [0, 1, 2, 3])
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_in_order_every_pair_comes_exactly_once_for_any_workers_ranks_and_batch_size(tiny_pairs, tmp_path, monkeypatch,
+                                                                                    layout, workers):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, LAYOUTS[layout])
+    keys = [s["__key__"] for s in samples]
+    for world in (1, 2, 3):
+        for batch_size in (1, 3, 4):
+            got, lengths = [], []
+            for rank in range(world):
+                batches, length = load_as_rank(monkeypatch, rank, world, shards, batch_size=batch_size,
+                                               num_workers=workers, maps=("depth",))
+                where = (world, rank, batch_size)
+                assert len(batches) == length, where  # len(loader): the batches this rank yields
+                sizes = [len(b["__key__"]) for b in batches]
+                assert all(n == batch_size for n in sizes[:-1]) and all(b["src"].shape[0] == n for b, n in zip(batches, sizes)), where
+                got += [k for b in batches for k in b["__key__"]]
+                lengths.append(length)
+            assert sorted(got) == keys and len(got) == len(keys), (world, batch_size)
+            assert sum(lengths) == -(-len(keys) // batch_size) and max(lengths) - min(lengths) <= 1
+    # A short last batch holds its own pairs' data, row for row.
+    last = load_as_rank(monkeypatch, 0, 1, shards, batch_size=4, num_workers=workers)[0][-1]
+    by_key = {s["__key__"]: s for s in samples}
+    assert len(last["__key__"]) == 2
+    for i, key in enumerate(last["__key__"]):
+        depth = cv2.imdecode(np.frombuffer(by_key[key]["src_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_allclose(last["src_depth"][i].numpy(), depth * 0.001, atol=1e-6)
+
+
+def test_in_order_with_one_reader_keeps_the_shards_order(tiny_pairs):
+    ordered = [k for b in make_loader(tiny_pairs, batch_size=3, num_workers=0, shuffle=False) for k in b["__key__"]]
+    assert ordered == list(all_records(tiny_pairs))
+
+
+@pytest.mark.parametrize("split", ["train", "val"])
+def test_in_order_a_split_of_a_pair_dataset_comes_whole(tiny_pairs, split):
+    # The issue's case: a split's shards, two workers, a batch size that leaves a short batch.
+    import pyarrow.parquet as pq
+
+    index = pq.read_table(tiny_pairs / "pairs.parquet").to_pylist()
+    loader = make_loader(tiny_pairs, split=split, batch_size=4, num_workers=2, shuffle=False)
+    keys = [k for b in loader for k in b["__key__"]]
+    assert sorted(keys) == sorted(r["key"] for r in index if r["split"] == split)
+    assert len(keys) == len(set(keys)) and len(loader) == -(-len(keys) // 4)
+
+
+def test_in_order_epoch_pairs_takes_the_first_pairs_and_no_more_than_there_are(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, [4, 6])
+    loader = make_loader(shards, batch_size=3, num_workers=2, shuffle=False, epoch_pairs=7)
+    assert sorted(k for b in loader for k in b["__key__"]) == [s["__key__"] for s in samples[:7]]
+    with pytest.raises(ValueError, match="epoch_pairs 11 is more than the 10 pairs"):
+        make_loader(shards, batch_size=3, shuffle=False, epoch_pairs=11)
+
+
+def test_in_order_remote_shards_need_epoch_pairs_and_then_come_once(tiny_pairs, tmp_path, monkeypatch):
+    samples = first_shard_samples(tiny_pairs)
+    shards = [f"pipe:cat {s}" for s in write_layout(tmp_path, samples, [3, 0, 7])]
+    with pytest.raises(ValueError, match="epoch_pairs is needed"):
+        make_loader(shards, batch_size=2, shuffle=False)
+    got = []
+    for rank in range(2):
+        got += [k for b in load_as_rank(monkeypatch, rank, 2, shards, batch_size=3, num_workers=2, epoch_pairs=10)[0]
+                for k in b["__key__"]]
+    assert sorted(got) == [s["__key__"] for s in samples]
+
+
+def test_shards_that_hold_no_pair_are_refused(tiny_pairs, tmp_path):
+    empty = write_pair_shard(tmp_path / "empty.tar", [])
+    with pytest.raises(DatasetError, match="hold no pairs"):
+        make_loader([empty, empty], batch_size=2)

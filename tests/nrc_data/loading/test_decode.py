@@ -1,0 +1,128 @@
+"""Decoding pairs into batches (loading/decode.py): values as the records and images hold them,
+rays that agree with the target camera, corrupt samples skipped, counted and named, a missing
+field or a pair of another size a clear error."""
+
+import json
+import warnings
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+from conftest import all_records, first_shard_samples, write_pair_shard, zero_tail
+
+from nrc_data.loading import make_loader
+from nrc_data.run.errors import DatasetError
+
+
+def test_poses_depth_and_rays_equal_the_pair_records(tiny_pairs):
+    records = all_records(tiny_pairs)
+    batch = next(iter(make_loader(tiny_pairs, batch_size=4, num_workers=0, rays=32)))
+    for i, key in enumerate(batch["__key__"]):
+        sample = records[key]
+        record = json.loads(sample["json"])
+        np.testing.assert_allclose(batch["src_cam2world"][i].numpy(), record["src_cam2world"], atol=1e-6)
+        np.testing.assert_allclose(batch["K_tgt"][i].numpy(), record["K_tgt"], atol=1e-5)
+        depth_mm = cv2.imdecode(np.frombuffer(sample["tgt_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        assert depth_mm.max() > 255  # 16-bit values, which an 8-bit decoder would have lost
+        np.testing.assert_allclose(batch["tgt_depth"][i].numpy(), depth_mm * 0.001, atol=1e-6)
+        # Images and ids too, in every row (all but a batch's first are decoded in place).
+        ids = cv2.imdecode(np.frombuffer(sample["src_inst.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(batch["src_inst"][i].numpy(), ids)
+        rgb = cv2.imdecode(np.frombuffer(sample["tgt.jpg"], np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+        assert np.abs(batch["tgt"][i].permute(1, 2, 0).numpy() * 255 - rgb).max() < 2.01
+        # Each ray starts at the target camera, its colour is the target pixel, and its
+        # point at the pixel's depth projects back onto that pixel.
+        u, v = batch["rays_uv"][i, :, 0], batch["rays_uv"][i, :, 1]
+        np.testing.assert_allclose(batch["rays_rgb"][i].numpy(), batch["tgt"][i][:, v, u].T.numpy())
+        np.testing.assert_allclose(batch["rays_o"][i].numpy(), np.tile(np.array(record["tgt_cam2world"])[:3, 3], (32, 1)), atol=1e-5)
+        T = np.array(record["tgt_cam2world"])
+        z = batch["rays_depth"][i].numpy()
+        d = batch["rays_d"][i].numpy()
+        cam_z = d @ T[:3, 2]  # cosine to the optical axis
+        points = batch["rays_o"][i].numpy() + d * (z / cam_z)[:, None]
+        pc = (points - T[:3, 3]) @ T[:3, :3]
+        K = np.array(record["K_tgt"])
+        np.testing.assert_allclose(K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], u.numpy() + 0.5, atol=1e-3)
+        np.testing.assert_allclose(K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2], v.numpy() + 0.5, atol=1e-3)
+
+
+def taller_in_header(data):  # one flipped bit of the JPEG frame header: 48 rows read as 8240
+    d = bytearray(data)
+    d[d.index(b"\xff\xc0") + 5] ^= 0x20
+    return bytes(d)
+
+
+def png_claiming(width, height):
+    """A 16-bit grey PNG, CRCs valid, whose header claims ``width`` x ``height`` for 4 pixels."""
+    def chunk(kind, body):
+        return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+    header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([16, 0, 0, 0, 0])
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(bytes(10)))
+            + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("workers, batch_size", [(0, 1), (0, 3), (1, 3)])
+@pytest.mark.parametrize("member, spoil", [("tgt.jpg", zero_tail), ("tgt.jpg", taller_in_header),
+                                           ("src_depth.png", lambda data: png_claiming(2**31 - 1, 2**31 - 1)),
+                                           ("src_depth.png", lambda data: png_claiming(0, 5)),
+                                           ("tgt_inst.png", lambda data: b""),
+                                           ("json", lambda data: json.dumps({**json.loads(data), "K_tgt": [[1, 2, 3]]}).encode()),
+                                           ("json", lambda data: json.dumps({**json.loads(data), "src_cam2world": 5}).encode())])
+def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers, batch_size, member, spoil):
+    # batch_size 3 puts the corrupt sample in a batch's third row, decoded in place: the next
+    # sample must take the row whole, and damage must not pass for another image size.
+    samples = first_shard_samples(tiny_pairs)
+    bad = samples[2]["__key__"]
+    path = write_pair_shard(tmp_path / "bad.tar", samples, lambda key, name, data: spoil(data) if key == bad and name == member else data)
+    loader = make_loader(path, batch_size=batch_size, num_workers=workers, shuffle=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        batches = list(loader)
+    good = [s for s in samples if s["__key__"] != bad]
+    assert [k for b in batches for k in b["__key__"]] == [s["__key__"] for s in good]
+    assert len(batches) == -(-len(good) // batch_size)  # batches filled past the corrupt sample
+    assert loader.skipped == 1
+    if workers == 0:  # a worker's warning goes to its own stderr
+        assert any(bad in str(w.message) and "bad.tar" in str(w.message) for w in caught)
+    rows = [(b, i) for b in batches for i in range(len(b["__key__"]))]
+    for (batch, i), sample in zip(rows, good):  # every row its own sample's, none stale
+        depth = cv2.imdecode(np.frombuffer(sample["src_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_allclose(batch["src_depth"][i].numpy(), depth * 0.001, atol=1e-6)
+        np.testing.assert_allclose(batch["K_src"][i].numpy(), json.loads(sample["json"])["K_src"], atol=1e-5)
+
+
+def test_a_missing_required_field_is_a_clear_error_with_workers_or_without(tiny_pairs, tmp_path):
+    shard = write_pair_shard(tmp_path / "nojson.tar", first_shard_samples(tiny_pairs),
+                        lambda key, name, data: None if name == "json" else data)
+    messages = []
+    for workers in (0, 1):
+        with pytest.raises(DatasetError, match="lacks its json field") as e:
+            next(iter(make_loader(shard, batch_size=1, num_workers=workers, epoch_pairs=4, shuffle=False)))
+        messages.append(str(e.value))
+    assert messages[0] == messages[1] and "\n" not in messages[1]  # not torch's traceback of the worker
+
+
+def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    first, odd = samples[0]["__key__"], samples[1]["__key__"]
+
+    def shrink(key, name, data):  # the second sample's source image at half size
+        if key != odd or name != "src.jpg":
+            return data
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        return cv2.imencode(".jpg", cv2.resize(image, (24, 24)))[1].tobytes()
+
+    loader = make_loader(write_pair_shard(tmp_path / "mixed.tar", samples, shrink), batch_size=2, num_workers=0,
+                         shuffle=False, epoch_pairs=4)
+    with pytest.raises(DatasetError, match=f"mixed.tar: sample {odd}: src is \\(24, 24, 3\\) uint8, in the batch's first sample {first} \\(48, 48, 3\\)"):
+        next(iter(loader))
+    # Larger, a depth map larger, and a depth map missing: each named, none a stale row.
+    for edit, member, says in [(lambda data: cv2.imencode(".jpg", np.zeros((64, 64, 3), np.uint8))[1].tobytes(), "src.jpg", "src is \\(64, 64, 3\\) uint8"),
+                       (lambda data: cv2.imencode(".png", np.ones((64, 64), np.uint16))[1].tobytes(), "tgt_depth.png", "tgt_depth is \\(64, 64\\) uint16"),
+                       (lambda data: None, "tgt_depth.png", "tgt_depth is missing")]:
+        def change(key, name, data, edit=edit, member=member):
+            return edit(data) if key == odd and name == member else data
+        path = write_pair_shard(tmp_path / "mixed.tar", samples, change)
+        with pytest.raises(DatasetError, match=f"sample {odd}: {says}, in the batch's first sample {first}"):
+            next(iter(make_loader(path, batch_size=2, num_workers=0, shuffle=False, epoch_pairs=4)))

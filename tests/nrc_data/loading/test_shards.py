@@ -1,0 +1,66 @@
+"""Which shards a loader reads and how many pairs each holds (loading/shards.py): a pair
+dataset's split, braces, globs, lists and URLs; counts from a checked manifest or tar headers."""
+
+import json
+import shutil
+import warnings
+
+import pytest
+import webdataset as wds
+from conftest import first_shard_samples, write_layout
+
+from nrc_data.loading import make_loader
+from nrc_data.loading.shards import resolve_shards
+from nrc_data.run.errors import DatasetError
+
+
+def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
+    urls, counts = resolve_shards(tiny_pairs, "train")
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    assert sum(counts) == manifest["counts"]["train"] and len(urls) == len(list((tiny_pairs / "train").glob("*.tar")))
+    n = len(urls) - 1
+    braces, brace_counts = resolve_shards(str(tiny_pairs / f"train/pairs-{{000000..{n:06d}}}.tar"))
+    assert braces == urls and brace_counts == counts
+    assert resolve_shards(str(tiny_pairs / "train/*.tar"))[0] == urls
+    assert resolve_shards([urls[0], urls[1:]]) == (urls, counts)
+    assert resolve_shards(f"pipe:cat {urls[0]}") == ([f"pipe:cat {urls[0]}"], [None])
+    with pytest.raises(DatasetError, match="matches no shards"):
+        resolve_shards(str(tiny_pairs / "nope/*.tar"))
+    with pytest.raises(DatasetError, match="no shards in split"):
+        resolve_shards(tiny_pairs, "holdout")
+    with pytest.raises(ValueError, match="epoch_pairs"):
+        make_loader(f"pipe:cat {urls[0]}", batch_size=2)
+
+
+def test_shards_of_a_pair_dataset_are_counted_from_its_checked_manifest(tiny_pairs, tmp_path):
+    copy = tmp_path / "pairs"
+    shutil.copytree(tiny_pairs, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["shards"][0]["samples"] = "many"  # a damaged manifest must not be taken for counts
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"manifest.json: not a valid manifest record: at shards/0/samples"):
+        resolve_shards(str(copy / "train/*.tar"))
+
+
+def test_plain_tars_are_counted_from_their_headers(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, [7, 3])
+    loader = make_loader(shards, batch_size=2, num_workers=0)  # no manifest, no epoch_pairs
+    assert len(loader) == 5 and sum(len(b["__key__"]) for b in loader) == 10
+    # A tar written by webdataset's own TarWriter (its member order, its headers) counts too.
+    with wds.TarWriter(str(tmp_path / "wds.tar")) as sink:
+        for s in samples[:4]:
+            sink.write({k: v for k, v in s.items() if k != "__url__"})
+    assert len(make_loader(str(tmp_path / "wds.tar"), batch_size=1, num_workers=0, shuffle=False)) == 4
+    # A tar damaged in its fourth sample's first header counts the samples the reader delivers
+    # (the third is left out too: it may lack members).
+    data = bytearray(open(shards[0], "rb").read())
+    key = samples[3]["__key__"].encode()
+    starts = [i for i in range(0, len(data), 512) if data[i:i + len(key) + 1] == key + b"."]
+    data[starts[0] + 148] ^= 0x01  # a header checksum
+    (tmp_path / "damaged.tar").write_bytes(bytes(data))
+    loader = make_loader(str(tmp_path / "damaged.tar"), batch_size=1, num_workers=0, shuffle=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        keys = [k for b in loader for k in b["__key__"]]
+    assert keys == [s["__key__"] for s in samples[:2]] and len(loader) == 2
