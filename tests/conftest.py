@@ -1,18 +1,38 @@
-"""Shared fixtures: tiny datasets the tests make themselves (no downloads)."""
+"""Shared fixtures: tiny datasets the tests make themselves (no downloads); and the helpers that
+tests of several modules share, imported as ``from conftest import ...``."""
 
 from __future__ import annotations
 
 import functools
+import json
+import math
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import webdataset as wds
 
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.reader import read_field
 from nrc_data.contract.tar import TarShardWriter
+from nrc_data.sim.planner import FreeSpace
+from nrc_data.sim.render import BoxRenderer
+from nrc_data.sim.scene import make_scene
 from nrc_data.sources.collect import CollectConfig, collect
+from nrc_data.sources.thor import thor_cam2world, thor_intrinsics
 
+ROOT = Path(__file__).resolve().parents[1]  # the repository: PYTHONPATH for a CLI run in a process of its own
 TINY = dict(scenes=3, videos_per_scene=2, actions=12, seed=7, resolution=48)
+# The options of nrc-data collect that make the tiny dataset, and of nrc-data shard that make the tiny pairs.
+COLLECT_ARGS = ["--scenes", str(TINY["scenes"]), "--videos-per-scene", str(TINY["videos_per_scene"]),
+                "--actions", str(TINY["actions"]), "--seed", str(TINY["seed"]), "--resolution", str(TINY["resolution"])]
+SHARD_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
+              "--split", "train=0.34,val=0.33,test=0.33"]
 
 
 def tiny_config(**overrides) -> CollectConfig:
@@ -22,8 +42,6 @@ def tiny_config(**overrides) -> CollectConfig:
 @functools.cache
 def generated_scenes() -> list:
     """Scenes 0..23 of seed 11, made once for the sim tests (layout, objects, furnish)."""
-    from nrc_data.sim.scene import make_scene
-
     return [make_scene(11, i) for i in range(24)]
 
 
@@ -44,7 +62,6 @@ def resign_shard(root: Path, rel: str) -> None:
     """Make the manifest of the frame dataset ``root`` list the sha256 of shard ``rel`` as it
     now is: damage that gets past shard's check of the frame shards (to test what comes after)."""
     import hashlib
-    import json
 
     manifest = json.loads((root / "manifest.json").read_text())
     for entry in manifest["shards"]:
@@ -57,8 +74,6 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
     of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
     with known answers."""
-    import numpy as np
-
     from nrc_data.contract.records import Frame, frame_record
     from nrc_data.contract.writer import FrameStore
     from nrc_data.geometry.camera import intrinsics_from_fov
@@ -98,6 +113,46 @@ def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("run") / "run"
     train(resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 3, "workers": 0}, None))
     return run / "checkpoints" / "last.pt"
+
+
+@pytest.fixture
+def exported(tiny_dataset, tmp_path):
+    """Video 0 of scene 1 of the tiny dataset, exported by nrc-data export as transforms.json (a
+    copy of its own for each test)."""
+    from click.testing import CliRunner
+
+    from cli.data import main
+
+    result = CliRunner().invoke(main, ["export", str(tiny_dataset), "--format", "transforms-json", "--out",
+                                       str(tmp_path / "tj"), "--scene", "1", "--video", "0"])
+    assert result.exit_code == 0, result.output
+    return tmp_path / "tj"
+
+
+def edit_manifest(root, path, value):
+    """Set the field at ``path`` (keys) of the manifest of ``root`` to ``value``."""
+    manifest = json.loads((root / "manifest.json").read_text())
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
+def load_frame(root, row):
+    """(record, depth in metres, instance ids) of the frame of index ``row`` of ``root``."""
+    record = json.loads(read_field(root, row, "json"))
+    depth = decode_png16(read_field(root, row, "depth")).astype(np.float64) * record["depth_scale"]
+    inst = decode_png16(read_field(root, row, "inst"))
+    return record, depth, inst
+
+
+def pair_samples(root, split):
+    """Every sample of the pair dataset's ``split``, in shard order."""
+    out = []
+    for tar in sorted((root / split).glob("*.tar")):
+        out += list(wds.WebDataset(str(tar), shardshuffle=False))
+    return out
 
 
 # --- pair shards made by hand, for the loader's tests ------------------------------------------
@@ -140,6 +195,115 @@ def zero_tail(data):  # a JPEG that no longer decodes
     return data[:40] + b"\x00" * (len(data) - 40)
 
 
+# --- a THOR stand-in -----------------------------------------------------------------------------
+
+class FakeController:
+    """THOR's controller API over a procedural scene: the world is THOR's (left-handed), i.e.
+    our scene with z flipped; rotation.y turns right; horizon positive looks down."""
+
+    def __init__(self, size=48, fov=90.0):
+        self.size, self.fov = size, fov
+
+    def reset(self, scene):
+        self.scene = make_scene(9, int(scene.removeprefix("Fake")))
+        self.free = FreeSpace(self.scene, 0.2)
+        self.renderer = BoxRenderer(self.scene, thor_intrinsics(self.fov, self.size, self.size), self.size, self.size)
+        self.agent = {"x": 0.0, "y": 0.9, "z": 0.0, "yaw": 0.0, "horizon": 0.0}
+        return self._event(True)
+
+    def step(self, action, **kw):
+        a = self.agent
+        ok = True
+        if action == "GetReachablePositions":
+            cells = np.argwhere(self.free.coarse)
+            positions = [{"x": (i + 0.5) * 0.25, "y": 0.9, "z": -(k + 0.5) * 0.25} for i, k in cells]
+            return self._event(True, positions)
+        if action == "TeleportFull":
+            a.update(x=kw["x"], z=kw["z"], yaw=kw["rotation"]["y"], horizon=kw["horizon"])
+        elif action == "MoveAhead":
+            t = math.radians(a["yaw"])
+            x, z = a["x"] + kw["moveMagnitude"] * math.sin(t), a["z"] + kw["moveMagnitude"] * math.cos(t)
+            ok = self.free.segment_clear(a["x"], -a["z"], x, -z)
+            if ok:
+                a.update(x=x, z=z)
+        elif action in ("RotateLeft", "RotateRight"):
+            a["yaw"] = (a["yaw"] + (kw["degrees"] if action == "RotateRight" else -kw["degrees"])) % 360
+        elif action in ("LookUp", "LookDown"):
+            a["horizon"] += kw["degrees"] if action == "LookDown" else -kw["degrees"]
+        return self._event(ok)
+
+    def _event(self, ok, ret=None):
+        a = self.agent
+        camera = {"x": a["x"], "y": 1.5, "z": a["z"]}
+        out = self.renderer.render(thor_cam2world(camera, a["yaw"], a["horizon"]))
+        ids = np.unique(out.instance)
+        colours = {int(i): (int(i) * 37 % 256, int(i) * 91 % 256, int(i) // 7 % 256) for i in ids if i}
+        seg = np.zeros((self.size, self.size, 3), np.uint8)
+        for i, c in colours.items():
+            seg[out.instance == i] = c
+        names = self.scene.instance_class
+        object_id = {c: f"{names[i]}|{i}" for i, c in colours.items()}
+        objects = [{"objectId": f"{names[i]}|{i}", "objectType": names[i]} for i in colours if names[i] != "Wall"]
+        metadata = {"agent": {"position": {"x": a["x"], "y": 0.9, "z": a["z"]}, "rotation": {"x": 0, "y": a["yaw"], "z": 0},
+                              "cameraHorizon": a["horizon"]},
+                    "cameraPosition": camera, "fov": self.fov, "objects": objects, "lastActionSuccess": ok,
+                    "actionReturn": ret}
+        return SimpleNamespace(frame=out.rgb, depth_frame=out.depth, instance_segmentation_frame=seg,
+                               color_to_object_id=object_id, metadata=metadata)
+
+    @property
+    def last_event(self):
+        return self._event(True)
+
+    def stop(self):
+        self.scene = None
+
+
+# --- processes -----------------------------------------------------------------------------------
+
+_HOLD = ("import sys, time; from nrc_data.run.lock import output_lock\n"
+         "with output_lock(sys.argv[1], 'nrc-data collect'):\n"
+         "    print('held', flush=True); time.sleep(60)\n")
+
+
+def lock_holder(root):
+    """A process of its own holding the output lock of ``root`` (as nrc-data collect) for 60 s."""
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD, str(root)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def wait_until(condition, seconds: float) -> None:
+    """Wait up to ``seconds`` for ``condition()``, then assert it."""
+    deadline = time.time() + seconds
+    while not condition() and time.time() < deadline:
+        time.sleep(0.1)
+    assert condition()
+
+
+def child_pids(pid: int) -> list[int]:
+    """The processes whose parent is ``pid``."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def is_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie does not)."""
+    try:
+        os.kill(pid, 0)
+        with open(f"/proc/{pid}/stat") as f:  # a zombie is dead
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (ProcessLookupError, FileNotFoundError):  # gone, also between the two looks
+        return False
+
+
 # A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:
 # a run caught mid-way (holding its --out) at a known point, for tests of two runs at once.
 _PAUSED_RUN = """
@@ -161,13 +325,8 @@ main(sys.argv[4:], prog_name="nrc-data")
 def start_paused_run(pause_at: str, gate: Path, *args):
     """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function")
     until the file ``gate`` exists; return it once it waits there."""
-    import os
-    import subprocess
-    import sys
-    import time
-
     module, name = pause_at.split(":")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(gate), *map(str, args)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reached = Path(f"{gate}.reached")
@@ -199,12 +358,13 @@ def ray_cluster() -> str:
     """A local Ray of 2 CPUs for the whole session (the library's Ray runs in this process reuse
     it); its address, for a test's own CLI process to connect to as another driver."""
     import logging
-    import os
 
     ray = pytest.importorskip("ray")
-    # Workers import the job functions the tests define (pickled by reference) from tests/.
+    # Workers import what the tests hand them by reference: the job functions of executor_jobs.py
+    # (beside the executor's tests) and this module's FakeController.
     saved = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(Path(__file__).parent), saved]))
+    here = Path(__file__).parent
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(here), str(here / "nrc_data" / "run"), saved]))
     try:
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
     finally:

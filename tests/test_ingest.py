@@ -77,20 +77,6 @@ def test_export_needs_a_video_when_there_are_several(tiny_dataset, tmp_path):
     assert result.exit_code == 2 and "pick one with --scene and --video" in result.output
 
 
-def test_thor_conversion_on_known_answers():
-    pose = thor_cam2world({"x": 1.0, "y": 0.9, "z": 2.0}, 90.0, 0.0)  # turned to THOR's +x
-    check_rigid(pose)
-    assert pose[:3, 2] == pytest.approx([1, 0, 0])  # looks along +x
-    assert pose[:3, 1] == pytest.approx([0, -1, 0])  # camera down is world down
-    assert pose[:3, 3] == pytest.approx([1.0, 0.9, -2.0])  # world z flipped
-    down = thor_cam2world({"x": 0.0, "y": 1.5, "z": 0.0}, 0.0, 30.0)  # looking down 30 degrees
-    check_rigid(down)
-    assert np.linalg.det(down[:3, :3]) == pytest.approx(1.0)
-    assert down[:3, 2] == pytest.approx([0, -0.5, -np.cos(np.radians(30))])
-    K = thor_intrinsics(60.0, 256, 128)
-    assert K[0, 0] == K[1, 1] == pytest.approx(64 / np.tan(np.radians(30))) and K[0, 2] == 128 and K[1, 2] == 64
-
-
 def test_resize_scales_intrinsics_per_axis_and_keeps_depth_values():
     K = np.array([[100.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
     depth = np.random.default_rng(0).integers(1, 5, (96, 128)).astype(np.float32)

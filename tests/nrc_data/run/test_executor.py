@@ -1,41 +1,28 @@
 """Where jobs run (nrc_data.run.executor): local processes or a Ray cluster give the same bytes,
-the same one-line errors and the same progress; Ray retries a task whose worker dies, Ctrl-C
-stops the cluster's tasks, a killed driver resumes, and a node that cannot see the output is
-refused. The Ray tests run on one local Ray of 2 CPUs for the session (conftest.ray_cluster)."""
+the same errors and the same progress; Ray retries a task whose worker dies, Ctrl-C stops the
+running jobs, and a node that cannot see the output is refused. The Ray tests run on one local
+Ray of 2 CPUs for the session (conftest.ray_cluster). What a user sees of these through
+nrc-data (options, a killed driver, one-line errors) is tested in tests/cli/test_data_collect.py
+and test_data_shard.py."""
 
 import _thread
 import functools
-import os
-import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
-import pyarrow.parquet as pq
 import pytest
-from click.testing import CliRunner
-from conftest import resign_shard, tiny_config, tree_bytes
+from conftest import FakeController, is_alive, tiny_config, tree_bytes, wait_until
 from executor_jobs import blind, dies_once_mid_scene, exit_at_once, refuse_three, sleep_recording_pid, square
-from test_collect import ARGS
-from test_shard import TINY_ARGS
 
 import nrc_data.sources.collect
-from cli.data import main
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import ExecutorConfig, ExecutorError, open_executor
 from nrc_data.sources.collect import collect
 
-ROOT = Path(__file__).resolve().parents[1]
 LOCAL = [ExecutorConfig(), ExecutorConfig(workers=2)]
 RAY = ExecutorConfig(kind="ray")
-
-
-def cli(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 @pytest.fixture(params=[*LOCAL, RAY], ids=["local", "local-2", "ray"])
@@ -72,24 +59,6 @@ def test_a_jobs_error_reaches_the_caller_as_itself(executor, tmp_path):
     assert type(e.value) is DatasetError and str(e.value) == "/data/frames-000003.tar: frame 7: bad record"
 
 
-def test_a_task_error_is_the_same_one_line_error_as_local(tiny_dataset, ray_cluster, tmp_path):
-    data = shutil.copytree(tiny_dataset, tmp_path / "d")
-    rows = [r for r in pq.read_table(data / "frames.parquet").to_pylist() if r["scene"] == 1]
-    tar = data / rows[0]["shard"]
-    raw = bytearray(tar.read_bytes())
-    for r in rows:  # every depth map of scene 1 zeroed: its co-visibility job fails
-        raw[r["depth_offset"]:r["depth_offset"] + r["depth_size"]] = bytes(r["depth_size"])
-    tar.write_bytes(bytes(raw))
-    resign_shard(data, rows[0]["shard"])  # past shard's frame check: the measure job meets it
-    outputs = []
-    for args in (["--executor", "local"], ["--executor", "local", "--workers", 2], ["--executor", "ray"]):
-        result = cli("shard", data, "--out", tmp_path / f"p{len(outputs)}", *TINY_ARGS, *args, "--no-progress")
-        assert result.exit_code == 2
-        outputs.append(result.output)
-    assert outputs[0] == outputs[1] == outputs[2] and len(outputs[0].strip().splitlines()) == 1
-    assert f"{tar}: frame s000001_v" in outputs[0] and "bad depth" in outputs[0]
-
-
 def test_a_local_worker_that_dies_ends_the_run_in_one_line(tmp_path):
     with pytest.raises(ExecutorError) as e:
         with open_executor(ExecutorConfig(workers=2), tmp_path / "out") as run:
@@ -99,11 +68,6 @@ def test_a_local_worker_that_dies_ends_the_run_in_one_line(tmp_path):
 
 
 # --- Ray: same bytes, same progress ------------------------------------------------------------
-
-def test_collect_on_ray_writes_the_bytes_of_one_local_process(tiny_dataset, ray_cluster, tmp_path):
-    result = cli("collect", "--out", tmp_path / "r", *ARGS, "--executor", "ray", "--no-progress")
-    assert result.exit_code == 0, result.output
-    assert tree_bytes(tmp_path / "r") == tree_bytes(tiny_dataset)  # every shard, the index, the manifest
 
 
 def test_shard_on_ray_writes_the_bytes_of_one_local_process_with_one_bar_per_step(tiny_dataset, ray_cluster,
@@ -123,8 +87,6 @@ def test_shard_on_ray_writes_the_bytes_of_one_local_process_with_one_bar_per_ste
 
 
 def test_thor_ingest_on_ray_writes_the_bytes_of_one_local_process(ray_cluster, tmp_path):
-    from test_thor import FakeController
-
     from nrc_data.sim.planner import PlannerConfig
     from nrc_data.sources.thor import collect_thor
 
@@ -168,66 +130,10 @@ def test_ctrl_c_stops_the_running_jobs_and_starts_no_more(executor, tmp_path, re
             run.map(sleep_recording_pid, ((str(tmp_path), i) for i in range(6)), lambda r: None)
     pids = [int(p.read_text()) for p in tmp_path.glob("started-*")]
     assert len(pids) >= 2
-    _wait_until(lambda: not any(_alive(pid) for pid in pids), 20)  # the running jobs' workers were stopped
+    wait_until(lambda: not any(is_alive(pid) for pid in pids), 20)  # the running jobs' workers were stopped
     time.sleep(1.0)
     assert len(list(tmp_path.glob("started-*"))) == len(pids)  # and the waiting ones never started
     assert not list(tmp_path.glob("finished-*"))
-
-
-def _wait_until(condition, seconds: float) -> None:
-    deadline = time.time() + seconds
-    while not condition() and time.time() < deadline:
-        time.sleep(0.1)
-    assert condition()
-
-
-def _children(pid: int) -> list[int]:
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            found.append(int(stat.parent.name))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-        with open(f"/proc/{pid}/stat") as f:  # a zombie is dead
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except (ProcessLookupError, FileNotFoundError):  # gone, also between the two looks
-        return False
-
-
-@pytest.mark.parametrize("how", [["--workers", "2"], ["--executor", "ray"]], ids=["local-2", "ray"])
-def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_path, how, request):
-    scenes = 8  # enough that the kill lands mid-run even on a slow, busy machine
-    collect(tmp_path / "ref", tiny_config(scenes=scenes))
-    if "ray" in how:
-        how = [*how, "--ray-address", request.getfixturevalue("ray_cluster")]
-    out = tmp_path / "d"
-    args = ["--scenes", str(scenes), *ARGS[2:]]
-    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, *how,
-           "--no-progress"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, env=env)
-    deadline = time.time() + 90
-    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
-        time.sleep(0.005)
-    children = _children(proc.pid)
-    proc.send_signal(signal.SIGKILL)
-    assert proc.wait() == -signal.SIGKILL
-    if "ray" not in how:
-        assert children  # the worker processes, which must not outlive their run
-        _wait_until(lambda: not any(_alive(pid) for pid in children), 20)
-    assert not (out / "manifest.json").exists()
-    assert 1 <= len(list((out / "frames").glob("frames-*.tar"))) < scenes
-    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
-    assert result.returncode == 0, result.stderr
-    assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
 
 
 # --- Ray: the shared-storage check, and Ray missing -------------------------------------------
@@ -250,30 +156,3 @@ def test_a_node_that_cannot_see_the_output_or_the_input_is_refused_by_name(tiny_
     assert list(out.iterdir()) == []  # the probe file is gone
     with open_executor(RAY, out, inputs=[tiny_dataset]):  # the node does see them, so the real probe passes
         pass
-
-
-def test_without_ray_the_ray_executor_says_what_to_install(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
-    result = cli("collect", "--out", tmp_path / "d", *ARGS, "--executor", "ray", "--no-progress")
-    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
-    assert "pip install 'nrc[ray]'" in result.output
-
-
-def test_an_address_where_no_cluster_answers_is_a_one_line_error_at_once(tmp_path):
-    pytest.importorskip("ray")
-    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(tmp_path / "d"), *ARGS,
-           "--executor", "ray", "--ray-address", "127.0.0.1:1", "--no-progress"]
-    result = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-                            timeout=60)  # ray.init alone would retry for minutes
-    assert result.returncode == 2 and result.stderr.strip().splitlines() == [result.stderr.strip()]
-    assert "--ray-address 127.0.0.1:1: no Ray cluster answers there" in result.stderr
-
-
-@pytest.mark.parametrize("args,message", [
-    (["--workers", "2", "--executor", "ray"], "--workers is for --executor local"),
-    (["--ray-address", "10.0.0.1:6379"], "--ray-address needs --executor ray"),
-    (["--workers", "0"], "--workers must be at least 1"),
-])
-def test_executor_options_that_do_not_fit_are_refused_in_one_line(tmp_path, args, message):
-    result = cli("collect", "--out", tmp_path / "d", *ARGS, *args, "--no-progress")
-    assert result.exit_code == 2 and message in result.output and len(result.output.strip().splitlines()) == 1

@@ -1,4 +1,4 @@
-"""Job functions for tests/test_executor.py, in a module of their own: worker processes (local
+"""Job functions for tests/nrc_data/run/test_executor.py, in a module of their own: worker processes (local
 or Ray) import them by name, and this module imports little, so that they start fast."""
 
 import os

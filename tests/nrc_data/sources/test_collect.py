@@ -1,20 +1,26 @@
-"""Pose, intrinsics, depth and instance ids of stored frames agree with each other."""
+"""The simulator's collection (sources/collect.py): the frame contract, and pose, intrinsics,
+depth and instance ids of stored frames that agree with each other."""
 
 import json
 
 import numpy as np
 import pyarrow.parquet as pq
+from conftest import load_frame
 
-from nrc_data.contract.codecs import decode_png16
-from nrc_data.contract.reader import read_field
 from nrc_data.geometry.camera import backproject_depth, project_points
 
 
-def load(root, row):
-    record = json.loads(read_field(root, row, "json"))
-    depth = decode_png16(read_field(root, row, "depth")).astype(np.float64) * record["depth_scale"]
-    inst = decode_png16(read_field(root, row, "inst"))
-    return record, depth, inst
+def test_collect_writes_the_frame_contract(tiny_dataset):
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    assert manifest["kind"] == "frames" and manifest["counts"] == {"scenes": 3, "videos": 6, "frames": 72}
+    assert [s["path"] for s in manifest["shards"]] == [f"frames/frames-00000{i}.tar" for i in range(3)]
+    assert manifest["generator"]["seed"] == 7 and manifest["scene_ranges"] == [[0, 3]]
+    import webdataset as wds
+
+    samples = list(wds.WebDataset(str(tiny_dataset / "frames/frames-000001.tar"), shardshuffle=False))
+    assert len(samples) == 24
+    assert samples[0]["__key__"] == "s000001_v00_t0000" and samples[-1]["__key__"] == "s000001_v01_t0011"
+    assert {"rgb.jpg", "depth.png", "inst.png", "json"} <= set(samples[0])
 
 
 def test_surfaces_seen_from_two_frames_carry_the_same_instance_ids(tiny_dataset):
@@ -25,8 +31,8 @@ def test_surfaces_seen_from_two_frames_carry_the_same_instance_ids(tiny_dataset)
     matched = agree = 0
     for frames in by_video.values():
         for a, b in zip(frames, frames[2:]):
-            rec_a, depth_a, inst_a = load(tiny_dataset, a)
-            rec_b, depth_b, inst_b = load(tiny_dataset, b)
+            rec_a, depth_a, inst_a = load_frame(tiny_dataset, a)
+            rec_b, depth_b, inst_b = load_frame(tiny_dataset, b)
             valid = depth_a > 0
             pts = backproject_depth(depth_a, np.array(rec_a["K"]), np.array(rec_a["cam2world"]))[valid]
             uv, z = project_points(pts, np.array(rec_b["K"]), np.array(rec_b["cam2world"]))
@@ -47,7 +53,7 @@ def test_surfaces_seen_from_two_frames_carry_the_same_instance_ids(tiny_dataset)
 
 def test_records_list_exactly_the_instances_in_inst_png(tiny_dataset):
     for row in pq.read_table(tiny_dataset / "frames.parquet").to_pylist()[:20]:
-        record, depth, inst = load(tiny_dataset, row)
+        record, depth, inst = load_frame(tiny_dataset, row)
         assert {int(k) for k in record["instances"]} == set(np.unique(inst).tolist()) - {0}
         assert (depth > 0).all()  # closed rooms: every pixel sees a surface
         assert depth.max() < 20

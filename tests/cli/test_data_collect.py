@@ -1,0 +1,146 @@
+"""nrc-data collect as a user runs it: bytes that do not depend on workers or executor, one-line
+errors for bad arguments and executor options, resume after a kill, one run at a time on an
+output directory."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from click.testing import CliRunner
+from conftest import (COLLECT_ARGS, ROOT, child_pids, is_alive, refused_while_another_runs, tiny_config, tree_bytes,
+                      wait_until)
+
+from cli.data import main
+from nrc_data.sources.collect import collect
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tmp_path):
+    result = run("collect", "--out", tmp_path / "w2", *COLLECT_ARGS, "--workers", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "w2") == tree_bytes(tiny_dataset)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--actions", "0"], "--actions must be at least 1"),
+    (["--scenes", "0"], "--scenes must be at least 1"),
+    (["--videos-per-scene", "101"], "at most 100"),
+    (["--fov", "200"], "field of view"),
+    (["--resolution", "100000"], "at most 4096"),
+    (["--scene-range", "2:9"], "--scene-range"),
+    (["--scene-range", "a:b"], "--scene-range"),
+    (["--workers", "0"], "--workers"),
+    (["--scenes", str(10**20)], "--scenes must be at most 1000000"),  # hung building its scene list
+    (["--seed", "-1"], "--seed must be at least 0"),
+])
+def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
+    result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
+    assert result.exit_code == 2
+    assert message in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_an_out_holding_another_dataset_is_refused(tiny_dataset, tmp_path):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    result = run("collect", "--out", root, *COLLECT_ARGS[:-2], "--resolution", 64)
+    assert result.exit_code == 2 and "other arguments" in result.output and "resolution" in result.output
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tmp_path, sig):
+    scenes = 8  # enough that the signal lands mid-run even on a slow, busy machine
+    collect(tmp_path / "ref", tiny_config(scenes=scenes))
+    out = tmp_path / "d"
+    args = [*COLLECT_ARGS[:1], str(scenes), *COLLECT_ARGS[2:]]
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.time() + 60
+    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
+        time.sleep(0.005)
+    proc.send_signal(sig)
+    assert proc.wait() == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+    assert not (out / "manifest.json").exists()
+    done = list((out / "frames").glob("frames-*.tar"))
+    assert 1 <= len(done) < scenes
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
+
+
+def test_a_second_collect_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tmp_path):
+    out = tmp_path / "d"
+    other = [*COLLECT_ARGS[:4], "--actions", 5, *COLLECT_ARGS[6:]]  # other arguments: it would claim the directory
+    line = refused_while_another_runs(run, "nrc_data.sources.collect:render_scene", tmp_path / "gate",
+                                      ["collect", "--out", out, *COLLECT_ARGS, "--no-progress"],
+                                      ["collect", "--out", out, *other, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data collect" in line
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_dataset)
+
+
+def test_collect_on_ray_writes_the_bytes_of_one_local_process(tiny_dataset, ray_cluster, tmp_path):
+    result = run("collect", "--out", tmp_path / "r", *COLLECT_ARGS, "--executor", "ray", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "r") == tree_bytes(tiny_dataset)  # every shard, the index, the manifest
+
+
+@pytest.mark.parametrize("how", [["--workers", "2"], ["--executor", "ray"]], ids=["local-2", "ray"])
+def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_path, how, request):
+    scenes = 8  # enough that the kill lands mid-run even on a slow, busy machine
+    collect(tmp_path / "ref", tiny_config(scenes=scenes))
+    if "ray" in how:
+        how = [*how, "--ray-address", request.getfixturevalue("ray_cluster")]
+    out = tmp_path / "d"
+    args = ["--scenes", str(scenes), *COLLECT_ARGS[2:]]
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, *how,
+           "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.time() + 90
+    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
+        time.sleep(0.005)
+    children = child_pids(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    if "ray" not in how:
+        assert children  # the worker processes, which must not outlive their run
+        wait_until(lambda: not any(is_alive(pid) for pid in children), 20)
+    assert not (out / "manifest.json").exists()
+    assert 1 <= len(list((out / "frames").glob("frames-*.tar"))) < scenes
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
+
+
+def test_without_ray_the_ray_executor_says_what_to_install(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, "--executor", "ray", "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert "pip install 'nrc[ray]'" in result.output
+
+
+def test_an_address_where_no_cluster_answers_is_a_one_line_error_at_once(tmp_path):
+    pytest.importorskip("ray")
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(tmp_path / "d"), *COLLECT_ARGS,
+           "--executor", "ray", "--ray-address", "127.0.0.1:1", "--no-progress"]
+    result = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+                            timeout=60)  # ray.init alone would retry for minutes
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [result.stderr.strip()]
+    assert "--ray-address 127.0.0.1:1: no Ray cluster answers there" in result.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--workers", "2", "--executor", "ray"], "--workers is for --executor local"),
+    (["--ray-address", "10.0.0.1:6379"], "--ray-address needs --executor ray"),
+    (["--workers", "0"], "--workers must be at least 1"),
+])
+def test_executor_options_that_do_not_fit_are_refused_in_one_line(tmp_path, args, message):
+    result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, *args, "--no-progress")
+    assert result.exit_code == 2 and message in result.output and len(result.output.strip().splitlines()) == 1

@@ -1,0 +1,81 @@
+"""nrc-data verify as a user runs it: a good dataset passes, damage is named by file and problem,
+the manifest's figures are checked against the data; frame and pair datasets."""
+
+import shutil
+
+import pytest
+from click.testing import CliRunner
+from conftest import edit_manifest
+
+from cli.data import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_verify_passes_on_a_good_dataset(tiny_dataset):
+    result = run("verify", tiny_dataset, "--decode", "--workers", 2)
+    assert result.exit_code == 0, result.output
+    assert "ok" in result.output and "72 samples" in result.output
+
+
+def test_verify_catches_a_flipped_byte(tiny_dataset, tmp_path):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    shard = root / "frames/frames-000002.tar"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    shard.write_bytes(bytes(data))
+    result = run("verify", root)
+    assert result.exit_code == 1
+    assert "frames-000002.tar: sha256 differs" in result.output
+
+
+@pytest.mark.parametrize("damage,expected", [
+    (lambda r: (r / "frames/frames-000001.tar").unlink(), "frames-000001.tar: missing"),
+    (lambda r: (r / "frames/frames-000001.tar").write_bytes((r / "frames/frames-000001.tar").read_bytes()[:5000]), "truncated"),
+    (lambda r: shutil.copy(r / "frames/frames-000001.tar", r / "frames/frames-000009.tar"), "does not list"),
+    (lambda r: (r / "frames.parquet").write_bytes(b"junk"), "frames.parquet"),
+])
+def test_verify_names_the_file_and_the_problem(tiny_dataset, tmp_path, damage, expected):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    damage(root)
+    result = run("verify", root)
+    assert result.exit_code == 1 and expected in result.output
+
+
+def test_verify_refuses_what_is_not_a_dataset(tmp_path):
+    result = run("verify", tmp_path)
+    assert result.exit_code == 2 and "manifest.json: missing" in result.output
+    (tmp_path / "manifest.json").write_text('{"kind": "frames"}')
+    result = run("verify", tmp_path)
+    assert result.exit_code == 2 and "not a valid manifest" in result.output
+    assert run("verify", tmp_path / "nope").exit_code == 2
+
+
+@pytest.mark.parametrize("K", [[[40.0, 0.5, 24.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]],   # skew
+                               [[40.0, 0.0, 24.0], [0.0, 40.0, 24.0], [0.0, 0.1, 1.0]]])  # last row
+def test_verify_refuses_intrinsics_that_the_index_cannot_hold(tmp_path, K):
+    from conftest import write_frames
+
+    from nrc_data.geometry.camera import pose_from_heading
+
+    root = write_frames(tmp_path / "d", [pose_from_heading([0, 1.5, 0], 0.0)] * 3, size=(48, 48), K=K)
+    result = run("verify", root)
+    assert result.exit_code == 1 and "s000000_v00_t0000: record's K" in result.output, result.output
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "scenes"), 9), (("counts", "videos"), 11), (("counts", "frames"), 70), (("scene_ranges",), [[0, 9]]),
+    (("generator", "actions"), 300), (("generator", "resolution"), 256), (("generator", "videos_per_scene"), 3),
+    (("generator", "scenes"), 2), (("generator", "fov"), 60.0),
+])
+def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_dataset, tmp_path, path, value):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    edit_manifest(root, path, value)
+    result = run("verify", root)
+    assert result.exit_code == 1, result.output
+    assert f"{root / 'manifest.json'}: {'.'.join(path)} is" in result.output
+    result = run("stats", root, "--sample", 0)
+    assert result.exit_code == 0, result.output
+    assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output
