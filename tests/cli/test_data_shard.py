@@ -1,16 +1,153 @@
-"""nrc-data shard as a user runs it."""
+"""nrc-data shard as a user runs it: bytes that do not depend on workers or executor, resume after
+a kill or an interruption, one-line errors naming the file, frame or option, one run at a time
+on an output directory."""
 
 import shutil
+import signal
 
 import pyarrow.parquet as pq
+import pytest
 from click.testing import CliRunner
-from conftest import SHARD_ARGS, resign_shard
+from conftest import (SHARD_ARGS, refused_while_another_runs, resign_shard, start_paused_run, tree_bytes,
+                      write_frames)
 
 from cli.data import main
-
+from nrc_data.geometry.camera import pose_from_heading
 
 def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tiny_pairs, tmp_path):
+    result = run("shard", tiny_dataset, "--out", tmp_path / "p", *SHARD_ARGS, "--workers", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "p") == tree_bytes(tiny_pairs)
+
+
+def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    # Killed while writing: two shards gone (one left as a temp file), no manifest.
+    (out / "train/pairs-000001.tar").rename(out / "train/.pairs-000001.tar.tmp")
+    (out / "test/pairs-000000.tar").unlink()
+    (out / "manifest.json").unlink()
+    result = run("shard", tiny_dataset, "--out", out, *SHARD_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+    # Killed while measuring: the plan and some co-visibility caches missing.
+    shutil.rmtree(out)
+    out = shutil.copytree(tiny_pairs, tmp_path / "q")
+    (out / "parts/plan.parquet").unlink()
+    (out / "parts/covisibility/scene-000001.npy").unlink()
+    for tar in out.glob("*/*.tar"):
+        tar.unlink()
+    assert run("shard", tiny_dataset, "--out", out, *SHARD_ARGS, "--no-progress").exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--window", 100], "longer than every video"),
+    (["--window", 1], "--window must be at least 2"),
+    (["--fields", "rgb,normals"], "unknown field 'normals'"),
+    (["--fields", "depth"], "must include rgb"),
+    (["--max-angle", 200], "--max-angle"),
+    (["--split", "train=0.5,val=0.2"], "sum to 1"),
+    (["--pairs-per-window", 0], "--pairs-per-window"),
+    (["--seed", -1], "--seed must be at least 0"),  # numpy's message named no option
+])
+def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, args, message):
+    result = run("shard", tiny_dataset, "--out", tmp_path / "p", *args)
+    assert result.exit_code == 2 and message in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_a_damaged_frame_index_is_named(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    index = bytearray((data / "frames.parquet").read_bytes())
+    index[len(index) // 2] ^= 0x10
+    (data / "frames.parquet").write_bytes(bytes(index))
+    result = run("shard", data, "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "frames.parquet: sha256 differs" in result.output
+
+
+def test_a_damaged_depth_map_is_named_by_its_shard_and_frame(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = next(r for r in pq.read_table(data / "frames.parquet").to_pylist() if r["key"] == "s000001_v00_t0004")
+    tar = data / row["shard"]
+    raw = bytearray(tar.read_bytes())
+    raw[row["depth_offset"]:row["depth_offset"] + row["depth_size"]] = bytes(row["depth_size"])
+    tar.write_bytes(bytes(raw))
+    resign_shard(data, row["shard"])  # past shard's frame check: the measure step meets it
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 5, "--pairs-per-window", 5, "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert f"{tar}: frame s000001_v00_t0004: bad depth" in result.output
+
+
+def test_bad_sources_are_refused(tiny_pairs, tmp_path):
+    result = run("shard", tmp_path / "missing", "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "no such dataset" in result.output
+    result = run("shard", tiny_pairs, "--out", tmp_path / "p")
+    assert result.exit_code == 2 and "expected a frames dataset" in result.output
+
+
+def test_an_out_with_other_arguments_is_refused(tiny_dataset, tiny_pairs, tmp_path):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    result = run("shard", tiny_dataset, "--out", out, "--window", 3)
+    assert result.exit_code == 2 and "other arguments" in result.output
+
+
+def test_an_out_left_by_a_failed_run_can_be_reused(tiny_dataset, tmp_path):
+    out = tmp_path / "p"
+    assert run("shard", tiny_dataset, "--out", out, "--window", 100).exit_code == 2  # fails before planning
+    result = run("shard", tiny_dataset, "--out", out, "--window", 5, "--split", "train=1", "--no-progress")
+    assert result.exit_code == 0, result.output
+
+
+def test_a_second_shard_on_the_same_out_is_refused_and_the_first_finishes_intact(tiny_dataset, tiny_pairs, tmp_path):
+    out = tmp_path / "p"
+    line = refused_while_another_runs(run, "nrc_data.datasets.shard.write:write_pair_shard", tmp_path / "gate",
+                                      ["shard", tiny_dataset, "--out", out, *SHARD_ARGS, "--no-progress"],
+                                      ["shard", tiny_dataset, "--out", out, "--window", 3, "--no-progress"])
+    assert str(out) in line and "in use by another run" in line and "nrc-data shard" in line
+    assert run("verify", out).exit_code == 0
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_killed_shard_resumes_at_once_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp_path):
+    out = tmp_path / "p"
+    first = start_paused_run("nrc_data.datasets.shard.write:write_pair_shard", tmp_path / "never", "shard", tiny_dataset, "--out", out,
+                             *SHARD_ARGS, "--no-progress")
+    first.send_signal(signal.SIGKILL)  # mid-run, holding the lock, plan and co-visibility written
+    assert first.wait() == -signal.SIGKILL
+    result = run("shard", tiny_dataset, "--out", out, *SHARD_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(out) == tree_bytes(tiny_pairs)
+
+
+def test_a_damaged_frame_shard_is_refused_naming_it_before_any_pair_is_made(tiny_dataset, tmp_path):
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = pq.read_table(data / "frames.parquet").to_pylist()[30]  # a frame of scene 1
+    tar = data / row["shard"]
+    damaged = bytearray(tar.read_bytes())
+    damaged[row["rgb_offset"] + row["rgb_size"] // 2] ^= 0x04  # inside a JPEG: it would still decode
+    tar.write_bytes(bytes(damaged))
+    result = run("shard", data, "--out", tmp_path / "p", *SHARD_ARGS, "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert f"{tar}: sha256 differs" in lines[0]
+    assert not list((tmp_path / "p").glob("*/*.tar")) and not (tmp_path / "p/parts/covisibility").exists()
+
+
+@pytest.mark.parametrize("scale", [1.5, 1e300])  # a scaled rotation; one that overflows float32 (numpy warned)
+def test_a_frame_pose_that_is_not_rigid_is_named_by_verify_and_refused_by_shard(tmp_path, scale):
+    poses = [pose_from_heading([0.25 * i, 1.5, 0], 30.0 * i) for i in range(6)]
+    poses[2][:3, :3] *= scale
+    data = write_frames(tmp_path / "d", poses)
+    result = run("verify", data)
+    assert result.exit_code == 1 and "s000000_v00_t0002" in result.output and "Warning" not in result.output, result.output
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 3, "--split", "train=1", "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert "frames.parquet: frame s000000_v00_t0002" in lines[0] and "not a rigid transform" in lines[0]
 
 
 def test_a_task_error_is_the_same_one_line_error_as_local(tiny_dataset, ray_cluster, tmp_path):

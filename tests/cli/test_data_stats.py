@@ -32,3 +32,10 @@ def test_stats_refuses_a_negative_sample(tiny_dataset):
     result = run("stats", tiny_dataset, "--sample", -1)  # it dropped the class statistics silently
     assert result.exit_code == 2 and "--sample must be at least 0" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_stats_and_bench_loader_refuse_what_is_not_a_dataset(tiny_dataset, tmp_path):
+    result = run("stats", tmp_path / "nope")
+    assert result.exit_code == 2 and "no such dataset" in result.output
+    result = run("bench-loader", tiny_dataset, "--batches", 1, "--no-progress")
+    assert result.exit_code == 2 and "expected a pairs dataset" in result.output

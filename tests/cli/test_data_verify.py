@@ -1,6 +1,7 @@
 """nrc-data verify as a user runs it: a good dataset passes, damage is named by file and problem,
 the manifest's figures are checked against the data; frame and pair datasets."""
 
+import json
 import shutil
 
 import pytest
@@ -79,3 +80,39 @@ def test_verify_checks_the_manifest_figures_against_the_data_and_stats_prints_th
     result = run("stats", root, "--sample", 0)
     assert result.exit_code == 0, result.output
     assert "scenes 3  videos 6  frames 72" in result.output and "scene ranges [[0, 3]]" in result.output
+
+
+def test_verify_checks_pair_datasets(tiny_pairs, tmp_path):
+    result = run("verify", tiny_pairs, "--decode")
+    assert result.exit_code == 0 and "pairs" in result.output, result.output
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    tar = out / "val/pairs-000000.tar"
+    data = bytearray(tar.read_bytes())
+    data[700] ^= 0x20
+    tar.write_bytes(bytes(data))
+    result = run("verify", out)
+    assert result.exit_code == 1 and "val/pairs-000000.tar: sha256 differs" in result.output
+
+
+@pytest.mark.parametrize("path,value", [
+    (("counts", "train"), 99), (("counts", "pairs"), 45), (("counts", "after_covisibility_filter"), 99),
+    (("splits", "train"), [0, 1]), (("config", "window"), 2), (("config", "max_angle"), 1.0),
+    (("config", "min_covisibility"), 0.99), (("config", "fields"), ["rgb"]),
+])
+def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prints_the_data(tiny_pairs, tmp_path, path, value):
+    out = shutil.copytree(tiny_pairs, tmp_path / "p")
+    manifest = json.loads((out / "manifest.json").read_text())
+    truth = {name: manifest["counts"][name] for name in ("pairs", *manifest["splits"])}
+    node = manifest
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    result = run("verify", out)
+    assert result.exit_code == 1, result.output
+    assert f"{out / 'manifest.json'}: {'.'.join(path)}" in result.output
+    result = run("stats", out)
+    assert result.exit_code == 0, result.output
+    assert f"pairs {truth['pairs']} " in result.output
+    for name in manifest["splits"]:
+        assert f"{name:<6} {truth[name]:>9} pairs" in result.output
