@@ -1,4 +1,336 @@
-"""nrc-data ingest as a user runs it."""
+"""nrc-data ingest as a user runs it: transforms.json and RGB-D folder imports (round trips,
+conversions with known answers, bad input named by file and frame in one line), and ai2thor
+without AI2-THOR."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from cli.data import main
+from nrc_data.contract.codecs import decode_png16
+from nrc_data.contract.reader import read_field
+from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def records(root):
+    rows = pq.read_table(root / "frames.parquet").to_pylist()
+    return rows, [json.loads(read_field(root, r, "json")) for r in rows]
+
+
+def video_records(root, scene, video):
+    rows, recs = records(root)
+    return [r for r in recs if (r["scene"], r["video"]) == (scene, video)]
+
+
+def test_transforms_json_round_trip_preserves_poses(tiny_dataset, exported, tmp_path):
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    assert run("verify", tmp_path / "d", "--decode").exit_code == 0
+    original = video_records(tiny_dataset, 1, 0)
+    _, imported = records(tmp_path / "d")
+    assert len(imported) == len(original)
+    for a, b in zip(original, imported):
+        np.testing.assert_allclose(b["cam2world"], a["cam2world"], atol=1e-9)
+        np.testing.assert_allclose(b["K"], a["K"], atol=1e-9)
+    assert run("export", tmp_path / "d", "--format", "transforms-json", "--out", tmp_path / "tj2").exit_code == 0
+    first = json.loads((exported / "transforms.json").read_text())["frames"]
+    second = json.loads((tmp_path / "tj2/transforms.json").read_text())["frames"]
+    for a, b in zip(first, second):
+        np.testing.assert_allclose(b["transform_matrix"], a["transform_matrix"], atol=1e-5)
+
+
+def test_a_simulated_sequence_exported_and_reimported_reprojects(exported, tmp_path):
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, recs = records(tmp_path / "d")
+    agree = total = 0
+    for i in range(0, 9):
+        a, b = (rows[i], recs[i]), (rows[i + 2], recs[i + 2])
+        da = decode_png16(read_field(tmp_path / "d", a[0], "depth")) * 1e-3
+        db = decode_png16(read_field(tmp_path / "d", b[0], "depth")) * 1e-3
+        pts = backproject_depth(da, np.array(a[1]["K"]), np.array(a[1]["cam2world"])).reshape(-1, 3)
+        uv, z = project_points(pts, np.array(b[1]["K"]), np.array(b[1]["cam2world"]))
+        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        inside = (z > 0) & (u >= 0) & (v >= 0) & (u < 48) & (v < 48)
+        total += inside.sum()
+        agree += (np.abs(db[v[inside], u[inside]] - z[inside]) < 0.05 + 0.02 * z[inside]).sum()
+    assert total > 0 and agree / total > 0.85  # the rest: occlusions and edges
+
+
+def test_distorted_images_are_undistorted_to_the_same_intrinsics(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    doc["k1"], doc["k2"] = 0.1, 0.0
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, recs = records(tmp_path / "d")
+    assert recs[0]["K"] == [[doc["frames"][0]["fl_x"], 0.0, doc["frames"][0]["cx"]],
+                            [0.0, doc["frames"][0]["fl_y"], doc["frames"][0]["cy"]], [0.0, 0.0, 1.0]]
+    original = cv2.imread(str(exported / doc["frames"][0]["file_path"]))
+    again = cv2.imdecode(np.frombuffer(read_field(tmp_path / "d", rows[0], "rgb"), np.uint8), cv2.IMREAD_COLOR)
+    assert np.abs(original.astype(int) - again).mean() > 2  # the image was remapped
+
+
+def test_missing_images_fail_unless_skipped(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    (exported / doc["frames"][3]["file_path"]).unlink()
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "frame 3" in result.output and "image missing" in result.output
+    result = run("ingest", exported / "transforms.json", "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output
+    assert records(tmp_path / "e")[0].__len__() == len(doc["frames"]) - 1
+
+
+@pytest.mark.parametrize("damage,message", [
+    (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", (np.eye(4) * 2).tolist()), "not a rigid transform"),
+    (lambda doc, d: [cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8))]
+     + [(f.pop("w"), f.pop("h"), f.pop("depth_file_path")) for f in doc["frames"]], "pass --resize"),
+    (lambda doc, d: [f.pop("fl_x") for f in doc["frames"]], "no intrinsics"),
+    (lambda doc, d: [f.__setitem__("w", 80) for f in doc["frames"]], "the file says w 80"),
+    (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
+    (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
+    (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "intrinsics must be finite"),
+    (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", [[1e308, -1e308, 0, 0], [1e308, 1e308, 0, 0],
+                                                                      [0, 0, 1, 0], [0, 0, 0, 1]]), "not a rotation"),
+    (lambda doc, d: doc["frames"][2].__setitem__("file_path", 5), "file_path must be a path"),  # was a TypeError traceback
+    (lambda doc, d: doc["frames"][2].__setitem__("depth_file_path", ["a.png"]), "depth_file_path must be a path"),
+])
+def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, message):
+    doc = json.loads((exported / "transforms.json").read_text())
+    damage(doc, exported)
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and message in result.output and "frame" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def rgbd_folder(tiny_dataset, out):
+    """The first 6 tiny frames as a 7-Scenes style folder."""
+    out.mkdir()
+    rows, recs = records(tiny_dataset)
+    for i, (row, rec) in enumerate(zip(rows[:6], recs[:6])):
+        (out / f"frame-{i:06d}.color.jpg").write_bytes(read_field(tiny_dataset, row, "rgb"))
+        (out / f"frame-{i:06d}.depth.png").write_bytes(read_field(tiny_dataset, row, "depth"))
+        np.savetxt(out / f"frame-{i:06d}.pose.txt", np.array(rec["cam2world"]))
+    np.savetxt(out / "camera-intrinsics.txt", np.array(recs[0]["K"]))
+    return out, recs[:6]
+
+
+def test_rgbd_folder_imports_frames_in_index_order(tiny_dataset, tmp_path):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    _, imported = records(tmp_path / "d")
+    for a, b in zip(recs, imported):
+        np.testing.assert_allclose(b["cam2world"], a["cam2world"], atol=1e-9)
+    K = recs[0]["K"]
+    result = run("ingest", src, "--format", "rgbd-folder", "--fx", K[0][0], "--fy", K[1][1], "--cx", K[0][2],
+                 "--cy", K[1][2], "--out", tmp_path / "e", "--resize", "24x24")
+    assert result.exit_code == 0 and records(tmp_path / "e")[1][0]["K"][0][0] == pytest.approx(K[0][0] / 2)
+
+
+def test_bad_rgbd_folder_input(tiny_dataset, tmp_path):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    np.savetxt(src / "frame-000004.pose.txt", np.full((4, 4), -np.inf))  # ScanNet's lost tracking
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "s")
+    assert result.exit_code == 2 and "frame-000004" in result.output
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt",
+                 "--out", tmp_path / "s", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output and "5 frames" in result.output
+    (tmp_path / "bad.txt").write_text("1 2\n3")
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", tmp_path / "bad.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "bad.txt" in result.output
+    result = run("ingest", src, "--format", "rgbd-folder", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "--intrinsics" in result.output
+    (src / "frame-000002.pose.txt").unlink()
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "d")
+    assert result.exit_code == 2 and "frame-000002" in result.output and "pose.txt missing" in result.output
+
+
+def test_frames_without_depth_are_valid_and_shard_refuses_covisibility(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    for f in doc["frames"]:
+        f.pop("depth_file_path")
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    assert run("verify", tmp_path / "d").exit_code == 0
+    result = run("shard", tmp_path / "d", "--out", tmp_path / "p", "--min-covisibility", 0.5)
+    assert result.exit_code == 2 and "needs depth" in result.output
+
+
+def test_rgba_images_are_composited_on_white_and_an_empty_import_is_refused(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    path = exported / doc["frames"][0]["file_path"]
+    rgba = np.zeros((48, 48, 4), np.uint8)  # fully transparent
+    cv2.imwrite(str(path.with_suffix(".png")), rgba)
+    path.unlink()
+    doc["frames"][0]["file_path"] = doc["frames"][0]["file_path"].rsplit(".", 1)[0]  # NeRF-synthetic style
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    assert run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "d").exit_code == 0
+    rows, _ = records(tmp_path / "d")
+    first = cv2.imdecode(np.frombuffer(read_field(tmp_path / "d", rows[0], "rgb"), np.uint8), cv2.IMREAD_COLOR)
+    assert first.mean() > 250
+    for f in doc["frames"]:
+        f["file_path"] = "nowhere/" + f["file_path"]
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 2 and "no frame was imported" in result.output
+
+
+def ingest_tj(src, out, *args):
+    return run("ingest", src, "--format", "transforms-json", "--out", out, *args)
+
+
+def one_line(result):
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    return lines[0]
+
+
+def edit_doc(exported, edit):
+    doc = json.loads((exported / "transforms.json").read_text())
+    edit(doc)
+    (exported / "transforms.json").write_text(json.dumps(doc))
+    return doc
+
+
+@pytest.mark.parametrize("key,value", [("k1", float("nan")), ("p2", float("inf")), ("k3", float("-inf")),
+                                       ("cx", float("nan")), ("fl_y", float("inf"))])
+def test_non_finite_intrinsics_and_distortion_are_refused_naming_the_file(exported, tmp_path, key, value):
+    edit_doc(exported, lambda doc: doc["frames"][2].__setitem__(key, value))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 2" in line and key in line and "finite" in line
+
+
+@pytest.mark.parametrize("angle", [0.0, float("nan"), math.pi, -1.0])
+def test_a_camera_angle_outside_zero_to_pi_is_refused_not_a_traceback(exported, tmp_path, angle):
+    def edit(doc):
+        for f in doc["frames"]:
+            f.pop("fl_x"), f.pop("fl_y")
+        doc["camera_angle_x"] = angle
+    edit_doc(exported, edit)
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 0" in line and "camera_angle_x" in line
+
+
+@pytest.mark.parametrize("scale", [0, -1e-3, float("inf"), float("nan"), "mm", None])
+def test_a_depth_unit_scale_that_is_not_a_positive_number_is_refused(exported, tmp_path, scale):
+    edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", scale))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json" in line and "depth_unit_scale_factor" in line
+
+
+@pytest.mark.parametrize("scale", [1.0, 5e33, 1e300, 1e-7])  # metres for millimetres; past float32 (numpy warned); below 1 mm
+def test_a_depth_unit_scale_that_loses_most_depth_is_refused_naming_the_frame(exported, tmp_path, scale):
+    edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", scale))
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "transforms.json frame 0" in line and "depth values" in line and "Warning" not in line
+
+
+def test_depths_beyond_the_16_bit_range_are_dropped_counted_and_reported(exported, tmp_path):
+    doc = edit_doc(exported, lambda doc: doc.__setitem__("depth_unit_scale_factor", 2e-3))
+    path = exported / doc["frames"][0]["depth_file_path"]
+    mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    mm[:4, :5] = 40000  # 80 m at 2 mm a unit: past 65.535 m
+    cv2.imwrite(str(path), mm)
+    result = ingest_tj(exported, tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    assert "dropped 20 depth value(s)" in result.output and "in 1 frame(s)" in result.output
+    rows, _ = records(tmp_path / "d")
+    stored = decode_png16(read_field(tmp_path / "d", rows[0], "depth")).astype(np.int64)
+    expected = np.where(mm.astype(np.int64) * 2 > 65535, 0, mm.astype(np.int64) * 2)
+    np.testing.assert_array_equal(stored, expected)
+
+
+def test_frames_missing_their_depth_when_others_have_it_fail_unless_skipped(exported, tmp_path):
+    doc = edit_doc(exported, lambda doc: doc["frames"][5].pop("depth_file_path"))
+    (exported / doc["frames"][7]["depth_file_path"]).unlink()
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert "frame 5" in line and "depth" in line
+    result = ingest_tj(exported, tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 2" in result.output, result.output
+    assert len(records(tmp_path / "e")[0]) == len(doc["frames"]) - 2
+    assert run("verify", tmp_path / "e").exit_code == 0
+
+
+def ingest_rgbd(src, out, *args):
+    return run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", out, *args)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda K: K.__setitem__((0, 1), 0.5), "skew"),
+    (lambda K: K.__setitem__((2, 2), 2.0), "last row"),
+    (lambda K: K.__setitem__((2, 0), 0.1), "last row"),
+])
+def test_intrinsics_that_are_not_a_plain_pinhole_are_refused_naming_the_file(tiny_dataset, tmp_path, edit, message):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    K = np.array(recs[0]["K"])
+    edit(K)
+    np.savetxt(src / "camera-intrinsics.txt", K)
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert "camera-intrinsics.txt" in line and message in line
+
+
+def test_a_padded_4x4_intrinsics_file_must_be_padded_with_the_identity(tiny_dataset, tmp_path):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    padded = np.eye(4)
+    padded[:3, :3] = recs[0]["K"]
+    np.savetxt(src / "camera-intrinsics.txt", padded)  # ScanNet's intrinsic_color.txt
+    assert ingest_rgbd(src, tmp_path / "d").exit_code == 0
+    rows, imported = records(tmp_path / "d")
+    assert imported[0]["K"] == recs[0]["K"] and rows[0]["fx"] == recs[0]["K"][0][0]
+    padded[0, 3] = 5.0
+    np.savetxt(src / "camera-intrinsics.txt", padded)
+    line = one_line(ingest_rgbd(src, tmp_path / "e"))
+    assert "camera-intrinsics.txt" in line and "4x4" in line
+
+
+@pytest.mark.parametrize("remove,message", [("frame-000003.color.jpg", "color"), ("frame-000002.depth.png", "depth.png")])
+def test_a_frame_missing_its_colour_image_or_depth_fails_unless_skipped(tiny_dataset, tmp_path, remove, message):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    (src / remove).unlink()
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert remove.split(".")[0] in line and message in line
+    result = ingest_rgbd(src, tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 1" in result.output and "5 frames" in result.output, result.output
+
+
+def test_slam_poses_a_little_off_orthonormal_are_orthonormalised_and_reported(tiny_dataset, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    rng = np.random.default_rng(0)
+    bent = []
+    for i, rec in enumerate(recs):  # KinectFusion-style: perturbed by ~1e-4, written with 7 digits
+        pose = np.array(rec["cam2world"])
+        A = rng.normal(0, 1e-4, (3, 3))
+        pose[:3, :3] = pose[:3, :3] @ (np.eye(3) + (A + A.T) / 2)
+        np.savetxt(src / f"frame-{i:06d}.pose.txt", pose, fmt="%.7g")
+        bent.append(np.loadtxt(src / f"frame-{i:06d}.pose.txt"))
+    deviations = [np.abs(p[:3, :3].T @ p[:3, :3] - np.eye(3)).max() for p in bent]
+    assert 1e-4 < max(deviations) < 1e-3  # refused as "not a rigid transform" before
+    result = ingest_rgbd(src, tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    worst = int(np.argmax(deviations))
+    assert "orthonormalised 6 pose(s)" in result.output
+    assert f"largest deviation of R^T R from identity {max(deviations):.1e} ({src} frame-{worst:06d})" in result.output
+    _, imported = records(tmp_path / "d")
+    for pose, rec in zip(bent, imported):
+        stored = np.array(rec["cam2world"])
+        check_rigid(stored, tol=1e-12)
+        np.testing.assert_allclose(stored[:3, :3], Rotation.from_matrix(pose[:3, :3]).as_matrix(), atol=1e-12)
+        np.testing.assert_array_equal(stored[:3, 3], pose[:3, 3])
+    pose = bent[4].copy()
+    pose[:3, :3] *= 1.02  # a scale, not a rotation
+    np.savetxt(src / "frame-000004.pose.txt", pose)
+    line = one_line(ingest_rgbd(src, tmp_path / "e"))
+    assert "frame-000004" in line and "not a rotation" in line
 
 
 def test_ingest_ai2thor_without_ai2thor_says_what_to_install(tmp_path):

@@ -6,10 +6,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from nrc_data.run.lock import output_lock
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("script, args", [("loader.py", ["--rounds", "0"]), ("loader.py", ["--batches", "-1"]),
