@@ -1,0 +1,65 @@
+"""A manifest's figures against its index (contract/manifest_check.py): gathered a row group at a
+time as from the whole index, and each edited figure reported in one line naming manifest.json
+and the field."""
+
+import json
+
+import pyarrow.parquet as pq
+import pytest
+
+from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
+
+
+def manifest_and_figures(root):
+    """The dataset's manifest and its index's figures, fed one row group at a time as verify does."""
+    manifest = json.loads((root / "manifest.json").read_text())
+    figures = IndexFigures(manifest)
+    index = pq.ParquetFile(root / manifest["index"]["path"])
+    for group in range(index.num_row_groups):
+        figures.add(index.read_row_group(group))
+    return manifest, figures
+
+
+def test_the_figures_of_a_frame_index_are_its_rows_counted(tiny_dataset):
+    manifest, figures = manifest_and_figures(tiny_dataset)
+    rows = pq.read_table(tiny_dataset / "frames.parquet").to_pylist()
+    assert pq.ParquetFile(tiny_dataset / "frames.parquet").num_row_groups == 3  # so it was fed in parts
+    assert figures.figures() == {"counts": {"scenes": len({r["scene"] for r in rows}),
+                                            "videos": len({(r["scene"], r["video"]) for r in rows}), "frames": len(rows)},
+                                 "scene_ranges": [[0, 3]]}
+    whole = IndexFigures(manifest).add(pq.read_table(tiny_dataset / "frames.parquet"))
+    assert whole.figures() == figures.figures() and whole.videos == figures.videos
+    assert manifest_problems(manifest, figures, "DATA/manifest.json") == []
+
+
+@pytest.mark.parametrize("name,value,says", [
+    ("videos", 11, "counts.videos is 11 but the index holds 6"),
+    ("scenes", 2, "counts.scenes is 2 but the index holds 3"),
+])
+def test_an_edited_frame_count_is_reported_naming_manifest_json_and_the_field(tiny_dataset, name, value, says):
+    manifest, figures = manifest_and_figures(tiny_dataset)
+    manifest["counts"][name] = value
+    where = str(tiny_dataset / "manifest.json")
+    assert manifest_problems(manifest, figures, where) == [f"{where}: {says}"]
+
+
+def test_an_edited_pair_count_is_reported_naming_manifest_json_and_the_split(tiny_pairs):
+    manifest, figures = manifest_and_figures(tiny_pairs)
+    where = str(tiny_pairs / "manifest.json")
+    assert manifest_problems(manifest, figures, where) == []
+    train = pq.read_table(tiny_pairs / "pairs.parquet").column("split").to_pylist().count("train")
+    assert train > 0 and figures.figures()["train"] == train
+    manifest["counts"]["train"] = train + 1
+    assert manifest_problems(manifest, figures, where) == [
+        f"{where}: counts.train is {train + 1} but the index holds {train} train pairs"]
+
+
+def test_an_edited_setting_is_reported_with_the_pair_that_contradicts_it(tiny_pairs):
+    manifest, figures = manifest_and_figures(tiny_pairs)
+    rows = pq.read_table(tiny_pairs / "pairs.parquet").to_pylist()
+    widest = max(rows, key=lambda r: abs(r["src_t"] - r["tgt_t"]))
+    gap = abs(widest["src_t"] - widest["tgt_t"])
+    manifest["config"]["window"] = gap  # pairs must lie less than a window apart
+    where = str(tiny_pairs / "manifest.json")
+    assert manifest_problems(manifest, figures, where) == [  # the first of the widest pairs
+        f"{where}: config.window is {gap} but pair {widest['key']} is {gap} frames apart"]
