@@ -3,6 +3,7 @@ rays that agree with the target camera, corrupt samples skipped, counted and nam
 field or a pair of another size a clear error."""
 
 import json
+import re
 import warnings
 import zlib
 
@@ -12,6 +13,7 @@ import pytest
 from conftest import all_records, first_shard_samples, write_pair_shard, zero_tail
 
 from nrc_data.loading import make_loader
+from nrc_data.loading.decode import CorruptSample, MixedSizes, add_rays, decode_pair
 from nrc_data.run.errors import DatasetError
 
 
@@ -126,3 +128,65 @@ def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
         path = write_pair_shard(tmp_path / "mixed.tar", samples, change)
         with pytest.raises(DatasetError, match=f"sample {odd}: {says}, in the batch's first sample {first}"):
             next(iter(make_loader(path, batch_size=2, num_workers=0, shuffle=False, epoch_pairs=4)))
+
+
+def opencv(data):
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def test_decode_pair_gives_the_stored_images_maps_and_cameras_into_a_row_or_not(tiny_pairs):
+    sample = first_shard_samples(tiny_pairs)[1]
+    record = json.loads(sample["json"])
+    pair = decode_pair(sample)
+    assert set(pair) == {"__key__", "__url__", "src", "tgt", "src_depth", "tgt_depth", "src_inst", "tgt_inst",
+                         "K_src", "K_tgt", "src_cam2world", "tgt_cam2world"}
+    assert (pair["__key__"], pair["__url__"]) == (sample["__key__"], sample["__url__"])
+    for side in ("src", "tgt"):
+        reference = opencv(sample[f"{side}.jpg"])[..., ::-1].astype(int)  # OpenCV decodes to BGR
+        assert pair[side].dtype == np.uint8 and pair[side].shape == (48, 48, 3)
+        assert np.abs(pair[side].astype(int) - reference).max() <= 2  # simplejpeg and OpenCV's libjpeg may round apart
+        for name in (f"{side}_depth", f"{side}_inst"):
+            assert pair[name].dtype == np.uint16
+            np.testing.assert_array_equal(pair[name], opencv(sample[f"{name}.png"]))
+        for name in (f"K_{side}", f"{side}_cam2world"):
+            assert pair[name].dtype == np.float32
+            np.testing.assert_array_equal(pair[name], np.array(record[name], np.float32))
+    row = {name: np.full_like(pair[name], 7) for name in ("src", "tgt", "src_depth", "tgt_depth", "K_src")}
+    into = decode_pair(sample, maps=("depth",), out=row)
+    assert "src_inst" not in into and "tgt_inst" not in into  # maps not asked for are not decoded
+    assert np.shares_memory(into["src"], row["src"]) and np.shares_memory(into["tgt_depth"], row["tgt_depth"])
+    for name in row:
+        np.testing.assert_array_equal(row[name], pair[name])
+
+
+def test_rays_start_at_the_target_camera_through_distinct_pixel_centres_with_their_colour_and_depth(tiny_pairs):
+    sample = first_shard_samples(tiny_pairs)[0]
+    pair = decode_pair(sample)
+    add_rays(pair, 64, np.random.default_rng(0))
+    u, v = pair["rays_uv"].T
+    assert pair["rays_uv"].dtype == np.int64 and len(set(zip(u.tolist(), v.tolist()))) == 64
+    assert u.min() >= 0 and v.min() >= 0 and u.max() < 48 and v.max() < 48
+    K, T = pair["K_tgt"].astype(np.float64), pair["tgt_cam2world"].astype(np.float64)
+    through = (np.linalg.inv(K) @ np.stack([u + 0.5, v + 0.5, np.ones(64)])).T @ T[:3, :3].T
+    for name in ("rays_o", "rays_d", "rays_rgb", "rays_depth"):
+        assert pair[name].dtype == np.float32, name
+    np.testing.assert_allclose(pair["rays_o"], np.tile(T[:3, 3], (64, 1)), atol=1e-6)
+    np.testing.assert_allclose(pair["rays_d"], through / np.linalg.norm(through, axis=1, keepdims=True), atol=1e-6)
+    np.testing.assert_allclose(pair["rays_rgb"], pair["tgt"][v, u] / 255.0, rtol=1e-6)
+    np.testing.assert_allclose(pair["rays_depth"], pair["tgt_depth"][v, u] * 0.001, rtol=1e-6)
+    with pytest.raises(ValueError, match="2305 rays per pair is more than its target image's 48 x 48 = 2304 pixels"):
+        add_rays(decode_pair(sample), 2305, np.random.default_rng(0))
+
+
+def test_undecodable_bytes_a_missing_field_and_an_image_of_another_size_are_told_apart(tiny_pairs):
+    sample = first_shard_samples(tiny_pairs)[0]
+    where = f"{sample['__url__']}: sample {sample['__key__']}"
+    with pytest.raises(CorruptSample, match=f"^{re.escape(where)}: "):
+        decode_pair({**sample, "tgt.jpg": zero_tail(sample["tgt.jpg"])})
+    with pytest.raises(CorruptSample, match=f"^{re.escape(where)}: "):
+        decode_pair({**sample, "json": b"{"})
+    with pytest.raises(DatasetError, match=f"^{re.escape(where)} lacks its tgt field$"):
+        decode_pair({k: v for k, v in sample.items() if k != "tgt.jpg"})
+    with pytest.raises(MixedSizes) as e:
+        decode_pair(sample, out={"src": np.empty((24, 24, 3), np.uint8)})
+    assert (e.value.name, e.value.found) == ("src", "(48, 48, 3) uint8")

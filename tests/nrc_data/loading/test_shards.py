@@ -2,6 +2,7 @@
 dataset's split, braces, globs, lists and URLs; counts from a checked manifest or tar headers."""
 
 import json
+import re
 import shutil
 import warnings
 
@@ -10,7 +11,7 @@ import webdataset as wds
 from conftest import first_shard_samples, write_layout
 
 from nrc_data.loading import make_loader
-from nrc_data.loading.shards import resolve_shards
+from nrc_data.loading.shards import count_pairs, resolve_shards
 from nrc_data.run.errors import DatasetError
 
 
@@ -64,3 +65,22 @@ def test_plain_tars_are_counted_from_their_headers(tiny_pairs, tmp_path):
         warnings.simplefilter("ignore")
         keys = [k for b in loader for k in b["__key__"]]
     assert keys == [s["__key__"] for s in samples[:2]] and len(loader) == 2
+
+
+def test_count_pairs_counts_local_tars_from_their_headers_and_keeps_what_is_known(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    shards = write_layout(tmp_path, samples, [3, 0, 7])
+    urls, counts = resolve_shards(shards)
+    assert urls == shards and counts == [None, None, None]  # outside any pair dataset: unknown
+    remote = f"pipe:cat {shards[0]}"
+    assert count_pairs([*urls, remote], [*counts, None]) == [3, 0, 7, None]  # a remote shard stays unknown
+    assert count_pairs(urls, [5, None, 1]) == [5, 0, 1]  # a count the manifest gave is kept
+    in_dataset, from_manifest = resolve_shards(tiny_pairs, "val")  # a pair dataset's: what its headers count
+    assert from_manifest == count_pairs(in_dataset, [None] * len(in_dataset)) and sum(from_manifest) > 0
+
+
+def test_what_is_not_a_shard_or_a_pair_dataset_is_named(tiny_dataset, tmp_path):
+    with pytest.raises(DatasetError, match=f"^{re.escape(str(tmp_path / 'nope.tar'))}: no such shard or pair dataset directory$"):
+        resolve_shards(tmp_path / "nope.tar")
+    with pytest.raises(DatasetError, match="a frames dataset, expected a pairs dataset"):
+        resolve_shards(tiny_dataset)

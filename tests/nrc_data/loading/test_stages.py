@@ -1,14 +1,19 @@
-"""The loader's reading stages (loading/stages.py): URLs webdataset opens stream, and a resampled
-stream of shards none of which can deliver a pair ends in an error."""
+"""The loader's reading stages (loading/stages.py): shards resampled with replacement, a block of
+pairs read from the shards it lies in only, a damaged shard read up to the damage, URLs
+webdataset opens streamed, and a resampled stream of shards none of which can deliver a pair
+ending in an error."""
 
+import itertools
+import random
 import signal
 import warnings
 
 import pytest
-from conftest import first_shard_samples, write_pair_shard, zero_tail
+from conftest import first_shard_samples, write_layout, write_pair_shard, zero_tail
 
 from nrc_data.loading import make_loader
 from nrc_data.loading.shards import resolve_shards
+from nrc_data.loading.stages import NothingDecodes, read_block, read_samples, resampled_shards
 from nrc_data.run.errors import DatasetError
 
 
@@ -47,3 +52,58 @@ def test_shuffled_shards_none_of_whose_samples_decodes_end_in_an_error_not_an_en
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
     assert keys == [samples[-1]["__key__"]] * 8
+
+
+def test_resampled_shards_draw_every_shard_with_replacement_and_repeat_with_the_generator():
+    urls = ["a.tar", "b.tar", "c.tar"]
+    drawn = list(itertools.islice(resampled_shards(urls, random.Random(5)), 300))
+    assert set(drawn) == set(urls) and all(80 < drawn.count(u) < 120 for u in urls)
+    assert drawn == list(itertools.islice(resampled_shards(urls, random.Random(5)), 300))
+    assert drawn != list(itertools.islice(resampled_shards(urls, random.Random(6)), 300))
+
+
+def test_a_block_reads_its_pairs_in_order_from_the_shards_it_lies_in_only(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    keys = [s["__key__"] for s in samples]
+    shards = write_layout(tmp_path, samples, [4, 0, 3, 3])
+    counts = [4, 0, 3, 3]
+    for start, stop in ((0, 10), (2, 5), (4, 7), (6, 10), (3, 3)):
+        assert [s["__key__"] for s in read_block(shards, counts, start, stop)] == keys[start:stop]
+        assert [s["__key__"] for s in read_block(shards, None, start, stop)] == keys[start:stop]
+    gone = [str(tmp_path / "gone.tar"), *shards[1:]]  # the first shard is not needed for pairs 4..9
+    assert [s["__key__"] for s in read_block(gone, counts, 4, 10)] == keys[4:10]
+    with pytest.raises(DatasetError, match="gone.tar: cannot read shard"):
+        list(read_block(gone, None, 4, 10))  # without counts every shard is read from the first
+
+
+def test_a_damaged_shard_is_read_up_to_its_damage_with_a_warning_and_the_watch_told(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    path = write_pair_shard(tmp_path / "damaged.tar", samples[:6])
+    data = bytearray(open(path, "rb").read())
+    key = samples[3]["__key__"].encode()
+    first_header = next(i for i in range(0, len(data), 512) if data[i:i + len(key) + 1] == key + b".")
+    data[first_header + 148] ^= 0x01  # the fourth sample's first header checksum
+    open(path, "wb").write(bytes(data))
+    watch = NothingDecodes([path])
+    with pytest.warns(UserWarning, match="damaged.tar.*skipping the rest of the shard"):
+        read = list(read_samples([path], watch))
+    assert [s["__key__"] for s in read] == [s["__key__"] for s in samples[:2]]  # the third may lack members
+    assert all(s["__url__"] == path for s in read) and read[1]["json"] == samples[1]["json"]
+    assert watch.samples == {path: 2}
+
+
+def test_the_watch_ends_a_stream_once_every_shard_is_known_to_deliver_nothing():
+    watch = NothingDecodes(["a.tar", "b.tar"])
+    watch.read("a.tar", 0)  # empty
+    for _ in range(2):  # the same corrupt sample read twice counts once
+        watch.skipped({"__url__": "b.tar", "__key__": "p1"})
+        watch.read("b.tar", 2)
+    assert watch.dead == {"a.tar"}
+    with pytest.raises(DatasetError) as e:
+        watch.skipped({"__url__": "b.tar", "__key__": "p2"})  # now every sample of b.tar is corrupt
+    assert watch.dead == {"a.tar", "b.tar"} and str(e.value) == ("no sample in any of the 2 shards decodes; each is empty, damaged or holds only corrupt "
+                            "samples: a.tar, b.tar")
+    alive = NothingDecodes(["a.tar"])
+    alive.good()  # a pair decoded: watching ends
+    alive.read("a.tar", 0)
+    assert alive.dead == set()
