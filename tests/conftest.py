@@ -74,6 +74,8 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
     of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
     with known answers."""
+    import numpy as np
+
     from nrc_data.contract.records import Frame, frame_record
     from nrc_data.contract.writer import FrameStore
     from nrc_data.geometry.camera import intrinsics_from_fov
