@@ -35,7 +35,7 @@ def test_the_figures_of_a_frame_index_are_its_rows_counted(tiny_dataset):
 @pytest.mark.parametrize("name,value,says", [
     ("videos", 11, "counts.videos is 11 but the index holds 6"),
     ("scenes", 2, "counts.scenes is 2 but the index holds 3"),
-])
+], ids=["videos", "scenes"])
 def test_an_edited_frame_count_is_reported_naming_manifest_json_and_the_field(tiny_dataset, name, value, says):
     manifest, figures = manifest_and_figures(tiny_dataset)
     manifest["counts"][name] = value
