@@ -190,7 +190,8 @@ def first_shard_samples(pairs_root):
 def write_layout(tmp_path, samples, sizes):
     """Consecutive runs of ``samples`` as shards of ``sizes`` (plain tars, no manifest)."""
     bounds = np.cumsum([0, *sizes])
-    return [write_pair_shard(tmp_path / f"part-{i}.tar", samples[a:b]) for i, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+    return [write_pair_shard(tmp_path / f"part-{i}.tar", samples[a:b])
+            for i, (a, b) in enumerate(zip(bounds, bounds[1:]))]
 
 
 def zero_tail(data):  # a JPEG that no longer decodes

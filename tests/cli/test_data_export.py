@@ -8,6 +8,7 @@ from click.testing import CliRunner
 
 from cli.data import main
 
+
 def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 

@@ -16,6 +16,7 @@ from nrc_data.contract.codecs import decode_png16
 from nrc_data.contract.reader import read_field
 from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
 
+
 def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 

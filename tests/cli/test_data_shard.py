@@ -14,6 +14,7 @@ from conftest import (SHARD_ARGS, refused_while_another_runs, resign_shard, star
 from cli.data import main
 from nrc_data.geometry.camera import pose_from_heading
 
+
 def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 

@@ -24,9 +24,9 @@ def test_the_figures_of_a_frame_index_are_its_rows_counted(tiny_dataset):
     manifest, figures = manifest_and_figures(tiny_dataset)
     rows = pq.read_table(tiny_dataset / "frames.parquet").to_pylist()
     assert pq.ParquetFile(tiny_dataset / "frames.parquet").num_row_groups == 3  # so it was fed in parts
-    assert figures.figures() == {"counts": {"scenes": len({r["scene"] for r in rows}),
-                                            "videos": len({(r["scene"], r["video"]) for r in rows}), "frames": len(rows)},
-                                 "scene_ranges": [[0, 3]]}
+    counts = {"scenes": len({r["scene"] for r in rows}), "videos": len({(r["scene"], r["video"]) for r in rows}),
+              "frames": len(rows)}
+    assert figures.figures() == {"counts": counts, "scene_ranges": [[0, 3]]}
     whole = IndexFigures(manifest).add(pq.read_table(tiny_dataset / "frames.parquet"))
     assert whole.figures() == figures.figures() and whole.videos == figures.videos
     assert manifest_problems(manifest, figures, "DATA/manifest.json") == []

@@ -38,7 +38,8 @@ def test_frame_decodes_what_the_frame_shards_hold(tiny_dataset):
             assert frame.depth.dtype == np.float64
             np.testing.assert_array_equal(frame.depth, depth_mm.astype(np.float64) * frame.record["depth_scale"])
             np.testing.assert_array_equal(frame.inst, opencv(tiny_dataset, row, "inst"))
-            assert reader.read(row, "depth") == stored(tiny_dataset, row, "depth") == read_field(tiny_dataset, row, "depth")
+            depth_bytes = stored(tiny_dataset, row, "depth")
+            assert reader.read(row, "depth") == depth_bytes == read_field(tiny_dataset, row, "depth")
         only = reader.frame(rows[0], fields=("rgb",), depth_dtype=np.float32)
         assert only.depth is None and only.inst is None and only.rgb.shape == (48, 48, 3)
         assert reader.frame(rows[0], depth_dtype=np.float32).depth.dtype == np.float32

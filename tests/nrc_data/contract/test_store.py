@@ -56,7 +56,8 @@ def test_a_shard_whose_flush_fails_is_not_completed(tmp_path, monkeypatch, faili
 def frame_samples(scene: int, n: int):
     """The records of ``n`` frames of ``scene`` and their samples (a made-up rgb.jpg and the record)."""
     records = [frame_record(scene, 0, t, "MoveAhead", np.eye(3), np.eye(4), 4, 3) for t in range(n)]
-    samples = [(f"s{scene:06d}_v00_t{t:04d}", [("rgb.jpg", bytes([scene, t]) * (300 + t)), ("json", json.dumps(r).encode())])
+    samples = [(f"s{scene:06d}_v00_t{t:04d}", [("rgb.jpg", bytes([scene, t]) * (300 + t)),
+                                               ("json", json.dumps(r).encode())])
                for t, r in enumerate(records)]
     return records, samples
 
@@ -97,7 +98,8 @@ def test_a_shard_lands_after_its_part_and_both_say_what_the_shard_holds(tmp_path
     for row, (key, members) in zip(table.to_pylist(), samples):  # the index rows point at the members' bytes
         assert row["key"] == key and row["rgb_name"] == "rgb.jpg" and row["depth_offset"] is None
         for column, member in (("rgb", "rgb.jpg"), ("json", "json")):
-            assert data[row[f"{column}_offset"]:row[f"{column}_offset"] + row[f"{column}_size"]] == dict(members)[member]
+            offset, size = row[f"{column}_offset"], row[f"{column}_size"]
+            assert data[offset:offset + size] == dict(members)[member]
 
 
 @pytest.mark.parametrize("where", ["samples", "index"])

@@ -80,7 +80,8 @@ def test_count_pairs_counts_local_tars_from_their_headers_and_keeps_what_is_know
 
 
 def test_what_is_not_a_shard_or_a_pair_dataset_is_named(tiny_dataset, tmp_path):
-    with pytest.raises(DatasetError, match=f"^{re.escape(str(tmp_path / 'nope.tar'))}: no such shard or pair dataset directory$"):
+    missing = re.escape(str(tmp_path / "nope.tar"))
+    with pytest.raises(DatasetError, match=f"^{missing}: no such shard or pair dataset directory$"):
         resolve_shards(tmp_path / "nope.tar")
     with pytest.raises(DatasetError, match="a frames dataset, expected a pairs dataset"):
         resolve_shards(tiny_dataset)

@@ -101,7 +101,8 @@ def test_the_watch_ends_a_stream_once_every_shard_is_known_to_deliver_nothing():
     assert watch.dead == {"a.tar"}
     with pytest.raises(DatasetError) as e:
         watch.skipped({"__url__": "b.tar", "__key__": "p2"})  # now every sample of b.tar is corrupt
-    assert watch.dead == {"a.tar", "b.tar"} and str(e.value) == ("no sample in any of the 2 shards decodes; each is empty, damaged or holds only corrupt "
+    assert watch.dead == {"a.tar", "b.tar"}
+    assert str(e.value) == ("no sample in any of the 2 shards decodes; each is empty, damaged or holds only corrupt "
                             "samples: a.tar, b.tar")
     alive = NothingDecodes(["a.tar"])
     alive.good()  # a pair decoded: watching ends

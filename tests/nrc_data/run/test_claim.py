@@ -63,14 +63,16 @@ def test_a_directory_holding_output_without_a_claim_is_refused(tmp_path):
     assert not (tmp_path / "claim.json").exists()
 
 
-def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_it_did_not_claim(tiny_dataset, tmp_path):
+def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_it_did_not_claim(tiny_dataset,
+                                                                                                  tmp_path):
     root = shutil.copytree(tiny_dataset, tmp_path / "d")
     generator = FrameStore(root).read_generator()
     FrameStore(root).claim(generator)  # the same: resumes
     with pytest.raises(DatasetError, match=r"holds a dataset made with other arguments \(differs in actions, seed\)"):
         FrameStore(root).claim({**generator, "actions": 5, "seed": 8})
     (root / "parts" / "generator.json").unlink()
-    with pytest.raises(DatasetError, match=f"^{re.escape(str(root))}: holds frames without generator.json; use another `out`$"):
+    unclaimed = f"^{re.escape(str(root))}: holds frames without generator.json; use another `out`$"
+    with pytest.raises(DatasetError, match=unclaimed):
         FrameStore(root).claim(generator)
 
 

@@ -12,6 +12,7 @@ from cli.data import main
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.geometry.camera import pose_from_heading
 
+
 def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 
