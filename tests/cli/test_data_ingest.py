@@ -1,4 +1,6 @@
-"""Importers and the exporter: round trips, conversions with known answers, bad input."""
+"""nrc-data ingest as a user runs it: transforms.json and RGB-D folder imports (round trips,
+conversions with known answers, bad input named by file and frame in one line), and ai2thor
+without AI2-THOR."""
 
 import json
 import math
@@ -13,8 +15,6 @@ from cli.data import main
 from nrc_data.contract.codecs import decode_png16
 from nrc_data.contract.reader import read_field
 from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
-from nrc_data.sources.imports import SourceFrame, resize_frame
-from nrc_data.sources.thor import thor_cam2world, thor_intrinsics
 
 
 def run(*args):
@@ -24,13 +24,6 @@ def run(*args):
 def records(root):
     rows = pq.read_table(root / "frames.parquet").to_pylist()
     return rows, [json.loads(read_field(root, r, "json")) for r in rows]
-
-
-@pytest.fixture
-def exported(tiny_dataset, tmp_path):
-    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "tj", "--scene", 1, "--video", 0)
-    assert result.exit_code == 0, result.output
-    return tmp_path / "tj"
 
 
 def video_records(root, scene, video):
@@ -70,34 +63,6 @@ def test_a_simulated_sequence_exported_and_reimported_reprojects(exported, tmp_p
         total += inside.sum()
         agree += (np.abs(db[v[inside], u[inside]] - z[inside]) < 0.05 + 0.02 * z[inside]).sum()
     assert total > 0 and agree / total > 0.85  # the rest: occlusions and edges
-
-
-def test_export_needs_a_video_when_there_are_several(tiny_dataset, tmp_path):
-    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "x")
-    assert result.exit_code == 2 and "pick one with --scene and --video" in result.output
-
-
-def test_thor_conversion_on_known_answers():
-    pose = thor_cam2world({"x": 1.0, "y": 0.9, "z": 2.0}, 90.0, 0.0)  # turned to THOR's +x
-    check_rigid(pose)
-    assert pose[:3, 2] == pytest.approx([1, 0, 0])  # looks along +x
-    assert pose[:3, 1] == pytest.approx([0, -1, 0])  # camera down is world down
-    assert pose[:3, 3] == pytest.approx([1.0, 0.9, -2.0])  # world z flipped
-    down = thor_cam2world({"x": 0.0, "y": 1.5, "z": 0.0}, 0.0, 30.0)  # looking down 30 degrees
-    check_rigid(down)
-    assert np.linalg.det(down[:3, :3]) == pytest.approx(1.0)
-    assert down[:3, 2] == pytest.approx([0, -0.5, -np.cos(np.radians(30))])
-    K = thor_intrinsics(60.0, 256, 128)
-    assert K[0, 0] == K[1, 1] == pytest.approx(64 / np.tan(np.radians(30))) and K[0, 2] == 128 and K[1, 2] == 64
-
-
-def test_resize_scales_intrinsics_per_axis_and_keeps_depth_values():
-    K = np.array([[100.0, 0, 64], [0, 90.0, 48], [0, 0, 1]])
-    depth = np.random.default_rng(0).integers(1, 5, (96, 128)).astype(np.float32)
-    out = resize_frame(SourceFrame("f", np.zeros((96, 128, 3), np.uint8), depth, K, np.eye(4)), (64, 24))
-    assert out.rgb.shape == (24, 64, 3) and out.depth.shape == (24, 64)
-    np.testing.assert_allclose(out.K, [[50.0, 0, 32], [0, 22.5, 12], [0, 0, 1]])
-    assert set(np.unique(out.depth)) <= set(np.unique(depth))  # nearest: no blended depths
 
 
 def test_distorted_images_are_undistorted_to_the_same_intrinsics(exported, tmp_path):
@@ -369,32 +334,13 @@ def test_slam_poses_a_little_off_orthonormal_are_orthonormalised_and_reported(ti
     assert "frame-000004" in line and "not a rotation" in line
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--scene", 9, "--video", 0], "no scene 9; it holds scenes [[0, 3]]"),
-    (["--scene", 1, "--video", 7], "scene 1 has no video 7; its videos are [0, 1]"),
-    (["--scene", 1], "scene 1 has videos [0, 1]: pick one with --video"),
-    (["--video", 1], "pick a scene with --scene"),
-])
-def test_export_of_a_video_that_does_not_exist_lists_what_does(tiny_dataset, tmp_path, args, message):
-    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "x", *args)
-    lines = result.output.strip().splitlines()
-    assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
+def test_ingest_ai2thor_without_ai2thor_says_what_to_install(tmp_path):
+    try:
+        import ai2thor  # noqa: F401
+    except ImportError:
+        from click.testing import CliRunner
 
+        from cli.data import main
 
-def test_export_into_an_older_export_replaces_it_whole(tiny_dataset, exported, tmp_path):
-    before = sorted(p.name for p in (exported / "images").iterdir())
-    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", exported, "--scene", 2, "--video", 1)
-    assert result.exit_code == 0, result.output
-    doc = json.loads((exported / "transforms.json").read_text())
-    images = sorted(p.name for p in (exported / "images").iterdir())
-    assert images == sorted(f["file_path"].split("/")[1] for f in doc["frames"]) and not set(images) & set(before)
-    assert sorted(p.name for p in (exported / "depth").iterdir()) == sorted(f["depth_file_path"].split("/")[1] for f in doc["frames"])
-
-
-def test_export_refuses_a_folder_that_holds_something_else(tiny_dataset, tmp_path):
-    (tmp_path / "mine").mkdir()
-    (tmp_path / "mine" / "notes.txt").write_text("keep me")
-    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", tmp_path / "mine", "--scene", 0, "--video", 0)
-    lines = result.output.strip().splitlines()
-    assert result.exit_code == 2 and len(lines) == 1 and "not an export" in lines[0], result.output
-    assert sorted(p.name for p in (tmp_path / "mine").iterdir() if p.name != ".nrc.lock") == ["notes.txt"]
+        result = CliRunner().invoke(main, ["ingest", "FloorPlan1", "--format", "ai2thor", "--out", str(tmp_path / "d")])
+        assert result.exit_code == 2 and "pip install 'nrc[thor]'" in result.output
