@@ -1,4 +1,4 @@
-"""The global colour k-means baseline (nrc_model/eval/baselines.py; its tests move with that module)."""
+"""The global colour k-means baseline (nrc_model/eval/baselines.py)."""
 
 import numpy as np
 

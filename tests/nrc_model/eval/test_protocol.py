@@ -1,5 +1,4 @@
-"""Evaluation protocols on a hand-made frame with known answers (nrc_model/eval/protocol.py; its
-tests move with that module)."""
+"""Evaluation protocols on a hand-made frame with known answers (nrc_model/eval/protocol.py)."""
 
 import numpy as np
 import pytest
