@@ -50,8 +50,10 @@ class FrameReader:
         decoded (None where it has none, or was not asked for); depth in metres as
         ``depth_dtype``. DatasetError naming the shard and frame if a field does not decode."""
         record = self._decoded(row, RECORD, "frame", json.loads)
-        return self._frame(row, "frame", {name: name for name in fields}, record, row["key"],
-                           lambda: record["depth_scale"], depth_dtype)
+        scale = record.get("depth_scale") if isinstance(record, dict) else None
+        if DEPTH.name in fields and row[f"{DEPTH.name}_offset"] is not None and not isinstance(scale, (int, float)):
+            raise DatasetError(f"{self.root / row['shard']}: frame {row['key']}: bad {RECORD} field (no depth_scale)")
+        return self._frame(row, "frame", {name: name for name in fields}, record, row["key"], scale, depth_dtype)
 
     def pair(self, row: dict, fields: Sequence[str] = tuple(FIELDS),
              depth_dtype=np.float64) -> tuple[Frame, Frame, dict]:
@@ -64,16 +66,16 @@ class FrameReader:
                 side_record = {"scene": record["scene"], "video": record["video"], "t": record[f"{side}_t"],
                                "K": record[f"K_{side}"], "cam2world": record[f"{side}_cam2world"],
                                "depth_scale": DEPTH_SCALE}
+                key = record[f"{side}_key"]
             except (KeyError, TypeError) as e:
                 raise DatasetError(f"{self.root / row['shard']}: pair {row['key']}: bad {RECORD} field "
                                    f"(no {e})") from None
             columns = {name: FIELDS[name].in_pair(side) for name in fields}
-            frames.append(self._frame(row, "pair", columns, side_record, record[f"{side}_key"],
-                                      lambda: DEPTH_SCALE, depth_dtype))
+            frames.append(self._frame(row, "pair", columns, side_record, key, DEPTH_SCALE, depth_dtype))
         return frames[0], frames[1], record
 
     def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str,
-               depth_scale: Callable[[], float], depth_dtype) -> Frame:
+               depth_scale: float, depth_dtype) -> Frame:
         """A Frame of the fields ``columns`` maps (field name -> the row's column) to."""
         def decoded(field, decode):
             column = columns.get(field.name)
@@ -81,7 +83,7 @@ class FrameReader:
 
         rgb = decoded(RGB, decode_rgb)
         inst = decoded(INST, decode_png16)
-        depth = decoded(DEPTH, lambda data: decode_png16(data).astype(depth_dtype) * depth_scale())
+        depth = decoded(DEPTH, lambda data: decode_png16(data).astype(depth_dtype) * depth_scale)
         return Frame(rgb, depth, inst, record, key)
 
     def _decoded(self, row: dict, column: str, what: str, decode: Callable[[bytes], object]):

@@ -85,3 +85,32 @@ def test_a_damaged_field_is_a_dataset_error_naming_the_shard_and_the_key(tiny_da
     with FrameReader(pairs) as reader:
         with pytest.raises(DatasetError, match=f"^{re.escape(str(tar))}: truncated reading {row['src_size']} bytes"):
             reader.read(row, "src")
+
+
+def _rewrite_record(root, row, edit):
+    """Rewrite the json member of ``row``'s sample in place (same length, padded with spaces)."""
+    tar = root / row["shard"]
+    raw = bytearray(tar.read_bytes())
+    record = json.loads(bytes(raw[row["json_offset"]:row["json_offset"] + row["json_size"]]))
+    edit(record)
+    text = json.dumps(record, separators=(",", ":")).encode()
+    assert len(text) <= row["json_size"]
+    raw[row["json_offset"]:row["json_offset"] + row["json_size"]] = text.ljust(row["json_size"])
+    tar.write_bytes(bytes(raw))
+    return tar
+
+
+def test_a_record_missing_what_the_reader_needs_is_named_not_a_traceback(tiny_dataset, tiny_pairs, tmp_path):
+    pairs = shutil.copytree(tiny_pairs, tmp_path / "p")
+    row = pq.read_table(pairs / "pairs.parquet").to_pylist()[0]
+    tar = _rewrite_record(pairs, row, lambda r: r.pop("src_key"))
+    with FrameReader(pairs) as reader:
+        with pytest.raises(DatasetError, match=f"^{re.escape(str(tar))}: pair {row['key']}: bad json field .*src_key"):
+            reader.pair(row)
+    data = shutil.copytree(tiny_dataset, tmp_path / "d")
+    row = pq.read_table(data / "frames.parquet").to_pylist()[0]
+    tar = _rewrite_record(data, row, lambda r: r.pop("depth_scale"))
+    with FrameReader(data) as reader:
+        with pytest.raises(DatasetError, match=f"^{re.escape(str(tar))}: frame {row['key']}: bad json field .*depth_scale"):
+            reader.frame(row)
+        assert reader.frame(row, fields=("rgb",)).depth is None  # not asked for depth: its scale is not needed
