@@ -378,3 +378,19 @@ def ray_cluster() -> str:
             os.environ["PYTHONPATH"] = saved
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
+
+
+HAND_MADE_CLASSES = {"1": {"class_id": 1, "class_name": "Wall"}, "2": {"class_id": 2, "class_name": "Floor"},
+                     "3": {"class_id": 5, "class_name": "Sofa"}, "4": {"class_id": 4, "class_name": "Bed"}}
+
+
+def hand_made():
+    """A 4x8 frame with known answers: wall, floor, sofa and bed in vertical bands at depths
+    1, 2, 3, 4 m (instances 1..4, classes HAND_MADE_CLASSES)."""
+    import numpy as np
+
+    from nrc_data.contract.records import Frame
+
+    inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
+    depth = inst.astype(np.float32)
+    return Frame(np.zeros((4, 8, 3), np.uint8), depth, inst, {"instances": HAND_MADE_CLASSES}, "k")

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import hand_made
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
 from nrc_data.contract.records import Frame
@@ -123,17 +124,6 @@ def test_class_table_says_which_code_holds_each_class():
     assert [(c["code"], c["pixels"], c["majority_class_name"]) for c in codes_used] == [
         (5, 24, "Chair"), (0, 23, "Floor"), (6, 17, "DiningTable")]
     assert [c["purity"] for c in codes_used] == [23 / 24, 1.0, 16 / 17]
-
-
-HAND_MADE_CLASSES = {"1": {"class_id": 1, "class_name": "Wall"}, "2": {"class_id": 2, "class_name": "Floor"},
-                     "3": {"class_id": 5, "class_name": "Sofa"}, "4": {"class_id": 4, "class_name": "Bed"}}
-
-
-def hand_made():
-    """A 4x8 frame: wall, floor, sofa and bed in vertical bands at depths 1, 2, 3, 4 m."""
-    inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
-    depth = inst.astype(np.float32)
-    return Frame(np.zeros((4, 8, 3), np.uint8), depth, inst, {"instances": HAND_MADE_CLASSES}, "k")
 
 
 def test_scores_of_known_labelings():
