@@ -189,18 +189,10 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
         data = pos + BLOCK
         fields = None if extended else _plain_fields(buf, pos)
         if fields is None:
-            at = f"{where} at byte {pos}"
             try:
-                typeflag, name, size = _parse_fields(buf[pos:pos + BLOCK], at)
-                if typeflag in _EXTENDED and data + size <= end:  # about the next member
-                    extended.update(_pax_records(buf[data:data + size], at) if typeflag == b"x" else
-                                    {"path": _decode_name(buf[data:data + size].split(b"\0", 1)[0], at)})
-                elif typeflag not in _EXTENDED:
-                    name, size = extended.get("path", name), _pax_size(extended, size, at)
-                    extended = {}
-            except TarFormatError as e:  # a corrupt header says so before its fields do
-                block = buf[pos:pos + BLOCK]
-                error = _checksum_error(block, _header_sum(block), at) or e
+                typeflag, name, size = _full_header(buf, pos, extended, where)
+            except TarFormatError as e:
+                error = e
                 break
         else:
             typeflag, (name, size) = b"0", fields
@@ -230,6 +222,25 @@ def iter_samples_in(buf: bytes, where: str = "tar") -> Iterator[tuple[str, Membe
         yield sample
     if error is not None:
         raise error
+
+
+def _full_header(buf: bytes, pos: int, extended: dict[str, str], where: str) -> tuple[bytes, str, int]:
+    """(typeflag, name, size) of the header at ``pos`` that ``_plain_fields`` does not read: a pax
+    or GNU long-name header adds to ``extended`` what it says about the next member, whose own
+    header takes it (and clears it). TarFormatError for a damaged header, its checksum's first."""
+    at, data = f"{where} at byte {pos}", pos + BLOCK
+    try:
+        typeflag, name, size = _parse_fields(buf[pos:pos + BLOCK], at)
+        if typeflag in _EXTENDED and data + size <= len(buf):  # about the next member
+            extended.update(_pax_records(buf[data:data + size], at) if typeflag == b"x" else
+                            {"path": _decode_name(buf[data:data + size].split(b"\0", 1)[0], at)})
+        elif typeflag not in _EXTENDED:
+            name, size = extended.get("path", name), _pax_size(extended, size, at)
+            extended.clear()
+    except TarFormatError as e:  # a corrupt header says so before its fields do
+        block = buf[pos:pos + BLOCK]
+        raise (_checksum_error(block, _header_sum(block), at) or e) from None
+    return typeflag, name, size
 
 
 def count_samples(path) -> int:
