@@ -14,7 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-SCHEMA_VERSION = 1  # of every record and manifest (schemas/*.schema.json)
+# The contract's version, of every record and manifest written (schemas/*.schema.json); readers
+# take every version in READ_VERSIONS. Version 2 added the frame record's `source` and
+# `near_far`, the frame manifest's `sources` (each imported scene's source name, its videos'
+# names and what the import dropped), and frame keys past t = 9999 (the t part grows past 4
+# digits); version 1 datasets read unchanged.
+SCHEMA_VERSION = 2
+READ_VERSIONS = (1, 2)
+MAX_FRAMES_PER_VIDEO = 1_000_000  # t < this (the index's t is int32; a bound on typos, 9 hours at 30 fps)
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
 RECORD = "json"  # the member holding a sample's record, in frame and pair samples alike
 SIDES = ("src", "tgt")  # a pair's input view and the novel view to reconstruct
@@ -71,6 +78,8 @@ def pair_members() -> set[str]:
 
 
 def frame_key(scene: int, video: int, t: int) -> str:
+    """``s000000_v00_t0000``: scene in 6 digits, video in 2, t in at least 4 (``t12345`` past
+    9999, from schema version 2)."""
     return f"s{scene:06d}_v{video:02d}_t{t:04d}"
 
 

@@ -36,13 +36,20 @@ class Frame:
 
 
 def frame_record(scene: int, video: int, t: int, action: str, K, cam2world, width: int, height: int,
-                 instances: dict | None = None) -> dict:
+                 instances: dict | None = None, source: str | None = None, near_far=None) -> dict:
     """A frame's record as the contract lays it out (schemas/frame.schema.json); ``K`` (3, 3) and
-    ``cam2world`` (4, 4) arrays or nested lists, ``instances`` {"<id>": {class_id, class_name}}."""
-    return {"schema_version": SCHEMA_VERSION, "scene": scene, "video": video, "t": t, "action": action,
-            "width": width, "height": height, "K": np.asarray(K, np.float64).tolist(),
-            "cam2world": np.asarray(cam2world, np.float64).tolist(), "depth_scale": DEPTH_SCALE,
-            "instances": {} if instances is None else instances}
+    ``cam2world`` (4, 4) arrays or nested lists, ``instances`` {"<id>": {class_id, class_name}};
+    an imported frame's ``source`` (its file as the source names it) and ``near_far`` (the
+    source's z-depth bounds of the view, in the dataset's units) where given."""
+    record = {"schema_version": SCHEMA_VERSION, "scene": scene, "video": video, "t": t, "action": action,
+              "width": width, "height": height, "K": np.asarray(K, np.float64).tolist(),
+              "cam2world": np.asarray(cam2world, np.float64).tolist(), "depth_scale": DEPTH_SCALE,
+              "instances": {} if instances is None else instances}
+    if source is not None:
+        record["source"] = source
+    if near_far is not None:
+        record["near_far"] = [float(v) for v in near_far]
+    return record
 
 
 def dumps_record(record: dict) -> bytes:

@@ -13,6 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
@@ -56,8 +57,8 @@ class CollectConfig:
             raise ConfigError("resolution", f"must be at most 4096, got {self.resolution}")
         if self.videos_per_scene > 100:
             raise ConfigError("videos_per_scene", f"must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
-        if self.actions > 10000:
-            raise ConfigError("actions", f"must be at most 10000 (keys hold 4 digits), got {self.actions}")
+        if self.actions > MAX_FRAMES_PER_VIDEO:
+            raise ConfigError("actions", f"must be at most {MAX_FRAMES_PER_VIDEO} (frames per video), got {self.actions}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError("jpeg_quality", f"must be in 1..100, got {self.jpeg_quality}")
         intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov

@@ -116,3 +116,31 @@ def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prin
     assert f"pairs {truth['pairs']} " in result.output
     for name in manifest["splits"]:
         assert f"{name:<6} {truth[name]:>9} pairs" in result.output
+
+
+def test_a_version_1_dataset_verifies_reads_and_shards(tmp_path, monkeypatch):
+    """Readers take the datasets written before schema version 2 (its records and manifest)."""
+    import numpy as np
+    from conftest import write_frames
+
+    from nrc_data.contract import records, writer
+    from nrc_data.contract.manifest import load_index
+    from nrc_data.contract.reader import FrameReader
+    from nrc_data.geometry.camera import pose_from_heading
+
+    with monkeypatch.context() as m:  # the version-1 writer
+        m.setattr(records, "SCHEMA_VERSION", 1)
+        m.setattr(writer, "SCHEMA_VERSION", 1)
+        root = write_frames(tmp_path / "v1", [pose_from_heading([0.1 * t, 1.5, 0.0], 5.0 * t) for t in range(6)])
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert manifest["schema_version"] == 1
+    result = run("verify", root, "--decode")
+    assert result.exit_code == 0, result.output
+    with FrameReader(root) as reader:
+        frame = reader.frame(load_index(root, manifest).to_pylist()[2])
+    assert frame.record["schema_version"] == 1 and frame.record["t"] == 2
+    np.testing.assert_allclose(frame.depth, 2.0)
+    result = run("shard", root, "--out", tmp_path / "p", "--window", 3, "--split", "train=1", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert run("verify", tmp_path / "p").exit_code == 0
+    assert json.loads((tmp_path / "p/manifest.json").read_text())["schema_version"] == 2

@@ -72,3 +72,31 @@ def test_a_bad_manifest_is_refused_in_a_short_line_with_where_and_what(tiny_data
     message = str(e.value)
     assert message.startswith(f"DATA/manifest.json: not a valid manifest record: at {where}: "), message
     assert reason in message and "\n" not in message and len(message) < 200, message
+
+
+def test_version_2_records_take_keys_past_9999_and_a_source_version_1_records_do_not(tiny_dataset):
+    v2 = {**first_record(tiny_dataset), "t": 12345, "source": "seq-01/frame-012345.color.png", "near_far": [0.5, 4.0]}
+    assert v2["schema_version"] == 2
+    schemas.validate(v2, "frame")
+    v1 = {**first_record(tiny_dataset), "schema_version": 1, "t": 9999}
+    schemas.validate(v1, "frame")
+    for bad, where in (({"t": 10000}, "t"), ({"source": "a.png"}, "schema_version"), ({"near_far": [1.0, 2.0]}, "schema_version")):
+        with pytest.raises(schemas.SchemaError, match=f"at {where}: "):
+            schemas.validate({**v1, **bad}, "frame")
+    with pytest.raises(schemas.SchemaError, match="schema_version"):
+        schemas.validate({**v1, "schema_version": 3}, "frame")
+    with pytest.raises(schemas.SchemaError, match="near_far"):
+        schemas.validate({**v2, "near_far": [0.0, 1.0]}, "frame")
+
+
+def test_a_frame_manifest_lists_sources_from_version_2_only(tiny_dataset):
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    sources = {"0": {"name": "chess", "videos": ["chess/seq-01", "chess/seq-02"], "dropped": {"depth_invalid": 7}}}
+    schemas.validate({**manifest, "sources": sources}, "manifest")
+    schemas.validate({**manifest, "schema_version": 1}, "manifest")
+    with pytest.raises(schemas.SchemaError, match="at schema_version: 1 is less than the minimum of 2"):
+        schemas.validate({**manifest, "schema_version": 1, "sources": sources}, "manifest")
+    for bad in ({"00": sources["0"]}, {"0": {"name": "", "videos": ["a"]}}, {"0": {"name": "a", "videos": []}},
+                {"0": {**sources["0"], "dropped": {"frames": -1}}}):
+        with pytest.raises(schemas.SchemaError, match="sources"):
+            schemas.validate({**manifest, "sources": bad}, "manifest")
