@@ -118,6 +118,22 @@ def _frame_problems(manifest: dict, figures: IndexFigures, where: str) -> list[s
                         f"{shown['scene_ranges']}")
     if figures.rows:
         problems += _generator_problems(manifest["generator"], figures, where)
+    if "sources" in manifest:
+        problems += _source_problems(manifest["sources"], figures, where)
+    return problems
+
+
+def _source_problems(sources: dict, figures: IndexFigures, where: str) -> list[str]:
+    """An import's sources: one per scene of the index, as many videos as it holds, names unique."""
+    videos = Counter(scene for scene, _ in figures.videos)
+    listed = {int(s) for s in sources}
+    problems = [f"{where}: sources lists scene {s}, which the index does not hold" for s in sorted(listed - set(videos))]
+    problems += [f"{where}: sources lacks scene {s} of the index" for s in sorted(set(videos) - listed)]
+    problems += [f"{where}: sources.{s}.videos names {len(sources[str(s)]['videos'])} videos but scene {s} holds "
+                 f"{videos[s]}" for s in sorted(listed & set(videos)) if len(sources[str(s)]["videos"]) != videos[s]]
+    names = Counter(source["name"] for source in sources.values())
+    problems += [f"{where}: sources name {name!r} for {n} scenes (a split is keyed by it)"
+                 for name, n in sorted(names.items()) if n > 1]
     return problems
 
 

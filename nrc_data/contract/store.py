@@ -49,11 +49,13 @@ class ShardStore:
             remove_stale_temps(self.root / d)
             remove_stale_temps(self.root / "parts" / d)
 
-    def write_shard(self, rel: str, samples: Iterable[Sample], make_index: Callable[[Spans], pa.Table]) -> dict:
+    def write_shard(self, rel: str, samples: Iterable[Sample], make_index: Callable[[Spans], pa.Table],
+                    describe: Callable[[], dict[str, dict]] | None = None) -> dict:
         """Write one shard and its part; return its manifest entry.
 
         ``make_index(spans)`` is called once all samples are written and returns the shard's
-        index rows (in the index schema of this store's kind)."""
+        index rows (in the index schema of this store's kind); so is ``describe()``, whose
+        {name: JSON object} the part keeps beside the entry (``read_part_metadata``)."""
         spans: Spans = []
         with atomic_path(self.path(rel)) as tmp_tar, ThreadPoolExecutor(1) as flusher:
             # The tar goes to disk in the background as it is written (every FLUSH_BYTES), so
@@ -75,7 +77,8 @@ class ShardStore:
             flushed = flusher.submit(fsync_path, tmp_tar)
             entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
             table = make_index(spans).cast(schemas.index_schema(self.kind))
-            table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True)})
+            extra = {name: json.dumps(value, sort_keys=True) for name, value in (describe() if describe else {}).items()}
+            table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True), **extra})
             with atomic_path(self.part_path(rel)) as tmp_part:
                 pq.write_table(table, tmp_part)
                 flushed.result()  # a failed flush fails the shard before its part is in place
@@ -85,6 +88,11 @@ class ShardStore:
         table = pq.read_table(self.part_path(rel))
         entry = json.loads(table.schema.metadata[b"nrc_shard"])
         return table.replace_schema_metadata(None), entry
+
+    def read_part_metadata(self, rel: str, name: str) -> dict | None:
+        """What ``describe`` gave the part under ``name`` (None where it gave nothing)."""
+        value = (pq.read_schema(self.part_path(rel)).metadata or {}).get(name.encode())
+        return None if value is None else json.loads(value)
 
     def write_index(self, rels: list[str], name: str) -> tuple[list[dict], dict]:
         """Concatenate the parts of ``rels``, in order, into the index ``ROOT/name``, one part

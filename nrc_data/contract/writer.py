@@ -8,6 +8,9 @@ DATA/parts/frames/frames-000007.parquet  the shard's index rows and checksum (fo
 DATA/parts/generator.json       the configuration every shard of DATA was made with
 ```
 
+An imported scene's part also says where the scene came from (its source name, its videos',
+what the import dropped); ``finalize`` lists that in the manifest's ``sources``.
+
 Shards and parts are written by ``store.ShardStore`` (part first, both atomically), so a run
 killed at any moment leaves complete shards or none. ``finalize`` derives frames.parquet and the manifest from
 the parts, so they depend only on which shards exist, never on how or where they were made.
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import pyarrow as pa
@@ -31,6 +34,9 @@ from .fields import SCHEMA_VERSION, frame_key, shard_name
 from .manifest import scene_ranges
 from .records import Frame, encode_frame, index_row, rows_to_table
 from .store import ShardStore
+
+SOURCE_METADATA = "nrc_source"  # an imported shard's part: where its scene came from
+MANIFEST_SOURCE_KEYS = ("name", "videos", "dropped", "to_source")  # what the manifest's sources show of it
 
 
 class FrameStore:
@@ -80,8 +86,12 @@ class FrameStore:
         scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))
         return sorted(s for s in scenes if self.shards.is_complete(self.shard_rel(s)))
 
-    def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int) -> dict:
-        """Write one scene's frames as a shard and its part; return the shard entry."""
+    def write_shard(self, scene: int, frames: Iterable[Frame], jpeg_quality: int,
+                    source: Callable[[], dict] | None = None) -> dict:
+        """Write one scene's frames as a shard and its part; return the shard entry. An imported
+        scene's ``source()``, called once its frames are written, says where they came from:
+        {name, videos, dropped?, to_source?} as the manifest's ``sources`` lists it, and any
+        other key (an import's full report) for the part alone (``read_source``)."""
         rel = self.shard_rel(scene)
         records = []
 
@@ -94,10 +104,15 @@ class FrameStore:
         def make_index(spans):
             return rows_to_table([index_row(r, rel, offsets) for r, offsets in zip(records, spans)])
 
-        return self.shards.write_shard(rel, samples(), make_index)
+        describe = None if source is None else lambda: {SOURCE_METADATA: source()}
+        return self.shards.write_shard(rel, samples(), make_index, describe)
 
     def read_part(self, scene: int) -> tuple[pa.Table, dict]:
         return self.shards.read_part(self.shard_rel(scene))
+
+    def read_source(self, scene: int) -> dict | None:
+        """What the scene's ``source()`` said when its shard was written (None: not an import)."""
+        return self.shards.read_part_metadata(self.shard_rel(scene), SOURCE_METADATA)
 
     def finalize(self, classes: dict[str, str]) -> dict:
         """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
@@ -114,6 +129,10 @@ class FrameStore:
             "index": index,
             "shards": shards,
         }
+        sources = {str(s): source for s in scenes if (source := self.read_source(s)) is not None}
+        if sources:
+            manifest["sources"] = {s: {k: v for k, v in source.items() if k in MANIFEST_SOURCE_KEYS}
+                                   for s, source in sources.items()}
         schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
         write_json_atomic(self.root / "manifest.json", manifest)
         return manifest

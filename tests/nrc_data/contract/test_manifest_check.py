@@ -63,3 +63,18 @@ def test_an_edited_setting_is_reported_with_the_pair_that_contradicts_it(tiny_pa
     where = str(tiny_pairs / "manifest.json")
     assert manifest_problems(manifest, figures, where) == [  # the first of the widest pairs
         f"{where}: config.window is {gap} but pair {widest['key']} is {gap} frames apart"]
+
+
+def test_an_imports_sources_must_match_the_scenes_and_videos_of_the_index(tiny_dataset):
+    manifest, figures = manifest_and_figures(tiny_dataset)
+    where = "DATA/manifest.json"
+    manifest["sources"] = {str(s): {"name": f"room{s}", "videos": ["a", "b"]} for s in range(3)}
+    assert manifest_problems(manifest, figures, where) == []
+    manifest["sources"]["1"]["videos"] = ["a"]
+    manifest["sources"]["2"]["name"] = "room0"
+    manifest["sources"]["7"] = manifest["sources"].pop("0")
+    assert manifest_problems(manifest, figures, where) == [
+        f"{where}: sources lists scene 7, which the index does not hold",
+        f"{where}: sources lacks scene 0 of the index",
+        f"{where}: sources.1.videos names 1 videos but scene 1 holds 2",
+        f"{where}: sources name 'room0' for 2 scenes (a split is keyed by it)"]
