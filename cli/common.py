@@ -39,7 +39,7 @@ def one_line_errors(fn):
             ctx = click.get_current_context()
             if os.environ.get(TRACEBACK_VARIABLE, "") not in ("", "0"):
                 traceback.print_exc(file=sys.stderr)
-            click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: error: {_in_cli_terms(e, ctx)}", err=True)
+            click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: error: {in_cli_terms(str(e), ctx)}", err=True)
             sys.exit(2)
 
     return wrapper
@@ -48,15 +48,15 @@ def one_line_errors(fn):
 _FIELD = re.compile(r"`(\w+)`")  # a setting named in a library message
 
 
-def _in_cli_terms(error: Exception, ctx: click.Context) -> str:
-    """The error's line with each setting it names as the command's option for it (the
-    option whose parameter has the field's name), or as the bare field name."""
+def in_cli_terms(line: str, ctx: click.Context) -> str:
+    """A library's line (an error's, a warning's) with each setting it names as the command's
+    option for it (the option whose parameter has the field's name), or as the bare field name."""
     options = {}
     for param in ctx.command.params:
         if isinstance(param, click.Option):
             flag = max(param.opts, key=len)
             options[param.name] = options[flag.lstrip("-").replace("-", "_")] = flag
-    return _FIELD.sub(lambda m: options.get(m.group(1), m.group(1)), str(error))
+    return _FIELD.sub(lambda m: options.get(m.group(1), m.group(1)), line)
 
 
 class FieldOption(click.Option):

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
-from cli.common import ProgressBar, executor_options, field_option, one_line_errors
+from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, one_line_errors
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
@@ -130,9 +131,11 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
     one job per shard, in local processes or (--executor ray) on a Ray cluster, whose nodes
     must all see DATA and OUT.
     """
+    ctx = click.get_current_context()
+    given = ctx.get_parameter_source("split") is ParameterSource.COMMANDLINE
     cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
                       min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
-                      pairs_per_shard=pairs_per_shard, seed=seed,
+                      pairs_per_shard=pairs_per_shard, seed=seed, every_split=given,
                       fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
     bars: dict[str, ProgressBar] = {}
 
@@ -145,7 +148,9 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
 
     with resumable("shard", "shards"):
         try:
-            manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress)
+            manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress,
+                                   warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)} "
+                                                                "(an error where --split is given)", err=True))
         finally:
             for bar in bars.values():
                 bar.close()

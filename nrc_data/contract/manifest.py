@@ -55,3 +55,11 @@ def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:
         else:
             ranges.append([s, s + 1])
     return ranges
+
+
+def scene_names(manifest: dict) -> dict[int, str] | None:
+    """An import's source name of each scene (its frame manifest's ``sources``, schema version
+    2); None for a dataset without them (collected, or version 1)."""
+    if "sources" not in manifest:
+        return None
+    return {int(scene): source["name"] for scene, source in manifest["sources"].items()}

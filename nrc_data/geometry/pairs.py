@@ -6,6 +6,7 @@ paper's 1.5M frames takes seconds; only co-visibility needs a target depth map.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 
@@ -90,9 +91,20 @@ def format_split(split) -> str:
     return ",".join(f"{name}={fraction:g}" for name, fraction in dict(split).items())
 
 
-def split_scenes(scenes: list[int], split: dict[str, float], seed: int) -> dict[str, list[int]]:
-    """Disjoint scene lists per split, drawn with ``seed``. Every split with a positive fraction
-    gets at least one scene when there are enough scenes (largest remainder otherwise)."""
+def split_scenes(scenes: list[int], split: dict[str, float], seed: int,
+                 names: dict[int, str] | None = None) -> dict[str, list[int]]:
+    """Disjoint scene lists per split, drawn with ``seed``.
+
+    Scenes with source ``names`` (imports) each fall in a split by their name and the seed
+    alone (``split_of_name``), so adding or removing a scene moves no other between splits;
+    with few scenes a split may get none. Scenes without names (collected: scene ids) are
+    permuted with the seed and cut by the fractions: every split with a positive fraction gets
+    at least one scene when there are enough scenes (largest remainder otherwise)."""
+    if names is not None:
+        out: dict[str, list[int]] = {name: [] for name in split}
+        for scene in sorted(scenes):
+            out[split_of_name(names[scene], split, seed)].append(scene)
+        return out
     scenes = sorted(scenes)
     order = np.random.default_rng([seed, 0x5911]).permutation(len(scenes))
     names = list(split)
@@ -110,3 +122,40 @@ def split_scenes(scenes: list[int], split: dict[str, float], seed: int) -> dict[
         out[name] = sorted(scenes[j] for j in order[at:at + count])
         at += count
     return out
+
+
+def split_of_name(name: str, split: dict[str, float], seed: int) -> str:
+    """The split a scene named ``name`` falls in: u = the first 8 bytes of sha256(seed, name)
+    as a fraction of 2^64, in [0, 1), lands in the split whose share of [0, 1) (its fraction,
+    in the splits' order) holds it."""
+    digest = hashlib.sha256(f"{seed}\0{name}".encode()).digest()
+    u = int.from_bytes(digest[:8], "big") / 2.0**64
+    wanted = [n for n, fraction in split.items() if fraction > 0]
+    upper = 0.0
+    for n in wanted:
+        upper += split[n]
+        if u < upper:
+            return n
+    return wanted[-1]  # the fractions' sum rounded below u
+
+
+def empty_splits(splits: dict[str, list[int]], split: dict[str, float]) -> list[str]:
+    """The splits with a positive fraction that got no scene."""
+    return [name for name, fraction in split.items() if fraction > 0 and not splits.get(name)]
+
+
+def no_scene_message(empty: list[str], split: dict[str, float], seed: int, names: dict[int, str] | None,
+                     scenes: int) -> str:
+    """Why the ``empty`` splits got no scene, and what would give them one: "val, test: no
+    scene of the 2 (...)"."""
+    which = f"{', '.join(empty)}: no scene of the {scenes}"
+    wanted = sum(1 for fraction in split.values() if fraction > 0)
+    if names is None or scenes < wanted:
+        return f"{which} ({wanted} splits need at least {wanted} scenes)"
+    for other in range(seed + 1, seed + 1001):  # cheap: a hash per scene and seed
+        if not empty_splits(split_scenes(list(names), split, other, names), split):
+            hint = f"`seed` {other} gives every split a scene"
+            break
+    else:
+        hint = "change the fractions or import more scenes"
+    return f"{which} (each falls in a split by its source name and `seed`; {hint})"

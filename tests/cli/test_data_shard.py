@@ -2,14 +2,16 @@
 a kill or an interruption, one-line errors naming the file, frame or option, one run at a time
 on an output directory."""
 
+import json
 import shutil
 import signal
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 from conftest import (SHARD_ARGS, refused_while_another_runs, resign_shard, start_paused_run, tree_bytes,
-                      write_frames)
+                      write_frames, write_named_scenes)
 
 from cli.data import main
 from nrc_data.geometry.camera import pose_from_heading
@@ -167,3 +169,54 @@ def test_a_task_error_is_the_same_one_line_error_as_local(tiny_dataset, ray_clus
         outputs.append(result.output)
     assert outputs[0] == outputs[1] == outputs[2] and len(outputs[0].strip().splitlines()) == 1
     assert f"{tar}: frame s000001_v" in outputs[0] and "bad depth" in outputs[0]
+
+
+def scenes_of_splits(pairs) -> dict[str, str]:
+    """scene source name -> split, from a pair dataset and its frames' manifest."""
+    manifest = json.loads((pairs / "manifest.json").read_text())
+    frames = json.loads((Path(manifest["source"]["path"]) / "manifest.json").read_text())
+    return {frames["sources"][str(s)]["name"]: split for split, scenes in manifest["splits"].items() for s in scenes}
+
+
+def test_imported_scenes_keep_their_splits_when_a_scene_is_added(tmp_path):
+    names = ["bedroom", "kitchen", "office", "stairs", "study"]
+    splits = []
+    for i, scenes in enumerate((names, sorted(names + ["attic"]))):  # the attic comes first: every id moves
+        data = write_named_scenes(tmp_path / f"d{i}", scenes)
+        result = run("shard", data, "--out", tmp_path / f"p{i}", "--window", 2, "--split", "train=0.5,test=0.5",
+                     "--seed", 1, "--no-progress")
+        assert result.exit_code == 0, result.output
+        assert run("verify", tmp_path / f"p{i}").exit_code == 0
+        splits.append(scenes_of_splits(tmp_path / f"p{i}"))
+    assert set(splits[0].values()) == {"train", "test"}
+    assert {name: split for name, split in splits[1].items() if name != "attic"} == splits[0]
+
+
+def test_a_split_without_a_scene_is_a_warning_by_default_and_an_error_when_given(tmp_path):
+    data = write_named_scenes(tmp_path / "d", ["bedroom", "kitchen"])
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.output.splitlines() if "warning" in line]
+    splits = json.loads((tmp_path / "p/manifest.json").read_text())["splits"]
+    empty = [name for name in ("train", "val", "test") if not splits[name]]
+    assert len(warnings) == 1 and empty, result.output
+    assert warnings[0] == (f"nrc-data shard: warning: split {', '.join(empty)}: no scene of the 2 (3 splits need at "
+                           "least 3 scenes) (an error where --split is given)")
+    seed = next(seed for seed in range(100) if len(set(split_of(data, seed).values())) == 1)
+    hint = next(other for other in range(seed + 1, 200) if len(set(split_of(data, other).values())) == 2)
+    empty = "train" if set(split_of(data, seed).values()) == {"test"} else "test"
+    result = run("shard", data, "--out", tmp_path / "q", "--window", 2, "--split", "train=0.5,test=0.5",
+                 "--seed", seed, "--no-progress")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert lines[0].endswith(f"shard: error: --split: {empty}: no scene of the 2 (each falls in a split by its source "
+                             f"name and --seed; --seed {hint} gives every split a scene)"), lines[0]
+    assert not (tmp_path / "q").exists()
+
+
+def split_of(data, seed):
+    """scene name -> split as nrc-data shard --split train=0.5,test=0.5 --seed SEED puts it."""
+    from nrc_data.geometry.pairs import split_of_name
+
+    names = [s["name"] for s in json.loads((data / "manifest.json").read_text())["sources"].values()]
+    return {name: split_of_name(name, {"train": 0.5, "test": 0.5}, seed) for name in names}

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import shutil
+import warnings
 from pathlib import Path
+from typing import Callable
 
 from nrc_data.contract import schemas
 from nrc_data.contract.fields import DEPTH, FIELDS, INST, RGB, SCHEMA_VERSION
-from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.manifest import load_manifest, scene_names
 from nrc_data.contract.store import ShardStore
-from nrc_data.geometry.pairs import split_scenes
+from nrc_data.geometry.pairs import empty_splits, no_scene_message, split_scenes
 from nrc_data.run.claim import claim_output
 from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.executor import Executor, ExecutorConfig, LocalExecutor, open_executor, tally
@@ -44,25 +46,40 @@ def _check_frame_shard(data_root: str, rel: str, sha256: str) -> None:
 
 
 def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig = ExecutorConfig(),
-          progress: Progress | None = None) -> dict:
+          progress: Progress | None = None, warn: Callable[[str], None] = warnings.warn) -> dict:
     """Shard the frame dataset at ``data_root`` into ``out`` (locked meanwhile: lock.DirectoryBusy
     if another run holds it), checking, measuring and writing on ``executor``; return the pair
-    manifest. ``progress(step, done, total)`` per step."""
+    manifest. ``progress(step, done, total)`` per step; ``warn(line)`` for a split that gets no
+    scene (a ConfigError instead with ``cfg.every_split``)."""
     data_root, out = Path(data_root), Path(out)
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
     fields = _fields(cfg, index, data_root)
     check_window(index, cfg)  # bad arguments before the frame shards' check
+    splits = _splits(cfg, source, index, warn)
     with output_lock(out, "nrc-data shard"):
-        return _shard(data_root, out, cfg, source, index, fields, executor, progress or (lambda stage, done, total: None))
+        return _shard(data_root, out, cfg, source, index, fields, splits, executor,
+                      progress or (lambda stage, done, total: None))
+
+
+def _splits(cfg: ShardConfig, source: dict, index: FrameIndex, warn: Callable[[str], None]) -> dict[str, list[int]]:
+    """The scenes of each split: by source name where the frames have them (imports), else by id."""
+    scenes, names = sorted({int(s) for s in index.scene}), scene_names(source)
+    splits = split_scenes(scenes, dict(cfg.split), cfg.seed, names)
+    empty = empty_splits(splits, dict(cfg.split))
+    if empty:
+        message = no_scene_message(empty, dict(cfg.split), cfg.seed, names, len(scenes))
+        if cfg.every_split:
+            raise ConfigError("split", f": {message}")
+        warn(f"split {message}")
+    return splits
 
 
 def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: FrameIndex, fields: list[str],
-           executor: ExecutorConfig, report: Progress) -> dict:
+           splits: dict[str, list[int]], executor: ExecutorConfig, report: Progress) -> dict:
     config = cfg.record(fields)
     store = ShardStore(out, "pairs")
     _claim(out, config, sha256_file(data_root / "manifest.json"))
-    splits = split_scenes(sorted({int(s) for s in index.scene}), dict(cfg.split), cfg.seed)
     with open_executor(executor, out, inputs=[data_root]) as run:
         check_frame_shards(data_root, source, run, report)
         ordered = load_or_make_plan(data_root, out, index, cfg, splits, run, report)

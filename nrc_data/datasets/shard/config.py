@@ -29,6 +29,9 @@ class ShardConfig:
     fields: tuple[str, ...] | None = None
     """frame fields to copy (rgb is always one); None: every field the frames have"""
     seed: int = 0
+    every_split: bool = False
+    """refuse a split with a positive fraction that gets no scene (the CLI's choice when `split`
+    is given); False: warn"""
 
     def __post_init__(self):
         if self.window < 2:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -12,6 +13,8 @@ from nrc_data.contract.reader import read_field
 from nrc_data.geometry.pairs import (
     covisibility,
     draw_pairs,
+    empty_splits,
+    no_scene_message,
     optical_axis_angles,
     parse_split,
     split_scenes,
@@ -91,6 +94,40 @@ def test_splits_are_disjoint_cover_every_scene_and_follow_the_seed():
     assert a == split_scenes(scenes, split, seed=0) and a != split_scenes(scenes, split, seed=1)
     small = split_scenes([0, 1, 2, 3], split, seed=0)
     assert [len(v) for v in small.values()] == [2, 1, 1]  # every split gets a scene
+
+
+def test_a_named_scene_falls_in_its_split_by_its_name_and_the_seed_alone():
+    split = {"train": 0.8, "val": 0.0, "test": 0.2}
+    names = {i: f"scan{i:05d}" for i in range(10000)}
+    whole = split_scenes(list(names), split, 0, names)
+    assert whole["val"] == [] and sorted(whole["train"] + whole["test"]) == list(names)
+    assert 1840 <= len(whole["test"]) <= 2160  # 2000 within 4 standard deviations of the binomial
+    of = {names[s]: name for name, scenes in whole.items() for s in scenes}  # scene name -> split
+
+    def by_name(subset):  # {scene id: name} -> {name: split}
+        parts = split_scenes(list(subset), split, 0, subset)
+        return {subset[s]: name for name, scenes in parts.items() for s in scenes}
+
+    five = {7: names[3], 2: names[1], 40: names[4], 0: names[0], 9: names[2]}  # other ids, other order
+    assert by_name(five) == {name: of[name] for name in five.values()}
+    six = by_name({**five, 11: "a scene added later"})
+    assert {name: s for name, s in six.items() if name in five.values()} == by_name(five)
+    assert split_scenes(list(names), split, 1, names) != whole
+
+
+def test_an_empty_split_is_explained_with_a_seed_that_fills_every_split():
+    split = {"train": 0.8, "test": 0.2}
+    names = {i: f"room{i}" for i in range(5)}
+    seed = next(s for s in range(100) if empty_splits(split_scenes(list(names), split, s, names), split))
+    empty = empty_splits(split_scenes(list(names), split, seed, names), split)
+    message = no_scene_message(empty, split, seed, names, 5)
+    hint = int(re.search(r"`seed` (\d+) gives every split a scene", message).group(1))
+    assert message.startswith(f"{', '.join(empty)}: no scene of the 5") and hint > seed
+    assert empty_splits(split_scenes(list(names), split, hint, names), split) == []
+    by_id = split_scenes([0, 1], {"train": 0.9, "val": 0.05, "test": 0.05}, 0)
+    assert empty_splits(by_id, {"train": 0.9, "val": 0.05, "test": 0.05}) == ["val", "test"]
+    assert no_scene_message(["val", "test"], {"train": 0.9, "val": 0.05, "test": 0.05}, 0, None, 2) == \
+        "val, test: no scene of the 2 (3 splits need at least 3 scenes)"
 
 
 @pytest.mark.parametrize("text", ["train=0.9,val=0.2", "train", "train=x", "Train=1", "a=0.5,a=0.5"])
