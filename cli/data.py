@@ -25,7 +25,7 @@ from nrc_data.sources.collect import CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
 from nrc_data.sources.formats import FORMATS
 from nrc_data.sources.formats import ingest as import_source
-from nrc_data.sources.imports import IngestOptions, parse_size
+from nrc_data.sources.imports import IngestOptions, parse_size, parse_values
 
 
 @contextlib.contextmanager
@@ -233,37 +233,54 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.argument("src", type=click.Path(path_type=Path))
 @click.option("--format", "fmt", type=click.Choice(list(FORMATS)), required=True,
               help="; ".join(f"{name}: {importer.help}" for name, importer in FORMATS.items()))
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write (or resume)")
 @click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
-@click.option("--skip-missing", is_flag=True, help="skip (and count) frames missing their image or depth file, or "
-              "(rgbd-folder) their pose, or whose pose is invalid (rgbd-folder)")
+@field_option(IngestOptions, "skip_missing", help="skip (and count) frames missing their image, depth or pose file, "
+              "or (rgbd-folder) whose pose is invalid")
+@field_option(IngestOptions, "skip_bad", help="skip (and count) frames whose image, depth or label file does not "
+              "decode whole (truncated, corrupt)")
+@field_option(IngestOptions, "depth_scale", metavar="M", help="metres per depth unit; overrides the source's own "
+              "(transforms.json's depth_unit_scale_factor; default 0.001, millimetres)")
+@field_option(IngestOptions, "depth_invalid", metavar="V[,V...]", as_text=lambda values: ",".join(map(str, values)) or "none",
+              help="depth values meaning no depth besides 0 (none: only 0)")
+@field_option(IngestOptions, "scale", metavar="S", help="multiply the world (camera centres, depth, near/far) by S; "
+              "recorded in the manifest")
 @click.option("--intrinsics", type=click.Path(path_type=Path), default=None, help="rgbd-folder: a 3x3 (or 4x4) matrix file")
 @click.option("--fx", type=float, default=None)
 @click.option("--fy", type=float, default=None)
 @click.option("--cx", type=float, default=None)
 @click.option("--cy", type=float, default=None)
+@field_option(IngestOptions, "colmap_model", metavar="N", help="colmap: read sparse/N (default: sparse/0, else sparse/)")
+@field_option(IngestOptions, "image_dir", metavar="DIR", help="colmap, llff: the images' folder in each capture "
+              "(llff: images_4 for the 4x downscaled ones; default: images)")
 @field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
 @field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
 @field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
 @field_option(IngestOptions, "fov", help="ai2thor: vertical field of view, degrees")
 @field_option(IngestOptions, "seed", help="ai2thor: planner seed")
-@click.option("--no-progress", is_flag=True, help="ai2thor: no progress bar")
+@click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options(gpus=True)
-def ingest(src, fmt, out, resize, skip_missing, intrinsics, fx, fy, cx, cy, videos_per_scene, actions, resolution, fov,
-           seed, no_progress, executor):
-    """Import a posed image sequence SRC as a frame dataset (one scene, one video, frames in
-    the source's order): OUT/frames/frames-000000.tar, OUT/frames.parquet, OUT/manifest.json.
-    With --format ai2thor, one shard per THOR scene, one job per scene (each with its own THOR
-    controller) in local processes or (--executor ray) on a Ray cluster."""
-    options = IngestOptions(size=parse_size(resize), skip_missing=skip_missing, intrinsics=intrinsics,
-                            fx=fx, fy=fy, cx=cx, cy=cy, videos_per_scene=videos_per_scene, actions=actions,
+def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_invalid, scale, intrinsics, fx, fy, cx, cy,
+           colmap_model, image_dir, videos_per_scene, actions, resolution, fov, seed, no_progress, executor):
+    """Import the captures under SRC as a frame dataset: SRC is one capture (one scene), a
+    folder of captures (SRC/<scene>/: a scene each) or of scene folders of captures
+    (SRC/<scene>/<sequence>/: a video each), in sorted name order. Writes
+    OUT/frames/frames-<scene>.tar, OUT/frames.parquet and OUT/manifest.json (each scene's
+    source name and videos in its sources). One job per scene in local processes or
+    (--executor ray) on a Ray cluster; run the same command again to resume. With --format
+    ai2thor, SRC names THOR scenes, each collected live with its own THOR controller."""
+    options = IngestOptions(resize=parse_size(resize), skip_missing=skip_missing, skip_bad=skip_bad,
+                            depth_scale=depth_scale, depth_invalid=parse_values(depth_invalid), scale=scale,
+                            intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
+                            image_dir=image_dir, videos_per_scene=videos_per_scene, actions=actions,
                             resolution=resolution, fov=fov, seed=seed)
     with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     for line in report.lines() if report else []:
         click.echo(line, err=True)
-    click.echo(f"{out}: {manifest['counts']['frames']} frames")
+    c = manifest["counts"]
+    click.echo(f"{out}: {c['scenes']} scene(s), {c['videos']} video(s), {c['frames']} frames")
 
 
 @main.command()

@@ -1,9 +1,9 @@
-"""What every importer shares: checked source frames, resizing, writing the dataset, and the
-report of what an import dropped or repaired."""
+"""What every importer shares: its options, the report of what an import dropped or repaired,
+checked source frames, resizing, and the frames of a scene's videos as contract frames."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -11,20 +11,23 @@ import cv2
 import numpy as np
 
 from nrc_data.contract.codecs import depth_range_loss
+from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.records import Frame, frame_record
-from nrc_data.contract.writer import FrameStore
-from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole, orthonormalise_pose
+from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
 from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.sources.collect import CollectConfig
-from nrc_data.sources.driver import SceneJob, write_scenes
 
 
 class IngestError(DatasetError):
-    """A source frame that cannot be imported; the message names it."""
+    """A source that cannot be imported; the message names the file (and frame)."""
 
 
 class MissingFile(IngestError):
-    """A source frame lacking a file it needs: an error, or a skip with --skip-missing."""
+    """A source frame lacking a file it needs: an error, or a skip with `skip_missing`."""
+
+
+class BadImage(IngestError):
+    """An image, depth or label file that does not decode whole: an error, or a skip with `skip_bad`."""
 
 
 # A frame losing more than this share of its valid depths to the 16-bit millimetre range is
@@ -36,76 +39,176 @@ MAX_DEPTH_LOSS = 0.5
 # 90: their images are re-encoded once on the way in and never again.
 SOURCE_JPEG_QUALITY = 95
 
+FIRST_FEW = 3  # frames a report names of each kind it skipped
+
+
+@dataclass
+class Skips:
+    """Frames skipped for one reason: how many, and the first few as the errors that skipped them."""
+
+    count: int = 0
+    first: list[str] = field(default_factory=list)
+
+    def add(self, message: str) -> None:
+        self.count += 1
+        if len(self.first) < FIRST_FEW:
+            self.first.append(message)
+
+    def merge(self, other: "Skips") -> None:
+        self.count += other.count
+        self.first = (self.first + other.first)[:FIRST_FEW]
+
 
 @dataclass
 class ImportReport:
-    """What an import left out or repaired, for the command to say."""
+    """What an import left out, repaired or transformed, for the command to say. Each scene's
+    job fills one; the scenes' reports are merged (``merge``) in scene order."""
 
-    skipped: list[str] = field(default_factory=list)
-    """frames skipped (--skip-missing), each as the error that skipped it"""
+    missing: Skips = field(default_factory=Skips)
+    """frames skipped for a missing file (`skip_missing`)"""
+    bad: Skips = field(default_factory=Skips)
+    """frames skipped for a file that does not decode (`skip_bad`)"""
+    lost: Skips = field(default_factory=Skips)
+    """frames skipped for a pose the source marks lost (ScanNet's -inf)"""
+    depth_invalid: int = 0
+    """depth values the source means as "no depth" (`depth_invalid`, 65535 by default), stored as 0"""
+    depth_invalid_frames: int = 0
     depth_dropped: int = 0
     """valid source depths the 16-bit millimetre range cannot hold, stored as 0 (no depth)"""
     depth_dropped_frames: int = 0
-    """frames that lost some"""
     orthonormalised: int = 0
     """poses whose rotation was replaced by the nearest rotation"""
     largest_deviation: float = 0.0
     """the largest max |R^T R - I| of a source pose"""
     largest_deviation_frame: str = ""
+    oriented: int = 0
+    """images turned upright by their EXIF orientation"""
+    undistorted: int = 0
+    """images (and their maps) undistorted to pinhole"""
+    largest_unseen: float = 0.0
+    """the largest share of an undistorted image without source pixels (black)"""
+    resampled: int = 0
+    """colour images resampled onto their depth camera's grid (ScanNet)"""
+    notes: list[str] = field(default_factory=list)
+    """transforms applied to every frame of a source, said once each"""
 
-    def checked_pose(self, matrix, name: str) -> np.ndarray:
-        """The (4, 4) pose ``matrix`` orthonormalised, its deviation recorded; IngestError naming
-        frame ``name`` unless it is a rigid transform."""
-        try:
-            pose, deviation = orthonormalise_pose(matrix)
-        except ValueError as e:
-            raise IngestError(f"{name}: pose is not a rigid transform ({e})") from None
+    def pose(self, deviation: float, name: str) -> None:
+        """Count a source pose whose rotation was off orthonormal by ``deviation``."""
         if deviation > ORTHONORMAL:
             self.orthonormalised += 1
         if deviation > self.largest_deviation:
             self.largest_deviation, self.largest_deviation_frame = deviation, name
-        return pose
+
+    def note(self, line: str) -> None:
+        if line not in self.notes:
+            self.notes.append(line)
+
+    def merge(self, other: "ImportReport") -> "ImportReport":
+        for f in fields(self):
+            mine, theirs = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(mine, Skips):
+                mine.merge(theirs)
+            elif f.name == "notes":
+                for line in theirs:
+                    self.note(line)
+            elif f.name in ("largest_deviation", "largest_unseen", "largest_deviation_frame"):
+                continue
+            else:
+                setattr(self, f.name, mine + theirs)
+        if other.largest_deviation > self.largest_deviation:
+            self.largest_deviation, self.largest_deviation_frame = other.largest_deviation, other.largest_deviation_frame
+        self.largest_unseen = max(self.largest_unseen, other.largest_unseen)
+        return self
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = {"count": value.count, "first": value.first} if isinstance(value, Skips) else value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ImportReport":
+        return cls(**{k: Skips(**v) if isinstance(getattr(cls(), k), Skips) else v for k, v in data.items()})
+
+    def dropped(self) -> dict[str, int]:
+        """The counts a manifest's sources keep: frames and depth values left out."""
+        return {"frames_missing": self.missing.count, "frames_bad": self.bad.count, "frames_lost": self.lost.count,
+                "depth_invalid": self.depth_invalid, "depth_out_of_range": self.depth_dropped}
 
     def lines(self) -> list[str]:
-        """One line per kind of thing left out or repaired (none when nothing was)."""
+        """One line per kind of thing left out, repaired or transformed (none when nothing was)."""
         out = []
-        if self.skipped:
-            out.append(f"skipped {len(self.skipped)} frame(s), first: {self.skipped[0]}")
+        for skips, why in ((self.missing, "missing a file"), (self.bad, "whose file does not decode"),
+                           (self.lost, "with a lost pose")):
+            if skips.count:
+                out.append(f"skipped {skips.count} frame(s) {why}, first: {'; '.join(skips.first)}")
+        if self.depth_invalid:
+            out.append(f"dropped {self.depth_invalid} depth value(s) in {self.depth_invalid_frames} frame(s) that the "
+                       "source means as no depth (`depth_invalid`), stored as 0 = no depth")
         if self.depth_dropped:
             out.append(f"dropped {self.depth_dropped} depth value(s) in {self.depth_dropped_frames} frame(s): "
                        "beyond the 16-bit millimetre range (0.5 mm to 65.535 m), stored as 0 = no depth")
         if self.orthonormalised:
             out.append(f"orthonormalised {self.orthonormalised} pose(s) to the nearest rotation; largest deviation of "
                        f"R^T R from identity {self.largest_deviation:.1e} ({self.largest_deviation_frame})")
-        return out
+        if self.oriented:
+            out.append(f"turned {self.oriented} image(s) upright by their EXIF orientation")
+        if self.undistorted:
+            out.append(f"undistorted {self.undistorted} image(s) to pinhole; at most {100 * self.largest_unseen:.1f}% "
+                       "of an image had no source pixel (black)")
+        if self.resampled:
+            out.append(f"resampled {self.resampled} colour image(s) onto the depth camera's grid")
+        return out + self.notes
 
 
 @dataclass
 class SourceFrame:
-    """One imported frame before writing: rgb (H, W, 3) uint8, depth (H, W) metres or None."""
+    """One imported frame before writing: rgb (H, W, 3) uint8, depth (H, W) metres or None,
+    inst (H, W) uint16 instance ids (0 = none) or None with ``instances`` {"<id>": {class_id,
+    class_name}}; ``source`` is its file as its video names it, ``near_far`` the source's
+    z-depth bounds (dataset units)."""
 
-    name: str  # how the source calls it, for error messages
+    name: str  # how messages name it
     rgb: np.ndarray
     depth: np.ndarray | None
     K: np.ndarray  # (3, 3)
     cam2world: np.ndarray  # (4, 4) OpenCV
+    inst: np.ndarray | None = None
+    instances: dict | None = None
+    source: str | None = None
+    near_far: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
 class IngestOptions:
     """How ``nrc-data ingest`` imports a source; each format reads the options it has a use for."""
 
-    size: tuple[int, int] | None = None
+    resize: tuple[int, int] | None = None
     """resize images (and intrinsics) to (W, H); None: as they are"""
     skip_missing: bool = False
     """skip (and count) frames missing a file or (rgbd-folder) with an invalid pose, instead of refusing"""
+    skip_bad: bool = False
+    """skip (and count) frames whose image, depth or label file does not decode whole, instead of refusing"""
+    depth_scale: float | None = None
+    """metres per unit of the depth files, in (0, 1000]; None: the source's own (transforms.json's
+    depth_unit_scale_factor, else 0.001: millimetres)"""
+    depth_invalid: tuple[int, ...] = (65535,)
+    """depth file values meaning "no depth" besides 0 (16-bit PNG sensors write 65535), dropped and counted"""
+    scale: float = 1.0
+    """multiply the world by this, in [1e-6, 1e6]: camera centres, depth and near/far (the manifest
+    records it); 1: the source's world as it is"""
     intrinsics: Path | None = None
-    """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file"""
+    """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file for every frame"""
     fx: float | None = None
     """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels"""
     fy: float | None = None
     cx: float | None = None
     cy: float | None = None
+    colmap_model: int | None = None
+    """colmap: read sparse/N; None: sparse/0, else sparse/"""
+    image_dir: str | None = None
+    """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
     videos_per_scene: int = CollectConfig.videos_per_scene
     """ai2thor: videos per scene (as collect's)"""
     actions: int = CollectConfig.actions
@@ -116,6 +219,17 @@ class IngestOptions:
     """ai2thor: vertical field of view, degrees"""
     seed: int = CollectConfig.seed
     """ai2thor: the planner's seed"""
+
+    def __post_init__(self):
+        if self.depth_scale is not None and not 0 < self.depth_scale <= 1000:  # NaN too
+            raise ConfigError("depth_scale", f"must be in (0, 1000] metres per unit, got {self.depth_scale}")
+        if not 1e-6 <= self.scale <= 1e6:
+            raise ConfigError("scale", f"must be in [1e-6, 1e6], got {self.scale}")
+        if any(not 0 < v <= 65535 for v in self.depth_invalid):
+            raise ConfigError("depth_invalid", f"values must be in 1..65535 (0 is always no depth), "
+                                               f"got {list(self.depth_invalid)}")
+        if self.colmap_model is not None and self.colmap_model < 0:
+            raise ConfigError("colmap_model", f"must be at least 0, got {self.colmap_model}")
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:
@@ -131,9 +245,20 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
     return w, h
 
 
+def parse_values(text: str) -> tuple[int, ...]:
+    """``"65535,32001"`` to (65535, 32001); ``"none"`` to ()."""
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError("depth_invalid", f"must be integers separated by commas (or none), got {text!r}") from None
+
+
 def resize_frame(frame: SourceFrame, size: tuple[int, int] | None) -> SourceFrame:
     """Scale image and intrinsics together: pixel edges stay put, so fx and cx scale by W'/W
-    and fy and cy by H'/H (the contract's pixel-centre convention). Depth: nearest neighbour."""
+    and fy and cy by H'/H (the contract's pixel-centre convention). Depth and instance ids:
+    nearest neighbour."""
     if size is None:
         return frame
     h, w = frame.rgb.shape[:2]
@@ -142,46 +267,27 @@ def resize_frame(frame: SourceFrame, size: tuple[int, int] | None) -> SourceFram
     K = frame.K.copy()
     K[0, 0], K[0, 2], K[1, 1], K[1, 2] = K[0, 0] * sx, K[0, 2] * sx, K[1, 1] * sy, K[1, 2] * sy
     rgb = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
-    # INTER_NEAREST_EXACT samples at pixel centres (plain INTER_NEAREST is shifted by up to
-    # (scale - 1) / 2 pixels); depths are never blended.
-    depth = None if frame.depth is None else cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
-    return SourceFrame(frame.name, rgb, depth, K, frame.cam2world)
+
+    def nearest(m):  # INTER_NEAREST_EXACT samples at pixel centres (plain INTER_NEAREST is shifted by up
+        # to (scale - 1) / 2 pixels); depths and ids are never blended.
+        return None if m is None else cv2.resize(m, size, interpolation=cv2.INTER_NEAREST_EXACT)
+
+    return SourceFrame(frame.name, rgb, nearest(frame.depth), K, frame.cam2world, nearest(frame.inst),
+                       frame.instances, frame.source, frame.near_far)
 
 
-def read_image(path: Path, name: str) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; an RGBA image (NeRF-synthetic) is composited onto white, as NeRF
-    tools do."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None or img.ndim not in (2, 3):
-        raise IngestError(f"{name}: {path} is not a readable image")
-    if img.dtype != np.uint8:
-        img = (img / 257).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
-    if img.ndim == 2:
-        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    elif img.shape[2] == 4:
-        alpha = img[..., 3:4].astype(np.float32) / 255.0
-        img = (img[..., :3] * alpha + 255.0 * (1 - alpha) + 0.5).astype(np.uint8)
-    return img[..., 2::-1].copy()
-
-
-def read_depth_png(path: Path, name: str, metres_per_unit: float) -> np.ndarray:
-    """(H, W) float32 metres of a depth image. A scale too large for float32 gives inf (and
-    0 * inf NaN, no depth) without numpy's warnings: the range check counts those as lost."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None or img.ndim != 2:
-        raise IngestError(f"{name}: {path} is not a single-channel depth image")
-    with np.errstate(over="ignore", invalid="ignore"):
-        return img.astype(np.float32) * np.float32(metres_per_unit)
-
-
-def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None, report: ImportReport) -> Iterator[Frame]:
-    """Contract frames (scene 0, video 0, t in order), all of one image size; depth the 16-bit
-    range cannot hold is counted in ``report`` (IngestError past MAX_DEPTH_LOSS of a frame)."""
+def to_frames(sources: Iterable[SourceFrame], scene: int, video: int, size: tuple[int, int] | None,
+              report: ImportReport) -> Iterator[Frame]:
+    """Contract frames of one video (t in order) of one image size; depth the 16-bit range
+    cannot hold is counted in ``report`` (IngestError past MAX_DEPTH_LOSS of a frame)."""
     shape = None
     for t, src in enumerate(sources):
-        if src.depth is not None and src.depth.shape != src.rgb.shape[:2]:  # before any resize
-            raise IngestError(f"{src.name}: depth is {src.depth.shape[1]}x{src.depth.shape[0]}, image "
-                              f"{src.rgb.shape[1]}x{src.rgb.shape[0]}: depth must be registered to the image")
+        if t >= MAX_FRAMES_PER_VIDEO:
+            raise IngestError(f"{src.name}: a video holds at most {MAX_FRAMES_PER_VIDEO} frames")
+        for name, m in (("depth", src.depth), ("instance map", src.inst)):
+            if m is not None and m.shape != src.rgb.shape[:2]:  # before any resize
+                raise IngestError(f"{src.name}: {name} is {m.shape[1]}x{m.shape[0]}, image {src.rgb.shape[1]}x"
+                                  f"{src.rgb.shape[0]}: it must be registered to the image")
         try:
             check_pinhole(src.K)
         except ValueError as e:
@@ -194,29 +300,16 @@ def to_frames(sources: Iterable[SourceFrame], size: tuple[int, int] | None, repo
             shape = (h, w)
         elif (h, w) != shape:
             raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass `resize`")
-        yield Frame(src.rgb, src.depth, None, frame_record(0, 0, t, "Imported", src.K, src.cam2world, w, h))
+        record = frame_record(scene, video, t, "Imported", src.K, src.cam2world, w, h, src.instances, src.source,
+                              src.near_far)
+        yield Frame(src.rgb, src.depth, src.inst, record)
 
 
 def _count_depth_loss(src: SourceFrame, report: ImportReport) -> None:
     valid, lost = depth_range_loss(src.depth)
     if lost > MAX_DEPTH_LOSS * valid:
         raise IngestError(f"{src.name}: {lost} of {valid} depth values fall outside the 16-bit millimetre range "
-                          "(0.5 mm to 65.535 m) once scaled to metres: is the depth unit right?")
+                          "(0.5 mm to 65.535 m) once scaled to metres: is the depth unit (`depth_scale`) right?")
     if lost:
         report.depth_dropped += lost
         report.depth_dropped_frames += 1
-
-
-def write_dataset(out: Path, generator: dict, sources: Iterable[SourceFrame], size, report: ImportReport,
-                  jpeg_quality: int = SOURCE_JPEG_QUALITY) -> dict:
-    """Write the imported frames as a frame dataset with one shard (``out`` locked meanwhile);
-    return its manifest. What was dropped goes into ``report``."""
-    def import_scene(root: str, scene: int) -> dict:
-        store = FrameStore(Path(root))
-        entry = store.write_shard(scene, to_frames(sources, size, report), jpeg_quality)
-        if entry["samples"] == 0:
-            store.shard_path(scene).unlink()
-            raise IngestError(f"{out}: no frame was imported (all skipped?); nothing written")
-        return entry
-
-    return write_scenes(out, "nrc-data ingest", generator, import_scene, [SceneJob(0, (0,))], {})

@@ -18,7 +18,8 @@ from nrc_data.geometry.camera import backproject_depth, check_rigid, project_poi
 
 
 def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
+    quiet = ["--no-progress"] if args[0] == "ingest" else []  # the bar's lines would mix with the one-line errors
+    return CliRunner().invoke(main, [str(a) for a in args] + quiet)
 
 
 def records(root):
@@ -90,13 +91,14 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
 
 @pytest.mark.parametrize("damage,message", [
     (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", (np.eye(4) * 2).tolist()), "not a rigid transform"),
-    (lambda doc, d: [cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8))]
+    (lambda doc, d: [cv2.imwrite(str(d / doc["frames"][4]["file_path"]), np.zeros((10, 12, 3), np.uint8)),
+                     doc["frames"][4].update(cx=6.0, cy=5.0)]
      + [(f.pop("w"), f.pop("h"), f.pop("depth_file_path")) for f in doc["frames"]], "pass --resize"),
     (lambda doc, d: [f.pop("fl_x") for f in doc["frames"]], "no intrinsics"),
     (lambda doc, d: [f.__setitem__("w", 80) for f in doc["frames"]], "the file says w 80"),
     (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
     (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
-    (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "intrinsics must be finite"),
+    (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "fl_x must be finite"),
     (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", [[1e308, -1e308, 0, 0], [1e308, 1e308, 0, 0],
                                                                       [0, 0, 1, 0], [0, 0, 0, 1]]), "not a rotation"),
     (lambda doc, d: doc["frames"][2].__setitem__("file_path", 5), "file_path must be a path"),  # was a TypeError traceback
@@ -149,6 +151,7 @@ def test_bad_rgbd_folder_input(tiny_dataset, tmp_path):
     assert result.exit_code == 2 and "bad.txt" in result.output
     result = run("ingest", src, "--format", "rgbd-folder", "--out", tmp_path / "d")
     assert result.exit_code == 2 and "--intrinsics" in result.output
+    np.savetxt(src / "frame-000004.pose.txt", np.eye(4))
     (src / "frame-000002.pose.txt").unlink()
     result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", tmp_path / "d")
     assert result.exit_code == 2 and "frame-000002" in result.output and "pose.txt missing" in result.output
@@ -181,7 +184,7 @@ def test_rgba_images_are_composited_on_white_and_an_empty_import_is_refused(expo
         f["file_path"] = "nowhere/" + f["file_path"]
     (exported / "transforms.json").write_text(json.dumps(doc))
     result = run("ingest", exported, "--format", "transforms-json", "--out", tmp_path / "e", "--skip-missing")
-    assert result.exit_code == 2 and "no frame was imported" in result.output
+    assert result.exit_code == 2 and "no frame to import" in result.output
 
 
 def ingest_tj(src, out, *args):

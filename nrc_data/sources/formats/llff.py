@@ -1,0 +1,123 @@
+"""LLFF captures: ``poses_bounds.npy`` with ``images/`` (or a downscaled ``images_N/``, named by
+``image_dir``); the capture is one video.
+
+``poses_bounds.npy`` is an N x 17 float array: per image a 3x5 matrix, row-major,
+``[R | t | hwf]`` (R's columns are the camera's down, right and backwards axes in the world,
+t the camera centre, hwf = (height, width, focal) in pixels of the images the poses were
+computed for), then the view's near and far depth bounds.
+
+Transforms applied, and none other (no recentering, no ``bd_factor`` rescaling, no
+spherify: the world stays LLFF's, i.e. COLMAP's):
+
+- axes: OpenCV (right, down, forward) = LLFF columns (1, 0, -2). Check against NeRF's
+  ``load_llff.py``: it builds OpenGL (right, up, backwards) as ``[col 1, -col 0, col 2]``;
+  OpenCV is OpenGL with y and z negated: ``[col 1, col 0, -col 2]``.
+- intrinsics: fx = focal * W / w, fy = focal * H / h for images of W x H (LLFF divides focal
+  by the nominal factor; the ratio of real sizes is exact for a pixel-area resize in the
+  contract's convention, where a resize maps u to u * W / w), principal point at (W/2, H/2).
+  LLFF takes the principal point as the image centre; its poses come from COLMAP, whose
+  (unrefined) principal point is the centre in COLMAP's = the contract's pixel convention.
+  (NeRF's ray code casts rays through integer pixel coordinates with that centre, half a
+  pixel off this convention; we follow COLMAP's geometry, not that.)
+- near/far: kept per view as ``near_far`` (z-depths, as LLFF computes them), in each frame's
+  record.
+- a rotation off orthonormal by at most 1e-2 is repaired to the nearest rotation (SVD, and
+  counted); beyond that the row is refused.
+
+Images are matched to rows in sorted file-name order, of the files LLFF itself takes
+(names ending in ``JPG``, ``jpg`` or ``png``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nrc_data.sources.imports import IngestError, IngestOptions
+
+from .checks import MAX_COORDINATE, finite, image_size, number, pinhole, pose_from_rt, positive_int
+from .views import CameraView, VideoListing
+
+CAPTURE = "an LLFF capture (poses_bounds.npy and images/)"
+OPTIONS = ("image_dir",)
+
+# LLFF's own filter (load_llff.py: f.endswith('JPG') or f.endswith('jpg') or f.endswith('png')).
+IMAGE_SUFFIXES = ("JPG", "jpg", "png")
+
+
+@dataclass
+class LLFFCapture:
+    """The views, and per row the bounds (N, 2) = (near, far) and hwf (N, 3) as stored."""
+
+    views: list[CameraView]
+    bounds: np.ndarray
+    hwf: np.ndarray
+
+
+def videos_of(path: Path) -> list[Path] | None:
+    return [path] if (path / "poses_bounds.npy").is_file() else None
+
+
+def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
+    return VideoListing(read_llff(path, options.image_dir or "images").views)
+
+
+def read_llff(root: Path, images: str = "images") -> LLFFCapture:
+    """Read ``root/poses_bounds.npy`` with the images in ``root/<images>`` (e.g. "images_4")."""
+    root = Path(root)
+    path = root / "poses_bounds.npy"
+    table = load_poses_bounds(path)
+    files = list_images(root / images)
+    if len(files) != len(table):
+        raise IngestError(f"{path}: {len(table)} poses but {len(files)} images in {root / images}")
+    views = [_view(row, file, f"{path} row {i} ({file.name})") for i, (row, file) in enumerate(zip(table, files))]
+    return LLFFCapture(views, table[:, 15:17].copy(), table[:, [4, 9, 14]].copy())
+
+
+def load_poses_bounds(path: Path) -> np.ndarray:
+    """The (N, 17) float64 table; IngestError unless finite with N >= 1."""
+    if not path.is_file():
+        raise IngestError(f"{path}: missing")
+    try:
+        with open(path, "rb") as f:
+            if f.read(6) != b"\x93NUMPY":
+                raise IngestError(f"{path}: not a .npy file")
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise IngestError(f"{path}: not a readable .npy array ({e})") from None
+    if table.ndim != 2 or table.shape[1] != 17 or table.shape[0] == 0:
+        raise IngestError(f"{path}: must be an N x 17 array (3x5 pose, near, far per image), "
+                          f"got shape {table.shape}")
+    if not np.issubdtype(table.dtype, np.number):
+        raise IngestError(f"{path}: must hold numbers, got dtype {table.dtype}")
+    return finite(table, str(path), "the poses and bounds")
+
+
+def list_images(folder: Path) -> list[Path]:
+    """The image files LLFF would take from ``folder``, in sorted name order."""
+    if not folder.is_dir():
+        raise IngestError(f"{folder}: image folder missing")
+    return [folder / name for name in sorted(p.name for p in folder.iterdir())
+            if name.endswith(IMAGE_SUFFIXES) and (folder / name).is_file()]
+
+
+def _view(row: np.ndarray, image: Path, where: str) -> CameraView:
+    matrix = row[:15].reshape(3, 5)
+    llff_R, t, (h, w, focal) = matrix[:, :3], matrix[:, 3], matrix[:, 4]
+    R = np.stack([llff_R[:, 1], llff_R[:, 0], -llff_R[:, 2]], axis=1)  # (right, down, forward)
+    pose, deviation = pose_from_rt(R, t, where)
+    w_pose, h_pose = positive_int(w, where, "hwf width"), positive_int(h, where, "hwf height")
+    W, H = image_size(image)
+    if abs(H - h_pose * W / w_pose) > 1.0:  # a resize keeps the aspect to within a pixel
+        raise IngestError(f"{where}: the image is {W}x{H} but the poses are for {w_pose}x{h_pose} "
+                          "images (not a resize of them)")
+    if focal <= 0:
+        raise IngestError(f"{where}: hwf focal must be positive, got {focal:g}")
+    K = pinhole(focal * W / w_pose, focal * H / h_pose, W / 2, H / 2, where, (W, H))
+    near = number(row[15], where, "near", 0.0, MAX_COORDINATE, open_low=True)
+    far = number(row[16], where, "far", 0.0, MAX_COORDINATE, open_low=True)
+    if near > far:
+        raise IngestError(f"{where}: bounds must satisfy 0 < near <= far, got near {near:g}, far {far:g}")
+    return CameraView(image.name, where, image, K, pose, W, H, deviation, near_far=(near, far))

@@ -1,0 +1,277 @@
+"""COLMAP text and binary models against known cameras."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+import capture_writers as fixtures
+from capture_writers import (ColmapCamera, ColmapImage, expect_error, points_in_front, project_contract, project_opencv,
+                             shifted)
+
+from nrc_data.sources.formats.colmap import read_colmap
+from nrc_data.sources.formats.pixels import read_view
+from nrc_data.sources.imports import ImportReport, IngestOptions
+
+
+def truth_K(camera: ColmapCamera) -> np.ndarray:
+    """K from the params as COLMAP defines them (its pixels are the contract's)."""
+    p = camera.params
+    if camera.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+    else:
+        fx, fy, cx, cy = p[:4]
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def colmap_project(camera: ColmapCamera, R, t, X) -> np.ndarray:
+    """COLMAP's ImgFromCam (src/colmap/sensor/models.h) written out: its pixels."""
+    Xc = X @ R.T + t
+    u, v = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
+    p = camera.params
+    k1 = k2 = p1 = p2 = 0.0
+    if camera.model == "SIMPLE_RADIAL":
+        k1 = p[3]
+    elif camera.model == "RADIAL":
+        k1, k2 = p[3], p[4]
+    elif camera.model == "OPENCV":
+        k1, k2, p1, p2 = p[4:8]
+    r2 = u * u + v * v
+    radial = k1 * r2 + k2 * r2 * r2
+    du = u * radial + 2 * p1 * u * v + p2 * (r2 + 2 * u * u)
+    dv = v * radial + 2 * p2 * u * v + p1 * (r2 + 2 * v * v)
+    K = truth_K(camera)
+    return np.column_stack([K[0, 0] * (u + du) + K[0, 2], K[1, 1] * (v + dv) + K[1, 2]])
+
+
+@pytest.fixture()
+def scene(tmp_path):
+    cameras, images, poses = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path, cameras, images)
+    return tmp_path, cameras, images, poses
+
+
+@pytest.mark.parametrize("fmt", ["binary", "text"])
+def test_views_project_like_the_known_cameras(scene, fmt):
+    root, cameras, images, poses = scene
+    model = read_colmap(root, fmt=fmt)
+    assert model.binary == (fmt == "binary")
+    by_id = {c.camera_id: c for c in cameras}
+    truth = {im.name: (im, pose) for im, pose in zip(images, poses)}
+    assert [v.name for v in model.views] == sorted(truth)  # ids scrambled, names sorted
+    for view in model.views:
+        image, pose = truth[view.name]
+        camera = by_id[image.camera_id]
+        X = points_in_front(pose, seed=len(view.name))
+        expected = project_opencv(shifted(truth_K(camera), -0.5), image.R, image.t, X) + 0.5
+        np.testing.assert_allclose(project_contract(view.K, view.cam2world, X), expected, atol=1e-6)
+        assert (view.width, view.height) == (camera.width, camera.height)
+        assert view.image == root / "images" / view.name and view.image.is_file()
+        np.testing.assert_allclose(view.cam2world[:3, 3], pose[:3, 3], atol=1e-9)
+
+
+def test_distortion_maps_to_opencv_coefficients(scene):
+    """OpenCV's projection with the reader's K and coefficients = COLMAP's own formula."""
+    root, cameras, images, poses = scene
+    by_id = {c.camera_id: c for c in cameras}
+    views = {v.name: v for v in read_colmap(root).views}
+    models_seen = set()
+    for image, pose in zip(images, poses):
+        camera, view = by_id[image.camera_id], views[image.name]
+        models_seen.add(camera.model)
+        if camera.model in ("SIMPLE_PINHOLE", "PINHOLE"):
+            assert view.distortion is None
+            continue
+        assert view.distortion.model == camera.model
+        R, t = fixtures.world_to_camera(view.cam2world)
+        X = points_in_front(pose, spread=0.4)
+        got = project_opencv(shifted(view.K, -0.5), R, t, X, view.distortion.coeffs) + 0.5
+        np.testing.assert_allclose(got, colmap_project(camera, image.R, image.t, X), atol=1e-6)
+    assert models_seen == {"SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV"}
+
+
+def test_text_and_binary_give_identical_views(scene):
+    root = scene[0]
+    a, b = read_colmap(root, fmt="binary").views, read_colmap(root, fmt="text").views
+    assert len(a) == len(b) == 6
+    for x, y in zip(a, b):
+        assert (x.name, x.image, x.width, x.height) == (y.name, y.image, y.width, y.height)
+        np.testing.assert_allclose(x.K, y.K, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(x.cam2world, y.cam2world, rtol=0, atol=1e-12)
+        assert (x.distortion is None) == (y.distortion is None)
+        if x.distortion is not None:
+            assert x.distortion.model == y.distortion.model
+            np.testing.assert_array_equal(x.distortion.coeffs, y.distortion.coeffs)
+
+
+def test_auto_prefers_binary_and_finds_the_model_folder(tmp_path):
+    cameras, images, _ = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path, cameras, images, model_dir="sparse", binary=False)
+    model = read_colmap(tmp_path)
+    assert not model.binary and model.model_dir == tmp_path / "sparse"
+    fixtures.write_colmap_binary(tmp_path / "sparse" / "2", cameras, images[:2])
+    model = read_colmap(tmp_path, model=2)
+    assert model.binary and len(model.views) == 2
+    fixtures.write_colmap_binary(tmp_path / "sparse", cameras, images)
+    assert read_colmap(tmp_path).binary
+
+
+def test_the_pose_is_the_inverse_of_world_to_camera(tmp_path):
+    """A camera at (1, 2, 3) looking along world +y: forward +y, centre (1, 2, 3)."""
+    pose = fixtures.look_at([1, 2, 3], [1, 10, 3])
+    R, t = fixtures.world_to_camera(pose)
+    cameras = [ColmapCamera(1, "PINHOLE", 64, 48, [50, 50, 32, 24])]
+    fixtures.write_colmap_capture(tmp_path, cameras, [ColmapImage(1, R, t, 1, "a.png")])
+    view = read_colmap(tmp_path).views[0]
+    np.testing.assert_allclose(view.cam2world[:3, 3], [1, 2, 3], atol=1e-12)
+    np.testing.assert_allclose(view.cam2world[:3, 2], [0, 1, 0], atol=1e-12)  # forward
+    np.testing.assert_allclose(view.cam2world[:3, 1], [0, 0, -1], atol=1e-12)  # image down = world down
+    assert np.linalg.det(view.cam2world[:3, :3]) == pytest.approx(1.0)
+    # the world origin-to-camera offset, X_c = R X_w + t, seen from the view
+    np.testing.assert_allclose(np.linalg.inv(view.cam2world)[:3, 3], t, atol=1e-12)
+
+
+# --- bad input ------------------------------------------------------------------------------
+
+def write_scene(root, binary=True, text=True, **changes):
+    cameras, images, _ = fixtures.colmap_scene()
+    for key, value in changes.items():
+        kind, index, attr = key.split("__")
+        setattr((cameras if kind == "camera" else images)[int(index)], attr, value)
+    fixtures.write_colmap_capture(root, cameras, images, binary=binary, text=text)
+    return root / "sparse" / "0"
+
+
+@pytest.mark.parametrize("cut", [4, 40, 200, -30, -1])
+def test_truncated_images_bin(tmp_path, cut):
+    model_dir = write_scene(tmp_path, text=False)
+    data = (model_dir / "images.bin").read_bytes()
+    (model_dir / "images.bin").write_bytes(data[:cut])
+    expect_error(lambda: read_colmap(tmp_path), "images.bin", "truncated")
+
+
+def test_truncated_cameras_bin_and_trailing_bytes(tmp_path):
+    model_dir = write_scene(tmp_path, text=False)
+    data = (model_dir / "cameras.bin").read_bytes()
+    (model_dir / "cameras.bin").write_bytes(data[:-8])
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin", "truncated")
+    (model_dir / "cameras.bin").write_bytes(data + b"\0" * 5)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin", "5 byte(s) after")
+
+
+@pytest.mark.parametrize("fmt", ["binary", "text"])
+def test_a_camera_id_that_does_not_exist(tmp_path, fmt):
+    write_scene(tmp_path, image__2__camera_id=99)
+    suffix = "bin" if fmt == "binary" else "txt"
+    expect_error(lambda: read_colmap(tmp_path, fmt=fmt), f"images.{suffix} image 9", "camera 99",
+                 f"cameras.{suffix} does not hold")
+
+
+def test_nan_in_cameras_txt(tmp_path):
+    write_scene(tmp_path, binary=False, camera__1__params=[70.0, float("nan"), 41.3, 29.1])
+    expect_error(lambda: read_colmap(tmp_path), "cameras.txt line 5", "finite", "nan")
+
+
+def test_nan_in_cameras_bin(tmp_path):
+    write_scene(tmp_path, text=False, camera__0__params=[55.0, 32.0, float("inf")])
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin camera 3", "finite")
+
+
+def test_a_width_that_is_not_an_integer(tmp_path):
+    write_scene(tmp_path, binary=False, camera__0__width=128.5)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.txt line 4", "WIDTH", "128.5")
+
+
+@pytest.mark.parametrize("size", [0, -3])
+def test_a_size_that_is_not_positive(tmp_path, size):
+    write_scene(tmp_path, binary=False, camera__1__height=size)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.txt line 5", "HEIGHT")
+
+
+def test_zero_size_in_cameras_bin(tmp_path):
+    write_scene(tmp_path, text=False, camera__1__width=0)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin camera 1", "width")
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_an_unsupported_model(tmp_path, binary):
+    params = [50.0, 50.0, 32.0, 24.0, 0.1, 0.0, 0.0, 0.0]
+    write_scene(tmp_path, binary=binary, text=not binary, camera__4__model="OPENCV_FISHEYE",
+                camera__4__params=params)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin" if binary else "cameras.txt", "OPENCV_FISHEYE",
+                 "not supported")
+
+
+def test_a_negative_focal_length(tmp_path):
+    write_scene(tmp_path, binary=False, camera__0__params=[-55.0, 32.0, 24.0])
+    expect_error(lambda: read_colmap(tmp_path), "cameras.txt line 4", "focal")
+
+
+def test_a_missing_image_is_a_missing_frame_and_a_missing_model_an_error(tmp_path):
+    write_scene(tmp_path)
+    (tmp_path / "images" / "frame_03.png").unlink()
+    model = read_colmap(tmp_path)
+    assert [v.name for v in model.views] == ["frame_00.png", "frame_01.png", "frame_04.png", "frame_05.png",
+                                             "sub/frame_02.png"]
+    assert model.missing == [f"{tmp_path}/sparse/0/images.bin image 9 (frame_03.png): "
+                             f"{tmp_path}/images/frame_03.png missing"]
+    expect_error(lambda: read_colmap(tmp_path, model=4), "sparse/4", "no COLMAP model")
+
+
+def test_a_quaternion_that_is_not_a_rotation(tmp_path):
+    model_dir = write_scene(tmp_path, binary=False)
+    lines = (model_dir / "images.txt").read_text().splitlines()
+    tokens = lines[4].split()
+    tokens[1:5] = ["0", "0", "0", "0"]
+    lines[4] = " ".join(tokens)
+    (model_dir / "images.txt").write_text("\n".join(lines) + "\n")
+    expect_error(lambda: read_colmap(tmp_path), "images.txt image 17", "quaternion")
+
+
+def test_images_txt_without_the_points_lines(tmp_path):
+    model_dir = write_scene(tmp_path, binary=False)
+    lines = (model_dir / "images.txt").read_text().splitlines()
+    kept = [line for i, line in enumerate(lines) if line.startswith("#") or (i - 4) % 2 == 0]
+    (model_dir / "images.txt").write_text("\n".join(kept) + "\n")
+    expect_error(lambda: read_colmap(tmp_path), "images.txt line 6", "POINTS2D")
+
+
+def test_an_empty_points_line_and_comments_are_fine(tmp_path):
+    cameras, images, _ = fixtures.colmap_scene()
+    for image in images:
+        image.points2d = []
+    fixtures.write_colmap_capture(tmp_path, cameras, images, binary=False)
+    assert len(read_colmap(tmp_path).views) == 6
+
+
+def test_duplicate_ids_and_names(tmp_path):
+    write_scene(tmp_path, text=False, camera__1__camera_id=3)
+    expect_error(lambda: read_colmap(tmp_path), "cameras.bin camera 3", "defined twice")
+    write_scene(tmp_path, text=False, image__1__name="sub/frame_02.png")  # both of camera 1
+    expect_error(lambda: read_colmap(tmp_path), "images.bin", "sub/frame_02.png", "more than once")
+
+
+def test_a_bad_count_in_images_bin(tmp_path):
+    model_dir = write_scene(tmp_path, text=False)
+    data = bytearray((model_dir / "images.bin").read_bytes())
+    data[:8] = struct.pack("<Q", 2**40)
+    (model_dir / "images.bin").write_bytes(bytes(data))
+    expect_error(lambda: read_colmap(tmp_path), "images.bin", "truncated")
+
+
+def test_a_model_without_images(tmp_path):
+    cameras, _, _ = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path, cameras, [])
+    expect_error(lambda: read_colmap(tmp_path), "images.bin", "no images")
+
+
+def test_images_of_another_size_than_their_camera(tmp_path):
+    write_scene(tmp_path)
+    for image in (tmp_path / "images").rglob("*.png"):
+        fixtures.write_image(tmp_path / "images_2" / image.relative_to(tmp_path / "images"), 36, 27)
+    view = next(v for v in read_colmap(tmp_path, images="images_2").views if v.name == "frame_05.png")
+    expect_error(lambda: read_view(view, IngestOptions(), ImportReport()), "images_2/frame_05.png is 36x27",
+                 "its camera is 64x48")
