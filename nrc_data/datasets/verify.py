@@ -227,6 +227,8 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
         check_pinhole(K)
     except ValueError as e:
         return [f"{where}: record's K: {e}"]
+    if "near_far" in record and record["near_far"][0] > record["near_far"][1]:
+        return [f"{where}: record's near_far {record['near_far']} has near beyond far"]
     if decode:
         names = [m for f in FIELDS.values() for m in f.members()]
         return _check_images(f, where, members, names, (record["height"], record["width"]), record["instances"])
