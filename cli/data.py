@@ -278,7 +278,7 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
     with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     for line in report.lines() if report else []:
-        click.echo(line, err=True)
+        click.echo(in_cli_terms(line, click.get_current_context()), err=True)
     c = manifest["counts"]
     click.echo(f"{out}: {c['scenes']} scene(s), {c['videos']} video(s), {c['frames']} frames")
 

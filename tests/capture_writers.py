@@ -96,6 +96,29 @@ def write_image(path: Path, width: int, height: int, seed: int = 0, channels: in
     return path
 
 
+def with_exif_orientation(data: bytes, orientation: int, order: str = "MM") -> bytes:
+    """JPEG or PNG bytes with an EXIF orientation tag (TIFF 6.0: IFD0 entry 0x0112, one SHORT)
+    in a JPEG APP1 "Exif" segment after SOI, or a PNG eXIf chunk before the first IDAT."""
+    import zlib
+
+    e = ">" if order == "MM" else "<"
+    tiff = (order.encode() + struct.pack(e + "HI", 42, 8) + struct.pack(e + "H", 1)
+            + struct.pack(e + "HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack(e + "I", 0))
+    if data[:2] == b"\xff\xd8":
+        body = b"Exif\0\0" + tiff
+        return data[:2] + b"\xff\xe1" + struct.pack(">H", len(body) + 2) + body + data[2:]
+    at = data.index(b"IDAT") - 4
+    chunk = struct.pack(">I", len(tiff)) + b"eXIf" + tiff + struct.pack(">I", zlib.crc32(b"eXIf" + tiff))
+    return data[:at] + chunk + data[at:]
+
+
+def truncated(path: Path, keep: float = 0.6) -> Path:
+    """Cut the file at ``path`` to ``keep`` of its bytes, as an interrupted copy leaves it."""
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+    return path
+
+
 # --- COLMAP ---------------------------------------------------------------------------------
 
 @dataclass
@@ -344,3 +367,34 @@ def blob_centroid(image: np.ndarray, near: np.ndarray, radius: int = 6) -> np.nd
     window = image[v0 - radius:v0 + radius + 1, u0 - radius:u0 + radius + 1].astype(np.float64)
     v, u = np.mgrid[v0 - radius:v0 + radius + 1, u0 - radius:u0 + radius + 1]
     return np.array([(window * u).sum(), (window * v).sum()]) / window.sum()
+
+
+# --- imports end to end ---------------------------------------------------------------------
+
+def import_shard_verify(fmt: str, src: Path, tmp: Path, **options) -> tuple[dict, list]:
+    """Import ``src`` with the library, shard it (every scene to train), verify both; return the
+    frame manifest and every imported frame read back through FrameReader, in index order."""
+    from nrc_data.contract.manifest import load_index
+    from nrc_data.contract.reader import FrameReader
+    from nrc_data.datasets.shard import ShardConfig, shard
+    from nrc_data.datasets.verify import verify
+    from nrc_data.sources.formats import ingest
+    from nrc_data.sources.imports import IngestOptions
+
+    manifest, _ = ingest(fmt, src, tmp / "frames", IngestOptions(**options))
+    shard(tmp / "frames", tmp / "pairs", ShardConfig(window=2, split=(("train", 1.0),)))
+    for root in (tmp / "frames", tmp / "pairs"):
+        report = verify(root, decode=True)
+        assert report.ok, report.problems
+    with FrameReader(tmp / "frames") as reader:
+        frames = [reader.frame(row) for row in load_index(tmp / "frames", manifest).to_pylist()]
+    return manifest, frames
+
+
+def assert_projects_like(frame, K_true: np.ndarray, R: np.ndarray, t: np.ndarray, X: np.ndarray,
+                         dist=None, atol: float = 1e-6) -> None:
+    """World points X (N, 3) land where OpenCV's projectPoints puts them with the true camera
+    (K_true in OpenCV's pixels, world-to-camera R, t), +0.5 for the contract's pixel centres,
+    projected with the imported record's K and cam2world."""
+    got = project_contract(np.array(frame.record["K"]), np.array(frame.record["cam2world"]), X)
+    np.testing.assert_allclose(got, project_opencv(K_true, R, t, X, dist) + 0.5, atol=atol)

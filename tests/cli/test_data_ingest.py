@@ -9,7 +9,9 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from capture_writers import truncated
 from click.testing import CliRunner
+from conftest import tree_bytes
 
 from cli.data import main
 from nrc_data.contract.codecs import decode_png16
@@ -113,16 +115,17 @@ def test_bad_transforms_json_input_names_the_frame(exported, tmp_path, damage, m
     assert len(result.output.strip().splitlines()) == 1
 
 
-def rgbd_folder(tiny_dataset, out):
-    """The first 6 tiny frames as a 7-Scenes style folder."""
-    out.mkdir()
+def rgbd_folder(tiny_dataset, out, scene=0, video=0, frames=6):
+    """The first ``frames`` frames of a video of the tiny dataset as a 7-Scenes style folder."""
+    out.mkdir(parents=True)
     rows, recs = records(tiny_dataset)
-    for i, (row, rec) in enumerate(zip(rows[:6], recs[:6])):
+    picked = [(row, rec) for row, rec in zip(rows, recs) if (rec["scene"], rec["video"]) == (scene, video)][:frames]
+    for i, (row, rec) in enumerate(picked):
         (out / f"frame-{i:06d}.color.jpg").write_bytes(read_field(tiny_dataset, row, "rgb"))
         (out / f"frame-{i:06d}.depth.png").write_bytes(read_field(tiny_dataset, row, "depth"))
         np.savetxt(out / f"frame-{i:06d}.pose.txt", np.array(rec["cam2world"]))
-    np.savetxt(out / "camera-intrinsics.txt", np.array(recs[0]["K"]))
-    return out, recs[:6]
+    np.savetxt(out / "camera-intrinsics.txt", np.array(picked[0][1]["K"]))
+    return out, [rec for _, rec in picked]
 
 
 def test_rgbd_folder_imports_frames_in_index_order(tiny_dataset, tmp_path):
@@ -347,3 +350,194 @@ def test_ingest_ai2thor_without_ai2thor_says_what_to_install(tmp_path):
 
         result = CliRunner().invoke(main, ["ingest", "FloorPlan1", "--format", "ai2thor", "--out", str(tmp_path / "d")])
         assert result.exit_code == 2 and "pip install 'nrc[thor]'" in result.output
+
+
+# --- many scenes, many videos ---------------------------------------------------------------
+
+def seven_scenes(tiny_dataset, root, frames=4):
+    """7-Scenes' layout from the tiny dataset: ROOT/<scene>/seq-0N/frame-*, a tiny scene's two
+    videos as a scene's two sequences (one world), and one scene of a single video folder."""
+    truth = {}
+    for scene, name in ((0, "kitchen"), (2, "chess")):
+        for video in (0, 1):
+            _, recs = rgbd_folder(tiny_dataset, root / name / f"seq-0{video + 1}", scene, video, frames)
+            truth[(name, video)] = recs
+    _, truth[("fire", 0)] = rgbd_folder(tiny_dataset, root / "fire", 1, 0, frames)
+    K = root / "kitchen" / "seq-01" / "camera-intrinsics.txt"
+    return truth, K
+
+
+def test_a_root_of_scenes_and_sequences_imports_a_scene_each_its_sequences_its_videos(tiny_dataset, tmp_path):
+    truth, K = seven_scenes(tiny_dataset, tmp_path / "7scenes")
+    result = run("ingest", tmp_path / "7scenes", "--format", "rgbd-folder", "--intrinsics", K, "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    assert result.output.strip().endswith("d: 3 scene(s), 5 video(s), 20 frames")
+    manifest = json.loads((tmp_path / "d/manifest.json").read_text())
+    assert {s: (v["name"], v["videos"]) for s, v in manifest["sources"].items()} == {
+        "0": ("chess", ["chess/seq-01", "chess/seq-02"]), "1": ("fire", ["fire"]),
+        "2": ("kitchen", ["kitchen/seq-01", "kitchen/seq-02"])}  # sorted names
+    names = {0: "chess", 1: "fire", 2: "kitchen"}
+    _, imported = records(tmp_path / "d")
+    for rec in imported:
+        original = truth[(names[rec["scene"]], rec["video"])][rec["t"]]
+        np.testing.assert_array_equal(rec["cam2world"], original["cam2world"])
+        assert rec["source"] == f"frame-{rec['t']:06d}.color.jpg" and rec["schema_version"] == 2
+    assert run("shard", tmp_path / "d", "--out", tmp_path / "p", "--window", 2, "--split", "train=0.5,test=0.5",
+               "--seed", 3, "--no-progress").exit_code == 0  # (seed 2 puts no scene in test: refused)
+    assert run("verify", tmp_path / "d", "--decode").exit_code == 0 and run("verify", tmp_path / "p").exit_code == 0
+
+
+def test_the_bytes_do_not_depend_on_workers_or_executor(tiny_dataset, tmp_path, ray_cluster):
+    _, K = seven_scenes(tiny_dataset, tmp_path / "7scenes", frames=3)
+    outs = []
+    for i, args in enumerate((["--workers", 1], ["--workers", 2], ["--executor", "ray"])):
+        result = run("ingest", tmp_path / "7scenes", "--format", "rgbd-folder", "--intrinsics", K,
+                     "--out", tmp_path / f"d{i}", *args)
+        assert result.exit_code == 0, result.output
+        outs.append(tree_bytes(tmp_path / f"d{i}"))
+    assert outs[0] == outs[1] == outs[2]
+
+
+def test_a_damaged_image_fails_its_scene_leaves_no_dataset_and_the_same_command_resumes(tiny_dataset, tmp_path):
+    _, K = seven_scenes(tiny_dataset, tmp_path / "7scenes", frames=3)
+    args = ("ingest", tmp_path / "7scenes", "--format", "rgbd-folder", "--intrinsics", K)
+    assert run(*args, "--out", tmp_path / "clean").exit_code == 0
+    image = tmp_path / "7scenes/kitchen/seq-02/frame-000001.color.jpg"  # in the last scene
+    good = image.read_bytes()
+    truncated(image)
+    line = one_line(run(*args, "--out", tmp_path / "d"))
+    assert f"kitchen/seq-02 frame-000001: {image} is a damaged JPEG (Premature end of JPEG file)" in line
+    assert "--skip-bad" in line
+    assert sorted(p.name for p in (tmp_path / "d/frames").iterdir()) == ["frames-000000.tar", "frames-000001.tar"]
+    assert "manifest.json: missing" in one_line(run("verify", tmp_path / "d"))  # nothing to take for data
+    image.write_bytes(good)
+    assert run(*args, "--out", tmp_path / "d").exit_code == 0
+    assert tree_bytes(tmp_path / "d") == tree_bytes(tmp_path / "clean")
+    truncated(image)
+    result = run(*args, "--out", tmp_path / "e", "--skip-bad")
+    assert result.exit_code == 0 and "skipped 1 frame(s) whose file does not decode, first: " in result.output
+    assert "3 scene(s), 5 video(s), 14 frames" in result.output
+    assert json.loads((tmp_path / "e/manifest.json").read_text())["sources"]["2"]["dropped"]["frames_bad"] == 1
+
+
+def test_every_missing_file_is_counted_and_the_first_few_named_before_anything_is_written(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    for i in (2, 3, 5, 6, 8):
+        (exported / doc["frames"][i]["file_path"]).unlink()
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert f"{exported}: 5 frame(s) lack a file (pass --skip-missing to skip them); first: " in line
+    assert [f"frame {i} (" in line for i in (2, 3, 5, 6, 8)] == [True, True, True, False, False]
+    assert not (tmp_path / "d").exists() or not any((tmp_path / "d").rglob("*.tar"))
+    result = ingest_tj(exported, tmp_path / "e", "--skip-missing")
+    assert result.exit_code == 0 and "skipped 5 frame(s) missing a file, first: " in result.output
+
+
+def test_the_three_split_files_of_a_synthetic_scene_are_its_three_videos(exported, tmp_path):
+    doc = json.loads((exported / "transforms.json").read_text())
+    for name, part in (("train", doc["frames"][:6]), ("val", doc["frames"][6:9]), ("test", doc["frames"][9:])):
+        (exported / f"transforms_{name}.json").write_text(json.dumps({**doc, "frames": part}))
+    (exported / "transforms.json").unlink()
+    result = ingest_tj(exported, tmp_path / "d")
+    assert result.exit_code == 0 and "1 scene(s), 3 video(s), 12 frames" in result.output, result.output
+    sources = json.loads((tmp_path / "d/manifest.json").read_text())["sources"]["0"]
+    assert sources["videos"] == [f"tj/transforms_{n}.json" for n in ("train", "val", "test")]
+    _, imported = records(tmp_path / "d")
+    assert [(r["video"], r["t"]) for r in imported][5:8] == [(0, 5), (1, 0), (1, 1)]
+    np.testing.assert_allclose(imported[6]["cam2world"], np.array(doc["frames"][6]["transform_matrix"]) @ np.diag(
+        [1.0, -1.0, -1.0, 1.0]), atol=1e-12)
+
+
+@pytest.mark.parametrize("key,value,says", [
+    ("w", 128.5, "w must be a positive integer, got 128.5"),
+    ("w", 10**400, "w must be an integer in [1, 65535], got 100000000000..."),
+    ("fl_x", 1e308, "fl_x must be in (0, 1e+06], got 1e+308"),
+    ("k1", 1e10, "k1 must be in [-10, 10], got 1e+10"),
+    ("cx", "24", "cx must be a number, got '24'"),
+])
+def test_a_number_out_of_its_range_is_one_line_naming_the_frame_and_the_key(exported, tmp_path, key, value, says):
+    edit_doc(exported, lambda doc: doc["frames"][0].__setitem__(key, value))  # json writes 10**400's 401 digits
+    line = one_line(ingest_tj(exported, tmp_path / "d"))
+    assert line.endswith(f"transforms.json frame 0 (images/s000001_v00_t0000.jpg): {says}"), line
+
+
+def test_depth_scale_overrides_the_files_own_and_says_so(exported, tmp_path):
+    result = ingest_tj(exported, tmp_path / "d", "--depth-scale", 0.002)
+    assert result.exit_code == 0, result.output
+    assert f"depth_scale 0.002 m per unit overrides {exported / 'transforms.json'}'s depth_unit_scale_factor 0.001" \
+        in result.output
+    rows, _ = records(tmp_path / "d")
+    mm = cv2.imread(str(exported / json.loads((exported / "transforms.json").read_text())["frames"][0][
+        "depth_file_path"]), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(decode_png16(read_field(tmp_path / "d", rows[0], "depth")), mm.astype(np.int64) * 2)
+    assert json.loads((tmp_path / "d/manifest.json").read_text())["generator"]["depth_scale"] == 0.002
+
+
+def test_a_sensors_no_depth_value_is_dropped_counted_and_stored_as_none(tiny_dataset, tmp_path):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    path = src / "frame-000002.depth.png"
+    mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    mm[:3, :10] = 65535  # 7-Scenes' "no depth"; 65.535 m if taken at its word
+    cv2.imwrite(str(path), mm)
+    result = ingest_rgbd(src, tmp_path / "d")
+    assert result.exit_code == 0 and "dropped 30 depth value(s) in 1 frame(s) that the source means as no depth " \
+        "(--depth-invalid), stored as 0 = no depth" in result.output, result.output
+    rows, _ = records(tmp_path / "d")
+    np.testing.assert_array_equal(decode_png16(read_field(tmp_path / "d", rows[2], "depth")), np.where(mm == 65535, 0, mm))
+    assert json.loads((tmp_path / "d/manifest.json").read_text())["sources"]["0"]["dropped"]["depth_invalid"] == 30
+
+
+def test_per_frame_intrinsics_and_labels_with_the_scenes_classes(tiny_dataset, tmp_path):
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq", frames=3)
+    (src / "camera-intrinsics.txt").unlink()
+    for i in range(3):
+        K = np.array(recs[i]["K"])
+        K[0, 0] += i  # each frame its own
+        np.savetxt(src / f"frame-{i:06d}.intrinsics.txt", K)
+        ids = np.zeros((48, 48), np.uint16)
+        ids[10:20, 5:15], ids[30:, :] = 4, 1000 + i
+        cv2.imwrite(str(src / f"frame-{i:06d}.inst.png"), ids)
+    (src / "classes.json").write_text(json.dumps({"4": "Chair", "1000": "Floor", "1001": "Floor", "1002": "Floor"}))
+    result = run("ingest", src, "--format", "rgbd-folder", "--out", tmp_path / "d")
+    assert result.exit_code == 0, result.output
+    rows, imported = records(tmp_path / "d")
+    assert [r["K"][0][0] for r in imported] == [recs[i]["K"][0][0] + i for i in range(3)]
+    assert imported[1]["instances"] == {"4": {"class_id": 1, "class_name": "Chair"},
+                                        "1001": {"class_id": 2, "class_name": "Floor"}}
+    assert json.loads((tmp_path / "d/manifest.json").read_text())["classes"] == {"1": "Chair", "2": "Floor"}
+    assert (decode_png16(read_field(tmp_path / "d", rows[1], "inst")) == 1001).sum() == 18 * 48
+    assert run("verify", tmp_path / "d", "--decode").exit_code == 0
+    (src / "classes.json").write_text(json.dumps({"4": "Chair"}))
+    assert "instance id 1000 of frame-000000.inst.png is not in its scene's classes.json" in one_line(
+        run("ingest", src, "--format", "rgbd-folder", "--out", tmp_path / "e"))
+    np.savetxt(tmp_path / "K.txt", np.array(recs[0]["K"]))
+    line = one_line(run("ingest", src, "--format", "rgbd-folder", "--intrinsics", tmp_path / "K.txt", "--out",
+                        tmp_path / "f"))
+    assert "its frames have their own intrinsics files; leave out --intrinsics" in line
+
+
+def test_an_option_of_another_format_is_refused(tiny_dataset, tmp_path):
+    src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
+    line = one_line(ingest_rgbd(src, tmp_path / "d", "--colmap-model", 1))
+    assert line.endswith("--colmap-model applies to --format colmap only, not rgbd-folder")
+
+
+def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tiny_dataset, tmp_path):
+    """Import 5 scenes, shard; import the same 5 and a 6th, shard: the 5 keep their splits."""
+    rows, recs = records(tiny_dataset)
+    splits = []
+    for i, names in enumerate((["bath", "hall", "loft", "porch", "study"], ["attic", "bath", "hall", "loft", "porch",
+                                                                          "study"])):
+        for n, name in enumerate(names):
+            if not (tmp_path / "root" / name).exists():
+                rgbd_folder(tiny_dataset, tmp_path / "root" / name, n % 3, n % 2, frames=2)
+        K = tmp_path / "root" / "bath" / "camera-intrinsics.txt"
+        assert run("ingest", tmp_path / "root", "--format", "rgbd-folder", "--intrinsics", K,
+                   "--out", tmp_path / f"d{i}").exit_code == 0
+        result = run("shard", tmp_path / f"d{i}", "--out", tmp_path / f"p{i}", "--window", 2, "--seed", 4,
+                     "--split", "train=0.6,test=0.4", "--no-progress")
+        assert result.exit_code == 0, result.output
+        frames = json.loads((tmp_path / f"d{i}/manifest.json").read_text())["sources"]
+        pairs = json.loads((tmp_path / f"p{i}/manifest.json").read_text())["splits"]
+        splits.append({frames[str(s)]["name"]: split for split, scenes in pairs.items() for s in scenes})
+    assert set(splits[0].values()) == {"train", "test"} and len(splits[1]) == 6
+    assert {name: split for name, split in splits[1].items() if name != "attic"} == splits[0]

@@ -47,3 +47,28 @@ def test_a_collected_scene_has_no_source(tiny_dataset):
     assert store.read_source(0) is None
     assert set(pq.read_schema(store.part_path(0)).metadata) == {b"nrc_shard"}
     assert "sources" not in json.loads((tiny_dataset / "manifest.json").read_text())
+
+
+def test_frames_past_t_9999_are_keyed_with_more_digits_verify_and_shard(tmp_path):
+    from nrc_data.datasets.shard import ShardConfig, shard
+    from nrc_data.datasets.verify import verify
+    from nrc_data.geometry.camera import pose_from_heading
+
+    K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
+    store = FrameStore(tmp_path / "d")
+    store.claim({"backend": "test", "seed": 0})
+    video = [Frame(np.full((12, 16, 3), t % 200, np.uint8), np.full((12, 16), 2.0, np.float32), None,
+                   frame_record(0, 0, t, "Imported", K, pose_from_heading([0.01 * t, 1.5, 0.0], 0.1 * t), 16, 12,
+                                near_far=(0.5, 4.0) if t % 2 else None))
+             for t in range(9998, 10003)]
+    store.write_shard(0, video, 90)
+    store.finalize({})
+    keys = pq.read_table(tmp_path / "d/frames.parquet").column("key").to_pylist()
+    assert keys == ["s000000_v00_t9998", "s000000_v00_t9999", "s000000_v00_t10000", "s000000_v00_t10001",
+                    "s000000_v00_t10002"]
+    assert verify(tmp_path / "d", decode=True).ok
+    manifest = shard(tmp_path / "d", tmp_path / "p", ShardConfig(window=2, split=(("train", 1.0),)))
+    assert manifest["counts"]["pairs"] == 4 and verify(tmp_path / "p").ok
+    pairs = pq.read_table(tmp_path / "p/pairs.parquet").to_pylist()
+    assert sorted(tuple(sorted((p["src_t"], p["tgt_t"]))) for p in pairs) == [(9998, 9999), (9999, 10000),
+                                                                           (10000, 10001), (10001, 10002)]

@@ -275,3 +275,27 @@ def test_images_of_another_size_than_their_camera(tmp_path):
     view = next(v for v in read_colmap(tmp_path, images="images_2").views if v.name == "frame_05.png")
     expect_error(lambda: read_view(view, IngestOptions(), ImportReport()), "images_2/frame_05.png is 36x27",
                  "its camera is 64x48")
+
+
+# --- imported end to end --------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmt", ["binary", "text"])
+def test_an_imported_capture_projects_like_its_known_cameras_shards_and_verifies(tmp_path, fmt):
+    """Cameras of five models and four sizes, read back from the written dataset (resized to
+    one size, distortion undone): each projects world points where OpenCV puts them with the
+    known camera (the undistorted image is the same K's pinhole image)."""
+    from capture_writers import assert_projects_like, import_shard_verify
+
+    cameras, images, poses = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path / "garden", cameras, images, binary=fmt == "binary", text=fmt == "text")
+    manifest, frames = import_shard_verify("colmap", tmp_path / "garden", tmp_path, resize=(32, 24))
+    assert manifest["sources"]["0"]["name"] == "garden" and manifest["sources"]["0"]["videos"] == ["garden"]
+    by_name = {im.name: (im, pose) for im, pose in zip(images, poses)}
+    by_id = {c.camera_id: c for c in cameras}
+    assert [f.record["source"] for f in frames] == sorted(by_name)
+    for frame in frames:
+        image, pose = by_name[frame.record["source"]]
+        camera = by_id[image.camera_id]
+        K = np.diag([32 / camera.width, 24 / camera.height, 1.0]) @ truth_K(camera)  # resized: edges stay put
+        assert_projects_like(frame, shifted(K, -0.5), image.R, image.t, points_in_front(pose))
+        assert frame.rgb.shape == (24, 32, 3) and frame.depth is None

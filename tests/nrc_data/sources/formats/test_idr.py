@@ -170,3 +170,23 @@ def test_counts_and_missing_files(tmp_path):
     expect_error(lambda: read_idr(tmp_path), "cameras_sphere.npz", "4 world_mat entries but 3 images")
     (tmp_path / "cameras_sphere.npz").write_bytes(b"garbage")
     expect_error(lambda: read_idr(tmp_path), "cameras_sphere.npz", "not an .npz")
+
+
+def test_an_imported_capture_projects_like_its_known_cameras_with_its_masks_as_instances(tmp_path):
+    """The imported world is IDR's normalised one; the manifest's to_source (scale_mat) takes
+    it back, and the masks are instance 1 of class Foreground."""
+    from capture_writers import import_shard_verify
+
+    poses, Ks, _ = write(tmp_path / "scan24")
+    manifest, frames = import_shard_verify("idr", tmp_path / "scan24", tmp_path)
+    np.testing.assert_allclose(manifest["sources"]["0"]["to_source"], SCALE_MAT, atol=1e-12)
+    assert manifest["classes"] == {"1": "Foreground"}
+    X = object_points()
+    for i, (frame, pose, K) in enumerate(zip(frames, poses, Ks)):
+        R, t = fixtures.world_to_camera(pose)
+        # a point of the source world X is to_source^-1 X in the imported world
+        got = project_contract(np.array(frame.record["K"]), np.array(frame.record["cam2world"]), to_normalised(X))
+        np.testing.assert_allclose(got, project_opencv(K, R, t, X) + 0.5, atol=1e-6)
+        mask = cv2.imread(str(tmp_path / "scan24" / "mask" / f"{i:03d}.png"), cv2.IMREAD_GRAYSCALE)
+        np.testing.assert_array_equal(frame.inst, (mask > 127).astype(np.uint16))
+        assert frame.record["instances"] == {"1": {"class_id": 1, "class_name": "Foreground"}}

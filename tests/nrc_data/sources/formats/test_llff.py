@@ -124,3 +124,22 @@ def test_missing_files(tmp_path):
     expect_error(lambda: read_llff(tmp_path), "poses_bounds.npy", "not a .npy")
     np.save(tmp_path / "poses_bounds.npy", np.zeros((2, 17)))
     expect_error(lambda: read_llff(tmp_path, images="images_2"), "images_2", "missing")
+
+
+def test_an_imported_capture_projects_like_its_known_cameras_in_the_scaled_world(capture, tmp_path):
+    """images_4 imported with the world scale 2: the camera centres, near and far doubled, the
+    projection of doubled world points unchanged."""
+    from capture_writers import assert_projects_like, import_shard_verify
+
+    root, poses, bounds = capture
+    manifest, frames = import_shard_verify("llff", root, tmp_path, image_dir="images_4", scale=2.0)
+    assert manifest["generator"]["scale"] == 2.0 and manifest["generator"]["image_dir"] == "images_4"
+    np.testing.assert_allclose(manifest["sources"]["0"]["to_source"], np.diag([0.5, 0.5, 0.5, 1.0]))
+    h, w, f = HWF
+    K = np.array([[f / 4, 0, w / 8], [0, f / 4, h / 8], [0, 0, 1]])  # a quarter of the poses' images
+    for frame, pose, bound in zip(frames, poses, bounds):
+        R, t = fixtures.world_to_camera(pose)
+        X = points_in_front(pose)
+        assert_projects_like(frame, shifted(K, -0.5), R, 2 * t, 2 * X)
+        assert frame.record["near_far"] == [2 * bound[0], 2 * bound[1]] and frame.rgb.shape == (12, 16, 3)
+    assert [f.record["source"] for f in frames] == NAMES

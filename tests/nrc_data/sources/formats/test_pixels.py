@@ -1,14 +1,19 @@
-"""undistort_to_pinhole against closed forms: OpenCV's own forward distortion."""
+"""A view's pixels (sources/formats/pixels.py): undistortion against OpenCV's own forward
+distortion, depth in the scaled world with its no-depth values dropped, EXIF-rotated images
+checked against their camera, bad files refused or skipped, labels as the record's instances."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import pytest
+from capture_writers import blob_centroid, blob_image, project_opencv, shifted, with_exif_orientation
 
-from capture_writers import blob_centroid, blob_image, project_opencv, shifted
-
-from nrc_data.sources.formats.pixels import undistort_to_pinhole
-from nrc_data.sources.formats.views import Distortion
+from nrc_data.sources.formats.pixels import read_view, undistort_to_pinhole
+from nrc_data.sources.formats.views import CameraView, Distortion
+from nrc_data.sources.imports import ImportReport, IngestError, IngestOptions
 
 W, H = 160, 120
 K = np.array([[120.0, 0, 80.0], [0, 118.0, 60.0], [0, 0, 1]])  # contract pixels
@@ -68,3 +73,77 @@ def test_no_distortion_is_the_identity():
     image = np.random.default_rng(1).integers(0, 255, (H, W, 3), dtype=np.uint8)
     out, missing = undistort_to_pinhole(image, K, np.zeros(5))
     assert missing == 0.0 and np.array_equal(out, image)
+
+
+# --- a view's frame --------------------------------------------------------------------------
+
+def view_of(tmp_path, image_bytes=None, size=(32, 24), **fields):
+    """A view of a 32x24 picture (or ``image_bytes``) with the camera K, at (1, 2, 3)."""
+    path = Path(tmp_path) / "frame.jpg"
+    if image_bytes is None:
+        v, u = np.mgrid[0:24, 0:32]
+        image_bytes = cv2.imencode(".jpg", np.dstack([u * 7, v * 9, u + v]).astype(np.uint8))[1].tobytes()
+    path.write_bytes(image_bytes)
+    pose = np.eye(4)
+    pose[:3, 3] = [1.0, 2.0, 3.0]
+    Kv = np.array([[30.0, 0, size[0] / 2], [0, 30.0, size[1] / 2], [0, 0, 1]])
+    return CameraView("frame.jpg", "seq frame 7", path, Kv, pose, *size, **fields)
+
+
+def test_depth_is_the_files_values_times_its_scale_and_the_worlds_with_no_depth_values_dropped(tmp_path):
+    raw = np.tile(np.array([0, 65535, 1000, 2500], np.uint16), (24, 8))
+    cv2.imwrite(str(tmp_path / "d.png"), raw)
+    report = ImportReport()
+    frame = read_view(view_of(tmp_path, depth=tmp_path / "d.png", depth_scale=1e-3), IngestOptions(scale=2.0), report)
+    expected = np.where(raw == 65535, 0, raw.astype(np.float64) * 1e-3 * 2.0)
+    np.testing.assert_allclose(frame.depth, expected, rtol=1e-6)
+    assert report.depth_invalid == (raw == 65535).sum() == 192 and report.depth_invalid_frames == 1
+    np.testing.assert_array_equal(frame.cam2world[:3, 3], [2.0, 4.0, 6.0])
+    kept = read_view(view_of(tmp_path, depth=tmp_path / "d.png", depth_scale=1e-3), IngestOptions(depth_invalid=()),
+                     ImportReport())
+    np.testing.assert_allclose(kept.depth, raw * 1e-3, rtol=1e-6)
+
+
+def test_an_exif_rotated_image_is_turned_upright_and_its_camera_must_describe_it_so(tmp_path):
+    stored = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (24, 32, 3), dtype=np.uint8))[1].tobytes()
+    tagged = with_exif_orientation(stored, 6)  # rotate 90 degrees clockwise to display
+    report = ImportReport()
+    frame = read_view(view_of(tmp_path, tagged, size=(24, 32)), IngestOptions(), report)
+    upright = cv2.imdecode(np.frombuffer(tagged, np.uint8), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(frame.rgb, upright[..., ::-1])
+    assert report.oriented == 1 and frame.rgb.shape == (32, 24, 3)
+    with pytest.raises(IngestError, match=r"^seq frame 7: .*frame.jpg is 24x32 once turned upright by its EXIF "
+                                          r"orientation 6, but its camera is 32x24: the intrinsics must describe"):
+        read_view(view_of(tmp_path, tagged), IngestOptions(), ImportReport())
+
+
+def test_a_wild_distortion_that_would_leave_the_image_black_is_refused(tmp_path):
+    wild = Distortion("OPENCV", np.array([1e10, 0, 0, 0, 0.0]))
+    with pytest.raises(IngestError, match=r"^seq frame 7: undistortion leaves (9\d|100)% of the image without source"):
+        read_view(view_of(tmp_path, distortion=wild), IngestOptions(), ImportReport())
+    report = ImportReport()
+    read_view(view_of(tmp_path, distortion=DISTORTION), IngestOptions(), report)
+    assert report.undistorted == 1 and 0 <= report.largest_unseen < 0.5  # barrel distortion: every pixel seen
+
+
+def test_a_frame_whose_file_does_not_decode_is_refused_or_skipped_and_counted(tmp_path):
+    good = view_of(tmp_path).image.read_bytes()
+    view = view_of(tmp_path, good[: len(good) // 2])
+    with pytest.raises(IngestError, match=r"frame.jpg is a damaged JPEG .* \(pass `skip_bad` to skip such frames\)$"):
+        read_view(view, IngestOptions(), ImportReport())
+    report = ImportReport()
+    assert read_view(view, IngestOptions(skip_bad=True), report) is None
+    assert report.bad.count == 1 and "seq frame 7" in report.bad.first[0]
+
+
+def test_label_ids_become_the_records_instances_and_an_unnamed_id_is_refused(tmp_path):
+    ids = np.zeros((24, 32), np.uint16)
+    ids[:, 10:] = 7
+    ids[:4, :4] = 300
+    cv2.imwrite(str(tmp_path / "inst.png"), ids)
+    known = {7: {"class_id": 2, "class_name": "Chair"}, 300: {"class_id": 1, "class_name": "Bed"}, 9: {}}
+    frame = read_view(view_of(tmp_path, labels=tmp_path / "inst.png"), IngestOptions(), ImportReport(), known)
+    np.testing.assert_array_equal(frame.inst, ids)
+    assert frame.instances == {"7": known[7], "300": known[300]}
+    with pytest.raises(IngestError, match="instance id 300 of inst.png is not in its scene's classes.json"):
+        read_view(view_of(tmp_path, labels=tmp_path / "inst.png"), IngestOptions(), ImportReport(), {7: known[7]})

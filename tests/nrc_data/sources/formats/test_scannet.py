@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 import capture_writers as fixtures
@@ -148,3 +149,36 @@ def test_extrinsics_that_are_not_identity_and_all_frames_lost(tmp_path):
 def test_frames_of_different_sizes(scene):
     fixtures.write_image(scene / "color" / "4.jpg", 120, 90)
     expect_error(lambda: read_scannet(scene), "color/4.jpg", "120x90", "130x97")
+
+
+def test_an_imported_export_projects_like_its_depth_camera_with_its_depth_in_metres(scene, tmp_path):
+    """Lost frame 5 skipped and counted; a 65535 reading (no depth) dropped and counted; the
+    colour image on the depth grid; depth in metres where the writer put it."""
+    from capture_writers import assert_projects_like, import_shard_verify
+
+    from nrc_data.contract.reader import FrameReader
+    from nrc_data.sources.formats import ingest
+    from nrc_data.sources.imports import IngestOptions
+
+    depth = cv2.imread(str(scene / "depth" / "3.png"), cv2.IMREAD_UNCHANGED)
+    depth[-3:, :5] = 65535
+    cv2.imwrite(str(scene / "depth" / "3.png"), depth)
+    manifest, frames = import_shard_verify("scannet", scene, tmp_path)
+    assert manifest["sources"]["0"]["dropped"] == {"depth_invalid": 15, "depth_out_of_range": 0, "frames_bad": 0,
+                                                   "frames_lost": 1, "frames_missing": 0}
+    assert [f.record["source"] for f in frames] == [f"color/{i}.jpg" for i in (0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11)]
+    for frame in frames:
+        i = int(frame.record["source"][6:-4])
+        R, t = fixtures.world_to_camera(POSES[i])
+        assert_projects_like(frame, K_DEPTH, R, t, points_in_front(POSES[i], seed=i))
+        assert frame.rgb.shape == (DEPTH_SIZE[1], DEPTH_SIZE[0], 3)
+        expected = np.full(DEPTH_SIZE[::-1], (1500 + 10 * i) / 1000.0)
+        expected[: DEPTH_SIZE[1] // 4] = 0  # the writer's band without depth
+        if i == 3:
+            expected[-3:, :5] = 0
+        np.testing.assert_allclose(frame.depth, expected, atol=1e-9)
+    _, report = ingest("scannet", scene, tmp_path / "again", IngestOptions(depth_invalid=()))
+    assert report.depth_invalid == report.depth_dropped == 0  # told 65535 is a reading: 65.535 m, as the issue met it
+    with FrameReader(tmp_path / "again") as reader:
+        row = next(r for r in pq.read_table(tmp_path / "again/frames.parquet").to_pylist() if r["t"] == 3)
+        np.testing.assert_allclose(reader.frame(row).depth[-3:, :5], 65.535)
