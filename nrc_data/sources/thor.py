@@ -146,11 +146,14 @@ def thor_scene_frames(controller, scene_name: str, scene: int, videos: int, acti
 
 def _thor_scene_job(root: str, make_controller: Callable[[], Any], scene_name: str, scene: int, videos: int,
                     actions: int, cfg, seed: int) -> dict:
-    """One scene's shard, on a controller of its own (a job may run in any process or node)."""
+    """One scene's shard, on a controller of its own (a job may run in any process or node); its
+    source is the THOR scene's name (a pair dataset's split is keyed by it), its videos the
+    planner's, numbered."""
     controller = make_controller()
     try:
         frames = thor_scene_frames(controller, scene_name, scene, videos, actions, cfg, seed)
-        return FrameStore(Path(root)).write_shard(scene, frames, SOURCE_JPEG_QUALITY)
+        source = {"name": scene_name, "videos": [f"{scene_name}/{v}" for v in range(videos)]}
+        return FrameStore(Path(root)).write_shard(scene, frames, SOURCE_JPEG_QUALITY, lambda: source)
     finally:
         controller.stop()
 

@@ -20,6 +20,8 @@ def test_the_planner_drives_a_thor_controller_into_a_consistent_dataset(tmp_path
     assert manifest["counts"] == {"scenes": 2, "videos": 4, "frames": 120}
     assert verify(tmp_path / "d", decode=True).ok
     assert "Wall" in manifest["classes"].values() and "Floor" in manifest["classes"].values()
+    assert manifest["sources"] == {"0": {"name": "Fake0", "videos": ["Fake0/0", "Fake0/1"]},
+                                   "1": {"name": "Fake1", "videos": ["Fake1/0", "Fake1/1"]}}  # splits keyed by name
     # The same check as the simulator's: surfaces seen twice carry the same instance ids.
 
     rows = pq.read_table(tmp_path / "d/frames.parquet").to_pylist()
