@@ -28,6 +28,10 @@ def merge(sources: list[Path], out: Path) -> dict:
         g = store.read_generator()
         if g is None:
             raise DatasetError(f"{store.root}: not a collected frame dataset (no {store.generator_path.relative_to(store.root)})")
+        if g.get("backend") != "procedural":
+            raise DatasetError(f"{store.root}: made by nrc-data ingest ({g.get('backend')}), not collect: merge combines "
+                               "scene ranges of one collection; import the scenes together instead (one root holding "
+                               "every scene's folder)")
         if generator is not None and g != generator:
             raise DatasetError(f"{store.root}: made with other arguments than {stores[0].root}; only ranges of one collection merge")
         generator = g

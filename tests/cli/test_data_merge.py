@@ -16,3 +16,13 @@ def test_merge_refuses_datasets_of_other_collections(tmp_path):
     collect(tmp_path / "b", tiny_config(scenes=2, actions=4), range(1, 2))
     result = run("merge", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "m")
     assert result.exit_code == 2 and "other arguments" in result.output
+
+
+def test_merge_refuses_imports_saying_to_import_the_scenes_together(tmp_path):
+    from conftest import write_named_scenes
+
+    write_named_scenes(tmp_path / "a", ["kitchen"])
+    (tmp_path / "a/parts/generator.json").write_text('{"backend": "rgbd-folder", "seed": 0}')
+    result = run("merge", tmp_path / "a", "--out", tmp_path / "m")
+    assert result.exit_code == 2 and "made by nrc-data ingest (rgbd-folder)" in result.output
+    assert "import the scenes together" in result.output and not (tmp_path / "m").exists()
