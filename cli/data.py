@@ -149,8 +149,8 @@ def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibili
     with resumable("shard", "shards"):
         try:
             manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress,
-                                   warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)} "
-                                                                "(an error where --split is given)", err=True))
+                                   warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)}; "
+                                                                "an error where --split is given", err=True))
         finally:
             for bar in bars.values():
                 bar.close()

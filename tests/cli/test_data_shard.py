@@ -201,7 +201,7 @@ def test_a_split_without_a_scene_is_a_warning_by_default_and_an_error_when_given
     empty = [name for name in ("train", "val", "test") if not splits[name]]
     assert len(warnings) == 1 and empty, result.output
     assert warnings[0] == (f"nrc-data shard: warning: split {', '.join(empty)}: no scene of the 2 (3 splits need at "
-                           "least 3 scenes) (an error where --split is given)")
+                           "least 3 scenes); an error where --split is given")
     seed = next(seed for seed in range(100) if len(set(split_of(data, seed).values())) == 1)
     hint = next(other for other in range(seed + 1, 200) if len(set(split_of(data, other).values())) == 2)
     empty = "train" if set(split_of(data, seed).values()) == {"test"} else "test"

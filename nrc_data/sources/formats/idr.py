@@ -76,8 +76,8 @@ def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
                           "different worlds")
     masked = capture.views[0].mask is not None
     return VideoListing(capture.views, classes={1: FOREGROUND} if masked else None, to_source=scale_mat,
-                        notes=[f"{capture.cameras_file}: the world is IDR's normalised one (the object inside the unit "
-                               "sphere); the manifest's sources.<scene>.to_source (scale_mat) maps it back"])
+                        notes=["each IDR scene's world is its normalised one (the object inside the unit sphere); the "
+                               "manifest's sources.<scene>.to_source (its scale_mat) maps it back"])
 
 
 def read_idr(root: Path, cameras: str | None = None) -> IDRCapture:
