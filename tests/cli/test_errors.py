@@ -38,6 +38,6 @@ def test_the_library_names_settings_and_the_cli_names_its_options(tmp_path):
 def test_a_setting_named_by_its_long_option_maps_though_its_parameter_is_named_otherwise(tmp_path):
     # ingest's --format is the parameter fmt; the library says `format`
     result = CliRunner().invoke(main, ["ingest", str(tmp_path), "--format", "transforms-json", "--out",
-                                       str(tmp_path / "o"), "--workers", "2"], prog_name="nrc-data")
+                                       str(tmp_path / "o"), "--colmap-model", "2"], prog_name="nrc-data")
     assert result.exit_code == 2
-    assert "--executor, --workers and the ray options apply to --format ai2thor only" in result.stderr
+    assert "--colmap-model applies to --format colmap only, not transforms-json" in result.stderr
