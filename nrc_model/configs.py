@@ -13,6 +13,9 @@ from nrc_model.run_dir import last_checkpoint
 from nrc_model.typed import from_dict
 
 
+INPUT_NORMS = ("symmetric", "imagenet")  # EncoderConfig.input_norm's choices
+
+
 @dataclass
 class EncoderConfig:
     """The spatial encoder F (encoder.py): pixelNeRF's ResNet34 pyramid."""
@@ -21,6 +24,10 @@ class EncoderConfig:
     """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
     blocks: tuple[int, int, int] = (3, 4, 6)
     """basic blocks in layer1..3 (ResNet34: 3, 4, 6)"""
+    input_norm: str = "symmetric"
+    """how images in [0, 1] are scaled for conv1: "symmetric", x * 2 - 1 (pixelNeRF's, which it
+    feeds its ImageNet ResNet too); "imagenet", (x - mean) / std with ImageNet's mean (0.485,
+    0.456, 0.406) and std (0.229, 0.224, 0.225), as torchvision's and MoCo's ResNets were trained"""
 
     @property
     def out_channels(self) -> int:
@@ -30,6 +37,8 @@ class EncoderConfig:
     def __post_init__(self):
         if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
             raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+        if self.input_norm not in INPUT_NORMS:
+            raise ValueError(f"encoder: input_norm must be 'symmetric' or 'imagenet', got {self.input_norm!r}")
 
 
 @dataclass

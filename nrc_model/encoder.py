@@ -1,5 +1,6 @@
-"""The spatial encoder F: pixelNeRF's ResNet34 feature pyramid, written out (no torchvision, no
-downloaded weights): conv1 and layer1..3 features, each upsampled to H/2 and concatenated."""
+"""The spatial encoder F: pixelNeRF's ResNet34 feature pyramid, written out (no torchvision):
+conv1 and layer1..3 features, each upsampled to H/2 and concatenated. Its weights start at
+random or from a ResNet34's (pretrained.py)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from nrc_model.configs import EncoderConfig
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)  # of ImageNet's RGB in [0, 1]: what torchvision's ResNets were trained on
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class BasicBlock(nn.Module):
@@ -43,10 +47,18 @@ class SpatialEncoder(nn.Module):
         self.layer1 = _layer(w, w, cfg.blocks[0], 1)
         self.layer2 = _layer(w, 2 * w, cfg.blocks[1], 2)
         self.layer3 = _layer(2 * w, 4 * w, cfg.blocks[2], 2)
+        # not in the state dict: the setting is in the model config, and older checkpoints lack them
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def normalise(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) images in [0, 1] as conv1 takes them (``cfg.input_norm``)."""
+        if self.cfg.input_norm == "imagenet":
+            return (images - self.mean) / self.std
+        return images * 2.0 - 1.0  # pixelNeRF scales inputs to [-1, 1]
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        x = images * 2.0 - 1.0  # pixelNeRF scales inputs to [-1, 1]
-        c1 = self.conv1(x)  # (B, w, H/2, W/2)
+        c1 = self.conv1(self.normalise(images))  # (B, w, H/2, W/2)
         l1 = self.layer1(self.pool(c1))  # (B, w, H/4, W/4)
         l2 = self.layer2(l1)  # (B, 2w, H/8, W/8)
         l3 = self.layer3(l2)  # (B, 4w, H/16, W/16)
