@@ -13,6 +13,7 @@ from nrc_data.run.fileio import atomic_path
 from nrc_model.configs import ModelConfig, TrainConfig
 from nrc_model.distributed import restore_rng
 from nrc_model.model import NRC
+from nrc_model.pretrained import load_resnet34, read_weights
 
 CHECKPOINT_VERSION = 1
 # What load_checkpoint requires, and of what type; "rng" (a list) too is saved, but checkpoints
@@ -43,6 +44,17 @@ def load_checkpoint(path: Path) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # torch raises several types for a damaged file
         raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
+    return checked_checkpoint(state, path)
+
+
+def is_nrc_checkpoint(state) -> bool:
+    """Does a loaded file look like an nrc checkpoint (rather than foreign weights)?"""
+    return isinstance(state, dict) and "version" in state and "model_config" in state
+
+
+def checked_checkpoint(state, path: Path) -> dict:
+    """The checkpoint ``state`` loaded from ``path``, its keys and types checked (and the
+    buffers of older versions renamed); ValueError naming the file for what does not fit."""
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: not an nrc checkpoint (version {CHECKPOINT_VERSION})")
     missing = [key for key in CHECKPOINT_KEYS if key not in state]
@@ -86,15 +98,24 @@ def restore_training_state(state: dict, path: Path, optimizer, rank: int, device
                              f"({state_dict_error(e)})") from None
 
 
-def load_encoder(model: NRC, path: Path) -> None:
-    """Copy the encoder weights of the checkpoint at ``path`` into ``model``'s encoder;
-    ValueError naming the file when they do not fit it."""
-    init = load_checkpoint(Path(path))
+def load_encoder(model: NRC, path: Path) -> str:
+    """Start ``model``'s encoder from the file at ``path``: an nrc checkpoint's encoder, or a
+    ResNet34's weights (pretrained.py); return the line that says what was loaded. ValueError
+    naming the file when it cannot be read or does not fit. The file is read with
+    ``torch.load(weights_only=True)`` (an nrc checkpoint holds only tensors and containers)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    loaded = read_weights(path)
+    if not is_nrc_checkpoint(loaded):
+        return load_resnet34(model.encoder, loaded, path)
+    init = checked_checkpoint(loaded, path)
     encoder = {k.removeprefix("encoder."): v for k, v in init["model"].items() if k.startswith("encoder.")}
     try:
         model.encoder.load_state_dict(encoder)
     except RuntimeError as e:
         raise ValueError(f"{path}: its encoder does not fit this config ({state_dict_error(e)})") from None
+    return f"{path}: loaded the encoder of an nrc checkpoint at step {init['step']} ({len(encoder)} tensors)"
 
 
 def state_dict_error(e: Exception) -> str:

@@ -83,3 +83,20 @@ def test_an_encoder_that_does_not_fit_is_refused_naming_the_file(tiny_checkpoint
     model = NRC(ModelConfig.from_dict({**preset_model("tiny").to_dict(), "encoder": {"width": 16}}))
     with pytest.raises(ValueError, match=f"{tiny_checkpoint}: its encoder does not fit this config"):
         load_encoder(model, tiny_checkpoint)
+
+
+def test_load_encoder_takes_an_nrc_checkpoints_encoder_or_a_resnet34s_weights(tiny_checkpoint, tmp_path):
+    model = NRC(preset_model("tiny"))
+    line = load_encoder(model, tiny_checkpoint)
+    saved = load_checkpoint(tiny_checkpoint)["model"]
+    assert torch.equal(model.encoder.layer3[0].conv2.weight, saved["encoder.layer3.0.conv2.weight"])
+    assert line == f"{tiny_checkpoint}: loaded the encoder of an nrc checkpoint at step 3 (54 tensors)"
+    paper = NRC(ModelConfig.from_dict({"decoder": {"hidden": 8, "blocks": 1}, "variation": {"hidden": 8}}))
+    weights = {f"module.encoder_q.{k}": v for k, v in paper.encoder.state_dict().items()}
+    weights = {k.replace("conv1.0.", "conv1.").replace("conv1.1.", "bn1.").replace(".down.", ".downsample."): v + 1
+               for k, v in weights.items()}  # as torchvision names them, under MoCo's prefix
+    torch.save({"state_dict": weights}, tmp_path / "moco.pth")
+    assert "loaded 174 tensors of a ResNet34" in load_encoder(paper, tmp_path / "moco.pth")
+    assert torch.equal(paper.encoder.layer2[0].down[1].running_mean, weights["module.encoder_q.layer2.0.downsample.1.running_mean"])
+    with pytest.raises(ValueError, match=f"^{tmp_path / 'none.pth'}: no such file$"):
+        load_encoder(paper, tmp_path / "none.pth")
