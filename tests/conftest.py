@@ -132,6 +132,49 @@ def exported(tiny_dataset, tmp_path):
     return tmp_path / "tj"
 
 
+# torchvision's resnet34 (He et al. 2016, as torchvision builds it): (channels, blocks, stride)
+# of layer1..4; the first block of a layer that changes shape has a downsample (1x1 conv, BN).
+RESNET34_LAYERS = ((64, 3, 1), (128, 4, 2), (256, 6, 2), (512, 3, 2))
+
+
+def resnet34_state_dict(width: int = 64, seed: int = 0) -> dict:
+    """Random tensors under the keys and shapes of torchvision's ``resnet34().state_dict()``
+    (with layer4 and fc, which the encoder ignores); ``width`` scales every layer's channels."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    sd = {}
+
+    def conv(name, cout, cin, k):
+        sd[f"{name}.weight"] = torch.randn(cout, cin, k, k, generator=g) * (2 / (cin * k * k)) ** 0.5
+
+    def bn(name, c):
+        sd[f"{name}.weight"] = 1 + 0.1 * torch.randn(c, generator=g)
+        sd[f"{name}.bias"] = 0.1 * torch.randn(c, generator=g)
+        sd[f"{name}.running_mean"] = 0.1 * torch.randn(c, generator=g)
+        sd[f"{name}.running_var"] = 0.5 + torch.rand(c, generator=g)
+        sd[f"{name}.num_batches_tracked"] = torch.tensor(12345)
+
+    conv("conv1", width, 3, 7)
+    bn("bn1", width)
+    cin = width
+    for i, (channels, blocks, stride) in enumerate(RESNET34_LAYERS, start=1):
+        cout = channels * width // 64
+        for b in range(blocks):
+            p = f"layer{i}.{b}"
+            conv(f"{p}.conv1", cout, cin, 3)
+            bn(f"{p}.bn1", cout)
+            conv(f"{p}.conv2", cout, cout, 3)
+            bn(f"{p}.bn2", cout)
+            if b == 0 and (stride != 1 or cin != cout):
+                conv(f"{p}.downsample.0", cout, cin, 1)
+                bn(f"{p}.downsample.1", cout)
+            cin = cout
+    sd["fc.weight"] = 0.01 * torch.randn(1000, cin, generator=g)
+    sd["fc.bias"] = torch.zeros(1000)
+    return sd
+
+
 def edit_manifest(root, path, value):
     """Set the field at ``path`` (keys) of the manifest of ``root`` to ``value``."""
     manifest = json.loads((root / "manifest.json").read_text())

@@ -10,51 +10,11 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import save_file  # the format's own writer: an independent check of our reader
 
+from conftest import RESNET34_LAYERS, resnet34_state_dict
+
 from nrc_model.configs import EncoderConfig
 from nrc_model.encoder import SpatialEncoder
 from nrc_model.pretrained import load_resnet34, read_weights
-
-# torchvision's resnet34 (He et al. 2016, as torchvision builds it): (channels, blocks, stride)
-# of layer1..4; the first block of a layer that changes shape has a downsample (1x1 conv, BN).
-LAYERS = ((64, 3, 1), (128, 4, 2), (256, 6, 2), (512, 3, 2))
-BN = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
-
-
-def resnet34_state_dict(width: int = 64, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Random tensors under the keys and shapes of torchvision's ``resnet34().state_dict()``
-    (with layer4 and fc, which the encoder ignores); ``width`` scales every layer's channels."""
-    g = torch.Generator().manual_seed(seed)
-    sd = {}
-
-    def conv(name, cout, cin, k):
-        sd[f"{name}.weight"] = torch.randn(cout, cin, k, k, generator=g) * (2 / (cin * k * k)) ** 0.5
-
-    def bn(name, c):
-        sd[f"{name}.weight"] = 1 + 0.1 * torch.randn(c, generator=g)
-        sd[f"{name}.bias"] = 0.1 * torch.randn(c, generator=g)
-        sd[f"{name}.running_mean"] = 0.1 * torch.randn(c, generator=g)
-        sd[f"{name}.running_var"] = 0.5 + torch.rand(c, generator=g)
-        sd[f"{name}.num_batches_tracked"] = torch.tensor(12345)
-
-    conv("conv1", width, 3, 7)
-    bn("bn1", width)
-    cin = width
-    for i, (channels, blocks, stride) in enumerate(LAYERS, start=1):
-        cout = channels * width // 64
-        for b in range(blocks):
-            p = f"layer{i}.{b}"
-            conv(f"{p}.conv1", cout, cin, 3)
-            bn(f"{p}.bn1", cout)
-            conv(f"{p}.conv2", cout, cout, 3)
-            bn(f"{p}.bn2", cout)
-            if b == 0 and (stride != 1 or cin != cout):
-                conv(f"{p}.downsample.0", cout, cin, 1)
-                bn(f"{p}.downsample.1", cout)
-            cin = cout
-    sd["fc.weight"] = 0.01 * torch.randn(1000, cin, generator=g)
-    sd["fc.bias"] = torch.zeros(1000)
-    return sd
-
 
 def test_the_made_state_dict_has_torchvisions_resnet34_keys_and_size():
     sd = resnet34_state_dict()
@@ -79,7 +39,7 @@ def reference_features(sd: dict, images: torch.Tensor, input_norm: str) -> torch
 
     c1 = F.relu(bn(F.conv2d(x, sd["conv1.weight"], stride=2, padding=3), "bn1"))
     x, pyramid = F.max_pool2d(c1, 3, 2, 1), []
-    for i, (_, blocks, stride) in enumerate(LAYERS[:3], start=1):
+    for i, (_, blocks, stride) in enumerate(RESNET34_LAYERS[:3], start=1):
         for b in range(blocks):
             p, s = f"layer{i}.{b}", stride if b == 0 else 1
             out = F.relu(bn(F.conv2d(x, sd[f"{p}.conv1.weight"], stride=s, padding=1), f"{p}.bn1"))
