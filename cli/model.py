@@ -14,7 +14,16 @@ import sys
 import click
 
 from cli.common import ProgressBar, field_option, one_line_errors
-from nrc_model.configs import DEVICES, PRESETS, CodebookConfig, RenderConfig, TrainConfig, resolve_config
+from nrc_model.configs import (
+    DEVICES,
+    INPUT_NORMS,
+    PRESETS,
+    CodebookConfig,
+    EncoderConfig,
+    RenderConfig,
+    TrainConfig,
+    resolve_config,
+)
 from nrc_model.eval.configs import (
     EVAL_DEVICES,
     PROTOCOLS,
@@ -49,6 +58,7 @@ def main():
 @field_option(TrainConfig, "workers", fallback=f"{TrainConfig.workers}, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
 @field_option(TrainConfig, "init_from")
+@field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
 @click.option("--no-variation", is_flag=True, help="ablation: no intra-code variation module")
 @field_option(CodebookConfig, "fixed_codes", help="ablation: a fixed codebook of this size",
               fallback="the preset's (a learned size)")
@@ -57,14 +67,14 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          checkpoint_every, init_from, no_variation, fixed_codes, resume, config_file, no_progress):
+          checkpoint_every, init_from, input_norm, no_variation, fixed_codes, resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
     under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
     from nrc_model.train import RunExists
     from nrc_model.train import train as train_model
 
-    model = model_overrides(samples, fine_samples, no_variation, fixed_codes)
+    model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
            "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
@@ -79,7 +89,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
             pairs_s=row["pairs_per_s"])
 
     try:
-        row = train_model(cfg, resume=resume, progress=progress)
+        row = train_model(cfg, resume=resume, progress=progress,
+                          note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
     except RunExists as e:
         raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
     except KeyboardInterrupt:
@@ -91,9 +102,11 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         click.echo(json.dumps(row))
 
 
-def model_overrides(samples, fine_samples, no_variation, fixed_codes) -> dict:
+def model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm) -> dict:
     """The model config sections train's model options set (TrainConfig.model)."""
     model: dict = {}
+    if input_norm is not None:
+        model["encoder"] = {"input_norm": input_norm}
     if samples is not None or fine_samples is not None:
         model["render"] = {k: v for k, v in (("coarse", samples), ("fine", fine_samples)) if v is not None}
     if no_variation:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -244,7 +245,11 @@ class TrainConfig:
     checkpoint_every: int = 1000
     """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
     init_from: str | None = None
-    """start the encoder from this checkpoint's encoder"""
+    """start the encoder from this file: an nrc checkpoint's encoder, or a ResNet34's conv1 and
+    layer1-3 (torchvision's state dict as .pth or .safetensors, or a MoCo checkpoint; the paper
+    preset's encoder only)"""
+    init_sha256: str | None = None
+    """the sha256 of the init_from file, which train records; given, a file with another is refused"""
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
@@ -254,6 +259,8 @@ class TrainConfig:
                 raise ConfigError(name, f"must be at least 1, got {getattr(self, name)}")
         if self.workers < 0:
             raise ConfigError("workers", f"must be at least 0, got {self.workers}")
+        if self.init_sha256 is not None and not re.fullmatch(r"[0-9a-f]{64}", self.init_sha256):
+            raise ConfigError("init_sha256", f"must be 64 lowercase hex digits, got {self.init_sha256!r}")
         if not 0 < self.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
             raise ConfigError("lr", f"must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), "
                                     f"got {self.lr}")

@@ -24,6 +24,7 @@ import torch
 
 from nrc_data.loading import make_loader
 from nrc_data.run.errors import ConfigError
+from nrc_data.run.fileio import sha256_file
 from nrc_data.run.lock import output_lock
 from nrc_model.checkpoint import (
     load_checkpoint,
@@ -39,17 +40,19 @@ from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, tru
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
-          stop: Callable[[dict], bool] | None = None) -> dict:
+          stop: Callable[[dict], bool] | None = None, note: Callable[[str], None] | None = None) -> dict:
     """Train; return the last metrics row. ``progress(row)`` is called after every step;
     ``stop(row)`` too, before that step's checkpoint: True ends training there, with
-    checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank)."""
+    checkpoints/last.pt written (e.g. a time budget; under DDP it must answer alike on every rank).
+    ``note(line)`` (rank 0's) hears what the run has to say beside its metrics: what ``init_from``
+    loaded."""
     device, rank, world = setup_device(cfg.device)
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda")
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
-        run = build_or_resume(cfg, resume, device, rank, world)
+        run = build_or_resume(cfg, resume, device, rank, world, note if rank == 0 else None)
         return loop(run, loader, progress, stop)
 
 
@@ -73,24 +76,53 @@ class Run:
         return self.rank == 0
 
 
-def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int) -> Run:
-    """The model and Adam: from scratch (the encoder from ``init_from``, if given), or resumed
-    from OUT's last checkpoint (its architecture, weights, Adam's state, step and generators)."""
+def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int,
+                    note: Callable[[str], None] | None = None) -> Run:
+    """The model and Adam: from scratch (the encoder from ``init_from``, if given, its sha256
+    recorded in the run's config), or resumed from OUT's last checkpoint (its architecture,
+    weights, Adam's state, step and generators; ``init_from`` is not loaded again)."""
     last = last_checkpoint(cfg.out)
     torch.manual_seed(cfg.seed + rank)
     if resume:
         state = load_checkpoint(last)
+        cfg = resumed_init(cfg, state["train_config"])
         model = model_from_checkpoint(state, last).to(device)
     else:
         if last.exists():
             raise RunExists(cfg.out)
-        state, model = None, NRC(model_config(cfg)).to(device)
+        state, model = None, NRC(model_config(cfg))
         if cfg.init_from:
-            load_encoder(model, cfg.init_from)
+            cfg = init_encoder(cfg, model, note)
+        model = model.to(device)
     optimizer = torch.optim.Adam(model.param_groups(cfg.lr), lr=cfg.lr)
     step = 0 if state is None else resumed_step(state, last, cfg, model, optimizer, rank, device)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step)
+
+
+def init_encoder(cfg: TrainConfig, model: NRC, note: Callable[[str], None] | None) -> TrainConfig:
+    """Start ``model``'s encoder from ``cfg.init_from`` (telling ``note`` what was loaded);
+    return the config with the file's sha256 recorded. ConfigError when ``init_sha256`` asks for
+    another file."""
+    line = load_encoder(model, Path(cfg.init_from))
+    sha = sha256_file(Path(cfg.init_from))
+    if cfg.init_sha256 is not None and cfg.init_sha256 != sha:
+        raise ConfigError("init_sha256", f"is {cfg.init_sha256}, but {cfg.init_from} has sha256 {sha}")
+    if note:
+        note(line)
+    return dataclasses.replace(cfg, init_sha256=sha)
+
+
+def resumed_init(cfg: TrainConfig, recorded: dict) -> TrainConfig:
+    """The config of a resume with the run's own ``init_from`` and ``init_sha256`` (from the
+    checkpoint's ``recorded`` train config): nothing is loaded again, the checkpoint's weights go
+    on. ConfigError for another ``init_from``."""
+    started = recorded.get("init_from")
+    if cfg.init_from is not None and cfg.init_from != started:
+        how = f"from {started}" if started else "without one"
+        raise ConfigError("init_from", f"cannot change on a resume (nothing is loaded again: the checkpoint's weights "
+                                       f"go on): {cfg.out} was started {how}, not from {cfg.init_from}")
+    return dataclasses.replace(cfg, init_from=started, init_sha256=recorded.get("init_sha256"))
 
 
 def resumed_step(state: dict, path: Path, cfg: TrainConfig, model: NRC, optimizer, rank: int,

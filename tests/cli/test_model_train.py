@@ -1,6 +1,7 @@
 """nrc-model train: the command trains, and bad input is one line, leaves nothing half-made and
 never hangs; learning rates on resume; progress in a log."""
 
+import hashlib
 import io
 import json
 import os
@@ -260,3 +261,60 @@ def test_progress_into_a_log_is_a_bounded_number_of_short_lines(tiny_pairs, tmp_
     assert "\r" not in result.stderr and max(map(len, lines)) < 120, result.stderr[:500]
     progress = [line for line in lines if line.startswith("train: ")]
     assert len(progress) == 6 and progress[-1].startswith("train: 6/6 steps (100%)") and "loss" in progress[-1]
+
+
+# --- starting from pretrained weights -----------------------------------------------------------
+
+def paper_args(tiny_pairs, tmp_path, out, *extra):
+    """train on the paper preset's encoder (a ResNet34's) with a small decoder, for a step or two on the CPU."""
+    small = tmp_path / "small.json"
+    small.write_text(json.dumps({"model": {"decoder": {"hidden": 32, "blocks": 1}, "variation": {"hidden": 32}}}))
+    return ["train", "--shards", tiny_pairs, "--out", tmp_path / out, "--preset", "paper", "--steps", 2,
+            "--batch-size", 1, "--rays", 8, "--samples", 4, "--fine-samples", 0, "--workers", 0, "--no-progress",
+            "--config", small, *extra]
+
+
+def test_train_starts_from_a_resnet34_with_imagenet_inputs(tiny_pairs, tmp_path):
+    from conftest import resnet34_state_dict
+
+    weights = tmp_path / "resnet34.pth"
+    torch.save(resnet34_state_dict(), weights)
+    result = run_cli(*paper_args(tiny_pairs, tmp_path, "run", "--init-from", weights, "--input-norm", "imagenet"))
+    assert result.exit_code == 0, result.output
+    assert result.stderr.strip().splitlines() == [
+        f"nrc-model train: {weights}: loaded 174 tensors of a ResNet34 (torchvision's layout) into the encoder's "
+        "conv1 and layer1-3; ignored layer4, fc"]
+    config = json.loads((tmp_path / "run/config.json").read_text())
+    assert config["model"]["encoder"] == {"width": 64, "blocks": [3, 4, 6], "input_norm": "imagenet"}
+    assert config["train"]["init_from"] == str(weights)
+    assert config["train"]["init_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--resume", "--steps", 3,
+                     "--workers", 0, "--no-progress", "--init-from", tmp_path / "other.pth")
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].endswith(
+        f"train: error: --init-from cannot change on a resume (nothing is loaded again: the checkpoint's "
+        f"weights go on): {tmp_path / 'run'} was started from {weights}, not from {tmp_path / 'other.pth'}")
+
+
+def test_weights_that_do_not_fit_are_refused_in_one_line_naming_the_file(tiny_pairs, tmp_path):
+    from conftest import resnet34_state_dict
+
+    torch.save(resnet34_state_dict(), tmp_path / "resnet34.pth")
+    torch.save(resnet34_state_dict(width=32), tmp_path / "narrow.pth")
+    torch.save([1, 2, 3], tmp_path / "list.pth")
+    tiny = ["train", "--shards", tiny_pairs, "--out", tmp_path / "tiny", "--steps", 1, "--workers", 0, "--no-progress"]
+    cases = [
+        (tiny + ["--init-from", tmp_path / "resnet34.pth"],
+         f"{tmp_path / 'resnet34.pth'}: a ResNet34's weights fit only an encoder of width 64 and blocks (3, 4, 6)"),
+        (paper_args(tiny_pairs, tmp_path, "a", "--init-from", tmp_path / "narrow.pth"),
+         f"{tmp_path / 'narrow.pth'}: 'conv1.weight' is (32, 3, 7, 7) in the file; the encoder's 'conv1.0.weight' is "
+         "(64, 3, 7, 7)"),
+        (paper_args(tiny_pairs, tmp_path, "b", "--init-from", tmp_path / "list.pth"), f"{tmp_path / 'list.pth'}: not a state dict"),
+    ]
+    for args, message in cases:
+        result = run_cli(*args)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], (args, result.output)
+        assert not (Path(args[4]) / "config.json").exists() and not (Path(args[4]) / "checkpoints").exists()
+    result = run_cli(*tiny, "--input-norm", "zscore")
+    assert result.exit_code == 2 and "'zscore' is not one of 'symmetric', 'imagenet'" in result.output

@@ -1,6 +1,7 @@
 """nrc_model/train.py: the loss falls, resume continues, stop ends, init_from copies, DDP syncs,
 the generators go on."""
 
+import hashlib
 import json
 import os
 import socket
@@ -61,12 +62,19 @@ def test_stop_ends_training_at_its_step_with_a_checkpoint_there(tiny_pairs, tmp_
     assert [r["step"] for r in rows(run)] == [1, 2, 3, 4, 5]
 
 
-def test_init_from_copies_the_encoder(tiny_pairs, tmp_path):
+def test_init_from_copies_the_encoder_and_the_run_records_the_file_and_its_sha256(tiny_pairs, tmp_path):
     train(tiny(tiny_pairs, tmp_path / "a", steps=2))
-    train(tiny(tiny_pairs, tmp_path / "b", steps=1, lr=1e-30, init_from=str(tmp_path / "a/checkpoints/last.pt")))
-    a = load_checkpoint(tmp_path / "a/checkpoints/last.pt")["model"]
+    init = tmp_path / "a/checkpoints/last.pt"
+    notes = []
+    train(tiny(tiny_pairs, tmp_path / "b", steps=1, lr=1e-30, init_from=str(init)), note=notes.append)
+    a = load_checkpoint(init)["model"]
     b = load_checkpoint(tmp_path / "b/checkpoints/last.pt")["model"]
     assert torch.equal(a["encoder.conv1.0.weight"], b["encoder.conv1.0.weight"])
+    assert notes == [f"{init}: loaded the encoder of an nrc checkpoint at step 2 (54 tensors)"]
+    sha = hashlib.sha256(init.read_bytes()).hexdigest()
+    recorded = json.loads((tmp_path / "b/config.json").read_text())["train"]
+    assert (recorded["init_from"], recorded["init_sha256"]) == (str(init), sha)
+    assert load_checkpoint(tmp_path / "b/checkpoints/last.pt")["train_config"]["init_sha256"] == sha
     with pytest.raises(ValueError, match="does not fit"):
         train(tiny(tiny_pairs, tmp_path / "c", steps=1, model={"encoder": {"width": 16}},
                    init_from=str(tmp_path / "a/checkpoints/last.pt")))
@@ -92,12 +100,16 @@ def _rank(rank, world, port, cfg, out):
         json.dump({"checksum": total}, f)
 
 
-def test_two_ranks_on_gloo_train_in_sync_and_only_rank_0_writes(tiny_pairs, tmp_path):
+def two_ranks(cfg: TrainConfig, tmp_path) -> None:
+    """Train ``cfg`` on two gloo ranks (processes of their own); each writes its weights' checksum."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = TrainConfig(**{**vars(tiny(tiny_pairs, tmp_path / "run", steps=4)), "workers": 0})
     torch_mp.spawn(_rank, args=(2, port, cfg, str(tmp_path)), nprocs=2, join=True)
+
+
+def test_two_ranks_on_gloo_train_in_sync_and_only_rank_0_writes(tiny_pairs, tmp_path):
+    two_ranks(TrainConfig(**{**vars(tiny(tiny_pairs, tmp_path / "run", steps=4)), "workers": 0}), tmp_path)
     sums = [json.loads((tmp_path / f"rank{r}.json").read_text())["checksum"] for r in range(2)]
     assert sums[0] == pytest.approx(sums[1], rel=1e-9, abs=1e-9)
     assert [r["step"] for r in rows(tmp_path / "run")] == [1, 2, 3, 4]
@@ -130,3 +142,27 @@ def test_a_run_into_a_run_directory_or_past_its_steps_is_refused_in_library_term
     with pytest.raises(ConfigError) as e:
         train(tiny(tiny_pairs, tmp_path / "run", steps=2), resume=True)
     assert e.value.field == "steps" and e.value.message == f"must be more than 2 to go on: {tmp_path / 'run'} is at step 2 already"
+
+
+def test_a_resume_keeps_its_init_and_refuses_another_and_a_wrong_sha256_is_refused(tiny_pairs, tmp_path):
+    train(tiny(tiny_pairs, tmp_path / "a", steps=1))
+    init = str(tmp_path / "a/checkpoints/last.pt")
+    train(tiny(tiny_pairs, tmp_path / "b", steps=1, init_from=init))
+    (tmp_path / "a/checkpoints/last.pt").write_bytes(b"gone")  # a resume reads it no more
+    notes = []
+    train(tiny(tiny_pairs, tmp_path / "b", steps=2, init_from=init), resume=True, note=notes.append)
+    assert notes == [] and json.loads((tmp_path / "b/config.json").read_text())["train"]["init_from"] == init
+    other = str(tmp_path / "other.pth")
+    with pytest.raises(ConfigError) as e:
+        train(tiny(tiny_pairs, tmp_path / "b", steps=3, init_from=other), resume=True)
+    assert e.value.field == "init_from" and e.value.message == (
+        f"cannot change on a resume (nothing is loaded again: the checkpoint's weights go on): "
+        f"{tmp_path / 'b'} was started from {init}, not from {other}")
+    train(tiny(tiny_pairs, tmp_path / "c", steps=1))
+    with pytest.raises(ConfigError, match="was started without one, not from"):
+        train(tiny(tiny_pairs, tmp_path / "c", steps=2, init_from=str(tmp_path / "b/checkpoints/last.pt")), resume=True)
+    with pytest.raises(ConfigError) as e:
+        train(tiny(tiny_pairs, tmp_path / "d", steps=1, init_from=str(tmp_path / "b/checkpoints/last.pt"),
+                   init_sha256="0" * 64))
+    assert e.value.field == "init_sha256" and e.value.message.startswith(f"is {'0' * 64}, but ")
+    assert not (tmp_path / "d/checkpoints").exists()
