@@ -59,6 +59,7 @@ def main():
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
 @field_option(TrainConfig, "init_from")
 @field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
+@field_option(TrainConfig, "freeze_encoder_steps", fallback=f"{TrainConfig.freeze_encoder_steps}, {RESUMED}")
 @click.option("--no-variation", is_flag=True, help="ablation: no intra-code variation module")
 @field_option(CodebookConfig, "fixed_codes", help="ablation: a fixed codebook of this size",
               fallback="the preset's (a learned size)")
@@ -67,7 +68,8 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          checkpoint_every, init_from, input_norm, no_variation, fixed_codes, resume, config_file, no_progress):
+          checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes, resume, config_file,
+          no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
     under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
@@ -77,7 +79,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
+           "checkpoint_every": checkpoint_every, "init_from": init_from, "freeze_encoder_steps": freeze_encoder_steps,
+           "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
     if resume and model:
         click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)

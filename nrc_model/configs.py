@@ -250,6 +250,9 @@ class TrainConfig:
     preset's encoder only)"""
     init_sha256: str | None = None
     """the sha256 of the init_from file, which train records; given, a file with another is refused"""
+    freeze_encoder_steps: int = 0
+    """the first steps, in which the encoder's weights and BatchNorm statistics stay as they
+    started (then it trains at lr); 0: none"""
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
@@ -259,6 +262,8 @@ class TrainConfig:
                 raise ConfigError(name, f"must be at least 1, got {getattr(self, name)}")
         if self.workers < 0:
             raise ConfigError("workers", f"must be at least 0, got {self.workers}")
+        if self.freeze_encoder_steps < 0:
+            raise ConfigError("freeze_encoder_steps", f"must be at least 0, got {self.freeze_encoder_steps}")
         if self.init_sha256 is not None and not re.fullmatch(r"[0-9a-f]{64}", self.init_sha256):
             raise ConfigError("init_sha256", f"must be 64 lowercase hex digits, got {self.init_sha256!r}")
         if not 0 < self.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step

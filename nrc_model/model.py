@@ -45,6 +45,14 @@ class NRC(nn.Module):
         """(B, 3, H, W) source images -> (B, D, H/2, W/2) feature map f."""
         return self.encoder(src)
 
+    def encode_fixed(self, src: torch.Tensor) -> torch.Tensor:
+        """``encode`` with no graph through the encoder (no gradient computed for its weights),
+        but tied to each of its weights by a zero term, so that each still receives a gradient
+        (of zeros): DDP, without find_unused_parameters, waits for one from every parameter."""
+        with torch.no_grad():
+            f = self.encoder(src)
+        return f + sum(p.reshape(-1)[0] for p in self.encoder.parameters()) * 0.0
+
     def field(self, features, K_src, src_cam2world, image_size, points, dirs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(rgb (B, N, 3), sigma (B, N), code index (B, N)) at world points (B, N, 3) seen along
         unit directions (B, N, 3). Points behind the source camera or outside its image take
@@ -103,10 +111,11 @@ class NRC(nn.Module):
                 passes.append(("fine", torch.sort(torch.cat([t, fine_t], -1), -1).values))
         return out
 
-    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+    def forward(self, batch: dict, encoder_fixed: bool = False) -> dict[str, torch.Tensor]:
         """The training objective on a batch with rays (rays_o, rays_d, rays_rgb (B, R, 3)):
-        L2 photometric loss of the coarse (and fine) renders plus the codebook's score term."""
-        features = self.encode(batch["src"])
+        L2 photometric loss of the coarse (and fine) renders plus the codebook's score term.
+        ``encoder_fixed``: the encoder's weights learn nothing from it (``encode_fixed``)."""
+        features = self.encode_fixed(batch["src"]) if encoder_fixed else self.encode(batch["src"])
         out = self.render_rays(features, batch, batch["rays_o"], batch["rays_d"])
         target = batch["rays_rgb"]
         mse = {name: ((out[f"{name}_rgb"] - target) ** 2).mean() for name in ("coarse", "fine") if f"{name}_rgb" in out}

@@ -2,7 +2,8 @@
 
 config (``configs.resolve_config``) -> device and DDP -> data -> the run directory's lock
 (rank 0) -> model (from scratch, its encoder from ``init_from``, or resumed) -> optimizer ->
-loop (step, log, checkpoint). Only rank 0 writes. Checkpoints are explicit dicts written
+loop (step, log, checkpoint; the encoder held fixed for the first ``freeze_encoder_steps``).
+Only rank 0 writes. Checkpoints are explicit dicts written
 atomically (``checkpoint.py``); a resume restores model, optimizer, step and the random
 generators' states, and forces the architecture from the checkpoint; Ctrl-C saves a checkpoint
 first. A non-finite loss stops the run before anything of it is saved.
@@ -159,7 +160,8 @@ def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callab
             waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
-                loss, psnr, score = train_step(run, batch_to(batch, run.device), autocast)
+                fixed = step < cfg.freeze_encoder_steps
+                loss, psnr, score = train_step(run, batch_to(batch, run.device), autocast, encoder_fixed=fixed)
                 step += 1
                 done = time.perf_counter()
                 if not math.isfinite(loss):
@@ -190,13 +192,19 @@ def batch_to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
-def train_step(run: Run, batch: dict, autocast) -> tuple[float, float, float]:
+def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> tuple[float, float, float]:
     """One optimizer step on ``batch``; (loss, psnr, the codebook's score s), read from the
-    device together: the step's one host sync."""
+    device together: the step's one host sync. With ``encoder_fixed`` the encoder stays as it
+    is: in eval mode (its BatchNorm statistics do not move) and without a gradient, so Adam
+    skips its weights (no update, no moments, no step count: after the freeze they start afresh)."""
+    run.model.encoder.train(not encoder_fixed)
     with autocast:
-        result = run.ddp(batch)
+        result = run.ddp(batch, encoder_fixed=encoder_fixed)
     run.optimizer.zero_grad(set_to_none=True)
     result["loss"].backward()
+    if encoder_fixed:  # the zero gradients NRC.encode_fixed gives them (for DDP) are not a step
+        for p in run.model.encoder.parameters():
+            p.grad = None
     run.optimizer.step()
     codebook = run.model.codebook
     loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"], codebook.score.detach()]).tolist()

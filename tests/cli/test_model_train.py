@@ -274,19 +274,20 @@ def paper_args(tiny_pairs, tmp_path, out, *extra):
             "--config", small, *extra]
 
 
-def test_train_starts_from_a_resnet34_with_imagenet_inputs(tiny_pairs, tmp_path):
+def test_train_starts_from_a_resnet34_with_imagenet_inputs_and_a_frozen_encoder(tiny_pairs, tmp_path):
     from conftest import resnet34_state_dict
 
     weights = tmp_path / "resnet34.pth"
     torch.save(resnet34_state_dict(), weights)
-    result = run_cli(*paper_args(tiny_pairs, tmp_path, "run", "--init-from", weights, "--input-norm", "imagenet"))
+    result = run_cli(*paper_args(tiny_pairs, tmp_path, "run", "--init-from", weights, "--input-norm", "imagenet",
+                                 "--freeze-encoder-steps", 1))
     assert result.exit_code == 0, result.output
     assert result.stderr.strip().splitlines() == [
         f"nrc-model train: {weights}: loaded 174 tensors of a ResNet34 (torchvision's layout) into the encoder's "
         "conv1 and layer1-3; ignored layer4, fc"]
     config = json.loads((tmp_path / "run/config.json").read_text())
     assert config["model"]["encoder"] == {"width": 64, "blocks": [3, 4, 6], "input_norm": "imagenet"}
-    assert config["train"]["init_from"] == str(weights)
+    assert config["train"]["init_from"] == str(weights) and config["train"]["freeze_encoder_steps"] == 1
     assert config["train"]["init_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
     result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--resume", "--steps", 3,
                      "--workers", 0, "--no-progress", "--init-from", tmp_path / "other.pth")
@@ -310,6 +311,7 @@ def test_weights_that_do_not_fit_are_refused_in_one_line_naming_the_file(tiny_pa
          f"{tmp_path / 'narrow.pth'}: 'conv1.weight' is (32, 3, 7, 7) in the file; the encoder's 'conv1.0.weight' is "
          "(64, 3, 7, 7)"),
         (paper_args(tiny_pairs, tmp_path, "b", "--init-from", tmp_path / "list.pth"), f"{tmp_path / 'list.pth'}: not a state dict"),
+        (tiny + ["--freeze-encoder-steps", -1], "--freeze-encoder-steps must be at least 0, got -1"),
     ]
     for args, message in cases:
         result = run_cli(*args)

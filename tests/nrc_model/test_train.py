@@ -12,7 +12,7 @@ import torch.multiprocessing as torch_mp
 
 from nrc_data.run.errors import ConfigError
 from nrc_model.checkpoint import load_checkpoint
-from nrc_model.configs import TrainConfig, resolve_config
+from nrc_model.configs import TrainConfig, preset_model, resolve_config
 from nrc_model.model import NRC
 from nrc_model.train import RunExists, train
 
@@ -116,13 +116,26 @@ def test_two_ranks_on_gloo_train_in_sync_and_only_rank_0_writes(tiny_pairs, tmp_
     assert json.loads((tmp_path / "run/config.json").read_text())["world_size"] == 2
 
 
+def test_two_ranks_train_in_sync_through_and_after_a_freeze_of_the_encoder(tiny_pairs, tmp_path):
+    train(tiny(tiny_pairs, tmp_path / "init", steps=1))
+    start = encoder_of(tmp_path / "init/checkpoints/last.pt")
+    cfg = tiny(tiny_pairs, tmp_path / "run", steps=4, checkpoint_every=2, freeze_encoder_steps=2,
+               init_from=str(tmp_path / "init/checkpoints/last.pt"))
+    two_ranks(cfg, tmp_path)  # DDP without find_unused_parameters: every weight has its (zero) gradient
+    sums = [json.loads((tmp_path / f"rank{r}.json").read_text())["checksum"] for r in range(2)]
+    assert sums[0] == pytest.approx(sums[1], rel=1e-9, abs=1e-9)
+    assert all(torch.equal(v, start[k]) for k, v in encoder_of(tmp_path / "run/checkpoints/step-0000002.pt").items())
+    assert not torch.equal(encoder_of(tmp_path / "run/checkpoints/step-0000004.pt")["encoder.conv1.0.weight"],
+                           start["encoder.conv1.0.weight"])
+
+
 def test_a_resumed_run_draws_on_from_the_saved_generator_state(tiny_pairs, tmp_path, monkeypatch):
     drawn = []  # torch's generator state as each step's forward pass begins
     forward = NRC.forward
 
-    def spy(self, batch):
+    def spy(self, batch, **options):
         drawn.append(torch.get_rng_state())
-        return forward(self, batch)
+        return forward(self, batch, **options)
 
     monkeypatch.setattr(NRC, "forward", spy)  # the class's: a resumed model is built by the checkpoint module
     train(tiny(tiny_pairs, tmp_path / "whole", steps=3))
@@ -142,6 +155,39 @@ def test_a_run_into_a_run_directory_or_past_its_steps_is_refused_in_library_term
     with pytest.raises(ConfigError) as e:
         train(tiny(tiny_pairs, tmp_path / "run", steps=2), resume=True)
     assert e.value.field == "steps" and e.value.message == f"must be more than 2 to go on: {tmp_path / 'run'} is at step 2 already"
+
+
+def encoder_of(path) -> dict:
+    return {k: v for k, v in load_checkpoint(path)["model"].items() if k.startswith("encoder.")}
+
+
+def encoder_moments(path, n_encoder: int) -> list:
+    """Adam's state of the encoder's weights (the first of the model's parameters) in a checkpoint."""
+    state = load_checkpoint(path)["optimizer"]["state"]
+    return [state.get(i) for i in range(n_encoder)]
+
+
+def test_a_frozen_encoder_keeps_its_weights_and_statistics_for_its_steps_across_a_resume(tiny_pairs, tmp_path):
+    train(tiny(tiny_pairs, tmp_path / "init", steps=2))
+    start = encoder_of(tmp_path / "init/checkpoints/last.pt")
+    run = tmp_path / "run"
+    init = str(tmp_path / "init/checkpoints/last.pt")
+    train(tiny(tiny_pairs, run, steps=2, checkpoint_every=1, init_from=init, freeze_encoder_steps=3))
+    resumed = resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 5}, None, resume=True)
+    assert (resumed.freeze_encoder_steps, resumed.init_from) == (3, init)  # the run's own
+    train(resumed, resume=True)  # on from step 2, in the freeze
+    ckpt = {step: run / f"checkpoints/step-{step:07d}.pt" for step in range(1, 6)}
+    n_encoder = len(list(NRC(preset_model("tiny")).encoder.parameters()))
+    for step in (1, 2, 3):  # weights, running statistics and batch counts as they started
+        assert all(torch.equal(v, start[k]) for k, v in encoder_of(ckpt[step]).items()), step
+        assert encoder_moments(ckpt[step], n_encoder) == [None] * n_encoder  # Adam never stepped them
+    decoder = [load_checkpoint(ckpt[s])["model"]["decoder.out.weight"] for s in (1, 3)]
+    assert not torch.equal(*decoder)  # the rest of the model trains meanwhile
+    after = encoder_of(ckpt[4])
+    assert not torch.equal(after["encoder.conv1.0.weight"], start["encoder.conv1.0.weight"])
+    assert not torch.equal(after["encoder.conv1.1.running_mean"], start["encoder.conv1.1.running_mean"])
+    assert int(after["encoder.conv1.1.num_batches_tracked"]) == int(start["encoder.conv1.1.num_batches_tracked"]) + 1
+    assert all(int(m["step"]) == 1 for m in encoder_moments(ckpt[4], n_encoder))  # Adam's moments start afresh
 
 
 def test_a_resume_keeps_its_init_and_refuses_another_and_a_wrong_sha256_is_refused(tiny_pairs, tmp_path):
