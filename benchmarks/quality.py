@@ -12,10 +12,15 @@ The protocol, fixed before any tuning (tuning used another seed's dataset):
   (DIR/run-.../quality_curves.png draws them, with each baseline's final score as a level).
 
     python benchmarks/quality.py [--minutes 20] [--out DIR] [--preset small] [--config C] [--scenes 60] [--device cuda]
+        [--init-from WEIGHTS]
 
 DIR (default: a temporary folder) keeps the data between runs (collect and shard resume and
 refuse other arguments); the run directory DIR/run-<preset>-<minutes>m (-<C's name> with
---config, train's JSON of overrides) is trained afresh.
+--config, train's JSON of overrides) is trained afresh. With --init-from (what train's
+--init-from takes: a ResNet34's weights need --preset paper), a second run,
+DIR/run-...-init-<WEIGHTS' name>, trains from them with the same settings and budget, and the
+line gains its figures ("init") and its NRC scores minus the run from scratch's
+("init_minus_scratch"): pretrained against scratch in one command.
 """
 
 from __future__ import annotations
@@ -34,16 +39,18 @@ import torch
 
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.run.executor import ExecutorConfig
-from nrc_data.run.fileio import write_bytes_atomic
+from nrc_data.run.fileio import sha256_file, write_bytes_atomic
 from nrc_data.run.lock import output_lock
 from nrc_data.sources.collect import CollectConfig, collect
-from nrc_model.configs import PRESETS, resolve_config
+from nrc_model.checkpoint import load_encoder
+from nrc_model.configs import PRESETS, model_config, resolve_config
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import SegmentConfig
 from nrc_model.eval.figures import plot_panels, png
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.protocol import frame_truth
 from nrc_model.eval.segment import MethodScores, segment
+from nrc_model.model import NRC
 from nrc_model.train import train
 
 SEED, VIDEOS, ACTIONS, RESOLUTION = 2026, 4, 100, 128
@@ -99,13 +106,19 @@ def main() -> None:
     ap.add_argument("--curve-every", type=int, default=500, help="steps between the checkpoints the curves score")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--data-only", action="store_true", help="make (or check) the dataset under --out, then stop")
+    ap.add_argument("--init-from", type=Path, default=None,
+                    help="also train from these weights (as train's --init-from) and compare with scratch")
     args = ap.parse_args()
     if not args.minutes > 0 or args.scenes < 5 or args.curve_every < 1:
         sys.exit("quality.py: need --minutes > 0, --scenes >= 5 (a test split needs scenes), --curve-every >= 1")
-    if args.config and not args.config.is_file():
-        sys.exit(f"quality.py: {args.config}: no such file")
+    for path in (args.config, args.init_from):
+        if path and not path.is_file():
+            sys.exit(f"quality.py: {path}: no such file")
     out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
     try:
+        if args.init_from:  # weights that do not fit are refused now, not after the run from scratch
+            cfg = resolve_config({"preset": args.preset}, str(args.config) if args.config else None)
+            load_encoder(NRC(model_config(cfg)), args.init_from)
         with output_lock(out, "benchmarks/quality.py"):  # a second run would delete this one's run
             benchmark(args, out)
     except ValueError as e:  # DatasetError and DirectoryBusy too: another run on --out, a bad --config
@@ -116,14 +129,31 @@ def benchmark(args, out: Path) -> None:
     frames, pairs = make_data(out / "data", args.scenes)
     if args.data_only:
         return
-    run = out / f"run-{args.preset}-{args.minutes:g}m{'-' + args.config.stem if args.config else ''}"
+    name = f"run-{args.preset}-{args.minutes:g}m{'-' + args.config.stem if args.config else ''}"
+    scratch = measure(args, frames, pairs, out / name, init_from=None)
+    line = {"benchmark": "quality", "preset": args.preset, "config": str(args.config) if args.config else None,
+            **scratch, "protocol": PROTOCOL}
+    if args.init_from:
+        init = measure(args, frames, pairs, out / f"{name}-init-{args.init_from.stem}", init_from=args.init_from)
+        init["methods"] = {"nrc": init["methods"]["nrc"]}  # the baselines' scores are the scratch run's
+        line["init"] = {"init_from": str(args.init_from), "init_sha256": sha256_file(args.init_from), **init}
+        line["init_minus_scratch"] = {"psnr_last": round(init["psnr_last"] - scratch["psnr_last"], 3),
+                                      **{k: round(init["methods"]["nrc"][k] - scratch["methods"]["nrc"][k], 4)
+                                         for k in SCORES}}
+    print(json.dumps(line))
+
+
+def measure(args, frames: Path, pairs: Path, run: Path, init_from: Path | None) -> dict:
+    """Train the run directory ``run`` afresh (its encoder from ``init_from``, if given) for the
+    budget, then score it (the curve's checkpoints, then the last): its figures for the line."""
     shutil.rmtree(run, ignore_errors=True)
     # The budget is time, not steps: train "forever" and let the clock stop it.
     cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": 10**9,
-                          "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device},
+                          "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device,
+                          "init_from": str(init_from) if init_from else None},
                          str(args.config) if args.config else None)
     clock = Clock(args.minutes)
-    last = train(cfg, stop=clock)
+    last = train(cfg, stop=clock, note=lambda line: print(f"quality.py: {line}", file=sys.stderr))
     budget_s = time.monotonic() - clock.start
     checkpoints = sorted((run / "checkpoints").glob("step-*.pt"))
     keep = np.unique(np.linspace(0, len(checkpoints) - 1, CURVE_POINTS).round().astype(int)) if checkpoints else []
@@ -144,13 +174,11 @@ def benchmark(args, out: Path) -> None:
                   for name in ("category_nmi_fg", "fg_ari_class", "category_nmi")]
         panels.append(("active_codes", [c["step"] for c in curve], [c["active_codes"] for c in curve], {}))
         write_bytes_atomic(run / "quality_curves.png", png(plot_panels(panels, panel_w=480)))
-    print(json.dumps({
-        "benchmark": "quality", "preset": args.preset, "config": str(args.config) if args.config else None, "budget_s": round(budget_s, 1), "steps": last["step"],
-        "active_codes_first": clock.rows[0]["active_codes"], "active_codes_last": last["active_codes"],
-        "psnr_last": round(float(np.mean([r["psnr"] for r in clock.rows[-50:]])), 3),
-        "checkpoint": str(run / "checkpoints" / "last.pt"), "eval_frames": metrics["frames"], "protocol": PROTOCOL,
-        "methods": methods, "curve": curve,
-    }))
+    return {"budget_s": round(budget_s, 1), "steps": last["step"],
+            "active_codes_first": clock.rows[0]["active_codes"], "active_codes_last": last["active_codes"],
+            "psnr_last": round(float(np.mean([r["psnr"] for r in clock.rows[-50:]])), 3),
+            "checkpoint": str(run / "checkpoints" / "last.pt"), "eval_frames": metrics["frames"],
+            "methods": methods, "curve": curve}
 
 
 if __name__ == "__main__":

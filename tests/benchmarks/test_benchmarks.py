@@ -1,11 +1,13 @@
 """The benchmark scripts refuse bad options in one line, before making any data."""
 
+import hashlib
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import ROOT
 
 from nrc_data.run.lock import output_lock
@@ -46,7 +48,7 @@ def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tm
 
 
 @pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--scenes", "4"], ["--curve-every", "0"],
-                                  ["--config", "missing.json"]])
+                                  ["--config", "missing.json"], ["--init-from", "missing.pth"]])
 def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_data(tmp_path, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"), *args],
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -54,13 +56,15 @@ def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_dat
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and result.stderr.startswith("quality.py: ")
 
 
-def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path):
+def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path, tiny_checkpoint):
     config = tmp_path / "small.json"
     config.write_text(json.dumps({"batch_size": 2, "rays": 16}))
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"),
                              "--scenes", "5", "--minutes", "0.1", "--preset", "tiny", "--config", str(config),
-                             "--curve-every", "5"], capture_output=True, text=True, timeout=900, cwd=ROOT)
+                             "--curve-every", "1", "--init-from", str(tiny_checkpoint)],  # 1: a curve under load too
+                            capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert result.returncode == 0, result.stderr
+    assert f"quality.py: {tiny_checkpoint}: loaded the encoder of an nrc checkpoint" in result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1
     q = json.loads(lines[0])
@@ -71,6 +75,27 @@ def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tm
     assert all(set(m) == scores and all(-1 <= v <= 1 for v in m.values()) for m in q["methods"].values())
     assert 1 <= len(q["curve"]) <= 8 and all(scores <= set(c) for c in q["curve"])
     assert q["active_codes_first"] >= 1 and q["active_codes_last"] >= 1
+    # and from the weights given, with the same settings and budget: its NRC scores against scratch's
+    init = q["init"]
+    assert init["init_from"] == str(tiny_checkpoint) and init["steps"] > 0 and init["budget_s"] >= 6
+    assert init["init_sha256"] == hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()
+    assert set(init["methods"]) == {"nrc"} and Path(init["checkpoint"]).parent.parent.name.endswith("-init-last")
+    assert set(q["init_minus_scratch"]) == scores | {"psnr_last"}
+    assert q["init_minus_scratch"]["ari"] == pytest.approx(init["methods"]["nrc"]["ari"] - q["methods"]["nrc"]["ari"],
+                                                           abs=1e-4)
+
+
+def test_the_quality_benchmark_refuses_weights_that_do_not_fit_before_making_data(tmp_path):
+    from conftest import resnet34_state_dict
+
+    torch.save(resnet34_state_dict(), tmp_path / "resnet34.pth")
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"),
+                             "--preset", "small", "--init-from", str(tmp_path / "resnet34.pth")],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and result.stdout == "" and not (tmp_path / "q").exists()
+    assert result.stderr.strip().splitlines() == [
+        f"quality.py: {tmp_path / 'resnet34.pth'}: a ResNet34's weights fit only an encoder of width 64 and blocks "
+        "(3, 4, 6), as the paper preset's; this model's has width 8 and blocks (1, 1, 1)"]
 
 
 def test_the_quality_benchmark_refuses_an_out_another_run_holds(tmp_path):
