@@ -3,10 +3,10 @@
 config (``configs.resolve_config``) -> device and DDP -> data -> the run directory's lock
 (rank 0) -> model (from scratch, its encoder from ``init_from``, or resumed) -> optimizer ->
 loop (step, log, checkpoint; the encoder held fixed for the first ``freeze_encoder_steps``).
-Only rank 0 writes. Checkpoints are explicit dicts written
-atomically (``checkpoint.py``); a resume restores model, optimizer, step and the random
-generators' states, and forces the architecture from the checkpoint; Ctrl-C saves a checkpoint
-first. A non-finite loss stops the run before anything of it is saved.
+Only rank 0 writes. Checkpoints are explicit dicts written atomically (``checkpoint.py``); a
+resume restores model, optimizer, step and the random generators' states, and forces the
+architecture from the checkpoint; Ctrl-C saves a checkpoint first. A non-finite loss stops the
+run before anything of it is saved.
 """
 
 from __future__ import annotations
