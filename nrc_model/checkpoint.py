@@ -115,7 +115,11 @@ def load_encoder(model: NRC, path: Path) -> str:
         model.encoder.load_state_dict(encoder)
     except RuntimeError as e:
         raise ValueError(f"{path}: its encoder does not fit this config ({state_dict_error(e)})") from None
-    return f"{path}: loaded the encoder of an nrc checkpoint at step {init['step']} ({len(encoder)} tensors)"
+    line = f"{path}: loaded the encoder of an nrc checkpoint at step {init['step']} ({len(encoder)} tensors)"
+    trained = init["model_config"].get("encoder", {}).get("input_norm", "symmetric")
+    if trained != model.cfg.encoder.input_norm:  # allowed (a choice to try), but said
+        line += f"; it was trained on {trained} inputs, this model takes {model.cfg.encoder.input_norm}"
+    return line
 
 
 def state_dict_error(e: Exception) -> str:

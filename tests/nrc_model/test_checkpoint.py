@@ -91,6 +91,10 @@ def test_load_encoder_takes_an_nrc_checkpoints_encoder_or_a_resnet34s_weights(ti
     saved = load_checkpoint(tiny_checkpoint)["model"]
     assert torch.equal(model.encoder.layer3[0].conv2.weight, saved["encoder.layer3.0.conv2.weight"])
     assert line == f"{tiny_checkpoint}: loaded the encoder of an nrc checkpoint at step 3 (54 tensors)"
+    tiny = preset_model("tiny").to_dict()
+    imagenet = NRC(ModelConfig.from_dict({**tiny, "encoder": {**tiny["encoder"], "input_norm": "imagenet"}}))
+    assert load_encoder(imagenet, tiny_checkpoint).endswith(
+        "(54 tensors); it was trained on symmetric inputs, this model takes imagenet")
     paper = NRC(ModelConfig.from_dict({"decoder": {"hidden": 8, "blocks": 1}, "variation": {"hidden": 8}}))
     weights = {f"module.encoder_q.{k}": v for k, v in paper.encoder.state_dict().items()}
     weights = {k.replace("conv1.0.", "conv1.").replace("conv1.1.", "bn1.").replace(".down.", ".downsample."): v + 1
