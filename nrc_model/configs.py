@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from nrc_data.run.errors import ConfigError
 from nrc_model.run_dir import last_checkpoint
 from nrc_model.typed import from_dict
+
+
+INPUT_NORMS = ("symmetric", "imagenet")  # EncoderConfig.input_norm's choices
 
 
 @dataclass
@@ -21,6 +25,10 @@ class EncoderConfig:
     """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
     blocks: tuple[int, int, int] = (3, 4, 6)
     """basic blocks in layer1..3 (ResNet34: 3, 4, 6)"""
+    input_norm: str = "symmetric"
+    """how images in [0, 1] are scaled for conv1: "symmetric", x * 2 - 1 (pixelNeRF's, which it
+    feeds its ImageNet ResNet too); "imagenet", (x - mean) / std with ImageNet's mean (0.485,
+    0.456, 0.406) and std (0.229, 0.224, 0.225), as torchvision's and MoCo's ResNets were trained"""
 
     @property
     def out_channels(self) -> int:
@@ -30,6 +38,8 @@ class EncoderConfig:
     def __post_init__(self):
         if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
             raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+        if self.input_norm not in INPUT_NORMS:
+            raise ValueError(f"encoder: input_norm must be 'symmetric' or 'imagenet', got {self.input_norm!r}")
 
 
 @dataclass
@@ -235,7 +245,14 @@ class TrainConfig:
     checkpoint_every: int = 1000
     """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
     init_from: str | None = None
-    """start the encoder from this checkpoint's encoder"""
+    """start the encoder from this file: an nrc checkpoint's encoder, or a ResNet34's conv1 and
+    layer1-3 (torchvision's state dict as .pth or .safetensors, or a MoCo checkpoint; the paper
+    preset's encoder only)"""
+    init_sha256: str | None = None
+    """the sha256 of the init_from file, which train records; given, a file with another is refused"""
+    freeze_encoder_steps: int = 0
+    """the first steps, in which the encoder's weights and BatchNorm statistics stay as they
+    started (then it trains at lr); 0: none"""
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
@@ -245,6 +262,10 @@ class TrainConfig:
                 raise ConfigError(name, f"must be at least 1, got {getattr(self, name)}")
         if self.workers < 0:
             raise ConfigError("workers", f"must be at least 0, got {self.workers}")
+        if self.freeze_encoder_steps < 0:
+            raise ConfigError("freeze_encoder_steps", f"must be at least 0, got {self.freeze_encoder_steps}")
+        if self.init_sha256 is not None and not re.fullmatch(r"[0-9a-f]{64}", self.init_sha256):
+            raise ConfigError("init_sha256", f"must be 64 lowercase hex digits, got {self.init_sha256!r}")
         if not 0 < self.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
             raise ConfigError("lr", f"must be a positive finite number (at most float32's {FLOAT32_MAX:.3g}), "
                                     f"got {self.lr}")
