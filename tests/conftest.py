@@ -308,33 +308,44 @@ def is_alive(pid: int) -> bool:
         return False
 
 
-# A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:
-# a run caught mid-way (holding its --out) at a known point, for tests of two runs at once.
+# A CLI run, in a process of its own, that waits at ``module.name`` (a function, or a class's
+# method as ``Class.method``) from its ``calls``-th call on until a gate file exists: a run caught
+# mid-way (holding its --out) at a known point, for tests of two runs at once and of signals. It
+# takes Ctrl-C as Python's default handler does, whatever the disposition it inherited (a job
+# started in the background by a non-interactive shell inherits SIGINT ignored).
 _PAUSED_RUN = """
-import importlib, pathlib, sys, time
-module, name, gate = sys.argv[1:4]
-mod = importlib.import_module(module)
-original = getattr(mod, name)
+import functools, importlib, pathlib, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+module, name, calls, gate = sys.argv[1:5]
+owner = importlib.import_module(module)
+*path, name = name.split(".")
+for part in path:
+    owner = getattr(owner, part)
+original, seen = getattr(owner, name), [0]
+@functools.wraps(original)
 def paused(*args, **kwargs):
-    pathlib.Path(gate + ".reached").touch()
-    while not pathlib.Path(gate).exists():
-        time.sleep(0.01)
+    seen[0] += 1
+    if seen[0] >= int(calls):
+        pathlib.Path(gate + ".reached").touch()
+        while not pathlib.Path(gate).exists():
+            time.sleep(0.01)
     return original(*args, **kwargs)
-setattr(mod, name, paused)
+setattr(owner, name, paused)
 from cli.data import main
-main(sys.argv[4:], prog_name="nrc-data")
+main(sys.argv[5:], prog_name="nrc-data")
 """
 
 
-def start_paused_run(pause_at: str, gate: Path, *args):
-    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function")
-    until the file ``gate`` exists; return it once it waits there."""
+def start_paused_run(pause_at: str, gate: Path, *args, calls: int = 1):
+    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function" or
+    "module:Class.method"), from its ``calls``-th call on, until the file ``gate`` exists;
+    return it once it waits there (it has said so: a signal sent now lands there)."""
     module, name = pause_at.split(":")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(gate), *map(str, args)],
+    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(calls), str(gate), *map(str, args)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reached = Path(f"{gate}.reached")
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # against a hang only: a slow machine just takes longer to get there
     while not reached.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.01)
     assert proc.poll() is None and reached.exists(), proc.communicate()

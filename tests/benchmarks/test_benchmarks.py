@@ -24,7 +24,7 @@ def test_a_bad_count_is_a_one_line_error(script, args):
 def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tmp_path):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--frames", "100",
                              "--resolution", "32", "--workers", "1", "--out", str(tmp_path / "s")],
-                            capture_output=True, text=True, timeout=300, cwd=ROOT)
+                            capture_output=True, text=True, timeout=900, cwd=ROOT)  # against a hang only
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1
@@ -87,7 +87,7 @@ def test_the_quality_benchmark_refuses_an_out_another_run_holds(tmp_path):
 def test_what_codes_carry_reports_codes_features_and_depth_in_one_json_line(tiny_checkpoint, tiny_dataset, tiny_pairs):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "what_codes_carry.py"), str(tiny_checkpoint),
                              "--frames", str(tiny_dataset), "--split-from", str(tiny_pairs), "--max-frames", "4",
-                             "--depth-frames", "2"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+                             "--depth-frames", "2"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert result.returncode == 0, result.stderr
     figures = json.loads(result.stdout)
     assert figures["frames"] == 4 and figures["codes"] >= 1

@@ -7,12 +7,11 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from click.testing import CliRunner
-from conftest import (COLLECT_ARGS, ROOT, child_pids, is_alive, refused_while_another_runs, tiny_config, tree_bytes,
-                      wait_until)
+from conftest import (COLLECT_ARGS, ROOT, child_pids, is_alive, refused_while_another_runs, start_paused_run,
+                      tiny_config, tree_bytes, wait_until)
 
 from cli.data import main
 from nrc_data.sources.collect import collect
@@ -52,24 +51,33 @@ def test_an_out_holding_another_dataset_is_refused(tiny_dataset, tmp_path):
     assert result.exit_code == 2 and "other arguments" in result.output and "resolution" in result.output
 
 
+# The first result reaches the driver's progress (its first call is the count of frames to do):
+# a run caught there has one scene finished and, with more workers, at most its window more.
+FIRST_RESULT = ("cli.common:ProgressBar.__call__", 2)
+
+
+def resume_command(out, *extra):
+    """nrc-data collect of 8 scenes into ``out`` in a process of its own, and its environment."""
+    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), "--scenes", "8",
+           *COLLECT_ARGS[2:], *map(str, extra), "--no-progress"]
+    return cmd, {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
 def test_resume_after_a_kill_gives_the_uninterrupted_bytes(tmp_path, sig):
-    scenes = 8  # enough that the signal lands mid-run even on a slow, busy machine
-    collect(tmp_path / "ref", tiny_config(scenes=scenes))
+    collect(tmp_path / "ref", tiny_config(scenes=8))
     out = tmp_path / "d"
-    args = [*COLLECT_ARGS[:1], str(scenes), *COLLECT_ARGS[2:]]
-    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, "--no-progress"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, env=env)
-    deadline = time.time() + 60
-    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
-        time.sleep(0.005)
+    # Signalled once it says it has finished a scene, whatever the machine's speed; it takes Ctrl-C
+    # as Python does even where the test runner inherited SIGINT ignored (a background job's child).
+    proc = start_paused_run(FIRST_RESULT[0], tmp_path / "never", "collect", "--out", out, "--scenes", 8,
+                            *COLLECT_ARGS[2:], "--no-progress", calls=FIRST_RESULT[1])
     proc.send_signal(sig)
-    assert proc.wait() == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == (-signal.SIGKILL if sig == signal.SIGKILL else 130), err
     assert not (out / "manifest.json").exists()
-    done = list((out / "frames").glob("frames-*.tar"))
-    assert 1 <= len(done) < scenes
-    result = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert len(list((out / "frames").glob("frames-*.tar"))) == 1  # one worker: the scene the driver heard of
+    cmd, env = resume_command(out)
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
 
@@ -93,28 +101,23 @@ def test_collect_on_ray_writes_the_bytes_of_one_local_process(tiny_dataset, ray_
 
 @pytest.mark.parametrize("how", [["--workers", "2"], ["--executor", "ray"]], ids=["local-2", "ray"])
 def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_path, how, request):
-    scenes = 8  # enough that the kill lands mid-run even on a slow, busy machine
-    collect(tmp_path / "ref", tiny_config(scenes=scenes))
+    collect(tmp_path / "ref", tiny_config(scenes=8))
     if "ray" in how:
         how = [*how, "--ray-address", request.getfixturevalue("ray_cluster")]
     out = tmp_path / "d"
-    args = ["--scenes", str(scenes), *COLLECT_ARGS[2:]]
-    cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(out), *args, *how,
-           "--no-progress"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, env=env)
-    deadline = time.time() + 90
-    while not list((out / "frames").glob("frames-*.tar")) and time.time() < deadline:
-        time.sleep(0.005)
+    proc = start_paused_run(FIRST_RESULT[0], tmp_path / "never", "collect", "--out", out, "--scenes", 8,
+                            *COLLECT_ARGS[2:], *how, "--no-progress", calls=FIRST_RESULT[1])
     children = child_pids(proc.pid)
     proc.send_signal(signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
     if "ray" not in how:
         assert children  # the worker processes, which must not outlive their run
-        wait_until(lambda: not any(is_alive(pid) for pid in children), 20)
+        wait_until(lambda: not any(is_alive(pid) for pid in children), 60)
     assert not (out / "manifest.json").exists()
-    assert 1 <= len(list((out / "frames").glob("frames-*.tar"))) < scenes
-    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
+    # The driver stopped at its first result, with at most 2 jobs a slot (2 of them) handed out.
+    assert 1 <= len(list((out / "frames").glob("frames-*.tar"))) <= 4
+    cmd, env = resume_command(out, *how)
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
 
@@ -131,7 +134,7 @@ def test_an_address_where_no_cluster_answers_is_a_one_line_error_at_once(tmp_pat
     cmd = [sys.executable, "-c", "from cli.data import main; main()", "collect", "--out", str(tmp_path / "d"), *COLLECT_ARGS,
            "--executor", "ray", "--ray-address", "127.0.0.1:1", "--no-progress"]
     result = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-                            timeout=60)  # ray.init alone would retry for minutes
+                            timeout=120)  # ray.init alone would retry for minutes
     assert result.returncode == 2 and result.stderr.strip().splitlines() == [result.stderr.strip()]
     assert "--ray-address 127.0.0.1:1: no Ray cluster answers there" in result.stderr
 

@@ -6,6 +6,7 @@ import json
 from click.testing import CliRunner
 
 from cli.model import main
+from nrc_model.eval.ablate import UNLIMITED_STEPS
 from nrc_model.eval.configs import VARIANTS
 
 
@@ -45,11 +46,13 @@ def test_ablate_trains_and_scores_the_four_rows_and_keeps_finished_ones(tiny_dat
 
 def test_a_minutes_budget_ends_each_row_by_the_clock(tiny_dataset, tiny_pairs, tmp_path):
     out = tmp_path / "abl"
-    result = run(*args(tiny_dataset, tiny_pairs, out, "--minutes", 0.0005))  # 30 ms: one step each
+    result = run(*args(tiny_dataset, tiny_pairs, out, "--minutes", 0.0005))  # 30 ms: a step or a few, by the speed
     assert result.exit_code == 0, result.output
     rows = json.loads((out / "ablation.json").read_text())["rows"]
-    assert [r["step"] for r in rows.values()] == [1, 1, 1, 1]
-    assert all(r["train_seconds"] >= 0.03 for r in rows.values())
+    for v in VARIANTS:  # whatever the machine's speed: the clock, not a step count, ended each row
+        logged = (out / v.name / "metrics.jsonl").read_text().splitlines()
+        assert 1 <= rows[v.name]["step"] == len(logged) < UNLIMITED_STEPS
+        assert rows[v.name]["train_seconds"] >= 0.03
     both = run(*args(tiny_dataset, tiny_pairs, tmp_path / "b", "--minutes", 1, "--steps", 2))
     assert both.exit_code == 2 and "give one budget" in both.output
     assert run(*args(tiny_dataset, tiny_pairs, tmp_path / "c", "--minutes", "nan")).exit_code == 2

@@ -158,7 +158,7 @@ def test_a_second_run_on_the_same_out_is_refused_and_a_killed_one_resumes_at_onc
     first = train_process("--shards", tiny_pairs, "--out", run, "--steps", 100000, "--checkpoint-every", 2,
                           "--workers", 0, "--no-progress")
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 600  # against a hang only: a busy machine takes its time
         while not (run / "checkpoints/last.pt").exists() and time.time() < deadline and first.poll() is None:
             time.sleep(0.05)
         assert (run / "checkpoints/last.pt").exists(), first.stderr.read() if first.poll() is not None else "no checkpoint"

@@ -63,8 +63,9 @@ def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
 
 
 def _rank_main(rank, world, init, shards, out, epoch_pairs):
-    # A short timeout: a rank left waiting in a collective fails the test instead of hanging it.
-    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=60))
+    # A timeout: a rank left waiting in a collective fails the test instead of hanging it (generous:
+    # on a busy machine the other rank may be slow to come).
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=300))
     loader = make_loader(shards, batch_size=2, num_workers=1, epoch_pairs=epoch_pairs)
     n = 0
     for batch in loader:

@@ -36,10 +36,10 @@ def test_shuffled_shards_none_of_whose_samples_decodes_end_in_an_error_not_an_en
                            if name == "tgt.jpg" and key != samples[-1]["__key__"] else data)
 
     def on_alarm(*_):
-        raise AssertionError("the loader is still skipping corrupt samples after 60 s")
+        raise AssertionError("the loader is still skipping corrupt samples after 300 s")
 
     previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.alarm(60)
+    signal.alarm(300)  # against a hang only (it skips for ever): generous for a busy machine
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

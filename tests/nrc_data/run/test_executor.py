@@ -115,7 +115,7 @@ def test_ctrl_c_stops_the_running_jobs_and_starts_no_more(executor, tmp_path, re
         request.getfixturevalue("ray_cluster")
 
     def interrupt_once_started():
-        deadline = time.time() + 60
+        deadline = time.time() + 600  # against a hang only: a busy machine starts its workers late
         while len(list(tmp_path.glob("started-*"))) < 2 and time.time() < deadline:
             time.sleep(0.05)
         _thread.interrupt_main()
@@ -130,7 +130,7 @@ def test_ctrl_c_stops_the_running_jobs_and_starts_no_more(executor, tmp_path, re
             run.map(sleep_recording_pid, ((str(tmp_path), i) for i in range(6)), lambda r: None)
     pids = [int(p.read_text()) for p in tmp_path.glob("started-*")]
     assert len(pids) >= 2
-    wait_until(lambda: not any(is_alive(pid) for pid in pids), 20)  # the running jobs' workers were stopped
+    wait_until(lambda: not any(is_alive(pid) for pid in pids), 60)  # the running jobs' workers were stopped
     time.sleep(1.0)
     assert len(list(tmp_path.glob("started-*"))) == len(pids)  # and the waiting ones never started
     assert not list(tmp_path.glob("finished-*"))
