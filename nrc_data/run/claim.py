@@ -5,16 +5,21 @@ on (a generator's arguments, a pair config and its source). The same command aga
 same claim and resumes; one with other arguments is refused once any output is finished, and
 replaces the claim of a run that finished nothing. A directory holding another command's output
 without a claim is refused, never overwritten.
+
+An output written whole instead (an export, a segmentation) is marked by a file written
+first: a rerun clears the folder it marked (``clear_marked_output``), and refuses any other.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Callable
 
 from .errors import DatasetError
 from .fileio import write_json_atomic
+from .lock import LOCK_NAME
 
 
 def claim_output(root: Path, record: Path, want: dict, started: Callable[[], bool],
@@ -37,3 +42,21 @@ def claim_output(root: Path, record: Path, want: dict, started: Callable[[], boo
     else:
         release()
     write_json_atomic(record, want)
+
+
+def clear_marked_output(root: Path, marker: str, what: str, last: str) -> None:
+    """Ready ``root`` for an output written whole (not resumed): empty it of an older one, marked
+    by its file ``marker`` (finished or interrupted), ``last`` (whose presence says it is
+    complete) removed first so that a half-cleared folder never passes for one; DatasetError
+    naming what it holds if it holds anything else, which is never touched. The lock file stays."""
+    entries = sorted(p.name for p in root.iterdir() if p.name != LOCK_NAME) if root.is_dir() else []
+    if not entries:
+        return
+    if marker not in entries:
+        listed = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise DatasetError(f"{root}: not empty and not {what} (holds {listed}); use an empty or new folder")
+    (root / last).unlink(missing_ok=True)
+    for name in entries:
+        if name not in (marker, last):
+            path = root / name
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()

@@ -8,7 +8,6 @@ anything else is refused, never emptied.
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +15,10 @@ import numpy as np
 from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import GL_TO_CV
+from nrc_data.run.claim import clear_marked_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
-from nrc_data.run.lock import LOCK_NAME, output_lock
+from nrc_data.run.lock import output_lock
 
 MARKER = ".nrc-export"  # written first: an export, finished or interrupted, that may be replaced
 
@@ -32,7 +32,7 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
     scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
     with output_lock(out, "nrc-data export"):
-        _clear_older_export(out)
+        clear_marked_output(out, MARKER, "an export", last="transforms.json")
         write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video})
         return _write_export(data, out, rows)
 
@@ -56,21 +56,6 @@ def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, vid
     if video is not None and video not in of_scene:
         raise DatasetError(f"{data}: scene {scene} has no video {video}; its videos are {of_scene}")
     return scene, of_scene[0] if video is None else video
-
-
-def _clear_older_export(out: Path) -> None:
-    """Empty ``out`` of an older export; DatasetError if it holds anything that is not one."""
-    entries = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
-    if not entries:
-        return
-    if MARKER not in entries:
-        listed = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
-        raise DatasetError(f"{out}: not empty and not an export (holds {listed}); export into an empty or new folder")
-    (out / "transforms.json").unlink(missing_ok=True)  # first: a half-cleared folder is no export
-    for name in entries:
-        if name not in (MARKER, "transforms.json"):
-            path = out / name
-            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
 
 
 def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
