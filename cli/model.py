@@ -144,14 +144,19 @@ def segment(no_progress, verbose, **values):
     (ARI and FG-ARI against instances and classes, per frame and mean; NMI and purity against
     classes over all frames pooled), OUT/classes.json (per class: its code, the code's share
     of it and purity) and OUT/categories.png (the most used codes' crops, from different
-    scenes, with their majority class)."""
-    from nrc_model.eval.report import classes_table, segment_table
+    scenes, with their majority class). Frames without instance maps are drawn, not scored.
+    OUT holds one run: an older segment output there is replaced, a folder holding anything
+    else refused."""
+    from nrc_model.eval.report import classes_table, segment_table, segment_title
     from nrc_model.eval.segment import segment as run
 
     cfg = eval_config(SegmentConfig, **values)
     bar = ProgressBar("segment", "frame", enabled=not no_progress)
     metrics = run(cfg, progress=bar)
     bar.close()
+    if metrics["scored_frames"] == 0:
+        click.echo(f"{segment_title(metrics)}; wrote {cfg.out}/masks/, vis/ and categories.png, unscored")
+        return
     click.echo(segment_table(metrics))
     if verbose:
         click.echo("\n" + classes_table(cfg.out, metrics["frames"]))
@@ -166,15 +171,17 @@ def segment(no_progress, verbose, **values):
 def depth_order(no_progress, **values):
     """Depth ordering (the paper's protocol): which of two objects is nearer, from NRC's rendered
     depth over the segment that best overlaps each object. Writes OUT with accuracy, n_pairs
-    and the same for a k-means baseline."""
+    and the same for a k-means baseline; frames without depth or instance maps are not scored."""
     from nrc_model.eval.depth_order import depth_order as run
-    from nrc_model.eval.report import depth_order_table
+    from nrc_model.eval.report import depth_order_table, depth_order_title
 
     cfg = eval_config(DepthOrderConfig, **values)
     bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
     result = run(cfg, progress=bar)
     bar.close()
-    click.echo(depth_order_table(result))
+    click.echo(depth_order_title(result))
+    if result["scored_frames"]:
+        click.echo(depth_order_table(result))
 
 
 @main.command()
@@ -223,10 +230,14 @@ def export_features(no_progress, **values):
 @one_line_errors
 def report(seg_dir, do_json):
     """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
-    across frames) and depth-order accuracy, for NRC and the baselines."""
+    across frames) and depth-order accuracy, for NRC and the baselines. Refuses results of
+    different checkpoints or frame datasets; warns about files that do not say theirs."""
     from nrc_model.eval.report import report as table
 
-    click.echo(table(seg_dir, do_json))
+    text, notes = table(seg_dir, do_json)
+    for note in notes:
+        click.echo(f"nrc-model report: warning: {note}", err=True)
+    click.echo(text)
 
 
 @main.command()

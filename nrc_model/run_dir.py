@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import atomic_path, write_json_atomic
 
 
@@ -46,3 +47,25 @@ def truncate_metrics(out, step: int) -> None:
 def log_row(out, row: dict) -> None:
     with open(metrics_log(out), "a") as f:
         f.write(json.dumps(row) + "\n")
+
+
+def read_metrics(out, keys: tuple[str, ...]) -> list[dict]:
+    """The rows of OUT's metrics log, each holding ``keys``; DatasetError naming the file (and
+    the line) if it is missing, holds no rows, or a line is not such a row."""
+    out, path = Path(out), metrics_log(out)
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing; is {out} a run directory of nrc-model train?")
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            raise DatasetError(f"{path}: line {n} is not JSON ({e})") from None
+        missing = [k for k in keys if not isinstance(rows[-1], dict) or k not in rows[-1]]
+        if missing:
+            raise DatasetError(f"{path}: line {n} lacks {', '.join(missing)}; is it a metrics log of nrc-model train?")
+    if not rows:
+        raise DatasetError(f"{path}: no rows yet")
+    return rows

@@ -70,10 +70,11 @@ def resign_shard(root: Path, rel: str) -> None:
     (root / "manifest.json").write_text(json.dumps(manifest))
 
 
-def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None) -> Path:
+def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None, inst=True) -> Path:
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
-    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
-    with known answers."""
+    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``, one
+    instance (a Wall) over the whole frame (or, without ``inst``, no instance map: an import
+    without labels); for tests with known answers."""
     import numpy as np
 
     from nrc_data.contract.records import Frame, frame_record
@@ -87,12 +88,12 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
     frames = []
     for t, pose in enumerate(poses):
-        record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}})
+        record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}} if inst else {})
         frames.append(Frame(rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
                             np.full((h, w), 2.0, np.float32) if depth else None,
-                            np.ones((h, w), np.uint16), record))
+                            np.ones((h, w), np.uint16) if inst else None, record))
     store.write_shard(0, frames, jpeg_quality=90)
-    store.finalize({"1": "Wall"})
+    store.finalize({"1": "Wall"} if inst else {})
     return root
 
 

@@ -1,5 +1,7 @@
 """Depth ordering (the paper's protocol): which of two objects is nearer the camera, from the
-depth NRC's decoder renders and the segment that best overlaps each object."""
+depth NRC's decoder renders and the segment that best overlaps each object. Only frames with
+both a depth map and an instance map can be scored; where none has both, nothing is scored
+and the result says so."""
 
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from nrc_model.eval.configs import DepthOrderConfig
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.metrics import depth_order_accuracy
 from nrc_model.eval.protocol import check_protocol, protocol_masks
+from nrc_model.eval.results import result_identity
 from nrc_model.model import NRC
 
 
@@ -74,8 +77,11 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
     frames_root = Path(cfg.frames)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
-    candidates = {"nrc": [], "kmeans_rgb": []}
-    for frame, codes in frames_with_codes(model, frames_root, rows, ("depth", "inst"), progress):
+    candidates, scored = {"nrc": [], "kmeans_rgb": []}, 0
+    for frame, codes in frames_with_codes(model, frames_root, rows, (), progress):
+        if frame.depth is None or frame.inst is None:  # no truth to order objects by
+            continue
+        scored += 1
         pred = depth_map(model, frame, cfg.stride)
         for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, cfg.seed))):
             objs = object_depths(frame, segments, pred, cfg.protocol)
@@ -84,7 +90,8 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
                     if objs[i][0] != objs[j][0]:
                         candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
     rng = np.random.default_rng(cfg.seed)
-    result = {"protocol": cfg.protocol, "frames": len(rows), "checkpoint": str(cfg.checkpoint)}
+    result = {"protocol": cfg.protocol, "frames": len(rows), "scored_frames": scored, "checkpoint": str(cfg.checkpoint),
+              "identity": result_identity(cfg.checkpoint, frames_root)}
     for name, cands in candidates.items():
         picked = [cands[i] for i in rng.permutation(len(cands))[:cfg.pairs]]
         acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])

@@ -4,18 +4,17 @@ same for segmentation's most used codes labelled with their majority class
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
-from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import SheetConfig
 from nrc_model.eval.frames import select_frames
+from nrc_model.run_dir import read_metrics
 
 FONT = cv2.FONT_HERSHEY_PLAIN
 
@@ -121,11 +120,17 @@ def codebook_sheet(cfg: SheetConfig) -> Path:
 
 def categories_sheet(picker: CodeCrops, codes: list[dict], top: int = 16) -> np.ndarray:
     """The ``top`` most used codes (``codes``: rows of segment's code table, most used first),
-    each with its crops, its majority class and purity, its share of the pixels."""
-    rows = [([f"code {c['code']}: {c['majority_class_name']}",
-              f"purity {100 * c['purity']:.0f}%  share {100 * c['share']:.1f}%",
-              _count(picker.scenes(c["code"]), "scene") + " shown"], picker.crops(c["code"])) for c in codes[:top]]
-    return code_sheet(rows, picker.per_code, picker.tile)
+    each with its crops, its majority class and purity (or "no labels", where the frames have
+    no instance maps), its share of the pixels."""
+    def text(c: dict) -> list[str]:
+        share = f"share {100 * c['share']:.1f}%"
+        if c["majority_class_name"] is None:
+            head, figures = f"code {c['code']}: no labels", share
+        else:
+            head, figures = f"code {c['code']}: {c['majority_class_name']}", f"purity {100 * c['purity']:.0f}%  {share}"
+        return [head, figures, _count(picker.scenes(c["code"]), "scene") + " shown"]
+
+    return code_sheet([(text(c), picker.crops(c["code"])) for c in codes[:top]], picker.per_code, picker.tile)
 
 
 def _count(n: int, noun: str) -> str:
@@ -176,22 +181,7 @@ def curves(run: Path, out: Path | None = None) -> Path:
     """RUN/curves.png: loss, PSNR, active codes and the score s over steps, from
     RUN/metrics.jsonl (s only where the run logged it)."""
     run = Path(run)
-    path = run / "metrics.jsonl"
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing; is {run} a run directory of nrc-model train?")
-    rows = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as e:
-                raise DatasetError(f"{path}: line {n} is not JSON ({e})") from None
-            missing = [k for k in CURVES if not isinstance(rows[-1], dict) or k not in rows[-1]]
-            if missing:
-                raise DatasetError(f"{path}: line {n} lacks {', '.join(missing)}; "
-                                   "is it a metrics log of nrc-model train?")
-    if not rows:
-        raise DatasetError(f"{path}: no rows yet")
+    rows = read_metrics(run, CURVES)
     names = list(CURVES[1:]) + (["score"] if all("score" in r for r in rows) else [])  # older runs did not log s
     steps = [r["step"] for r in rows]
     sheet = plot_panels([(name, steps, [r[name] for r in rows], {}) for name in names], smooth=25)

@@ -1,27 +1,31 @@
 """The result tables the evaluation commands print, as text: segment's scores of NRC and the
 baselines, the per-class table, depth order, the report joining segment and depth order, and
-the ablation. Each reads what its command wrote (or returned). Imports no torch."""
+the ablation. Each reads what its command wrote (or returned), checked (results.py). A result
+without scores (frames without instance maps) is shown as unscored. Imports no torch."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from nrc_data.run.fileio import read_json_object
 from nrc_model.eval.configs import VARIANTS
+from nrc_model.eval.results import joined_identity, read_depth_order, read_segment
 
 SEGMENT_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
                    ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
                    ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
-SEGMENT_KEYS = ("frames", "protocol", "active_codes", "baselines", *(key for _, key in SEGMENT_COLUMNS))  # what it reads
 ABLATION_COLUMNS = (("ARI", "ari"), ("FG-ARI class", "fg_ari_class"), ("NMI fg", "category_nmi_fg"),
                     ("codes", "active_codes"), ("PSNR", "final_psnr"), ("steps", "step"))
 
 
 def format_table(rows, header) -> str:
-    """Columns padded to their widest cell; floats to 3 decimals, None as "-"."""
+    """Columns padded to their widest cell; floats to 3 decimals (a negative that rounds to zero
+    as 0.000), None as "-"."""
     def cell(v):
-        return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+        if isinstance(v, float):
+            text = f"{v:.3f}"
+            return "0.000" if text == "-0.000" else text
+        return "-" if v is None else str(v)
 
     cells = [header] + [tuple(cell(v) for v in r) for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
@@ -37,13 +41,23 @@ def segment_rows(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
     return ("method", *(h for h, _ in SEGMENT_COLUMNS)), rows
 
 
+def segment_title(metrics: dict) -> str:
+    """The frames a segment result holds, and how many of them were scored."""
+    title = f"{metrics['frames']} frames, protocol {metrics['protocol']}, {metrics['active_codes']} active codes"
+    scored = metrics.get("scored_frames", metrics["frames"])
+    if scored == 0:
+        return title + ": nothing scored (no frame has an instance map)"
+    if scored < metrics["frames"]:
+        return title + f" ({scored} scored; the others have no instance map)"
+    return title
+
+
 def segment_table(metrics: dict, extra: tuple[str, dict] | None = None) -> str:
     """segment's table of NRC and the baselines; ``extra``: (header, value by method name)."""
     header, rows = segment_rows(metrics)
     if extra:
         header, rows = header + (extra[0],), [r + (extra[1].get(r[0].removesuffix(" *")),) for r in rows]
-    title = f"{metrics['frames']} frames, protocol {metrics['protocol']}, {metrics['active_codes']} active codes"
-    return "\n".join([title, format_table(rows, header),
+    return "\n".join([segment_title(metrics), format_table(rows, header),
                       "ARI, FG-ARI: per frame the better of instance and class level; NMI, purity: all frames pooled",
                       "* labels per frame, no identity across frames: NMI and purity pool unrelated labels"])
 
@@ -51,10 +65,20 @@ def segment_table(metrics: dict, extra: tuple[str, dict] | None = None) -> str:
 def classes_table(seg_dir, frames: int) -> str:
     """The per-class table of a segment output directory (its classes.json), with its title."""
     path = Path(seg_dir) / "classes.json"
-    classes = json.loads(path.read_text())["classes"]
+    classes = read_json_object(path, ("classes",), "nrc-model segment")["classes"]
+    if not classes:
+        return f"NRC's codes per class: no classes, no frame of the {frames} has an instance map ({path})"
     rows = [(c["class_name"], c["share"], c["code"], c["code_share_of_class"], c["code_purity"]) for c in classes]
     return "\n".join([f"NRC's codes per class, every pixel with an instance of {frames} frames ({path}):",
                       format_table(rows, ("class", "share", "its code", "code's share", "code purity"))])
+
+
+def depth_order_title(result: dict) -> str:
+    """The object pairs a depth-order result scored, and of how many frames."""
+    scored = result.get("scored_frames", result["frames"])
+    if scored == 0:
+        return f"depth order: nothing scored (none of the {result['frames']} frames has both depth and an instance map)"
+    return f"{result['n_pairs']} object pairs for depth order, from {scored} frames"
 
 
 def depth_order_table(result: dict) -> str:
@@ -64,12 +88,15 @@ def depth_order_table(result: dict) -> str:
                          (baseline["name"], baseline["accuracy"], baseline["n_pairs"])], ("method", "accuracy", "pairs"))
 
 
-def report(seg_dir, depth_order_json) -> str:
-    """segment's table with a depth-order column, from the files the two commands wrote."""
-    seg = read_json_object(Path(seg_dir) / "metrics.json", SEGMENT_KEYS, "nrc-model segment")
-    do = read_json_object(depth_order_json, ("accuracy", "n_pairs", "baseline"), "nrc-model depth-order")
+def report(seg_dir, depth_order_json) -> tuple[str, list[str]]:
+    """segment's table with a depth-order column, from the files the two commands wrote, and
+    notes on what could not be checked; ValueError naming the file for a malformed one, or for
+    results of another checkpoint or frame dataset than the other's."""
+    seg = read_segment(seg_dir)
+    do = read_depth_order(depth_order_json)
+    notes = joined_identity({Path(seg_dir) / "metrics.json": seg, Path(depth_order_json): do})
     depth = {"NRC": do["accuracy"], "kmeans_rgb": do["baseline"]["accuracy"]}
-    return f"{do['n_pairs']} object pairs for depth order\n" + segment_table(seg, ("depth order", depth))
+    return depth_order_title(do) + "\n" + segment_table(seg, ("depth order", depth)), notes
 
 
 def ablation_table(result: dict) -> str:

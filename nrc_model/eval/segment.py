@@ -4,7 +4,12 @@ Every method (NRC's codes and each baseline) labels every pixel of every evaluat
 Per frame: ARI and FG-ARI against instance ids and against class ids, and the paper's reading
 ("segmentations at both the class and instance level are correct"): per frame the larger of
 the two. Across frames: NMI and purity of the labels against class ids over the scored pixels
-of all frames pooled, from contingency tables accumulated as the frames stream by.
+of all frames pooled, from contingency tables accumulated as the frames stream by. Frames
+without an instance map (an import without labels) get masks and visualisations but no
+scores; where none has one, nothing is scored and the result says so.
+
+An output folder holds one run: it is written whole, into an empty folder or over an older
+segment output (marked by ``.nrc-segment``, cleared first), under the output lock.
 """
 
 from __future__ import annotations
@@ -14,7 +19,9 @@ from typing import Callable
 
 import numpy as np
 
+from nrc_data.run.claim import clear_marked_output
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
+from nrc_data.run.lock import output_lock
 from nrc_model.eval.baselines import PER_FRAME_BASELINES, GlobalColourKMeans
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import SegmentConfig
@@ -22,10 +29,12 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
+from nrc_model.eval.results import result_identity
 
 PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
 POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")
 GLOBAL_KMEANS = "kmeans_global_rgb"
+MARKER = ".nrc-segment"  # written first: a segment output, finished or interrupted, that may be replaced
 
 
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
@@ -85,6 +94,15 @@ def code_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
     return rows
 
 
+def unlabelled_code_table(pixels: np.ndarray) -> list[dict]:
+    """Per code used, most used first, from its pixels (K,) over all frames: share, and no class
+    (frames without instance maps)."""
+    total = max(1, int(pixels.sum()))
+    return [{"code": int(c), "pixels": int(pixels[c]), "share": int(pixels[c]) / total, "majority_class": None,
+             "majority_class_name": None, "purity": None}
+            for c in np.argsort(-pixels, kind="stable") if pixels[c] > 0]
+
+
 def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
     """Per class, largest first: its pixels, share, the code holding most of them, that code's
     share of the class, and the code's purity."""
@@ -101,13 +119,29 @@ def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
 
 def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Segment frames with the codebook and score NRC and the baselines; write OUT/masks/,
-    OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png; return the metrics.
-    classes.json and categories.png describe NRC's codes on every pixel with an instance (a
-    protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold)."""
+    OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png (OUT emptied of an older
+    segment output first; DatasetError if it holds anything else); return the metrics."""
     check_protocol(cfg.protocol)
     model = load_model(cfg.checkpoint, cfg.device)
     frames_root, out = Path(cfg.frames), Path(cfg.out)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
+    identity = result_identity(cfg.checkpoint, frames_root)
+    with output_lock(out, "nrc-model segment"):
+        clear_marked_output(out, MARKER, "a segment output", last="metrics.json")
+        write_json_atomic(out / MARKER, {"checkpoint": str(cfg.checkpoint), "frames": str(frames_root), **identity})
+        metrics = {"protocol": cfg.protocol, "checkpoint": str(cfg.checkpoint), "identity": identity,
+                   **_segment_frames(model, cfg, rows, progress)}
+        write_json_atomic(out / "metrics.json", metrics)  # last: its presence means the output is complete
+    return metrics
+
+
+def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> dict:
+    """Label, score and draw every frame of ``rows``: masks/, vis/, classes.json and
+    categories.png into OUT; the scores (metrics.json's but for what the caller adds).
+    classes.json and categories.png describe NRC's codes on every pixel with an instance (a
+    protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold).
+    Longer than most: one pass over the frames feeds every output."""
+    frames_root, out = Path(cfg.frames), Path(cfg.out)
     k = model.codebook.active_codes()
     global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, cfg.kmeans_samples, cfg.seed)
     baselines = {GLOBAL_KMEANS: lambda f, k, rng: global_kmeans.labels(f.rgb), **PER_FRAME_BASELINES}
@@ -116,26 +150,28 @@ def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = No
     rng = np.random.default_rng(cfg.seed)
     crops = CodeCrops()
     described = Contingency()  # NRC's codes against classes on every pixel with an instance: what a code holds
+    pixels = np.zeros(k, np.int64)  # NRC's codes on every pixel
     class_names: dict[int, str] = {}
-    for frame, codes in frames_with_codes(model, frames_root, rows, ("inst",), progress):
+    for frame, codes in frames_with_codes(model, frames_root, rows, (), progress):
+        pixels += np.bincount(codes.ravel(), minlength=k)[:k]
+        crops.add(frame.rgb, codes, frame.record["scene"])
+        write_bytes_atomic(out / "masks" / f"{frame.key}.png", png(codes))
+        panels = [frame.rgb] + ([] if frame.inst is None else [colourise(frame.inst)]) + [colourise(codes.astype(np.int64) + 1)]
+        write_bytes_atomic(out / "vis" / f"{frame.key}.png", png(np.concatenate(panels, 1)))
+        if frame.inst is None:  # no labels: drawn, not scored
+            continue
         truth = frame_truth(frame, cfg.protocol)
         class_names.update({int(v["class_id"]): v["class_name"] for v in frame.record["instances"].values()})
         scores["nrc"].add(frame.key, truth, codes)
         described.add(codes[frame.inst > 0], truth.classes[frame.inst > 0])
         for name, make in baselines.items():
             scores[name].add(frame.key, truth, make(frame, k, rng))
-        crops.add(frame.rgb, codes, frame.record["scene"])
-        write_bytes_atomic(out / "masks" / f"{frame.key}.png", png(codes))
-        vis = np.concatenate([frame.rgb, colourise(frame.inst), colourise(codes.astype(np.int64) + 1)], 1)
-        write_bytes_atomic(out / "vis" / f"{frame.key}.png", png(vis))
-    codes_used = code_table(described, class_names)
+    codes_used = code_table(described, class_names) if described.pixels else unlabelled_code_table(pixels)
     write_json_atomic(out / "classes.json", {
         "method": "nrc", "pixels": "every pixel with an instance of the evaluated frames, whatever the protocol",
         "classes": class_table(described, class_names), "codes": codes_used})
     write_bytes_atomic(out / "categories.png", png(categories_sheet(crops, codes_used)))
-    metrics = {"protocol": cfg.protocol, "checkpoint": str(cfg.checkpoint), "frames": len(rows), "active_codes": k,
-               **scores.pop("nrc").summary(),
-               "baselines": {name: s.summary() for name, s in scores.items()},
-               "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": cfg.kmeans_samples, "seed": cfg.seed}}
-    write_json_atomic(out / "metrics.json", metrics)
-    return metrics
+    nrc = scores.pop("nrc")
+    return {"frames": len(rows), "scored_frames": len(nrc.per_frame), "active_codes": k, **nrc.summary(),
+            "baselines": {name: s.summary() for name, s in scores.items()},
+            "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": cfg.kmeans_samples, "seed": cfg.seed}}

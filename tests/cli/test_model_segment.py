@@ -103,3 +103,71 @@ def test_bad_inputs_get_one_line_errors(tiny_checkpoint, tiny_dataset, tiny_pair
                  "--out", tmp_path / "s")
     if not torch.cuda.is_available():
         assert result.exit_code == 2 and "error: --device cuda: no CUDA device here" in result.output
+
+
+# --- one run per folder; frames without labels -------------------------------------------------
+
+def test_a_rerun_into_the_same_out_leaves_nothing_of_the_older_run(tiny_checkpoint, tiny_dataset, tmp_path):
+    args = ("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--out", tmp_path / "seg",
+            "--no-progress")
+    assert run(*args, "--max-frames", 10).exit_code == 0
+    result = run(*args, "--max-frames", 3)
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((tmp_path / "seg/metrics.json").read_text())
+    keys = {r["key"] for r in metrics["per_frame"]}
+    assert metrics["frames"] == 3 and len(keys) == 3  # was: 11 masks beside a metrics.json saying 3
+    assert {p.stem for p in (tmp_path / "seg/masks").iterdir()} == keys == {p.stem for p in (tmp_path / "seg/vis").iterdir()}
+    assert sorted(p.name for p in (tmp_path / "seg").iterdir()) == \
+        [".nrc-segment", ".nrc.lock", "categories.png", "classes.json", "masks", "metrics.json", "vis"]
+
+
+def test_a_folder_holding_anything_else_is_refused_and_left_as_it_was(tiny_checkpoint, tiny_dataset, tmp_path):
+    (tmp_path / "seg").mkdir()
+    (tmp_path / "seg/notes.txt").write_text("mine")
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 2,
+                 "--out", tmp_path / "seg", "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert f"{tmp_path / 'seg'}: not empty and not a segment output (holds notes.txt)" in result.output
+    assert sorted(p.name for p in (tmp_path / "seg").iterdir()) == [".nrc.lock", "notes.txt"]
+
+
+def test_a_second_segment_into_the_same_out_is_refused_while_the_first_runs(tiny_checkpoint, tiny_dataset, tmp_path):
+    from conftest import lock_holder
+
+    holder = lock_holder(tmp_path / "seg")  # as another run holding it
+    try:
+        result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 2,
+                     "--out", tmp_path / "seg", "--no-progress")
+    finally:
+        holder.kill()
+        holder.wait()
+    assert result.exit_code == 2 and f"{tmp_path / 'seg'}: in use by another run" in result.output
+    assert not (tmp_path / "seg/masks").exists()
+
+
+def test_frames_without_instance_maps_get_masks_and_figures_and_are_said_to_be_unscored(tiny_checkpoint, tmp_path):
+    poses = [pose_from_heading([0, 1.5, 0], h) for h in (0.0, 0.5, 1.0)]
+    frames = write_frames(tmp_path / "import", poses, size=(48, 48), inst=False)  # as an import without labels
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", frames, "--out", tmp_path / "seg",
+                 "--no-progress", "--verbose")
+    assert result.exit_code == 0, result.output  # was: "frame ... has no inst field; this command needs instance maps"
+    assert "nothing scored (no frame has an instance map)" in result.output and "unscored" in result.output
+    metrics = json.loads((tmp_path / "seg/metrics.json").read_text())
+    assert metrics["frames"] == 3 and metrics["scored_frames"] == 0 and metrics["per_frame"] == []
+    assert all(metrics[k] is None for k in ("ari", "fg_ari", "category_nmi", "code_purity_fg"))
+    assert all(b["ari"] is None for b in metrics["baselines"].values())
+    for key in ("s000000_v00_t0000", "s000000_v00_t0002"):
+        assert cv2.imread(str(tmp_path / f"seg/masks/{key}.png"), cv2.IMREAD_UNCHANGED).shape == (48, 48)
+        assert cv2.imread(str(tmp_path / f"seg/vis/{key}.png")).shape == (48, 96, 3)  # image, prediction
+    codes = json.loads((tmp_path / "seg/classes.json").read_text())["codes"]
+    assert codes and all(c["majority_class_name"] is None for c in codes) and sum(c["pixels"] for c in codes) == 3 * 48 * 48
+    assert cv2.imread(str(tmp_path / "seg/categories.png")).shape[0] >= 52 * min(16, len(codes))
+    depth = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", frames, "--out", tmp_path / "do.json",
+                "--no-progress")
+    assert depth.exit_code == 0, depth.output
+    assert depth.output.strip() == "depth order: nothing scored (none of the 3 frames has both depth and an instance map)"
+    assert json.loads((tmp_path / "do.json").read_text())["accuracy"] is None
+    report = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
+    assert report.exit_code == 0 and "nothing scored" in report.output
+    sheet = run("codebook", "--checkpoint", tiny_checkpoint, "--frames", frames, "--out", tmp_path / "codebook.png")
+    assert sheet.exit_code == 0 and cv2.imread(str(tmp_path / "codebook.png")) is not None

@@ -1,0 +1,129 @@
+"""The files the evaluation commands write, read back checked, and what each was made from.
+
+``segment``'s metrics.json, ``depth-order``'s JSON and the ablation's ablation.json and
+trained.json are read by other commands (report, ablate's resume); whatever their structure,
+a file that is not what its command writes is one line naming the file, the key and what is
+wrong, never a traceback. Each evaluation result records its identity: the sha256 of the
+checkpoint and of the frame dataset's manifest (the content, whatever the paths); results are
+joined only where those agree. Imports no torch.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+from nrc_data.run.fileio import read_json_object, sha256_file
+
+# A kind of value: (what it must be, as said in an error; the test it passes).
+Kind = tuple[str, Callable[[object], bool]]
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+COUNT: Kind = ("an integer >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0)
+NUMBER: Kind = ("a finite number", _real)
+SCORE: Kind = ("a finite number or null (unscored)", lambda v: v is None or _real(v))
+FRACTION: Kind = ("a number in [0, 1] or null (unscored)", lambda v: v is None or (_real(v) and 0 <= v <= 1))
+TEXT: Kind = ("a string", lambda v: isinstance(v, str))
+FLAG: Kind = ("true or false", lambda v: isinstance(v, bool))
+OBJECT: Kind = ("an object", lambda v: isinstance(v, dict))
+
+
+def each(spec: dict) -> dict:
+    """A spec of an object whose every value (by any name) is an object of ``spec``."""
+    return {"*": spec}
+
+
+def check_structure(doc: dict, spec: dict, path: Path, writer: str, at: str = "") -> None:
+    """ValueError naming ``path`` and the key unless ``doc`` holds every key of ``spec`` with a
+    value of its kind (a Kind, or a nested spec of an object; ``each`` for a mapping; a key
+    ending in "?" may be left out, as older files do). ``writer``: the command that writes the
+    file, for the message."""
+    missing = [f"{at}{key}" for key in spec if not key.endswith("?") and key != "*" and key not in doc]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)} (written by an older {writer}, or not by it)")
+    for key, kind in spec.items():
+        if key == "*":
+            for name, value in doc.items():
+                _check_value(value, kind, path, writer, f"{at}{name}")
+        elif key.removesuffix("?") in doc:
+            _check_value(doc[key.removesuffix("?")], kind, path, writer, f"{at}{key.removesuffix('?')}")
+
+
+def _check_value(value, kind, path: Path, writer: str, at: str) -> None:
+    if isinstance(kind, dict):
+        if not isinstance(value, dict):
+            raise ValueError(f"{path}: {at} must be an object, got {_shown(value)}")
+        check_structure(value, kind, path, writer, at + ".")
+    elif not kind[1](value):
+        raise ValueError(f"{path}: {at} must be {kind[0]}, got {_shown(value)}")
+
+
+def _shown(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def read_result(path: Path, spec: dict, writer: str) -> dict:
+    """The JSON object in ``path`` that ``writer`` wrote, its structure checked against ``spec``."""
+    doc = read_json_object(Path(path), (), writer)
+    check_structure(doc, spec, Path(path), writer)
+    return doc
+
+
+# --- what the commands write ----------------------------------------------------------------
+
+SCORES = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class", "category_nmi",
+          "category_nmi_fg", "code_purity_fg")
+SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT,
+                  **dict.fromkeys(SCORES, SCORE),
+                  "baselines": each({"shared_labels": FLAG, **dict.fromkeys(SCORES, SCORE)})}
+DEPTH_ORDER_RESULT = {"accuracy": FRACTION, "n_pairs": COUNT, "baseline": {"name": TEXT, "accuracy": FRACTION,
+                                                                            "n_pairs": COUNT},
+                      "frames": COUNT, "scored_frames?": COUNT}
+ABLATION_ROW = {"label": TEXT, "ari": SCORE, "fg_ari_class": SCORE, "category_nmi_fg": SCORE,
+                "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
+ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
+TRAINED = {"step": COUNT, "train_seconds": NUMBER}
+IDENTITY = {"checkpoint_sha256": TEXT, "frames_sha256": TEXT}
+
+
+def read_segment(seg_dir: Path) -> dict:
+    return read_result(Path(seg_dir) / "metrics.json", SEGMENT_RESULT, "nrc-model segment")
+
+
+def read_depth_order(path: Path) -> dict:
+    return read_result(path, DEPTH_ORDER_RESULT, "nrc-model depth-order")
+
+
+# --- identity ----------------------------------------------------------------------------------
+
+def result_identity(checkpoint: Path, frames: Path) -> dict:
+    """What an evaluation result was made from, by content: the checkpoint's sha256 and the
+    frame dataset's manifest's."""
+    return {"checkpoint_sha256": sha256_file(Path(checkpoint)), "frames_sha256": sha256_file(Path(frames) / "manifest.json")}
+
+
+def joined_identity(results: dict[Path, dict]) -> list[str]:
+    """Check that ``results`` (by file) were made from one checkpoint on one frame dataset:
+    ValueError naming two files that differ; a note for each file that records no identity."""
+    notes, known = [], {}
+    for path, result in results.items():
+        identity = result.get("identity")
+        if identity is None:
+            notes.append(f"{path}: records no checkpoint or frames identity (an older command wrote it); "
+                         "whether it belongs with the others is not checked")
+            continue
+        check_structure(identity, IDENTITY, path, "evaluation command", "identity.")
+        known[path] = identity
+    for path, identity in list(known.items())[1:]:
+        first, theirs = next(iter(known.items()))
+        for key, what in (("checkpoint_sha256", "checkpoint"), ("frames_sha256", "frame dataset")):
+            if identity[key] != theirs[key]:
+                raise ValueError(f"{path}: made from another {what} than {first} (sha256 {identity[key][:12]} "
+                                 f"against {theirs[key][:12]}); join results of one checkpoint on one frame dataset")
+    return notes
