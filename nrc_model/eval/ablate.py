@@ -2,8 +2,9 @@
 without and with the variation module; four runs on the same data, seed and budget, each
 scored by ``segment`` on the test split.
 
-``OUT/ablation.json`` holds the arguments and a row per finished variant, written after each,
-so that a rerun skips finished rows; a row interrupted in training resumes it (train's
+``OUT/ablation.json`` holds the arguments (the datasets by their content: their manifests'
+sha256, whatever the paths that name them) and a row per finished variant, written after
+each, so that a rerun skips finished rows; a row interrupted in training resumes it (train's
 ``--resume``), one that finished training but not its evaluation is only evaluated. Each row
 trains in ``OUT/<variant>/`` (a run directory of ``nrc-model train``) and is evaluated into
 ``OUT/<variant>/seg/``.
@@ -12,25 +13,28 @@ trains in ``OUT/<variant>/`` (a run directory of ``nrc-model train``) and is eva
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
 import torch
 
 from nrc_data.run.errors import ConfigError
-from nrc_data.run.fileio import write_json_atomic
+from nrc_data.run.fileio import sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock
 from nrc_model.checkpoint import load_checkpoint
 from nrc_model.configs import TrainConfig, resolve_config
 from nrc_model.eval.configs import VARIANTS, AblationConfig, SegmentConfig, Variant
 from nrc_model.eval.frames import select_frames
+from nrc_model.eval.results import ABLATION, NUMBER, OBJECT, TRAINED, read_result
 from nrc_model.eval.segment import segment
-from nrc_model.run_dir import last_checkpoint
+from nrc_model.run_dir import last_checkpoint, read_metrics
 from nrc_model.train import train
 
 UNLIMITED_STEPS = 10**9  # a --minutes budget ends training, not a step count
 PSNR_WINDOW = 50  # final PSNR: the mean over the last steps (a single batch's PSNR is noisy)
+DATASETS = ("shards", "frames", "split_from")  # arguments compared by what they name, not how it is written
+BUDGET = {"seconds_at_step?": {"*": NUMBER}, "seconds?": NUMBER}  # ROW/budget.json
+WRITER = "nrc-model ablate"
 
 
 class AblationProgress:
@@ -60,7 +64,9 @@ class TimeBudget:
         self.path, self.minutes, self.checkpoint_every, self.steps = path, minutes, checkpoint_every, steps
         self.at_step: dict[int, float] = {}
         if resumed_step is not None and path.exists():
-            saved = json.loads(path.read_text())
+            saved = read_result(path, BUDGET, WRITER)
+            if not all(k.isdigit() for k in saved.get("seconds_at_step", {})):
+                raise ValueError(f"{path}: seconds_at_step must map steps to seconds, got {saved['seconds_at_step']}")
             self.at_step = {int(k): v for k, v in saved.get("seconds_at_step", {}).items() if int(k) <= resumed_step}
             if not self.at_step and "seconds" in saved:  # written before steps were recorded
                 self.at_step = {resumed_step: saved["seconds"]}
@@ -89,8 +95,7 @@ class TimeBudget:
 
 def final_psnr(run: Path) -> float:
     """The mean PSNR of a run's last ``PSNR_WINDOW`` logged steps."""
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    psnr = [r["psnr"] for r in rows[-PSNR_WINDOW:]]
+    psnr = [r["psnr"] for r in read_metrics(run, ("psnr",))[-PSNR_WINDOW:]]
     return sum(psnr) / len(psnr)
 
 
@@ -110,7 +115,7 @@ def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: Abla
     run = Path(cfg.out) / variant.name
     done_file = run / "trained.json"
     if done_file.exists():
-        return json.loads(done_file.read_text())
+        return read_result(done_file, TRAINED, WRITER)
     tcfg = train_config(cfg, variant)
     last = last_checkpoint(run)
     resume = last.exists()
@@ -152,6 +157,23 @@ def _trained_some(run: Path) -> bool:
     return (run / "trained.json").exists() or last_checkpoint(run).exists()
 
 
+def dataset_identity(spec: str) -> str:
+    """What a dataset argument names, by content: its manifest's sha256 for a dataset directory;
+    anything else (a shard pattern, a URL) as written."""
+    manifest = Path(spec) / "manifest.json"
+    return f"manifest sha256 {sha256_file(manifest)}" if manifest.is_file() else spec
+
+
+def changed_settings(have: dict, settings: dict, identity: dict) -> list[str]:
+    """The arguments of an ablation.json's content ``have`` that differ from these (``identity``:
+    the datasets' by ``dataset_identity``); a file from before identities compares the paths."""
+    if "identity" not in have:
+        return sorted(k for k in settings if have["config"].get(k) != settings[k])
+    what = {k: v for k, v in settings.items() if k not in DATASETS}
+    return sorted([k for k in what if have["config"].get(k) != what[k]] +
+                  [k for k in DATASETS if have["identity"].get(k) != identity[k]])
+
+
 def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dict:
     """Train and evaluate the four variants that are not done yet; return ablation.json's content."""
     progress = progress or AblationProgress()
@@ -161,15 +183,18 @@ def ablate(cfg: AblationConfig, progress: AblationProgress | None = None) -> dic
     for variant in VARIANTS:  # bad arguments refused now, not after hours of training
         train_config(cfg, variant)
     select_frames(Path(cfg.frames), Path(cfg.split_from), cfg.split, cfg.max_frames)
-    with output_lock(out, "nrc-model ablate"):
+    identity = {name: dataset_identity(settings[name]) for name in DATASETS}
+    with output_lock(out, WRITER):
         path = out / "ablation.json"
-        result = json.loads(path.read_text()) if path.exists() else {"config": settings, "rows": {}}
-        if result["config"] != settings:
+        fresh = {"config": settings, "identity": identity, "rows": {}}
+        result = read_result(path, {**ABLATION, "identity?": OBJECT}, WRITER) if path.exists() else fresh
+        changed = changed_settings(result, settings, identity)
+        if changed:
             if result["rows"] or any(_trained_some(out / v.name) for v in VARIANTS):
-                changed = sorted(k for k in settings if result["config"].get(k) != settings[k])
                 raise ConfigError("out", f"{out} holds an ablation made with other arguments ({', '.join(changed)}); "
                                          "use another")
-            result = {"config": settings, "rows": {}}  # a run that failed before making anything binds nothing
+            result = fresh  # a run that failed before making anything binds nothing
+        result.update(config=settings, identity=identity)  # the paths as given this time, the same content
         write_json_atomic(path, result)
         device = cfg.device if cfg.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"  # segment's
         for index, variant in enumerate(VARIANTS):

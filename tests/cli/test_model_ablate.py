@@ -1,8 +1,9 @@
 """nrc-model ablate: the four rows of the paper's Table 5 end to end on a tiny budget, finished
-rows kept, other arguments refused, a time budget."""
+rows kept, other arguments refused (datasets by content), a time budget, damaged files named."""
 
 import json
 
+import pytest
 from click.testing import CliRunner
 
 from cli.model import main
@@ -70,3 +71,48 @@ def test_a_first_run_that_failed_before_any_training_does_not_bind_the_out_to_it
     assert json.loads((out / "ablation.json").read_text())["config"]["shards"] == str(tiny_pairs)
     other = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 2))  # rows made: other arguments are refused
     assert other.exit_code == 2 and "other arguments (steps)" in other.output
+
+
+def test_the_datasets_are_compared_by_content_not_by_the_paths_that_name_them(tiny_dataset, tiny_pairs, tmp_path,
+                                                                              monkeypatch):
+    import shutil
+
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    here, there = tmp_path / "here", tmp_path / "there"
+    for root, seed in ((here, 3), (there, 4)):  # the same frames; pairs of another seed there
+        shutil.copytree(tiny_dataset, root / "frames")
+        shard(root / "frames", root / "pairs", ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=10, seed=seed,
+                                                          split=(("train", 0.34), ("val", 0.33), ("test", 0.33))))
+    out = tmp_path / "abl"
+
+    def ablate(shards, frames):
+        return run("ablate", "--shards", shards, "--frames", frames, "--split-from", shards, "--out", out,
+                   "--workers", 0, "--max-frames", 2, "--steps", 1, "--no-progress")
+
+    monkeypatch.chdir(here)
+    assert ablate("pairs", "frames").exit_code == 0
+    again = ablate(here / "pairs", here / "frames")  # was: refused as "made with other arguments"
+    assert again.exit_code == 0 and again.output.count(": done") == 4, again.output
+    monkeypatch.chdir(there)
+    other = ablate("pairs", "frames")  # the same strings, other data: was accepted
+    assert other.exit_code == 2 and "other arguments (shards, split_from)" in other.output, other.output
+
+
+@pytest.mark.parametrize("name, text, says", [
+    ("ablation.json", "[1, 2]", "not a JSON object"),  # was a TypeError traceback
+    ("ablation.json", '{"config": 1}', "no rows (written by an older nrc-model ablate"),  # was KeyError: 'rows'
+    ("ablation.json", '{"config": 1, "rows": {}}', "config must be an object, got 1"),
+    ("ablation.json", '{"config": {}, "rows": {"fixed": {"label": "NRC"}}}', "no rows.fixed.ari"),
+    ("ablation.json", '{\n "config": {\n  "shards": "p', "not a readable JSON file (Unterminated string"),  # no name
+    ("fixed/trained.json", '{"step": "2"}', "no train_seconds"),
+    ("fixed/trained.json", '{"step": -2, "train_seconds": 1.0}', "step must be an integer >= 0, got -2"),
+    ("fixed/trained.json", "[1", "not a readable JSON file"),
+])
+def test_a_damaged_ablation_or_trained_file_is_one_line_naming_it(tiny_dataset, tiny_pairs, tmp_path, name, text, says):
+    out = tmp_path / "abl"
+    (out / name).parent.mkdir(parents=True)
+    (out / name).write_text(text)
+    result = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 1))
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+    assert f"{out / name}: {says}" in result.output, result.output
