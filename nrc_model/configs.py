@@ -10,7 +10,7 @@ from pathlib import Path
 
 from nrc_data.run.errors import ConfigError
 from nrc_model.run_dir import last_checkpoint
-from nrc_model.typed import from_dict
+from nrc_model.typed import check_ranges, from_dict
 
 
 @dataclass
@@ -18,9 +18,9 @@ class EncoderConfig:
     """The spatial encoder F (encoder.py): pixelNeRF's ResNet34 pyramid."""
 
     width: int = 64
-    """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width"""
+    """channels of conv1 (ResNet34: 64); layer1..3 have width, 2 width, 4 width; in [1, inf)"""
     blocks: tuple[int, int, int] = (3, 4, 6)
-    """basic blocks in layer1..3 (ResNet34: 3, 4, 6)"""
+    """basic blocks in layer1..3 (ResNet34: 3, 4, 6); each in [1, inf)"""
 
     @property
     def out_channels(self) -> int:
@@ -30,6 +30,7 @@ class EncoderConfig:
     def __post_init__(self):
         if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
             raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+        check_ranges(self)
 
 
 @dataclass
@@ -37,25 +38,25 @@ class CodebookConfig:
     """The codebook (codebook.py): the categorical codes and the score s that sizes them."""
 
     max_codes: int = 128
-    """capacity: the most codes that can ever be on"""
+    """capacity: the most codes that can ever be on; in [2, inf)"""
     learned_size: bool = True
     """learn the number of codes with the score s; False: a fixed codebook of fixed_codes"""
     fixed_codes: int = 25
-    """codes of a fixed codebook (the paper's ablation default)"""
+    """codes of a fixed codebook (the paper's ablation default); in [1, max_codes]"""
     lam: float = 10.0
-    """lambda: code i is on when s > i^2 / lambda (not given in the paper)"""
+    """lambda: code i is on when s > i^2 / lambda (not given in the paper); in (0, inf)"""
     init_score: float = 10.0
-    """initial s: 10 codes on with lambda 10 (not given in the paper)"""
+    """initial s: 10 codes on with lambda 10 (not given in the paper); in (-inf, inf)"""
     score_weight: float = 1e-5
     """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not
     given). The what-if's gradient on s is of the order of 3e-5 a step (measured on the tiny
     preset: a mean-reduced L2 loss of ~0.01, over a code's share of the points), so a weight
-    of 1e-3 (our first choice) outweighs any gain and only ever shrinks the codebook"""
+    of 1e-3 (our first choice) outweighs any gain and only ever shrinks the codebook; in [0, inf)"""
     score_lr: float | None = 0.02
     """Adam learning rate of s; None: the model's. With lambda 10 the paper's ~54 codes need
     s near 290, and Adam moves a parameter by about its learning rate a step: at 1e-4 that
     is ~30 over the paper's 300k steps, so s needs a rate of its own to reach them (at 0.02,
-    ~15k steps of steady gain)"""
+    ~15k steps of steady gain); in (0, inf)"""
     seed_from: str = "features"
     """where a code starts when it joins the codebook: "features", a feature of the current
     batch picked as k-means++ does (far from the codes already there), so that it lies among
@@ -64,7 +65,7 @@ class CodebookConfig:
     that a new code takes no feature and the what-if that lets s grow never engages"""
     reseed_after: int = 50
     """re-seed (as seed_from says) a code that no feature took for this many training passes
-    (a step with a fine pass makes two); 0: never"""
+    (a step with a fine pass makes two); 0: never; in [0, inf)"""
 
     def __post_init__(self):
         if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
@@ -77,6 +78,7 @@ class CodebookConfig:
             raise ValueError(f"codebook: reseed_after must be >= 0, got {self.reseed_after}")
         if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
             raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
+        check_ranges(self)
 
 
 @dataclass
@@ -86,13 +88,14 @@ class VariationConfig:
     enabled: bool = True
     """model intra-code variation (the paper's ablation turns it off)"""
     eps: float = 1.0
-    """norm of the perturbation (not given in the paper)"""
+    """norm of the perturbation (not given in the paper); in (0, inf)"""
     hidden: int = 512
-    """channels of G's hidden layers"""
+    """channels of G's hidden layers; in [1, inf)"""
 
     def __post_init__(self):
         if self.eps <= 0 or self.hidden < 1:
             raise ValueError(f"variation: need eps > 0 and hidden >= 1, got {self.eps}, {self.hidden}")
+        check_ranges(self)
 
 
 @dataclass
@@ -100,17 +103,18 @@ class DecoderConfig:
     """The conditional NeRF decoder H (decoder.py)."""
 
     hidden: int = 512
-    """width of the MLP"""
+    """width of the MLP; in [1, inf)"""
     blocks: int = 3
-    """residual blocks (the paper: a 3-layer decoder, hidden 512)"""
+    """residual blocks (the paper: a 3-layer decoder, hidden 512); in [1, inf)"""
     frequencies: int = 6
-    """positional-encoding frequencies of the point (with the point itself)"""
+    """positional-encoding frequencies of the point (with the point itself); in [0, inf)"""
     view_dirs: bool = True
     """condition on the viewing direction"""
 
     def __post_init__(self):
         if self.hidden < 1 or self.blocks < 1 or self.frequencies < 0:
             raise ValueError(f"decoder: need hidden >= 1, blocks >= 1, frequencies >= 0, got {self.hidden}, {self.blocks}, {self.frequencies}")
+        check_ranges(self)
 
 
 @dataclass
@@ -118,13 +122,13 @@ class RenderConfig:
     """Volume rendering along the target rays (render.py, model.py)."""
 
     near: float = 0.4
-    """metres from the target camera where rays start (the paper: 0.4)"""
+    """metres from the target camera where rays start (the paper: 0.4); in [0, far)"""
     far: float = 5.5
-    """metres where rays end (the paper: 5.5)"""
+    """metres where rays end (the paper: 5.5); in (near, inf)"""
     coarse: int = 64
-    """stratified samples per ray"""
+    """stratified samples per ray; in [1, inf)"""
     fine: int = 32
-    """importance samples per ray from the coarse weights; 0: no fine pass"""
+    """importance samples per ray from the coarse weights; 0: no fine pass; in [0, inf)"""
     outside: str = "border"
     """points behind the source camera or outside its image: "border" decodes them from the
     border features (pixelNeRF); "empty" makes them empty space (sigma 0)"""
@@ -136,6 +140,7 @@ class RenderConfig:
             raise ValueError(f"render: need coarse samples >= 1 and fine samples >= 0, got {self.coarse}, {self.fine}")
         if self.outside not in ("border", "empty"):
             raise ValueError(f"render: outside must be 'border' or 'empty', got {self.outside!r}")
+        check_ranges(self)
 
 
 @dataclass
@@ -217,23 +222,23 @@ class TrainConfig:
     preset: str = "tiny"
     """model and training defaults: tiny (CPU, a minute), small (CPU, the category recipe) or paper (GPU)"""
     steps: int = TINY_TRAIN["steps"]
-    """optimizer steps in all (a resumed run goes on to this count)"""
+    """optimizer steps in all (a resumed run goes on to this count); in [1, inf)"""
     batch_size: int = TINY_TRAIN["batch_size"]
-    """pairs per step per rank"""
+    """pairs per step per rank; in [1, inf)"""
     rays: int = TINY_TRAIN["rays"]
-    """target rays per pair"""
+    """target rays per pair; in [1, inf)"""
     lr: float = TINY_TRAIN["lr"]
-    """Adam learning rate (the paper: 1e-4)"""
+    """Adam learning rate (the paper: 1e-4); in (0, 3.4e38] (float32's largest, about)"""
     device: str = "auto"
     """auto, cpu or cuda"""
     amp: bool = False
     """bfloat16 autocast on CUDA"""
     seed: int = 0
-    """seeds the model's weights, its samples and the loader's shuffle"""
+    """seeds the model's weights, its samples and the loader's shuffle; in [0, 2147483647]"""
     workers: int = 2
-    """loader worker processes per rank"""
+    """loader worker processes per rank; in [0, inf)"""
     checkpoint_every: int = 1000
-    """steps between numbered checkpoints (checkpoints/last.pt is written with each)"""
+    """steps between numbered checkpoints (checkpoints/last.pt is written with each); in [1, inf)"""
     init_from: str | None = None
     """start the encoder from this checkpoint's encoder"""
     model: dict = field(default_factory=dict)
@@ -252,6 +257,7 @@ class TrainConfig:
             raise ConfigError("seed", f"must be in 0..{MAX_SEED}, got {self.seed}")
         if self.device not in DEVICES:
             raise ConfigError("device", f"must be auto, cpu or cuda, got {self.device!r}")
+        check_ranges(self)
         model_config(self)  # the model overrides too: refused now, not after the data is loaded
 
 

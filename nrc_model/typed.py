@@ -4,7 +4,12 @@ their fields' docstrings (the command line's help). Imports no torch.
 ``from_dict`` refuses keys the dataclass does not have, checks every value against its field's
 annotation (``int``, ``float`` (an int will do), ``str``, ``bool``, ``dict``, ``X | None``,
 ``tuple[int, int, int]``, from a JSON list too) and builds nested config sections the same
-way; the dataclass's own ``__post_init__`` then checks ranges.
+way; the dataclass's own ``__post_init__`` then checks ranges, every number finite and within
+the range its field's docstring states (``check_ranges``) after what it checks itself.
+
+A numeric field's docstring states its range as an interval, ``in [1, inf)``, ``in (0, 1]``,
+``each in [1, inf)`` for a tuple's members; a bound is a number, ``inf``, or the name of
+another field of the dataclass (``in [1, max_codes]``).
 """
 
 from __future__ import annotations
@@ -13,9 +18,13 @@ import ast
 import dataclasses
 import functools
 import inspect
+import math
+import re
 import textwrap
 import types
 import typing
+
+from nrc_data.run.errors import ConfigError
 
 
 def from_dict(cls: type, values: dict, where: str, section: str = ""):
@@ -35,7 +44,12 @@ def from_dict(cls: type, values: dict, where: str, section: str = ""):
             kwargs[name] = from_dict(kind, value, where, path)
         else:
             kwargs[name] = _checked(value, kind, where, path)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:  # a nested section's range: named with its path and where it came from
+        if not section:
+            raise
+        raise ValueError(f"{where}: {section}.{e.field} {e.message}") from None
 
 
 def _checked(value, kind, where: str, path: str):
@@ -91,3 +105,64 @@ def field_docs(cls: type) -> dict[str, str]:
                     and isinstance(after.value.value, str)):
                 docs[node.target.id] = " ".join(after.value.value.split())
     return docs
+
+
+# "in [a, b]", "in (a, b)", ...: a field's range as its docstring states it
+_RANGE = re.compile(r"\bin ([\[(])\s*(-?\w[\w.+-]*)\s*,\s*(-?\w[\w.+-]*)\s*([\])])")
+
+
+@functools.cache
+def field_ranges(cls: type) -> dict[str, tuple[str, str, str, str]]:
+    """(opening bracket, low, high, closing bracket) of each field whose docstring states a
+    range, by field name."""
+    return {name: match.groups() for name, doc in field_docs(cls).items() if (match := _RANGE.search(doc))}
+
+
+def range_problem(config, name: str) -> str | None:
+    """What is wrong with field ``name`` of the dataclass instance ``config``, a number (or a
+    tuple of numbers), against the range its docstring states ("must be at least 1, got 0",
+    "must be a finite number (positive), got nan"); None where nothing is (None, where the
+    field allows it, is in range)."""
+    value = getattr(config, name)
+    values = value if isinstance(value, tuple) else (value,)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values) or not values:
+        return None
+    each = "each " if isinstance(value, tuple) else ""
+    stated = field_ranges(type(config)).get(name)
+    words = "" if stated is None else _in_words(*stated)
+    if not all(math.isfinite(v) for v in values):
+        return f"must be {each}a finite number{f' ({words})' if words else ''}, got {value!r}"
+    if stated is None:
+        return None
+    opening, low, high, closing = stated
+    lo, hi = (_bound(config, b) for b in (low, high))
+    if any(v < lo or v > hi or (opening == "(" and v == lo) or (closing == ")" and v == hi) for v in values):
+        return f"must be {each}{words}, got {value!r}"
+    return None
+
+
+def _in_words(opening: str, low: str, high: str, closing: str) -> str:
+    """A stated range as a message says it: "at least 1", "positive", "in [0, 180]"; "" for
+    any finite number."""
+    if high == "inf" and low == "-inf":
+        return ""
+    if high == "inf":
+        return f"at least {low}" if opening == "[" else "positive" if low == "0" else f"more than {low}"
+    return f"in {opening}{low}, {high}{closing}"
+
+
+def _bound(config, text: str) -> float:
+    """A range's bound: a number, inf, or the value of another field."""
+    try:
+        return float(text)
+    except ValueError:
+        return float(getattr(config, text))
+
+
+def check_ranges(config) -> None:
+    """ConfigError for the first number of ``config`` (a dataclass instance) that is not finite
+    or lies outside the range its docstring states; a config's ``__post_init__`` calls it."""
+    for f in dataclasses.fields(config):
+        problem = range_problem(config, f.name)
+        if problem:
+            raise ConfigError(f.name, problem)

@@ -1,12 +1,12 @@
 """The settings of the evaluation commands, a dataclass each (fields documented: the command
-line's help and defaults come from here), and the ablation's variants. Imports no torch."""
+line's help and defaults come from here; a number's docstring states its range, checked as
+the dataclass is made), and the ablation's variants. Imports no torch."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from nrc_data.run.errors import ConfigError
+from nrc_model.typed import check_ranges
 
 PROTOCOLS = ("paper", "all")  # as eval/protocol.py defines them (a test checks), for the command line's choices
 EVAL_DEVICES = ("cpu", "cuda")
@@ -28,31 +28,28 @@ class EvalConfig:
     protocol: str = "paper"
     """paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"""
     max_frames: int | None = None
-    """at most this many frames, evenly spaced"""
+    """at most this many frames, evenly spaced; in [1, inf)"""
     device: str = "cpu"
     """cpu or cuda"""
     seed: int = 0
-    """seeds the baselines (k-means, random labels) and the object pairs drawn"""
+    """seeds the baselines (k-means, random labels) and the object pairs drawn; in [0, 2147483647]"""
+
+    def __post_init__(self):
+        check_ranges(self)
 
 
 @dataclass
 class SegmentConfig(EvalConfig):
     kmeans_samples: int = 100_000
-    """pixels the k-means on colour across frames is fitted on"""
+    """pixels the k-means on colour across frames is fitted on; in [1, inf)"""
 
 
 @dataclass
 class DepthOrderConfig(EvalConfig):
     pairs: int = 2000
-    """object pairs to score"""
+    """object pairs to score; in [1, inf)"""
     stride: int = 4
-    """render depth at every stride-th pixel"""
-
-    def __post_init__(self):
-        if self.pairs < 1:
-            raise ConfigError("pairs", f"must be at least 1, got {self.pairs}")
-        if self.stride < 1:
-            raise ConfigError("stride", f"must be at least 1, got {self.stride}")
+    """render depth at every stride-th pixel; in [1, inf)"""
 
 
 @dataclass
@@ -60,23 +57,19 @@ class SheetConfig(EvalConfig):
     """The codebook sheet (the paper's Figure 1)."""
 
     max_frames: int | None = 64
-    """at most this many frames, evenly spaced"""
+    """at most this many frames, evenly spaced; in [1, inf)"""
     crops: int = 8
-    """crops per code"""
+    """crops per code; in [1, inf)"""
     crop: int = 32
-    """pixels of the square cut around a region's centre"""
+    """pixels of the square cut around a region's centre; in [1, inf)"""
     tile: int = 48
-    """pixels of a crop on the sheet"""
+    """pixels of a crop on the sheet; in [1, inf)"""
 
 
 @dataclass
 class FeaturesConfig(EvalConfig):
     grid: int = 8
-    """instance codes pooled to grid x grid"""
-
-    def __post_init__(self):
-        if self.grid < 1:
-            raise ConfigError("grid", f"must be at least 1, got {self.grid}")
+    """instance codes pooled to grid x grid; in [1, inf)"""
 
 
 @dataclass(frozen=True)
@@ -108,15 +101,15 @@ class AblationConfig:
     preset: str = "tiny"
     """model and training defaults of every row"""
     steps: int | None = None
-    """optimizer steps per row (default: the preset's); exclusive with minutes"""
+    """optimizer steps per row (default: the preset's); exclusive with minutes; in [1, inf)"""
     minutes: float | None = None
-    """wall-clock training budget per row, instead of steps"""
+    """wall-clock training budget per row, instead of steps; in (0, inf)"""
     seed: int = 0
-    """seeds training and evaluation, the same for every row"""
+    """seeds training and evaluation, the same for every row; in [0, 2147483647]"""
     fixed_codes: int = 25
-    """codebook size of the fixed rows (the paper: 25)"""
+    """codebook size of the fixed rows (the paper: 25); in [1, inf)"""
     workers: int = 2
-    """loader worker processes of training"""
+    """loader worker processes of training; in [0, inf)"""
     device: str = "auto"
     """auto, cpu or cuda, for training and evaluation"""
     split: str = "test"
@@ -124,12 +117,9 @@ class AblationConfig:
     protocol: str = "paper"
     """paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"""
     max_frames: int | None = None
-    """evaluate at most this many frames, evenly spaced"""
+    """evaluate at most this many frames, evenly spaced; in [1, inf)"""
 
     def __post_init__(self):
         if self.steps is not None and self.minutes is not None:
             raise ValueError("steps and minutes are two budgets: give one, not both")
-        if self.steps is not None and self.steps < 1:
-            raise ConfigError("steps", f"must be at least 1, got {self.steps}")
-        if self.minutes is not None and not (0 < self.minutes < math.inf):
-            raise ConfigError("minutes", f"must be a positive number, got {self.minutes}")
+        check_ranges(self)

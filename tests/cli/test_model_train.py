@@ -249,6 +249,19 @@ def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoi
     assert all(r["loss"] == r["loss"] for r in rows(tmp_path / "run"))  # no NaN row logged
 
 
+@pytest.mark.parametrize("model", [{"codebook": {"score_weight": float("nan")}}, {"codebook": {"init_score": float("nan")}},
+                                   {"variation": {"eps": float("inf")}}, {"render": {"near": float("nan")}}])
+def test_a_number_that_is_not_finite_in_a_config_file_is_refused_before_anything_runs(tiny_pairs, tmp_path, model):
+    (tmp_path / "c.json").write_text(json.dumps({"model": model}))  # JSON's NaN and Infinity, as Python writes them
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--config", tmp_path / "c.json",
+                     "--workers", 0, "--no-progress")  # was: stopped at step 1, "the loss is nan"
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and ("nan" in lines[0] or "inf" in lines[0]), result.output
+    (section, values), = model.items()
+    assert f"{section}." in lines[0] or f"{section}:" in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
 # --- progress in a log ---------------------------------------------------------------------------
 
 

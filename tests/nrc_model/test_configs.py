@@ -17,6 +17,7 @@ from nrc_model.configs import (
     preset_model,
     resolve_config,
 )
+from nrc_model.typed import field_ranges
 
 
 def test_model_config_round_trips_and_refuses_unknown_fields():
@@ -94,3 +95,50 @@ def test_resolving_a_config_imports_no_torch():
 def test_a_train_config_round_trips_through_its_dict():
     cfg = TrainConfig(shards="s", out="o", preset="small", model={"codebook": {"lam": 2.0}})
     assert resolve_config(dataclasses.asdict(cfg), None) == cfg
+
+
+SECTIONS = {f.name: f.type for f in dataclasses.fields(ModelConfig)}  # encoder: "EncoderConfig", ...
+NUMBERS = ("int", "float", "int | None", "float | None", "tuple[int, int, int]")
+
+
+def numeric_fields(cls):
+    return {f.name: f.type for f in dataclasses.fields(cls) if f.type in NUMBERS}
+
+
+@pytest.mark.parametrize("section", sorted(SECTIONS))
+def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_range(section, tmp_path):
+    import nrc_model.configs as configs
+
+    cls = getattr(configs, SECTIONS[section])
+    numbers = numeric_fields(cls)
+    assert numbers and set(numbers) <= set(field_ranges(cls)), set(numbers) - set(field_ranges(cls))
+    for name, kind in numbers.items():
+        opening, low, _, _ = field_ranges(cls)[name]
+        bad = [float("nan"), float("inf"), -float("inf")] if kind.startswith("float") else []
+        if low not in ("-inf",) and low[0].isdigit():  # just past its low end
+            bad.append(float(low) - (0 if opening == "(" else 1))
+        for value in bad:
+            value = [value] * 3 if kind.startswith("tuple") else value if kind.startswith("float") else int(value)
+            with pytest.raises(ValueError) as e:
+                resolve_config({"out": str(tmp_path), "model": {section: {name: value}}}, None)
+            assert f"model config: {section}.{name} must be" in str(e.value) or f"{section}: " in str(e.value), \
+                (name, value, str(e.value))
+
+
+def test_every_number_of_the_train_config_states_its_range_and_nan_is_refused_by_name(tmp_path):
+    numbers = numeric_fields(TrainConfig)
+    assert set(numbers) <= set(field_ranges(TrainConfig)), set(numbers) - set(field_ranges(TrainConfig))
+    for name, kind in numbers.items():
+        if kind.startswith("float"):
+            with pytest.raises(ConfigError) as e:
+                resolve_config({"out": str(tmp_path), name: float("nan")}, None)
+            assert e.value.field == name
+
+
+@pytest.mark.parametrize("field", ["score_weight", "init_score", "lam", "score_lr"])
+def test_nan_in_a_config_file_is_refused_before_anything_runs(field, tmp_path):
+    # JSON's NaN (Python writes and reads it): passed validation and stopped at step 1 ("the loss is nan")
+    (tmp_path / "c.json").write_text(json.dumps({"model": {"codebook": {field: float("nan")}}}))
+    with pytest.raises(ValueError) as e:
+        resolve_config({"out": str(tmp_path / "run")}, str(tmp_path / "c.json"))
+    assert f"codebook.{field} must be a finite number" in str(e.value) or f"{field} must be positive" in str(e.value)

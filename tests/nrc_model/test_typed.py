@@ -1,10 +1,12 @@
-"""nrc_model/typed.py: dataclasses from dicts, types and keys checked; field docstrings."""
+"""nrc_model/typed.py: dataclasses from dicts, types and keys checked; field docstrings; numbers
+within the ranges their docstrings state."""
 
 from dataclasses import dataclass, field
 
 import pytest
 
-from nrc_model.typed import field_docs, from_dict, type_name
+from nrc_data.run.errors import ConfigError
+from nrc_model.typed import check_ranges, field_docs, field_ranges, from_dict, type_name
 
 
 @dataclass
@@ -70,3 +72,53 @@ def test_type_names_read_as_written():
 def test_field_docs_are_the_strings_below_the_fields_on_one_line_and_inherited():
     assert field_docs(Outer) == {"name": "a name, on two lines", "limit": "at most this many"}
     assert field_docs(Derived) == {"name": "a name, on two lines", "limit": "at most this many", "rate": "its own rate"}
+
+
+@dataclass
+class Ranged:
+    count: int = 1
+    """how many; in [1, inf)"""
+    rate: float = 0.5
+    """a share; in (0, 1]"""
+    low: float = 0.0
+    """where it starts; in [0, high)"""
+    high: float = 2.0
+    """where it ends; in (low, inf)"""
+    sizes: tuple[int, int] = (1, 1)
+    """each in [1, 16]"""
+    anything: float = 0.0
+    """any finite number; in (-inf, inf)"""
+    limit: int | None = None
+    """at most this many; in [1, inf)"""
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+@pytest.mark.parametrize("values, field, message", [
+    ({"count": 0}, "count", "must be at least 1, got 0"),
+    ({"rate": 0.0}, "rate", "must be in (0, 1], got 0.0"),
+    ({"rate": 1.5}, "rate", "must be in (0, 1], got 1.5"),
+    ({"rate": float("nan")}, "rate", "must be a finite number (in (0, 1]), got nan"),
+    ({"low": 2.0}, "low", "must be in [0, high), got 2.0"),  # a bound named by another field
+    ({"sizes": (1, 17)}, "sizes", "must be each in [1, 16], got (1, 17)"),
+    ({"anything": float("inf")}, "anything", "must be a finite number, got inf"),
+    ({"limit": 0}, "limit", "must be at least 1, got 0"),
+])
+def test_a_number_outside_the_range_its_docstring_states_is_a_config_error_naming_it(values, field, message):
+    with pytest.raises(ConfigError) as e:
+        Ranged(**values)
+    assert (e.value.field, e.value.message) == (field, message)
+    assert Ranged(rate=1.0, low=1.5, sizes=(16, 1), anything=-1e300).rate == 1.0  # the ends the brackets include
+
+
+def test_field_ranges_read_the_docstrings_and_a_nested_sections_range_names_its_path():
+    assert field_ranges(Ranged)["rate"] == ("(", "0", "1", "]") and "name" not in field_ranges(Outer)
+
+    @dataclass
+    class Holder:
+        inner: Ranged = field(default_factory=Ranged)
+
+    with pytest.raises(ValueError) as e:
+        from_dict(Holder, {"inner": {"rate": float("nan")}}, "f.json")
+    assert str(e.value) == "f.json: inner.rate must be a finite number (in (0, 1]), got nan"
