@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nrc_data.run.claim import claim_output
+from nrc_data.run.claim import DATASET_KINDS, claim_output, dataset_kind
 from nrc_data.run.fileio import write_json_atomic
 
 from . import schemas
@@ -69,7 +69,10 @@ class FrameStore:
                     "use another `out` or the same arguments")
 
         def foreign() -> str | None:
-            if (self.root / "manifest.json").exists() or any(self.frames_dir.glob("*.tar")):
+            kind = dataset_kind(self.root)
+            if kind not in (None, DATASET_KINDS["frames"]):  # a pair dataset is no frames without a claim
+                return f"holds {kind}; use another `out`"
+            if kind or any(self.frames_dir.glob("*.tar")):
                 return f"holds frames without {self.generator_path.name}; use another `out`"
             return None
 

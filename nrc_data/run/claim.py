@@ -60,3 +60,19 @@ def clear_marked_output(root: Path, marker: str, what: str, last: str) -> None:
         if name not in (marker, last):
             path = root / name
             shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+
+
+DATASET_KINDS = {"frames": "a frame dataset", "pairs": "a pair dataset"}
+
+
+def dataset_kind(root: Path) -> str | None:
+    """What the dataset directory ``root`` is, by its manifest, in words ("a pair dataset"), for
+    a message refusing it; None without a manifest.json."""
+    manifest = root / "manifest.json"
+    if not manifest.is_file():
+        return None
+    try:
+        kind = json.loads(manifest.read_bytes()).get("kind")
+    except (ValueError, AttributeError):
+        return "a manifest.json that is not a dataset's"
+    return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")

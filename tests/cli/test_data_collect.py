@@ -45,10 +45,14 @@ def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
     assert message in result.output and len(result.output.strip().splitlines()) == 1
 
 
-def test_an_out_holding_another_dataset_is_refused(tiny_dataset, tmp_path):
+def test_an_out_holding_another_dataset_is_refused(tiny_dataset, tiny_pairs, tmp_path):
     root = shutil.copytree(tiny_dataset, tmp_path / "d")
     result = run("collect", "--out", root, *COLLECT_ARGS[:-2], "--resolution", 64)
     assert result.exit_code == 2 and "other arguments" in result.output and "resolution" in result.output
+    pairs = shutil.copytree(tiny_pairs, tmp_path / "p")
+    result = run("collect", "--out", pairs, *COLLECT_ARGS, "--no-progress")  # was: "holds frames without generator.json"
+    assert result.exit_code == 2 and result.output.strip() == \
+        f"main collect: error: {pairs}: holds a pair dataset; use another --out"  # CliRunner names the group main
 
 
 # The first result reaches the driver's progress (its first call is the count of frames to do):

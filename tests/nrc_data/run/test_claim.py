@@ -9,7 +9,7 @@ import pytest
 from conftest import tiny_config
 
 from nrc_data.contract.writer import FrameStore
-from nrc_data.run.claim import claim_output
+from nrc_data.run.claim import claim_output, dataset_kind
 from nrc_data.run.errors import DatasetError
 from nrc_data.sources.collect import collect
 
@@ -74,6 +74,17 @@ def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_
     unclaimed = f"^{re.escape(str(root))}: holds frames without generator.json; use another `out`$"
     with pytest.raises(DatasetError, match=unclaimed):
         FrameStore(root).claim(generator)
+
+
+def test_a_frame_store_on_a_pair_dataset_says_what_the_folder_is(tiny_pairs, tmp_path):
+    root = shutil.copytree(tiny_pairs, tmp_path / "p")
+    with pytest.raises(DatasetError) as e:  # was: "holds frames without generator.json"
+        FrameStore(root).claim({"backend": "test"})
+    assert str(e.value) == f"{root}: holds a pair dataset; use another `out`"
+    (root / "manifest.json").write_text("[]")
+    with pytest.raises(DatasetError, match="holds a manifest.json that is not a dataset's"):
+        FrameStore(root).claim({"backend": "test"})
+    assert dataset_kind(tmp_path) is None
 
 
 def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
