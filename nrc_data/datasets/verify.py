@@ -1,10 +1,12 @@
 """``nrc-data verify``: check a dataset against its manifest, its index and the schemas.
 
 Every shard: present, its size and sha256 as listed, its tar well formed, its samples as many
-as listed, each sample's fields complete and its json record valid, and each index row
-pointing at exactly the bytes of its field; the manifest's own figures (counts, scene ranges,
-settings) against the index (``manifest_check``). Problems are collected, one line each,
-naming the file and what is wrong.
+as listed, each sample's fields complete and its json record valid (a frame's instances of
+classes the manifest's class table names alike), and each index row pointing at exactly the
+bytes of its field; the manifest's own figures (counts, scene ranges, settings) against the
+index (``manifest_check``). Problems are collected, one line each, naming the file and what is
+wrong. Without a readable index, the shards are checked on their own and the index's problem
+is one line (not one per sample).
 """
 
 from __future__ import annotations
@@ -68,6 +70,8 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 
     figures = IndexFigures(manifest)
 
+    classes = manifest.get("classes", {})
+
     def jobs():
         seen = set()
         for shard, rows in _index_rows_by_shard(root, manifest, index_problems, figures):
@@ -77,11 +81,11 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
                 index_problems.append(f"{root / manifest['index']['path']}: rows point at {shard}, which the "
                                       "manifest does not list")
             else:
-                yield str(root), kind, entries[shard], rows, decode
+                yield str(root), kind, entries[shard], rows, decode, classes
             seen.add(shard)
         for path, entry in entries.items():
-            if path not in seen:
-                yield str(root), kind, entry, [], decode
+            if path not in seen:  # no rows in a whole index; an index missing or unreadable says nothing (None)
+                yield str(root), kind, entry, [] if figures.complete else None, decode, classes
 
     LocalExecutor(workers).map(_check_shard, jobs(), lambda result: results.__setitem__(*result))
     report.problems.extend(index_problems)
@@ -140,12 +144,15 @@ def _index_rows_by_shard(root: Path, manifest: dict, problems: list[str],
         problems.append(f"{path}: unreadable index: {e}")
 
 
-def _check_shard(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[str, tuple[int, list[str]]]:
-    """(the shard's path in the manifest, (samples found, problems))."""
-    return entry["path"], _shard_problems(root, kind, entry, rows, decode)
+def _check_shard(root: str, kind: str, entry: dict, rows: list[dict] | None, decode: bool,
+                 classes: dict[str, str]) -> tuple[str, tuple[int, list[str]]]:
+    """(the shard's path in the manifest, (samples found, problems)); ``rows``: its index rows,
+    None where the index could not be read (then the shard is checked without it)."""
+    return entry["path"], _shard_problems(root, kind, entry, rows, decode, classes)
 
 
-def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict], decode: bool) -> tuple[int, list[str]]:
+def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict] | None, decode: bool,
+                    classes: dict[str, str]) -> tuple[int, list[str]]:
     path = Path(root) / entry["path"]
     if not path.is_file():
         return 0, [f"{path}: missing (listed in the manifest)"]
@@ -161,15 +168,16 @@ def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict], decode:
         return 0, problems + [str(e)]
     if len(samples) != entry["samples"]:
         problems.append(f"{path}: {len(samples)} samples, the manifest says {entry['samples']}")
-    if [r["key"] for r in rows] != list(samples):
+    if rows is not None and [r["key"] for r in rows] != list(samples):
         problems.append(f"{path}: the index's rows for this shard do not list its samples in order")
-    rows_by_key = {r["key"]: r for r in rows}
+    rows_by_key = {r["key"]: r for r in rows or []}
     check = _check_frame_sample if kind == "frames" else _check_pair_sample
     with open(path, "rb") as f:
         for key, members in samples.items():
             where = f"{path}: sample {key}"
             row = rows_by_key.get(key)
-            sample_problems = _check_row(where, members, row) or check(f, where, key, members, row, entry["path"], decode)
+            sample_problems = ((rows is not None and _check_row(where, members, row))
+                               or check(f, where, key, members, row, entry["path"], decode, classes))
             problems.extend(sample_problems)
             if len(problems) > 20:
                 problems.append(f"{path}: more problems not listed")
@@ -202,7 +210,9 @@ def _read_record(f, where: str, members: dict, schema: str) -> tuple[dict | None
     return record, []
 
 
-def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
+def _check_frame_sample(f, where: str, key: str, members: dict, row: dict | None, shard: str, decode: bool,
+                        classes: dict[str, str]) -> list[str]:
+    """A frame sample's problems; ``row``: its index row (None: compared with no index)."""
     unknown = set(members) - FRAME_MEMBERS
     if unknown:
         return [f"{where}: unknown fields {sorted(unknown)}"]
@@ -214,15 +224,15 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
     if frame_key(record["scene"], record["video"], record["t"]) != key:
         return [f"{where}: record says scene {record['scene']} video {record['video']} t {record['t']}, key disagrees"]
     pose = np.array(record["cam2world"], np.float64).ravel()  # float64: a wild value must not warn in a cast
-    with np.errstate(invalid="ignore"):
-        same_pose = np.allclose(np.array(row["cam2world"], np.float64), pose, rtol=1e-6, atol=1e-6)  # the row is float32
-    if not same_pose or (row["width"], row["height"]) != (record["width"], record["height"]):
-        return [f"{where}: index row's pose or size differs from the record"]
+    K = np.array(record["K"], np.float64)
+    problems = [] if row is None else _row_differs(where, row, record, pose, K)
+    if problems:
+        return problems
     if not rigid_mask(pose)[0]:
         return [f"{where}: record's cam2world is not a rigid transform"]
-    K = np.array(record["K"], np.float64)
-    if not np.allclose([row["fx"], row["fy"], row["cx"], row["cy"]], K[[0, 1, 0, 1], [0, 1, 2, 2]], rtol=1e-9):
-        return [f"{where}: index row's fx fy cx cy differ from the record's K"]
+    unnamed = _class_problems(where, record["instances"], classes)
+    if unnamed:
+        return unnamed
     try:
         check_pinhole(K)
     except ValueError as e:
@@ -233,7 +243,32 @@ def _check_frame_sample(f, where: str, key: str, members: dict, row: dict, shard
     return []
 
 
-def _check_pair_sample(f, where: str, key: str, members: dict, row: dict, shard: str, decode: bool) -> list[str]:
+def _row_differs(where: str, row: dict, record: dict, pose: np.ndarray, K: np.ndarray) -> list[str]:
+    """A frame's index row against its record: pose, size, intrinsics."""
+    with np.errstate(invalid="ignore"):
+        same_pose = np.allclose(np.array(row["cam2world"], np.float64), pose, rtol=1e-6, atol=1e-6)  # the row is float32
+    if not same_pose or (row["width"], row["height"]) != (record["width"], record["height"]):
+        return [f"{where}: index row's pose or size differs from the record"]
+    if not np.allclose([row["fx"], row["fy"], row["cx"], row["cy"]], K[[0, 1, 0, 1], [0, 1, 2, 2]], rtol=1e-9):
+        return [f"{where}: index row's fx fy cx cy differ from the record's K"]
+    return []
+
+
+def _class_problems(where: str, instances: dict, classes: dict[str, str]) -> list[str]:
+    """A frame record's instances against the manifest's class table (class id -> name)."""
+    for inst, v in sorted(instances.items(), key=lambda kv: int(kv[0])):
+        cid, name = str(v["class_id"]), v["class_name"]
+        if cid not in classes:
+            return [f"{where}: instance {inst}'s class {cid} ({name!r}) is not in the manifest's classes"]
+        if classes[cid] != name:
+            return [f"{where}: instance {inst}'s class {cid} is {name!r}, the manifest's classes call {cid} "
+                    f"{classes[cid]!r}"]
+    return []
+
+
+def _check_pair_sample(f, where: str, key: str, members: dict, row: dict | None, shard: str, decode: bool,
+                       classes: dict[str, str]) -> list[str]:
+    """A pair sample's problems; ``row``: its index row (None: compared with no index)."""
     unknown = set(members) - PAIR_MEMBERS
     if unknown:
         return [f"{where}: unknown fields {sorted(unknown)}"]
@@ -247,7 +282,8 @@ def _check_pair_sample(f, where: str, key: str, members: dict, row: dict, shard:
         return [f"{where}: record's pair_id {record['pair_id']} disagrees with the key"]
     if shard.split("/")[0] != record["split"]:
         return [f"{where}: record's split {record['split']!r} but the shard lies in {shard.split('/')[0]}/"]
-    if (row["src_key"], row["tgt_key"], row["split"]) != (record["src_key"], record["tgt_key"], record["split"]):
+    if row is not None and (row["src_key"], row["tgt_key"], row["split"]) != (record["src_key"], record["tgt_key"],
+                                                                              record["split"]):
         return [f"{where}: index row's frames or split differ from the record"]
     if decode:
         shape = decode_rgb(_read(f, members[src])).shape[:2]

@@ -116,3 +116,12 @@ def test_verify_checks_the_pair_manifest_figures_against_the_data_and_stats_prin
     assert f"pairs {truth['pairs']} " in result.output
     for name in manifest["splits"]:
         assert f"{name:<6} {truth[name]:>9} pairs" in result.output
+
+
+def test_verify_without_the_index_prints_one_problem_saying_it_is_missing(tiny_dataset, tmp_path):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    (root / "frames.parquet").unlink()
+    result = run("verify", root)  # was: 67 problems, 20 "no row in the index" lines a shard
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == [f"{root / 'frames.parquet'}: missing (listed in the manifest)",
+                                                  f"nrc-data verify: 1 problem(s) in {root}"]

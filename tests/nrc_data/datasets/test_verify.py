@@ -1,4 +1,5 @@
-"""Verifying a dataset (datasets/verify.py) through its index."""
+"""Verifying a dataset (datasets/verify.py) through its index, without it, and against the
+manifest's class table."""
 
 import json
 import shutil
@@ -23,3 +24,50 @@ def test_verify_reads_an_index_whose_row_groups_cut_across_shards(tiny_dataset, 
     assert report.ok and report.samples == 72
     rewrite(root, table.take(list(range(0, 72, 2)) + list(range(1, 72, 2))))
     assert "frames.parquet: the rows of frames/frames-000000.tar are not together" in "\n".join(verify(root).problems)
+
+
+def test_without_its_index_verify_says_so_in_one_line_and_checks_the_shards_alone(tiny_dataset, tiny_pairs, tmp_path):
+    from nrc_data.datasets.verify import verify
+
+    for source, index in ((tiny_dataset, "frames.parquet"), (tiny_pairs, "pairs.parquet")):
+        root = shutil.copytree(source, tmp_path / index)
+        (root / index).unlink()
+        report = verify(root)  # was: 67 problems, 20 "no row in the index" a shard
+        assert report.problems == [f"{root / index}: missing (listed in the manifest)"]
+        assert report.samples == json.loads((root / "manifest.json").read_text())["counts"][root.name.split(".")[0]]
+        (root / index).write_bytes(b"not parquet")  # unreadable: one line too
+        problems = verify(root).problems
+        assert len(problems) == 2 and problems[0].endswith("sha256 differs from the manifest's (file changed or corrupt)")
+        assert problems[1].startswith(f"{root / index}: unreadable index")
+    damaged = shutil.copytree(tiny_dataset, tmp_path / "damaged")
+    (damaged / "frames.parquet").unlink()
+    tar = damaged / "frames/frames-000001.tar"
+    tar.write_bytes(tar.read_bytes()[:-2048])  # the shards are still checked without the index
+    assert any(str(tar) in p and "sha256" in p for p in verify(damaged).problems)
+
+
+def test_the_frame_records_class_names_are_checked_against_the_manifests_class_table(tiny_dataset, tmp_path):
+    import webdataset as wds
+
+    from nrc_data.datasets.verify import verify
+
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    manifest = json.loads((root / "manifest.json").read_text())
+    record = json.loads(next(iter(wds.WebDataset(str(root / "frames/frames-000000.tar"), shardshuffle=False)))["json"])
+    inst, v = sorted(record["instances"].items(), key=lambda kv: int(kv[0]))[0]
+    cid, name = str(v["class_id"]), v["class_name"]
+    renamed = {**manifest, "classes": {**manifest["classes"], cid: name + "X"}}
+    (root / "manifest.json").write_text(json.dumps(renamed))
+    problems = verify(root).problems
+    first = f"{root / 'frames/frames-000000.tar'}: sample {record_key(record)}: instance {inst}'s class {cid} is " \
+            f"{name!r}, the manifest's classes call {cid} {name + 'X'!r}"
+    assert first in problems, problems[:3]  # was: ok
+    dropped = {**manifest, "classes": {k: n for k, n in manifest["classes"].items() if k != cid}}
+    (root / "manifest.json").write_text(json.dumps(dropped))
+    assert any(f"class {cid} ({name!r}) is not in the manifest's classes" in p for p in verify(root).problems)
+
+
+def record_key(record):
+    from nrc_data.contract.fields import frame_key
+
+    return frame_key(record["scene"], record["video"], record["t"])
