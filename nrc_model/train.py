@@ -5,7 +5,10 @@ config (``configs.resolve_config``) -> device and DDP -> data -> the run directo
 loop (step, log, checkpoint). Only rank 0 writes. Checkpoints are explicit dicts written
 atomically (``checkpoint.py``); a resume restores model, optimizer, step and the random
 generators' states, and forces the architecture from the checkpoint; Ctrl-C saves a checkpoint
-first. A non-finite loss stops the run before anything of it is saved.
+first. A run that diverges stops before anything of it is saved: a loss that is not finite, or
+weights that exploded (one past MAX_WEIGHT in absolute value, the codebook's score s aside:
+the loss, bounded by the sigmoid, can stay finite while they grow without bound). Under DDP
+the ranks agree on it every step (one collective), so all stop at the same step.
 """
 
 from __future__ import annotations
@@ -33,9 +36,14 @@ from nrc_model.checkpoint import (
     save_checkpoint,
 )
 from nrc_model.configs import TrainConfig, model_config
-from nrc_model.distributed import gather_rng, rng_state, setup_device, teardown
+from nrc_model.distributed import any_rank, gather_rng, rng_state, setup_device, teardown
 from nrc_model.model import NRC
 from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, truncate_metrics, write_run_config
+
+
+# Past this a weight has exploded: Adam moves a weight by about its learning rate a step, so a
+# healthy run stays far below (the paper preset's 300k steps at 1e-4: ~30 at most).
+MAX_WEIGHT = 1e3
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
@@ -127,11 +135,11 @@ def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callab
             waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
-                loss, psnr, score = train_step(run, batch_to(batch, run.device), autocast)
+                loss, psnr, score, largest, diverged = train_step(run, batch_to(batch, run.device), autocast)
                 step += 1
                 done = time.perf_counter()
-                if not math.isfinite(loss):
-                    raise NonFiniteLoss(_stopped(step, f"the loss is {loss}", run.saved))
+                if diverged:  # here or on another rank: every rank stops at this step
+                    raise NonFiniteLoss(_stopped(step, _divergence(loss, largest), run.saved))
                 row = metrics_row(run, step, loss, psnr, score, data_s=tic - waited_from, step_s=done - tic)
                 stopping = stop is not None and stop(row)
                 log_and_checkpoint(run, step, row, stopping)
@@ -158,18 +166,30 @@ def batch_to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
-def train_step(run: Run, batch: dict, autocast) -> tuple[float, float, float]:
-    """One optimizer step on ``batch``; (loss, psnr, the codebook's score s), read from the
-    device together: the step's one host sync."""
+def train_step(run: Run, batch: dict, autocast) -> tuple[float, float, float, float, bool]:
+    """One optimizer step on ``batch``; (loss, psnr, the codebook's score s, the largest
+    absolute weight but s after the step, whether the run diverged here or on any rank), read
+    from the device together: the step's one host sync."""
     with autocast:
         result = run.ddp(batch)
     run.optimizer.zero_grad(set_to_none=True)
     result["loss"].backward()
     run.optimizer.step()
     codebook = run.model.codebook
-    loss, psnr, score = torch.stack([result["loss"].detach(), result["psnr"], codebook.score.detach()]).tolist()
+    loss = result["loss"].detach().float()
+    largest = largest_weight(run.model)
+    diverged = any_rank((~torch.isfinite(loss) | ~(largest <= MAX_WEIGHT)).float(), run.world)
+    loss, psnr, score, largest, diverged = torch.stack([loss, result["psnr"].float(), codebook.score.detach(),
+                                                        largest, diverged]).tolist()
     codebook.know_score(score)  # the next step's k, without reading s again
-    return loss, psnr, score
+    return loss, psnr, score, largest, bool(diverged)
+
+
+def largest_weight(model: NRC) -> torch.Tensor:
+    """0-dim: the largest absolute value of the model's parameters but the codebook's score s
+    (a gate's position, of the scale max_codes^2 / lambda); NaN if any is NaN."""
+    weights = [p.detach() for p in model.parameters() if p is not model.codebook.score]
+    return torch.nn.utils.get_total_norm(weights, float("inf"))
 
 
 def metrics_row(run: Run, step: int, loss: float, psnr: float, score: float, data_s: float, step_s: float) -> dict:
@@ -219,12 +239,26 @@ class RunExists(ValueError):
 
 
 class NonFiniteLoss(ValueError):
-    """The loss (or the weights) became NaN or infinite: the run stops, its checkpoints kept."""
+    """The run diverged (a loss or weights not finite, weights that exploded): it stops, its
+    checkpoints kept."""
+
+
+def _divergence(loss: float, largest: float) -> str:
+    """What diverged at a step, for the message: this rank's loss or weights, or another rank's."""
+    if not math.isfinite(loss):
+        return f"the loss is {loss}"
+    if not math.isfinite(largest):
+        return "the weights are no longer finite"
+    if largest > MAX_WEIGHT:
+        return f"the weights exploded (one reached {largest:.5g}, past {MAX_WEIGHT:g})"
+    return "the loss or the weights diverged on another rank"
 
 
 def check_finite(model: NRC, step: int, saved: int | None) -> None:
-    """NonFiniteLoss unless every weight is finite (one host sync: called at checkpoints only)."""
-    if not bool(torch.stack([p.detach().isfinite().all() for p in model.parameters()]).all()):
+    """NonFiniteLoss unless every weight and buffer (batch norm's running statistics) is finite
+    (one host sync: called at checkpoints only)."""
+    tensors = [t.detach() for t in (*model.parameters(), *model.buffers()) if t.is_floating_point()]
+    if not bool(torch.stack([t.isfinite().all() for t in tensors]).all()):
         raise NonFiniteLoss(_stopped(step, "the weights are no longer finite", saved))
 
 

@@ -4,6 +4,7 @@ the generators go on."""
 import json
 import os
 import socket
+import time
 
 import pytest
 import torch
@@ -130,3 +131,62 @@ def test_a_run_into_a_run_directory_or_past_its_steps_is_refused_in_library_term
     with pytest.raises(ConfigError) as e:
         train(tiny(tiny_pairs, tmp_path / "run", steps=2), resume=True)
     assert e.value.field == "steps" and e.value.message == f"must be more than 2 to go on: {tmp_path / 'run'} is at step 2 already"
+
+
+def test_weights_that_explode_but_stay_finite_stop_the_run_keeping_its_last_checkpoint(tiny_pairs, tmp_path):
+    from nrc_model.train import MAX_WEIGHT, NonFiniteLoss
+
+    run = tmp_path / "run"
+    train(tiny(tiny_pairs, run, steps=2))
+    # lr 1e3: the loss (bounded by the sigmoid) stays finite while the weights grow by ~1e3 a
+    # step; 15 such steps used to finish and save them (4.9e3 in the weights, 2e17 in batch norm's variances)
+    with pytest.raises(NonFiniteLoss) as e:
+        train(tiny(tiny_pairs, run, steps=15, lr=1e3, checkpoint_every=1), resume=True)
+    assert str(e.value).startswith("step 3: the weights exploded (one reached ")
+    assert f"past {MAX_WEIGHT:g}); stopped (checkpoints/last.pt kept at step 2)" in str(e.value)
+    last = load_checkpoint(run / "checkpoints/last.pt")
+    assert last["step"] == 2 and all(v.abs().max() < 100 for v in last["model"].values() if v.is_floating_point())
+    assert [r["step"] for r in rows(run)] == [1, 2]
+
+
+def _rank_with_a_nan_loss(rank, world, port, cfg, out):
+    """A rank of a 2-rank run whose rank 1 sees a NaN loss at step 2 (its gradients finite: the
+    other rank's weights stay fine, so only agreeing tells it to stop); each writes how it ended."""
+    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "MASTER_ADDR": "127.0.0.1",
+                       "MASTER_PORT": str(port), "LOCAL_RANK": str(rank)})
+    import nrc_model.train as t
+
+    forward, calls = NRC.forward, [0]
+
+    def spoiled(self, batch):
+        result = forward(self, batch)
+        calls[0] += 1
+        if rank == 1 and calls[0] == 2:
+            result["loss"] = result["loss"] + float("nan")  # the value only: no NaN in the gradients
+        return result
+
+    NRC.forward = spoiled
+    try:
+        t.train(cfg)
+        ended = "finished"
+    except t.NonFiniteLoss as e:
+        ended = str(e)
+    with open(os.path.join(out, f"rank{rank}.txt"), "w") as f:
+        f.write(ended)
+
+
+def test_a_nan_loss_on_one_rank_stops_every_rank_at_that_step_instead_of_hanging_them(tiny_pairs, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = TrainConfig(**{**vars(tiny(tiny_pairs, tmp_path / "run", steps=6)), "workers": 0})
+    ranks = torch_mp.spawn(_rank_with_a_nan_loss, args=(2, port, cfg, str(tmp_path)), nprocs=2, join=False)
+    deadline = time.time() + 300  # against a hang only (it waited in all-reduce for the dead rank)
+    while not ranks.join(timeout=1) and time.time() < deadline:
+        pass
+    for process in ranks.processes:
+        process.kill()  # any rank still waiting
+    ended = [(tmp_path / f"rank{r}.txt").read_text() for r in range(2)]
+    assert ended[1].startswith("step 2: the loss is nan; stopped (no checkpoint written)")
+    assert ended[0].startswith("step 2: the loss or the weights diverged on another rank; stopped")
+    assert [r["step"] for r in rows(tmp_path / "run")] == [1]
