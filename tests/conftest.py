@@ -299,6 +299,25 @@ def child_pids(pid: int) -> list[int]:
     return found
 
 
+def descendants(pid: int) -> dict[int, str]:
+    """Every process below ``pid`` (children, theirs, ...), by pid, with its name."""
+    parents, names = {}, {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name, rest = text.split(" (", 1)[1].rsplit(")", 1)
+        parents[int(stat.parent.name)], names[int(stat.parent.name)] = int(rest.split()[1]), name
+    found, todo = {}, [pid]
+    while todo:
+        parent = todo.pop()
+        for child in [p for p, pp in parents.items() if pp == parent]:
+            found[child] = names[child]
+            todo.append(child)
+    return found
+
+
 def is_alive(pid: int) -> bool:
     """Whether process ``pid`` runs (a zombie does not)."""
     try:

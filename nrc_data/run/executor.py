@@ -11,7 +11,8 @@ is redone by a retry or by the next run.
   spawned processes. A worker process that dies ends the run in one line (run it again to
   resume); Ctrl-C stops the workers.
 - ``ray``: one task per job on a Ray cluster (``ray_address``, else ``RAY_ADDRESS``, else a
-  local Ray started for the run). A task whose worker process or node dies is retried
+  local Ray started for the run, which ends with the run's process however it ends: see
+  ray_head.py). A task whose worker process or node dies is retried
   (``max_retries``); Ctrl-C cancels the outstanding tasks (after a job's error they end on
   their own, see ``RayExecutor.map``). At the start a
   task on every node that can run the jobs checks that it sees the output directory and the
@@ -192,19 +193,31 @@ def _ray_session(cfg: ExecutorConfig):
     if ray.is_initialized():  # the caller's own connection (a notebook, the test suite): kept
         yield ray
         return
-    address = cfg.ray_address or os.environ.get("RAY_ADDRESS") or "local"
-    options = {"include_dashboard": False} if address == "local" else {}
-    _check_reachable(address)
+    address = cfg.ray_address or os.environ.get("RAY_ADDRESS")
+    with contextlib.nullcontext(address) if address else _started_ray() as address:
+        _check_reachable(address)
+        try:
+            # Workers' output stays in the cluster's logs: the command's own output is its progress
+            # bar and its one-line errors.
+            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            raise ExecutorError(f"`ray_address` {address}: cannot connect to a Ray cluster ({_first_line(e)})") from None
+        try:
+            yield ray
+        finally:
+            ray.shutdown()
+
+
+@contextlib.contextmanager
+def _started_ray():
+    """The address of a local Ray started for this run, which ends with it (ray_head.py)."""
+    from .ray_head import HeadFailed, local_ray
+
     try:
-        # Workers' output stays in the cluster's logs: the command's own output is its progress
-        # bar and its one-line errors.
-        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False, **options)
-    except (ConnectionError, ValueError, RuntimeError) as e:
-        raise ExecutorError(f"`ray_address` {address}: cannot connect to a Ray cluster ({_first_line(e)})") from None
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
+        with local_ray() as address:
+            yield address
+    except HeadFailed as e:
+        raise ExecutorError(f"{e}; or give a running cluster with `ray_address`") from None
 
 
 def _check_reachable(address: str) -> None:

@@ -7,11 +7,12 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from click.testing import CliRunner
-from conftest import (COLLECT_ARGS, ROOT, child_pids, is_alive, refused_while_another_runs, start_paused_run,
-                      tiny_config, tree_bytes, wait_until)
+from conftest import (COLLECT_ARGS, ROOT, child_pids, descendants, is_alive, refused_while_another_runs,
+                      start_paused_run, tiny_config, tree_bytes, wait_until)
 
 from cli.data import main
 from nrc_data.sources.collect import collect
@@ -124,6 +125,26 @@ def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_pat
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert tree_bytes(out) == tree_bytes(tmp_path / "ref")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_a_local_ray_started_for_a_run_does_not_outlive_its_driver(tiny_dataset, tmp_path, monkeypatch, sig):
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # no cluster given: the run starts a local Ray
+    proc = start_paused_run(FIRST_RESULT[0], tmp_path / "never", "collect", "--out", tmp_path / "d", *COLLECT_ARGS,
+                            "--executor", "ray", "--no-progress", calls=FIRST_RESULT[1])
+    ray = descendants(proc.pid)  # the Ray it started: head, raylet, agents, workers
+    assert any("raylet" in name for name in ray.values()), ray
+    proc.send_signal(sig)
+    assert proc.wait() == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+    # Was: ray::DashboardAgent and ray::RuntimeEnvAgent still running 60 s on; gone in seconds now.
+    deadline = time.time() + 30
+    while any(is_alive(pid) for pid in ray) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [name for pid, name in ray.items() if is_alive(pid)]
+    result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, "--executor", "ray", "--no-progress")
+    assert result.exit_code == 0, result.output  # resumed, on a Ray of its own or the session's
+    assert tree_bytes(tmp_path / "d") == tree_bytes(tiny_dataset)
 
 
 def test_without_ray_the_ray_executor_says_what_to_install(tmp_path, monkeypatch):
