@@ -47,6 +47,8 @@ def main():
 @field_option(TrainConfig, "amp", fallback=f"off, {RESUMED}")
 @field_option(TrainConfig, "seed", fallback=f"{TrainConfig.seed}, {RESUMED}")
 @field_option(TrainConfig, "workers", fallback=f"{TrainConfig.workers}, {RESUMED}")
+@field_option(TrainConfig, "persistent_workers", "--persistent-workers/--restart-workers",
+              fallback=f"persistent, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
 @field_option(TrainConfig, "init_from")
 @click.option("--no-variation", is_flag=True, help="ablation: no intra-code variation module")
@@ -57,7 +59,7 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          checkpoint_every, init_from, no_variation, fixed_codes, resume, config_file, no_progress):
+          persistent_workers, checkpoint_every, init_from, no_variation, fixed_codes, resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
     under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
@@ -67,7 +69,7 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     model = model_overrides(samples, fine_samples, no_variation, fixed_codes)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
+           "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from, "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
     if resume and model:
         click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)

@@ -237,6 +237,9 @@ class TrainConfig:
     """seeds the model's weights, its samples and the loader's shuffle; in [0, 2147483647]"""
     workers: int = 2
     """loader worker processes per rank; in [0, inf)"""
+    persistent_workers: bool = True
+    """keep the loader's workers from one epoch to the next (the same batches, without a restart
+    that re-imports and re-opens the shards every epoch)"""
     checkpoint_every: int = 1000
     """steps between numbered checkpoints (checkpoints/last.pt is written with each); in [1, inf)"""
     init_from: str | None = None

@@ -54,7 +54,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     device, rank, world = setup_device(cfg.device)
     # data first: bad shards are refused before anything is written
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
-                         seed=cfg.seed, maps=(), pin_memory=device.type == "cuda")
+                         seed=cfg.seed, maps=(), pin_memory=device.type == "cuda",
+                         persistent_workers=cfg.persistent_workers)
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
         run = build_or_resume(cfg, resume, device, rank, world)

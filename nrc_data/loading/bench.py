@@ -78,6 +78,38 @@ def convert_pairs_per_s(shards, batch_size: int, compact: bool, repeats: int = 2
     return repeats * batch_size / seconds
 
 
+def epochs_seconds(shards, workers: int, epochs: int, epoch_batches: int, batch_size: int, persistent: bool) -> float:
+    """Seconds to load ``epochs`` epochs of ``epoch_batches`` batches, as a training loop does
+    (``set_epoch`` before each), with workers started anew every epoch or kept (``persistent``):
+    the first epoch's start-up included, which both pay."""
+    urls, _ = resolve_shards(shards)
+    loader = make_loader(urls, batch_size=batch_size, num_workers=workers, epoch_pairs=epoch_batches * batch_size,
+                         persistent_workers=persistent)
+    start = time.perf_counter()
+    for epoch in range(epochs):
+        loader.set_epoch(epoch)
+        for _ in loader:
+            pass
+    return time.perf_counter() - start
+
+
+def bench_epochs(shards, workers: int, epochs: int, epoch_batches: int, batch_size: int, rounds: int) -> dict:
+    """What restarting the workers every epoch costs and what persistent workers save: the
+    best of ``rounds`` interleaved runs of each, their ratio, and the cost of one restart."""
+    if epochs < 2 or min(workers, epoch_batches, rounds) < 1:
+        raise ValueError(f"need epochs >= 2 and workers, epoch_batches, rounds >= 1, got {epochs}, {workers}, "
+                         f"{epoch_batches}, {rounds}")
+    best = {True: float("inf"), False: float("inf")}
+    for _ in range(rounds):
+        for persistent in best:
+            best[persistent] = min(best[persistent], epochs_seconds(shards, workers, epochs, epoch_batches,
+                                                                    batch_size, persistent))
+    return {"workers": workers, "epochs": epochs, "epoch_batches": epoch_batches,
+            "restarting_s": round(best[False], 3), "persistent_s": round(best[True], 3),
+            "ratio_restarting_vs_persistent": round(best[False] / best[True], 3),
+            "restart_cost_s": round((best[False] - best[True]) / (epochs - 1), 3)}
+
+
 def loader_runs_per_round(workers: tuple[int, ...]) -> int:
     """Loader runs in each round of ``bench_loader`` (for a progress bar): one per worker
     count, one worker included, then one worker with compact batches."""

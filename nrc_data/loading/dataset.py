@@ -8,6 +8,10 @@ an exact share of the rank's batches. So every rank gets data and all ranks yiel
 number of full batches whatever the number and sizes of the shards: no rank runs dry and hangs
 a collective. The price: within one epoch a pair may come twice and another not at all.
 
+Workers may be persistent (kept from one epoch to the next: the same batches, without starting
+processes, importing and opening shards anew each epoch): the epoch reaches them through shared
+memory, and each worker takes its slabs back as its epoch begins.
+
 In order (evaluation): every pair exactly once. The pairs are numbered in order (shards in
 order, samples in shard order; the counts per shard come from the manifest or the tar headers)
 and cut into batches, the last one short; each rank takes a contiguous run of whole batches
@@ -61,6 +65,8 @@ class LoaderConfig:
     """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
     pin_memory: bool = False
     """deliver batches in page-locked memory (when CUDA is available), for fast copies to a GPU"""
+    persistent_workers: bool = False
+    """keep the DataLoader workers from one epoch to the next (the same batches; no restart)"""
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -86,12 +92,22 @@ class PairStream(torch.utils.data.IterableDataset):
     shards: each reader then reads from the first shard up to its block)."""
 
     def __init__(self, urls: list[str], cfg: LoaderConfig, counts: list[int] | None = None):
-        self.urls, self.cfg, self.epoch, self.counts = list(urls), cfg, 0, counts
+        self.urls, self.cfg, self.counts = list(urls), cfg, counts
+        # In shared memory: a worker kept from epoch to epoch (persistent) reads the one set here.
+        self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
         # Set in the main process before workers start: they do not see its process group.
         self.rank_world: tuple[int, int] | None = None
         # Per worker, a semaphore counting its free slabs (set by PairLoader).
         self.free_slabs: list | None = None
         self.slabs_per_worker = 1
+
+    @property
+    def epoch(self) -> int:
+        return int(self._epoch)
+
+    @epoch.setter
+    def epoch(self, epoch: int) -> None:
+        self._epoch.fill_(epoch)
 
     def rank_batches(self, rank: int, world: int) -> range:
         """The batches of rank ``rank``: shuffled, a count shared by all ranks; in order, the
@@ -131,7 +147,15 @@ class PairStream(torch.utils.data.IterableDataset):
             return
         if self.free_slabs is None:
             raise RuntimeError("a PairStream with DataLoader workers needs PairLoader (make_loader), which hands slabs back")
-        ring = SlabRing(self.slabs_per_worker, shared=True, free=self.free_slabs[worker])
+        free = self.free_slabs[worker]
+        # A new epoch: the main process holds none of this worker's slabs (it converts a batch
+        # before the next, and drops those of a left epoch), but may have released more than
+        # it took to wake this worker as that epoch ended. Every slab is free again.
+        while free.acquire(block=False):
+            pass
+        for _ in range(self.slabs_per_worker):
+            free.release()
+        ring = SlabRing(self.slabs_per_worker, shared=True, free=free)
         try:
             yield from self._batches(stream, len(batches), ring, seed, worker, watch)
         except (ValueError, OSError) as e:  # bad data: passed on whole, raised as one line (PairLoader)
@@ -179,7 +203,11 @@ class PairLoader:
         # A worker fills one slab while the main process converts another and
         # prefetch_factor - 1 wait in the queue: one more slab than that, and it never waits.
         stream.slabs_per_worker = prefetch_factor + 1
+        # Made once: a persistent worker keeps the ones it was started with.
+        stream.free_slabs = [torch.multiprocessing.Semaphore(stream.slabs_per_worker) for _ in range(num_workers)]
         kwargs = {"prefetch_factor": prefetch_factor} if num_workers > 0 else {}
+        if num_workers > 0:
+            kwargs["persistent_workers"] = stream.cfg.persistent_workers
         # Batches are made whole by the stream: the default conversion pass would only cost time.
         # Its own generator: each epoch's iterator draws a seed from it, which from torch's global
         # one would shift what the training loop draws (and a resumed run's draws).
@@ -195,8 +223,7 @@ class PairLoader:
     def __iter__(self):
         stream, cfg = self.stream, self.stream.cfg
         stream.rank_world = rank_and_world()
-        free = [torch.multiprocessing.Semaphore(stream.slabs_per_worker) for _ in range(self.num_workers)]
-        stream.free_slabs = free
+        free = stream.free_slabs
         reader = SlabReader(free, cfg.compact, cfg.pin_memory and torch.cuda.is_available())
         try:
             for batch in self.loader:
@@ -221,7 +248,7 @@ def _rebuilt(kind: type, message: str) -> Exception:
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                compact: bool = False, pin_memory: bool = False) -> PairLoader:
+                compact: bool = False, pin_memory: bool = False, persistent_workers: bool = False) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
@@ -239,7 +266,8 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     ``epoch_pairs`` defaults to the pairs the shards hold: from their manifest, or counted from
     the headers of local tars; remote shards need it given (in order: the pairs they hold, read
     from the first shard by every reader). ``pin_memory`` allocates batches page-locked (when
-    CUDA is available)."""
+    CUDA is available). ``persistent_workers`` keeps the workers from one epoch to the next
+    (``set_epoch`` reaches them; the same batches as without)."""
     urls, counts = resolve_shards(shards, split)
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
@@ -259,5 +287,5 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         raise ValueError(f"epoch_pairs {epoch_pairs} is more than the {total} pairs in {named} (in order, each comes once)")
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, seed=seed,
                        shuffle_buffer=shuffle_buffer, rays=rays, maps=tuple(maps), compact=compact,
-                       pin_memory=pin_memory)
+                       pin_memory=pin_memory, persistent_workers=persistent_workers)
     return PairLoader(PairStream(urls, cfg, known), num_workers=num_workers)

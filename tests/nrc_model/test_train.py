@@ -190,3 +190,15 @@ def test_a_nan_loss_on_one_rank_stops_every_rank_at_that_step_instead_of_hanging
     assert ended[1].startswith("step 2: the loss is nan; stopped (no checkpoint written)")
     assert ended[0].startswith("step 2: the loss or the weights diverged on another rank; stopped")
     assert [r["step"] for r in rows(tmp_path / "run")] == [1]
+
+
+def test_persistent_loader_workers_train_the_run_restarted_ones_do(tiny_pairs, tmp_path):
+    from nrc_data.loading import make_loader
+
+    epoch = len(make_loader(tiny_pairs, batch_size=4, num_workers=0))
+    for persistent in (True, False):  # into a second epoch, handed to the kept worker (or it replayed the first)
+        train(tiny(tiny_pairs, tmp_path / str(persistent), steps=epoch + 2, workers=1, persistent_workers=persistent))
+    kept, restarted = (load_checkpoint(tmp_path / f"{p}/checkpoints/last.pt")["model"] for p in (True, False))
+    assert all(torch.equal(kept[k], restarted[k]) for k in kept)
+    assert [r["loss"] for r in rows(tmp_path / "True")] == [r["loss"] for r in rows(tmp_path / "False")]
+    assert json.loads((tmp_path / "True/config.json").read_text())["train"]["persistent_workers"] is True

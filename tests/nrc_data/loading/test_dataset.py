@@ -48,6 +48,47 @@ def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
     assert [k for b in loader for k in b["__key__"]] != keys
 
 
+def epochs_of(loader, epochs, stop_after=None):
+    """The keys of each epoch's batches, its rays too (what the workers draw); an epoch is left
+    after ``stop_after`` batches (as a training loop leaves its last one)."""
+    out = []
+    for epoch in range(epochs):
+        loader.set_epoch(epoch)
+        keys, rays = [], []
+        for i, batch in enumerate(loader):
+            keys += batch["__key__"]
+            rays.append(batch["rays_uv"])
+            if stop_after is not None and i + 1 == stop_after:
+                break
+        out.append((keys, torch.cat(rays)))
+    return out
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_persistent_workers_give_each_epoch_the_batches_of_workers_started_anew(tiny_pairs, workers):
+    fresh = epochs_of(make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8), 3)
+    loader = make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8, persistent_workers=True)
+    kept = epochs_of(loader, 1)
+    started = [p.pid for p in loader.loader._iterator._workers]  # torch's own record of its workers
+    kept += epochs_of(loader, 3)[1:]
+    assert [p.pid for p in loader.loader._iterator._workers] == started  # the same processes: none restarted
+    assert [k for k, _ in kept] == [k for k, _ in fresh]  # was: epoch 0 three times (set_epoch reached no worker)
+    assert all(torch.equal(a, b) for (_, a), (_, b) in zip(kept, fresh))
+    assert kept[0][0] != kept[1][0] != kept[2][0]
+    left = epochs_of(make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8,
+                                 persistent_workers=True), 3, stop_after=2)  # each epoch left early
+    assert [k for k, _ in left] == [k[:4] for k, _ in fresh]
+
+
+def test_persistent_workers_in_order_give_every_pair_once_each_epoch(tiny_pairs):
+    every = sorted(all_records(tiny_pairs))
+    loader = make_loader(tiny_pairs, batch_size=3, num_workers=2, shuffle=False, persistent_workers=True)
+    for epoch in range(3):
+        loader.set_epoch(epoch)
+        keys = [k for b in loader for k in b["__key__"]]
+        assert sorted(keys) == every and len(keys) == len(every)
+
+
 def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
     assert ordered == sorted(ordered)
