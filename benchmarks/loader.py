@@ -5,9 +5,11 @@ pair), and two ratios for one worker measured in the same run (each figure the b
 --rounds interleaved runs):
 - ratio_vs_decode_limit: the loader over decoding the same encoded images in a tight loop
   in one process (the cost of tar parsing, shuffling and collation);
-- ratio_vs_naive: over a per-file loader (PNG files and json read one by one with PIL).
+- ratio_vs_naive: over a per-file loader (PNG files and json read one by one with PIL);
+and ``epochs``: --epochs epochs of --batches batches with 2 workers, started anew every epoch
+against kept (persistent), their ratio and the cost of one restart.
 
-    python benchmarks/loader.py [--batches 60] [--rounds 3]
+    python benchmarks/loader.py [--batches 60] [--rounds 3] [--epochs 4]
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import torch
 import webdataset as wds
 
 from nrc_data.datasets.shard import ShardConfig, shard
-from nrc_data.loading.bench import bench_loader, loader_pairs_per_s
+from nrc_data.loading.bench import bench_epochs, bench_loader, loader_pairs_per_s
 from nrc_data.sources.collect import CollectConfig, collect
 
 
@@ -91,10 +93,11 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=60)
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--epochs", type=int, default=4, help="epochs of --batches for the restart figures")
     args = ap.parse_args()
-    if min(args.batches, args.batch_size, args.rounds) < 1:
-        raise SystemExit(f"benchmarks/loader.py: --batches, --batch-size and --rounds must be at least 1, "
-                         f"got {args.batches}, {args.batch_size}, {args.rounds}")
+    if min(args.batches, args.batch_size, args.rounds) < 1 or args.epochs < 2:
+        raise SystemExit(f"benchmarks/loader.py: --batches, --batch-size and --rounds must be at least 1 and --epochs "
+                         f"at least 2, got {args.batches}, {args.batch_size}, {args.rounds}, {args.epochs}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         # Made in a child process: this one then measures with a heap and caches as fresh as
@@ -111,11 +114,13 @@ def main() -> None:
             with_rays = max(with_rays, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128))
             one = max(one, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size))
             naive = max(naive, naive_pairs_per_s(tmp / "files", args.batches, args.batch_size))
+        epochs = bench_epochs(pairs, 2, args.epochs, args.batches, args.batch_size, args.rounds)
     print(json.dumps({
         "benchmark": "loader", "resolution": 128, **figures,
         "pairs_per_s_1_worker_128_rays": round(with_rays, 1),
         "naive_pairs_per_s": round(naive, 1),
         "ratio_vs_naive": round(one / naive, 2),
+        "epochs": epochs,
         "main_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }))
 

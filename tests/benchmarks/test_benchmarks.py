@@ -12,6 +12,7 @@ from nrc_data.run.lock import output_lock
 
 
 @pytest.mark.parametrize("script, args", [("loader.py", ["--rounds", "0"]), ("loader.py", ["--batches", "-1"]),
+                                          ("loader.py", ["--epochs", "1"]),
                                           ("loader_breakdown.py", ["--rounds", "0"]), ("scale.py", ["--frames", "10"]),
                                           ("scale.py", ["--frames", "100", "--workers", "0"])])
 def test_a_bad_count_is_a_one_line_error(script, args):
@@ -103,3 +104,16 @@ def test_what_codes_carry_refuses_bad_input_in_one_line(tmp_path, args, message)
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert result.returncode != 0 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
+
+
+def test_the_restart_figures_time_both_loaders_over_the_same_epochs(tiny_pairs):
+    from nrc_data.loading.bench import bench_epochs
+
+    figures = bench_epochs(tiny_pairs, workers=1, epochs=2, epoch_batches=2, batch_size=2, rounds=1)
+    assert {k: figures[k] for k in ("workers", "epochs", "epoch_batches")} == {"workers": 1, "epochs": 2, "epoch_batches": 2}
+    assert figures["restarting_s"] > 0 and figures["persistent_s"] > 0
+    ratio = figures["restarting_s"] / figures["persistent_s"]
+    assert abs(figures["ratio_restarting_vs_persistent"] - ratio) < 0.01 * ratio + 1e-3
+    assert figures["restart_cost_s"] == pytest.approx(figures["restarting_s"] - figures["persistent_s"], abs=2e-3)
+    with pytest.raises(ValueError, match="need epochs >= 2"):
+        bench_epochs(tiny_pairs, workers=1, epochs=1, epoch_batches=2, batch_size=2, rounds=1)
