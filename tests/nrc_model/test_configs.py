@@ -17,7 +17,6 @@ from nrc_model.configs import (
     preset_model,
     resolve_config,
 )
-from nrc_model.typed import field_ranges
 
 
 def test_model_config_round_trips_and_refuses_unknown_fields():
@@ -108,6 +107,7 @@ def numeric_fields(cls):
 @pytest.mark.parametrize("section", sorted(SECTIONS))
 def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_range(section, tmp_path):
     import nrc_model.configs as configs
+    from nrc_model.typed import field_ranges
 
     cls = getattr(configs, SECTIONS[section])
     numbers = numeric_fields(cls)
@@ -126,6 +126,8 @@ def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_ran
 
 
 def test_every_number_of_the_train_config_states_its_range_and_nan_is_refused_by_name(tmp_path):
+    from nrc_model.typed import field_ranges
+
     numbers = numeric_fields(TrainConfig)
     assert set(numbers) <= set(field_ranges(TrainConfig)), set(numbers) - set(field_ranges(TrainConfig))
     for name, kind in numbers.items():

@@ -9,7 +9,7 @@ import pytest
 from conftest import tiny_config
 
 from nrc_data.contract.writer import FrameStore
-from nrc_data.run.claim import claim_output, dataset_kind
+from nrc_data.run.claim import claim_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.sources.collect import collect
 
@@ -77,6 +77,8 @@ def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_
 
 
 def test_a_frame_store_on_a_pair_dataset_says_what_the_folder_is(tiny_pairs, tmp_path):
+    from nrc_data.run.claim import dataset_kind
+
     root = shutil.copytree(tiny_pairs, tmp_path / "p")
     with pytest.raises(DatasetError) as e:  # was: "holds frames without generator.json"
         FrameStore(root).claim({"backend": "test"})

@@ -16,7 +16,6 @@ from nrc_model.eval.configs import (
     SegmentConfig,
     SheetConfig,
 )
-from nrc_model.typed import field_ranges
 
 
 def test_the_protocols_are_the_protocol_modules():
@@ -52,6 +51,8 @@ REQUIRED = {"checkpoint": "c", "frames": "f", "out": "o", "shards": "s", "split_
 
 @pytest.mark.parametrize("cls", [SegmentConfig, DepthOrderConfig, SheetConfig, FeaturesConfig, AblationConfig])
 def test_every_number_states_its_range_and_a_value_past_its_low_end_is_refused_naming_it(cls):
+    from nrc_model.typed import field_ranges
+
     required = {f.name: REQUIRED[f.name] for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING}
     numbers = {f.name: f.type for f in dataclasses.fields(cls) if f.type in ("int", "float", "int | None", "float | None")}
     assert numbers and set(numbers) <= set(field_ranges(cls)), set(numbers) - set(field_ranges(cls))
