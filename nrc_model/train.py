@@ -58,8 +58,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
                          persistent_workers=cfg.persistent_workers)
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
-        run = build_or_resume(cfg, resume, device, rank, world)
-        return loop(run, loader, progress, stop)
+        try:
+            run = build_or_resume(cfg, resume, device, rank, world)
+            return loop(run, loader, progress, stop)
+        finally:
+            loader.close()  # persistent workers end with the run, before its error is reported
 
 
 @dataclass

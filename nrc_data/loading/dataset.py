@@ -192,7 +192,8 @@ class PairLoader:
     """A torch DataLoader over a PairStream with a fixed number of batches per epoch.
 
     ``len(loader)`` is the batches per epoch on this rank (in order, fewer when corrupt samples
-    empty a reader's last batch); ``set_epoch(e)`` reseeds the shuffles; ``skipped`` counts the
+    empty a reader's last batch); ``set_epoch(e)`` reseeds the shuffles (and reaches persistent
+    workers); ``close()`` ends the workers now; ``skipped`` counts the
     corrupt samples skipped so far. With workers, batches come through reusable shared slabs
     (see SlabRing) and are converted here; a worker's error on bad data is raised here as it
     would be without workers (one line, not torch's traceback of the worker)."""
@@ -225,16 +226,30 @@ class PairLoader:
         stream.rank_world = rank_and_world()
         free = stream.free_slabs
         reader = SlabReader(free, cfg.compact, cfg.pin_memory and torch.cuda.is_available())
+        failed = False  # an error or Ctrl-C, not an epoch's end or a loop left early
         try:
             for batch in self.loader:
                 if "__error__" in batch:
                     raise _rebuilt(*batch["__error__"])
                 self.skipped += int(batch.pop("__skipped__"))
                 yield reader.read(batch) if "__slot__" in batch else batch
+        except (Exception, KeyboardInterrupt):
+            failed = True
+            raise
         finally:  # wake workers waiting for a slab, so that they see the loader shut down
             for sem in free:
                 for _ in range(stream.slabs_per_worker):
                     sem.release()
+            if failed:  # kept workers would read (and warn) on after the error is reported
+                self.close()
+
+    def close(self) -> None:
+        """End the workers now; persistent ones otherwise live as long as the loader (a closed
+        loader starts new ones if iterated again)."""
+        iterator = self.loader._iterator  # where torch keeps persistent workers; it has no public way to end them
+        if iterator is not None:
+            iterator._shutdown_workers()
+            self.loader._iterator = None
 
 
 def _rebuilt(kind: type, message: str) -> Exception:

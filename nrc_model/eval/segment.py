@@ -156,7 +156,8 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
         pixels += np.bincount(codes.ravel(), minlength=k)[:k]
         crops.add(frame.rgb, codes, frame.record["scene"])
         write_bytes_atomic(out / "masks" / f"{frame.key}.png", png(codes))
-        panels = [frame.rgb] + ([] if frame.inst is None else [colourise(frame.inst)]) + [colourise(codes.astype(np.int64) + 1)]
+        truth_panel = [] if frame.inst is None else [colourise(frame.inst)]
+        panels = [frame.rgb, *truth_panel, colourise(codes.astype(np.int64) + 1)]
         write_bytes_atomic(out / "vis" / f"{frame.key}.png", png(np.concatenate(panels, 1)))
         if frame.inst is None:  # no labels: drawn, not scored
             continue

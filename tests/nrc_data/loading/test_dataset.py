@@ -80,6 +80,21 @@ def test_persistent_workers_give_each_epoch_the_batches_of_workers_started_anew(
     assert [k for k, _ in left] == [k[:4] for k, _ in fresh]
 
 
+def test_persistent_workers_end_with_an_error_or_close_and_start_anew_after(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    bad = write_pair_shard(tmp_path / "nojson.tar", samples, lambda key, name, data: None if name == "json" else data)
+    loader = make_loader([bad], batch_size=2, num_workers=2, epoch_pairs=8, persistent_workers=True)
+    with pytest.raises(DatasetError, match="lacks its json field"):
+        list(loader)
+    assert loader.loader._iterator is None  # were kept, reading on (and warning) after the error was reported
+    good = make_loader(tiny_pairs, batch_size=2, num_workers=2, persistent_workers=True)
+    first = [k for b in good for k in b["__key__"]]
+    workers = list(good.loader._iterator._workers)
+    good.close()
+    assert good.loader._iterator is None and not any(w.is_alive() for w in workers)
+    assert [k for b in good for k in b["__key__"]] == first  # iterated again: new workers, the same epoch
+
+
 def test_persistent_workers_in_order_give_every_pair_once_each_epoch(tiny_pairs):
     every = sorted(all_records(tiny_pairs))
     loader = make_loader(tiny_pairs, batch_size=3, num_workers=2, shuffle=False, persistent_workers=True)
