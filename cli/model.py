@@ -56,6 +56,8 @@ def main():
 @field_option(TrainConfig, "amp", fallback=f"off, {RESUMED}")
 @field_option(TrainConfig, "seed", fallback=f"{TrainConfig.seed}, {RESUMED}")
 @field_option(TrainConfig, "workers", fallback=f"{TrainConfig.workers}, {RESUMED}")
+@field_option(TrainConfig, "persistent_workers", "--persistent-workers/--restart-workers",
+              fallback=f"persistent, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
 @field_option(TrainConfig, "init_from")
 @field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
@@ -68,8 +70,8 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes, resume, config_file,
-          no_progress):
+          persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
+          resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
     under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
@@ -79,8 +81,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "checkpoint_every": checkpoint_every, "init_from": init_from, "freeze_encoder_steps": freeze_encoder_steps,
-           "model": model or None}
+           "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
+           "freeze_encoder_steps": freeze_encoder_steps, "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
     if resume and model:
         click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)
@@ -160,14 +162,19 @@ def segment(no_progress, verbose, **values):
     (ARI and FG-ARI against instances and classes, per frame and mean; NMI and purity against
     classes over all frames pooled), OUT/classes.json (per class: its code, the code's share
     of it and purity) and OUT/categories.png (the most used codes' crops, from different
-    scenes, with their majority class)."""
-    from nrc_model.eval.report import classes_table, segment_table
+    scenes, with their majority class). Frames without instance maps are drawn, not scored.
+    OUT holds one run: an older segment output there is replaced, a folder holding anything
+    else refused."""
+    from nrc_model.eval.report import classes_table, segment_table, segment_title
     from nrc_model.eval.segment import segment as run
 
     cfg = eval_config(SegmentConfig, **values)
     bar = ProgressBar("segment", "frame", enabled=not no_progress)
     metrics = run(cfg, progress=bar)
     bar.close()
+    if metrics["scored_frames"] == 0:
+        click.echo(f"{segment_title(metrics)}; wrote {cfg.out}/masks/, vis/ and categories.png, unscored")
+        return
     click.echo(segment_table(metrics))
     if verbose:
         click.echo("\n" + classes_table(cfg.out, metrics["frames"]))
@@ -182,15 +189,17 @@ def segment(no_progress, verbose, **values):
 def depth_order(no_progress, **values):
     """Depth ordering (the paper's protocol): which of two objects is nearer, from NRC's rendered
     depth over the segment that best overlaps each object. Writes OUT with accuracy, n_pairs
-    and the same for a k-means baseline."""
+    and the same for a k-means baseline; frames without depth or instance maps are not scored."""
     from nrc_model.eval.depth_order import depth_order as run
-    from nrc_model.eval.report import depth_order_table
+    from nrc_model.eval.report import depth_order_table, depth_order_title
 
     cfg = eval_config(DepthOrderConfig, **values)
     bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
     result = run(cfg, progress=bar)
     bar.close()
-    click.echo(depth_order_table(result))
+    click.echo(depth_order_title(result))
+    if result["scored_frames"]:
+        click.echo(depth_order_table(result))
 
 
 @main.command()
@@ -239,10 +248,14 @@ def export_features(no_progress, **values):
 @one_line_errors
 def report(seg_dir, do_json):
     """One table: segment's scores (ARI, FG-ARI at instance and class level, NMI and purity
-    across frames) and depth-order accuracy, for NRC and the baselines."""
+    across frames) and depth-order accuracy, for NRC and the baselines. Refuses results of
+    different checkpoints or frame datasets; warns about files that do not say theirs."""
     from nrc_model.eval.report import report as table
 
-    click.echo(table(seg_dir, do_json))
+    text, notes = table(seg_dir, do_json)
+    for note in notes:
+        click.echo(f"nrc-model report: warning: {note}", err=True)
+    click.echo(text)
 
 
 @main.command()

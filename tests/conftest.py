@@ -70,10 +70,11 @@ def resign_shard(root: Path, rel: str) -> None:
     (root / "manifest.json").write_text(json.dumps(manifest))
 
 
-def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None) -> Path:
+def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None, inst=True) -> Path:
     """A hand-made frame dataset of one video: a frame per cam2world in ``poses``, a flat wall
-    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``; for tests
-    with known answers."""
+    of depth 2 m (or no depth), random colours, intrinsics ``K`` or those of ``fov``, one
+    instance (a Wall) over the whole frame (or, without ``inst``, no instance map: an import
+    without labels); for tests with known answers."""
     import numpy as np
 
     from nrc_data.contract.records import Frame, frame_record
@@ -87,12 +88,12 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     store.claim({"backend": "test", "seed": 0, "frames": len(poses), "depth": depth})
     frames = []
     for t, pose in enumerate(poses):
-        record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}})
+        record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}} if inst else {})
         frames.append(Frame(rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
                             np.full((h, w), 2.0, np.float32) if depth else None,
-                            np.ones((h, w), np.uint16), record))
+                            np.ones((h, w), np.uint16) if inst else None, record))
     store.write_shard(0, frames, jpeg_quality=90)
-    store.finalize({"1": "Wall"})
+    store.finalize({"1": "Wall"} if inst else {})
     return root
 
 
@@ -361,6 +362,25 @@ def child_pids(pid: int) -> list[int]:
     return found
 
 
+def descendants(pid: int) -> dict[int, str]:
+    """Every process below ``pid`` (children, theirs, ...), by pid, with its name."""
+    parents, names = {}, {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name, rest = text.split(" (", 1)[1].rsplit(")", 1)
+        parents[int(stat.parent.name)], names[int(stat.parent.name)] = int(rest.split()[1]), name
+    found, todo = {}, [pid]
+    while todo:
+        parent = todo.pop()
+        for child in [p for p, pp in parents.items() if pp == parent]:
+            found[child] = names[child]
+            todo.append(child)
+    return found
+
+
 def is_alive(pid: int) -> bool:
     """Whether process ``pid`` runs (a zombie does not)."""
     try:
@@ -371,33 +391,44 @@ def is_alive(pid: int) -> bool:
         return False
 
 
-# A CLI run, in a process of its own, that waits at ``module.name`` until a gate file exists:
-# a run caught mid-way (holding its --out) at a known point, for tests of two runs at once.
+# A CLI run, in a process of its own, that waits at ``module.name`` (a function, or a class's
+# method as ``Class.method``) from its ``calls``-th call on until a gate file exists: a run caught
+# mid-way (holding its --out) at a known point, for tests of two runs at once and of signals. It
+# takes Ctrl-C as Python's default handler does, whatever the disposition it inherited (a job
+# started in the background by a non-interactive shell inherits SIGINT ignored).
 _PAUSED_RUN = """
-import importlib, pathlib, sys, time
-module, name, gate = sys.argv[1:4]
-mod = importlib.import_module(module)
-original = getattr(mod, name)
+import functools, importlib, pathlib, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+module, name, calls, gate = sys.argv[1:5]
+owner = importlib.import_module(module)
+*path, name = name.split(".")
+for part in path:
+    owner = getattr(owner, part)
+original, seen = getattr(owner, name), [0]
+@functools.wraps(original)
 def paused(*args, **kwargs):
-    pathlib.Path(gate + ".reached").touch()
-    while not pathlib.Path(gate).exists():
-        time.sleep(0.01)
+    seen[0] += 1
+    if seen[0] >= int(calls):
+        pathlib.Path(gate + ".reached").touch()
+        while not pathlib.Path(gate).exists():
+            time.sleep(0.01)
     return original(*args, **kwargs)
-setattr(mod, name, paused)
+setattr(owner, name, paused)
 from cli.data import main
-main(sys.argv[4:], prog_name="nrc-data")
+main(sys.argv[5:], prog_name="nrc-data")
 """
 
 
-def start_paused_run(pause_at: str, gate: Path, *args):
-    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function")
-    until the file ``gate`` exists; return it once it waits there."""
+def start_paused_run(pause_at: str, gate: Path, *args, calls: int = 1):
+    """Start ``nrc-data ARGS`` in a subprocess that waits at ``pause_at`` ("module:function" or
+    "module:Class.method"), from its ``calls``-th call on, until the file ``gate`` exists;
+    return it once it waits there (it has said so: a signal sent now lands there)."""
     module, name = pause_at.split(":")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(gate), *map(str, args)],
+    proc = subprocess.Popen([sys.executable, "-c", _PAUSED_RUN, module, name, str(calls), str(gate), *map(str, args)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reached = Path(f"{gate}.reached")
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # against a hang only: a slow machine just takes longer to get there
     while not reached.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.01)
     assert proc.poll() is None and reached.exists(), proc.communicate()

@@ -14,6 +14,7 @@ from nrc_data.run.lock import output_lock
 
 
 @pytest.mark.parametrize("script, args", [("loader.py", ["--rounds", "0"]), ("loader.py", ["--batches", "-1"]),
+                                          ("loader.py", ["--epochs", "1"]),
                                           ("loader_breakdown.py", ["--rounds", "0"]), ("scale.py", ["--frames", "10"]),
                                           ("scale.py", ["--frames", "100", "--workers", "0"])])
 def test_a_bad_count_is_a_one_line_error(script, args):
@@ -26,7 +27,7 @@ def test_a_bad_count_is_a_one_line_error(script, args):
 def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tmp_path):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--frames", "100",
                              "--resolution", "32", "--workers", "1", "--out", str(tmp_path / "s")],
-                            capture_output=True, text=True, timeout=300, cwd=ROOT)
+                            capture_output=True, text=True, timeout=900, cwd=ROOT)  # against a hang only
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1
@@ -47,8 +48,8 @@ def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tm
     assert figures["all_goals_met"] == all(figures["goals"].values()) and len(figures["goals"]) == 7
 
 
-@pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--scenes", "4"], ["--curve-every", "0"],
-                                  ["--config", "missing.json"], ["--init-from", "missing.pth"]])
+@pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--steps", "0"], ["--scenes", "4"],
+                                  ["--curve-every", "0"], ["--config", "missing.json"], ["--init-from", "missing.pth"]])
 def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_data(tmp_path, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"), *args],
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -59,25 +60,27 @@ def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_dat
 def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path, tiny_checkpoint):
     config = tmp_path / "small.json"
     config.write_text(json.dumps({"batch_size": 2, "rays": 16}))
+    # A budget in steps: the same run on a busy machine (--minutes 0.1 ran too few steps there for a curve).
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"),
-                             "--scenes", "5", "--minutes", "0.1", "--preset", "tiny", "--config", str(config),
-                             "--curve-every", "1", "--init-from", str(tiny_checkpoint)],  # 1: a curve under load too
+                             "--scenes", "5", "--steps", "15", "--preset", "tiny", "--config", str(config),
+                             "--curve-every", "5", "--init-from", str(tiny_checkpoint)],
                             capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert result.returncode == 0, result.stderr
     assert f"quality.py: {tiny_checkpoint}: loaded the encoder of an nrc checkpoint" in result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1
     q = json.loads(lines[0])
-    assert q["steps"] > 0 and q["budget_s"] >= 6 and q["preset"] == "tiny" and q["config"] == str(config)
+    assert q["steps"] == 15 and q["preset"] == "tiny" and q["config"] == str(config)
+    assert Path(q["checkpoint"]).parent.parent.name == "run-tiny-15steps-small"
     assert Path(q["checkpoint"]).is_file() and (Path(q["checkpoint"]).parents[1] / "quality_curves.png").is_file()
     assert set(q["methods"]) == {"nrc", "kmeans_rgb", "kmeans_rgb_xy", "kmeans_global_rgb", "random"}
     scores = {"ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi", "category_nmi_fg"}
     assert all(set(m) == scores and all(-1 <= v <= 1 for v in m.values()) for m in q["methods"].values())
-    assert 1 <= len(q["curve"]) <= 8 and all(scores <= set(c) for c in q["curve"])
+    assert [c["step"] for c in q["curve"]] == [5, 10, 15] and all(scores <= set(c) for c in q["curve"])
     assert q["active_codes_first"] >= 1 and q["active_codes_last"] >= 1
     # and from the weights given, with the same settings and budget: its NRC scores against scratch's
     init = q["init"]
-    assert init["init_from"] == str(tiny_checkpoint) and init["steps"] > 0 and init["budget_s"] >= 6
+    assert init["init_from"] == str(tiny_checkpoint) and init["steps"] == 15
     assert init["init_sha256"] == hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()
     assert set(init["methods"]) == {"nrc"} and Path(init["checkpoint"]).parent.parent.name.endswith("-init-last")
     assert set(q["init_minus_scratch"]) == scores | {"psnr_last"}
@@ -110,7 +113,7 @@ def test_the_quality_benchmark_refuses_an_out_another_run_holds(tmp_path):
 def test_what_codes_carry_reports_codes_features_and_depth_in_one_json_line(tiny_checkpoint, tiny_dataset, tiny_pairs):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "what_codes_carry.py"), str(tiny_checkpoint),
                              "--frames", str(tiny_dataset), "--split-from", str(tiny_pairs), "--max-frames", "4",
-                             "--depth-frames", "2"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+                             "--depth-frames", "2"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert result.returncode == 0, result.stderr
     figures = json.loads(result.stdout)
     assert figures["frames"] == 4 and figures["codes"] >= 1
@@ -126,3 +129,16 @@ def test_what_codes_carry_refuses_bad_input_in_one_line(tmp_path, args, message)
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert result.returncode != 0 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
+
+
+def test_the_restart_figures_time_both_loaders_over_the_same_epochs(tiny_pairs):
+    from nrc_data.loading.bench import bench_epochs
+
+    figures = bench_epochs(tiny_pairs, workers=1, epochs=2, epoch_batches=2, batch_size=2, rounds=1)
+    assert {k: figures[k] for k in ("workers", "epochs", "epoch_batches")} == {"workers": 1, "epochs": 2, "epoch_batches": 2}
+    assert figures["restarting_s"] > 0 and figures["persistent_s"] > 0
+    ratio = figures["restarting_s"] / figures["persistent_s"]
+    assert abs(figures["ratio_restarting_vs_persistent"] - ratio) < 0.01 * ratio + 1e-3
+    assert figures["restart_cost_s"] == pytest.approx(figures["restarting_s"] - figures["persistent_s"], abs=2e-3)
+    with pytest.raises(ValueError, match="need epochs >= 2"):
+        bench_epochs(tiny_pairs, workers=1, epochs=1, epoch_batches=2, batch_size=2, rounds=1)

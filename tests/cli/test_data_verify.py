@@ -144,3 +144,12 @@ def test_a_version_1_dataset_verifies_reads_and_shards(tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     assert run("verify", tmp_path / "p").exit_code == 0
     assert json.loads((tmp_path / "p/manifest.json").read_text())["schema_version"] == 2
+
+
+def test_verify_without_the_index_prints_one_problem_saying_it_is_missing(tiny_dataset, tmp_path):
+    root = shutil.copytree(tiny_dataset, tmp_path / "d")
+    (root / "frames.parquet").unlink()
+    result = run("verify", root)  # was: 67 problems, 20 "no row in the index" lines a shard
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == [f"{root / 'frames.parquet'}: missing (listed in the manifest)",
+                                                  f"nrc-data verify: 1 problem(s) in {root}"]

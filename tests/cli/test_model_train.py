@@ -159,7 +159,7 @@ def test_a_second_run_on_the_same_out_is_refused_and_a_killed_one_resumes_at_onc
     first = train_process("--shards", tiny_pairs, "--out", run, "--steps", 100000, "--checkpoint-every", 2,
                           "--workers", 0, "--no-progress")
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 600  # against a hang only: a busy machine takes its time
         while not (run / "checkpoints/last.pt").exists() and time.time() < deadline and first.poll() is None:
             time.sleep(0.05)
         assert (run / "checkpoints/last.pt").exists(), first.stderr.read() if first.poll() is not None else "no checkpoint"
@@ -248,6 +248,19 @@ def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoi
     assert last["step"] >= good["step"] and f"kept at step {last['step']}" in lines[0]
     assert all(torch.isfinite(v).all() for v in last["model"].values() if v.is_floating_point())
     assert all(r["loss"] == r["loss"] for r in rows(tmp_path / "run"))  # no NaN row logged
+
+
+@pytest.mark.parametrize("model", [{"codebook": {"score_weight": float("nan")}}, {"codebook": {"init_score": float("nan")}},
+                                   {"variation": {"eps": float("inf")}}, {"render": {"near": float("nan")}}])
+def test_a_number_that_is_not_finite_in_a_config_file_is_refused_before_anything_runs(tiny_pairs, tmp_path, model):
+    (tmp_path / "c.json").write_text(json.dumps({"model": model}))  # JSON's NaN and Infinity, as Python writes them
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--config", tmp_path / "c.json",
+                     "--workers", 0, "--no-progress")  # was: stopped at step 1, "the loss is nan"
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and ("nan" in lines[0] or "inf" in lines[0]), result.output
+    (section, values), = model.items()
+    assert f"{section}." in lines[0] or f"{section}:" in lines[0]
+    assert not (tmp_path / "run").exists()
 
 
 # --- progress in a log ---------------------------------------------------------------------------

@@ -5,6 +5,7 @@ import hashlib
 import json
 import os
 import socket
+import time
 
 import pytest
 import torch
@@ -212,3 +213,74 @@ def test_a_resume_keeps_its_init_and_refuses_another_and_a_wrong_sha256_is_refus
                    init_sha256="0" * 64))
     assert e.value.field == "init_sha256" and e.value.message.startswith(f"is {'0' * 64}, but ")
     assert not (tmp_path / "d/checkpoints").exists()
+
+
+def test_weights_that_explode_but_stay_finite_stop_the_run_keeping_its_last_checkpoint(tiny_pairs, tmp_path):
+    from nrc_model.train import MAX_WEIGHT, NonFiniteLoss
+
+    run = tmp_path / "run"
+    train(tiny(tiny_pairs, run, steps=2))
+    # lr 1e3: the loss (bounded by the sigmoid) stays finite while the weights grow by ~1e3 a
+    # step; 15 such steps used to finish and save them (4.9e3 in the weights, 2e17 in batch norm's variances)
+    with pytest.raises(NonFiniteLoss) as e:
+        train(tiny(tiny_pairs, run, steps=15, lr=1e3, checkpoint_every=1), resume=True)
+    assert str(e.value).startswith("step 3: the weights exploded (one reached ")
+    assert f"past {MAX_WEIGHT:g}); stopped (checkpoints/last.pt kept at step 2)" in str(e.value)
+    last = load_checkpoint(run / "checkpoints/last.pt")
+    assert last["step"] == 2 and all(v.abs().max() < 100 for v in last["model"].values() if v.is_floating_point())
+    assert [r["step"] for r in rows(run)] == [1, 2]
+
+
+def _rank_with_a_nan_loss(rank, world, port, cfg, out):
+    """A rank of a 2-rank run whose rank 1 sees a NaN loss at step 2 (its gradients finite: the
+    other rank's weights stay fine, so only agreeing tells it to stop); each writes how it ended."""
+    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "MASTER_ADDR": "127.0.0.1",
+                       "MASTER_PORT": str(port), "LOCAL_RANK": str(rank)})
+    import nrc_model.train as t
+
+    forward, calls = NRC.forward, [0]
+
+    def spoiled(self, batch, **options):
+        result = forward(self, batch, **options)
+        calls[0] += 1
+        if rank == 1 and calls[0] == 2:
+            result["loss"] = result["loss"] + float("nan")  # the value only: no NaN in the gradients
+        return result
+
+    NRC.forward = spoiled
+    try:
+        t.train(cfg)
+        ended = "finished"
+    except t.NonFiniteLoss as e:
+        ended = str(e)
+    with open(os.path.join(out, f"rank{rank}.txt"), "w") as f:
+        f.write(ended)
+
+
+def test_a_nan_loss_on_one_rank_stops_every_rank_at_that_step_instead_of_hanging_them(tiny_pairs, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = TrainConfig(**{**vars(tiny(tiny_pairs, tmp_path / "run", steps=6)), "workers": 0})
+    ranks = torch_mp.spawn(_rank_with_a_nan_loss, args=(2, port, cfg, str(tmp_path)), nprocs=2, join=False)
+    deadline = time.time() + 300  # against a hang only (it waited in all-reduce for the dead rank)
+    while not ranks.join(timeout=1) and time.time() < deadline:
+        pass
+    for process in ranks.processes:
+        process.kill()  # any rank still waiting
+    ended = [(tmp_path / f"rank{r}.txt").read_text() for r in range(2)]
+    assert ended[1].startswith("step 2: the loss is nan; stopped (no checkpoint written)")
+    assert ended[0].startswith("step 2: the loss or the weights diverged on another rank; stopped")
+    assert [r["step"] for r in rows(tmp_path / "run")] == [1]
+
+
+def test_persistent_loader_workers_train_the_run_restarted_ones_do(tiny_pairs, tmp_path):
+    from nrc_data.loading import make_loader
+
+    epoch = len(make_loader(tiny_pairs, batch_size=4, num_workers=0))
+    for persistent in (True, False):  # into a second epoch, handed to the kept worker (or it replayed the first)
+        train(tiny(tiny_pairs, tmp_path / str(persistent), steps=epoch + 2, workers=1, persistent_workers=persistent))
+    kept, restarted = (load_checkpoint(tmp_path / f"{p}/checkpoints/last.pt")["model"] for p in (True, False))
+    assert all(torch.equal(kept[k], restarted[k]) for k in kept)
+    assert [r["loss"] for r in rows(tmp_path / "True")] == [r["loss"] for r in rows(tmp_path / "False")]
+    assert json.loads((tmp_path / "True/config.json").read_text())["train"]["persistent_workers"] is True

@@ -200,10 +200,10 @@ def _skip(text: str) -> bool:
 def read_cameras_text(path: Path) -> dict[int, Camera]:
     """cameras.txt: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line."""
     cameras: dict[int, Camera] = {}
-    for number, text in _data_lines(path):
+    for line_no, text in _data_lines(path):
         if _skip(text):
             continue
-        where = f"{path} line {number}"
+        where = f"{path} line {line_no}"
         tokens = text.split()
         if len(tokens) < 4:
             raise IngestError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[], got {text.strip()!r}")
@@ -229,11 +229,11 @@ def read_images_text(path: Path) -> list[Image]:
     entries: list[Image] = []
     i = 0
     while i < len(lines):
-        number, text = lines[i]
+        line_no, text = lines[i]
         if _skip(text):
             i += 1
             continue
-        where = f"{path} line {number}"
+        where = f"{path} line {line_no}"
         tokens = text.split()
         if len(tokens) < 10:
             raise IngestError(f"{where}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, "
@@ -243,7 +243,7 @@ def read_images_text(path: Path) -> list[Image]:
                              _int_token(tokens[8], where, "CAMERA_ID"), " ".join(tokens[9:])))
         points = lines[i + 1][1].split() if i + 1 < len(lines) else []
         if len(points) % 3:  # most likely the second line is missing and this is the next image
-            raise IngestError(f"{path} line {number + 1}: expected the POINTS2D line (X Y POINT3D_ID "
+            raise IngestError(f"{path} line {line_no + 1}: expected the POINTS2D line (X Y POINT3D_ID "
                               f"triples) of image {tokens[0]}, got {len(points)} value(s)")
         i += 2
     _check_unique_ids(entries, path)

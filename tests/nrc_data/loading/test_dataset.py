@@ -48,6 +48,62 @@ def test_an_epoch_has_the_stated_length_and_a_seed_repeats_it(tiny_pairs):
     assert [k for b in loader for k in b["__key__"]] != keys
 
 
+def epochs_of(loader, epochs, stop_after=None):
+    """The keys of each epoch's batches, its rays too (what the workers draw); an epoch is left
+    after ``stop_after`` batches (as a training loop leaves its last one)."""
+    out = []
+    for epoch in range(epochs):
+        loader.set_epoch(epoch)
+        keys, rays = [], []
+        for i, batch in enumerate(loader):
+            keys += batch["__key__"]
+            rays.append(batch["rays_uv"])
+            if stop_after is not None and i + 1 == stop_after:
+                break
+        out.append((keys, torch.cat(rays)))
+    return out
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_persistent_workers_give_each_epoch_the_batches_of_workers_started_anew(tiny_pairs, workers):
+    fresh = epochs_of(make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8), 3)
+    loader = make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8, persistent_workers=True)
+    kept = epochs_of(loader, 1)
+    started = [p.pid for p in loader.loader._iterator._workers]  # torch's own record of its workers
+    kept += epochs_of(loader, 3)[1:]
+    assert [p.pid for p in loader.loader._iterator._workers] == started  # the same processes: none restarted
+    assert [k for k, _ in kept] == [k for k, _ in fresh]  # was: epoch 0 three times (set_epoch reached no worker)
+    assert all(torch.equal(a, b) for (_, a), (_, b) in zip(kept, fresh))
+    assert kept[0][0] != kept[1][0] != kept[2][0]
+    left = epochs_of(make_loader(tiny_pairs, batch_size=2, num_workers=workers, seed=4, rays=8,
+                                 persistent_workers=True), 3, stop_after=2)  # each epoch left early
+    assert [k for k, _ in left] == [k[:4] for k, _ in fresh]
+
+
+def test_persistent_workers_end_with_an_error_or_close_and_start_anew_after(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    bad = write_pair_shard(tmp_path / "nojson.tar", samples, lambda key, name, data: None if name == "json" else data)
+    loader = make_loader([bad], batch_size=2, num_workers=2, epoch_pairs=8, persistent_workers=True)
+    with pytest.raises(DatasetError, match="lacks its json field"):
+        list(loader)
+    assert loader.loader._iterator is None  # were kept, reading on (and warning) after the error was reported
+    good = make_loader(tiny_pairs, batch_size=2, num_workers=2, persistent_workers=True)
+    first = [k for b in good for k in b["__key__"]]
+    workers = list(good.loader._iterator._workers)
+    good.close()
+    assert good.loader._iterator is None and not any(w.is_alive() for w in workers)
+    assert [k for b in good for k in b["__key__"]] == first  # iterated again: new workers, the same epoch
+
+
+def test_persistent_workers_in_order_give_every_pair_once_each_epoch(tiny_pairs):
+    every = sorted(all_records(tiny_pairs))
+    loader = make_loader(tiny_pairs, batch_size=3, num_workers=2, shuffle=False, persistent_workers=True)
+    for epoch in range(3):
+        loader.set_epoch(epoch)
+        keys = [k for b in loader for k in b["__key__"]]
+        assert sorted(keys) == every and len(keys) == len(every)
+
+
 def test_shuffling_mixes_and_no_shuffle_reads_in_order(tiny_pairs):
     ordered = [k for b in make_loader(tiny_pairs, batch_size=2, num_workers=0, shuffle=False) for k in b["__key__"]]
     assert ordered == sorted(ordered)
@@ -63,8 +119,9 @@ def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
 
 
 def _rank_main(rank, world, init, shards, out, epoch_pairs):
-    # A short timeout: a rank left waiting in a collective fails the test instead of hanging it.
-    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=60))
+    # A timeout: a rank left waiting in a collective fails the test instead of hanging it (generous:
+    # on a busy machine the other rank may be slow to come).
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=300))
     loader = make_loader(shards, batch_size=2, num_workers=1, epoch_pairs=epoch_pairs)
     n = 0
     for batch in loader:

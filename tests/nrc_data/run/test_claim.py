@@ -76,6 +76,19 @@ def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_
         FrameStore(root).claim(generator)
 
 
+def test_a_frame_store_on_a_pair_dataset_says_what_the_folder_is(tiny_pairs, tmp_path):
+    from nrc_data.run.claim import dataset_kind
+
+    root = shutil.copytree(tiny_pairs, tmp_path / "p")
+    with pytest.raises(DatasetError) as e:  # was: "holds frames without generator.json"
+        FrameStore(root).claim({"backend": "test"})
+    assert str(e.value) == f"{root}: holds a pair dataset; use another `out`"
+    (root / "manifest.json").write_text("[]")
+    with pytest.raises(DatasetError, match="holds a manifest.json that is not a dataset's"):
+        FrameStore(root).claim({"backend": "test"})
+    assert dataset_kind(tmp_path) is None
+
+
 def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
     import nrc_data.sources.collect as c
 
