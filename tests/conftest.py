@@ -96,6 +96,46 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None)
     return root
 
 
+def look_at_origin(position) -> np.ndarray:
+    """(4, 4) OpenCV cam2world of a camera at ``position`` (3,) looking at the world origin,
+    its image upright (world +y up; not straight above or below the origin)."""
+    forward = -np.asarray(position, float) / np.linalg.norm(position)
+    right = np.cross(forward, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, np.cross(forward, right), forward, position
+    return pose
+
+
+def sphere_views(n: int, seed: int = 0, radius: float = 2.0) -> np.ndarray:
+    """(n, 4, 4) cameras at random places on a sphere about the origin (latitudes within 60
+    degrees), each looking at its centre, in no order: an object capture's views."""
+    rng = np.random.default_rng(seed)
+    lon, lat = rng.uniform(0, 2 * np.pi, n), np.arcsin(rng.uniform(-np.sin(np.pi / 3), np.sin(np.pi / 3), n))
+    centres = radius * np.stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)], 1)
+    return np.stack([look_at_origin(c) for c in centres])
+
+
+def brute_force_nearest(poses, k, max_angle=None, min_baseline=None) -> list[tuple[int, int]]:
+    """(source, target) positions into ``poses`` (N, 4, 4): for each target in order, its ``k``
+    views by (angle, distance, position), one pose at a time, angles and distances rounded as the
+    pair records round them; a reference for the nearest pairing."""
+    out = []
+    for t, target in enumerate(poses):
+        ranked = []
+        for s, source in enumerate(poses):
+            za, zb = source[:3, 2], target[:3, 2]
+            cos = float(za @ zb) / (np.linalg.norm(za) * np.linalg.norm(zb))
+            angle = round(math.degrees(math.acos(max(-1.0, min(1.0, cos)))), 4)
+            distance = round(float(np.linalg.norm(source[:3, 3] - target[:3, 3])), 5)
+            if s == t or (max_angle is not None and angle > max_angle):
+                continue
+            if min_baseline is None or distance >= min_baseline:
+                ranked.append((angle, distance, s))
+        out += [(s, t) for *_, s in sorted(ranked)[:k]]
+    return out
+
+
 @pytest.fixture(scope="session")
 def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
     """Pairs of the tiny dataset: window 5, 2 pairs per window, 10 pairs per shard."""

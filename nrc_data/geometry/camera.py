@@ -140,13 +140,15 @@ def opengl_to_opencv(cam2world_gl) -> np.ndarray:
     return np.asarray(cam2world_gl, dtype=np.float64) @ GL_TO_CV
 
 
-def pixel_directions(K: np.ndarray, width: int, height: int) -> np.ndarray:
+def pixel_directions(K: np.ndarray, width: int, height: int, step: int = 1) -> np.ndarray:
     """(H, W, 3) camera-frame ray directions through pixel centres, scaled so that z = 1.
 
-    With z = 1, the ray parameter of a hit is its z-depth.
+    With z = 1, the ray parameter of a hit is its z-depth. With ``step`` > 1, only every
+    step-th pixel of each row and column, from pixel step // 2 (the centres of step x step
+    blocks): (ceil((H - step // 2) / step), ceil((W - step // 2) / step), 3).
     """
-    u = np.arange(width) + 0.5
-    v = np.arange(height) + 0.5
+    u = np.arange(step // 2, width, step) + 0.5
+    v = np.arange(step // 2, height, step) + 0.5
     uu, vv = np.meshgrid(u, v)
     x = (uu - K[0, 2]) / K[0, 0]
     y = (vv - K[1, 2]) / K[1, 1]
@@ -177,10 +179,11 @@ def project_points(points_world: np.ndarray, K: np.ndarray, cam2world: np.ndarra
     return np.stack([u, v], axis=-1), z
 
 
-def backproject_depth(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
-    """(H, W, 3) world points of a (H, W) z-depth map (metres) through pixel centres."""
+def backproject_depth(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray, step: int = 1) -> np.ndarray:
+    """(H, W, 3) world points of a (H, W) z-depth map (metres) through pixel centres; with
+    ``step``, of the pixels ``pixel_directions`` takes (depth[step // 2::step, step // 2::step])."""
     h, w = depth.shape
-    pc = pixel_directions(K, w, h) * depth[..., None]
+    pc = pixel_directions(K, w, h, step) * depth[step // 2::step, step // 2::step, None]
     return pc @ cam2world[:3, :3].T + cam2world[:3, 3]
 
 

@@ -1,4 +1,5 @@
-"""Frame pairs: sliding windows, pairs drawn in each window, their geometry, splits by scene.
+"""Frame pairs: sliding windows and pairs drawn in each window, or each view's nearest views;
+their geometry, co-visibility, splits by scene.
 
 All functions work on index rows (poses and ids) as numpy arrays, so planning pairs for the
 paper's 1.5M frames takes seconds; only co-visibility needs a target depth map.
@@ -46,23 +47,107 @@ def optical_axis_angles(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
 
 
 def baselines(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
-    """(P,) metres between the camera centres."""
+    """(P,) distances between the camera centres (metres, or an imported world's units)."""
     return np.linalg.norm(src_c2w[:, :3, 3] - tgt_c2w[:, :3, 3], axis=1)
 
 
-def covisibility(tgt_depth: np.ndarray, K_tgt: np.ndarray, tgt_c2w: np.ndarray,
-                 K_src: np.ndarray, src_c2w: np.ndarray, src_size: tuple[int, int]) -> float:
-    """Fraction of target pixels with valid depth whose back-projected point projects inside
-    the source image (``src_size`` = (W, H)) with positive depth; 0 if no pixel has depth."""
-    valid = tgt_depth > 0
-    n = int(valid.sum())
-    if n == 0:
+# The pair geometry as the plan records it: rounded below the poses' float32 precision, so that
+# 30-degree turns measure exactly 30 and ties between views are exact.
+def pair_angles(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
+    """(P,) ``optical_axis_angles`` rounded to 1e-4 degrees."""
+    return np.round(optical_axis_angles(src_c2w, tgt_c2w), 4)
+
+
+def pair_baselines(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
+    """(P,) ``baselines`` rounded to 1e-5."""
+    return np.round(baselines(src_c2w, tgt_c2w), 5)
+
+
+NEAREST_BLOCK = 1 << 18  # (target, source) candidates ranked at once: ~100 MB of arrays
+
+
+def nearest_pairs(cam2world: np.ndarray, k: int, max_angle: float | None = None,
+                  min_baseline: float | None = None) -> tuple[np.ndarray, dict[str, int]]:
+    """(P, 2) (source, target) positions into ``cam2world`` (N, 4, 4), the views of one scene:
+    every view a target, its sources the (at most) ``k`` other views with the smallest angle
+    between optical axes (ties by the distance between camera centres, then by position),
+    among those within ``max_angle`` degrees and at least ``min_baseline`` apart (both as
+    ``pair_angles`` and ``pair_baselines`` round them). Rows by target, then by rank. Also the
+    counts of ordered pairs: all N (N - 1) "candidates", "after_angle_filter", and
+    "after_baseline_filter" (within the angle too).
+
+    Targets are ranked a block at a time (NEAREST_BLOCK candidates), so memory stays bounded
+    whatever the scene's size; the time is that of N x N angles."""
+    n = len(cam2world)
+    per_block = max(1, NEAREST_BLOCK // max(n, 1))
+    chunks = [np.zeros((0, 2), np.int64)]
+    counts = {"candidates": n * (n - 1), "after_angle_filter": 0, "after_baseline_filter": 0}
+    for start in range(0, n, per_block):
+        tgt = np.repeat(np.arange(start, min(n, start + per_block)), n)
+        src = np.tile(np.arange(n), len(tgt) // n)
+        tgt, src = tgt[src != tgt], src[src != tgt]
+        # The very functions the plan records with: a pair kept here meets the filters there.
+        angle, baseline = pair_angles(cam2world[src], cam2world[tgt]), pair_baselines(cam2world[src], cam2world[tgt])
+        keep = np.ones(len(src), bool) if max_angle is None else angle <= max_angle
+        counts["after_angle_filter"] += int(keep.sum())
+        if min_baseline is not None:
+            keep &= baseline >= min_baseline
+        counts["after_baseline_filter"] += int(keep.sum())
+        tgt, src, angle, baseline = tgt[keep], src[keep], angle[keep], baseline[keep]
+        order = np.lexsort((src, baseline, angle, tgt))  # by target, then angle, baseline, position
+        tgt, src = tgt[order], src[order]
+        chunks.append(np.stack([src, tgt], 1)[rank_within(tgt) < k])
+    return np.concatenate(chunks), counts
+
+
+def rank_within(groups: np.ndarray) -> np.ndarray:
+    """(P,) each element's position within its run of equal values of ``groups`` (P,)."""
+    if len(groups) == 0:
+        return np.zeros(0, np.int64)
+    starts = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
+    return np.arange(len(groups)) - np.repeat(starts, np.diff(np.r_[starts, len(groups)]))
+
+
+COVISIBILITY_GRID = 128  # target pixels sampled along the shorter side, at least (see covisibility_step)
+
+
+def covisibility_step(width: int, height: int) -> int:
+    """The grid step (pixels) co-visibility samples a target of ``width`` x ``height`` with:
+    the largest keeping COVISIBILITY_GRID samples along its shorter side (1, every pixel, for
+    frames of up to 255 px; 3 at 640 x 480; 8 at 1920 x 1080).
+
+    Co-visibility is a fraction of pixels; the centre pixel of each step x step block stands
+    for its block, so only blocks that the visible region's boundary crosses can be miscounted,
+    each by at most its own area: a straight boundary across the image moves the fraction by
+    at most about step / (2 x the side it crosses) (~0.003 at 640 x 480), and measured on
+    640 x 480 room pairs every pair stays within 0.02 of the full-resolution value (BENCHMARKS.md)."""
+    return max(1, min(width, height) // COVISIBILITY_GRID)
+
+
+def target_points(tgt_depth: np.ndarray, K_tgt: np.ndarray, tgt_c2w: np.ndarray, step: int = 1) -> np.ndarray:
+    """(M, 3) world points of the target pixels with valid depth (every ``step``-th pixel of
+    each row and column, as ``camera.backproject_depth`` takes them)."""
+    points = backproject_depth(tgt_depth, K_tgt, tgt_c2w, step)
+    return points[tgt_depth[step // 2::step, step // 2::step] > 0]
+
+
+def visible_share(points: np.ndarray, K_src: np.ndarray, src_c2w: np.ndarray, src_size: tuple[int, int]) -> float:
+    """Fraction of (M, 3) world ``points`` that project inside the source image (``src_size``
+    = (W, H)) with positive depth; 0 if there are none."""
+    if len(points) == 0:
         return 0.0
-    points = backproject_depth(tgt_depth, K_tgt, tgt_c2w)[valid]
     uv, z = project_points(points, K_src, src_c2w)
     w, h = src_size
     inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    return float(inside.sum()) / n
+    return float(inside.sum()) / len(points)
+
+
+def covisibility(tgt_depth: np.ndarray, K_tgt: np.ndarray, tgt_c2w: np.ndarray,
+                 K_src: np.ndarray, src_c2w: np.ndarray, src_size: tuple[int, int], step: int = 1) -> float:
+    """Fraction of target pixels with valid depth whose back-projected point projects inside
+    the source image (``src_size`` = (W, H)) with positive depth; 0 if no pixel has depth.
+    ``step`` > 1 counts every step-th pixel of each row and column (``covisibility_step``)."""
+    return visible_share(target_points(tgt_depth, K_tgt, tgt_c2w, step), K_src, src_c2w, src_size)
 
 
 _SPLIT_NAME = re.compile(r"^[a-z][a-z0-9_]*$")

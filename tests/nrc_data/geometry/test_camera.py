@@ -58,6 +58,16 @@ def test_backprojected_pixel_centres_project_back_to_pixel_centres():
     np.testing.assert_allclose(z, 2.0)
 
 
+def test_a_backprojected_grid_projects_back_to_its_block_centres():
+    K = camera.intrinsics_from_fov(16, 12, 60.0)
+    pose = camera.pose_from_heading([0, 1.5, 0], 10.0, 5.0)
+    pts = camera.backproject_depth(np.full((12, 16), 2.0), K, pose, step=3)
+    assert pts.shape == (4, 5, 3)  # rows 1, 4, 7, 10; columns 1, 4, 7, 10, 13
+    uv, _ = camera.project_points(pts.reshape(-1, 3), K, pose)
+    vv, uu = np.mgrid[1:12:3, 1:16:3]
+    np.testing.assert_allclose(uv, np.stack([uu.ravel() + 0.5, vv.ravel() + 0.5], -1), atol=1e-9)
+
+
 def test_opengl_to_opencv_flips_camera_y_and_z():
     gl = np.eye(4)
     cv = camera.opengl_to_opencv(gl)

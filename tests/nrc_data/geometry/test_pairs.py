@@ -1,17 +1,23 @@
-"""Windows, pair drawing, geometry and splits against brute-force references."""
+"""Windows, pair drawing, nearest views, geometry, co-visibility and splits against brute-force
+references and closed forms."""
 
 import json
 import math
 
+import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import brute_force_nearest, look_at_origin, sphere_views
 
 from nrc_data.contract.codecs import decode_png16
 from nrc_data.contract.reader import read_field
+from nrc_data.geometry import pairs as pairs_module
 from nrc_data.geometry.pairs import (
     covisibility,
+    covisibility_step,
     draw_pairs,
+    nearest_pairs,
     optical_axis_angles,
     parse_split,
     split_scenes,
@@ -80,6 +86,75 @@ def test_covisibility_against_a_per_pixel_reference(tiny_dataset):
         got = covisibility(depth, *args, (rec_a["width"], rec_a["height"]))
         assert got == pytest.approx(brute_force_covisibility(depth, *args, rec_a["width"], rec_a["height"]), abs=1e-12)
     assert covisibility(np.zeros((4, 4)), *args, (4, 4)) == 0.0
+
+
+def test_the_grid_counts_exactly_its_own_pixels(tiny_dataset):
+    rows = pq.read_table(tiny_dataset / "frames.parquet").to_pylist()
+    for a, b in [(rows[0], rows[3]), (rows[30], rows[34])]:
+        rec_a, rec_b = (json.loads(read_field(tiny_dataset, r, "json")) for r in (a, b))
+        depth = decode_png16(read_field(tiny_dataset, b, "depth")) * rec_b["depth_scale"]
+        args = (np.array(rec_b["K"]), np.array(rec_b["cam2world"]), np.array(rec_a["K"]), np.array(rec_a["cam2world"]))
+        on_grid = np.zeros_like(depth)
+        on_grid[1::3, 1::3] = depth[1::3, 1::3]  # the centres of 3 x 3 blocks
+        got = covisibility(depth, *args, (rec_a["width"], rec_a["height"]), step=3)
+        assert got == pytest.approx(brute_force_covisibility(on_grid, *args, rec_a["width"], rec_a["height"]), abs=1e-12)
+
+
+def test_a_translated_camera_over_a_wall_sees_the_rectangle_overlap_at_640_by_480():
+    # A fronto-parallel wall 2 m ahead; the source moved (dx, dy) sideways sees the target's
+    # pixels shifted by f * (dx, dy) / 2: the visible share is the overlap of two rectangles.
+    w, h, f, z = 640, 480, 500.0, 2.0
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    depth = np.full((h, w), z)
+    assert covisibility_step(w, h) == 3 and covisibility_step(128, 128) == 1 and covisibility_step(1920, 1080) == 8
+    for dx, dy in [(0.4123, -0.3071), (-0.05, 0.61), (1.1, 0.0)]:
+        src = np.eye(4)
+        src[:3, 3] = dx, dy, 0.0
+        sx, sy = f * dx / z, f * dy / z  # pixels
+        exact = (1 - abs(sx) / w) * (1 - abs(sy) / h)
+        full = covisibility(depth, K, np.eye(4), K, src, (w, h))
+        reduced = covisibility(depth, K, np.eye(4), K, src, (w, h), step=covisibility_step(w, h))
+        assert abs(full - exact) <= 1 / w + 1 / h  # whole pixels: at most one column and one row off
+        assert abs(reduced - exact) <= 0.02 and abs(reduced - full) <= 0.02
+    behind = np.diag([-1.0, 1.0, -1.0, 1.0])  # turned round: nothing in front
+    assert covisibility(depth, K, np.eye(4), K, behind, (w, h), step=3) == 0.0
+
+
+@pytest.mark.parametrize("k,max_angle,min_baseline", [(1, None, None), (3, None, None), (4, 25.0, 0.3)])
+def test_nearest_views_on_a_sphere_against_a_pose_by_pose_ranking(k, max_angle, min_baseline, monkeypatch):
+    poses = sphere_views(40, seed=1)
+    pairs, counts = nearest_pairs(poses, k, max_angle, min_baseline)
+    assert [tuple(p) for p in pairs.tolist()] == brute_force_nearest(poses, k, max_angle, min_baseline)
+    assert counts["candidates"] == 40 * 39
+    monkeypatch.setattr(pairs_module, "NEAREST_BLOCK", 50)  # a target or two a block: the same ranking
+    np.testing.assert_array_equal(nearest_pairs(poses, k, max_angle, min_baseline)[0], pairs)
+
+
+def test_a_ring_of_views_pairs_each_with_its_two_neighbours_both_ways():
+    order = [5, 2, 7, 0, 3, 6, 1, 4]  # ring places, shuffled: the views come in no order
+    poses = np.stack([look_at_origin([2 * math.sin(i * math.pi / 4), 0.0, 2 * math.cos(i * math.pi / 4)]) for i in order])
+    pairs, _ = nearest_pairs(poses, 2)
+    place = np.array(order)
+    for target in range(8):
+        sources = pairs[pairs[:, 1] == target, 0]
+        assert sorted((place[sources] - place[target]) % 8) == [1, 7]  # the ring's neighbours, 45 degrees off
+        assert sources.tolist() == sorted(sources.tolist())  # equal angle and distance: by position
+    assert {(int(b), int(a)) for a, b in pairs} == {(int(a), int(b)) for a, b in pairs}  # (a, b) and (b, a)
+
+
+def test_nearest_views_tie_by_distance_then_position_and_the_filters_hold():
+    ahead = np.eye(4)  # every camera looks along world +z
+    target, far, near, turned, same_place = (ahead.copy() for _ in range(5))
+    far[:3, 3] = [0.0, 0.0, -1.0]  # same direction, 1 m behind
+    near[:3, 3] = [0.5, 0.0, 0.0]  # same direction, 0.5 m aside
+    turned[:3, :3] = cv2.Rodrigues(np.array([0.0, math.radians(10.0), 0.0]))[0]  # 10 degrees off, same place
+    same_place[:3, 3] = [0.0, 0.0, 0.0]  # a twin of the target (a pure rotation by 0)
+    poses = np.stack([target, far, near, turned, same_place])
+    pairs, _ = nearest_pairs(poses, 3)
+    assert pairs[pairs[:, 1] == 0, 0].tolist() == [4, 2, 1]  # angle 0 for all three: by distance 0, 0.5, 1
+    pairs, counts = nearest_pairs(poses, 3, max_angle=5.0, min_baseline=0.25)
+    assert pairs[pairs[:, 1] == 0, 0].tolist() == [2, 1]  # the twin too close, the turned one too far round
+    assert counts == {"candidates": 20, "after_angle_filter": 12, "after_baseline_filter": 10}  # 4 x 3, less the twins
 
 
 def test_splits_are_disjoint_cover_every_scene_and_follow_the_seed():
