@@ -18,7 +18,9 @@ import pyarrow as pa
 from .fields import MAPS
 from .manifest import scene_ranges
 
-PLAN_COUNTS = ("candidates", "after_angle_filter", "after_covisibility_filter")  # pair counts that are not splits
+# Pair counts that are not splits, in the plan's order; the last one a manifest has is what the index holds.
+PLAN_COUNTS = ("candidates", "after_angle_filter", "after_baseline_filter", "shortlisted", "after_covisibility_filter",
+               "nearest")
 
 
 def _ints(table: pa.Table, column: str) -> np.ndarray:
@@ -86,6 +88,7 @@ class IndexFigures:
         key = table.column("key")
         self._extreme("gap", np.abs(_ints(table, "src_t") - _ints(table, "tgt_t")), key, max)
         self._extreme("angle", table.column("angle_deg").to_numpy(), key, max)
+        self._extreme("baseline", table.column("baseline_m").to_numpy(), key, min)
         self._extreme("covisibility", table.column("covisibility").fill_null(-1.0).to_numpy(), key, min)
         for field in MAPS:
             nulls = table.column(f"src_{field}_offset").null_count
@@ -153,12 +156,14 @@ def _pair_problems(manifest: dict, figures: IndexFigures, where: str) -> list[st
                 for name in splits if counts.get(name) != shown[name]]
     problems += [f"{where}: counts.{name} is not a split of splits {sorted(splits)}"
                  for name in counts if name not in splits and name not in ("pairs", *PLAN_COUNTS)]
-    if "after_covisibility_filter" in counts and counts["after_covisibility_filter"] != figures.rows:
-        problems.append(f"{where}: counts.after_covisibility_filter is {counts['after_covisibility_filter']} but the "
+    steps = [name for name in PLAN_COUNTS if name in counts]
+    last = steps[-1] if steps and steps[-1] in ("after_covisibility_filter", "nearest") else None
+    if last and counts[last] != figures.rows:
+        problems.append(f"{where}: counts.{last} is {counts[last]} but the "
                         f"index holds {figures.rows} pairs (what the last filter kept)")
-    plan = [counts[name] for name in PLAN_COUNTS if name in counts]
+    plan = [counts[name] for name in steps]
     if plan != sorted(plan, reverse=True):
-        problems.append(f"{where}: counts.{', counts.'.join(PLAN_COUNTS)} must not grow from one filter to the next, "
+        problems.append(f"{where}: counts.{', counts.'.join(steps)} must not grow from one filter to the next, "
                         f"got {plan}")
     problems += _split_problems(splits, figures, where)
     if figures.rows:
@@ -188,11 +193,17 @@ def _split_problems(splits: dict, figures: IndexFigures, where: str) -> list[str
 def _config_problems(config: dict, figures: IndexFigures, where: str) -> list[str]:
     """The sharder's settings that every pair must meet."""
     problems = []
-    (gap, gap_key), (angle, angle_key), (covis, covis_key) = (figures.extreme[c] for c in ("gap", "angle", "covisibility"))
-    if gap >= config["window"]:
-        problems.append(f"{where}: config.window is {config['window']} but pair {gap_key} is {gap} frames apart")
+    (gap, gap_key), (angle, angle_key), (covis, covis_key), (baseline, baseline_key) = (
+        figures.extreme[c] for c in ("gap", "angle", "covisibility", "baseline"))
+    step = config.get("frame_step", 1)  # absent: the default
+    if config.get("pairing", "window") == "window" and gap > (config["window"] - 1) * step:
+        problems.append(f"{where}: config.window is {config['window']}{f' (frame_step {step})' if step > 1 else ''} "
+                        f"but pair {gap_key} is {gap} frames apart")
     if config["max_angle"] is not None and angle > config["max_angle"]:
         problems.append(f"{where}: config.max_angle is {config['max_angle']} but pair {angle_key} has angle_deg {angle}")
+    if config.get("min_baseline") is not None and baseline < config["min_baseline"]:
+        problems.append(f"{where}: config.min_baseline is {config['min_baseline']} but pair {baseline_key} has "
+                        f"baseline_m {baseline}")
     if config["min_covisibility"] is not None and covis < config["min_covisibility"]:
         problems.append(f"{where}: config.min_covisibility is {config['min_covisibility']} but pair {covis_key} has "
                         f"covisibility {covis if covis >= 0 else None}")

@@ -118,8 +118,12 @@ def _histogram(values: np.ndarray, edges: np.ndarray) -> list[tuple[float, float
 
 
 def format_pair_stats(stats: dict) -> str:
-    lines = [f"pairs {stats['counts']['pairs']}  (window {stats['config']['window']}, "
-             f"max angle {stats['config']['max_angle']}, min co-visibility {stats['config']['min_covisibility']})"]
+    config = stats["config"]
+    drawing = (f"nearest {config['pairs_per_frame']} per frame" if config.get("pairing") == "nearest"
+               else f"window {config['window']}")
+    added = "".join(f", {name.replace('_', ' ')} {config[name]}" for name in ("frame_step", "min_baseline") if name in config)
+    lines = [f"pairs {stats['counts']['pairs']}  ({drawing}{added}, "
+             f"max angle {config['max_angle']}, min co-visibility {config['min_covisibility']})"]
     lines += [f"  {name:<6} {s['pairs']:>9} pairs  {s['scenes']:>5} scenes" for name, s in stats["splits"].items()]
     for name, hist in stats["histograms"].items():
         if not hist:
