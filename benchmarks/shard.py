@@ -37,7 +37,7 @@ from nrc_data.contract.tar import TarShardWriter
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.datasets.shard.command import check_frame_shards
 from nrc_data.datasets.shard.index import FrameIndex
-from nrc_data.datasets.shard.plan import order_pairs, plan_candidates, select
+from nrc_data.datasets.shard.plan import order_pairs, plan_candidates
 from nrc_data.datasets.shard.write import write_shards
 from nrc_data.geometry.camera import pose_from_heading
 from nrc_data.geometry.pairs import split_scenes
@@ -78,8 +78,7 @@ def plan_child(index_path: str) -> None:
     manifest = {"kind": "frames", "index": {"path": Path(index_path).name, "sha256": sha256_file(Path(index_path))}}
     index = FrameIndex.load(root, manifest)
     cfg = ShardConfig(window=5, max_angle=45.0)
-    plan = plan_candidates(index, cfg)
-    plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
+    plan, _ = plan_candidates(index, cfg)  # the angle filter applied
     plan["covisibility"] = np.full(len(plan["src"]), np.nan)
     splits = split_scenes(sorted(set(index.scene.tolist())), dict(cfg.split), cfg.seed)
     table = order_pairs(plan, splits, cfg)

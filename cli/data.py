@@ -15,6 +15,7 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig
+from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.shard import shard as shard_pairs
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
@@ -107,10 +108,17 @@ def merge(sources, out):
 @main.command()
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
-@field_option(ShardConfig, "window", help="frames per sliding window")
-@field_option(ShardConfig, "stride", help="frames between window starts")
-@field_option(ShardConfig, "pairs_per_window", help="(source, target) pairs drawn per window")
+@field_option(ShardConfig, "pairing", metavar="|".join(PAIRINGS),
+              help="window: pairs of frames close in a video; nearest: every frame a target, its sources the "
+                   "views of its scene nearest in viewing direction (unordered views, object captures)")
+@field_option(ShardConfig, "window", help="window pairing: frames per sliding window")
+@field_option(ShardConfig, "stride", help="window pairing: frames between window starts")
+@field_option(ShardConfig, "pairs_per_window", help="window pairing: (source, target) pairs drawn per window")
+@field_option(ShardConfig, "pairs_per_frame", help="nearest pairing: sources per target frame")
+@field_option(ShardConfig, "frame_step", help="keep every N-th frame of each video before pairs are drawn")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
+@field_option(ShardConfig, "min_baseline", metavar="M",
+              help="keep pairs whose camera centres are at least M apart (the dataset's units: metres for collected frames)")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
 @field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
 @field_option(ShardConfig, "pairs_per_shard", help="pairs per output tar")
@@ -119,19 +127,20 @@ def merge(sources, out):
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split, pairs_per_shard,
-          fields, seed, executor, no_progress):
+def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame, frame_step, max_angle, min_baseline,
+          min_covisibility, split, pairs_per_shard, fields, seed, executor, no_progress):
     """Turn the frame dataset DATA into posed frame-pair shards.
 
     Writes OUT/{train,val,test}/pairs-*.tar (WebDataset: src.jpg, tgt.jpg, src_depth.png,
     tgt_depth.png, src_inst.png, tgt_inst.png, json per pair), OUT/pairs.parquet and
     OUT/manifest.json. Splits are disjoint by scene. Run the same command again after an
-    interruption to resume. Co-visibility is measured one job per scene and shards are written
-    one job per shard, in local processes or (--executor ray) on a Ray cluster, whose nodes
-    must all see DATA and OUT.
+    interruption to resume. Co-visibility is measured in jobs of pairs of one scene and shards
+    are written one job per shard, in local processes or (--executor ray) on a Ray cluster,
+    whose nodes must all see DATA and OUT.
     """
-    cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
-                      min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
+    cfg = ShardConfig(pairing=pairing, window=window, stride=stride, pairs_per_window=pairs_per_window,
+                      pairs_per_frame=pairs_per_frame, frame_step=frame_step, max_angle=max_angle,
+                      min_baseline=min_baseline, min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
                       pairs_per_shard=pairs_per_shard, seed=seed,
                       fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
     bars: dict[str, ProgressBar] = {}

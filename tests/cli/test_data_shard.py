@@ -54,6 +54,12 @@ def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp
     (["--split", "train=0.5,val=0.2"], "sum to 1"),
     (["--pairs-per-window", 0], "--pairs-per-window"),
     (["--seed", -1], "--seed must be at least 0"),  # numpy's message named no option
+    (["--pairing", "random"], "--pairing must be one of window, nearest, got 'random'"),
+    (["--pairs-per-frame", 0], "--pairs-per-frame must be at least 1"),
+    (["--frame-step", 0], "--frame-step must be at least 1"),
+    (["--window", 5, "--frame-step", 4], "the longest has 3 frames at --frame-step 4"),
+    (["--min-baseline", -0.1], "--min-baseline must be at least 0"),
+    (["--min-baseline", 100, "--no-progress"], "loosen --max-angle, --min-baseline or --min-covisibility"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, args, message):
     result = run("shard", tiny_dataset, "--out", tmp_path / "p", *args)
@@ -167,3 +173,13 @@ def test_a_task_error_is_the_same_one_line_error_as_local(tiny_dataset, ray_clus
         outputs.append(result.output)
     assert outputs[0] == outputs[1] == outputs[2] and len(outputs[0].strip().splitlines()) == 1
     assert f"{tar}: frame s000001_v" in outputs[0] and "bad depth" in outputs[0]
+
+
+def test_a_nearest_pairing_verifies_and_shows_its_settings(tiny_dataset, tmp_path):
+    out = tmp_path / "p"
+    result = run("shard", tiny_dataset, "--out", out, "--pairing", "nearest", "--pairs-per-frame", 2, "--frame-step", 2,
+                 "--min-baseline", 0.05, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert run("verify", out).exit_code == 0
+    result = run("stats", out)
+    assert result.exit_code == 0 and "(nearest 2 per frame, frame step 2, min baseline 0.05," in result.output

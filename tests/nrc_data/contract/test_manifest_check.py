@@ -63,3 +63,34 @@ def test_an_edited_setting_is_reported_with_the_pair_that_contradicts_it(tiny_pa
     where = str(tiny_pairs / "manifest.json")
     assert manifest_problems(manifest, figures, where) == [  # the first of the widest pairs
         f"{where}: config.window is {gap} but pair {widest['key']} is {gap} frames apart"]
+
+
+def test_a_nearest_pairing_is_checked_by_its_own_settings(tiny_dataset, tmp_path):
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    shard(tiny_dataset, tmp_path / "p", ShardConfig(pairing="nearest", min_baseline=0.01, frame_step=2, seed=3))
+    manifest, figures = manifest_and_figures(tmp_path / "p")
+    where = str(tmp_path / "p/manifest.json")
+    rows = pq.read_table(tmp_path / "p/pairs.parquet").to_pylist()
+    assert max(abs(r["src_t"] - r["tgt_t"]) for r in rows) > 8  # no window to lie within
+    assert manifest_problems(manifest, figures, where) == []
+    closest = min(rows, key=lambda r: r["baseline_m"])
+    manifest["config"]["min_baseline"] = closest["baseline_m"] + 0.001
+    manifest["counts"]["nearest"] -= 1
+    assert manifest_problems(manifest, figures, where) == [
+        f"{where}: counts.nearest is {len(rows) - 1} but the index holds {len(rows)} pairs (what the last filter kept)",
+        f"{where}: config.min_baseline is {closest['baseline_m'] + 0.001} but pair {closest['key']} has "
+        f"baseline_m {closest['baseline_m']}"]
+
+
+def test_a_frame_step_widens_the_window_pairs_may_span(tiny_dataset, tmp_path):
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    shard(tiny_dataset, tmp_path / "p", ShardConfig(window=3, pairs_per_window=3, frame_step=2, seed=1))
+    manifest, figures = manifest_and_figures(tmp_path / "p")
+    where = str(tmp_path / "p/manifest.json")
+    assert manifest_problems(manifest, figures, where) == []  # pairs 4 frames apart: 2 steps of 2
+    manifest["config"]["frame_step"] = 1
+    widest = max(pq.read_table(tmp_path / "p/pairs.parquet").to_pylist(), key=lambda r: abs(r["src_t"] - r["tgt_t"]))
+    assert manifest_problems(manifest, figures, where) == [
+        f"{where}: config.window is 3 but pair {widest['key']} is 4 frames apart"]
