@@ -1,5 +1,5 @@
-"""Does NRC find categories? Train a recipe for a fixed time on a fixed procedural dataset and
-score its codes against every baseline on the dataset's test scenes: one JSON line.
+"""Does NRC find categories? Train a recipe for a fixed time (or steps) on a fixed procedural
+dataset and score its codes against every baseline on the dataset's test scenes: one JSON line.
 
 The protocol, fixed before any tuning (tuning used another seed's dataset):
 - data: `nrc-data collect` of SCENES scenes x 4 videos x 100 actions at 128 px with seed 2026,
@@ -11,11 +11,13 @@ The protocol, fixed before any tuning (tuning used another seed's dataset):
 - curves: the category scores of NRC at checkpoints along the run, on CURVE_FRAMES of them
   (DIR/run-.../quality_curves.png draws them, with each baseline's final score as a level).
 
-    python benchmarks/quality.py [--minutes 20] [--out DIR] [--preset small] [--config C] [--scenes 60] [--device cuda]
+    python benchmarks/quality.py [--minutes 20 | --steps N] [--out DIR] [--preset small] [--config C] [--scenes 60]
+                                 [--device cuda]
 
 DIR (default: a temporary folder) keeps the data between runs (collect and shard resume and
-refuse other arguments); the run directory DIR/run-<preset>-<minutes>m (-<C's name> with
---config, train's JSON of overrides) is trained afresh.
+refuse other arguments); the run directory DIR/run-<preset>-<minutes>m (-<N>steps with
+--steps; -<C's name> with --config, train's JSON of overrides) is trained afresh. ``--steps``
+budgets optimizer steps instead of the wall clock: the same run whatever the machine's speed.
 """
 
 from __future__ import annotations
@@ -78,19 +80,22 @@ def rounded(scores: dict) -> dict:
 
 
 class Clock:
-    """Stops training after ``minutes`` of wall clock; logs the steps at which to checkpoint."""
+    """Stops training after ``minutes`` of wall clock (never, without minutes: a step budget);
+    logs the training rows."""
 
-    def __init__(self, minutes: float):
-        self.seconds, self.start, self.rows = minutes * 60, time.monotonic(), []
+    def __init__(self, minutes: float | None):
+        self.seconds, self.start, self.rows = None if minutes is None else minutes * 60, time.monotonic(), []
 
     def __call__(self, row: dict) -> bool:
         self.rows.append(row)
-        return time.monotonic() - self.start >= self.seconds
+        return self.seconds is not None and time.monotonic() - self.start >= self.seconds
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=20.0, help="training budget, wall clock")
+    budget = ap.add_mutually_exclusive_group()
+    budget.add_argument("--minutes", type=float, default=None, help="training budget, wall clock (default: 20)")
+    budget.add_argument("--steps", type=int, default=None, help="training budget in optimizer steps, instead")
     ap.add_argument("--out", type=Path, default=None, help="keeps the data and the run (default: a temporary folder)")
     ap.add_argument("--preset", default="small", choices=sorted(PRESETS))
     ap.add_argument("--config", type=Path, default=None, help="JSON of TrainConfig overrides, as train's --config")
@@ -100,8 +105,12 @@ def main() -> None:
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--data-only", action="store_true", help="make (or check) the dataset under --out, then stop")
     args = ap.parse_args()
-    if not args.minutes > 0 or args.scenes < 5 or args.curve_every < 1:
-        sys.exit("quality.py: need --minutes > 0, --scenes >= 5 (a test split needs scenes), --curve-every >= 1")
+    if args.minutes is None and args.steps is None:
+        args.minutes = 20.0
+    if (args.steps is None and not args.minutes > 0) or (args.steps is not None and args.steps < 1) \
+            or args.scenes < 5 or args.curve_every < 1:
+        sys.exit("quality.py: need --minutes > 0 or --steps >= 1, --scenes >= 5 (a test split needs scenes), "
+                 "--curve-every >= 1")
     if args.config and not args.config.is_file():
         sys.exit(f"quality.py: {args.config}: no such file")
     out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
@@ -116,10 +125,11 @@ def benchmark(args, out: Path) -> None:
     frames, pairs = make_data(out / "data", args.scenes)
     if args.data_only:
         return
-    run = out / f"run-{args.preset}-{args.minutes:g}m{'-' + args.config.stem if args.config else ''}"
+    budget = f"{args.steps}steps" if args.steps else f"{args.minutes:g}m"
+    run = out / f"run-{args.preset}-{budget}{'-' + args.config.stem if args.config else ''}"
     shutil.rmtree(run, ignore_errors=True)
-    # The budget is time, not steps: train "forever" and let the clock stop it.
-    cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": 10**9,
+    # A time budget: train "forever" and let the clock stop it.
+    cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": args.steps or 10**9,
                           "checkpoint_every": args.curve_every, "workers": args.workers, "device": args.device},
                          str(args.config) if args.config else None)
     clock = Clock(args.minutes)

@@ -45,8 +45,8 @@ def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tm
     assert figures["all_goals_met"] == all(figures["goals"].values()) and len(figures["goals"]) == 7
 
 
-@pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--scenes", "4"], ["--curve-every", "0"],
-                                  ["--config", "missing.json"]])
+@pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--steps", "0"], ["--scenes", "4"],
+                                  ["--curve-every", "0"], ["--config", "missing.json"]])
 def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_data(tmp_path, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"), *args],
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -57,19 +57,21 @@ def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_dat
 def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path):
     config = tmp_path / "small.json"
     config.write_text(json.dumps({"batch_size": 2, "rays": 16}))
+    # A budget in steps: the same run on a busy machine (--minutes 0.1 ran too few steps there for a curve).
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"),
-                             "--scenes", "5", "--minutes", "0.1", "--preset", "tiny", "--config", str(config),
+                             "--scenes", "5", "--steps", "15", "--preset", "tiny", "--config", str(config),
                              "--curve-every", "5"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 1
     q = json.loads(lines[0])
-    assert q["steps"] > 0 and q["budget_s"] >= 6 and q["preset"] == "tiny" and q["config"] == str(config)
+    assert q["steps"] == 15 and q["preset"] == "tiny" and q["config"] == str(config)
+    assert Path(q["checkpoint"]).parent.parent.name == "run-tiny-15steps-small"
     assert Path(q["checkpoint"]).is_file() and (Path(q["checkpoint"]).parents[1] / "quality_curves.png").is_file()
     assert set(q["methods"]) == {"nrc", "kmeans_rgb", "kmeans_rgb_xy", "kmeans_global_rgb", "random"}
     scores = {"ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi", "category_nmi_fg"}
     assert all(set(m) == scores and all(-1 <= v <= 1 for v in m.values()) for m in q["methods"].values())
-    assert 1 <= len(q["curve"]) <= 8 and all(scores <= set(c) for c in q["curve"])
+    assert [c["step"] for c in q["curve"]] == [5, 10, 15] and all(scores <= set(c) for c in q["curve"])
     assert q["active_codes_first"] >= 1 and q["active_codes_last"] >= 1
 
 
