@@ -12,6 +12,7 @@ import click
 
 from cli.common import ProgressBar, executor_options, field_option, one_line_errors
 from nrc_data.contract.manifest import load_manifest
+from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig
@@ -179,15 +180,24 @@ def stats(dataset, sample):
 
 
 @main.command()
-@click.argument("pairs", type=click.Path(path_type=Path))
+@click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
 @field_option(draw_preview, "n", help="pairs to draw")
 @field_option(draw_preview, "split", help="split to draw from")
+@click.option("--cameras", is_flag=True, help="draw where the cameras of one scene are and look, and its pairs, instead")
+@field_option(draw_cameras, "scene", type=int, help="--cameras: the scene to draw (default: the lowest)")
 @one_line_errors
-def preview(pairs, out, n, split):
-    """Draw a contact sheet of pairs: source, target, and the source warped into the target
-    through the target's depth (black where there is no depth or the source does not see)."""
-    click.echo(f"wrote {draw_preview(pairs, out, n=n, split=split)}")
+def preview(data, out, n, split, cameras, scene):
+    """Draw a contact sheet of the pairs of DATA (a pair dataset): source, target, and the
+    source warped into the target through the target's depth (black where there is no depth
+    or the source does not see); frames without depth show the epipolar lines of marked target
+    points in the source instead. Sheets are at most 2000 px wide.
+
+    With --cameras, DATA may also be a frame dataset: every camera of one scene as its centre
+    and viewing direction on the plane of the centres' two largest principal axes, with the
+    pairs (of a pair dataset) as lines."""
+    written = draw_cameras(data, out, scene=scene) if cameras else draw_preview(data, out, n=n, split=split)
+    click.echo(f"wrote {written}")
 
 
 @dataclass(frozen=True)

@@ -2,10 +2,14 @@
 
 Each pair shows source, target, and the source warped into the target view through the
 target's depth: where poses, intrinsics and depth agree, the warp looks like the target.
+Frames without depth show instead a few marked target points and their epipolar lines in the
+source (geometry.epipolar): where the poses agree, each point's match lies on its line. Tiles
+are scaled down so that the sheet is at most MAX_WIDTH px wide.
 """
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import cv2
@@ -17,11 +21,29 @@ from nrc_data.contract.fields import DEPTH, RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth, project_points
+from nrc_data.geometry.epipolar import (
+    MIN_BASELINE,
+    clip_line,
+    epipolar_lines,
+    epipole,
+    fundamental_matrix,
+    relative_pose,
+    rotation_matches,
+)
 from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4
 LABEL_H = 14
+CHAR_W = 9  # px a character of the heading's font takes
+MAX_WIDTH = 2000  # px: a sheet of large frames (1920 x 1080 imports) is scaled down to it
+# Target points to mark, as shares of (W, H): no two on one line through the centre (a forward
+# move's epipolar lines all pass through it).
+MARKS = ((0.5, 0.5), (0.2, 0.3), (0.7, 0.2), (0.3, 0.8), (0.8, 0.65))
+MARK_COLOURS = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180))  # RGB, one a mark
+HEADING_WARP = "source | target | source warped into target by target depth"
+HEADING_EPIPOLAR = ("no depth: source with the epipolar lines of the target's marked points | target "
+                    "(each point's match lies on its line if the poses are right)")
 
 
 def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w) -> tuple[np.ndarray, np.ndarray]:
@@ -57,45 +79,99 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([band, image], 0)
 
 
-def _tile(reader: FrameReader, row: dict) -> np.ndarray:
-    """One pair's strip: source | target | source warped into the target, with its label."""
-    src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name))
-    if tgt.depth is not None:
-        warped, _ = warp_source_to_target(src.rgb, tgt.depth, src.record["K"], src.record["cam2world"],
-                                          tgt.record["K"], tgt.record["cam2world"])
+def _scaled(image: np.ndarray, scale: float) -> np.ndarray:
+    if scale == 1.0:
+        return image
+    h, w = image.shape[:2]
+    return cv2.resize(image, (max(1, int(w * scale)), max(1, int(h * scale))), interpolation=cv2.INTER_AREA)
+
+
+def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w,
+                  scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(source, target) (H, W, 3) images scaled by ``scale``, the target with MARKS drawn as
+    crosses and the source with each one's epipolar line (or, for a pure rotation, its match)
+    in the same colour (a circle where the matches all lie at one point: a pure rotation, or a
+    point straight along the baseline): where the poses are right, each marked point's match
+    lies on its line."""
+    src, tgt = _scaled(src_rgb, scale).copy(), _scaled(tgt_rgb, scale).copy()
+    (th, tw), (sh, sw) = tgt_rgb.shape[:2], src_rgb.shape[:2]
+    points = np.asarray(MARKS) * [tw, th]  # continuous pixel coordinates of the target
+
+    def at(p):  # continuous coordinates to the scaled image's pixel indices (cv2 draws at centres)
+        return tuple(int(round(c)) for c in np.asarray(p) * scale - 0.5)
+
+    _, t = relative_pose(tgt_c2w, src_c2w)
+    if np.linalg.norm(t) < MIN_BASELINE:
+        matches = rotation_matches(points, K_tgt, tgt_c2w, K_src, src_c2w)
+        for colour, match in zip(MARK_COLOURS, matches):
+            cv2.circle(src, at(match), 5, colour, 2, cv2.LINE_AA)
     else:
-        warped = np.zeros_like(tgt.rgb)
-    h = max(src.rgb.shape[0], tgt.rgb.shape[0])
+        for colour, line in zip(MARK_COLOURS, epipolar_lines(points, fundamental_matrix(K_tgt, tgt_c2w, K_src, src_c2w))):
+            if np.isnan(line).any():  # the point's ray passes through the source's centre
+                centre = epipole(tgt_c2w, K_src, src_c2w)
+                if centre is not None:
+                    cv2.circle(src, at(centre), 5, colour, 2, cv2.LINE_AA)
+                continue
+            ends = clip_line(line, sw, sh)
+            if ends is not None:
+                cv2.line(src, at(ends[0]), at(ends[1]), colour, 1, cv2.LINE_AA)
+    for colour, point in zip(MARK_COLOURS, points):
+        cv2.drawMarker(tgt, at(point), colour, cv2.MARKER_CROSS, 9, 2)
+    return src, tgt
+
+
+def _tile(reader: FrameReader, row: dict, width: int) -> np.ndarray:
+    """One pair's strip, at most ``width`` px wide: source | target | source warped into the
+    target (frames with depth), or source with epipolar lines | target with their points."""
+    src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name))
+    cameras = (src.record["K"], src.record["cam2world"], tgt.record["K"], tgt.record["cam2world"])
+    columns = 3 if tgt.depth is not None else 2
+    scale = min(1.0, (width - 2 * (columns - 1)) / (src.rgb.shape[1] + tgt.rgb.shape[1] * (columns - 1)))
+    if tgt.depth is not None:
+        warped, _ = warp_source_to_target(src.rgb, tgt.depth, *cameras)
+        images = [_scaled(i, scale) for i in (src.rgb, tgt.rgb, warped)]
+    else:
+        images = list(mark_epipolar(src.rgb, tgt.rgb, *cameras, scale=scale))
+    h = max(i.shape[0] for i in images)
     gap = np.full((h, 2, 3), 255, np.uint8)
-    strip = np.concatenate([src.rgb, gap, tgt.rgb, gap, warped], 1)
+    parts = [np.pad(i, ((0, h - i.shape[0]), (0, 0), (0, 0)), constant_values=255) for i in images]
+    strip = np.concatenate([p for i in parts for p in (i, gap)][:-1], 1)
     cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
     return _label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}")
 
 
 def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: int = 2) -> Path:
-    """Draw ``n`` pairs of ``split`` as a contact sheet at ``out``, encoded by its extension
-    (.png, .jpg, .jpeg)."""
+    """Draw ``n`` pairs of ``split`` as a contact sheet at most MAX_WIDTH px wide at ``out``,
+    encoded by its extension (.png, .jpg, .jpeg)."""
     if n < 1:
         raise ConfigError("n", f"must be at least 1, got {n}")
     root, out = Path(root), check_image_name(out)
-    load_manifest(root, kind="pairs")
+    manifest = load_manifest(root, kind="pairs")
     tiles = []
     with FrameReader(root) as reader:
         for row in _pair_rows(root, split, n):
             try:
-                tiles.append(_tile(reader, row))
+                tiles.append(_tile(reader, row, (MAX_WIDTH - columns * GAP) // columns))
             except DatasetError:
                 raise
             except (ValueError, KeyError, TypeError) as e:  # a broken record or image
                 raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable ({type(e).__name__}: {e})") from None
     th, tw = max(t.shape[0] for t in tiles), max(t.shape[1] for t in tiles)
     rows = -(-len(tiles) // columns)
-    sheet = np.full((LABEL_H + rows * (th + GAP), columns * (tw + GAP), 3), 255, np.uint8)
-    cv2.putText(sheet, "source | target | source warped into target by target depth", (2, LABEL_H - 4),
-                cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    sheet = np.full((rows * (th + GAP), columns * (tw + GAP), 3), 255, np.uint8)
     for i, tile in enumerate(tiles):
         r, c = divmod(i, columns)
-        y, x = LABEL_H + r * (th + GAP), c * (tw + GAP)
+        y, x = r * (th + GAP), c * (tw + GAP)
         sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
-    write_bytes_atomic(out, encode_image_as(out, sheet))
+    heading = HEADING_WARP if DEPTH.name in manifest["config"]["fields"] else HEADING_EPIPOLAR
+    write_bytes_atomic(out, encode_image_as(out, np.concatenate([text_band(heading, sheet.shape[1]), sheet], 0)))
     return out
+
+
+def text_band(text: str, width: int) -> np.ndarray:
+    """(LABEL_H x lines, width, 3) white band with ``text`` wrapped to ``width`` px."""
+    lines = textwrap.wrap(text, max(8, (width - 4) // CHAR_W))
+    band = np.full((LABEL_H * len(lines), width, 3), 255, np.uint8)
+    for i, line in enumerate(lines):
+        cv2.putText(band, line, (2, LABEL_H * (i + 1) - 4), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    return band

@@ -1,14 +1,19 @@
 """nrc-data preview as a user runs it (with stats on the same pairs): a contact sheet in the
-format its extension names, a broken record named by shard and pair."""
+format its extension names and at most 2000 px wide, a broken record named by shard and pair,
+the cameras picture of a pair or a frame dataset."""
 
 import shutil
 
 import cv2
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from conftest import write_frames
 
 from cli.data import main
+from nrc_data.datasets import preview as preview_module
+from nrc_data.geometry.camera import pose_from_heading
 
 
 def run(*args):
@@ -51,3 +56,26 @@ def test_preview_refuses_an_extension_it_cannot_write(tiny_pairs, tmp_path, name
     result = run("preview", tiny_pairs, "--out", tmp_path / name, "--n", 2)
     assert result.exit_code == 2 and "--out" in result.output and ".png" in result.output
     assert not (tmp_path / name).exists()
+
+
+def test_a_sheet_of_large_frames_without_depth_is_at_most_2000_px_wide_and_says_it_draws_epipolar_lines(tmp_path):
+    poses = [pose_from_heading([0.3 * i, 1.5, 0], 10.0 * i) for i in range(4)]
+    data = write_frames(tmp_path / "d", poses, depth=False, size=(1600, 1200))
+    assert run("shard", data, "--out", tmp_path / "p", "--window", 2, "--split", "train=1", "--no-progress").exit_code == 0
+    result = run("preview", tmp_path / "p", "--out", tmp_path / "sheet.png", "--n", 3)
+    assert result.exit_code == 0, result.output
+    sheet = cv2.imread(str(tmp_path / "sheet.png"))
+    assert 1900 <= sheet.shape[1] <= 2000  # two columns of two 1600 px frames, scaled down
+    heading = preview_module.text_band(preview_module.HEADING_EPIPOLAR, sheet.shape[1])
+    assert "no depth" in preview_module.HEADING_EPIPOLAR
+    np.testing.assert_array_equal(sheet[:len(heading), :, ::-1], heading)
+
+
+def test_preview_cameras_draws_a_pair_or_a_frame_dataset_and_names_a_missing_scene(tiny_pairs, tiny_dataset, tmp_path):
+    for data in (tiny_pairs, tiny_dataset):
+        result = run("preview", data, "--cameras", "--scene", 2, "--out", tmp_path / "cams.png")
+        assert result.exit_code == 0, result.output
+        assert cv2.imread(str(tmp_path / "cams.png")).shape[1] == 1000
+    result = run("preview", tiny_pairs, "--cameras", "--scene", 9, "--out", tmp_path / "cams.png")
+    assert result.exit_code == 2 and "no frames of scene 9" in result.output
+    assert len(result.output.strip().splitlines()) == 1

@@ -1,4 +1,5 @@
-"""The preview's warp (datasets/preview.py): the source warped by the target's depth looks like the target."""
+"""The preview (datasets/preview.py): the source warped by the target's depth looks like the target;
+without depth, a marked point's epipolar line runs through its ray's projections."""
 
 import json
 
@@ -22,3 +23,27 @@ def test_the_source_warped_by_target_depth_looks_like_the_target(tiny_pairs):
         if inner.sum() > 100:
             errors.append(np.abs(warped - tgt)[inner].mean())
     assert errors and np.median(errors) < 12  # of 255: the same surfaces, lit the same way
+
+
+def test_without_depth_a_marks_epipolar_line_is_drawn_through_its_rays_projections(monkeypatch):
+    from nrc_data.datasets import preview
+    from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading, project_points
+
+    K = intrinsics_from_fov(128, 96, 60.0)
+    tgt, src = pose_from_heading([0.2, 1.5, 0.0], 10.0), pose_from_heading([0.8, 1.4, -0.2], -15.0, 5.0)
+    monkeypatch.setattr(preview, "MARKS", ((0.3, 0.6),))  # one mark: every pixel drawn in the source is its line
+    white = np.full((96, 128, 3), 255, np.uint8)
+    scale = 0.5
+    drawn_src, drawn_tgt = preview.mark_epipolar(white, white, K, src, K, tgt, scale=scale)
+    assert drawn_src.shape == drawn_tgt.shape == (48, 64, 3)
+    # The mark's ray at two depths, projected into the source: the line through them, in the
+    # scaled image's pixel indices (a pixel's centre at its index + 0.5).
+    mark = np.array([0.3 * 128, 0.6 * 96])
+    ray = np.array([(mark[0] - K[0, 2]) / K[0, 0], (mark[1] - K[1, 2]) / K[1, 1], 1.0])
+    uv, _ = project_points(np.stack([tgt[:3, :3] @ ray * z + tgt[:3, 3] for z in (1.0, 8.0)]), K, src)
+    (x0, y0), (x1, y1) = uv * scale - 0.5
+    ys, xs = np.nonzero((drawn_src != 255).any(-1))
+    distance = np.abs((y1 - y0) * xs - (x1 - x0) * ys + x1 * y0 - y1 * x0) / np.hypot(x1 - x0, y1 - y0)
+    assert len(xs) > 40 and distance.max() < 2  # an anti-aliased line of width 1: its fringe within 2 px
+    ys, xs = np.nonzero((drawn_tgt != 255).any(-1))  # the mark's cross, about its place
+    assert abs(xs.mean() - (mark[0] * scale - 0.5)) < 1 and abs(ys.mean() - (mark[1] * scale - 0.5)) < 1

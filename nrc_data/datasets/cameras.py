@@ -1,0 +1,131 @@
+"""``nrc-data preview --cameras``: where the cameras of a scene are and where they look.
+
+Every camera of one scene as its centre and viewing direction (camera +z), projected on the
+plane of the two largest principal axes of the centres, so that the picture needs no up axis
+(imported worlds keep their own); a pair dataset's pairs are drawn as lines between their two
+centres. A flipped axis convention shows as views looking away from what they surround, a
+scale error as pairs spanning the scene, a broken trajectory as a jump.
+
+DATA is a pair dataset (the cameras of the frames its pairs use, from the pair records, and
+the pairs) or a frame dataset (every frame's camera, from its index; no pairs).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.compute as pc
+
+from nrc_data.contract.codecs import check_image_name, encode_image_as
+from nrc_data.contract.fields import RECORD
+from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.reader import FrameReader
+from nrc_data.run.errors import DatasetError
+from nrc_data.run.fileio import write_bytes_atomic
+
+from .preview import text_band
+
+SIZE, MARGIN = 1000, 40  # px: the picture's side, and the border kept clear
+ARROW = 0.06  # a viewing direction's length, as a share of the centres' extent
+VIDEO_COLOURS = ((230, 25, 75), (0, 130, 200), (60, 180, 75), (245, 130, 48), (145, 30, 180), (70, 200, 200))
+PAIR_COLOUR = (190, 190, 190)
+_FRAME_KEY = re.compile(r"^s\d+_v(\d+)_t\d+$")  # contract.fields.frame_key's: the video is the second number
+
+
+def principal_plane(centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean (3,), axes (2, 3), shares (3,)) of (N, 3) camera centres: their mean, their two
+    largest principal axes (unit rows, each signed so that its largest component is positive)
+    and each axis's share of the spread (variance). From the 3 x 3 covariance: the memory of
+    N centres, not of N x N. Centres that do not spread (one camera, a pure rotation) give
+    the world's x and y axes."""
+    mean = centres.mean(0)
+    d = centres - mean
+    variances, vectors = np.linalg.eigh(d.T @ d)  # ascending
+    if variances[-1] <= 1e-12 * max(1.0, float(np.abs(centres).max())) ** 2:
+        return mean, np.eye(3)[:2], np.zeros(3)
+    axes = vectors[:, ::-1].T[:2]
+    axes *= np.sign(axes[np.arange(2), np.abs(axes).argmax(1)])[:, None]
+    variances = np.clip(variances[::-1], 0.0, None)  # rounding leaves a flat spread's least one at -1e-17
+    return mean, axes, variances / variances.sum()
+
+
+def project_cameras(cam2world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(centres (N, 2), directions (N, 2), axes (2, 3), shares (3,)): (N, 4, 4) cameras' centres
+    and unit viewing directions in the principal plane of their centres (a direction across
+    the plane is short)."""
+    centres, forward = cam2world[:, :3, 3], cam2world[:, :3, 2]
+    mean, axes, shares = principal_plane(centres)
+    forward = forward / np.linalg.norm(forward, axis=1, keepdims=True)
+    return (centres - mean) @ axes.T, forward @ axes.T, axes, shares
+
+
+def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """(scene, frame keys, videos (N,), cam2world (N, 4, 4), pairs as (source, target)
+    positions) of ``scene`` (default: the lowest) of the dataset at ``root``."""
+    manifest = load_manifest(root)
+    table = load_index(root, manifest)
+    scenes = sorted(set(table.column("scene").to_pylist()))
+    if not scenes or (scene is not None and scene not in scenes):
+        raise DatasetError(f"{root}: no frames of scene {scene}" if scenes else f"{root}: no frames")
+    scene = scenes[0] if scene is None else scene
+    rows = table.filter(pc.equal(table.column("scene"), scene)).to_pylist()
+    if manifest["kind"] == "frames":
+        poses = np.array([r["cam2world"] for r in rows], np.float64).reshape(-1, 4, 4)
+        return scene, [r["key"] for r in rows], np.array([r["video"] for r in rows]), poses, []
+    cameras: dict[str, np.ndarray] = {}  # frame key -> cam2world, from the pair records
+    pairs = []
+    with FrameReader(root) as reader:
+        for row in rows:
+            record = _pair_record(reader, root, row)
+            for side in ("src", "tgt"):
+                cameras.setdefault(record[f"{side}_key"], np.array(record[f"{side}_cam2world"], np.float64))
+            pairs.append((record["src_key"], record["tgt_key"]))
+    keys = sorted(cameras)
+    position = {k: i for i, k in enumerate(keys)}
+    videos = np.array([int(_FRAME_KEY.match(k).group(1)) for k in keys])
+    return scene, keys, videos, np.stack([cameras[k] for k in keys]), [(position[a], position[b]) for a, b in pairs]
+
+
+def _pair_record(reader: FrameReader, root: Path, row: dict) -> dict:
+    try:
+        return json.loads(reader.read(row, RECORD))
+    except (ValueError, KeyError) as e:
+        raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable record ({e})") from None
+
+
+def draw_cameras(root: Path, out: Path, scene: int | None = None) -> Path:
+    """The cameras picture of ``scene`` (default: the lowest) of the dataset at ``root`` at
+    ``out`` (.png, .jpg, .jpeg): centres as dots and viewing directions as arrows, coloured by
+    video, pairs as grey lines, on the principal plane of the centres."""
+    root, out = Path(root), check_image_name(out)
+    scene, keys, videos, poses, pairs = scene_cameras(root, scene)
+    xy, direction, axes, shares = project_cameras(poses)
+    extent = float(np.ptp(xy, 0).max()) if len(xy) > 1 else 0.0
+    extent = extent if extent > 0 else 1.0  # one place (a pure rotation): directions alone
+    low = xy.min(0) - (extent - np.ptp(xy, 0)) / 2  # centred in a square of side extent
+    to_px = (SIZE - 2 * MARGIN) / extent
+
+    def at(p):  # plane coordinates to pixels, the second axis pointing up
+        return int(round(MARGIN + (p[0] - low[0]) * to_px)), int(round(SIZE - MARGIN - (p[1] - low[1]) * to_px))
+
+    image = np.full((SIZE, SIZE, 3), 255, np.uint8)
+    for a, b in pairs:
+        cv2.line(image, at(xy[a]), at(xy[b]), PAIR_COLOUR, 1, cv2.LINE_AA)
+    for p, d, v in zip(xy, direction, videos):
+        colour = VIDEO_COLOURS[int(v) % len(VIDEO_COLOURS)]
+        cv2.arrowedLine(image, at(p), at(p + d * ARROW * extent), colour, 1, cv2.LINE_AA, tipLength=0.3)
+        cv2.circle(image, at(p), 3, colour, -1, cv2.LINE_AA)
+    caption = (f"scene {scene}: {len(keys)} cameras, {len(pairs)} pairs. Dots: centres; arrows: viewing "
+               f"directions (camera +z), coloured by video; grey: pairs. Right: world {_vector(axes[0])} "
+               f"({shares[0]:.0%} of the spread); up: world {_vector(axes[1])} ({shares[1]:.0%}); "
+               f"across: {shares[2]:.0%}. Width {extent:.3g} world units.")
+    write_bytes_atomic(out, encode_image_as(out, np.concatenate([text_band(caption, SIZE), image], 0)))
+    return out
+
+
+def _vector(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{c:+.2f}" for c in v) + ")"
