@@ -46,7 +46,7 @@ def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tm
 
 
 @pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--steps", "0"], ["--scenes", "4"],
-                                  ["--curve-every", "0"], ["--config", "missing.json"]])
+                                  ["--curve-every", "0"], ["--config", "missing.json"], ["--min-baseline", "-1"]])
 def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_data(tmp_path, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"), *args],
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -103,3 +103,26 @@ def test_what_codes_carry_refuses_bad_input_in_one_line(tmp_path, args, message)
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert result.returncode != 0 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
+
+
+def test_the_covisibility_benchmark_refuses_too_few_frames_in_one_line():
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "covisibility.py"), "--frames", "8"],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and result.stdout == ""
+    assert result.stderr.strip() == "covisibility.py: --frames must be at least 40 (4 videos of 10)"
+
+
+def test_the_quality_benchmark_keeps_the_pairs_of_other_pair_options_apart():
+    import importlib.util
+
+    from nrc_data.datasets.shard import ShardConfig
+
+    spec = importlib.util.spec_from_file_location("quality", ROOT / "benchmarks" / "quality.py")
+    quality = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(quality)
+    protocol = ShardConfig(window=5, max_angle=30.0, split=quality.SPLIT, seed=quality.SEED)
+    assert quality.pair_options("window", None) == ("pairs", protocol)  # the protocol's pairs keep their name
+    name, cfg = quality.pair_options("window", 0.2)
+    assert name == "pairs-min-baseline-0.2" and cfg.min_baseline == 0.2
+    assert cfg.record(["rgb"]) == {**protocol.record(["rgb"]), "min_baseline": 0.2}
+    assert quality.pair_options("nearest", 0.25)[0] == "pairs-nearest-min-baseline-0.25"
