@@ -12,12 +12,14 @@ The protocol, fixed before any tuning (tuning used another seed's dataset):
   (DIR/run-.../quality_curves.png draws them, with each baseline's final score as a level).
 
     python benchmarks/quality.py [--minutes 20 | --steps N] [--out DIR] [--preset small] [--config C] [--scenes 60]
-                                 [--device cuda]
+                                 [--device cuda] [--pairing window] [--min-baseline M]
 
 DIR (default: a temporary folder) keeps the data between runs (collect and shard resume and
 refuse other arguments); the run directory DIR/run-<preset>-<minutes>m (-<N>steps with
 --steps; -<C's name> with --config, train's JSON of overrides) is trained afresh. ``--steps``
 budgets optimizer steps instead of the wall clock: the same run whatever the machine's speed.
+``--pairing`` and ``--min-baseline`` shard the same frames otherwise (DIR/data/pairs-<options>,
+the run's name ending in the same -<options>): the frames are shared, the pairs and runs not.
 """
 
 from __future__ import annotations
@@ -54,14 +56,25 @@ PROTOCOL, EVAL_FRAMES, CURVE_FRAMES, CURVE_POINTS = "all", 300, 100, 8
 SCORES = ("ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi", "category_nmi_fg")
 
 
-def make_data(root: Path, scenes: int) -> tuple[Path, Path]:
+def pair_options(pairing: str, min_baseline: float | None) -> tuple[str, ShardConfig]:
+    """The shard settings of the protocol with these pair options, and the name their pairs
+    are kept under: "pairs" for the protocol's own, else with the options that differ
+    ("pairs-min-baseline-0.2"), so that runs of other pair options never share a cache."""
+    cfg = ShardConfig(pairing=pairing, window=5, max_angle=30.0, min_baseline=min_baseline, split=SPLIT, seed=SEED)
+    differ = [pairing] if pairing != "window" else []
+    differ += [f"min-baseline-{min_baseline:g}"] if min_baseline is not None else []
+    return "-".join(["pairs", *differ]), cfg
+
+
+def make_data(root: Path, scenes: int, pairs_name: str = "pairs", pairs_cfg: ShardConfig | None = None) -> tuple[Path, Path]:
     """The benchmark's frame and pair datasets under ``root`` (made once, then reused; the
-    bytes do not depend on the worker count)."""
-    frames, pairs = root / "frames", root / "pairs"
+    bytes do not depend on the worker count): ROOT/frames, ROOT/``pairs_name`` sharded with
+    ``pairs_cfg`` (default: the protocol's)."""
+    frames, pairs = root / "frames", root / pairs_name
     local = ExecutorConfig(workers=max(1, min(16, os.cpu_count() or 1)))
     collect(frames, CollectConfig(scenes=scenes, videos_per_scene=VIDEOS, actions=ACTIONS, seed=SEED,
                                   resolution=RESOLUTION), executor=local)
-    shard(frames, pairs, ShardConfig(window=5, max_angle=30.0, split=SPLIT, seed=SEED), executor=local)
+    shard(frames, pairs, pairs_cfg or pair_options("window", None)[1], executor=local)
     return frames, pairs
 
 
@@ -104,6 +117,8 @@ def main() -> None:
     ap.add_argument("--curve-every", type=int, default=500, help="steps between the checkpoints the curves score")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--data-only", action="store_true", help="make (or check) the dataset under --out, then stop")
+    ap.add_argument("--pairing", default="window", choices=["window", "nearest"], help="nrc-data shard's --pairing")
+    ap.add_argument("--min-baseline", type=float, default=None, help="nrc-data shard's --min-baseline (default: none)")
     args = ap.parse_args()
     if args.minutes is None and args.steps is None:
         args.minutes = 20.0
@@ -113,6 +128,10 @@ def main() -> None:
                  "--curve-every >= 1")
     if args.config and not args.config.is_file():
         sys.exit(f"quality.py: {args.config}: no such file")
+    try:
+        pair_options(args.pairing, args.min_baseline)
+    except ValueError as e:  # ShardConfig's: the setting's field named, as nrc-data's option
+        sys.exit(f"quality.py: {str(e).replace('`min_baseline`', '--min-baseline')}")
     out = args.out or Path(tempfile.mkdtemp(prefix="nrc-quality-"))
     try:
         with output_lock(out, "benchmarks/quality.py"):  # a second run would delete this one's run
@@ -122,11 +141,13 @@ def main() -> None:
 
 
 def benchmark(args, out: Path) -> None:
-    frames, pairs = make_data(out / "data", args.scenes)
+    pairs_name, pairs_cfg = pair_options(args.pairing, args.min_baseline)
+    frames, pairs = make_data(out / "data", args.scenes, pairs_name, pairs_cfg)
     if args.data_only:
         return
     budget = f"{args.steps}steps" if args.steps else f"{args.minutes:g}m"
-    run = out / f"run-{args.preset}-{budget}{'-' + args.config.stem if args.config else ''}"
+    options = pairs_name.removeprefix("pairs")  # the pair options' part of the name, if they differ
+    run = out / f"run-{args.preset}-{budget}{'-' + args.config.stem if args.config else ''}{options}"
     shutil.rmtree(run, ignore_errors=True)
     # A time budget: train "forever" and let the clock stop it.
     cfg = resolve_config({"shards": str(pairs), "out": str(run), "preset": args.preset, "steps": args.steps or 10**9,
@@ -159,6 +180,8 @@ def benchmark(args, out: Path) -> None:
         "active_codes_first": clock.rows[0]["active_codes"], "active_codes_last": last["active_codes"],
         "psnr_last": round(float(np.mean([r["psnr"] for r in clock.rows[-50:]])), 3),
         "checkpoint": str(run / "checkpoints" / "last.pt"), "eval_frames": metrics["frames"], "protocol": PROTOCOL,
+        "pairs": {"dir": str(pairs), "pairing": args.pairing, "min_baseline": args.min_baseline,
+                  "train": json.loads((pairs / "manifest.json").read_text())["counts"]["train"]},
         "methods": methods, "curve": curve,
     }))
 
