@@ -63,7 +63,7 @@ def pair_baselines(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> np.ndarray:
     return np.round(baselines(src_c2w, tgt_c2w), 5)
 
 
-NEAREST_BLOCK = 1 << 18  # (target, source) candidates ranked at once: ~100 MB of arrays
+NEAREST_BLOCK = 1 << 20  # (target, source) candidates ranked at once: ~50 MB of arrays
 
 
 def nearest_pairs(cam2world: np.ndarray, k: int, max_angle: float | None = None,
@@ -71,33 +71,42 @@ def nearest_pairs(cam2world: np.ndarray, k: int, max_angle: float | None = None,
     """(P, 2) (source, target) positions into ``cam2world`` (N, 4, 4), the views of one scene:
     every view a target, its sources the (at most) ``k`` other views with the smallest angle
     between optical axes (ties by the distance between camera centres, then by position),
-    among those within ``max_angle`` degrees and at least ``min_baseline`` apart (both as
-    ``pair_angles`` and ``pair_baselines`` round them). Rows by target, then by rank. Also the
-    counts of ordered pairs: all N (N - 1) "candidates", "after_angle_filter", and
-    "after_baseline_filter" (within the angle too).
+    among those within ``max_angle`` degrees and at least ``min_baseline`` apart (angles and
+    distances rounded as ``pair_angles`` and ``pair_baselines`` round them). Rows by target,
+    then by rank. Also the counts of ordered pairs: all N (N - 1) "candidates",
+    "after_angle_filter", and "after_baseline_filter" (within the angle too).
 
-    Targets are ranked a block at a time (NEAREST_BLOCK candidates), so memory stays bounded
-    whatever the scene's size; the time is that of N x N angles."""
+    Targets are ranked a block at a time (NEAREST_BLOCK candidates): each block's angles and
+    distances as (T, N) matrices, and only the views up to each target's k-th smallest angle
+    sorted, so memory stays bounded whatever the scene's size; the time is that of N x N angles."""
     n = len(cam2world)
-    per_block = max(1, NEAREST_BLOCK // max(n, 1))
-    chunks = [np.zeros((0, 2), np.int64)]
+    axes = cam2world[:, :3, 2] / np.linalg.norm(cam2world[:, :3, 2], axis=1, keepdims=True)
+    centres = cam2world[:, :3, 3]
     counts = {"candidates": n * (n - 1), "after_angle_filter": 0, "after_baseline_filter": 0}
-    for start in range(0, n, per_block):
-        tgt = np.repeat(np.arange(start, min(n, start + per_block)), n)
-        src = np.tile(np.arange(n), len(tgt) // n)
-        tgt, src = tgt[src != tgt], src[src != tgt]
-        # The very functions the plan records with: a pair kept here meets the filters there.
-        angle, baseline = pair_angles(cam2world[src], cam2world[tgt]), pair_baselines(cam2world[src], cam2world[tgt])
-        keep = np.ones(len(src), bool) if max_angle is None else angle <= max_angle
-        counts["after_angle_filter"] += int(keep.sum())
+    chunks = [np.zeros((0, 2), np.int64)]
+    k, per_block = min(k, n - 1), max(1, NEAREST_BLOCK // max(n, 1))
+    for start in range(0, n if k > 0 else 0, per_block):
+        tgt = np.arange(start, min(n, start + per_block))
+        angle = np.round(np.degrees(np.arccos(np.clip(axes[tgt] @ axes.T, -1.0, 1.0))), 4)  # (T, N)
+        ok = np.ones(angle.shape, bool) if max_angle is None else angle <= max_angle
+        ok[np.arange(len(tgt)), tgt] = False  # not a view with itself
+        counts["after_angle_filter"] += int(ok.sum())
         if min_baseline is not None:
-            keep &= baseline >= min_baseline
-        counts["after_baseline_filter"] += int(keep.sum())
-        tgt, src, angle, baseline = tgt[keep], src[keep], angle[keep], baseline[keep]
-        order = np.lexsort((src, baseline, angle, tgt))  # by target, then angle, baseline, position
-        tgt, src = tgt[order], src[order]
-        chunks.append(np.stack([src, tgt], 1)[rank_within(tgt) < k])
+            ok &= np.round(np.sqrt(((centres[tgt, None] - centres[None]) ** 2).sum(-1)), 5) >= min_baseline
+        counts["after_baseline_filter"] += int(ok.sum())
+        key = np.where(ok, angle, np.inf)
+        kth = np.partition(key, k - 1, axis=1)[:, k - 1:k]  # (T, 1): each target's k-th smallest angle
+        rows, cols = np.nonzero(ok & (key <= kth))  # those views, ties at the k-th included
+        order = np.lexsort((cols, _distances(centres[tgt[rows]], centres[cols]), angle[rows, cols], rows))
+        rows, cols = rows[order], cols[order]
+        keep = rank_within(rows) < k
+        chunks.append(np.stack([cols[keep], tgt[rows[keep]]], 1))
     return np.concatenate(chunks), counts
+
+
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P,) distances between (P, 3) points, rounded as ``pair_baselines`` rounds them."""
+    return np.round(np.linalg.norm(a - b, axis=1), 5)
 
 
 def rank_within(groups: np.ndarray) -> np.ndarray:

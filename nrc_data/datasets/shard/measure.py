@@ -21,7 +21,7 @@ from .index import FrameIndex
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
-PAIRS_PER_JOB = 512  # ~2 s a job at 640 x 480 on one core here; a scene's first job keeps the scene's name
+PAIRS_PER_JOB = 512  # ~1 s a job at 640 x 480 on one core here
 
 
 def _intrinsics(row: dict) -> np.ndarray:

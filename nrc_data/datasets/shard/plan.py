@@ -42,14 +42,18 @@ def plan_candidates(index: FrameIndex, cfg: ShardConfig) -> tuple[dict[str, np.n
     plan = {"src": src, "tgt": tgt, "scene": index.scene[tgt], "video": index.video[tgt],
             "angle_deg": pair_angles(index.cam2world[src], index.cam2world[tgt]),
             "baseline_m": pair_baselines(index.cam2world[src], index.cam2world[tgt])}
+    angle_ok = np.ones(len(src), bool) if cfg.max_angle is None else plan["angle_deg"] <= cfg.max_angle
+    baseline_ok = np.ones(len(src), bool) if cfg.min_baseline is None else plan["baseline_m"] >= cfg.min_baseline
     if cfg.pairing == "nearest":
-        return plan, {**counts, "shortlisted": len(src)}
+        # Ranked from a matrix product's angles: the recorded values have the last word, so that
+        # a pair a float's last bit beyond a filter is dropped, never recorded beyond it.
+        plan = select(plan, angle_ok & baseline_ok)
+        return plan, {**counts, "shortlisted": len(plan["src"])}
     counts["candidates"] = len(src)
-    if cfg.max_angle is not None:
-        plan = select(plan, plan["angle_deg"] <= cfg.max_angle)
+    plan, baseline_ok = select(plan, angle_ok), baseline_ok[angle_ok]
     counts["after_angle_filter"] = len(plan["src"])
     if cfg.min_baseline is not None:
-        plan = select(plan, plan["baseline_m"] >= cfg.min_baseline)
+        plan = select(plan, baseline_ok)
         counts["after_baseline_filter"] = len(plan["src"])
     return plan, counts
 
