@@ -81,7 +81,8 @@ def full_resolution(data_root: Path, rows: list[dict], pairs: np.ndarray) -> np.
         for p, (s, t) in enumerate(pairs):
             if t not in depth_cache:
                 depth_cache[t] = reader.frame(rows[t], fields=(DEPTH.name,)).depth
-            out[p] = covisibility(depth_cache[t], *camera(rows[t]), *camera(rows[s]), (rows[s]["width"], rows[s]["height"]))
+            size = (rows[s]["width"], rows[s]["height"])
+            out[p] = covisibility(depth_cache[t], *camera(rows[t]), *camera(rows[s]), size)
     return out
 
 

@@ -119,7 +119,8 @@ def merge(sources, out):
 @field_option(ShardConfig, "frame_step", help="keep every N-th frame of each video before pairs are drawn")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
 @field_option(ShardConfig, "min_baseline", metavar="M",
-              help="keep pairs whose camera centres are at least M apart (the dataset's units: metres for collected frames)")
+              help="keep pairs whose camera centres are at least M apart (in the dataset's units: metres for "
+                   "collected frames)")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
 @field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
 @field_option(ShardConfig, "pairs_per_shard", help="pairs per output tar")
@@ -141,7 +142,8 @@ def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame,
     """
     cfg = ShardConfig(pairing=pairing, window=window, stride=stride, pairs_per_window=pairs_per_window,
                       pairs_per_frame=pairs_per_frame, frame_step=frame_step, max_angle=max_angle,
-                      min_baseline=min_baseline, min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
+                      min_baseline=min_baseline, min_covisibility=min_covisibility,
+                      split=tuple(parse_split(split).items()),
                       pairs_per_shard=pairs_per_shard, seed=seed,
                       fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
     bars: dict[str, ProgressBar] = {}
@@ -184,7 +186,8 @@ def stats(dataset, sample):
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
 @field_option(draw_preview, "n", help="pairs to draw")
 @field_option(draw_preview, "split", help="split to draw from")
-@click.option("--cameras", is_flag=True, help="draw where the cameras of one scene are and look, and its pairs, instead")
+@click.option("--cameras", is_flag=True,
+              help="draw where the cameras of one scene are and look, and its pairs, instead")
 @field_option(draw_cameras, "scene", type=int, help="--cameras: the scene to draw (default: the lowest)")
 @one_line_errors
 def preview(data, out, n, split, cameras, scene):

@@ -63,7 +63,8 @@ def project_cameras(cam2world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return (centres - mean) @ axes.T, forward @ axes.T, axes, shares
 
 
-def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.ndarray, np.ndarray, list[tuple[int, int]]]:
+def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.ndarray, np.ndarray,
+                                                         list[tuple[int, int]]]:
     """(scene, frame keys, videos (N,), cam2world (N, 4, 4), pairs as (source, target)
     positions) of ``scene`` (default: the lowest) of the dataset at ``root``."""
     manifest = load_manifest(root)

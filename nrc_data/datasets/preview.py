@@ -106,7 +106,8 @@ def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tg
         for colour, match in zip(MARK_COLOURS, matches):
             cv2.circle(src, at(match), 5, colour, 2, cv2.LINE_AA)
     else:
-        for colour, line in zip(MARK_COLOURS, epipolar_lines(points, fundamental_matrix(K_tgt, tgt_c2w, K_src, src_c2w))):
+        lines = epipolar_lines(points, fundamental_matrix(K_tgt, tgt_c2w, K_src, src_c2w))
+        for colour, line in zip(MARK_COLOURS, lines):
             if np.isnan(line).any():  # the point's ray passes through the source's centre
                 centre = epipole(tgt_c2w, K_src, src_c2w)
                 if centre is not None:
