@@ -72,3 +72,29 @@ def test_a_bad_manifest_is_refused_in_a_short_line_with_where_and_what(tiny_data
     message = str(e.value)
     assert message.startswith(f"DATA/manifest.json: not a valid manifest record: at {where}: "), message
     assert reason in message and "\n" not in message and len(message) < 200, message
+
+
+@pytest.mark.parametrize("edit,valid", [
+    ({}, True),  # today's window pairing: no pairing recorded
+    ({"pairing": "window"}, True),
+    ({"frame_step": 3, "min_baseline": 0.2}, True),
+    ({"pairing": "nearest", "pairs_per_frame": 2}, True),  # a nearest pairing records no window
+    ({"pairing": "nearest"}, False),  # but its pairs per frame
+    ({"pairing": "random"}, False),
+    ({"frame_step": 0}, False),
+    ({"min_baseline": -1}, False),
+], ids=lambda x: x if isinstance(x, bool) else ",".join(f"{k}={v}" for k, v in x.items()) or "window")
+def test_a_pair_manifests_config_records_its_pairing(tiny_pairs, edit, valid):
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    if edit.get("pairing") == "nearest":
+        for name in ("window", "stride", "pairs_per_window"):
+            del manifest["config"][name]
+    manifest["config"].update(edit)
+    if not valid:
+        with pytest.raises(schemas.SchemaError, match="not a valid manifest"):
+            schemas.validate(manifest, "manifest")
+        return
+    schemas.validate(manifest, "manifest")
+    del manifest["config"]["pairs_per_window" if "window" in manifest["config"] else "pairs_per_frame"]
+    with pytest.raises(schemas.SchemaError):  # either pairing's own settings are required
+        schemas.validate(manifest, "manifest")
