@@ -30,7 +30,7 @@ from nrc_data.run.fileio import write_bytes_atomic
 from .preview import text_band
 
 SIZE, MARGIN = 1000, 40  # px: the picture's side, and the border kept clear
-ARROW = 0.06  # a viewing direction's length, as a share of the centres' extent
+ARROW = 0.04  # a viewing direction's length, as a share of the centres' extent
 VIDEO_COLOURS = ((230, 25, 75), (0, 130, 200), (60, 180, 75), (245, 130, 48), (145, 30, 180), (70, 200, 200))
 PAIR_COLOUR = (190, 190, 190)
 _FRAME_KEY = re.compile(r"^s\d+_v(\d+)_t\d+$")  # contract.fields.frame_key's: the video is the second number
@@ -129,4 +129,4 @@ def draw_cameras(root: Path, out: Path, scene: int | None = None) -> Path:
 
 
 def _vector(v: np.ndarray) -> str:
-    return "(" + ", ".join(f"{c:+.2f}" for c in v) + ")"
+    return "(" + ", ".join(f"{round(float(c), 2) + 0.0:+.2f}" for c in v) + ")"  # + 0.0: no -0.00

@@ -170,9 +170,9 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
 
 
 def text_band(text: str, width: int) -> np.ndarray:
-    """(LABEL_H x lines, width, 3) white band with ``text`` wrapped to ``width`` px."""
+    """(LABEL_H x lines + 2, width, 3) white band with ``text`` wrapped to ``width`` px."""
     lines = textwrap.wrap(text, max(8, (width - 4) // CHAR_W))
-    band = np.full((LABEL_H * len(lines), width, 3), 255, np.uint8)
-    for i, line in enumerate(lines):
-        cv2.putText(band, line, (2, LABEL_H * (i + 1) - 4), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    band = np.full((LABEL_H * len(lines) + 2, width, 3), 255, np.uint8)
+    for i, line in enumerate(lines):  # 2 px above the first line: the font's capitals reach 11 px up
+        cv2.putText(band, line, (2, LABEL_H * (i + 1) - 2), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
     return band
