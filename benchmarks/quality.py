@@ -66,7 +66,8 @@ def pair_options(pairing: str, min_baseline: float | None) -> tuple[str, ShardCo
     return "-".join(["pairs", *differ]), cfg
 
 
-def make_data(root: Path, scenes: int, pairs_name: str = "pairs", pairs_cfg: ShardConfig | None = None) -> tuple[Path, Path]:
+def make_data(root: Path, scenes: int, pairs_name: str = "pairs",
+              pairs_cfg: ShardConfig | None = None) -> tuple[Path, Path]:
     """The benchmark's frame and pair datasets under ``root`` (made once, then reused; the
     bytes do not depend on the worker count): ROOT/frames, ROOT/``pairs_name`` sharded with
     ``pairs_cfg`` (default: the protocol's)."""
