@@ -13,9 +13,11 @@ from click.core import ParameterSource
 
 from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, one_line_errors
 from nrc_data.contract.manifest import load_manifest
+from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig
+from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.shard import shard as shard_pairs
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
@@ -108,10 +110,18 @@ def merge(sources, out):
 @main.command()
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
-@field_option(ShardConfig, "window", help="frames per sliding window")
-@field_option(ShardConfig, "stride", help="frames between window starts")
-@field_option(ShardConfig, "pairs_per_window", help="(source, target) pairs drawn per window")
+@field_option(ShardConfig, "pairing", metavar="|".join(PAIRINGS),
+              help="window: pairs of frames close in a video; nearest: every frame a target, its sources the "
+                   "views of its scene nearest in viewing direction (unordered views, object captures)")
+@field_option(ShardConfig, "window", help="window pairing: frames per sliding window")
+@field_option(ShardConfig, "stride", help="window pairing: frames between window starts")
+@field_option(ShardConfig, "pairs_per_window", help="window pairing: (source, target) pairs drawn per window")
+@field_option(ShardConfig, "pairs_per_frame", help="nearest pairing: sources per target frame")
+@field_option(ShardConfig, "frame_step", help="keep every N-th frame of each video before pairs are drawn")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
+@field_option(ShardConfig, "min_baseline", metavar="M",
+              help="keep pairs whose camera centres are at least M apart (in the dataset's units: metres for "
+                   "collected frames)")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
 @field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
 @field_option(ShardConfig, "pairs_per_shard", help="pairs per output tar")
@@ -120,21 +130,23 @@ def merge(sources, out):
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def shard(data, out, window, stride, pairs_per_window, max_angle, min_covisibility, split, pairs_per_shard,
-          fields, seed, executor, no_progress):
+def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame, frame_step, max_angle, min_baseline,
+          min_covisibility, split, pairs_per_shard, fields, seed, executor, no_progress):
     """Turn the frame dataset DATA into posed frame-pair shards.
 
     Writes OUT/{train,val,test}/pairs-*.tar (WebDataset: src.jpg, tgt.jpg, src_depth.png,
     tgt_depth.png, src_inst.png, tgt_inst.png, json per pair), OUT/pairs.parquet and
     OUT/manifest.json. Splits are disjoint by scene. Run the same command again after an
-    interruption to resume. Co-visibility is measured one job per scene and shards are written
-    one job per shard, in local processes or (--executor ray) on a Ray cluster, whose nodes
-    must all see DATA and OUT.
+    interruption to resume. Co-visibility is measured in jobs of pairs of one scene and shards
+    are written one job per shard, in local processes or (--executor ray) on a Ray cluster,
+    whose nodes must all see DATA and OUT.
     """
     ctx = click.get_current_context()
     given = ctx.get_parameter_source("split") is ParameterSource.COMMANDLINE
-    cfg = ShardConfig(window=window, stride=stride, pairs_per_window=pairs_per_window, max_angle=max_angle,
-                      min_covisibility=min_covisibility, split=tuple(parse_split(split).items()),
+    cfg = ShardConfig(pairing=pairing, window=window, stride=stride, pairs_per_window=pairs_per_window,
+                      pairs_per_frame=pairs_per_frame, frame_step=frame_step, max_angle=max_angle,
+                      min_baseline=min_baseline, min_covisibility=min_covisibility,
+                      split=tuple(parse_split(split).items()),
                       pairs_per_shard=pairs_per_shard, seed=seed, every_split=given,
                       fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
     bars: dict[str, ProgressBar] = {}
@@ -175,15 +187,25 @@ def stats(dataset, sample):
 
 
 @main.command()
-@click.argument("pairs", type=click.Path(path_type=Path))
+@click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="image to write: .png, .jpg or .jpeg")
 @field_option(draw_preview, "n", help="pairs to draw")
 @field_option(draw_preview, "split", help="split to draw from")
+@click.option("--cameras", is_flag=True,
+              help="draw where the cameras of one scene are and look, and its pairs, instead")
+@field_option(draw_cameras, "scene", type=int, help="--cameras: the scene to draw (default: the lowest)")
 @one_line_errors
-def preview(pairs, out, n, split):
-    """Draw a contact sheet of pairs: source, target, and the source warped into the target
-    through the target's depth (black where there is no depth or the source does not see)."""
-    click.echo(f"wrote {draw_preview(pairs, out, n=n, split=split)}")
+def preview(data, out, n, split, cameras, scene):
+    """Draw a contact sheet of the pairs of DATA (a pair dataset): source, target, and the
+    source warped into the target through the target's depth (black where there is no depth
+    or the source does not see); frames without depth show the epipolar lines of marked target
+    points in the source instead. Sheets are at most 2000 px wide.
+
+    With --cameras, DATA may also be a frame dataset: every camera of one scene as its centre
+    and viewing direction on the plane of the centres' two largest principal axes, with the
+    pairs (of a pair dataset) as lines."""
+    written = draw_cameras(data, out, scene=scene) if cameras else draw_preview(data, out, n=n, split=split)
+    click.echo(f"wrote {written}")
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,8 @@ def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tm
 
 
 @pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "-1"], ["--steps", "0"], ["--scenes", "4"],
-                                  ["--curve-every", "0"], ["--config", "missing.json"], ["--init-from", "missing.pth"]])
+                                  ["--curve-every", "0"], ["--config", "missing.json"], ["--init-from", "missing.pth"],
+                                  ["--min-baseline", "-1"]])
 def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_data(tmp_path, args):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "quality.py"), "--out", str(tmp_path / "q"), *args],
                             capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -142,3 +143,26 @@ def test_the_restart_figures_time_both_loaders_over_the_same_epochs(tiny_pairs):
     assert figures["restart_cost_s"] == pytest.approx(figures["restarting_s"] - figures["persistent_s"], abs=2e-3)
     with pytest.raises(ValueError, match="need epochs >= 2"):
         bench_epochs(tiny_pairs, workers=1, epochs=1, epoch_batches=2, batch_size=2, rounds=1)
+
+
+def test_the_covisibility_benchmark_refuses_too_few_frames_in_one_line():
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "covisibility.py"), "--frames", "8"],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and result.stdout == ""
+    assert result.stderr.strip() == "covisibility.py: --frames must be at least 40 (4 videos of 10)"
+
+
+def test_the_quality_benchmark_keeps_the_pairs_of_other_pair_options_apart():
+    import importlib.util
+
+    from nrc_data.datasets.shard import ShardConfig
+
+    spec = importlib.util.spec_from_file_location("quality", ROOT / "benchmarks" / "quality.py")
+    quality = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(quality)
+    protocol = ShardConfig(window=5, max_angle=30.0, split=quality.SPLIT, seed=quality.SEED)
+    assert quality.pair_options("window", None) == ("pairs", protocol)  # the protocol's pairs keep their name
+    name, cfg = quality.pair_options("window", 0.2)
+    assert name == "pairs-min-baseline-0.2" and cfg.min_baseline == 0.2
+    assert cfg.record(["rgb"]) == {**protocol.record(["rgb"]), "min_baseline": 0.2}
+    assert quality.pair_options("nearest", 0.25)[0] == "pairs-nearest-min-baseline-0.25"

@@ -100,3 +100,29 @@ def test_a_frame_manifest_lists_sources_from_version_2_only(tiny_dataset):
                 {"0": {**sources["0"], "dropped": {"frames": -1}}}):
         with pytest.raises(schemas.SchemaError, match="sources"):
             schemas.validate({**manifest, "sources": bad}, "manifest")
+
+
+@pytest.mark.parametrize("edit,valid", [
+    ({}, True),  # today's window pairing: no pairing recorded
+    ({"pairing": "window"}, True),
+    ({"frame_step": 3, "min_baseline": 0.2}, True),
+    ({"pairing": "nearest", "pairs_per_frame": 2}, True),  # a nearest pairing records no window
+    ({"pairing": "nearest"}, False),  # but its pairs per frame
+    ({"pairing": "random"}, False),
+    ({"frame_step": 0}, False),
+    ({"min_baseline": -1}, False),
+], ids=lambda x: x if isinstance(x, bool) else ",".join(f"{k}={v}" for k, v in x.items()) or "window")
+def test_a_pair_manifests_config_records_its_pairing(tiny_pairs, edit, valid):
+    manifest = json.loads((tiny_pairs / "manifest.json").read_text())
+    if edit.get("pairing") == "nearest":
+        for name in ("window", "stride", "pairs_per_window"):
+            del manifest["config"][name]
+    manifest["config"].update(edit)
+    if not valid:
+        with pytest.raises(schemas.SchemaError, match="not a valid manifest"):
+            schemas.validate(manifest, "manifest")
+        return
+    schemas.validate(manifest, "manifest")
+    del manifest["config"]["pairs_per_window" if "window" in manifest["config"] else "pairs_per_frame"]
+    with pytest.raises(schemas.SchemaError):  # either pairing's own settings are required
+        schemas.validate(manifest, "manifest")
