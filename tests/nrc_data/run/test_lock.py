@@ -38,7 +38,7 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
 HOLD_WITH_CHILD = ("import os, sys, time; from nrc_data.run.lock import output_lock\n"
                    "with output_lock(sys.argv[1], 'nrc-model train'):\n"
                    "    if os.fork() == 0:\n"  # as a DataLoader worker is forked: it outlives a killed parent a while
-                   "        time.sleep(60); os._exit(0)\n"
+                   "        print('child', flush=True); time.sleep(60); os._exit(0)\n"
                    "    print('held', flush=True); time.sleep(60)\n")
 
 
@@ -46,7 +46,8 @@ def test_a_killed_holder_leaves_no_lock_behind_in_the_children_it_forked(tmp_pat
     proc = subprocess.Popen([sys.executable, "-c", HOLD_WITH_CHILD, str(tmp_path / "out")], stdout=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
-        assert proc.stdout.readline().strip() == "held"
+        # both running: the child past fork (where it closes its copy), however late it was scheduled
+        assert {proc.stdout.readline().strip() for _ in range(2)} == {"held", "child"}
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         with output_lock(tmp_path / "out", "nrc-model train"):  # at once, its forked child still running
