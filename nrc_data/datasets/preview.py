@@ -100,18 +100,19 @@ def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tg
     def at(p):  # continuous coordinates to the scaled image's pixel indices (cv2 draws at centres)
         return tuple(int(round(c)) for c in np.asarray(p) * scale - 0.5)
 
+    def circle(p, colour):  # a match's circle, if the source sees it (none behind it or far outside)
+        if p is not None and np.isfinite(p).all() and -sw <= p[0] <= 2 * sw and -sh <= p[1] <= 2 * sh:
+            cv2.circle(src, at(p), 5, colour, 2, cv2.LINE_AA)
+
     _, t = relative_pose(tgt_c2w, src_c2w)
     if np.linalg.norm(t) < MIN_BASELINE:
-        matches = rotation_matches(points, K_tgt, tgt_c2w, K_src, src_c2w)
-        for colour, match in zip(MARK_COLOURS, matches):
-            cv2.circle(src, at(match), 5, colour, 2, cv2.LINE_AA)
+        for colour, match in zip(MARK_COLOURS, rotation_matches(points, K_tgt, tgt_c2w, K_src, src_c2w)):
+            circle(match, colour)
     else:
         lines = epipolar_lines(points, fundamental_matrix(K_tgt, tgt_c2w, K_src, src_c2w))
         for colour, line in zip(MARK_COLOURS, lines):
             if np.isnan(line).any():  # the point's ray passes through the source's centre
-                centre = epipole(tgt_c2w, K_src, src_c2w)
-                if centre is not None:
-                    cv2.circle(src, at(centre), 5, colour, 2, cv2.LINE_AA)
+                circle(epipole(tgt_c2w, K_src, src_c2w), colour)
                 continue
             ends = clip_line(line, sw, sh)
             if ends is not None:

@@ -52,11 +52,13 @@ def epipole(tgt_c2w, K_src, src_c2w) -> np.ndarray | None:
 
 def rotation_matches(points: np.ndarray, K_tgt, tgt_c2w, K_src, src_c2w) -> np.ndarray:
     """(N, 2) source pixels of (N, 2) target pixels under a pure rotation (any depth), by the
-    homography K_src R K_tgt^-1."""
+    homography K_src R K_tgt^-1; NaN where the pixel's ray points behind the source camera (a
+    turn of more than 90 degrees: the source does not see it)."""
     R, _ = relative_pose(tgt_c2w, src_c2w)
     H = np.asarray(K_src, np.float64) @ R @ np.linalg.inv(np.asarray(K_tgt, np.float64))
     mapped = np.c_[points, np.ones(len(points))] @ H.T
-    return mapped[:, :2] / mapped[:, 2:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(mapped[:, 2:] > 1e-12, mapped[:, :2] / mapped[:, 2:], np.nan)
 
 
 def clip_line(line: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray] | None:

@@ -47,3 +47,17 @@ def test_without_depth_a_marks_epipolar_line_is_drawn_through_its_rays_projectio
     assert len(xs) > 40 and distance.max() < 2  # an anti-aliased line of width 1: its fringe within 2 px
     ys, xs = np.nonzero((drawn_tgt != 255).any(-1))  # the mark's cross, about its place
     assert abs(xs.mean() - (mark[0] * scale - 0.5)) < 1 and abs(ys.mean() - (mark[1] * scale - 0.5)) < 1
+
+
+def test_without_depth_a_turn_in_place_draws_only_the_matches_the_source_sees():
+    from nrc_data.datasets import preview
+    from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
+
+    K = intrinsics_from_fov(64, 48, 60.0)
+    white = np.full((48, 64, 3), 255, np.uint8)
+    tgt = pose_from_heading([0.2, 1.5, 0.0], 10.0)
+    for turn in (90.0, 120.0, 180.0):  # the centre mark's ray along the source's focal plane, then behind it
+        drawn_src, _ = preview.mark_epipolar(white, white, K, pose_from_heading([0.2, 1.5, 0.0], 10.0 + turn), K, tgt)
+        assert (drawn_src == 255).all(), turn  # no match of any mark lies in the source's view
+    drawn_src, _ = preview.mark_epipolar(white, white, K, pose_from_heading([0.2, 1.5, 0.0], 25.0), K, tgt)
+    assert (drawn_src != 255).any()  # a small turn: the matches are drawn

@@ -54,6 +54,17 @@ def test_a_pure_rotation_has_no_line_and_maps_a_pixel_to_one_point_at_any_depth(
         np.testing.assert_allclose(uv, matches, atol=1e-9)
 
 
+def test_a_turn_past_90_degrees_has_no_match_for_rays_behind_the_source():
+    turned = pose_from_heading(TGT[:3, 3], 15.0 + 120.0, 5.0)  # the target's place, turned 120 degrees
+    pixels = np.array([[32.0, 24.0], [0.5, 24.0], [63.5, 24.0]])
+    matches = rotation_matches(pixels, K_T, TGT, K_S, turned)
+    uv, z = project_points(ray_points(K_T, TGT, pixels, [2.0]), K_S, turned)
+    behind = z <= 0
+    assert behind.any() and not behind.all()  # the centre's ray behind it, an edge's in front
+    assert np.isnan(matches[behind]).all()
+    np.testing.assert_allclose(matches[~behind], uv[~behind], atol=1e-9)
+
+
 def test_a_forward_move_gives_the_pixel_straight_ahead_no_line_and_its_matches_the_epipole():
     behind = pose_from_heading([0, 1.5, 0], 0.0)
     ahead = pose_from_heading([0, 1.5, 1.0], 0.0)  # 1 m along the optical axis
