@@ -75,7 +75,7 @@ def test_preview_cameras_draws_a_pair_or_a_frame_dataset_and_names_a_missing_sce
     for data in (tiny_pairs, tiny_dataset):
         result = run("preview", data, "--cameras", "--scene", 2, "--out", tmp_path / "cams.png")
         assert result.exit_code == 0, result.output
-        assert cv2.imread(str(tmp_path / "cams.png")).shape[1] == 1000
+        assert cv2.imread(str(tmp_path / "cams.png")).shape[1] == 1608  # the plan and the side view
     result = run("preview", tiny_pairs, "--cameras", "--scene", 9, "--out", tmp_path / "cams.png")
     assert result.exit_code == 2 and "no frames of scene 9" in result.output
     assert len(result.output.strip().splitlines()) == 1
