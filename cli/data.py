@@ -22,6 +22,7 @@ from nrc_data.datasets.shard import shard as shard_pairs
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
 from nrc_data.geometry.pairs import format_split, parse_split
+from nrc_data.run.errors import ConfigError
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
@@ -202,8 +203,13 @@ def preview(data, out, n, split, cameras, scene):
     points in the source instead. Sheets are at most 2000 px wide.
 
     With --cameras, DATA may also be a frame dataset: every camera of one scene as its centre
-    and viewing direction on the plane of the centres' two largest principal axes, with the
-    pairs (of a pair dataset) as lines."""
+    and viewing direction, in a plan and a side view along the centres' principal axes, with
+    the pairs (of a pair dataset) as lines."""
+    ctx = click.get_current_context()
+    for name in ("n", "split") if cameras else ("scene",):  # the other picture's options would be ignored
+        if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE:
+            raise ConfigError(name, "applies to the contact sheet only, not `cameras`" if cameras
+                              else "applies to `cameras` only, not the contact sheet")
     written = draw_cameras(data, out, scene=scene) if cameras else draw_preview(data, out, n=n, split=split)
     click.echo(f"wrote {written}")
 

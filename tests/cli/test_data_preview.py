@@ -79,3 +79,15 @@ def test_preview_cameras_draws_a_pair_or_a_frame_dataset_and_names_a_missing_sce
     result = run("preview", tiny_pairs, "--cameras", "--scene", 9, "--out", tmp_path / "cams.png")
     assert result.exit_code == 2 and "no frames of scene 9" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scene", 1], "--scene applies to --cameras only, not the contact sheet"),
+    (["--cameras", "--n", 3], "--n applies to the contact sheet only, not --cameras"),
+    (["--cameras", "--split", "test"], "--split applies to the contact sheet only, not --cameras"),
+])
+def test_an_option_the_picture_does_not_read_is_refused_in_one_line(tiny_pairs, tmp_path, args, message):
+    result = run("preview", tiny_pairs, "--out", tmp_path / "x.png", *args)
+    assert result.exit_code == 2 and result.output.strip().endswith(f"preview: error: {message}")
+    assert len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "x.png").exists()

@@ -62,6 +62,11 @@ def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp
     (["--window", 5, "--frame-step", 4], "the longest has 3 frames at --frame-step 4"),
     (["--min-baseline", -0.1], "--min-baseline must be at least 0"),
     (["--min-baseline", 100, "--no-progress"], "loosen --max-angle, --min-baseline or --min-covisibility"),
+    # a setting the pairing does not read would be ignored
+    (["--pairing", "nearest", "--window", 3], "--window applies to --pairing window only, not nearest"),
+    (["--pairing", "nearest", "--stride", 2], "--stride applies to --pairing window only, not nearest"),
+    (["--pairing", "nearest", "--pairs-per-window", 2], "--pairs-per-window applies to --pairing window only"),
+    (["--pairs-per-frame", 3], "--pairs-per-frame applies to --pairing nearest only, not window"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tiny_dataset, tmp_path, args, message):
     result = run("shard", tiny_dataset, "--out", tmp_path / "p", *args)

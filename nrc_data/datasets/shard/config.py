@@ -58,6 +58,7 @@ class ShardConfig:
         if self.pairs_per_window > self.window * (self.window - 1):
             raise ConfigError("pairs_per_window", f"{self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
                              f"ordered pairs of a window of {self.window}")
+        self._check_pairing_reads_its_settings()
         if self.max_angle is not None and not 0 <= self.max_angle <= 180:
             raise ConfigError("max_angle", f"must be in [0, 180] degrees, got {self.max_angle}")
         if self.min_baseline is not None and not self.min_baseline >= 0:
@@ -70,6 +71,15 @@ class ShardConfig:
                 raise ConfigError("fields", f": unknown field {unknown[0]!r} (choose from {', '.join(FIELDS)})")
             if RGB.name not in self.fields:
                 raise ConfigError("fields", "must include rgb")
+
+    def _check_pairing_reads_its_settings(self) -> None:
+        """ConfigError for a setting of the other pairing set off its default (it would be
+        ignored), as ingest refuses an option its format does not read."""
+        other = ("pairs_per_frame",) if self.pairing == "window" else ("window", "stride", "pairs_per_window")
+        for name in other:
+            if getattr(self, name) != getattr(ShardConfig, name):
+                reader = "nearest" if self.pairing == "window" else "window"
+                raise ConfigError(name, f"applies to `pairing` {reader} only, not {self.pairing}")
 
     def record(self, fields: list[str]) -> dict:
         """The manifest's config: every argument the pairs depend on. The settings added after
