@@ -241,3 +241,10 @@ def test_a_nearest_pairing_verifies_and_shows_its_settings(tiny_dataset, tmp_pat
     assert run("verify", out).exit_code == 0
     result = run("stats", out)
     assert result.exit_code == 0 and "(nearest 2 per frame, frame step 2, min baseline 0.05," in result.output
+
+
+def test_a_scene_of_one_view_is_said_to_have_nothing_to_pair(tmp_path):
+    data = write_frames(tmp_path / "d", [pose_from_heading([0.0, 1.5, 0.0], 0.0)])
+    result = run("shard", data, "--out", tmp_path / "p", "--pairing", "nearest", "--split", "train=1", "--no-progress")
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+    assert result.output.strip().endswith("shard: error: no pairs to draw: no scene has two views")

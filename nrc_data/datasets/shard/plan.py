@@ -137,6 +137,9 @@ def load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report)
     if path.is_file():
         return pq.read_table(path)
     plan, counts = plan_candidates(index, cfg)
+    if counts["candidates"] == 0:  # no filter to loosen: nothing to pair
+        kept = f" at `frame_step` {cfg.frame_step}" if cfg.frame_step > 1 else ""
+        raise ValueError(f"no pairs to draw: no scene has two views{kept}")
     if index.has_depth:
         plan["covisibility"] = measure(data_root, out, index, plan, run, report)
         if cfg.min_covisibility is not None:
