@@ -6,6 +6,7 @@ checks."""
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -92,6 +93,7 @@ def pair_stats(root: Path) -> dict:
     covis = table.column("covisibility").to_numpy(zero_copy_only=False)
     covis = covis[np.array([c is not None and c == c for c in covis], bool)].astype(np.float64) if len(covis) else covis
     scene = table.column("scene").to_numpy()
+    baselines = table.column("baseline_m").to_numpy()
     return {
         "counts": counts,
         "splits": {name: {"scenes": len(np.unique(scene[split == name])), "pairs": counts[name]}
@@ -99,10 +101,23 @@ def pair_stats(root: Path) -> dict:
         "config": manifest["config"],
         "histograms": {
             "angle_deg": _histogram(table.column("angle_deg").to_numpy(), np.arange(0, 190, 10)),
-            "baseline_m": _histogram(table.column("baseline_m").to_numpy(), np.arange(0, 2.01, 0.25)),
+            "baseline_m": _histogram(baselines, baseline_edges(float(baselines.max(initial=0.0)))),
             "covisibility": _histogram(covis, np.linspace(0, 1, 11)),
         },
     }
+
+
+def baseline_edges(largest: float, bins: int = 8) -> np.ndarray:
+    """Bin edges for baselines up to ``largest``, in the dataset's units: 0.25 apart up to 2
+    where the largest lies in [0.5, 2] (metres: a planner's step is 0.25 m), else ``bins``
+    round steps (1, 2, 2.5 or 5 x 10^k) from 0 past it (an import's own units: millimetres, a
+    unit sphere)."""
+    if 0.5 <= largest <= 2 or largest <= 0:
+        return np.arange(0, 2.01, 0.25)
+    raw = largest / bins
+    power = 10.0 ** math.floor(math.log10(raw))
+    step = next(m * power for m in (1, 2, 2.5, 5, 10) if m * power >= raw * (1 - 1e-12))
+    return np.arange(bins + 1) * step
 
 
 def _histogram(values: np.ndarray, edges: np.ndarray) -> list[tuple[float, float, int]]:
