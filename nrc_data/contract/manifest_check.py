@@ -37,7 +37,8 @@ class IndexFigures:
         self.split_scenes: dict[str, set[int]] = {}  # pairs: split -> the scenes its pairs come from
         self.extreme: dict[str, tuple[float, str]] = {}  # pairs: check -> (its worst value, that pair's key)
         self.maps: dict[str, set[bool]] = {f: set() for f in MAPS}  # pairs: does a row hold the field?
-        self.contradictions: dict[str, str] = {}  # frames: setting -> the first row contradicting it
+        self.contradictions: dict[str, str] = {}  # frames: setting -> the first row contradicting it; pairs too
+        self.targets: Counter = Counter()  # pairs of a nearest pairing: target key -> its pairs
         self.complete = False  # set by the reader once every row of the index was added
 
     def add(self, table: pa.Table) -> "IndexFigures":
@@ -90,6 +91,13 @@ class IndexFigures:
         self._extreme("angle", table.column("angle_deg").to_numpy(), key, max)
         self._extreme("baseline", table.column("baseline_m").to_numpy(), key, min)
         self._extreme("covisibility", table.column("covisibility").fill_null(-1.0).to_numpy(), key, min)
+        config = self.manifest.get("config", {})
+        step = config.get("frame_step", 1)  # the kept frames are every step-th of a video, from t = 0
+        src_t, tgt_t = _ints(table, "src_t"), _ints(table, "tgt_t")
+        self._contradiction("frame_step", table, (src_t % step != 0) | (tgt_t % step != 0),
+                            lambda i: f"pair {{key}} joins frames t = {src_t[i]} and {tgt_t[i]}")
+        if config.get("pairing") == "nearest":
+            self.targets.update(table.column("tgt_key").to_pylist())
         for field in MAPS:
             nulls = table.column(f"src_{field}_offset").null_count
             if nulls < table.num_rows:
@@ -223,6 +231,13 @@ def _config_problems(config: dict, figures: IndexFigures, where: str) -> list[st
     if config["min_covisibility"] is not None and covis < config["min_covisibility"]:
         problems.append(f"{where}: config.min_covisibility is {config['min_covisibility']} but pair {covis_key} has "
                         f"covisibility {covis if covis >= 0 else None}")
+    if "frame_step" in figures.contradictions:
+        problems.append(f"{where}: config.frame_step is {step} but {figures.contradictions['frame_step']}")
+    if figures.targets:
+        target, most = figures.targets.most_common(1)[0]
+        if most > config["pairs_per_frame"]:
+            problems.append(f"{where}: config.pairs_per_frame is {config['pairs_per_frame']} but target {target} "
+                            f"has {most} pairs")
     for field in MAPS:
         held = figures.maps[field] == {True}  # every pair holds it
         if held != (field in config["fields"]):

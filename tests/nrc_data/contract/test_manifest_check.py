@@ -3,6 +3,7 @@ time as from the whole index, and each edited figure reported in one line naming
 and the field."""
 
 import json
+import re
 
 import pyarrow.parquet as pq
 import pytest
@@ -10,9 +11,10 @@ import pytest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 
 
-def manifest_and_figures(root):
-    """The dataset's manifest and its index's figures, fed one row group at a time as verify does."""
-    manifest = json.loads((root / "manifest.json").read_text())
+def manifest_and_figures(root, manifest=None):
+    """The dataset's manifest (or ``manifest``, an edited one) and its index's figures, fed one
+    row group at a time as verify does."""
+    manifest = manifest or json.loads((root / "manifest.json").read_text())
     figures = IndexFigures(manifest)
     index = pq.ParquetFile(root / manifest["index"]["path"])
     for group in range(index.num_row_groups):
@@ -109,3 +111,22 @@ def test_a_frame_step_widens_the_window_pairs_may_span(tiny_dataset, tmp_path):
     widest = max(pq.read_table(tmp_path / "p/pairs.parquet").to_pylist(), key=lambda r: abs(r["src_t"] - r["tgt_t"]))
     assert manifest_problems(manifest, figures, where) == [
         f"{where}: config.window is 3 but pair {widest['key']} is 4 frames apart"]
+
+
+def test_the_frame_step_and_the_pairs_per_frame_are_checked_against_the_pairs(tiny_dataset, tmp_path):
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    shard(tiny_dataset, tmp_path / "p", ShardConfig(pairing="nearest", pairs_per_frame=2, frame_step=2, seed=3))
+    manifest, figures = manifest_and_figures(tmp_path / "p")
+    where = str(tmp_path / "p/manifest.json")
+    assert manifest_problems(manifest, figures, where) == []
+    manifest["config"].update(frame_step=4, pairs_per_frame=1)
+    manifest, figures = manifest_and_figures(tmp_path / "p", manifest)
+    rows = pq.read_table(tmp_path / "p/pairs.parquet").to_pylist()
+    off = next(r for r in rows if r["src_t"] % 4 or r["tgt_t"] % 4)  # frames 2 apart: t = 2, 6, ... are not kept at 4
+    step_problem, target_problem = manifest_problems(manifest, figures, where)
+    assert step_problem == (f"{where}: config.frame_step is 4 but pair {off['key']} joins frames "
+                            f"t = {off['src_t']} and {off['tgt_t']}")
+    target = re.fullmatch(f"{re.escape(where)}: config.pairs_per_frame is 1 but target (\\S+) has 2 pairs",
+                          target_problem).group(1)
+    assert [r["tgt_key"] for r in rows].count(target) == 2
