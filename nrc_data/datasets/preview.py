@@ -74,9 +74,20 @@ def _pair_rows(root: Path, split: str, n: int) -> list[dict]:
 
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:
-    band = np.full((LABEL_H, image.shape[1], 3), 255, np.uint8)
-    cv2.putText(band, text, (2, LABEL_H - 4), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
-    return np.concatenate([band, image], 0)
+    """``image`` under ``text``, its words wrapped onto as many lines as the image's width needs
+    (a small import's tiles are narrower than a pair's label)."""
+    lines: list[str] = []
+    for word in text.split("  "):  # the label's parts, two spaces apart
+        joined = f"{lines[-1]}  {word}" if lines else word
+        fits = cv2.getTextSize(joined, cv2.FONT_HERSHEY_PLAIN, 0.8, 1)[0][0] <= image.shape[1] - 4
+        if lines and fits:
+            lines[-1] = joined
+        else:
+            lines.append(word)
+    bands = [np.full((LABEL_H, image.shape[1], 3), 255, np.uint8) for _ in lines]
+    for band, line in zip(bands, lines):
+        cv2.putText(band, line, (2, LABEL_H - 4), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([*bands, image], 0)
 
 
 def _scaled(image: np.ndarray, scale: float) -> np.ndarray:

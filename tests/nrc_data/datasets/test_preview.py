@@ -61,3 +61,14 @@ def test_without_depth_a_turn_in_place_draws_only_the_matches_the_source_sees():
         assert (drawn_src == 255).all(), turn  # no match of any mark lies in the source's view
     drawn_src, _ = preview.mark_epipolar(white, white, K, pose_from_heading([0.2, 1.5, 0.0], 25.0), K, tgt)
     assert (drawn_src != 255).any()  # a small turn: the matches are drawn
+
+
+def test_a_pairs_label_wraps_onto_lines_where_its_tile_is_narrow():
+    from nrc_data.datasets import preview
+
+    text = "p000000000  107deg  4.81m  cov 0.53"
+    wide, narrow = (preview._label(np.zeros((10, w, 3), np.uint8), text) for w in (400, 100))
+    assert wide.shape[0] == 10 + preview.LABEL_H  # one line, as before
+    assert narrow.shape[0] == 10 + 3 * preview.LABEL_H  # the key; angle and baseline; co-visibility
+    for band in np.split(narrow[:-10], 3):
+        assert (band[:, -3:] == 255).all()  # no line runs past the tile's edge
