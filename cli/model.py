@@ -33,6 +33,7 @@ from nrc_model.eval.configs import (
     SegmentConfig,
     SheetConfig,
 )
+from nrc_model.run_dir import last_checkpoint
 
 RESUMED = "or with --resume the run's"
 
@@ -98,9 +99,11 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
                           note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
     except RunExists as e:
         raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # train saved checkpoints/last.pt if a step was done
         bar.close()
-        click.echo("nrc-model train: interrupted; checkpoints/last.pt saved, --resume continues", err=True)
+        kept = ("checkpoints/last.pt saved, --resume continues" if last_checkpoint(cfg.out).is_file()
+                else "nothing saved (no step was done): run the same command again, without --resume")
+        click.echo(f"nrc-model train: interrupted; {kept}", err=True)
         sys.exit(130)
     bar.close()
     if master:

@@ -57,6 +57,23 @@ def test_cli_trains_and_refuses_bad_input(tiny_pairs, tmp_path):
     assert result.exit_code == 2 and "--resume" in result.output
 
 
+def test_ctrl_c_says_whether_a_checkpoint_was_saved(tiny_pairs, tmp_path, monkeypatch):
+    import nrc_model.train
+
+    def interrupted(cfg, **_):
+        raise KeyboardInterrupt  # as train does after saving last.pt, or before a step was done
+
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0,
+                     "--no-progress")
+    assert result.exit_code == 0, result.output
+    monkeypatch.setattr(nrc_model.train, "train", interrupted)
+    for out, flags, kept in [
+        (tmp_path / "new", (), "nothing saved (no step was done): run the same command again, without --resume"),
+        (tmp_path / "r", ("--resume", "--steps", 5), "checkpoints/last.pt saved, --resume continues")]:
+        result = run_cli("train", "--shards", tiny_pairs, "--out", out, "--workers", 0, "--no-progress", *flags)
+        assert result.exit_code == 130 and result.output.strip() == f"nrc-model train: interrupted; {kept}"
+
+
 # --- failures: one line, nothing half-made left, no hang --------------------------------------
 
 ROOT = Path(__file__).resolve().parents[2]
