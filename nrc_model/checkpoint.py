@@ -68,6 +68,12 @@ def checked_checkpoint(state, path: Path) -> dict:
     model = state["model"]
     if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
         model["codebook.drawn"] = model.pop("codebook.active_seen")
+    # train never saves such weights: a file that holds them was damaged, and would evaluate
+    # to made-up scores or start a run that fails at its first step
+    spoiled = next((name for name, v in model.items()
+                    if torch.is_tensor(v) and v.is_floating_point() and not bool(v.isfinite().all())), None)
+    if spoiled:
+        raise ValueError(f"{path}: not a usable checkpoint: its {spoiled!r} holds NaN or infinite values")
     return state
 
 

@@ -121,12 +121,12 @@ def load_resnet34(encoder: SpatialEncoder, loaded, path: Path) -> str:
     ValueError naming the file for an encoder that is not a ResNet34's, a missing key (a
     BatchNorm's num_batches_tracked may be: older files lack it, and eval does not use it), the
     first tensor of another shape, or one that is not finite."""
+    state = state_dict_in(loaded, path)  # what the file is comes first, then whether it fits
+    prefix = backbone_prefix(state, path)
     width, blocks = encoder.cfg.width, tuple(encoder.cfg.blocks)
     if (width, blocks) != RESNET34:
         raise ValueError(f"{path}: a ResNet34's weights fit only an encoder of width 64 and blocks (3, 4, 6), as the "
                          f"paper preset's; this model's has width {width} and blocks {blocks}")
-    state = state_dict_in(loaded, path)
-    prefix = backbone_prefix(state, path)
     own = encoder.state_dict()
     taken = {}
     for name, mine in own.items():

@@ -79,6 +79,18 @@ def test_what_is_not_a_checkpoint_is_refused_naming_the_file(tmp_path, content, 
     assert str(e.value).startswith(f"{path}: {says}")
 
 
+def test_a_checkpoint_whose_weights_are_not_finite_is_refused_for_every_use(tiny_checkpoint, tmp_path):
+    state = torch.load(tiny_checkpoint, weights_only=False)
+    state["model"]["encoder.layer1.0.conv1.weight"][0, 0, 0, 0] = float("nan")
+    torch.save(state, tmp_path / "spoiled.pt")
+    message = (f"{tmp_path / 'spoiled.pt'}: not a usable checkpoint: its 'encoder.layer1.0.conv1.weight' holds NaN "
+               "or infinite values")
+    for use in (load_checkpoint, lambda path: load_encoder(NRC(preset_model("tiny")), path)):  # evaluation, init_from
+        with pytest.raises(ValueError) as e:
+            use(tmp_path / "spoiled.pt")
+        assert str(e.value) == message
+
+
 def test_an_encoder_that_does_not_fit_is_refused_naming_the_file(tiny_checkpoint):
     model = NRC(ModelConfig.from_dict({**preset_model("tiny").to_dict(), "encoder": {"width": 16}}))
     with pytest.raises(ValueError, match=f"{tiny_checkpoint}: its encoder does not fit this config"):

@@ -159,6 +159,9 @@ def test_what_does_not_fit_is_refused_in_one_line_naming_the_file_and_the_key(tm
 def test_a_file_that_is_not_a_state_dict_is_refused_naming_the_file(tmp_path):
     assert refusal(tmp_path, [1, 2, 3]) == \
         "not a state dict (a dict of named tensors, or a checkpoint holding one under 'state_dict'): it holds list"
+    tiny = SpatialEncoder(EncoderConfig(width=8, blocks=(1, 1, 1)))  # what the file is is said first, for any preset
+    assert refusal(tmp_path, [1, 2, 3], tiny).startswith("not a state dict (")
+    assert refusal(tmp_path, {"decoder.weight": torch.zeros(2)}, tiny).startswith("not a ResNet34 in torchvision's")
     assert refusal(tmp_path, {"epoch": 3}).endswith("it holds a dict without tensors")
     assert refusal(tmp_path, {"decoder.weight": torch.zeros(2)}).startswith(
         "not a ResNet34 in torchvision's layout: no 'conv1.weight' at the top or under 'module.', ")
