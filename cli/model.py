@@ -22,6 +22,7 @@ from nrc_model.configs import (
     EncoderConfig,
     RenderConfig,
     TrainConfig,
+    read_config_file,
     resolve_config,
 )
 from nrc_model.eval.configs import (
@@ -85,8 +86,12 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
            "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
            "freeze_encoder_steps": freeze_encoder_steps, "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
-    if resume and model:
-        click.echo("nrc-model train: note: --resume takes the model from the checkpoint; model flags are ignored", err=True)
+    ignored = [what for what, given in (("the model flags", model),
+                                        ("--config's model section", config_file and "model" in read_config_file(config_file)))
+               if given]
+    if resume and ignored:
+        click.echo(f"nrc-model train: note: --resume takes the model from the checkpoint and ignores "
+                   f"{' and '.join(ignored)}", err=True)
     master = int(os.environ.get("RANK", "0")) == 0
     bar = ProgressBar("train", "step", enabled=not no_progress and master)
 

@@ -49,7 +49,8 @@ def load_checkpoint(path: Path) -> dict:
 
 def is_nrc_checkpoint(state) -> bool:
     """Does a loaded file look like an nrc checkpoint (rather than foreign weights)?"""
-    return isinstance(state, dict) and "version" in state and "model_config" in state
+    # its version and any of its keys: one that lacks the others is an incomplete checkpoint, not foreign weights
+    return isinstance(state, dict) and "version" in state and any(key in state for key in CHECKPOINT_KEYS)
 
 
 def checked_checkpoint(state, path: Path) -> dict:

@@ -314,8 +314,20 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
     base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
     model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
     model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
+    if config_file:  # the file on its own first: a value the command line overrides is checked too, and named
+        file_model = _merge_sections(recorded.get("model", {}), file_values.get("model", {}), config_file)
+        _check_file_values({**base, **file_values, "model": file_model, "preset": preset}, config_file)
     values = {**base, **file_values, **given, "model": model, "preset": preset}
     return from_dict(TrainConfig, values, config_file or "config")
+
+
+def _check_file_values(values: dict, path: str) -> None:
+    """ValueError naming the file ``path`` and the key for a value of it out of its range
+    (a ConfigError's field would be taken for the option of that name, which was not given)."""
+    try:
+        from_dict(TrainConfig, values, path)
+    except ConfigError as e:
+        raise ValueError(f"{path}: {e.field}{'' if e.message[:1] in ':,' else ' '}{e.message}") from None
 
 
 def read_config_file(path: str) -> dict:

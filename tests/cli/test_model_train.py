@@ -198,8 +198,9 @@ def test_a_checkpoint_without_its_model_is_one_line_naming_the_file(tiny_pairs, 
     torch.save({"version": 1, "step": 3, "optimizer": {}}, tmp_path / "bad.pt")
     result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0,
                      "--no-progress", "--init-from", tmp_path / "bad.pt")
-    assert result.exit_code == 2 and str(tmp_path / "bad.pt") in result.output and "model" in result.output
-    assert len(result.output.strip().splitlines()) == 1, result.output
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+    assert result.output.strip().endswith(f"{tmp_path / 'bad.pt'}: not a complete nrc checkpoint (no model, "
+                                          "model_config, train_config)")
 
 
 @pytest.mark.parametrize("spoil, says", [
@@ -278,6 +279,34 @@ def test_a_number_that_is_not_finite_in_a_config_file_is_refused_before_anything
     (section, values), = model.items()
     assert f"{section}." in lines[0] or f"{section}:" in lines[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_a_config_files_values_are_checked_and_named_with_the_file_even_where_options_override_them(tiny_pairs,
+                                                                                                     tmp_path):
+    config = tmp_path / "c.json"
+    for values, option, line in [
+        ({"steps": float("nan")}, ["--steps", 1], "steps must be int, got nan"),  # --steps would have hidden it
+        ({"checkpoint_every": 0}, [], "checkpoint_every must be at least 1, got 0"),  # not "--checkpoint-every"
+        ({"lr": -1.0}, ["--lr", 0.1], "lr must be a positive finite number"),
+    ]:
+        config.write_text(json.dumps(values))
+        result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--config", config, *option,
+                         "--workers", 0, "--no-progress")
+        assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+        assert f"train: error: {config}: {line}" in result.output, result.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_resume_says_it_ignores_the_model_section_of_its_config(tiny_pairs, tmp_path):
+    assert run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0,
+                   "--no-progress").exit_code == 0
+    (tmp_path / "c.json").write_text(json.dumps({"model": {"encoder": {"width": 4}}}))
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 2, "--resume", "--config",
+                     tmp_path / "c.json", "--no-variation", "--workers", 0, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert ("nrc-model train: note: --resume takes the model from the checkpoint and ignores the model flags and "
+            "--config's model section") in result.output
+    assert load_checkpoint(tmp_path / "r/checkpoints/last.pt")["model_config"]["encoder"]["width"] == 8  # as it was
 
 
 # --- progress in a log ---------------------------------------------------------------------------
