@@ -103,7 +103,7 @@ def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: 
     else:
         if last.exists():
             raise RunExists(cfg.out)
-        state, model = None, NRC(model_config(cfg))
+        state, model = None, build_model(cfg)
         if cfg.init_from:
             cfg = init_encoder(cfg, model, note)
         model = model.to(device)
@@ -111,6 +111,16 @@ def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: 
     step = 0 if state is None else resumed_step(state, last, cfg, model, optimizer, rank, device)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step)
+
+
+def build_model(cfg: TrainConfig) -> NRC:
+    """A new model of the run's config; ValueError in one line where its sizes, each in range,
+    make one torch cannot build (a codebook of 1e8 codes: 25.6 GB; of 1e20: past an int64)."""
+    try:
+        return NRC(model_config(cfg))
+    except (RuntimeError, OverflowError, MemoryError, TypeError) as e:  # what torch raises for a size it cannot take
+        reason = " ".join(str(e).split()).split(" Exception raised from")[0][:200] or type(e).__name__  # no C++ trace
+        raise ValueError(f"model config: no model of these sizes can be built here ({reason})") from None
 
 
 def init_encoder(cfg: TrainConfig, model: NRC, note: Callable[[str], None] | None) -> TrainConfig:

@@ -284,3 +284,12 @@ def test_persistent_loader_workers_train_the_run_restarted_ones_do(tiny_pairs, t
     assert all(torch.equal(kept[k], restarted[k]) for k in kept)
     assert [r["loss"] for r in rows(tmp_path / "True")] == [r["loss"] for r in rows(tmp_path / "False")]
     assert json.loads((tmp_path / "True/config.json").read_text())["train"]["persistent_workers"] is True
+
+
+def test_a_model_too_large_to_build_is_one_line_and_leaves_no_run(tiny_pairs, tmp_path):
+    cfg = tiny(tiny_pairs, tmp_path / "run", steps=1, model={"codebook": {"max_codes": 10**20}})  # past an int64
+    with pytest.raises(ValueError) as e:
+        train(cfg)
+    assert str(e.value).startswith("model config: no model of these sizes can be built here (") and "\n" not in str(e.value)
+    assert "Exception raised from" not in str(e.value)
+    assert not (tmp_path / "run/checkpoints").exists()
