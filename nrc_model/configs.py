@@ -4,12 +4,12 @@ presets (as data). Imports no torch: the command line reads its defaults here.""
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from nrc_data.run.errors import ConfigError
+from nrc_data.run.fileio import read_json
 from nrc_model.run_dir import last_checkpoint
 from nrc_model.typed import check_ranges, from_dict
 
@@ -321,8 +321,8 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
 def read_config_file(path: str) -> dict:
     """The JSON object of TrainConfig fields in the file at ``path``."""
     try:
-        values = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        values = read_json(Path(path))
+    except OSError as e:
         raise ValueError(f"{path}: not a readable JSON file ({e})") from None
     if not isinstance(values, dict):
         raise ValueError(f"{path}: must hold a JSON object of TrainConfig fields")

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import atomic_path, write_json_atomic
+from nrc_data.run.fileio import atomic_path, parse_json, write_json_atomic
 
 
 def last_checkpoint(out) -> Path:
@@ -50,8 +50,8 @@ def log_row(out, row: dict) -> None:
 
 
 def read_metrics(out, keys: tuple[str, ...]) -> list[dict]:
-    """The rows of OUT's metrics log, each holding ``keys``; DatasetError naming the file (and
-    the line) if it is missing, holds no rows, or a line is not such a row."""
+    """The rows of OUT's metrics log, each holding ``keys`` with numbers; ValueError naming the
+    file (and the line) if it is missing, holds no rows, or a line is not such a row."""
     out, path = Path(out), metrics_log(out)
     if not path.is_file():
         raise DatasetError(f"{path}: missing; is {out} a run directory of nrc-model train?")
@@ -59,13 +59,14 @@ def read_metrics(out, keys: tuple[str, ...]) -> list[dict]:
     for n, line in enumerate(path.read_text().splitlines(), 1):
         if not line.strip():
             continue
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"{path}: line {n} is not JSON ({e})") from None
+        rows.append(parse_json(line, f"{path}: line {n} is not JSON"))
         missing = [k for k in keys if not isinstance(rows[-1], dict) or k not in rows[-1]]
         if missing:
             raise DatasetError(f"{path}: line {n} lacks {', '.join(missing)}; is it a metrics log of nrc-model train?")
+        for key in keys:  # every value the log holds is a number (NaN where a run diverged)
+            value = rows[-1][key]
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise DatasetError(f"{path}: line {n}: {key} must be a number, got {value!r:.40}")
     if not rows:
         raise DatasetError(f"{path}: no rows yet")
     return rows

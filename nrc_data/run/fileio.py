@@ -53,14 +53,28 @@ def write_json_atomic(path: Path, obj) -> None:
     write_bytes_atomic(path, dumps_json(obj).encode())
 
 
+def parse_json(data: bytes | str, failure: str):
+    """The JSON value in ``data``; ValueError ``failure`` (naming the file, or the file and its
+    line) and the reason for anything that does not parse, however pathological: bad UTF-8 or
+    syntax, nesting too deep for the parser, an integer too long to convert."""
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, ValueError) as e:  # json.JSONDecodeError and the digits limit are ValueErrors
+        raise ValueError(f"{failure} ({e})") from None
+    except RecursionError:
+        raise ValueError(f"{failure} (nested too deeply)") from None
+
+
+def read_json(path: Path):
+    """The JSON value in the file at ``path``; ValueError naming it if it does not parse."""
+    return parse_json(Path(path).read_bytes(), f"{path}: not a readable JSON file")
+
+
 def read_json_object(path: Path, keys: tuple[str, ...], writer: str) -> dict:
     """The JSON object in ``path``, a result file the command ``writer`` wrote; ValueError
     naming the file if it is not JSON, not an object, or lacks one of ``keys``."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_bytes())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a readable JSON file ({e})") from None
+    doc = read_json(path)
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: not a JSON object")
     missing = [key for key in keys if key not in doc]

@@ -13,6 +13,7 @@ trains in ``OUT/<variant>/`` (a run directory of ``nrc-model train``) and is eva
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from pathlib import Path
 
@@ -35,6 +36,7 @@ PSNR_WINDOW = 50  # final PSNR: the mean over the last steps (a single batch's P
 DATASETS = ("shards", "frames", "split_from")  # arguments compared by what they name, not how it is written
 BUDGET = {"seconds_at_step?": {"*": NUMBER}, "seconds?": NUMBER}  # ROW/budget.json
 WRITER = "nrc-model ablate"
+STEP_KEY = re.compile(r"[0-9]{1,18}")  # a step number, as budget.json's keys write it
 
 
 class AblationProgress:
@@ -65,8 +67,9 @@ class TimeBudget:
         self.at_step: dict[int, float] = {}
         if resumed_step is not None and path.exists():
             saved = read_result(path, BUDGET, WRITER)
-            if not all(k.isdigit() for k in saved.get("seconds_at_step", {})):
-                raise ValueError(f"{path}: seconds_at_step must map steps to seconds, got {saved['seconds_at_step']}")
+            for k in saved.get("seconds_at_step", {}):  # str.isdigit alone passes "²", which int() refuses
+                if not STEP_KEY.fullmatch(k):
+                    raise ValueError(f"{path}: seconds_at_step must map steps to seconds, got a key {k!r:.40}")
             self.at_step = {int(k): v for k, v in saved.get("seconds_at_step", {}).items() if int(k) <= resumed_step}
             if not self.at_step and "seconds" in saved:  # written before steps were recorded
                 self.at_step = {resumed_step: saved["seconds"]}

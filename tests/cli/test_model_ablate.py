@@ -108,6 +108,8 @@ def test_the_datasets_are_compared_by_content_not_by_the_paths_that_name_them(ti
     ("fixed/trained.json", '{"step": "2"}', "no train_seconds"),
     ("fixed/trained.json", '{"step": -2, "train_seconds": 1.0}', "step must be an integer >= 0, got -2"),
     ("fixed/trained.json", "[1", "not a readable JSON file"),
+    ("ablation.json", "[" * 100_000 + "]" * 100_000, "not a readable JSON file (nested too deeply)"),  # a traceback
+    ("fixed/trained.json", '{"step": ' + "9" * 5000 + "}", "not a readable JSON file (Exceeds the limit"),  # no file
 ])
 def test_a_damaged_ablation_or_trained_file_is_one_line_naming_it(tiny_dataset, tiny_pairs, tmp_path, name, text, says):
     out = tmp_path / "abl"

@@ -35,7 +35,11 @@ def test_codebook_is_encoded_as_its_name_says(tiny_checkpoint, tiny_dataset, tmp
 def test_curves_name_a_broken_metrics_log(tmp_path):
     (tmp_path / "run").mkdir()
     logs = {"garbage\n": "line 1 is not JSON",
-            '{"step": 1, "loss": 0.1, "psnr": 9, "active_codes": 3}\n{"step": 2}\n': "line 2 lacks loss, psnr"}
+            '{"step": 1, "loss": 0.1, "psnr": 9, "active_codes": 3}\n{"step": 2}\n': "line 2 lacks loss, psnr",
+            # these were a RecursionError traceback, a digits limit and a float() error naming no file
+            "[" * 100_000 + "]" * 100_000 + "\n": "line 1 is not JSON (nested too deeply)",
+            '{"step": ' + "1" * 5000 + "}\n": "line 1 is not JSON (Exceeds the limit",
+            '{"step": 1, "loss": 0.1, "psnr": "x", "active_codes": 3}\n': "line 1: psnr must be a number, got 'x'"}
     for text, says in logs.items():
         (tmp_path / "run/metrics.jsonl").write_text(text)
         result = run("curves", tmp_path / "run")

@@ -37,7 +37,9 @@ def test_report_names_a_broken_input_file(tiny_checkpoint, tiny_dataset, tmp_pat
               "--out", tmp_path / "seg", "--no-progress")
     assert seg.exit_code == 0, seg.output
     depth = {"{": "not a readable JSON file", "[1]": "not a JSON object",
-             '{"n_pairs": 3}': "no accuracy, baseline, frames (written by an older nrc-model depth-order"}
+             '{"n_pairs": 3}': "no accuracy, baseline, frames (written by an older nrc-model depth-order",
+             "[" * 100_000 + "]" * 100_000: "not a readable JSON file (nested too deeply)",  # a RecursionError
+             '{"n_pairs": ' + "3" * 5000 + "}": "not a readable JSON file (Exceeds the limit"}  # without the file
     for text, says in depth.items():  # a KeyError traceback, or a JSON error naming no file
         (tmp_path / "do.json").write_text(text)
         result = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")

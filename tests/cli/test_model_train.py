@@ -46,7 +46,9 @@ def test_cli_trains_and_refuses_bad_input(tiny_pairs, tmp_path):
                            (["--workers", -1], "--workers")]:
         result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "z", "--no-progress", *extra)
         assert result.exit_code == 2 and message in result.output, (extra, result.output)
-    for text, message in [("[1]", "JSON object"), ('{"steps": "x"}', "steps must be int"), ("{", "not a readable JSON")]:
+    for text, message in [("[1]", "JSON object"), ('{"steps": "x"}', "steps must be int"), ("{", "not a readable JSON"),
+                          ("[" * 100_000 + "]" * 100_000, "not a readable JSON file (nested too deeply)"),  # a traceback
+                          ('{"steps": ' + "9" * 5000 + "}", "bad.json: not a readable JSON file (Exceeds")]:  # no file
         (tmp_path / "bad.json").write_text(text)
         result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "z", "--config", tmp_path / "bad.json")
         assert result.exit_code == 2 and message in result.output, (text, result.output)

@@ -6,7 +6,7 @@ import signal
 
 import pytest
 
-from nrc_model.eval.ablate import AblationProgress, ablate
+from nrc_model.eval.ablate import AblationProgress, TimeBudget, ablate, final_psnr
 from nrc_model.eval.configs import VARIANTS, AblationConfig
 
 
@@ -80,3 +80,20 @@ def test_a_row_that_restarts_from_scratch_gets_its_whole_time_budget_again(tiny_
         with pytest.raises(RuntimeError, match="crash"):
             ablate(cfg, attempt)
     assert attempts[1].fractions == attempts[0].fractions  # each from no time spent
+
+
+@pytest.mark.parametrize("steps, says", [
+    ({"\u00b2": 1.0}, "got a key '²'"),  # str.isdigit takes "²": was int()'s error, naming no file
+    ({"9" * 5000: 1.0}, "got a key '9999"),  # was the digits limit's error
+])
+def test_a_budget_file_whose_keys_are_not_steps_is_one_error_naming_it(tmp_path, steps, says):
+    (tmp_path / "budget.json").write_text(json.dumps({"seconds_at_step": steps}))
+    with pytest.raises(ValueError, match=f"^{tmp_path / 'budget.json'}: seconds_at_step must map steps to seconds") as e:
+        TimeBudget(tmp_path / "budget.json", 1.0, 10, 100, resumed_step=10)
+    assert says in str(e.value)
+
+
+def test_a_metrics_log_with_a_psnr_that_is_no_number_is_one_error_naming_it(tmp_path):
+    (tmp_path / "metrics.jsonl").write_text('{"step": 1, "psnr": 9.5}\n{"step": 2, "psnr": "x"}\n')
+    with pytest.raises(ValueError, match=f"^{tmp_path / 'metrics.jsonl'}: line 2: psnr must be a number, got 'x'$"):
+        final_psnr(tmp_path)  # was a TypeError traceback, summing strings
