@@ -24,10 +24,15 @@ def _real(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def score_in(lo: float, hi: float) -> Kind:
+    """A score in [lo, hi], or null where nothing was scored."""
+    return f"a number in [{lo:g}, {hi:g}] or null (unscored)", lambda v: v is None or (_real(v) and lo <= v <= hi)
+
+
 COUNT: Kind = ("an integer >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0)
 NUMBER: Kind = ("a finite number", _real)
-SCORE: Kind = ("a finite number or null (unscored)", lambda v: v is None or _real(v))
-FRACTION: Kind = ("a number in [0, 1] or null (unscored)", lambda v: v is None or (_real(v) and 0 <= v <= 1))
+ARI: Kind = score_in(-1, 1)  # scikit-learn's adjusted_rand_score: at least -0.5, at most 1
+FRACTION: Kind = score_in(0, 1)  # an accuracy, NMI, purity
 TEXT: Kind = ("a string", lambda v: isinstance(v, str))
 FLAG: Kind = ("true or false", lambda v: isinstance(v, bool))
 OBJECT: Kind = ("an object", lambda v: isinstance(v, dict))
@@ -68,6 +73,13 @@ def _shown(value) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
+def check_at_most(doc: dict, path: Path, part: str, whole: str, at: str = "") -> None:
+    """ValueError naming ``path`` if the count ``part`` of ``doc`` (where it has one) exceeds
+    the count ``whole`` it is a part of."""
+    if doc.get(part, 0) > doc[whole]:
+        raise ValueError(f"{path}: {at}{part} must be at most {at}{whole} ({doc[whole]}), got {doc[part]}")
+
+
 def read_result(path: Path, spec: dict, writer: str) -> dict:
     """The JSON object in ``path`` that ``writer`` wrote, its structure checked against ``spec``."""
     doc = read_json_object(Path(path), (), writer)
@@ -77,15 +89,15 @@ def read_result(path: Path, spec: dict, writer: str) -> dict:
 
 # --- what the commands write ----------------------------------------------------------------
 
-SCORES = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class", "category_nmi",
-          "category_nmi_fg", "code_purity_fg")
-SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT,
-                  **dict.fromkeys(SCORES, SCORE),
-                  "baselines": each({"shared_labels": FLAG, **dict.fromkeys(SCORES, SCORE)})}
-DEPTH_ORDER_RESULT = {"accuracy": FRACTION, "n_pairs": COUNT, "baseline": {"name": TEXT, "accuracy": FRACTION,
-                                                                            "n_pairs": COUNT},
+PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")  # ARIs
+POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")  # NMI and purity
+SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION)}
+SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT, **SCORES,
+                  "baselines": each({"shared_labels": FLAG, **SCORES})}
+DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
+DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
                       "frames": COUNT, "scored_frames?": COUNT}
-ABLATION_ROW = {"label": TEXT, "ari": SCORE, "fg_ari_class": SCORE, "category_nmi_fg": SCORE,
+ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
                 "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
 TRAINED = {"step": COUNT, "train_seconds": NUMBER}
@@ -93,11 +105,18 @@ IDENTITY = {"checkpoint_sha256": TEXT, "frames_sha256": TEXT}
 
 
 def read_segment(seg_dir: Path) -> dict:
-    return read_result(Path(seg_dir) / "metrics.json", SEGMENT_RESULT, "nrc-model segment")
+    path = Path(seg_dir) / "metrics.json"
+    doc = read_result(path, SEGMENT_RESULT, "nrc-model segment")
+    check_at_most(doc, path, "scored_frames", "frames")
+    return doc
 
 
 def read_depth_order(path: Path) -> dict:
-    return read_result(path, DEPTH_ORDER_RESULT, "nrc-model depth-order")
+    doc = read_result(path, DEPTH_ORDER_RESULT, "nrc-model depth-order")
+    check_at_most(doc, path, "scored_frames", "frames")
+    check_at_most(doc, path, "ties", "n_pairs")
+    check_at_most(doc["baseline"], path, "ties", "n_pairs", "baseline.")
+    return doc
 
 
 # --- identity ----------------------------------------------------------------------------------

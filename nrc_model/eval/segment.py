@@ -29,10 +29,8 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
-from nrc_model.eval.results import result_identity
+from nrc_model.eval.results import PER_FRAME_METRICS, result_identity
 
-PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
-POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")
 GLOBAL_KMEANS = "kmeans_global_rgb"
 MARKER = ".nrc-segment"  # written first: a segment output, finished or interrupted, that may be replaced
 

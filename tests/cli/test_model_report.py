@@ -60,6 +60,10 @@ GOOD_DEPTH = {"accuracy": 0.5, "n_pairs": 3, "frames": 2, "baseline": {"name": "
     ({"accuracy": 1.5}, "accuracy must be a number in [0, 1]"),
     ({"n_pairs": -1}, "n_pairs must be an integer >= 0, got -1"),
     ({"baseline": {"name": 3, "accuracy": 0.5, "n_pairs": 3}}, "baseline.name must be a string, got 3"),
+    ({"ties": "x"}, "ties must be an integer >= 0, got 'x'"),  # these were accepted
+    ({"ties": 4}, "ties must be at most n_pairs (3), got 4"),
+    ({"baseline": {"name": "k", "accuracy": 0.5, "n_pairs": 3, "ties": 9}}, "baseline.ties must be at most baseline"),
+    ({"scored_frames": 3}, "scored_frames must be at most frames (2), got 3"),
 ])
 def test_a_depth_order_file_of_the_wrong_structure_is_one_line_naming_it(segmented, tmp_path, edit, says):
     (tmp_path / "do.json").write_text(json.dumps({**GOOD_DEPTH, **edit}))
@@ -71,7 +75,11 @@ def test_a_depth_order_file_of_the_wrong_structure_is_one_line_naming_it(segment
 @pytest.mark.parametrize("edit, says", [
     (lambda m: m["baselines"]["kmeans_rgb"].pop("shared_labels"), "no baselines.kmeans_rgb.shared_labels"),  # KeyError
     (lambda m: m.update(baselines=list(m["baselines"])), "baselines must be an object, got ["),  # AttributeError
-    (lambda m: m.update(ari="0.5"), "ari must be a finite number or null (unscored), got '0.5'"),
+    (lambda m: m.update(ari="0.5"), "ari must be a number in [-1, 1] or null (unscored), got '0.5'"),
+    (lambda m: m.update(ari=7.0), "ari must be a number in [-1, 1] or null (unscored), got 7.0"),  # was printed
+    (lambda m: m.update(category_nmi=-5.0), "category_nmi must be a number in [0, 1] or null (unscored), got -5.0"),
+    (lambda m: m["baselines"]["random"].update(code_purity_fg=1.5), "baselines.random.code_purity_fg must be a number"),
+    (lambda m: m.update(scored_frames=99), "scored_frames must be at most frames (2), got 99"),
     (lambda m: m.update(frames=2.5), "frames must be an integer >= 0, got 2.5"),
     (lambda m: m["baselines"].update(random=7), "baselines.random must be an object, got 7"),
 ])
