@@ -91,7 +91,7 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
                         candidates[name].append((objs[i][0] < objs[j][0], objs[i][1], objs[j][1]))
     rng = np.random.default_rng(cfg.seed)
     result = {"protocol": cfg.protocol, "frames": len(rows), "scored_frames": scored, "checkpoint": str(cfg.checkpoint),
-              "identity": result_identity(cfg.checkpoint, frames_root)}
+              "identity": result_identity(cfg)}
     for name, cands in candidates.items():
         picked = [cands[i] for i in rng.permutation(len(cands))[:cfg.pairs]]
         acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])

@@ -76,9 +76,11 @@ def classes_table(seg_dir, frames: int) -> str:
 def depth_order_title(result: dict) -> str:
     """The object pairs a depth-order result scored, and of how many frames."""
     scored = result.get("scored_frames", result["frames"])
+    protocol = f", protocol {result['protocol']}" if "protocol" in result else ""  # older files: not recorded
     if scored == 0:
-        return f"depth order: nothing scored (none of the {result['frames']} frames has both depth and an instance map)"
-    return f"{result['n_pairs']} object pairs for depth order, from {scored} frames"
+        return (f"depth order{protocol}: nothing scored (none of the {result['frames']} frames has both depth and an "
+                "instance map)")
+    return f"{result['n_pairs']} object pairs for depth order, from {scored} frames{protocol}"
 
 
 def depth_order_table(result: dict) -> str:
@@ -91,7 +93,7 @@ def depth_order_table(result: dict) -> str:
 def report(seg_dir, depth_order_json) -> tuple[str, list[str]]:
     """segment's table with a depth-order column, from the files the two commands wrote, and
     notes on what could not be checked; ValueError naming the file for a malformed one, or for
-    results of another checkpoint or frame dataset than the other's."""
+    results of another checkpoint, frame dataset, split or protocol than the other's."""
     seg = read_segment(seg_dir)
     do = read_depth_order(depth_order_json)
     notes = joined_identity({Path(seg_dir) / "metrics.json": seg, Path(depth_order_json): do})

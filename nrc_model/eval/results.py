@@ -4,8 +4,9 @@
 trained.json are read by other commands (report, ablate's resume); whatever their structure,
 a file that is not what its command writes is one line naming the file, the key and what is
 wrong, never a traceback. Each evaluation result records its identity: the sha256 of the
-checkpoint and of the frame dataset's manifest (the content, whatever the paths); results are
-joined only where those agree. Imports no torch.
+checkpoint and of the frame dataset's manifest (the content, whatever the paths), the split
+evaluated (and its pair dataset's manifest sha256), the frame limit; results are joined only
+where those and the protocol agree. Imports no torch.
 """
 
 from __future__ import annotations
@@ -96,12 +97,14 @@ SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "a
                   "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
-                      "frames": COUNT, "scored_frames?": COUNT}
+                      "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT}
 ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
                 "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
 TRAINED = {"step": COUNT, "train_seconds": NUMBER}
-IDENTITY = {"checkpoint_sha256": TEXT, "frames_sha256": TEXT}
+MAYBE_TEXT: Kind = ("a string or null", lambda v: v is None or isinstance(v, str))
+IDENTITY = {"checkpoint_sha256": TEXT, "frames_sha256": TEXT, "split?": MAYBE_TEXT, "split_from_sha256?": MAYBE_TEXT,
+            "max_frames?": ("an integer >= 1 or null", lambda v: v is None or COUNT[1](v) and v >= 1)}
 
 
 def read_segment(seg_dir: Path) -> dict:
@@ -121,28 +124,52 @@ def read_depth_order(path: Path) -> dict:
 
 # --- identity ----------------------------------------------------------------------------------
 
-def result_identity(checkpoint: Path, frames: Path) -> dict:
-    """What an evaluation result was made from, by content: the checkpoint's sha256 and the
-    frame dataset's manifest's."""
-    return {"checkpoint_sha256": sha256_file(Path(checkpoint)), "frames_sha256": sha256_file(Path(frames) / "manifest.json")}
+def result_identity(cfg) -> dict:
+    """What an evaluation result of ``cfg`` (an EvalConfig) was computed on, by content: the
+    checkpoint's sha256 and the frame dataset's manifest's; the split (null: every scene) and the
+    manifest sha256 of the pair dataset it is of; the frame limit."""
+    split_from = None if cfg.split_from is None else sha256_file(Path(cfg.split_from) / "manifest.json")
+    return {"checkpoint_sha256": sha256_file(Path(cfg.checkpoint)),
+            "frames_sha256": sha256_file(Path(cfg.frames) / "manifest.json"),
+            "split": None if cfg.split_from is None else cfg.split, "split_from_sha256": split_from,
+            "max_frames": cfg.max_frames}
+
+
+def _evaluated_on(result: dict) -> dict[str, str]:
+    """What must agree for results to be joined, as far as ``result`` records it (older files
+    lack some): its checkpoint, frame dataset, split and protocol, as said in an error."""
+    identity, on = result.get("identity"), {}
+    if identity is not None:
+        on["checkpoint"] = f"sha256 {identity['checkpoint_sha256'][:12]}"
+        on["frame dataset"] = f"sha256 {identity['frames_sha256'][:12]}"
+        if "split" in identity:
+            on["split"] = ("every scene" if identity["split"] is None else
+                           f"{identity['split']!r} of pairs sha256 {(identity['split_from_sha256'] or '')[:12]}")
+    if "protocol" in result:
+        on["protocol"] = result["protocol"]
+    return on
+
+
+JOINED = ("checkpoint", "frame dataset", "split", "protocol")  # what results joined must share
 
 
 def joined_identity(results: dict[Path, dict]) -> list[str]:
-    """Check that ``results`` (by file) were made from one checkpoint on one frame dataset:
-    ValueError naming two files that differ; a note for each file that records no identity."""
+    """Check that ``results`` (by file) were computed by one checkpoint on one frame dataset's
+    split, scored by one protocol: ValueError naming two files and what differs; a note for each
+    file that records not all of it."""
     notes, known = [], {}
     for path, result in results.items():
-        identity = result.get("identity")
-        if identity is None:
-            notes.append(f"{path}: records no checkpoint or frames identity (an older command wrote it); "
-                         "whether it belongs with the others is not checked")
-            continue
-        check_structure(identity, IDENTITY, path, "evaluation command", "identity.")
-        known[path] = identity
-    for path, identity in list(known.items())[1:]:
-        first, theirs = next(iter(known.items()))
-        for key, what in (("checkpoint_sha256", "checkpoint"), ("frames_sha256", "frame dataset")):
-            if identity[key] != theirs[key]:
-                raise ValueError(f"{path}: made from another {what} than {first} (sha256 {identity[key][:12]} "
-                                 f"against {theirs[key][:12]}); join results of one checkpoint on one frame dataset")
+        if "identity" in result:
+            _check_value(result["identity"], IDENTITY, path, "evaluation command", "identity")
+        known[path] = _evaluated_on(result)
+        missing = [what for what in JOINED if what not in known[path]]
+        if missing:
+            notes.append(f"{path}: records no {', '.join(missing)} (an older command wrote it); whether it "
+                         "belongs with the others there is not checked")
+    (first, theirs), *others = known.items()
+    for path, on in others:
+        for what in JOINED:
+            if what in on and what in theirs and on[what] != theirs[what]:
+                raise ValueError(f"{path}: made with another {what} than {first} ({on[what]} against {theirs[what]}); "
+                                 "join results of one checkpoint on one split of one frame dataset, by one protocol")
     return notes

@@ -123,7 +123,7 @@ def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = No
     model = load_model(cfg.checkpoint, cfg.device)
     frames_root, out = Path(cfg.frames), Path(cfg.out)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
-    identity = result_identity(cfg.checkpoint, frames_root)
+    identity = result_identity(cfg)
     with output_lock(out, "nrc-model segment"):
         clear_marked_output(out, MARKER, "a segment output", last="metrics.json")
         write_json_atomic(out / MARKER, {"checkpoint": str(cfg.checkpoint), "frames": str(frames_root), **identity})

@@ -20,9 +20,12 @@ def test_depth_order_reports_nrc_and_a_baseline(tiny_checkpoint, tiny_dataset, t
     out = json.loads((tmp_path / "do.json").read_text())
     assert 0 < out["n_pairs"] <= 50 and 0 <= out["accuracy"] <= 1
     assert out["baseline"]["n_pairs"] > 0
-    assert result.output.splitlines()[0] == f"{out['n_pairs']} object pairs for depth order, from 6 frames"
+    assert result.output.splitlines()[0] == f"{out['n_pairs']} object pairs for depth order, from 6 frames, protocol all"
     assert result.output.splitlines()[1].split() == ["method", "accuracy", "pairs"]
-    assert out["scored_frames"] == out["frames"] == 6 and set(out["identity"]) == {"checkpoint_sha256", "frames_sha256"}
+    assert out["scored_frames"] == out["frames"] == 6 and out["protocol"] == "all"
+    assert set(out["identity"]) == {"checkpoint_sha256", "frames_sha256", "split", "split_from_sha256", "max_frames"}
+    assert (out["identity"]["split"], out["identity"]["split_from_sha256"], out["identity"]["max_frames"]) == \
+        (None, None, 6)  # every scene: no split
 
 
 def test_frames_without_depth_are_not_scored_and_it_says_so(tiny_checkpoint, tmp_path):
@@ -30,7 +33,7 @@ def test_frames_without_depth_are_not_scored_and_it_says_so(tiny_checkpoint, tmp
     result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", no_depth, "--out", tmp_path / "d.json",
                  "--no-progress")  # was: refused, "this command needs depth maps"
     assert result.exit_code == 0, result.output
-    assert result.output.strip() == "depth order: nothing scored (none of the 3 frames has both depth and an instance map)"
+    assert result.output.strip() == "depth order, protocol paper: nothing scored (none of the 3 frames has both depth and an instance map)"
     out = json.loads((tmp_path / "d.json").read_text())
     assert (out["accuracy"], out["n_pairs"], out["scored_frames"], out["frames"]) == (None, 0, 0, 3)
 

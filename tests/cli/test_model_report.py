@@ -18,7 +18,7 @@ def test_report_joins_segment_and_depth_order(tiny_checkpoint, tiny_dataset, tmp
     seg = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
               "--out", tmp_path / "seg", "--no-progress")
     do = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
-             "--protocol", "all", "--out", tmp_path / "do.json", "--no-progress")
+             "--out", tmp_path / "do.json", "--no-progress")
     assert seg.exit_code == 0 and do.exit_code == 0
     described = json.loads((tmp_path / "seg/classes.json").read_text())["classes"]
     assert "Wall" in {c["class_name"] for c in described}  # not scored by the paper protocol, yet a code holds it
@@ -109,11 +109,11 @@ def test_results_of_another_checkpoint_are_refused_and_files_without_identity_wa
     torch.save(state, tmp_path / "other.pt")
     for checkpoint, name in ((tmp_path / "other.pt", "other.json"), (tiny_checkpoint, "same.json")):
         result = run("depth-order", "--checkpoint", checkpoint, "--frames", tiny_dataset, "--max-frames", 1,
-                     "--protocol", "all", "--out", tmp_path / name, "--no-progress")
+                     "--out", tmp_path / name, "--no-progress")
         assert result.exit_code == 0, result.output
     result = run("report", "--segment", segmented, "--depth-order", tmp_path / "other.json")
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
-    assert f"{tmp_path / 'other.json'}: made from another checkpoint than {segmented / 'metrics.json'}" in result.output
+    assert f"{tmp_path / 'other.json'}: made with another checkpoint than {segmented / 'metrics.json'}" in result.output
     assert run("report", "--segment", segmented, "--depth-order", tmp_path / "same.json").exit_code == 0
     older = json.loads((tmp_path / "same.json").read_text())
     del older["identity"]
@@ -121,3 +121,19 @@ def test_results_of_another_checkpoint_are_refused_and_files_without_identity_wa
     result = run("report", "--segment", segmented, "--depth-order", tmp_path / "same.json")
     assert result.exit_code == 0 and "depth order" in result.stdout
     assert result.stderr.startswith(f"nrc-model report: warning: {tmp_path / 'same.json'}: records no checkpoint")
+
+
+def test_results_of_another_split_or_protocol_are_refused_naming_both(tiny_checkpoint, tiny_dataset, tiny_pairs,
+                                                                      segmented, tmp_path):
+    # segmented: every scene, protocol paper; these depth orders were joined with it without a word
+    identity = json.loads((segmented / "metrics.json").read_text())["identity"]
+    assert (identity["split"], identity["split_from_sha256"], identity["max_frames"]) == (None, None, 2)
+    cases = {"split.json": (["--split-from", tiny_pairs], "made with another split than {seg} ('test' of pairs sha256 "),
+             "all.json": (["--protocol", "all"], "made with another protocol than {seg} (all against paper)")}
+    for name, (extra, says) in cases.items():
+        result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 1,
+                     "--out", tmp_path / name, "--no-progress", *extra)
+        assert result.exit_code == 0, result.output
+        result = run("report", "--segment", segmented, "--depth-order", tmp_path / name)
+        assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+        assert f"{tmp_path / name}: {says.format(seg=segmented / 'metrics.json')}" in result.output, result.output

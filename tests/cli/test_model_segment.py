@@ -165,7 +165,7 @@ def test_frames_without_instance_maps_get_masks_and_figures_and_are_said_to_be_u
     depth = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", frames, "--out", tmp_path / "do.json",
                 "--no-progress")
     assert depth.exit_code == 0, depth.output
-    assert depth.output.strip() == "depth order: nothing scored (none of the 3 frames has both depth and an instance map)"
+    assert depth.output.strip() == "depth order, protocol paper: nothing scored (none of the 3 frames has both depth and an instance map)"
     assert json.loads((tmp_path / "do.json").read_text())["accuracy"] is None
     report = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
     assert report.exit_code == 0 and "nothing scored" in report.output

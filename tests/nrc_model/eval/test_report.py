@@ -37,8 +37,9 @@ def test_segment_table_is_titled_and_marks_per_frame_methods():
     assert lines[4].startswith("ARI, FG-ARI: per frame") and lines[5].startswith("* labels per frame")
 
 
-IDENTITY = {"checkpoint_sha256": "c" * 64, "frames_sha256": "f" * 64}
-DEPTH = {"accuracy": 0.625, "n_pairs": 8, "ties": 0, "frames": 4, "scored_frames": 4,
+IDENTITY = {"checkpoint_sha256": "c" * 64, "frames_sha256": "f" * 64, "split": "test", "split_from_sha256": "a" * 64,
+            "max_frames": None}
+DEPTH = {"accuracy": 0.625, "n_pairs": 8, "ties": 0, "frames": 4, "scored_frames": 4, "protocol": "all",
          "baseline": {"name": "k", "accuracy": 0.5, "n_pairs": 8}}
 
 
@@ -52,7 +53,8 @@ def write_results(tmp_path, seg=None, do=None):
 def test_report_adds_the_depth_order_column(tmp_path):
     text, notes = report(*write_results(tmp_path))
     lines = text.splitlines()
-    assert lines[0] == "8 object pairs for depth order, from 4 frames" and lines[1] == "4 frames, protocol all, 9 active codes"
+    assert lines[0] == "8 object pairs for depth order, from 4 frames, protocol all"
+    assert lines[1] == "4 frames, protocol all, 9 active codes"
     assert lines[2].endswith("depth order") and lines[3].split()[-1] == "0.625" and lines[4].split()[-1] == "0.500"
     assert notes == []
 
@@ -61,17 +63,41 @@ def test_report_refuses_results_of_another_checkpoint_or_frame_dataset_and_notes
     other = {"identity": {**IDENTITY, "checkpoint_sha256": "d" * 64}}
     with pytest.raises(ValueError) as e:
         report(*write_results(tmp_path, do=other))
-    assert str(e.value) == (f"{tmp_path / 'do.json'}: made from another checkpoint than {tmp_path / 'seg/metrics.json'} "
-                            "(sha256 dddddddddddd against cccccccccccc); join results of one checkpoint on one frame dataset")
-    with pytest.raises(ValueError, match="made from another frame dataset"):
+    assert str(e.value) == (f"{tmp_path / 'do.json'}: made with another checkpoint than {tmp_path / 'seg/metrics.json'} "
+                            "(sha256 dddddddddddd against sha256 cccccccccccc); join results of one checkpoint on one split "
+                            "of one frame dataset, by one protocol")
+    with pytest.raises(ValueError, match="made with another frame dataset"):
         report(*write_results(tmp_path, seg={"identity": {**IDENTITY, "frames_sha256": "e" * 64}}))
     seg, do = write_results(tmp_path)
     older = json.loads(do.read_text())
-    del older["identity"]  # as depth-order wrote it before it recorded one
+    del older["identity"], older["protocol"]  # as depth-order wrote it before it recorded them
     do.write_text(json.dumps(older))
     _, notes = report(seg, do)
-    assert notes == [f"{do}: records no checkpoint or frames identity (an older command wrote it); whether it belongs "
-                     "with the others is not checked"]
+    assert notes == [f"{do}: records no checkpoint, frame dataset, split, protocol (an older command wrote it); "
+                     "whether it belongs with the others there is not checked"]
+    assert report(seg, do)[0].splitlines()[0] == "8 object pairs for depth order, from 4 frames"  # no protocol to show
+
+
+@pytest.mark.parametrize("do, says", [
+    ({"identity": {**IDENTITY, "split": None, "split_from_sha256": None}},
+     "made with another split than {seg} (every scene against 'test' of pairs sha256 aaaaaaaaaaaa)"),
+    ({"identity": {**IDENTITY, "split": "val"}}, "made with another split than {seg} ('val' of pairs"),
+    ({"identity": {**IDENTITY, "split_from_sha256": "b" * 64}}, "('test' of pairs sha256 bbbbbbbbbbbb against 'test'"),
+    ({"protocol": "paper"}, "made with another protocol than {seg} (paper against all)"),
+])
+def test_report_refuses_results_of_another_split_or_protocol(tmp_path, do, says):
+    # these were joined without a word: depth order over every scene beside segment's test split
+    with pytest.raises(ValueError) as e:
+        report(*write_results(tmp_path, do=do))
+    assert str(e.value).startswith(f"{tmp_path / 'do.json'}: ")
+    assert says.format(seg=tmp_path / "seg/metrics.json") in str(e.value)
+
+
+def test_report_notes_a_result_of_before_splits_were_recorded(tmp_path):
+    older = {k: v for k, v in IDENTITY.items() if k in ("checkpoint_sha256", "frames_sha256")}
+    seg, do = write_results(tmp_path, seg={"identity": older})
+    assert report(seg, do)[1] == [f"{seg / 'metrics.json'}: records no split (an older command wrote it); whether it "
+                                  "belongs with the others there is not checked"]
 
 
 def test_unscored_results_are_shown_as_such(tmp_path):
@@ -80,7 +106,7 @@ def test_unscored_results_are_shown_as_such(tmp_path):
     seg = {**unscored, "scored_frames": 0, "baselines": {"kmeans_rgb": {**unscored, "shared_labels": False}}}
     do = {"accuracy": None, "n_pairs": 0, "scored_frames": 0, "baseline": {"name": "k", "accuracy": None, "n_pairs": 0}}
     lines = report(*write_results(tmp_path, seg, do))[0].splitlines()
-    assert lines[0] == "depth order: nothing scored (none of the 4 frames has both depth and an instance map)"
+    assert lines[0] == "depth order, protocol all: nothing scored (none of the 4 frames has both depth and an instance map)"
     assert lines[1] == "4 frames, protocol all, 9 active codes: nothing scored (no frame has an instance map)"
     assert lines[3].split() == ["NRC"] + ["-"] * 10
     lines = report(*write_results(tmp_path, {"scored_frames": 3}))[0].splitlines()
