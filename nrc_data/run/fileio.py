@@ -12,17 +12,45 @@ import json
 import os
 from pathlib import Path
 
+from .errors import DatasetError
+
 
 def temp_path(path: Path) -> Path:
     """The temporary name used while ``path`` is being written (hidden, same directory)."""
     return path.with_name(f".{path.name}.tmp")
 
 
+def make_folder(path: Path) -> None:
+    """Create the folder ``path`` and its parents if need be; DatasetError naming the one that
+    is a file (mkdir's "[Errno 17] File exists" named no fault)."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        _no_file_among((path, *path.parents))
+        raise
+
+
+def check_file_target(path: Path) -> None:
+    """DatasetError unless a file can be written at ``path``: it is no folder and no folder
+    above it is a file. For a result written at the end of a long run, checked before it."""
+    path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a folder, not a file")
+    _no_file_among(path.parents)
+
+
+def _no_file_among(folders) -> None:
+    for p in folders:
+        if p.exists() and not p.is_dir():
+            raise DatasetError(f"{p}: is a file, not a folder")
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path):
     """Yield a temporary path to write; on success it is fsynced and renamed to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     tmp = temp_path(path)
     try:
         yield tmp

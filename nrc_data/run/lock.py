@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from .errors import DatasetError
+from .fileio import make_folder
 
 LOCK_NAME = ".nrc.lock"
 
@@ -50,7 +51,7 @@ def output_lock(root: Path, command: str):
     """Hold ``root``'s lock for the duration of the block (``root`` is created if need be);
     DirectoryBusy naming ``root`` and its holder if another run holds it."""
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
+    make_folder(root)
     fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
     owner = os.getpid()  # a forked child unwinding this block must not touch fd: it closed its copy
     try:

@@ -15,7 +15,7 @@ import torch
 from nrc_data.contract.records import Frame
 from nrc_data.geometry.camera import pixel_rays
 from nrc_data.run.errors import ConfigError
-from nrc_data.run.fileio import write_json_atomic
+from nrc_data.run.fileio import check_file_target, write_json_atomic
 from nrc_model.eval.baselines import kmeans_labels
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import DepthOrderConfig
@@ -73,6 +73,7 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
     """Depth-ordering accuracy over object pairs; NRC's segments and a k-means baseline, both
     with NRC's rendered depth. Writes OUT (JSON)."""
     check_protocol(cfg.protocol)
+    check_file_target(Path(cfg.out))  # not after the whole evaluation
     model = load_model(cfg.checkpoint, cfg.device)
     frames_root = Path(cfg.frames)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)

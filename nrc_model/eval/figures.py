@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
-from nrc_data.run.fileio import write_bytes_atomic
+from nrc_data.run.fileio import check_file_target, write_bytes_atomic
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import SheetConfig
 from nrc_model.eval.frames import select_frames
@@ -103,6 +103,7 @@ def codebook_sheet(cfg: SheetConfig) -> Path:
     of the largest regions assigned to it, from different scenes first, and the code's share of
     the pixels (the paper's Figure 1)."""
     out = check_image_name(cfg.out)
+    check_file_target(out)  # not after the whole sheet
     model = load_model(cfg.checkpoint, cfg.device)
     frames_root, crops, tile = Path(cfg.frames), cfg.crops, cfg.tile
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
