@@ -1,8 +1,9 @@
-"""What both command groups share: one-line errors for bad input, progress bars, and the
-options choosing where a command's jobs run."""
+"""What both command groups share: one-line errors for bad input, a line and exit 130 on
+Ctrl-C, progress bars, and the options choosing where a command's jobs run."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
@@ -43,6 +44,18 @@ def one_line_errors(fn):
             sys.exit(2)
 
     return wrapper
+
+
+@contextlib.contextmanager
+def on_ctrl_c(kept: str):
+    """Ctrl-C in the block ends the command with exit status 130 (as a shell does) and one line
+    on stderr saying what was kept (``kept``), not click's bare "Aborted!" and exit 1."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        ctx = click.get_current_context()
+        click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: interrupted; {kept}", err=True)
+        sys.exit(130)
 
 
 _FIELD = re.compile(r"`(\w+)`")  # a setting named in a library message

@@ -9,11 +9,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 
 import click
 
-from cli.common import ProgressBar, field_option, one_line_errors
+from cli.common import ProgressBar, field_option, on_ctrl_c, one_line_errors
 from nrc_model.configs import (
     DEVICES,
     INPUT_NORMS,
@@ -35,6 +34,7 @@ from nrc_model.eval.configs import (
 )
 
 RESUMED = "or with --resume the run's"
+NOT_WRITTEN = "{} not written; rerunning the same command starts over"  # a result written at the end, on Ctrl-C
 
 
 @click.group()
@@ -94,15 +94,11 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
             pairs_s=row["pairs_per_s"])
 
     try:
-        row = train_model(cfg, resume=resume, progress=progress,
-                          note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
+        with on_ctrl_c("checkpoints/last.pt saved, --resume continues"), bar:
+            row = train_model(cfg, resume=resume, progress=progress,
+                              note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
     except RunExists as e:
         raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo("nrc-model train: interrupted; checkpoints/last.pt saved, --resume continues", err=True)
-        sys.exit(130)
-    bar.close()
     if master:
         click.echo(json.dumps(row))
 
@@ -169,9 +165,9 @@ def segment(no_progress, verbose, **values):
     from nrc_model.eval.segment import segment as run
 
     cfg = eval_config(SegmentConfig, **values)
-    bar = ProgressBar("segment", "frame", enabled=not no_progress)
-    metrics = run(cfg, progress=bar)
-    bar.close()
+    with on_ctrl_c(f"{cfg.out} holds no metrics.json, no finished segment run; rerunning the same command starts "
+                   "over"), ProgressBar("segment", "frame", enabled=not no_progress) as bar:
+        metrics = run(cfg, progress=bar)
     if metrics["scored_frames"] == 0:
         click.echo(f"{segment_title(metrics)}; wrote {cfg.out}/masks/, vis/ and categories.png, unscored")
         return
@@ -194,9 +190,8 @@ def depth_order(no_progress, **values):
     from nrc_model.eval.report import depth_order_table, depth_order_title
 
     cfg = eval_config(DepthOrderConfig, **values)
-    bar = ProgressBar("depth-order", "frame", enabled=not no_progress)
-    result = run(cfg, progress=bar)
-    bar.close()
+    with on_ctrl_c(NOT_WRITTEN.format(cfg.out)), ProgressBar("depth-order", "frame", enabled=not no_progress) as bar:
+        result = run(cfg, progress=bar)
     click.echo(depth_order_title(result))
     if result["scored_frames"]:
         click.echo(depth_order_table(result))
@@ -211,7 +206,9 @@ def codebook(no_progress, **values):
     to it, from different frames (the paper's Figure 1)."""
     from nrc_model.eval.figures import codebook_sheet
 
-    click.echo(f"wrote {codebook_sheet(eval_config(SheetConfig, **values))}")
+    cfg = eval_config(SheetConfig, **values)
+    with on_ctrl_c(NOT_WRITTEN.format(cfg.out)):
+        click.echo(f"wrote {codebook_sheet(cfg)}")
 
 
 @main.command()
@@ -235,9 +232,9 @@ def export_features(no_progress, **values):
     from nrc_model.eval.features import export_features as run
 
     cfg = eval_config(FeaturesConfig, **values)
-    bar = ProgressBar("export-features", "frame", enabled=not no_progress)
-    meta = run(cfg, progress=bar)
-    bar.close()
+    with on_ctrl_c(f"nothing new written in {cfg.out}; rerunning the same command starts over"), \
+            ProgressBar("export-features", "frame", enabled=not no_progress) as bar:
+        meta = run(cfg, progress=bar)
     click.echo(f"{cfg.out}: {meta['frames']} frames, codes {meta['shapes']['codes']}, "
                f"instance {meta['shapes']['instance']}")
 
@@ -287,14 +284,8 @@ def ablate(no_progress, **values):
 
     if values["steps"] is not None and values["minutes"] is not None:
         raise ValueError("--steps and --minutes: give one budget, not both")
-    bars = AblationBars(enabled=not no_progress)
-    try:
+    with on_ctrl_c("rerun the same command to resume"), AblationBars(enabled=not no_progress) as bars:
         result = run(AblationConfig(**values), bars)
-    except KeyboardInterrupt:
-        bars.close()
-        click.echo("nrc-model ablate: interrupted; rerun the same command to resume", err=True)
-        sys.exit(130)
-    bars.close()
     click.echo(ablation_table(result))
 
 
@@ -323,3 +314,9 @@ class AblationBars:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+    def __enter__(self) -> "AblationBars":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -107,8 +107,17 @@ IDENTITY = {"checkpoint_sha256": TEXT, "frames_sha256": TEXT, "split?": MAYBE_TE
             "max_frames?": ("an integer >= 1 or null", lambda v: v is None or COUNT[1](v) and v >= 1)}
 
 
+MARKER = ".nrc-segment"  # written first: a segment output, finished or interrupted, that may be replaced
+
+
 def read_segment(seg_dir: Path) -> dict:
-    path = Path(seg_dir) / "metrics.json"
+    """SEG/metrics.json, checked; ValueError naming SEG where it holds no finished segment run."""
+    seg_dir = Path(seg_dir)
+    path = seg_dir / "metrics.json"
+    if seg_dir.is_dir() and not path.exists():  # metrics.json is written last
+        why = ("an interrupted nrc-model segment: rerun it" if (seg_dir / MARKER).exists() else
+               "is it an output folder of nrc-model segment?")
+        raise ValueError(f"{seg_dir}: holds no finished segment run (no metrics.json; {why})")
     doc = read_result(path, SEGMENT_RESULT, "nrc-model segment")
     check_at_most(doc, path, "scored_frames", "frames")
     return doc

@@ -29,10 +29,9 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
-from nrc_model.eval.results import PER_FRAME_METRICS, result_identity
+from nrc_model.eval.results import MARKER, PER_FRAME_METRICS, result_identity
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
-MARKER = ".nrc-segment"  # written first: a segment output, finished or interrupted, that may be replaced
 
 
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
