@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 
 import click
 
@@ -94,11 +95,15 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
             pairs_s=row["pairs_per_s"])
 
     try:
-        with on_ctrl_c("checkpoints/last.pt saved, --resume continues"), bar:
-            row = train_model(cfg, resume=resume, progress=progress,
-                              note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
+        row = train_model(cfg, resume=resume, progress=progress,
+                          note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
     except RunExists as e:
         raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
+    except KeyboardInterrupt:
+        bar.close()
+        click.echo("nrc-model train: interrupted; checkpoints/last.pt saved, --resume continues", err=True)
+        sys.exit(130)
+    bar.close()
     if master:
         click.echo(json.dumps(row))
 
