@@ -12,17 +12,45 @@ import json
 import os
 from pathlib import Path
 
+from .errors import DatasetError
+
 
 def temp_path(path: Path) -> Path:
     """The temporary name used while ``path`` is being written (hidden, same directory)."""
     return path.with_name(f".{path.name}.tmp")
 
 
+def make_folder(path: Path) -> None:
+    """Create the folder ``path`` and its parents if need be; DatasetError naming the one that
+    is a file (mkdir's "[Errno 17] File exists" named no fault)."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        _no_file_among((path, *path.parents))
+        raise
+
+
+def check_file_target(path: Path) -> None:
+    """DatasetError unless a file can be written at ``path``: it is no folder and no folder
+    above it is a file. For a result written at the end of a long run, checked before it."""
+    path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a folder, not a file")
+    _no_file_among(path.parents)
+
+
+def _no_file_among(folders) -> None:
+    for p in folders:
+        if p.exists() and not p.is_dir():
+            raise DatasetError(f"{p}: is a file, not a folder")
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path):
     """Yield a temporary path to write; on success it is fsynced and renamed to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     tmp = temp_path(path)
     try:
         yield tmp
@@ -53,14 +81,28 @@ def write_json_atomic(path: Path, obj) -> None:
     write_bytes_atomic(path, dumps_json(obj).encode())
 
 
+def parse_json(data: bytes | str, failure: str):
+    """The JSON value in ``data``; ValueError ``failure`` (naming the file, or the file and its
+    line) and the reason for anything that does not parse, however pathological: bad UTF-8 or
+    syntax, nesting too deep for the parser, an integer too long to convert."""
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, ValueError) as e:  # json.JSONDecodeError and the digits limit are ValueErrors
+        raise ValueError(f"{failure} ({e})") from None
+    except RecursionError:
+        raise ValueError(f"{failure} (nested too deeply)") from None
+
+
+def read_json(path: Path):
+    """The JSON value in the file at ``path``; ValueError naming it if it does not parse."""
+    return parse_json(Path(path).read_bytes(), f"{path}: not a readable JSON file")
+
+
 def read_json_object(path: Path, keys: tuple[str, ...], writer: str) -> dict:
     """The JSON object in ``path``, a result file the command ``writer`` wrote; ValueError
     naming the file if it is not JSON, not an object, or lacks one of ``keys``."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_bytes())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a readable JSON file ({e})") from None
+    doc = read_json(path)
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: not a JSON object")
     missing = [key for key in keys if key not in doc]

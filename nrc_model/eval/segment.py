@@ -29,12 +29,9 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
-from nrc_model.eval.results import result_identity
+from nrc_model.eval.results import MARKER, PER_FRAME_METRICS, result_identity
 
-PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")
-POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")
 GLOBAL_KMEANS = "kmeans_global_rgb"
-MARKER = ".nrc-segment"  # written first: a segment output, finished or interrupted, that may be replaced
 
 
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
@@ -125,7 +122,7 @@ def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = No
     model = load_model(cfg.checkpoint, cfg.device)
     frames_root, out = Path(cfg.frames), Path(cfg.out)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
-    identity = result_identity(cfg.checkpoint, frames_root)
+    identity = result_identity(cfg)
     with output_lock(out, "nrc-model segment"):
         clear_marked_output(out, MARKER, "a segment output", last="metrics.json")
         write_json_atomic(out / MARKER, {"checkpoint": str(cfg.checkpoint), "frames": str(frames_root), **identity})

@@ -18,7 +18,7 @@ def test_report_joins_segment_and_depth_order(tiny_checkpoint, tiny_dataset, tmp
     seg = run("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
               "--out", tmp_path / "seg", "--no-progress")
     do = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 4,
-             "--protocol", "all", "--out", tmp_path / "do.json", "--no-progress")
+             "--out", tmp_path / "do.json", "--no-progress")
     assert seg.exit_code == 0 and do.exit_code == 0
     described = json.loads((tmp_path / "seg/classes.json").read_text())["classes"]
     assert "Wall" in {c["class_name"] for c in described}  # not scored by the paper protocol, yet a code holds it
@@ -37,7 +37,9 @@ def test_report_names_a_broken_input_file(tiny_checkpoint, tiny_dataset, tmp_pat
               "--out", tmp_path / "seg", "--no-progress")
     assert seg.exit_code == 0, seg.output
     depth = {"{": "not a readable JSON file", "[1]": "not a JSON object",
-             '{"n_pairs": 3}': "no accuracy, baseline, frames (written by an older nrc-model depth-order"}
+             '{"n_pairs": 3}': "no accuracy, baseline, frames (written by an older nrc-model depth-order",
+             "[" * 100_000 + "]" * 100_000: "not a readable JSON file (nested too deeply)",  # a RecursionError
+             '{"n_pairs": ' + "3" * 5000 + "}": "not a readable JSON file (Exceeds the limit"}  # without the file
     for text, says in depth.items():  # a KeyError traceback, or a JSON error naming no file
         (tmp_path / "do.json").write_text(text)
         result = run("report", "--segment", tmp_path / "seg", "--depth-order", tmp_path / "do.json")
@@ -58,6 +60,10 @@ GOOD_DEPTH = {"accuracy": 0.5, "n_pairs": 3, "frames": 2, "baseline": {"name": "
     ({"accuracy": 1.5}, "accuracy must be a number in [0, 1]"),
     ({"n_pairs": -1}, "n_pairs must be an integer >= 0, got -1"),
     ({"baseline": {"name": 3, "accuracy": 0.5, "n_pairs": 3}}, "baseline.name must be a string, got 3"),
+    ({"ties": "x"}, "ties must be an integer >= 0, got 'x'"),  # these were accepted
+    ({"ties": 4}, "ties must be at most n_pairs (3), got 4"),
+    ({"baseline": {"name": "k", "accuracy": 0.5, "n_pairs": 3, "ties": 9}}, "baseline.ties must be at most baseline"),
+    ({"scored_frames": 3}, "scored_frames must be at most frames (2), got 3"),
 ])
 def test_a_depth_order_file_of_the_wrong_structure_is_one_line_naming_it(segmented, tmp_path, edit, says):
     (tmp_path / "do.json").write_text(json.dumps({**GOOD_DEPTH, **edit}))
@@ -69,7 +75,11 @@ def test_a_depth_order_file_of_the_wrong_structure_is_one_line_naming_it(segment
 @pytest.mark.parametrize("edit, says", [
     (lambda m: m["baselines"]["kmeans_rgb"].pop("shared_labels"), "no baselines.kmeans_rgb.shared_labels"),  # KeyError
     (lambda m: m.update(baselines=list(m["baselines"])), "baselines must be an object, got ["),  # AttributeError
-    (lambda m: m.update(ari="0.5"), "ari must be a finite number or null (unscored), got '0.5'"),
+    (lambda m: m.update(ari="0.5"), "ari must be a number in [-1, 1] or null (unscored), got '0.5'"),
+    (lambda m: m.update(ari=7.0), "ari must be a number in [-1, 1] or null (unscored), got 7.0"),  # was printed
+    (lambda m: m.update(category_nmi=-5.0), "category_nmi must be a number in [0, 1] or null (unscored), got -5.0"),
+    (lambda m: m["baselines"]["random"].update(code_purity_fg=1.5), "baselines.random.code_purity_fg must be a number"),
+    (lambda m: m.update(scored_frames=99), "scored_frames must be at most frames (2), got 99"),
     (lambda m: m.update(frames=2.5), "frames must be an integer >= 0, got 2.5"),
     (lambda m: m["baselines"].update(random=7), "baselines.random must be an object, got 7"),
 ])
@@ -99,11 +109,11 @@ def test_results_of_another_checkpoint_are_refused_and_files_without_identity_wa
     torch.save(state, tmp_path / "other.pt")
     for checkpoint, name in ((tmp_path / "other.pt", "other.json"), (tiny_checkpoint, "same.json")):
         result = run("depth-order", "--checkpoint", checkpoint, "--frames", tiny_dataset, "--max-frames", 1,
-                     "--protocol", "all", "--out", tmp_path / name, "--no-progress")
+                     "--out", tmp_path / name, "--no-progress")
         assert result.exit_code == 0, result.output
     result = run("report", "--segment", segmented, "--depth-order", tmp_path / "other.json")
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
-    assert f"{tmp_path / 'other.json'}: made from another checkpoint than {segmented / 'metrics.json'}" in result.output
+    assert f"{tmp_path / 'other.json'}: made with another checkpoint than {segmented / 'metrics.json'}" in result.output
     assert run("report", "--segment", segmented, "--depth-order", tmp_path / "same.json").exit_code == 0
     older = json.loads((tmp_path / "same.json").read_text())
     del older["identity"]
@@ -111,3 +121,19 @@ def test_results_of_another_checkpoint_are_refused_and_files_without_identity_wa
     result = run("report", "--segment", segmented, "--depth-order", tmp_path / "same.json")
     assert result.exit_code == 0 and "depth order" in result.stdout
     assert result.stderr.startswith(f"nrc-model report: warning: {tmp_path / 'same.json'}: records no checkpoint")
+
+
+def test_results_of_another_split_or_protocol_are_refused_naming_both(tiny_checkpoint, tiny_dataset, tiny_pairs,
+                                                                      segmented, tmp_path):
+    # segmented: every scene, protocol paper; these depth orders were joined with it without a word
+    identity = json.loads((segmented / "metrics.json").read_text())["identity"]
+    assert (identity["split"], identity["split_from_sha256"], identity["max_frames"]) == (None, None, 2)
+    cases = {"split.json": (["--split-from", tiny_pairs], "made with another split than {seg} ('test' of pairs sha256 "),
+             "all.json": (["--protocol", "all"], "made with another protocol than {seg} (all against paper)")}
+    for name, (extra, says) in cases.items():
+        result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 1,
+                     "--out", tmp_path / name, "--no-progress", *extra)
+        assert result.exit_code == 0, result.output
+        result = run("report", "--segment", segmented, "--depth-order", tmp_path / name)
+        assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+        assert f"{tmp_path / name}: {says.format(seg=segmented / 'metrics.json')}" in result.output, result.output
