@@ -47,14 +47,16 @@ def one_line_errors(fn):
 
 
 @contextlib.contextmanager
-def on_ctrl_c(kept: str):
+def on_ctrl_c(kept: str | typing.Callable[[], str]):
     """Ctrl-C in the block ends the command with exit status 130 (as a shell does) and one line
-    on stderr saying what was kept (``kept``), not click's bare "Aborted!" and exit 1."""
+    on stderr saying what was kept (``kept``, or what it returns when the interrupt comes), not
+    click's bare "Aborted!" and exit 1."""
     try:
         yield
     except KeyboardInterrupt:
         ctx = click.get_current_context()
-        click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: interrupted; {kept}", err=True)
+        said = kept() if callable(kept) else kept
+        click.echo(f"{ctx.find_root().info_name} {ctx.info_name}: interrupted; {said}", err=True)
         sys.exit(130)
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 from dataclasses import dataclass
@@ -11,14 +10,14 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, one_line_errors
+from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig
-from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.shard import shard as shard_pairs
+from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
 from nrc_data.geometry.pairs import format_split, parse_split
@@ -30,16 +29,7 @@ from nrc_data.sources.formats import FORMATS
 from nrc_data.sources.formats import ingest as import_source
 from nrc_data.sources.imports import IngestOptions, parse_size, parse_values
 
-
-@contextlib.contextmanager
-def resumable(command: str, kept: str):
-    """Ctrl-C ends the command with one line saying how to resume, and exit status 130."""
-    try:
-        yield
-    except KeyboardInterrupt:
-        click.echo(f"nrc-data {command}: interrupted; finished {kept} are kept, run the same command to resume",
-                   err=True)
-        sys.exit(130)
+RESUMABLE = "finished {} are kept, run the same command to resume"  # what Ctrl-C leaves
 
 
 @click.group()
@@ -73,7 +63,7 @@ def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, 
     cfg = CollectConfig(scenes=scenes, videos_per_scene=videos_per_scene, actions=actions, seed=seed,
                         resolution=resolution, fov=fov, planner=PlannerConfig(look_updown=look_updown))
     scene_range = parse_scene_range(scene_range, scenes)
-    with resumable("collect", "scenes"), ProgressBar("collect", "frame", enabled=not no_progress) as bar:
+    with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("collect", "frame", enabled=not no_progress) as bar:
         manifest = collect_frames(out, cfg, scene_range, executor=executor, progress=bar)
     c = manifest["counts"]
     click.echo(f"{out}: {c['scenes']} scenes, {c['videos']} videos, {c['frames']} frames, scene ranges {manifest['scene_ranges']}")
@@ -159,7 +149,7 @@ def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame,
             bars[stage] = ProgressBar(f"shard: {stage}", "pair", enabled=not no_progress)
         bars[stage](done, total)
 
-    with resumable("shard", "shards"):
+    with on_ctrl_c(RESUMABLE.format("shards")):
         try:
             manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress,
                                    warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)}; "
@@ -303,7 +293,7 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
                             intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
                             image_dir=image_dir, videos_per_scene=videos_per_scene, actions=actions,
                             resolution=resolution, fov=fov, seed=seed)
-    with resumable("ingest", "scenes"), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
+    with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     for line in report.lines() if report else []:
         click.echo(in_cli_terms(line, click.get_current_context()), err=True)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 
 import click
 
@@ -100,18 +99,16 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         bar(row["step"], cfg.steps, loss=f"{row['loss']:.4f}", psnr=f"{row['psnr']:.2f}", codes=row["active_codes"],
             pairs_s=row["pairs_per_s"])
 
-    try:
-        row = train_model(cfg, resume=resume, progress=progress,
-                          note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
-    except RunExists as e:
-        raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
-    except KeyboardInterrupt:  # train saved checkpoints/last.pt if a step was done
-        bar.close()
-        kept = ("checkpoints/last.pt saved, --resume continues" if last_checkpoint(cfg.out).is_file()
+    def kept() -> str:  # train saved checkpoints/last.pt if a step was done
+        return ("checkpoints/last.pt saved, --resume continues" if last_checkpoint(cfg.out).is_file()
                 else "nothing saved (no step was done): run the same command again, without --resume")
-        click.echo(f"nrc-model train: interrupted; {kept}", err=True)
-        sys.exit(130)
-    bar.close()
+
+    with on_ctrl_c(kept), bar:
+        try:
+            row = train_model(cfg, resume=resume, progress=progress,
+                              note=lambda line: click.echo(f"nrc-model train: {line}", err=True))
+        except RunExists as e:
+            raise ValueError(f"{e.out}: holds a run already; pass --resume to continue it, or use another --out") from None
     if master:
         click.echo(json.dumps(row))
 

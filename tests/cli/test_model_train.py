@@ -72,8 +72,9 @@ def test_ctrl_c_says_whether_a_checkpoint_was_saved(tiny_pairs, tmp_path, monkey
     for out, flags, kept in [
         (tmp_path / "new", (), "nothing saved (no step was done): run the same command again, without --resume"),
         (tmp_path / "r", ("--resume", "--steps", 5), "checkpoints/last.pt saved, --resume continues")]:
-        result = run_cli("train", "--shards", tiny_pairs, "--out", out, "--workers", 0, "--no-progress", *flags)
-        assert result.exit_code == 130 and result.output.strip() == f"nrc-model train: interrupted; {kept}"
+        result = CliRunner().invoke(main, ["train", "--shards", str(tiny_pairs), "--out", str(out), "--workers", "0",
+                                           "--no-progress", *map(str, flags)], prog_name="nrc-model")
+        assert result.exit_code == 130 and result.output.strip() == f"nrc-model train: interrupted; {kept}", result.output
 
 
 # --- failures: one line, nothing half-made left, no hang --------------------------------------
