@@ -38,8 +38,8 @@ def truncate_metrics(out, step: int) -> None:
             try:
                 if json.loads(line)["step"] <= step:
                     rows.append(line)
-            except (json.JSONDecodeError, KeyError, TypeError):
-                pass  # a line cut short by a kill
+            except (ValueError, RecursionError, KeyError, TypeError):  # JSON's errors are ValueErrors
+                pass  # a line cut short by a kill, or one that is no row of ours: a resume redoes its step
         with atomic_path(path) as tmp:
             tmp.write_text("".join(r + "\n" for r in rows))
 

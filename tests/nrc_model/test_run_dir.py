@@ -29,3 +29,12 @@ def test_the_log_keeps_the_rows_up_to_the_step_and_drops_a_line_cut_short(tmp_pa
         f.write('{"step": 5, "lo')  # a kill mid-line
     truncate_metrics(tmp_path, 2)
     assert [json.loads(line)["step"] for line in metrics_log(tmp_path).read_text().splitlines()] == [1, 2]
+
+
+def test_a_resume_drops_lines_of_the_log_that_are_no_rows_however_they_fail_to_parse(tmp_path):
+    log_row(tmp_path, {"step": 1, "loss": 0.5})
+    with open(metrics_log(tmp_path), "a") as f:  # pasted or damaged lines: nested too deeply, an int past 4300 digits
+        f.write("[" * 100000 + "]" * 100000 + "\n" + "1" * 5000 + "\n" + '{"step": "x"}\n' + "[]\n")
+    log_row(tmp_path, {"step": 2, "loss": 0.4})
+    truncate_metrics(tmp_path, 2)
+    assert [json.loads(line)["step"] for line in metrics_log(tmp_path).read_text().splitlines()] == [1, 2]
