@@ -20,12 +20,16 @@ Transforms applied, and none other (the world stays COLMAP's):
   ``pixels.undistort_to_pinhole`` removes it. Fisheye and other models are refused.
 
 Views are sorted by image name (image ids are unordered identifiers): the capture is one
-video. Cameras of different sizes are fine (K per view; the import then needs ``resize``);
-each image, upright by its EXIF orientation, must have its camera's size (``pixels`` checks).
+video. Cameras of different sizes are fine (K per view; the import then needs ``resize``).
+An image stored at its camera's size resized (``image_dir`` images_2, beside a model of the
+full-size images, as mip-NeRF 360 ships them) gets its intrinsics scaled to it (said in the
+report); any other image, upright by its EXIF orientation, must have its camera's size
+(``pixels`` checks).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +38,7 @@ import numpy as np
 
 from nrc_data.sources.imports import IngestError, IngestOptions
 
-from .checks import MAX_DISTORTION, finite, number, pinhole, pose_from_rt, positive_int
+from .checks import MAX_DISTORTION, finite, image_size, number, pinhole, pose_from_rt, positive_int
 from .views import CameraView, Distortion, VideoListing
 
 CAPTURE = "a COLMAP project (images/ and sparse/)"
@@ -88,7 +92,24 @@ def videos_of(path: Path) -> list[Path] | None:
 
 def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
     model = read_colmap(path, options.colmap_model, options.image_dir or "images")
-    return VideoListing(model.views, model.missing)
+    views, scaled = zip(*(scaled_to_image(v) for v in model.views)) if model.views else ((), ())
+    notes = [f"scaled {sum(scaled)} camera(s) to their images' size (a downscaled image folder: fx, cx by "
+             "the width's ratio, fy, cy by the height's)"] if any(scaled) else []
+    return VideoListing(list(views), model.missing, notes=notes)
+
+
+def scaled_to_image(view: CameraView) -> tuple[CameraView, bool]:
+    """The view with its intrinsics scaled to its image's stored size where that is its
+    camera's resized (the aspect kept to within a pixel: mip-NeRF 360's ``images_2``, beside a
+    model of the full-size images), and whether it was; any other size is left for ``pixels``
+    to refuse. Continuous pixel coordinates with (0, 0) at the corner scale exactly."""
+    W, H = image_size(view.image)
+    if (W, H) == (view.width, view.height) or abs(H - view.height * W / view.width) > 1.0:
+        return view, False
+    K = view.K.copy()
+    K[0] *= W / view.width
+    K[1] *= H / view.height
+    return dataclasses.replace(view, K=K, width=W, height=H), True
 
 
 def read_colmap(root: Path, model: int | None = None, images: str = "images",

@@ -11,7 +11,7 @@ import capture_writers as fixtures
 from capture_writers import (ColmapCamera, ColmapImage, expect_error, points_in_front, project_contract, project_opencv,
                              shifted)
 
-from nrc_data.sources.formats.colmap import read_colmap
+from nrc_data.sources.formats.colmap import list_video, read_colmap
 from nrc_data.sources.formats.pixels import read_view
 from nrc_data.sources.imports import ImportReport, IngestOptions
 
@@ -270,11 +270,30 @@ def test_a_model_without_images(tmp_path):
 
 def test_images_of_another_size_than_their_camera(tmp_path):
     write_scene(tmp_path)
-    for image in (tmp_path / "images").rglob("*.png"):
-        fixtures.write_image(tmp_path / "images_2" / image.relative_to(tmp_path / "images"), 36, 27)
-    view = next(v for v in read_colmap(tmp_path, images="images_2").views if v.name == "frame_05.png")
-    expect_error(lambda: read_view(view, IngestOptions(), ImportReport()), "images_2/frame_05.png is 36x27",
+    for image in (tmp_path / "images").rglob("*.png"):  # cropped, not resized: another aspect
+        fixtures.write_image(tmp_path / "images_2" / image.relative_to(tmp_path / "images"), 36, 30)
+    listing = list_video(tmp_path, tmp_path, IngestOptions(image_dir="images_2"))
+    view = next(v for v in listing.views if v.name == "frame_05.png")
+    assert listing.notes == []
+    expect_error(lambda: read_view(view, IngestOptions(), ImportReport()), "images_2/frame_05.png is 36x30",
                  "its camera is 64x48")
+
+
+def test_a_downscaled_image_folder_gets_its_cameras_scaled_to_its_images(tmp_path):
+    # mip-NeRF 360's layout: images_2 beside a model of the full-size images
+    write_scene(tmp_path)
+    full = {v.name: v for v in list_video(tmp_path, tmp_path, IngestOptions()).views}
+    sizes = {name: (-(-v.width // 2), -(-v.height // 2)) for name, v in full.items()}  # rounded up, as resizers do
+    for name, (w, h) in sizes.items():
+        fixtures.write_image(tmp_path / "images_2" / name, w, h)
+    listing = list_video(tmp_path, tmp_path, IngestOptions(image_dir="images_2"))
+    assert listing.notes == [f"scaled {len(full)} camera(s) to their images' size (a downscaled image folder: fx, cx "
+                             "by the width's ratio, fy, cy by the height's)"]
+    for view in listing.views:
+        (w, h), original = sizes[view.name], full[view.name]
+        assert (view.width, view.height) == (w, h)
+        np.testing.assert_allclose(view.K, np.diag([w / original.width, h / original.height, 1.0]) @ original.K)
+        assert read_view(view, IngestOptions(), ImportReport()).rgb.shape == (h, w, 3)  # pixels takes it
 
 
 # --- imported end to end --------------------------------------------------------------------
