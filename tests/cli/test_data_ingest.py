@@ -139,6 +139,12 @@ def test_rgbd_folder_imports_frames_in_index_order(tiny_dataset, tmp_path):
     result = run("ingest", src, "--format", "rgbd-folder", "--fx", K[0][0], "--fy", K[1][1], "--cx", K[0][2],
                  "--cy", K[1][2], "--out", tmp_path / "e", "--resize", "24x24")
     assert result.exit_code == 0 and records(tmp_path / "e")[1][0]["K"][0][0] == pytest.approx(K[0][0] / 2)
+    # both ways at once: fx..cy were ignored beside the file, and the manifest recorded both
+    result = run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt",
+                 "--fx", 100, "--out", tmp_path / "f")
+    assert result.exit_code == 2 and result.output.strip().endswith(
+        "ingest: error: rgbd-folder takes --intrinsics FILE or --fx --fy --cx --cy, not both")
+    assert not (tmp_path / "f").exists()
 
 
 def test_bad_rgbd_folder_input(tiny_dataset, tmp_path):

@@ -89,9 +89,11 @@ def list_frames(src: Path) -> list[FrameFiles]:
 def shared_intrinsics(options: IngestOptions) -> np.ndarray | None:
     """(3, 3) K every frame shares, from the options: their intrinsics file, or fx fy cx cy;
     None where they give none."""
-    if options.intrinsics is not None:
-        return read_intrinsics(options.intrinsics)
     given = [options.fx, options.fy, options.cx, options.cy]
+    if options.intrinsics is not None:
+        if any(v is not None for v in given):  # one would be ignored, and the manifest would record both
+            raise IngestError("rgbd-folder takes `intrinsics` FILE or `fx` `fy` `cx` `cy`, not both")
+        return read_intrinsics(options.intrinsics)
     if all(v is None for v in given):
         return None
     if None in given:
