@@ -101,6 +101,8 @@ def test_missing_images_fail_unless_skipped(exported, tmp_path):
     (lambda doc, d: doc.__setitem__("camera_model", "OPENCV_FISHEYE"), "not supported"),
     (lambda doc, d: doc["frames"][1].__setitem__("transform_matrix", [[1, 2], [3]]), "not a 4x4 matrix"),
     (lambda doc, d: doc["frames"][3].__setitem__("fl_x", float("nan")), "fl_x must be finite"),
+    (lambda doc, d: doc["frames"][1]["transform_matrix"][2].__setitem__(3, float("nan")),
+     "the pose must be finite, got nan at index [2, 3]"),  # the file's own entry, not [2, 0] after the axis flip
     (lambda doc, d: doc["frames"][2].__setitem__("transform_matrix", [[1e308, -1e308, 0, 0], [1e308, 1e308, 0, 0],
                                                                       [0, 0, 1, 0], [0, 0, 0, 1]]), "not a rotation"),
     (lambda doc, d: doc["frames"][2].__setitem__("file_path", 5), "file_path must be a path"),  # was a TypeError traceback

@@ -19,7 +19,7 @@ import numpy as np
 from nrc_data.geometry.camera import opengl_to_opencv
 from nrc_data.sources.imports import IngestError, IngestOptions
 
-from .checks import MAX_FOCAL, checked_pose, distortion_coefficients, image_size, number, pinhole, positive_int
+from .checks import MAX_FOCAL, checked_pose, distortion_coefficients, finite, image_size, number, pinhole, positive_int
 from .views import CameraView, Distortion, VideoListing
 
 CAPTURE = "a transforms.json (or transforms_train.json, _val, _test)"
@@ -93,6 +93,8 @@ def _view(doc: dict, entry: dict, path: Path, where: str, depth_scale: float | N
         matrix = np.array(entry["transform_matrix"], float)
     except (TypeError, ValueError, OverflowError):
         raise IngestError(f"{where}: transform_matrix is not a 4x4 matrix of numbers") from None
+    if matrix.shape == (4, 4):  # its own entries named: the axis flip below spreads a NaN along its row
+        finite(matrix, where, "the pose")
     pose, deviation = checked_pose(opengl_to_opencv(matrix) if matrix.shape == (4, 4) else matrix, where)
     image = _resolve(path.parent, entry["file_path"])
     if image is None:
