@@ -17,7 +17,8 @@ Transforms applied, and none other (the world stays COLMAP's):
 - distortion: SIMPLE_RADIAL (k), RADIAL (k1, k2) and OPENCV (k1, k2, p1, p2) use OpenCV's
   formulas on normalised coordinates (src/colmap/sensor/models.h), so they become OpenCV's
   (k1, k2, p1, p2, k3) with the missing ones 0; all-zero distortion becomes None.
-  ``pixels.undistort_to_pinhole`` removes it. Fisheye and other models are refused.
+  ``pixels.undistort_to_pinhole`` removes it. Fisheye and other models are refused where an
+  image uses one (a camera no image uses is read and left alone).
 
 Views are sorted by image name (image ids are unordered identifiers): the capture is one
 video. Cameras of different sizes are fine (K per view; the import then needs ``resize``).
@@ -44,13 +45,17 @@ from .views import CameraView, Distortion, VideoListing
 CAPTURE = "a COLMAP project (images/ and sparse/)"
 OPTIONS = ("colmap_model", "image_dir")
 
-# model id: (name, number of parameters); the only models read.
+# model id: (name, number of parameters); the only models imported.
 MODELS = {0: ("SIMPLE_PINHOLE", 3), 1: ("PINHOLE", 4), 2: ("SIMPLE_RADIAL", 4), 3: ("RADIAL", 5),
           4: ("OPENCV", 8)}
 MODEL_IDS = {name: (model_id, n) for model_id, (name, n) in MODELS.items()}
-# Other COLMAP model ids, named in the refusal.
-REFUSED_MODELS = {5: "OPENCV_FISHEYE", 6: "FULL_OPENCV", 7: "FOV", 8: "SIMPLE_RADIAL_FISHEYE",
-                  9: "RADIAL_FISHEYE", 10: "THIN_PRISM_FISHEYE", 11: "RAD_TAN_THIN_PRISM_FISHEYE"}
+# COLMAP's other models (src/colmap/camera/models.h), read so that a model listing one that no
+# image uses still imports; an image that uses one is refused.
+OTHER_MODELS = {5: ("OPENCV_FISHEYE", 8), 6: ("FULL_OPENCV", 12), 7: ("FOV", 5), 8: ("SIMPLE_RADIAL_FISHEYE", 4),
+                9: ("RADIAL_FISHEYE", 5), 10: ("THIN_PRISM_FISHEYE", 12)}
+READ_MODELS = {**MODELS, **OTHER_MODELS}
+READ_MODEL_IDS = {name: (model_id, n) for model_id, (name, n) in READ_MODELS.items()}
+UNKNOWN_MODELS = {11: "RAD_TAN_THIN_PRISM_FISHEYE"}  # named in the refusal; their params are not read here
 
 
 @dataclass(frozen=True)
@@ -161,6 +166,9 @@ def _view(entry: Image, cameras: dict[int, Camera], image_dir: Path, images_file
     if camera is None:
         cameras_file = images_file.with_name("cameras" + images_file.suffix)
         raise IngestError(f"{where}: refers to camera {entry.camera_id}, which {cameras_file.name} does not hold")
+    if camera.model not in MODEL_IDS:
+        raise IngestError(f"{where}: its camera {camera.camera_id} is a {camera.model}, which is not supported "
+                          f"(only {', '.join(MODEL_IDS)})")
     K, distortion = intrinsics(camera, where)  # already checked as the camera was read
     pose, deviation = cam2world_from_qt(entry.qvec, entry.tvec, where)
     return CameraView(entry.name, where, image_dir / entry.name, K, pose, camera.width, camera.height, deviation,
@@ -230,10 +238,10 @@ def read_cameras_text(path: Path) -> dict[int, Camera]:
             raise IngestError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[], got {text.strip()!r}")
         camera_id = _int_token(tokens[0], where, "CAMERA_ID")
         model = tokens[1]
-        if model not in MODEL_IDS:
+        if model not in READ_MODEL_IDS:
             raise IngestError(f"{where}: camera model {model} is not supported "
                               f"(only {', '.join(MODEL_IDS)})")
-        n = MODEL_IDS[model][1]
+        n = READ_MODEL_IDS[model][1]
         if len(tokens) != 4 + n:
             raise IngestError(f"{where}: {model} takes {n} params, got {len(tokens) - 4}")
         width = positive_int(tokens[2], where, "WIDTH")
@@ -354,11 +362,11 @@ def read_cameras_binary(path: Path) -> dict[int, Camera]:
     for i in range(count):
         camera_id, model_id, width, height = reader.unpack("IiQQ", f"camera {i + 1} of {count}")
         where = f"{path} camera {camera_id}"
-        if model_id not in MODELS:
-            name = REFUSED_MODELS.get(model_id, f"id {model_id}")
+        if model_id not in READ_MODELS:  # its params' count unknown: the rest of the file cannot be read
+            name = UNKNOWN_MODELS.get(model_id, f"id {model_id}")
             raise IngestError(f"{where}: camera model {name} is not supported "
                               f"(only {', '.join(MODEL_IDS)})")
-        name, n = MODELS[model_id]
+        name, n = READ_MODELS[model_id]
         params = reader.unpack(f"{n}d", f"camera {camera_id}'s {n} params")
         _add_camera(cameras, Camera(camera_id, name, positive_int(width, where, "width"),
                                     positive_int(height, where, "height"), params), where)

@@ -197,12 +197,15 @@ def test_zero_size_in_cameras_bin(tmp_path):
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_an_unsupported_model(tmp_path, binary):
-    params = [50.0, 50.0, 32.0, 24.0, 0.1, 0.0, 0.0, 0.0]
-    write_scene(tmp_path, binary=binary, text=not binary, camera__4__model="OPENCV_FISHEYE",
-                camera__4__params=params)
-    expect_error(lambda: read_colmap(tmp_path), "cameras.bin" if binary else "cameras.txt", "OPENCV_FISHEYE",
-                 "not supported")
+def test_an_unsupported_model_is_refused_where_an_image_uses_it_and_left_alone_where_none_does(tmp_path, binary):
+    fisheye = ColmapCamera(9, "FULL_OPENCV", 64, 48, [50.0, 50.0, 32.0, 24.0, 0.1, 0.0, 0.0, 0.0, 0, 0, 0, 0])
+    cameras, images, _ = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path / "unused", [*cameras, fisheye], images, binary=binary, text=not binary)
+    assert len(read_colmap(tmp_path / "unused").views) == len(images)  # a camera no image uses: read, left alone
+    images[0].camera_id = 9
+    fixtures.write_colmap_capture(tmp_path / "used", [*cameras, fisheye], images, binary=binary, text=not binary)
+    expect_error(lambda: read_colmap(tmp_path / "used"), "images.bin" if binary else "images.txt",
+                 f"image {images[0].image_id} ({images[0].name}): its camera 9 is a FULL_OPENCV, which is not supported")
 
 
 def test_a_negative_focal_length(tmp_path):
