@@ -30,12 +30,17 @@ def one_line_errors(fn):
     library names by its field in backquotes (`` `videos_per_scene` ``) is named as the
     command's option for it (``--videos-per-scene``). With ``NRC_TRACEBACK=1`` in the
     environment the traceback comes first: a bug that raises ValueError or OSError would
-    otherwise pass for bad input."""
+    otherwise pass for bad input. Ctrl-C outside a command's own ``on_ctrl_c`` block is exit
+    130 and a line too; a closed stdout (``| head``) ends it quietly with 141."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            with on_ctrl_c(EARLY_CTRL_C):  # before (or outside) the block where a command says what it kept
+                return fn(*args, **kwargs)
+        except BrokenPipeError:  # stdout's reader left (`| head`): the work is done, there is no one to tell
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor a second error at exit's flush
+            sys.exit(141)  # as a shell reports a command that SIGPIPE ended
         except (ValueError, DatasetError, TarFormatError, OSError, ExecutorError) as e:
             ctx = click.get_current_context()
             if os.environ.get(TRACEBACK_VARIABLE, "") not in ("", "0"):
@@ -44,6 +49,9 @@ def one_line_errors(fn):
             sys.exit(2)
 
     return wrapper
+
+
+EARLY_CTRL_C = "nothing is left half-written (every write is atomic): run the same command again"
 
 
 @contextlib.contextmanager

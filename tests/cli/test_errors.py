@@ -41,3 +41,31 @@ def test_a_setting_named_by_its_long_option_maps_though_its_parameter_is_named_o
                                        str(tmp_path / "o"), "--colmap-model", "2"], prog_name="nrc-data")
     assert result.exit_code == 2
     assert "--colmap-model applies to --format colmap only, not transforms-json" in result.stderr
+
+
+def test_ctrl_c_before_a_command_begins_its_work_is_exit_130_and_one_line(tmp_path, monkeypatch):
+    import cli.data
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # the user's Ctrl-C while the command still reads its settings
+
+    monkeypatch.setattr(cli.data, "CollectConfig", interrupted)
+    result = CliRunner().invoke(main, ["collect", "--out", str(tmp_path / "d")], prog_name="nrc-data")
+    assert result.exit_code == 130  # was click's "Aborted!" and exit 1
+    assert result.stderr.splitlines() == ["nrc-data collect: interrupted; nothing is left half-written (every write is "
+                                          "atomic): run the same command again"]
+
+
+def test_a_reader_that_leaves_the_pipe_ends_the_command_quietly_as_sigpipe_would(tiny_dataset):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-c", "from cli.data import main; main(prog_name='nrc-data')", "stats",
+                             str(tiny_dataset)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    proc.stdout.close()  # as `| head -0` does, before the command prints
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141 and err == b""  # was "error: [Errno 32] Broken pipe" and exit 2
