@@ -152,8 +152,8 @@ def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame,
     with on_ctrl_c(RESUMABLE.format("shards")):
         try:
             manifest = shard_pairs(data, out, cfg, executor=executor, progress=progress,
-                                   warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)}; "
-                                                                "an error where --split is given", err=True))
+                                   warn=lambda line: click.echo(f"nrc-data shard: warning: {in_cli_terms(line, ctx)}",
+                                                                err=True))
         finally:
             for bar in bars.values():
                 bar.close()

@@ -97,9 +97,10 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None,
     return root
 
 
-def write_named_scenes(root: Path, names: list[str], frames: int = 4, size=(32, 24)) -> Path:
+def write_named_scenes(root: Path, names: list[str], frames: int = 4, size=(32, 24), turning=()) -> Path:
     """A hand-made frame dataset whose scenes have source names, as an import's have (scene i
-    named ``names[i]``, one video of ``frames`` frames with depth each)."""
+    named ``names[i]``, one video of ``frames`` frames with depth each, moving 0.1 m a frame, or
+    turning in place for the names in ``turning``)."""
     from nrc_data.contract.records import Frame, frame_record
     from nrc_data.contract.writer import FrameStore
     from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
@@ -110,7 +111,8 @@ def write_named_scenes(root: Path, names: list[str], frames: int = 4, size=(32, 
     store.claim({"backend": "test", "seed": 0, "scenes": names})
     for scene, name in enumerate(names):
         video = [Frame(np.full((h, w, 3), 40 * t, np.uint8), np.full((h, w), 2.0, np.float32), None,
-                       frame_record(scene, 0, t, "Imported", K, pose_from_heading([0.1 * t, 1.5, 0.0], 5.0 * t), w, h))
+                       frame_record(scene, 0, t, "Imported", K,
+                                    pose_from_heading([0.0 if name in turning else 0.1 * t, 1.5, 0.0], 5.0 * t), w, h))
                  for t in range(frames)]
         store.write_shard(scene, video, 95, lambda name=name: {"name": name, "videos": [name]})
     store.finalize({})

@@ -248,3 +248,18 @@ def test_a_scene_of_one_view_is_said_to_have_nothing_to_pair(tmp_path):
     result = run("shard", data, "--out", tmp_path / "p", "--pairing", "nearest", "--split", "train=1", "--no-progress")
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
     assert result.output.strip().endswith("shard: error: no pairs to draw: no scene has two views")
+
+
+def test_a_split_whose_scenes_give_no_pair_is_a_warning_and_training_on_it_says_so(tmp_path):
+    names = ["hall", "lobby"]
+    data = write_named_scenes(tmp_path / "d", names, turning=["lobby"])  # the lobby's pairs have no baseline
+    seed = next(seed for seed in range(100) if split_of(data, seed) == {"hall": "train", "lobby": "test"})
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 2, "--split", "train=0.5,test=0.5",
+                 "--seed", seed, "--min-baseline", 0.05, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert ("nrc-data shard: warning: split test: its 1 scene(s) give no pair that passes the filters; training or "
+            "evaluating on it will find none") in result.output
+    from nrc_data.loading.shards import resolve_shards
+
+    with pytest.raises(ValueError, match=r"split 'test' holds no pairs \(its 1 scene\(s\) gave none that passed"):
+        resolve_shards(tmp_path / "p", "test")  # was "no shards in split 'test' (splits: train, test)"

@@ -50,7 +50,7 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
     """Shard the frame dataset at ``data_root`` into ``out`` (locked meanwhile: lock.DirectoryBusy
     if another run holds it), checking, measuring and writing on ``executor``; return the pair
     manifest. ``progress(step, done, total)`` per step; ``warn(line)`` for a split that gets no
-    scene (a ConfigError instead with ``cfg.every_split``)."""
+    scene (a ConfigError instead with ``cfg.every_split``), and for one whose scenes give no pair."""
     data_root, out = Path(data_root), Path(out)
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
@@ -58,8 +58,13 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
     check_window(index, cfg)  # bad arguments before the frame shards' check
     splits = _splits(cfg, source, index, warn)
     with output_lock(out, "nrc-data shard"):
-        return _shard(data_root, out, cfg, source, index, fields, splits, executor,
-                      progress or (lambda stage, done, total: None))
+        manifest = _shard(data_root, out, cfg, source, index, fields, splits, executor,
+                          progress or (lambda stage, done, total: None))
+    for name, scenes in splits.items():  # a split to train or test on that the filters left empty
+        if scenes and not manifest["counts"][name]:
+            warn(f"split {name}: its {len(scenes)} scene(s) give no pair that passes the filters; training or "
+                 f"evaluating on it will find none")
+    return manifest
 
 
 def _splits(cfg: ShardConfig, source: dict, index: FrameIndex, warn: Callable[[str], None]) -> dict[str, list[int]]:
@@ -71,7 +76,7 @@ def _splits(cfg: ShardConfig, source: dict, index: FrameIndex, warn: Callable[[s
         message = no_scene_message(empty, dict(cfg.split), cfg.seed, names, len(scenes))
         if cfg.every_split:
             raise ConfigError("split", f": {message}")
-        warn(f"split {message}")
+        warn(f"split {message}; an error where `split` is given")
     return splits
 
 

@@ -27,7 +27,7 @@ def test_directories_braces_globs_and_lists_resolve(tiny_pairs):
     assert resolve_shards(f"pipe:cat {urls[0]}") == ([f"pipe:cat {urls[0]}"], [None])
     with pytest.raises(DatasetError, match="matches no shards"):
         resolve_shards(str(tiny_pairs / "nope/*.tar"))
-    with pytest.raises(DatasetError, match="no shards in split"):
+    with pytest.raises(DatasetError, match=r"no split 'holdout' \(splits: test, train, val\)"):
         resolve_shards(tiny_pairs, "holdout")
     with pytest.raises(ValueError, match="epoch_pairs"):
         make_loader(f"pipe:cat {urls[0]}", batch_size=2)
