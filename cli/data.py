@@ -146,7 +146,8 @@ def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame,
         if stage not in bars:
             for bar in bars.values():
                 bar.close()
-            bars[stage] = ProgressBar(f"shard: {stage}", "pair", enabled=not no_progress)
+            unit = "frame shard" if stage == "check" else "pair"  # check reads the frame shards, the rest pairs
+            bars[stage] = ProgressBar(f"shard: {stage}", unit, enabled=not no_progress)
         bars[stage](done, total)
 
     with on_ctrl_c(RESUMABLE.format("shards")):
