@@ -29,7 +29,7 @@ def format_table(rows, header) -> str:
 
     cells = [header] + [tuple(cell(v) for v in r) for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in cells)
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in cells)
 
 
 def segment_rows(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:

@@ -21,7 +21,7 @@ METRICS = {"frames": 4, "protocol": "all", "active_codes": 9, **scores(0.75),
 
 def test_a_table_pads_columns_and_writes_floats_to_three_decimals_and_none_as_a_dash():
     assert format_table([("a", 0.12345, None), ("bbbb", 3, 1.0)], ("x", "y", "z")).splitlines() == \
-        ["x     y      z    ", "a     0.123  -    ", "bbbb  3      1.000"]
+        ["x     y      z", "a     0.123  -", "bbbb  3      1.000"]  # no trailing spaces
     # a random baseline's score a hair below zero: 0.000, not -0.000
     assert format_table([("random", -0.0001, -0.0004999, -0.0005)], ("m", "a", "b", "c")).splitlines()[1].split() == \
         ["random", "0.000", "0.000", "-0.001"]
