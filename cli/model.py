@@ -75,8 +75,9 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
           persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
           resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
-    per step: step, loss, psnr, active_codes, pairs_per_s) and OUT/checkpoints/*.pt. Run it
-    under `torchrun --no-python` for DDP (gloo on CPU, nccl on GPU)."""
+    per step: step, loss, psnr, active_codes, score, pairs_per_s, data_s, and on a GPU
+    gpu_mem_mb) and OUT/checkpoints/*.pt. Run it under `torchrun --no-python` for DDP (gloo on
+    CPU, nccl on GPU)."""
     from nrc_model.train import RunExists
     from nrc_model.train import train as train_model
 
