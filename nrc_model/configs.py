@@ -56,7 +56,8 @@ class CodebookConfig:
     lam: float = 10.0
     """lambda: code i is on when s > i^2 / lambda (not given in the paper); in (0, inf)"""
     init_score: float = 10.0
-    """initial s: 10 codes on with lambda 10 (not given in the paper); in (-inf, inf)"""
+    """initial s: 9 codes on with lambda 10 (code i, counting from 1, is on when s > i^2 /
+    lambda: the 10th needs s > 10) (not given in the paper); in (-inf, inf)"""
     score_weight: float = 1e-5
     """weight of s in the loss (the paper adds s; its scale relative to the L2 loss is not
     given). The what-if's gradient on s is of the order of 3e-5 a step (measured on the tiny
