@@ -226,7 +226,7 @@ def codebook(no_progress, **values):
 @click.argument("run")
 @one_line_errors
 def curves(run):
-    """Plot RUN/metrics.jsonl (loss, PSNR, active codes over steps) into RUN/curves.png."""
+    """Plot RUN/metrics.jsonl (loss, PSNR, active codes and the score s over steps) into RUN/curves.png."""
     from nrc_model.eval.figures import curves as draw
 
     click.echo(f"wrote {draw(run)}")
