@@ -52,7 +52,8 @@ class CodebookConfig:
     learned_size: bool = True
     """learn the number of codes with the score s; False: a fixed codebook of fixed_codes"""
     fixed_codes: int = 25
-    """codes of a fixed codebook (the paper's ablation default); in [1, max_codes]"""
+    """codes of a fixed codebook (the paper's ablation default); at most max_codes where
+    learned_size is False (a learned codebook does not read it); in [1, inf)"""
     lam: float = 10.0
     """lambda: code i is on when s > i^2 / lambda (not given in the paper); in (0, inf)"""
     init_score: float = 10.0

@@ -144,3 +144,11 @@ def test_nan_in_a_config_file_is_refused_before_anything_runs(field, tmp_path):
     with pytest.raises(ValueError) as e:
         resolve_config({"out": str(tmp_path / "run")}, str(tmp_path / "c.json"))
     assert f"codebook.{field} must be a finite number" in str(e.value) or f"{field} must be positive" in str(e.value)
+
+
+def test_a_learned_codebook_smaller_than_the_fixed_codes_default_is_taken(tmp_path):
+    # a learned codebook does not read fixed_codes (25 by default): max_codes 16 was refused
+    cfg = resolve_config({"out": str(tmp_path), "model": {"codebook": {"max_codes": 16}}}, None)
+    assert cfg.model["codebook"]["max_codes"] == 16
+    with pytest.raises(ValueError, match=r"fixed_codes must be in 1..max_codes \(16\), got 25"):
+        resolve_config({"out": str(tmp_path), "model": {"codebook": {"max_codes": 16, "learned_size": False}}}, None)
