@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Iterable
 
@@ -10,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import sha256_file
+from nrc_data.run.fileio import parse_json, sha256_file
 
 from . import schemas
 
@@ -24,9 +23,9 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
     if not path.is_file():
         raise DatasetError(f"{path}: missing: {root} is not an nrc dataset (or its run has not finished)")
     try:
-        manifest = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+        manifest = parse_json(path.read_bytes(), f"{path}: not valid JSON")
+    except ValueError as e:  # however it fails to parse, one line naming the file
+        raise DatasetError(str(e)) from None
     schemas.validate(manifest, "manifest", where=str(path))
     if kind is not None and manifest["kind"] != kind:
         raise DatasetError(f"{path}: a {manifest['kind']} dataset, expected a {kind} dataset")

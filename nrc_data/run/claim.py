@@ -12,13 +12,12 @@ first: a rerun clears the folder it marked (``clear_marked_output``), and refuse
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 from typing import Callable
 
 from .errors import DatasetError
-from .fileio import write_json_atomic
+from .fileio import parse_json, read_json, write_json_atomic
 from .lock import LOCK_NAME
 
 
@@ -30,7 +29,7 @@ def claim_output(root: Path, record: Path, want: dict, started: Callable[[], boo
     ``started()``: whether output made under the present claim is finished (then another claim
     is refused with ``mismatch(have)``, else ``release()`` clears what the old claim left);
     ``foreign()``: what the directory holds that no claim covers (then refused), or None."""
-    have = json.loads(record.read_text()) if record.is_file() else None
+    have = read_json(record) if record.is_file() else None
     if have == want:
         return
     if have is None:
@@ -72,7 +71,7 @@ def dataset_kind(root: Path) -> str | None:
     if not manifest.is_file():
         return None
     try:
-        kind = json.loads(manifest.read_bytes()).get("kind")
+        kind = parse_json(manifest.read_bytes(), str(manifest)).get("kind")
     except (ValueError, AttributeError):
         return "a manifest.json that is not a dataset's"
     return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")

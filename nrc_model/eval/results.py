@@ -153,7 +153,7 @@ def _evaluated_on(result: dict) -> dict[str, str]:
         on["frame dataset"] = f"sha256 {identity['frames_sha256'][:12]}"
         if "split" in identity:
             on["split"] = ("every scene" if identity["split"] is None else
-                           f"{identity['split']!r} of pairs sha256 {(identity['split_from_sha256'] or '')[:12]}")
+                           f"{identity['split']!r} of pairs sha256 {(identity.get('split_from_sha256') or '')[:12]}")
     if "protocol" in result:
         on["protocol"] = result["protocol"]
     return on
