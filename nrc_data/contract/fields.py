@@ -12,6 +12,7 @@ extension (``src``, ``tgt_depth``).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 # The contract's version, of every record and manifest written (schemas/*.schema.json); readers
@@ -81,6 +82,17 @@ def frame_key(scene: int, video: int, t: int) -> str:
     """``s000000_v00_t0000``: scene in 6 digits, video in 2, t in at least 4 (``t12345`` past
     9999, from schema version 2)."""
     return f"s{scene:06d}_v{video:02d}_t{t:04d}"
+
+
+_FRAME_KEY = re.compile(r"s(\d{6})_v(\d{2})_t(\d{4,})")
+
+
+def parse_frame_key(key: str) -> tuple[int, int, int]:
+    """(scene, video, t) of a ``frame_key``; ValueError for a string that is not one."""
+    match = _FRAME_KEY.fullmatch(key)
+    if match is None:
+        raise ValueError(f"{key!r} is not a frame key (s000000_v00_t0000)")
+    return tuple(int(g) for g in match.groups())
 
 
 def pair_key(pair_id: int) -> str:

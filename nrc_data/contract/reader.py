@@ -16,7 +16,7 @@ import numpy as np
 from nrc_data.run.errors import DatasetError
 
 from .codecs import decode_png16, decode_rgb
-from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, RECORD, RGB, SIDES
+from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, RECORD, RGB, SIDES, parse_frame_key
 from .records import Frame
 
 
@@ -58,18 +58,22 @@ class FrameReader:
     def pair(self, row: dict, fields: Sequence[str] = tuple(FIELDS),
              depth_dtype=np.float64) -> tuple[Frame, Frame, dict]:
         """(source, target, pair record) of a pairs.parquet ``row``, as ``frame`` decodes a frame;
-        each side's record holds its ids (scene, video, t), ``K`` and ``cam2world``."""
+        each side's record holds its ids (scene, video, t: from its frame key, since a nearest
+        pair's source may come from another video than the record's, the target's), ``K`` and
+        ``cam2world``."""
         record = self._decoded(row, RECORD, "pair", json.loads)
         frames = []
         for side in SIDES:
             try:
-                side_record = {"scene": record["scene"], "video": record["video"], "t": record[f"{side}_t"],
-                               "K": record[f"K_{side}"], "cam2world": record[f"{side}_cam2world"],
-                               "depth_scale": DEPTH_SCALE}
                 key = record[f"{side}_key"]
+                scene, video, t = parse_frame_key(key)
+                side_record = {"scene": scene, "video": video, "t": t, "K": record[f"K_{side}"],
+                               "cam2world": record[f"{side}_cam2world"], "depth_scale": DEPTH_SCALE}
             except (KeyError, TypeError) as e:
                 raise DatasetError(f"{self.root / row['shard']}: pair {row['key']}: bad {RECORD} field "
                                    f"(no {e})") from None
+            except ValueError as e:
+                raise DatasetError(f"{self.root / row['shard']}: pair {row['key']}: bad {RECORD} field ({e})") from None
             columns = {name: FIELDS[name].in_pair(side) for name in fields}
             frames.append(self._frame(row, "pair", columns, side_record, key, DEPTH_SCALE, depth_dtype))
         return frames[0], frames[1], record

@@ -16,7 +16,6 @@ the pairs) or a frame dataset (every frame's camera, from its index; no pairs).
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import cv2
@@ -24,7 +23,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
-from nrc_data.contract.fields import RECORD
+from nrc_data.contract.fields import RECORD, parse_frame_key
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.run.errors import DatasetError
@@ -37,7 +36,6 @@ ARROW = 0.04  # a viewing direction's length, as a share of the centres' extent
 VIDEO_COLOURS = ((230, 25, 75), (0, 130, 200), (60, 180, 75), (245, 130, 48), (145, 30, 180), (70, 200, 200))
 PAIR_COLOUR = (190, 190, 190)
 VIEWS = (("plan", (0, 1)), ("side", (0, 2)))  # each view's (right, up) principal axes
-_FRAME_KEY = re.compile(r"^s\d+_v(\d+)_t\d+$")  # contract.fields.frame_key's: the video is the second number
 
 
 def principal_axes(centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -93,7 +91,7 @@ def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.nda
             pairs.append((record["src_key"], record["tgt_key"]))
     keys = sorted(cameras)
     position = {k: i for i, k in enumerate(keys)}
-    videos = np.array([int(_FRAME_KEY.match(k).group(1)) for k in keys])
+    videos = np.array([parse_frame_key(k)[1] for k in keys])
     return scene, keys, videos, np.stack([cameras[k] for k in keys]), [(position[a], position[b]) for a, b in pairs]
 
 

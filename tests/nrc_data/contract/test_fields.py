@@ -73,3 +73,15 @@ def test_shard_writes_each_sides_fields_under_their_pair_names(tiny_pairs):
         assert record["src_key"] == frame_key(record["scene"], record["video"], record["src_t"])
     columns = set(pq.read_schema(tiny_pairs / "pairs.parquet").names)
     assert {f"{name}_{end}" for name in (*PAIR_FIELDS, RECORD) for end in ("offset", "size")} <= columns
+
+
+def test_a_frame_key_parses_back_to_its_ids_past_t_9999_and_anything_else_is_refused():
+    import pytest
+
+    from nrc_data.contract.fields import frame_key, parse_frame_key
+
+    for ids in ((0, 0, 0), (123456, 7, 9999), (3, 12, 123456)):
+        assert parse_frame_key(frame_key(*ids)) == ids
+    for bad in ("s1_v0_t0", "s000000_v00_t0000x", "p000000001", ""):
+        with pytest.raises(ValueError, match="is not a frame key"):
+            parse_frame_key(bad)

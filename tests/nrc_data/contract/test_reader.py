@@ -114,3 +114,19 @@ def test_a_record_missing_what_the_reader_needs_is_named_not_a_traceback(tiny_da
         with pytest.raises(DatasetError, match=f"^{re.escape(str(tar))}: frame {row['key']}: bad json field .*depth_scale"):
             reader.frame(row)
         assert reader.frame(row, fields=("rgb",)).depth is None  # not asked for depth: its scale is not needed
+
+
+def test_each_side_of_a_pair_across_videos_holds_its_own_frames_ids(tiny_dataset, tmp_path):
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    shard(tiny_dataset, tmp_path / "p", ShardConfig(pairing="nearest", pairs_per_frame=3, split=(("train", 1.0),)))
+    frames = {r["key"]: r for r in pq.read_table(tiny_dataset / "frames.parquet").to_pylist()}
+    rows = pq.read_table(tmp_path / "p/pairs.parquet").to_pylist()
+    across = [r for r in rows if frames[r["src_key"]]["video"] != frames[r["tgt_key"]]["video"]]
+    assert across  # a nearest pairing pairs views of a scene's other videos
+    with FrameReader(tmp_path / "p") as reader:
+        for row in across[:5]:
+            src, tgt, _ = reader.pair(row, fields=("rgb",))
+            for side in (src, tgt):  # was: the source took the record's video, the target's
+                assert [side.record[k] for k in ("scene", "video", "t")] == \
+                    [frames[side.key][k] for k in ("scene", "video", "t")]
