@@ -105,17 +105,17 @@ def merge(sources, out):
               help="window: pairs of frames close in a video; nearest: every frame a target, its sources the "
                    "views of its scene nearest in viewing direction (unordered views, object captures)")
 @field_option(ShardConfig, "window", help="window pairing: frames per sliding window")
-@field_option(ShardConfig, "stride", help="window pairing: frames between window starts")
-@field_option(ShardConfig, "pairs_per_window", help="window pairing: (source, target) pairs drawn per window")
-@field_option(ShardConfig, "pairs_per_frame", help="nearest pairing: sources per target frame")
-@field_option(ShardConfig, "frame_step", help="keep every N-th frame of each video before pairs are drawn")
+@field_option(ShardConfig, "stride")
+@field_option(ShardConfig, "pairs_per_window")
+@field_option(ShardConfig, "pairs_per_frame")
+@field_option(ShardConfig, "frame_step")
 @click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
 @field_option(ShardConfig, "min_baseline", metavar="M",
               help="keep pairs whose camera centres are at least M apart (in the dataset's units: metres for "
                    "collected frames)")
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
 @field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
-@field_option(ShardConfig, "pairs_per_shard", help="pairs per output tar")
+@field_option(ShardConfig, "pairs_per_shard")
 @click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
 @field_option(ShardConfig, "seed", help="seed for pair drawing, splits and shuffling")
 @click.option("--no-progress", is_flag=True, help="no progress bar")

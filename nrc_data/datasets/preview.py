@@ -39,7 +39,7 @@ CHAR_W = 9  # px a character of the heading's font takes
 MAX_WIDTH = 2000  # px: a sheet of large frames (1920 x 1080 imports) is scaled down to it
 # Target points to mark, as shares of (W, H): no two on one line through the centre (a forward
 # move's epipolar lines all pass through it).
-MARKS = ((0.5, 0.5), (0.2, 0.3), (0.7, 0.2), (0.3, 0.8), (0.8, 0.65))
+MARKS = ((0.5, 0.5), (0.2, 0.3), (0.7, 0.2), (0.25, 0.75), (0.8, 0.65))
 MARK_COLOURS = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180))  # RGB, one a mark
 HEADING_WARP = "source | target | source warped into target by target depth"
 HEADING_EPIPOLAR = ("no depth: source with the epipolar lines of the target's marked points | target "

@@ -11,6 +11,7 @@ is one line (not one per sample).
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -171,13 +172,14 @@ def _shard_problems(root: str, kind: str, entry: dict, rows: list[dict] | None, 
     if rows is not None and [r["key"] for r in rows] != list(samples):
         problems.append(f"{path}: the index's rows for this shard do not list its samples in order")
     rows_by_key = {r["key"]: r for r in rows or []}
-    check = _check_frame_sample if kind == "frames" else _check_pair_sample
+    # a frame's instances are checked against the manifest's class table; a pair's records hold none of their own
+    check = functools.partial(_check_frame_sample, classes=classes) if kind == "frames" else _check_pair_sample
     with open(path, "rb") as f:
         for key, members in samples.items():
             where = f"{path}: sample {key}"
             row = rows_by_key.get(key)
             sample_problems = ((rows is not None and _check_row(where, members, row))
-                               or check(f, where, key, members, row, entry["path"], decode, classes))
+                               or check(f, where, key, members, row, entry["path"], decode))
             problems.extend(sample_problems)
             if len(problems) > 20:
                 problems.append(f"{path}: more problems not listed")
@@ -268,8 +270,8 @@ def _class_problems(where: str, instances: dict, classes: dict[str, str]) -> lis
     return []
 
 
-def _check_pair_sample(f, where: str, key: str, members: dict, row: dict | None, shard: str, decode: bool,
-                       classes: dict[str, str]) -> list[str]:
+def _check_pair_sample(f, where: str, key: str, members: dict, row: dict | None, shard: str,
+                       decode: bool) -> list[str]:
     """A pair sample's problems; ``row``: its index row (None: compared with no index)."""
     unknown = set(members) - PAIR_MEMBERS
     if unknown:

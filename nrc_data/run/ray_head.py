@@ -27,7 +27,7 @@ class HeadFailed(RuntimeError):
 
 
 GRACE_S = 2.0  # between SIGTERM and SIGKILL for what ray.shutdown left
-START_TIMEOUT_S = 180.0  # a head that has not said its address by then is given up
+HEAD_WAIT_S = 180.0  # how long a head that has failed, or been told to stop, gets to exit before SIGKILL
 
 
 @contextlib.contextmanager
@@ -40,7 +40,7 @@ def local_ray():
         try:
             address = head.stdout.readline().strip()  # the head's one line, or "" if it failed
             if not address:
-                head.wait(timeout=START_TIMEOUT_S)
+                head.wait(timeout=HEAD_WAIT_S)
                 log.seek(0)
                 lines = log.read().strip().splitlines() or [f"exit status {head.returncode}"]
                 raise HeadFailed(f"could not start a local Ray: {lines[-1]}")
@@ -54,7 +54,7 @@ def _stop(head: subprocess.Popen) -> None:
     until it has; SIGKILL its session if it hangs."""
     head.stdin.close()
     try:
-        head.wait(timeout=START_TIMEOUT_S)
+        head.wait(timeout=HEAD_WAIT_S)
     except subprocess.TimeoutExpired:
         os.killpg(head.pid, signal.SIGKILL)
         head.wait()

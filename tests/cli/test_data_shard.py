@@ -61,7 +61,8 @@ def test_interrupted_runs_resume_to_the_same_bytes(tiny_dataset, tiny_pairs, tmp
     (["--frame-step", 0], "--frame-step must be at least 1"),
     (["--window", 5, "--frame-step", 4], "the longest has 3 frames at --frame-step 4"),
     (["--min-baseline", -0.1], "--min-baseline must be at least 0"),
-    (["--min-baseline", 100, "--no-progress"], "loosen --max-angle, --min-baseline or --min-covisibility"),
+    (["--min-baseline", 100, "--no-progress"], "; loosen --min-baseline"),  # the one filter given
+    (["--min-baseline", 100, "--max-angle", 90, "--no-progress"], "; loosen --max-angle or --min-baseline"),
     # a setting the pairing does not read would be ignored
     (["--pairing", "nearest", "--window", 3], "--window applies to --pairing window only, not nearest"),
     (["--pairing", "nearest", "--stride", 2], "--stride applies to --pairing window only, not nearest"),

@@ -152,8 +152,9 @@ def load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report)
         counts["nearest"] = len(plan["src"])
     if len(plan["src"]) == 0:
         names = [f"`{name}`" for name in ("max_angle", "min_baseline", "min_covisibility")
-                 if name != "min_baseline" or cfg.min_baseline is not None]
-        raise ValueError(f"the filters leave no pairs ({_describe(counts)}); loosen {', '.join(names[:-1])} or {names[-1]}")
+                 if getattr(cfg, name) is not None]  # only the filters that were set
+        loosen = " or ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
+        raise ValueError(f"the filters leave no pairs ({_describe(counts)}); loosen {loosen}")
     table = order_pairs(plan, splits, cfg)
     table = table.replace_schema_metadata({"nrc_counts": json.dumps(counts)})
     with atomic_path(path) as tmp:

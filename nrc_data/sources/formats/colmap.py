@@ -297,7 +297,8 @@ def _float_token(token: str, where: str, what: str) -> float:
 
 
 def _add_camera(cameras: dict[int, Camera], camera: Camera, where: str) -> None:
-    intrinsics(camera, where)  # refuse bad params where they are written
+    if camera.model in MODEL_IDS:  # refuse bad params where they are written (another model's: where used)
+        intrinsics(camera, where)
     if camera.camera_id in cameras:
         raise IngestError(f"{where}: this camera id is defined twice")
     cameras[camera.camera_id] = camera
