@@ -126,3 +126,20 @@ def test_a_pair_manifests_config_records_its_pairing(tiny_pairs, edit, valid):
     del manifest["config"]["pairs_per_window" if "window" in manifest["config"] else "pairs_per_frame"]
     with pytest.raises(schemas.SchemaError):  # either pairing's own settings are required
         schemas.validate(manifest, "manifest")
+
+
+@pytest.mark.parametrize("text,reason", [
+    ("[" * 200000 + "]" * 200000, "nested too deeply"),  # a RecursionError traceback before
+    ('{"kind": ' + "1" * 5000 + "}", "Exceeds the limit"),  # Python's int digits limit, named no file before
+    ('{"kind": "frames"', "Expecting"),
+])
+def test_a_manifest_that_does_not_parse_is_one_line_naming_it(tmp_path, text, reason):
+    from nrc_data.contract.manifest import load_manifest
+    from nrc_data.run.errors import DatasetError
+
+    (tmp_path / "manifest.json").write_text(text)
+    with pytest.raises(DatasetError) as e:
+        load_manifest(tmp_path)
+    message = str(e.value)
+    assert message.startswith(f"{tmp_path / 'manifest.json'}: not valid JSON (") and reason in message
+    assert "\n" not in message

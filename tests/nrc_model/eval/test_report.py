@@ -2,6 +2,7 @@
 other checkpoints refused, unscored results shown so."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -131,3 +132,11 @@ def test_depth_order_classes_and_ablation_tables(tmp_path):
     rows = {v.name: {**row, "label": v.label} for v in reversed(VARIANTS)}  # the paper's order, whatever the file's
     lines = ablation_table({"rows": rows}).splitlines()
     assert [line.split("  ")[0] for line in lines[1:]] == [v.label for v in VARIANTS]
+
+
+def test_results_whose_identity_lacks_the_split_datasets_sha256_are_joined_not_traced_back():
+    from nrc_model.eval.results import joined_identity
+
+    identity = {"checkpoint_sha256": "a" * 64, "frames_sha256": "b" * 64, "split": "test"}  # no split_from_sha256
+    assert joined_identity({Path("seg/metrics.json"): {"identity": identity, "protocol": "paper"},
+                            Path("do.json"): {"identity": identity, "protocol": "paper"}}) == []
