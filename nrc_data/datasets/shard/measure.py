@@ -39,10 +39,8 @@ def measure_pairs(data_root: str, rows: list[dict], pairs: np.ndarray) -> np.nda
     out = np.zeros(len(pairs), np.float64)
     if len(pairs) == 0:
         return out
-    order = np.argsort(pairs[:, 1], kind="stable")
-    starts = np.flatnonzero(np.r_[True, pairs[order[1:], 1] != pairs[order[:-1], 1]])
     with FrameReader(Path(data_root)) as reader:
-        for members in np.split(order, starts[1:]):
+        for members in groups_of(pairs[:, 1]):
             tgt = rows[pairs[members[0], 1]]
             depth = reader.frame(tgt, fields=(DEPTH.name,)).depth
             points = target_points(depth, _intrinsics(tgt), _pose(tgt), covisibility_step(tgt["width"], tgt["height"]))
@@ -50,6 +48,16 @@ def measure_pairs(data_root: str, rows: list[dict], pairs: np.ndarray) -> np.nda
                 src = rows[pairs[p, 0]]
                 out[p] = visible_share(points, _intrinsics(src), _pose(src), (src["width"], src["height"]))
     return out
+
+
+def groups_of(keys: np.ndarray) -> list[np.ndarray]:
+    """The positions of (P,) ``keys`` grouped by value: groups in value order, positions in
+    order within each (none for no keys)."""
+    if len(keys) == 0:
+        return []
+    order = np.argsort(keys, kind="stable")
+    starts = np.flatnonzero(np.r_[True, keys[order[1:]] != keys[order[:-1]]])
+    return np.split(order, starts[1:])
 
 
 def _measure_job(data_root: str, cache: str, rows: list[dict], pairs: np.ndarray) -> int:
@@ -70,10 +78,8 @@ def measure(data_root: Path, out: Path, index: FrameIndex, plan: dict, run: Exec
     """Co-visibility of every candidate of ``plan``: a job per PAIRS_PER_JOB pairs of a scene,
     each cached once measured."""
     cache_dir = out / "parts" / "covisibility"
-    by_scene = np.argsort(plan["scene"], kind="stable")
-    scene_starts = np.flatnonzero(np.r_[True, plan["scene"][by_scene[1:]] != plan["scene"][by_scene[:-1]]])
     jobs = []  # (cache file, the plan's positions of its pairs)
-    for members in np.split(by_scene, scene_starts[1:]) if len(by_scene) else []:
+    for members in groups_of(plan["scene"]):
         scene = int(plan["scene"][members[0]])
         jobs += [(cache_dir / job_name(scene, k), members[at:at + PAIRS_PER_JOB])
                  for k, at in enumerate(range(0, len(members), PAIRS_PER_JOB))]

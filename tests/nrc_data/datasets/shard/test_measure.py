@@ -77,3 +77,13 @@ def test_the_pairs_do_not_depend_on_the_job_size(tiny_dataset, tiny_pairs, tmp_p
     caches = {name for name in made if "covisibility/" in name}
     assert len(caches) > 3 and {name for name in expected if "covisibility/" in name} < caches
     assert {k: v for k, v in made.items() if k not in caches} == {k: v for k, v in expected.items() if k not in caches}
+
+
+def test_groups_of_keys_keep_value_order_and_the_order_within_each():
+    import numpy as np
+
+    from nrc_data.datasets.shard.measure import groups_of
+
+    groups = groups_of(np.array([7, 3, 7, 3, 9, 7]))
+    assert [g.tolist() for g in groups] == [[1, 3], [0, 2, 5], [4]]
+    assert groups_of(np.array([], np.int64)) == []
