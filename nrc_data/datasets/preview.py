@@ -9,7 +9,6 @@ are scaled down so that the sheet is at most MAX_WIDTH px wide.
 
 from __future__ import annotations
 
-import textwrap
 from pathlib import Path
 
 import cv2
@@ -35,7 +34,6 @@ from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4
 LABEL_H = 14
-CHAR_W = 9  # px a character of the heading's font takes
 MAX_WIDTH = 2000  # px: a sheet of large frames (1920 x 1080 imports) is scaled down to it
 # Target points to mark, as shares of (W, H): no two on one line through the centre (a forward
 # move's epipolar lines all pass through it).
@@ -73,17 +71,23 @@ def _pair_rows(root: Path, split: str, n: int) -> list[dict]:
     return table.slice(0, n).to_pylist()
 
 
-def _label(image: np.ndarray, text: str) -> np.ndarray:
-    """``image`` under ``text``, its words wrapped onto as many lines as the image's width needs
-    (a small import's tiles are narrower than a pair's label)."""
+def wrapped(text: str, width: int, scale: float, gap: str = " ") -> list[str]:
+    """``text``'s parts (``gap`` apart) joined onto lines that fit ``width`` px in the sheets'
+    font at ``scale``, as OpenCV measures it (a part wider than the width alone on its line)."""
     lines: list[str] = []
-    for word in text.split("  "):  # the label's parts, two spaces apart
-        joined = f"{lines[-1]}  {word}" if lines else word
-        fits = cv2.getTextSize(joined, cv2.FONT_HERSHEY_PLAIN, 0.8, 1)[0][0] <= image.shape[1] - 4
-        if lines and fits:
+    for part in text.split(gap):
+        joined = f"{lines[-1]}{gap}{part}" if lines else part
+        if lines and cv2.getTextSize(joined, cv2.FONT_HERSHEY_PLAIN, scale, 1)[0][0] <= width - 4:
             lines[-1] = joined
         else:
-            lines.append(word)
+            lines.append(part)
+    return lines
+
+
+def _label(image: np.ndarray, text: str) -> np.ndarray:
+    """``image`` under ``text``, its parts (two spaces apart) wrapped onto as many lines as the
+    image's width needs (a small import's tiles are narrower than a pair's label)."""
+    lines = wrapped(text, image.shape[1], 0.8, gap="  ")
     bands = [np.full((LABEL_H, image.shape[1], 3), 255, np.uint8) for _ in lines]
     for band, line in zip(bands, lines):
         cv2.putText(band, line, (2, LABEL_H - 4), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
@@ -183,7 +187,7 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
 
 def text_band(text: str, width: int) -> np.ndarray:
     """(LABEL_H x lines + 2, width, 3) white band with ``text`` wrapped to ``width`` px."""
-    lines = textwrap.wrap(text, max(8, (width - 4) // CHAR_W))
+    lines = wrapped(text, width, 0.9)
     band = np.full((LABEL_H * len(lines) + 2, width, 3), 255, np.uint8)
     for i, line in enumerate(lines):  # 2 px above the first line: the font's capitals reach 11 px up
         cv2.putText(band, line, (2, LABEL_H * (i + 1) - 2), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)

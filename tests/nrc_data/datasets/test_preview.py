@@ -72,3 +72,17 @@ def test_a_pairs_label_wraps_onto_lines_where_its_tile_is_narrow():
     assert narrow.shape[0] == 10 + 3 * preview.LABEL_H  # the key; angle and baseline; co-visibility
     for band in np.split(narrow[:-10], 3):
         assert (band[:, -3:] == 255).all()  # no line runs past the tile's edge
+
+
+def test_a_heading_wraps_at_the_words_that_fit_its_width_as_opencv_measures_them():
+    from nrc_data.datasets import preview
+
+    text = preview.HEADING_EPIPOLAR
+    lines = preview.wrapped(text, 300, 0.9)
+    assert " ".join(lines) == text and len(lines) > 1
+    widths = [cv2.getTextSize(line, cv2.FONT_HERSHEY_PLAIN, 0.9, 1)[0][0] for line in lines]
+    assert max(widths) <= 296  # each fits: the band leaves 2 px either side
+    for line, after in zip(lines, lines[1:]):  # and none could have taken the next line's first word
+        longer = f"{line} {after.split(' ')[0]}"
+        assert cv2.getTextSize(longer, cv2.FONT_HERSHEY_PLAIN, 0.9, 1)[0][0] > 296
+    assert preview.text_band(text, 300).shape == (preview.LABEL_H * len(lines) + 2, 300, 3)
