@@ -38,8 +38,8 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
 HOLD_WITH_CHILD = ("import os, sys, time; from nrc_data.run.lock import output_lock\n"
                    "with output_lock(sys.argv[1], 'nrc-model train'):\n"
                    "    if os.fork() == 0:\n"  # as a DataLoader worker is forked: it outlives a killed parent a while
-                   "        print('child', flush=True); time.sleep(60); os._exit(0)\n"
-                   "    print('held', flush=True); time.sleep(60)\n")
+                   "        os.write(1, b'child\\n'); time.sleep(60); os._exit(0)\n"  # one write each: lines never mix
+                   "    os.write(1, b'held\\n'); time.sleep(60)\n")
 
 
 def test_a_killed_holder_leaves_no_lock_behind_in_the_children_it_forked(tmp_path):
