@@ -36,11 +36,11 @@ class EncoderConfig:
         return 8 * self.width
 
     def __post_init__(self):
-        if self.width < 1 or len(self.blocks) != 3 or min(self.blocks) < 1:
-            raise ValueError(f"encoder: need width >= 1 and three block counts >= 1, got {self.width}, {self.blocks}")
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
+        if len(self.blocks) != 3:
+            raise ValueError(f"encoder: need three block counts, got {self.blocks}")
         if self.input_norm not in INPUT_NORMS:
             raise ValueError(f"encoder: input_norm must be 'symmetric' or 'imagenet', got {self.input_norm!r}")
-        check_ranges(self)
 
 
 @dataclass
@@ -80,17 +80,11 @@ class CodebookConfig:
     (a step with a fine pass makes two); 0: never; in [0, inf)"""
 
     def __post_init__(self):
-        if self.max_codes < 2 or self.lam <= 0 or self.score_weight < 0:
-            raise ValueError("codebook: need max_codes >= 2, lam > 0, score_weight >= 0")
-        if self.score_lr is not None and not self.score_lr > 0:
-            raise ValueError(f"codebook: score_lr must be positive, got {self.score_lr}")
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.seed_from not in ("normal", "features"):
             raise ValueError(f"codebook: seed_from must be 'normal' or 'features', got {self.seed_from!r}")
-        if self.reseed_after < 0:
-            raise ValueError(f"codebook: reseed_after must be >= 0, got {self.reseed_after}")
-        if not self.learned_size and not 1 <= self.fixed_codes <= self.max_codes:
+        if not self.learned_size and not self.fixed_codes <= self.max_codes:
             raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
-        check_ranges(self)
 
 
 @dataclass
@@ -105,8 +99,6 @@ class VariationConfig:
     """channels of G's hidden layers; in [1, inf)"""
 
     def __post_init__(self):
-        if self.eps <= 0 or self.hidden < 1:
-            raise ValueError(f"variation: need eps > 0 and hidden >= 1, got {self.eps}, {self.hidden}")
         check_ranges(self)
 
 
@@ -124,8 +116,6 @@ class DecoderConfig:
     """condition on the viewing direction"""
 
     def __post_init__(self):
-        if self.hidden < 1 or self.blocks < 1 or self.frequencies < 0:
-            raise ValueError(f"decoder: need hidden >= 1, blocks >= 1, frequencies >= 0, got {self.hidden}, {self.blocks}, {self.frequencies}")
         check_ranges(self)
 
 
@@ -146,13 +136,9 @@ class RenderConfig:
     border features (pixelNeRF); "empty" makes them empty space (sigma 0)"""
 
     def __post_init__(self):
-        if not 0 <= self.near < self.far:
-            raise ValueError(f"render: need 0 <= near < far, got near {self.near}, far {self.far}")
-        if self.coarse < 1 or self.fine < 0:
-            raise ValueError(f"render: need coarse samples >= 1 and fine samples >= 0, got {self.coarse}, {self.fine}")
+        check_ranges(self)  # near in [0, far) and far past it, too
         if self.outside not in ("border", "empty"):
             raise ValueError(f"render: outside must be 'border' or 'empty', got {self.outside!r}")
-        check_ranges(self)
 
 
 @dataclass
@@ -240,7 +226,7 @@ class TrainConfig:
     rays: int = TINY_TRAIN["rays"]
     """target rays per pair; in [1, inf)"""
     lr: float = TINY_TRAIN["lr"]
-    """Adam learning rate (the paper: 1e-4); in (0, 3.4e38] (float32's largest, about)"""
+    """Adam learning rate (the paper: 1e-4); in (0, 3.4028234663852886e38] (float32's largest)"""
     device: str = "auto"
     """auto, cpu or cuda"""
     amp: bool = False
@@ -266,14 +252,7 @@ class TrainConfig:
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 
-    def __post_init__(self):
-        for name in ("steps", "batch_size", "rays", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ConfigError(name, f"must be at least 1, got {getattr(self, name)}")
-        if self.workers < 0:
-            raise ConfigError("workers", f"must be at least 0, got {self.workers}")
-        if self.freeze_encoder_steps < 0:
-            raise ConfigError("freeze_encoder_steps", f"must be at least 0, got {self.freeze_encoder_steps}")
+    def __post_init__(self):  # lr and seed first: their messages say why their bounds are where they are
         if self.init_sha256 is not None and not re.fullmatch(r"[0-9a-f]{64}", self.init_sha256):
             raise ConfigError("init_sha256", f"must be 64 lowercase hex digits, got {self.init_sha256!r}")
         if not 0 < self.lr <= FLOAT32_MAX:  # the weights are float32: a larger lr overflowed in Adam's step
@@ -283,7 +262,7 @@ class TrainConfig:
             raise ConfigError("seed", f"must be in 0..{MAX_SEED}, got {self.seed}")
         if self.device not in DEVICES:
             raise ConfigError("device", f"must be auto, cpu or cuda, got {self.device!r}")
-        check_ranges(self)
+        check_ranges(self)  # every other number: the range its docstring states
         model_config(self)  # the model overrides too: refused now, not after the data is loaded
 
 

@@ -160,9 +160,18 @@ def _bound(config, text: str) -> float:
 
 
 def check_ranges(config) -> None:
-    """ConfigError for the first number of ``config`` (a dataclass instance) that is not finite
-    or lies outside the range its docstring states; a config's ``__post_init__`` calls it."""
-    for f in dataclasses.fields(config):
-        problem = range_problem(config, f.name)
+    """ConfigError for the first number of ``config`` (a dataclass instance) that is not finite,
+    then for the first that lies outside the range its docstring states (a range bounded by
+    another field, near's far, is judged once that field is finite); a config's
+    ``__post_init__`` calls it."""
+    names = [f.name for f in dataclasses.fields(config)]
+    for name in sorted(names, key=lambda name: _finite(getattr(config, name))):  # the non-finite first
+        problem = range_problem(config, name)
         if problem:
-            raise ConfigError(f.name, problem)
+            raise ConfigError(name, problem)
+
+
+def _finite(value) -> bool:
+    """False for a number (or a tuple holding one) that is NaN or infinite; True otherwise."""
+    values = value if isinstance(value, tuple) else (value,)
+    return all(not isinstance(v, float) or math.isfinite(v) for v in values)

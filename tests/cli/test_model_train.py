@@ -42,7 +42,8 @@ def test_cli_trains_and_refuses_bad_input(tiny_pairs, tmp_path):
         args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "x", "--workers", 0, "--no-progress", *extra]
         result = run_cli(*args)
         assert result.exit_code == 2 and message in result.output, (extra, result.output)
-    for extra, message in [(["--samples", 0], "coarse samples >= 1"), (["--fine-samples", -1], "fine samples >= 0"),
+    for extra, message in [(["--samples", 0], "render.coarse must be at least 1, got 0"),
+                           (["--fine-samples", -1], "render.fine must be at least 0, got -1"),
                            (["--workers", -1], "--workers")]:
         result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "z", "--no-progress", *extra)
         assert result.exit_code == 2 and message in result.output, (extra, result.output)

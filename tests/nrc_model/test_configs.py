@@ -57,7 +57,7 @@ def test_settings_out_of_range_are_config_errors_naming_their_field(values, fiel
 
 
 def test_model_overrides_are_checked_with_the_train_config():
-    with pytest.raises(ValueError, match="coarse samples >= 1"):
+    with pytest.raises(ValueError, match="^model config: render.coarse must be at least 1, got 0$"):
         TrainConfig(model={"render": {"coarse": 0}})
     with pytest.raises(ValueError, match="model config: encoder.width must be int, got '8'"):
         TrainConfig(model={"encoder": {"width": "8"}})  # was a TypeError's traceback
