@@ -38,9 +38,9 @@ class EncoderConfig:
     def __post_init__(self):
         check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if len(self.blocks) != 3:
-            raise ValueError(f"encoder: need three block counts, got {self.blocks}")
+            raise ConfigError("blocks", f"must be three block counts, got {self.blocks}")
         if self.input_norm not in INPUT_NORMS:
-            raise ValueError(f"encoder: input_norm must be 'symmetric' or 'imagenet', got {self.input_norm!r}")
+            raise ConfigError("input_norm", f"must be 'symmetric' or 'imagenet', got {self.input_norm!r}")
 
 
 @dataclass
@@ -82,9 +82,9 @@ class CodebookConfig:
     def __post_init__(self):
         check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.seed_from not in ("normal", "features"):
-            raise ValueError(f"codebook: seed_from must be 'normal' or 'features', got {self.seed_from!r}")
+            raise ConfigError("seed_from", f"must be 'normal' or 'features', got {self.seed_from!r}")
         if not self.learned_size and not self.fixed_codes <= self.max_codes:
-            raise ValueError(f"codebook: fixed_codes must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
+            raise ConfigError("fixed_codes", f"must be in 1..max_codes ({self.max_codes}), got {self.fixed_codes}")
 
 
 @dataclass
@@ -138,7 +138,7 @@ class RenderConfig:
     def __post_init__(self):
         check_ranges(self)  # near in [0, far) and far past it, too
         if self.outside not in ("border", "empty"):
-            raise ValueError(f"render: outside must be 'border' or 'empty', got {self.outside!r}")
+            raise ConfigError("outside", f"must be 'border' or 'empty', got {self.outside!r}")
 
 
 @dataclass
@@ -309,6 +309,8 @@ def _check_file_values(values: dict, path: str) -> None:
         from_dict(TrainConfig, values, path)
     except ConfigError as e:
         raise ValueError(f"{path}: {e.field}{'' if e.message[:1] in ':,' else ' '}{e.message}") from None
+    except ValueError as e:  # a model section's ("model config: codebook.lam ..."): the file named too
+        raise ValueError(str(e) if str(e).startswith(f"{path}:") else f"{path}: {e}") from None
 
 
 def read_config_file(path: str) -> dict:

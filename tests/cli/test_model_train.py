@@ -292,6 +292,7 @@ def test_a_config_files_values_are_checked_and_named_with_the_file_even_where_op
         ({"steps": float("nan")}, ["--steps", 1], "steps must be int, got nan"),  # --steps would have hidden it
         ({"checkpoint_every": 0}, [], "checkpoint_every must be at least 1, got 0"),  # not "--checkpoint-every"
         ({"lr": -1.0}, ["--lr", 0.1], "lr must be a positive finite number"),
+        ({"model": {"codebook": {"seed_from": "x"}}}, [], "model config: codebook.seed_from must be 'normal' or"),
     ]:
         config.write_text(json.dumps(values))
         result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "run", "--config", config, *option,

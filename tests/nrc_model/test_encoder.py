@@ -32,5 +32,7 @@ def test_input_norm_is_a_model_setting_symmetric_by_default_and_checked():
     assert EncoderConfig().input_norm == "symmetric"
     assert ModelConfig.from_dict({"encoder": {"width": 8}}).encoder.input_norm == "symmetric"  # an older checkpoint's
     assert "mean" not in SpatialEncoder(EncoderConfig(width=8, blocks=(1, 1, 1))).state_dict()  # the config holds it
-    with pytest.raises(ValueError, match="input_norm must be 'symmetric' or 'imagenet', got 'zscore'"):
+    with pytest.raises(ValueError, match="^`input_norm` must be 'symmetric' or 'imagenet', got 'zscore'$"):
         EncoderConfig(input_norm="zscore")
+    with pytest.raises(ValueError, match="^model config: encoder.input_norm must be 'symmetric' or 'imagenet'"):
+        ModelConfig.from_dict({"encoder": {"input_norm": "zscore"}})  # a section's setting, named with its path
