@@ -11,6 +11,7 @@ by hand, OpenCV's ``projectPoints`` for distortion.
 
 from __future__ import annotations
 
+import json
 import os
 import struct
 from dataclasses import dataclass, field
@@ -266,6 +267,33 @@ def write_idr(root: Path, K_idr: list[np.ndarray], cam2worlds: list[np.ndarray],
     root.mkdir(parents=True, exist_ok=True)
     np.savez(root / name, **arrays)
     return arrays
+
+
+# --- transforms.json and RGB-D folders -------------------------------------------------------
+
+GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera axes (x right, y up, z back) from OpenCV's
+
+
+def write_transforms_json(root: Path, cam2worlds: list[np.ndarray], K: np.ndarray, size: tuple[int, int],
+                          names: list[str]) -> Path:
+    """transforms.json listing frame i as ``images/<names[i]>`` with OpenGL camera-to-world
+    ``cam2worlds[i] @ diag(1, -1, -1, 1)`` and the global pinhole ``K`` (contract pixels)."""
+    frames = []
+    for i, (name, pose) in enumerate(zip(names, cam2worlds)):
+        write_image(root / "images" / name, *size, seed=i)
+        frames.append({"file_path": f"images/{name}", "transform_matrix": (pose @ GL_FROM_CV).tolist()})
+    doc = {"fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "w": size[0], "h": size[1],
+           "frames": frames}
+    (root / "transforms.json").write_text(json.dumps(doc))
+    return root / "transforms.json"
+
+
+def write_rgbd_folder(root: Path, cam2worlds: list[np.ndarray], size: tuple[int, int], stems: list[str]) -> None:
+    """A 7-Scenes style folder: frame i as ``<stems[i]>.color.png`` and ``<stems[i]>.pose.txt``
+    (4x4 OpenCV camera-to-world, full precision); no depth."""
+    for i, (stem, pose) in enumerate(zip(stems, cam2worlds)):
+        write_image(root / f"{stem}.color.png", *size, seed=i)
+        np.savetxt(root / f"{stem}.pose.txt", pose, fmt="%.17g")
 
 
 # --- ScanNet --------------------------------------------------------------------------------

@@ -3,7 +3,9 @@
 The plan reads the camera files of every video of every scene under the root (no image yet),
 so that what would fail late fails first, before anything is written: every missing file is
 counted and the first few named (an error unless `skip_missing`), the images must be of one
-size (unless `resize`), labels name their classes. Then one job per scene (on any executor,
+size (unless `resize`), labels name their classes; each video's frames are put in natural
+order of their files' names (``order``: 2.png before 10.png, the time order of a video's
+numbered frames, which window pairing follows). Then one job per scene (on any executor,
 resumable through the collection driver) decodes its frames whole (``pixels``), writes its
 shard and keeps in its part where the scene came from and what was dropped or repaired; the
 import's report merges the scenes'.
@@ -33,6 +35,7 @@ from nrc_data.sources.imports import (
 )
 
 from .discover import find_scenes
+from .order import in_video_order
 from .pixels import read_view
 from .views import CameraView, VideoListing
 
@@ -114,8 +117,8 @@ def _scene_plan(scene, videos: list[tuple[str, VideoListing]], class_ids: dict[s
     if not any(listing.views for _, listing in videos):
         raise IngestError(f"{scene.path}: no frame to import in scene {scene.name} (every frame lacks a file or "
                           "a valid pose)")
-    plans = [VideoPlan(name, listing.views, _instances(listing, class_ids)) for name, listing in videos
-             if listing.views]
+    plans = [VideoPlan(name, in_video_order(listing.views), _instances(listing, class_ids))
+             for name, listing in videos if listing.views]
     return ScenePlan(scene.name, plans, _to_source(scene, videos, options.scale).tolist(), report)
 
 

@@ -82,12 +82,12 @@ class CameraView:
 
 @dataclass
 class VideoListing:
-    """One video's frames as its camera files list them: the views in video order; the frames
-    lacking a file (``missing``: one line each, naming it) or that the format itself skips
-    (``lost``: ScanNet's lost poses), left out of ``views``; ``classes`` (instance id -> class
-    name) where its frames have labels; ``to_source`` (4, 4), where the views' world is not the
-    source's, maps the views' world points to the source's (IDR's normalisation); ``notes``:
-    transforms applied, to say."""
+    """One video's frames as its camera files list them: the views (the plan puts them in
+    natural order of their names: ``order``); the frames lacking a file (``missing``: one line
+    each, naming it) or that the format itself skips (``lost``: ScanNet's lost poses), left out
+    of ``views``; ``classes`` (instance id -> class name) where its frames have labels;
+    ``to_source`` (4, 4), where the views' world is not the source's, maps the views' world
+    points to the source's (IDR's normalisation); ``notes``: transforms applied, to say."""
 
     views: list[CameraView]
     missing: list[str] = field(default_factory=list)
