@@ -27,7 +27,7 @@ from nrc_data.sources.collect import CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
 from nrc_data.sources.formats import FORMATS
 from nrc_data.sources.formats import ingest as import_source
-from nrc_data.sources.imports import IngestOptions, parse_size, parse_values
+from nrc_data.sources.imports import FRAME_ORDERS, IngestOptions, parse_size, parse_values
 
 RESUMABLE = "finished {} are kept, run the same command to resume"  # what Ctrl-C leaves
 
@@ -272,6 +272,10 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @field_option(IngestOptions, "colmap_model", metavar="N", help="colmap: read sparse/N (default: sparse/0, else sparse/)")
 @field_option(IngestOptions, "image_dir", metavar="DIR", help="colmap, llff: the images' folder in each capture "
               "(llff: images_4 for the 4x downscaled ones; default: images)")
+@field_option(IngestOptions, "frame_order", type=click.Choice(FRAME_ORDERS),
+              help="idr, llff: the order the cameras follow where the images' names are not zero-padded: natural "
+              "(2.png before 10.png) or sorted (10.png before 2.png, as the formats' own tools list them); "
+              "unset, such a capture is refused")
 @field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
 @field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
 @field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
@@ -281,7 +285,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @one_line_errors
 @executor_options(gpus=True)
 def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_invalid, scale, intrinsics, fx, fy, cx, cy,
-           colmap_model, image_dir, videos_per_scene, actions, resolution, fov, seed, no_progress, executor):
+           colmap_model, image_dir, frame_order, videos_per_scene, actions, resolution, fov, seed, no_progress,
+           executor):
     """Import the captures under SRC as a frame dataset: SRC is one capture (one scene), a
     folder of captures (SRC/<scene>/: a scene each) or of scene folders of captures
     (SRC/<scene>/<sequence>/: a video each), in sorted name order. Writes
@@ -292,8 +297,8 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
     options = IngestOptions(resize=parse_size(resize), skip_missing=skip_missing, skip_bad=skip_bad,
                             depth_scale=depth_scale, depth_invalid=parse_values(depth_invalid), scale=scale,
                             intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
-                            image_dir=image_dir, videos_per_scene=videos_per_scene, actions=actions,
-                            resolution=resolution, fov=fov, seed=seed)
+                            image_dir=image_dir, frame_order=frame_order, videos_per_scene=videos_per_scene,
+                            actions=actions, resolution=resolution, fov=fov, seed=seed)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     for line in report.lines() if report else []:

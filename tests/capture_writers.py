@@ -229,7 +229,7 @@ def llff_matrix(cam2world: np.ndarray, hwf) -> np.ndarray:
 def write_llff(root: Path, cam2worlds: list[np.ndarray], hwf, bounds, names: list[str],
                folders: dict[str, tuple[int, int]]) -> None:
     """poses_bounds.npy (N x 17: 3x5 row-major then near, far) and, per folder name, the
-    images ``names`` (matched to the rows in sorted order) at that (width, height)."""
+    images ``names`` (row i's image is names[i]) at that (width, height)."""
     rows = [np.concatenate([llff_matrix(p, hwf).ravel(), b]) for p, b in zip(cam2worlds, bounds)]
     root.mkdir(parents=True, exist_ok=True)
     np.save(root / "poses_bounds.npy", np.stack(rows))
@@ -250,10 +250,12 @@ def scale_matrix(centre, radius: float) -> np.ndarray:
 
 def write_idr(root: Path, K_idr: list[np.ndarray], cam2worlds: list[np.ndarray], scale_mat: np.ndarray,
               size: tuple[int, int], image_dir: str = "image", masks: bool = True,
-              projective_scale: float = 1.0, name: str = "cameras_sphere.npz") -> dict[str, np.ndarray]:
+              projective_scale: float = 1.0, name: str = "cameras_sphere.npz",
+              names: list[str] | None = None) -> dict[str, np.ndarray]:
     """cameras_sphere.npz with world_mat_i = s * K_idr @ [R | t] padded to 4x4 (world-to-
-    image of the source world, IDR's pixel centres at integers) and scale_mat_i; images
-    ``000000.png``..; masks if asked. Returns the arrays written."""
+    image of the source world, IDR's pixel centres at integers) and scale_mat_i; camera i's
+    image ``names[i]`` (default DTU's ``000000.png``..) and, if asked, its mask (the same name,
+    default ``000.png``..). Returns the arrays written."""
     arrays = {}
     for i, (K, pose) in enumerate(zip(K_idr, cam2worlds)):
         R, t = world_to_camera(pose)
@@ -261,9 +263,9 @@ def write_idr(root: Path, K_idr: list[np.ndarray], cam2worlds: list[np.ndarray],
         P[:3, :4] = projective_scale * np.asarray(K) @ np.hstack([R, t[:, None]])
         arrays[f"world_mat_{i}"] = P
         arrays[f"scale_mat_{i}"] = scale_mat
-        write_image(root / image_dir / f"{i:06d}.png", *size, seed=i)
+        write_image(root / image_dir / (names[i] if names else f"{i:06d}.png"), *size, seed=i)
         if masks:
-            write_image(root / "mask" / f"{i:03d}.png", *size, seed=i, channels=1)
+            write_image(root / "mask" / (names[i] if names else f"{i:03d}.png"), *size, seed=i, channels=1)
     root.mkdir(parents=True, exist_ok=True)
     np.savez(root / name, **arrays)
     return arrays

@@ -41,6 +41,8 @@ SOURCE_JPEG_QUALITY = 95
 
 FIRST_FEW = 3  # frames a report names of each kind it skipped
 
+FRAME_ORDERS = ("natural", "sorted")  # `frame_order`'s values (see formats/order.py)
+
 
 @dataclass
 class Skips:
@@ -209,6 +211,10 @@ class IngestOptions:
     """colmap: read sparse/N; None: sparse/0, else sparse/"""
     image_dir: str | None = None
     """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
+    frame_order: str | None = None
+    """idr, llff (cameras matched to the image files by position): the order the cameras follow,
+    natural (by the numbers in the names: 2.png before 10.png) or sorted (by name as text: 10.png
+    before 2.png); None: refused where the two orders differ (names not zero-padded)"""
     videos_per_scene: int = CollectConfig.videos_per_scene
     """ai2thor: videos per scene (as collect's)"""
     actions: int = CollectConfig.actions
@@ -230,6 +236,8 @@ class IngestOptions:
                                                f"got {list(self.depth_invalid)}")
         if self.colmap_model is not None and self.colmap_model < 0:
             raise ConfigError("colmap_model", f"must be at least 0, got {self.colmap_model}")
+        if self.frame_order not in (None, *FRAME_ORDERS):
+            raise ConfigError("frame_order", f"must be {' or '.join(FRAME_ORDERS)}, got {self.frame_order!r}")
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:

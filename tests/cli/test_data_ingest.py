@@ -1,6 +1,6 @@
 """nrc-data ingest as a user runs it: transforms.json and RGB-D folder imports (round trips,
-conversions with known answers, bad input named by file and frame in one line), and ai2thor
-without AI2-THOR."""
+conversions with known answers, bad input named by file and frame in one line), IDR and LLFF
+captures of unpadded names (--frame-order), and ai2thor without AI2-THOR."""
 
 import json
 import math
@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import capture_writers as fixtures
 from capture_writers import truncated
 from click.testing import CliRunner
 from conftest import tree_bytes
@@ -523,10 +524,59 @@ def test_per_frame_intrinsics_and_labels_with_the_scenes_classes(tiny_dataset, t
     assert "its frames have their own intrinsics files; leave out --intrinsics" in line
 
 
-def test_an_option_of_another_format_is_refused(tiny_dataset, tmp_path):
+@pytest.mark.parametrize("option, formats", [(("--colmap-model", 1), "colmap"),
+                                             (("--frame-order", "natural"), "llff or idr")])
+def test_an_option_of_another_format_is_refused(tiny_dataset, tmp_path, option, formats):
     src, _ = rgbd_folder(tiny_dataset, tmp_path / "seq")
-    line = one_line(ingest_rgbd(src, tmp_path / "d", "--colmap-model", 1))
-    assert line.endswith("--colmap-model applies to --format colmap only, not rgbd-folder")
+    line = one_line(ingest_rgbd(src, tmp_path / "d", *option))
+    assert line.endswith(f"{option[0]} applies to --format {formats} only, not rgbd-folder")
+
+
+def matched_by_position(fmt, root, names):
+    """An idr or llff capture of small images named ``names``, camera i's image names[i]."""
+    poses = fixtures.orbit_poses(len(names), centre=(0.3, -0.2, 1.1), radius=3.0, seed=5)
+    if fmt == "idr":
+        K = np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
+        fixtures.write_idr(root, [K] * len(names), poses, fixtures.scale_matrix((0.3, -0.2, 1.1), 0.8), (32, 24),
+                           names=names)
+    else:
+        fixtures.write_llff(root, poses, (24, 32, 29.0), [(1.0, 9.0)] * len(names), names, {"images": (32, 24)})
+    return root
+
+
+@pytest.mark.parametrize("fmt, folder, matched, tools", [
+    ("idr", "image", "cameras_sphere.npz's world_mat_i are matched", "IDR's and NeuS's loaders"),
+    ("llff", "images", "poses_bounds.npy's rows are matched", "LLFF's imgs2poses.py and NeRF's load_llff.py")],
+    ids=["idr", "llff"])
+def test_unpadded_names_matched_to_cameras_by_position_are_refused_without_frame_order(tmp_path, fmt, folder,
+                                                                                        matched, tools):
+    """DTU's scan24 renamed 0.png ... 48.png: cameras went to images in sorted order (10.png
+    got world_mat_2), and verify --decode passed."""
+    src = matched_by_position(fmt, tmp_path / "scan24", [f"{i}.png" for i in range(12)])
+    line = one_line(run("ingest", src, "--format", fmt, "--out", tmp_path / "d"))
+    assert line.endswith(f"{src}: {folder}/10.png comes before {folder}/2.png in sorted order but after it in natural "
+                         f"order, and {matched} to the images by position; pass --frame-order natural (cameras "
+                         "numbered by the number in the name, as the README recommends) or --frame-order sorted "
+                         f"(as {tools} list them)")
+    assert not (tmp_path / "d").exists()
+    assert run("ingest", src, "--format", fmt, "--out", tmp_path / "d", "--frame-order", "natural").exit_code == 0
+
+
+def test_frame_order_is_recorded_where_given_and_resumes_only_the_same(tmp_path):
+    src = matched_by_position("idr", tmp_path / "scan", [f"{i:06d}.png" for i in range(12)])  # both orders agree
+
+    def generator(out):
+        return json.loads((out / "manifest.json").read_text())["generator"]
+
+    assert run("ingest", src, "--format", "idr", "--out", tmp_path / "a").exit_code == 0
+    assert "frame_order" not in generator(tmp_path / "a")  # a default run's manifest is what it was
+    assert run("ingest", src, "--format", "idr", "--out", tmp_path / "b", "--frame-order", "natural").exit_code == 0
+    assert generator(tmp_path / "b")["frame_order"] == "natural"
+    frames = {name: data for name, data in tree_bytes(tmp_path / "a").items() if name.startswith("frames")}
+    assert frames and frames == {n: d for n, d in tree_bytes(tmp_path / "b").items() if n.startswith("frames")}
+    assert run("ingest", src, "--format", "idr", "--out", tmp_path / "b", "--frame-order", "natural").exit_code == 0
+    line = one_line(run("ingest", src, "--format", "idr", "--out", tmp_path / "b", "--frame-order", "sorted"))
+    assert "made with other arguments (differs in frame_order)" in line
 
 
 def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tiny_dataset, tmp_path):

@@ -25,9 +25,12 @@ Transforms applied, and none other:
 Refused: non-finite values, a non-invertible P (condition number of its left 3x3 above
 1e12), a mirrored camera (one focal length negative, or the unit sphere's centre behind the
 camera, which is what a mirrored P decomposes into), a missing key, counts of cameras and
-images that differ. Images (and masks) are matched to indices in sorted order of IDR's glob
-(png, jpg, JPEG, JPG). A mask's foreground (values above 127) becomes instance 1, of class
-"Foreground".
+images that differ. Images (and masks) are matched to indices by position among IDR's glob
+(png, jpg, JPEG, JPG), in the order ``frame_order`` names: natural (world_mat_i for the i-th
+image by the number in its name: DTU's ``000000.png``, or ``0.png`` renamed from it) or sorted
+(as IDR's and NeuS's loaders list them); without it, refused where the two orders differ
+(names not zero-padded; see ``order``). A mask's foreground (values above 127) becomes
+instance 1, of class "Foreground".
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ import numpy as np
 from nrc_data.sources.imports import IngestError, IngestOptions
 
 from .checks import finite, image_size, pinhole, pose_from_rt
+from .order import in_camera_order
 from .views import CameraView, VideoListing
 
 CAPTURE = "an IDR/NeuS capture (cameras_sphere.npz and image/)"
-OPTIONS = ()
+OPTIONS = ("frame_order",)
+TOOLS = "IDR's and NeuS's loaders"  # that list the images in sorted order
 FOREGROUND = "Foreground"  # the class of a mask's instance 1
 
 SKEW_TOL_PX = 0.01
@@ -68,7 +73,7 @@ def videos_of(path: Path) -> list[Path] | None:
 
 
 def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
-    capture = read_idr(path)
+    capture = read_idr(path, order=options.frame_order)
     scale_mat = capture.scale_mats[0]
     if np.abs(capture.scale_mats - scale_mat).max() > 1e-9 * max(1.0, np.abs(scale_mat).max()):
         i = int(np.argmax(np.abs(capture.scale_mats - scale_mat).reshape(len(capture.views), -1).max(axis=1)))
@@ -80,9 +85,10 @@ def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
                                "manifest's sources.<scene>.to_source (its scale_mat) maps it back"])
 
 
-def read_idr(root: Path, cameras: str | None = None) -> IDRCapture:
+def read_idr(root: Path, cameras: str | None = None, order: str | None = None) -> IDRCapture:
     """Read the IDR/NeuS capture at ``root``; ``cameras`` names the npz (default:
-    cameras_sphere.npz, else cameras.npz)."""
+    cameras_sphere.npz, else cameras.npz), ``order`` the order its cameras follow ("natural",
+    "sorted"; None: the two must be the same)."""
     root = Path(root)
     path = _locate(root, cameras)
     image_dir = _image_dir(root)
@@ -96,6 +102,9 @@ def read_idr(root: Path, cameras: str | None = None) -> IDRCapture:
     count = len([k for k in arrays if re.fullmatch(r"world_mat_\d+", k)])
     if count != len(images):
         raise IngestError(f"{path}: {count} world_mat entries but {len(images)} images in {image_dir}")
+    images = in_camera_order(images, root, order, f"{path.name}'s world_mat_i are matched to the images", TOOLS)
+    if masks is not None:
+        masks = in_camera_order(masks, root, order, "the masks are matched to the images", TOOLS)
     views, scale_mats = [], []
     for i, image in enumerate(images):
         where = f"{path} camera {i} ({image.name})"
@@ -125,7 +134,8 @@ def _image_dir(root: Path) -> Path:
 
 
 def _list(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix in IMAGE_SUFFIXES and p.is_file())
+    """The files IDR's glob takes, in no order."""
+    return [p for p in folder.iterdir() if p.suffix in IMAGE_SUFFIXES and p.is_file()]
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:

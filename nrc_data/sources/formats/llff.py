@@ -24,8 +24,11 @@ spherify: the world stays LLFF's, i.e. COLMAP's):
 - a rotation off orthonormal by at most 1e-2 is repaired to the nearest rotation (SVD, and
   counted); beyond that the row is refused.
 
-Images are matched to rows in sorted file-name order, of the files LLFF itself takes
-(names ending in ``JPG``, ``jpg`` or ``png``).
+Images are matched to rows by position among the files LLFF itself takes (names ending in
+``JPG``, ``jpg`` or ``png``), in the order ``frame_order`` names: natural (row i for the i-th
+image by the number in its name) or sorted (as LLFF's ``imgs2poses.py``, which sorts COLMAP's
+image names, and NeRF's ``load_llff.py`` list them); without it, refused where the two orders
+differ (names not zero-padded; see ``order``).
 """
 
 from __future__ import annotations
@@ -38,10 +41,12 @@ import numpy as np
 from nrc_data.sources.imports import IngestError, IngestOptions
 
 from .checks import MAX_COORDINATE, finite, image_size, number, pinhole, pose_from_rt, positive_int
+from .order import in_camera_order
 from .views import CameraView, VideoListing
 
 CAPTURE = "an LLFF capture (poses_bounds.npy and images/)"
-OPTIONS = ("image_dir",)
+OPTIONS = ("image_dir", "frame_order")
+TOOLS = "LLFF's imgs2poses.py and NeRF's load_llff.py"  # that list the images in sorted order
 
 # LLFF's own filter (load_llff.py: f.endswith('JPG') or f.endswith('jpg') or f.endswith('png')).
 IMAGE_SUFFIXES = ("JPG", "jpg", "png")
@@ -61,17 +66,19 @@ def videos_of(path: Path) -> list[Path] | None:
 
 
 def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
-    return VideoListing(read_llff(path, options.image_dir or "images").views)
+    return VideoListing(read_llff(path, options.image_dir or "images", options.frame_order).views)
 
 
-def read_llff(root: Path, images: str = "images") -> LLFFCapture:
-    """Read ``root/poses_bounds.npy`` with the images in ``root/<images>`` (e.g. "images_4")."""
+def read_llff(root: Path, images: str = "images", order: str | None = None) -> LLFFCapture:
+    """Read ``root/poses_bounds.npy`` with the images in ``root/<images>`` (e.g. "images_4"),
+    ``order`` the order its rows follow ("natural", "sorted"; None: the two must be the same)."""
     root = Path(root)
     path = root / "poses_bounds.npy"
     table = load_poses_bounds(path)
     files = list_images(root / images)
     if len(files) != len(table):
         raise IngestError(f"{path}: {len(table)} poses but {len(files)} images in {root / images}")
+    files = in_camera_order(files, root, order, f"{path.name}'s rows are matched to the images", TOOLS)
     views = [_view(row, file, f"{path} row {i} ({file.name})") for i, (row, file) in enumerate(zip(table, files))]
     return LLFFCapture(views, table[:, 15:17].copy(), table[:, [4, 9, 14]].copy())
 

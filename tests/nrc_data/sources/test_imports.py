@@ -1,9 +1,11 @@
 """What every importer shares (sources/imports.py): frames resized with their intrinsics, the
-scenes' reports merged."""
+scenes' reports merged, the options' own checks."""
 
 import numpy as np
+import pytest
 
-from nrc_data.sources.imports import SourceFrame, resize_frame
+from nrc_data.run.errors import ConfigError
+from nrc_data.sources.imports import IngestOptions, SourceFrame, resize_frame
 
 
 def test_resize_scales_intrinsics_per_axis_and_keeps_depth_values():
@@ -34,3 +36,9 @@ def test_scene_reports_merge_in_scene_order_and_survive_their_part():
                                 "depth_out_of_range": 0}
     assert merged.lines()[0] == "skipped 5 frame(s) missing a file, first: a 0; a 1; b 0"
     assert merged.lines()[-1] == "world scaled by 2" and ImportReport().lines() == []
+
+
+def test_a_frame_order_other_than_natural_or_sorted_is_refused():
+    with pytest.raises(ConfigError, match="frame_order.*must be natural or sorted, got 'numeric'"):
+        IngestOptions(frame_order="numeric")
+    assert IngestOptions(frame_order="sorted").frame_order == "sorted"
