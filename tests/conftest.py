@@ -3,7 +3,9 @@ tests of several modules share, imported as ``from conftest import ...``."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import ipaddress
 import json
 import math
 import os
@@ -421,6 +423,38 @@ def descendants(pid: int) -> dict[int, str]:
             found[child] = names[child]
             todo.append(child)
     return found
+
+
+def inet_sockets(pids) -> list[tuple[str, str, ipaddress.IPv4Address | ipaddress.IPv6Address,
+                                          ipaddress.IPv4Address | ipaddress.IPv6Address]]:
+    """The TCP and UDP sockets (IPv4 and IPv6) that the processes ``pids`` hold open now, each as
+    (process name, protocol, local address, peer address); a peer 0.0.0.0 or :: is none (a
+    listener, an unconnected UDP socket). IPv4 in IPv6 (::ffff:127.0.0.1) is given as IPv4.
+    Read from /proc: each process's socket inodes, found in /proc/net/{tcp,udp}{,6}."""
+    owners = {}
+    for pid in pids:
+        with contextlib.suppress(OSError):  # a process that ends meanwhile
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    link = os.readlink(fd)
+                    if link.startswith("socket:["):
+                        owners[link[8:-1]] = name
+    found = []
+    for protocol in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/net/{protocol}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[9] in owners:
+                found.append((owners[fields[9]], protocol, _proc_net_address(fields[1]), _proc_net_address(fields[2])))
+    return found
+
+
+def _proc_net_address(field: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    """The address of a /proc/net/tcp field ``HEX:PORT``: 32-bit words in host (little-endian) order."""
+    hex_address = field.split(":")[0]
+    packed = b"".join(bytes.fromhex(hex_address[i:i + 8])[::-1] for i in range(0, len(hex_address), 8))
+    address = ipaddress.ip_address(packed)
+    return getattr(address, "ipv4_mapped", None) or address
 
 
 def is_alive(pid: int) -> bool:

@@ -11,8 +11,8 @@ is redone by a retry or by the next run.
   spawned processes. A worker process that dies ends the run in one line (run it again to
   resume); Ctrl-C stops the workers.
 - ``ray``: one task per job on a Ray cluster (``ray_address``, else ``RAY_ADDRESS``, else a
-  local Ray started for the run, which ends with the run's process however it ends: see
-  ray_head.py). A task whose worker process or node dies is retried
+  local Ray started for the run, on 127.0.0.1 only, which ends with the run's process however it
+  ends: see ray_head.py). A task whose worker process or node dies is retried
   (``max_retries``); Ctrl-C cancels the outstanding tasks (after a job's error they end on
   their own, see ``RayExecutor.map``). At the start a
   task on every node that can run the jobs checks that it sees the output directory and the
@@ -64,8 +64,8 @@ class ExecutorConfig:
     workers: int = 1
     """local: processes running the jobs (1: this process); the output does not depend on it"""
     ray_address: str | None = None
-    """ray: the cluster to use; None: the RAY_ADDRESS environment variable, else a local Ray
-    started for the run"""
+    """ray: the cluster to use, as given; None: the RAY_ADDRESS environment variable, else a local
+    Ray started for the run, on 127.0.0.1 only"""
     gpus_per_task: float = 0.0
     """ray: GPUs each task reserves (AI2-THOR renders on one; 0.25 runs four per GPU)"""
     max_retries: int = 3

@@ -8,6 +8,9 @@ as ``python -m nrc_data.run.ray_head``, in a session of its own. It starts the h
 its address, and reads its stdin, a pipe from the driver, until it ends: the driver closed it
 (the run is over) or the driver died (the kernel closes it, however the driver ended). Then it
 stops Ray and ends every process left in its session, all of them Ray's.
+
+That Ray stays on loopback (``LOOPBACK_ONLY``): a run on one machine uses no network interface,
+on a laptop on a shared network, on CI, or in a sandbox that allows loopback only.
 """
 
 from __future__ import annotations
@@ -22,6 +25,15 @@ import tempfile
 import time
 from pathlib import Path
 
+# Ray's single-machine mode, the one it takes on macOS and Windows: the node's address is
+# 127.0.0.1 instead of the network interface's, so the GCS, the raylet and its object manager,
+# the agents and the workers listen and connect on loopback only, and no other node can join.
+# Ray reads it when it is imported, so it goes in the head's environment, which every Ray
+# process inherits. (ray.init(_node_ip_address="127.0.0.1") does not do it: Ray swaps a
+# loopback address for the interface's.)
+LOOPBACK_ONLY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
 class HeadFailed(RuntimeError):
     """The local Ray head could not start (its last line of error output says why)."""
 
@@ -32,11 +44,13 @@ HEAD_WAIT_S = 180.0  # how long a head that has failed, or been told to stop, ge
 
 @contextlib.contextmanager
 def local_ray():
-    """Start a local Ray head tied to this process; yield its address (for ``ray.init``). On
-    leaving, the head and every Ray process are stopped before this returns."""
+    """Start a local Ray head on 127.0.0.1, tied to this process; yield its address, for this
+    process's ``ray.init`` inside the block. On leaving, the head and every Ray process are
+    stopped before this returns."""
     with tempfile.TemporaryFile("w+") as log:  # Ray's warnings: a pipe nobody reads could fill and block it
         head = subprocess.Popen([sys.executable, "-m", "nrc_data.run.ray_head"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=log, text=True, start_new_session=True)
+                                stdout=subprocess.PIPE, stderr=log, text=True, env={**os.environ, **LOOPBACK_ONLY},
+                                start_new_session=True)
         try:
             address = head.stdout.readline().strip()  # the head's one line, or "" if it failed
             if not address:
@@ -44,9 +58,27 @@ def local_ray():
                 log.seek(0)
                 lines = log.read().strip().splitlines() or [f"exit status {head.returncode}"]
                 raise HeadFailed(f"could not start a local Ray: {lines[-1]}")
-            yield address
+            with _single_machine_driver():
+                yield address
         finally:
             _stop(head)
+
+
+@contextlib.contextmanager
+def _single_machine_driver():
+    """Ray's single-machine mode in this process too, the driver: in cluster mode its ray.init
+    swaps the head's 127.0.0.1 for the network interface's address, where nothing of that Ray
+    listens. LOOPBACK_ONLY is read when Ray is imported, which here may have happened already,
+    so the flag Ray made of it is set instead; once connected, Ray takes this process's node
+    address from the node it joined."""
+    from ray._private import ray_constants
+
+    cluster_mode = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = cluster_mode
 
 
 def _stop(head: subprocess.Popen) -> None:

@@ -11,7 +11,7 @@ import time
 
 import pytest
 from click.testing import CliRunner
-from conftest import (COLLECT_ARGS, ROOT, child_pids, descendants, is_alive, refused_while_another_runs,
+from conftest import (COLLECT_ARGS, ROOT, child_pids, descendants, inet_sockets, is_alive, refused_while_another_runs,
                       start_paused_run, tiny_config, tree_bytes, wait_until)
 
 from cli.data import main
@@ -145,6 +145,49 @@ def test_a_local_ray_started_for_a_run_does_not_outlive_its_driver(tiny_dataset,
     result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, "--executor", "ray", "--no-progress")
     assert result.exit_code == 0, result.output  # resumed, on a Ray of its own or the session's
     assert tree_bytes(tmp_path / "d") == tree_bytes(tiny_dataset)
+
+
+def test_a_local_ray_started_for_a_run_listens_and_connects_on_loopback_only(tiny_dataset, tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # no cluster given: the run starts a local Ray
+    gate = tmp_path / "gate"
+    proc = start_paused_run(FIRST_RESULT[0], gate, "collect", "--out", tmp_path / "d", *COLLECT_ARGS,
+                            "--executor", "ray", "--no-progress", calls=FIRST_RESULT[1])
+    try:  # the run waits at its first result, its other tasks running: its Ray at work
+        sockets = sockets_of_run(proc.pid)
+    finally:
+        gate.touch()
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert tree_bytes(tmp_path / "d") == tree_bytes(tiny_dataset)
+    # Was: every connection between the machine's interface address and itself, listeners on all
+    # interfaces (gcs_server, raylet, workers, the driver) or on the interface (RuntimeEnvAgent).
+    assert not [s for s in sockets if off_loopback(s)]
+
+
+def sockets_of_run(pid: int, seconds: float = 1.0) -> set:
+    """The TCP and UDP sockets (conftest.inet_sockets) of process ``pid`` and every process below
+    it, seen over ``seconds`` from when its Ray's processes have sockets open (the GCS, the raylet,
+    a worker; 60 s at most)."""
+    seen = set()
+
+    def look() -> bool:
+        seen.update(inet_sockets([pid, *descendants(pid)]))
+        names = {name for name, *_ in seen}
+        return {"gcs_server", "raylet"} <= names and any(name.startswith("ray::") for name in names)
+
+    wait_until(look, 60)
+    end = time.time() + seconds
+    while time.time() < end:
+        look()
+        time.sleep(0.05)
+    return seen
+
+
+def off_loopback(sock: tuple) -> bool:
+    """Whether a socket (conftest.inet_sockets) is bound, or connected, outside 127.0.0.0/8 (::1)."""
+    _, _, local, peer = sock
+    return not local.is_loopback or not (peer.is_loopback or peer.is_unspecified)
 
 
 def test_without_ray_the_ray_executor_says_what_to_install(tmp_path, monkeypatch):
