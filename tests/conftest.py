@@ -529,25 +529,25 @@ def refused_while_another_runs(run, pause_at: str, gate: Path, first: list, seco
 
 @pytest.fixture(scope="session")
 def ray_cluster() -> str:
-    """A local Ray of 2 CPUs for the whole session (the library's Ray runs in this process reuse
-    it); its address, for a test's own CLI process to connect to as another driver."""
+    """A local Ray of 2 CPUs on 127.0.0.1 for the whole session, started as a run starts its own
+    (ray_head.local_ray), with this process as a driver (the library's Ray runs in this process
+    reuse it); its address, for a test's own CLI process to connect to as another driver."""
     import logging
 
     ray = pytest.importorskip("ray")
+    from nrc_data.run.ray_head import local_ray
+
     # Workers import what the tests hand them by reference: the job functions of executor_jobs.py
-    # (beside the executor's tests) and this module's FakeController.
-    saved = os.environ.get("PYTHONPATH")
+    # (beside the executor's tests) and this module's FakeController. The head (and so every Ray
+    # process) inherits this PYTHONPATH; the tests' own processes do not.
     here = Path(__file__).parent
-    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(here), str(here / "nrc_data" / "run"), saved]))
-    try:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
-    finally:
-        if saved is None:
-            del os.environ["PYTHONPATH"]
-        else:
-            os.environ["PYTHONPATH"] = saved
-    yield ray.get_runtime_context().gcs_address
-    ray.shutdown()
+    with contextlib.ExitStack() as stack:
+        with pytest.MonkeyPatch.context() as env:
+            env.setenv("PYTHONPATH", os.pathsep.join([str(here), str(here / "nrc_data" / "run")]), prepend=os.pathsep)
+            address = stack.enter_context(local_ray(cpus=2))
+        stack.callback(ray.shutdown)
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        yield address
 
 
 HAND_MADE_CLASSES = {"1": {"class_id": 1, "class_name": "Wall"}, "2": {"class_id": 2, "class_name": "Floor"},

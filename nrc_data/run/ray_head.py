@@ -43,14 +43,14 @@ HEAD_WAIT_S = 180.0  # how long a head that has failed, or been told to stop, ge
 
 
 @contextlib.contextmanager
-def local_ray():
-    """Start a local Ray head on 127.0.0.1, tied to this process; yield its address, for this
-    process's ``ray.init`` inside the block. On leaving, the head and every Ray process are
-    stopped before this returns."""
+def local_ray(cpus: int | None = None):
+    """Start a local Ray head on 127.0.0.1, tied to this process, offering ``cpus`` CPUs (None:
+    this machine's); yield its address, for this process's ``ray.init`` inside the block. On
+    leaving, the head and every Ray process are stopped before this returns."""
+    command = [sys.executable, "-m", "nrc_data.run.ray_head", *([] if cpus is None else [str(cpus)])]
     with tempfile.TemporaryFile("w+") as log:  # Ray's warnings: a pipe nobody reads could fill and block it
-        head = subprocess.Popen([sys.executable, "-m", "nrc_data.run.ray_head"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=log, text=True, env={**os.environ, **LOOPBACK_ONLY},
-                                start_new_session=True)
+        head = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, text=True,
+                                env={**os.environ, **LOOPBACK_ONLY}, start_new_session=True)
         try:
             address = head.stdout.readline().strip()  # the head's one line, or "" if it failed
             if not address:
@@ -117,9 +117,12 @@ def end_session() -> None:
 
 
 def main() -> None:
+    """``python -m nrc_data.run.ray_head [CPUS]``: the head, run by ``local_ray``."""
     import ray
 
-    ray.init(address="local", include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    cpus = int(sys.argv[1]) if len(sys.argv) > 1 else None
+    ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False,
+             logging_level=logging.WARNING)
     print(ray.get_runtime_context().gcs_address, flush=True)
     try:
         sys.stdin.read()  # until the driver closes it or dies

@@ -15,6 +15,7 @@ from conftest import (COLLECT_ARGS, ROOT, child_pids, descendants, inet_sockets,
                       start_paused_run, tiny_config, tree_bytes, wait_until)
 
 from cli.data import main
+from nrc_data.run.ray_head import LOOPBACK_ONLY
 from nrc_data.sources.collect import collect
 
 
@@ -105,10 +106,12 @@ def test_collect_on_ray_writes_the_bytes_of_one_local_process(tiny_dataset, ray_
 
 
 @pytest.mark.parametrize("how", [["--workers", "2"], ["--executor", "ray"]], ids=["local-2", "ray"])
-def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_path, how, request):
+def test_a_killed_driver_resumes_with_the_same_command_to_the_same_bytes(tmp_path, how, request, monkeypatch):
     collect(tmp_path / "ref", tiny_config(scenes=8))
-    if "ray" in how:
+    if "ray" in how:  # the session's Ray, on 127.0.0.1 only: a driver given its address needs Ray's single-machine mode
         how = [*how, "--ray-address", request.getfixturevalue("ray_cluster")]
+        for name, value in LOOPBACK_ONLY.items():
+            monkeypatch.setenv(name, value)
     out = tmp_path / "d"
     proc = start_paused_run(FIRST_RESULT[0], tmp_path / "never", "collect", "--out", out, "--scenes", 8,
                             *COLLECT_ARGS[2:], *how, "--no-progress", calls=FIRST_RESULT[1])

@@ -1,7 +1,7 @@
 """Where jobs run (nrc_data.run.executor): local processes or a Ray cluster give the same bytes,
 the same errors and the same progress; Ray retries a task whose worker dies, Ctrl-C stops the
 running jobs, and a node that cannot see the output is refused. The Ray tests run on one local
-Ray of 2 CPUs for the session (conftest.ray_cluster). What a user sees of these through
+Ray of 2 CPUs on 127.0.0.1 for the session (conftest.ray_cluster). What a user sees of these through
 nrc-data (options, a killed driver, one-line errors) is tested in tests/cli/test_data_collect.py
 and test_data_shard.py."""
 
