@@ -1,13 +1,17 @@
 """Where jobs run (nrc_data.run.executor): local processes or a Ray cluster give the same bytes,
 the same errors and the same progress; Ray retries a task whose worker dies, Ctrl-C stops the
-running jobs, and a node that cannot see the output is refused. The Ray tests run on one local
-Ray of 2 CPUs on 127.0.0.1 for the session (conftest.ray_cluster). What a user sees of these through
+running jobs, a node that cannot see the output is refused, and a cluster given by address is
+used as it is. The Ray tests run on one local Ray of 2 CPUs on 127.0.0.1 for the session
+(conftest.ray_cluster). What a user sees of these through
 nrc-data (options, a killed driver, one-line errors) is tested in tests/cli/test_data_collect.py
 and test_data_shard.py."""
 
 import _thread
 import functools
+import logging
+import os
 import signal
+import socket
 import threading
 import time
 
@@ -19,6 +23,7 @@ import nrc_data.sources.collect
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import ExecutorConfig, ExecutorError, open_executor
+from nrc_data.run.ray_head import LOOPBACK_ONLY
 from nrc_data.sources.collect import collect
 
 LOCAL = [ExecutorConfig(), ExecutorConfig(workers=2)]
@@ -156,3 +161,35 @@ def test_a_node_that_cannot_see_the_output_or_the_input_is_refused_by_name(tiny_
     assert list(out.iterdir()) == []  # the probe file is gone
     with open_executor(RAY, out, inputs=[tiny_dataset]):  # the node does see them, so the real probe passes
         pass
+
+
+# --- Ray: a cluster given by address ------------------------------------------------------------
+
+@pytest.mark.parametrize("given", ["ray_address", "RAY_ADDRESS"])
+def test_a_given_cluster_is_used_as_it_is_without_the_local_rays_loopback_mode(tmp_path, monkeypatch, given):
+    ray = pytest.importorskip("ray")
+    from ray._private import ray_constants
+
+    import nrc_data.run.ray_head
+
+    def init(**kwargs):  # what a real cluster would be connected with
+        seen.append((kwargs, ray_constants.ENABLE_RAY_CLUSTER, {name: os.environ.get(name) for name in LOOPBACK_ONLY}))
+        raise ConnectionError("no cluster in this test")
+
+    seen = []
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)  # a run of its own, even beside the session's Ray
+    monkeypatch.setattr(ray, "init", init)
+    monkeypatch.setattr(ray_constants, "ENABLE_RAY_CLUSTER", True)  # Ray's cluster mode, as Linux has it
+    monkeypatch.setattr(nrc_data.run.ray_head, "local_ray", lambda *args: pytest.fail("started a local Ray"))
+    with socket.create_server(("127.0.0.1", 0)) as server:  # a port that answers, as a head's would
+        address = f"127.0.0.1:{server.getsockname()[1]}"
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+        if given == "RAY_ADDRESS":
+            monkeypatch.setenv("RAY_ADDRESS", address)
+        cfg = ExecutorConfig(kind="ray", ray_address=address if given == "ray_address" else None)
+        with pytest.raises(ExecutorError, match="cannot connect to a Ray cluster"):
+            with open_executor(cfg, tmp_path / "out"):
+                pass
+    # Ray's own handling of the address (it swaps 127.0.0.1 for the interface's on Linux), not the local Ray's.
+    assert seen == [({"address": address, "logging_level": logging.WARNING, "log_to_driver": False}, True,
+                     {name: None for name in LOOPBACK_ONLY})]
