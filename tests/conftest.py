@@ -3,7 +3,9 @@ tests of several modules share, imported as ``from conftest import ...``."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import ipaddress
 import json
 import math
 import os
@@ -423,6 +425,38 @@ def descendants(pid: int) -> dict[int, str]:
     return found
 
 
+def inet_sockets(pids) -> list[tuple[str, str, ipaddress.IPv4Address | ipaddress.IPv6Address,
+                                          ipaddress.IPv4Address | ipaddress.IPv6Address]]:
+    """The TCP and UDP sockets (IPv4 and IPv6) that the processes ``pids`` hold open now, each as
+    (process name, protocol, local address, peer address); a peer 0.0.0.0 or :: is none (a
+    listener, an unconnected UDP socket). IPv4 in IPv6 (::ffff:127.0.0.1) is given as IPv4.
+    Read from /proc: each process's socket inodes, found in /proc/net/{tcp,udp}{,6}."""
+    owners = {}
+    for pid in pids:
+        with contextlib.suppress(OSError):  # a process that ends meanwhile
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    link = os.readlink(fd)
+                    if link.startswith("socket:["):
+                        owners[link[8:-1]] = name
+    found = []
+    for protocol in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/net/{protocol}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[9] in owners:
+                found.append((owners[fields[9]], protocol, _proc_net_address(fields[1]), _proc_net_address(fields[2])))
+    return found
+
+
+def _proc_net_address(field: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    """The address of a /proc/net/tcp field ``HEX:PORT``: 32-bit words in host (little-endian) order."""
+    hex_address = field.split(":")[0]
+    packed = b"".join(bytes.fromhex(hex_address[i:i + 8])[::-1] for i in range(0, len(hex_address), 8))
+    address = ipaddress.ip_address(packed)
+    return getattr(address, "ipv4_mapped", None) or address
+
+
 def is_alive(pid: int) -> bool:
     """Whether process ``pid`` runs (a zombie does not)."""
     try:
@@ -495,25 +529,25 @@ def refused_while_another_runs(run, pause_at: str, gate: Path, first: list, seco
 
 @pytest.fixture(scope="session")
 def ray_cluster() -> str:
-    """A local Ray of 2 CPUs for the whole session (the library's Ray runs in this process reuse
-    it); its address, for a test's own CLI process to connect to as another driver."""
+    """A local Ray of 2 CPUs on 127.0.0.1 for the whole session, started as a run starts its own
+    (ray_head.local_ray), with this process as a driver (the library's Ray runs in this process
+    reuse it); its address, for a test's own CLI process to connect to as another driver."""
     import logging
 
     ray = pytest.importorskip("ray")
+    from nrc_data.run.ray_head import local_ray
+
     # Workers import what the tests hand them by reference: the job functions of executor_jobs.py
-    # (beside the executor's tests) and this module's FakeController.
-    saved = os.environ.get("PYTHONPATH")
+    # (beside the executor's tests) and this module's FakeController. The head (and so every Ray
+    # process) inherits this PYTHONPATH; the tests' own processes do not.
     here = Path(__file__).parent
-    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(here), str(here / "nrc_data" / "run"), saved]))
-    try:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
-    finally:
-        if saved is None:
-            del os.environ["PYTHONPATH"]
-        else:
-            os.environ["PYTHONPATH"] = saved
-    yield ray.get_runtime_context().gcs_address
-    ray.shutdown()
+    with contextlib.ExitStack() as stack:
+        with pytest.MonkeyPatch.context() as env:
+            env.setenv("PYTHONPATH", os.pathsep.join([str(here), str(here / "nrc_data" / "run")]), prepend=os.pathsep)
+            address = stack.enter_context(local_ray(cpus=2))
+        stack.callback(ray.shutdown)
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        yield address
 
 
 HAND_MADE_CLASSES = {"1": {"class_id": 1, "class_name": "Wall"}, "2": {"class_id": 2, "class_name": "Floor"},
