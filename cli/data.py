@@ -11,9 +11,11 @@ import click
 from click.core import ParameterSource
 
 from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
+from nrc_data.contract.codecs import check_image_name
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.merge import merge as merge_datasets
+from nrc_data.datasets.poses import PoseCheckConfig, check_poses, draw_worst
 from nrc_data.datasets.preview import preview as draw_preview
 from nrc_data.datasets.shard import ShardConfig
 from nrc_data.datasets.shard import shard as shard_pairs
@@ -22,6 +24,7 @@ from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats
 from nrc_data.datasets.verify import verify as verify_dataset
 from nrc_data.geometry.pairs import format_split, parse_split
 from nrc_data.run.errors import ConfigError
+from nrc_data.run.fileio import write_json_atomic
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
@@ -69,22 +72,82 @@ def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, 
     click.echo(f"{out}: {c['scenes']} scenes, {c['videos']} videos, {c['frames']} frames, scene ranges {manifest['scene_ranges']}")
 
 
-@main.command()
+POSES = PoseCheckConfig()
+VERIFY_HELP = f"""Check every shard of DATASET against its manifest (sha256, samples), its index and the
+    record schema. Exits 1, naming each file and problem, if anything is wrong.
+
+    With --poses (a frame dataset), also checks each frame's camera against the images: each
+    frame is paired with its video's previous and next frame and its {POSES.views} nearest views by
+    camera centre (optical axes within {POSES.max_angle:g} degrees). A pair's figures: the median distance
+    (px) of its SIFT inliers (ratio test {POSES.ratio:g}, mutual matches, RANSAC's fundamental matrix:
+    none of it from the stored cameras) from the epipolar lines of the stored K and cam2world,
+    where it has {POSES.min_inliers} inliers or more; and, where both frames have depth, the colour error
+    of each frame warped into the other by its depth over the error without motion. A frame's
+    figure is the lower median of its pairs'. A frame is named, and verify exits 1, where its
+    figure exceeds its scene's median by more than max({POSES.floor_px:g} px, {POSES.mads:g} x 1.4826 MAD) (warp:
+    max({POSES.floor_warp:g}, {POSES.mads:g} x 1.4826 MAD)); frames with the most pairs past that are named
+    first, and a named frame's pairs then no longer count for its partners. A scene whose
+    other frames' median still exceeds {POSES.floor_px:g} px (warp: {POSES.scene_warp:g}) is named as a whole. Pairs
+    with too few inliers and no depth are unmeasured, neither passed nor named."""
+
+
+@main.command(help=VERIFY_HELP)
 @click.argument("dataset", type=click.Path(path_type=Path))
-@field_option(verify_dataset, "workers", help="processes checking shards in parallel")
+@field_option(verify_dataset, "workers", help="processes checking shards (and with --poses, pairs) in parallel")
 @click.option("--decode", is_flag=True, help="also decode every image and check its size and instance ids")
+@click.option("--poses", is_flag=True, help="also check every frame's camera against its images (a frame dataset): "
+              "SIFT inliers against the stored epipolar lines, and the depth warp where frames have depth; "
+              "names the frames whose figure is far above their scene's")
+@click.option("--report", type=click.Path(path_type=Path), default=None, metavar="FILE",
+              help="--poses: write the figures of every scene, frame and pair as JSON to FILE")
+@click.option("--preview", "sheet", type=click.Path(path_type=Path), default=None, metavar="FILE",
+              help="--poses: draw the worst pairs in FILE (.png, .jpg or .jpeg), as nrc-data preview does")
+@click.option("--no-progress", is_flag=True, help="no progress bar (--poses)")
 @one_line_errors
-def verify(dataset, workers, decode):
-    """Check every shard of DATASET against its manifest (sha256, samples), its index and the
-    record schema. Exits non-zero, naming each file and problem, if anything is wrong."""
-    report = verify_dataset(dataset, workers=workers, decode=decode)
-    if not report.ok:
-        for problem in report.problems:
+def verify(dataset, workers, decode, poses, report, sheet, no_progress):
+    """The command; its help is VERIFY_HELP, whose figures are PoseCheckConfig's defaults."""
+    if (report or sheet) and not poses:
+        raise ConfigError("report" if report else "preview", "needs --poses")
+    if poses and load_manifest(dataset)["kind"] != "frames":
+        raise ConfigError("poses", f"checks a frame dataset's cameras; {dataset} is a pair dataset (check the frames "
+                                   "it was made from)")
+    if sheet is not None:
+        try:
+            check_image_name(sheet)
+        except ConfigError as e:
+            raise ConfigError("preview", e.message) from None
+    result = verify_dataset(dataset, workers=workers, decode=decode)
+    if not result.ok:
+        for problem in result.problems:
             click.echo(problem, err=True)
-        click.echo(f"nrc-data verify: {len(report.problems)} problem(s) in {dataset}", err=True)
+        click.echo(f"nrc-data verify: {len(result.problems)} problem(s) in {dataset}"
+                   f"{'; the pose check waits until they are fixed' if poses else ''}", err=True)
         sys.exit(1)
-    click.echo(f"{dataset}: ok ({report.kind}: {report.shards} shards, {report.samples} samples"
+    click.echo(f"{dataset}: ok ({result.kind}: {result.shards} shards, {result.samples} samples"
                f"{', images decoded' if decode else ''})")
+    if poses:
+        _verify_poses(dataset, workers, report, sheet, no_progress)
+
+
+def _verify_poses(dataset: Path, workers: int, report: Path | None, sheet: Path | None, no_progress: bool) -> None:
+    """The pose check of ``verify --poses``: a line per scene, the report and sheet where asked,
+    a line per named frame or scene and exit 1 where any is."""
+    with ProgressBar("verify: poses", "pair", enabled=not no_progress) as bar:
+        checked = check_poses(dataset, POSES, workers=workers, progress=bar)
+    for line in checked.lines():
+        click.echo(line)
+    if report is not None:
+        write_json_atomic(report, checked.to_dict())
+        click.echo(f"wrote {report}")
+    if sheet is not None:
+        click.echo(f"wrote {draw_worst(dataset, checked, sheet)}")
+    if not checked.ok:
+        problems = checked.problems(dataset)
+        for problem in problems:
+            click.echo(problem, err=True)
+        click.echo(f"nrc-data verify: {len(problems)} pose problem(s) in {dataset}", err=True)
+        sys.exit(1)
+    click.echo(f"{dataset}: poses ok")
 
 
 @main.command()

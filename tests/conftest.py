@@ -530,3 +530,49 @@ def hand_made():
     inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
     depth = inst.astype(np.float32)
     return Frame(np.zeros((4, 8, 3), np.uint8), depth, inst, {"instances": HAND_MADE_CLASSES}, "k")
+
+
+# --- rendered captures with known cameras, for the pose check ------------------------------------
+
+def object_capture(views: int = 10, size: int = 256, scene: int = 0) -> list:
+    """An object capture rendered by the simulator: ``views`` Frames (rgb, depth, records of
+    scene ``scene``, video 0) on an arc of 1.6 rad, 1.6 m round a bed of scene 0 of seed 7, 1.2 m
+    above it, each looking at it (pitched down: a transposed rotation is another rotation)."""
+    from capture_writers import look_at
+
+    from nrc_data.contract.records import Frame, frame_record
+    from nrc_data.geometry.camera import intrinsics_from_fov
+
+    world = make_scene(7, 0)
+    x0, z0, x1, z1 = world.footprints[0]
+    centre = np.array([(x0 + x1) / 2, 0.4, (z0 + z1) / 2])
+    K = intrinsics_from_fov(size, size, 70.0)
+    renderer = BoxRenderer(world, K, size, size)
+    frames = []
+    for t, angle in enumerate(np.linspace(-0.3, 1.3, views)):
+        pose = look_at(centre + [1.6 * np.sin(angle), 1.2, 1.6 * np.cos(angle)], centre, up=(0.0, 1.0, 0.0))
+        out = renderer.render(pose)
+        frames.append(Frame(out.rgb, out.depth, None, frame_record(scene, 0, t, "Imported", K, pose, size, size)))
+    return frames
+
+
+def write_scenes(root: Path, scenes: dict, edits: dict | None = None, depth: bool = True) -> Path:
+    """A frame dataset of ``scenes`` ({scene: [Frame]}, each Frame's record of that scene), each
+    frame's record first changed by ``edits[(scene, t)]`` (a function of the record) where
+    given; without ``depth``, the frames' depth left out (an import of images alone); no labels."""
+    import copy
+
+    from nrc_data.contract.records import Frame
+    from nrc_data.contract.writer import FrameStore
+
+    store = FrameStore(root)
+    store.claim({"backend": "test", "seed": 0})
+    for scene, frames in scenes.items():
+        written = []
+        for f in frames:
+            record = {**copy.deepcopy(f.record), "instances": {}}  # no labels
+            (edits or {}).get((scene, record["t"]), lambda r: None)(record)
+            written.append(Frame(f.rgb, f.depth if depth else None, None, record))
+        store.write_shard(scene, written, 90)
+    store.finalize({})
+    return root

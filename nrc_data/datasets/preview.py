@@ -19,6 +19,7 @@ from nrc_data.contract.codecs import check_image_name, encode_image_as
 from nrc_data.contract.fields import DEPTH, RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
+from nrc_data.contract.records import Frame
 from nrc_data.geometry.camera import backproject_depth, project_points
 from nrc_data.geometry.epipolar import (
     MIN_BASELINE,
@@ -44,16 +45,20 @@ HEADING_EPIPOLAR = ("no depth: source with the epipolar lines of the target's ma
                     "(each point's match lies on its line if the poses are right)")
 
 
-def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w) -> tuple[np.ndarray, np.ndarray]:
+def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w,
+                          step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The source image (H, W, 3) resampled at each target pixel's back-projected point.
 
     Returns the warped image (H_t, W_t, 3) and its mask (H_t, W_t) of pixels that have depth and
-    land inside the source in front of its camera (black elsewhere)."""
-    h, w = tgt_depth.shape
-    points = backproject_depth(tgt_depth, np.asarray(K_tgt), np.asarray(tgt_c2w)).reshape(-1, 3)
+    land inside the source in front of its camera (black elsewhere); with ``step``, of every
+    step-th target pixel as ``backproject_depth`` takes them (``tgt_depth[step // 2::step,
+    step // 2::step]``'s grid)."""
+    depth = tgt_depth[step // 2::step, step // 2::step]
+    h, w = depth.shape
+    points = backproject_depth(tgt_depth, np.asarray(K_tgt), np.asarray(tgt_c2w), step).reshape(-1, 3)
     uv, z = project_points(points, np.asarray(K_src), np.asarray(src_c2w))
     sh, sw = src_rgb.shape[:2]
-    mask = ((tgt_depth.ravel() > 0) & (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < sw) & (uv[:, 1] >= 0) & (uv[:, 1] < sh))
+    mask = ((depth.ravel() > 0) & (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < sw) & (uv[:, 1] >= 0) & (uv[:, 1] < sh))
     # cv2.remap puts integer coordinates at pixel centres; ours are at +0.5.
     map_x = np.where(mask, uv[:, 0] - 0.5, -1).reshape(h, w).astype(np.float32)
     map_y = np.where(mask, uv[:, 1] - 0.5, -1).reshape(h, w).astype(np.float32)
@@ -102,15 +107,18 @@ def _scaled(image: np.ndarray, scale: float) -> np.ndarray:
 
 
 def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w,
-                  scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """(source, target) (H, W, 3) images scaled by ``scale``, the target with MARKS drawn as
-    crosses and the source with each one's epipolar line (or, for a pure rotation, its match)
-    in the same colour (a circle where the matches all lie at one point: a pure rotation, or a
-    point straight along the baseline): where the poses are right, each marked point's match
-    lies on its line."""
+                  scale: float = 1.0, points: np.ndarray | None = None,
+                  matches: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(source, target) (H, W, 3) images scaled by ``scale``, the target with its ``points``
+    (at most five, (N, 2) continuous pixels; default MARKS) drawn as crosses and the source
+    with each one's epipolar line (or, for a pure rotation, its match) in the same colour (a
+    circle where the matches all lie at one point: a pure rotation, or a point straight along
+    the baseline): where the poses are right, each marked point's match lies on its line.
+    ``matches`` (N, 2), where given (a feature match of each point), are crossed in the source."""
     src, tgt = _scaled(src_rgb, scale).copy(), _scaled(tgt_rgb, scale).copy()
     (th, tw), (sh, sw) = tgt_rgb.shape[:2], src_rgb.shape[:2]
-    points = np.asarray(MARKS) * [tw, th]  # continuous pixel coordinates of the target
+    if points is None:
+        points = np.asarray(MARKS) * [tw, th]  # continuous pixel coordinates of the target
 
     def at(p):  # continuous coordinates to the scaled image's pixel indices (cv2 draws at centres)
         return tuple(int(round(c)) for c in np.asarray(p) * scale - 0.5)
@@ -134,13 +142,24 @@ def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tg
                 cv2.line(src, at(ends[0]), at(ends[1]), colour, 1, cv2.LINE_AA)
     for colour, point in zip(MARK_COLOURS, points):
         cv2.drawMarker(tgt, at(point), colour, cv2.MARKER_CROSS, 9, 2)
+    for colour, match in zip(MARK_COLOURS, [] if matches is None else matches):
+        cv2.drawMarker(src, at(match), colour, cv2.MARKER_CROSS, 9, 2)
     return src, tgt
 
 
 def _tile(reader: FrameReader, row: dict, width: int) -> np.ndarray:
-    """One pair's strip, at most ``width`` px wide: source | target | source warped into the
-    target (frames with depth), or source with epipolar lines | target with their points."""
+    """One pair's strip (``pair_strip``), labelled with its key and geometry."""
     src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name))
+    cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
+    return pair_strip(src, tgt, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}",
+                      width)
+
+
+def pair_strip(src: Frame, tgt: Frame, label: str, width: int = (MAX_WIDTH - 2 * GAP) // 2,
+               points: np.ndarray | None = None, matches: np.ndarray | None = None) -> np.ndarray:
+    """Two frames' strip under ``label``, at most ``width`` px wide: source | target | source
+    warped into the target (a target with depth), or source with epipolar lines | target with
+    their points (``mark_epipolar``'s ``points`` and ``matches``)."""
     cameras = (src.record["K"], src.record["cam2world"], tgt.record["K"], tgt.record["cam2world"])
     columns = 3 if tgt.depth is not None else 2
     scale = min(1.0, (width - 2 * (columns - 1)) / (src.rgb.shape[1] + tgt.rgb.shape[1] * (columns - 1)))
@@ -148,13 +167,12 @@ def _tile(reader: FrameReader, row: dict, width: int) -> np.ndarray:
         warped, _ = warp_source_to_target(src.rgb, tgt.depth, *cameras)
         images = [_scaled(i, scale) for i in (src.rgb, tgt.rgb, warped)]
     else:
-        images = list(mark_epipolar(src.rgb, tgt.rgb, *cameras, scale=scale))
+        images = list(mark_epipolar(src.rgb, tgt.rgb, *cameras, scale=scale, points=points, matches=matches))
     h = max(i.shape[0] for i in images)
     gap = np.full((h, 2, 3), 255, np.uint8)
     parts = [np.pad(i, ((0, h - i.shape[0]), (0, 0), (0, 0)), constant_values=255) for i in images]
     strip = np.concatenate([p for i in parts for p in (i, gap)][:-1], 1)
-    cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
-    return _label(strip, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}")
+    return _label(strip, label)
 
 
 def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: int = 2) -> Path:
@@ -173,6 +191,13 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
                 raise
             except (ValueError, KeyError, TypeError) as e:  # a broken record or image
                 raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable ({type(e).__name__}: {e})") from None
+    heading = HEADING_WARP if DEPTH.name in manifest["config"]["fields"] else HEADING_EPIPOLAR
+    return write_sheet(out, tiles, heading, columns)
+
+
+def write_sheet(out: Path, tiles: list[np.ndarray], heading: str, columns: int = 2) -> Path:
+    """``tiles`` in ``columns`` under ``heading``, encoded at ``out`` by its extension."""
+    out = check_image_name(out)
     th, tw = max(t.shape[0] for t in tiles), max(t.shape[1] for t in tiles)
     rows = -(-len(tiles) // columns)
     sheet = np.full((rows * (th + GAP), columns * (tw + GAP), 3), 255, np.uint8)
@@ -180,7 +205,6 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
         r, c = divmod(i, columns)
         y, x = r * (th + GAP), c * (tw + GAP)
         sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
-    heading = HEADING_WARP if DEPTH.name in manifest["config"]["fields"] else HEADING_EPIPOLAR
     write_bytes_atomic(out, encode_image_as(out, np.concatenate([text_band(heading, sheet.shape[1]), sheet], 0)))
     return out
 

@@ -75,3 +75,25 @@ def clip_line(line: np.ndarray, width: float, height: float) -> tuple[np.ndarray
     if len(inside) < 2:
         return None
     return np.array(inside[0]), np.array(inside[-1])
+
+
+def epipolar_distances(points_tgt: np.ndarray, points_src: np.ndarray, K_tgt, tgt_c2w, K_src, src_c2w) -> np.ndarray:
+    """(N,) how far matches (N, 2) <-> (N, 2) lie from what the cameras imply, in pixels: the
+    mean of each point's distance to its match's epipolar line (in the source, and back in the
+    target); under a pure rotation, where there is no line, the mean distance of each point
+    from where the rotation's homography takes its match. NaN for a point whose line is not
+    defined (its ray passes through the other camera's centre)."""
+    _, t = relative_pose(tgt_c2w, src_c2w)
+    if np.linalg.norm(t) < MIN_BASELINE:
+        there = rotation_matches(points_tgt, K_tgt, tgt_c2w, K_src, src_c2w)
+        back = rotation_matches(points_src, K_src, src_c2w, K_tgt, tgt_c2w)
+        return (np.linalg.norm(there - points_src, axis=1) + np.linalg.norm(back - points_tgt, axis=1)) / 2
+    F = fundamental_matrix(K_tgt, tgt_c2w, K_src, src_c2w)
+    in_src = epipolar_lines(points_tgt, F)
+    in_tgt = epipolar_lines(points_src, F.T)
+    return (_line_distances(in_src, points_src) + _line_distances(in_tgt, points_tgt)) / 2
+
+
+def _line_distances(lines: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) distances of (N, 2) points from their (N, 3) unit-normal lines."""
+    return np.abs(np.einsum("ni,ni->n", lines[:, :2], points) + lines[:, 2])

@@ -153,3 +153,40 @@ def test_verify_without_the_index_prints_one_problem_saying_it_is_missing(tiny_d
     assert result.exit_code == 1
     assert result.output.strip().splitlines() == [f"{root / 'frames.parquet'}: missing (listed in the manifest)",
                                                   f"nrc-data verify: 1 problem(s) in {root}"]
+
+
+def test_verify_poses_names_a_wrong_frame_writes_the_report_and_draws_the_worst_pairs(tmp_path):
+    import cv2
+    import numpy as np
+    from conftest import object_capture, write_scenes
+
+    frames = object_capture(views=10)
+
+    def transposed(record):
+        pose = np.array(record["cam2world"])
+        pose[:3, :3] = pose[:3, :3].T
+        record["cam2world"] = pose.tolist()
+
+    right = write_scenes(tmp_path / "right", {0: frames}, depth=False)
+    result = run("verify", right, "--poses", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "frames measured; epipolar error median" in result.output and "poses ok" in result.output
+    wrong = write_scenes(tmp_path / "wrong", {0: frames}, {(0, 2): transposed}, depth=False)
+    result = run("verify", wrong, "--poses", "--report", tmp_path / "r.json", "--preview", tmp_path / "worst.jpg",
+                 "--no-progress")
+    assert result.exit_code == 1, result.output
+    assert f"{wrong}: frame s000000_v00_t0002: epipolar error" in result.output
+    assert "nrc-data verify: 1 pose problem(s)" in result.output
+    report = json.loads((tmp_path / "r.json").read_text())
+    statuses = {f["key"]: f["status"] for f in report["frames"]}
+    assert statuses.pop("s000000_v00_t0002") == "named" and set(statuses.values()) == {"ok"}
+    assert cv2.imread(str(tmp_path / "worst.jpg")) is not None
+
+
+def test_verify_poses_refuses_a_pair_dataset_and_its_options_without_it(tiny_pairs, tiny_dataset, tmp_path):
+    result = run("verify", tiny_pairs, "--poses")
+    assert result.exit_code == 2 and "--poses checks a frame dataset's cameras" in result.output, result.output
+    result = run("verify", tiny_dataset, "--report", tmp_path / "r.json")
+    assert result.exit_code == 2 and "--report needs --poses" in result.output
+    result = run("verify", tiny_dataset, "--poses", "--preview", tmp_path / "worst.gif")
+    assert result.exit_code == 2 and "--preview" in result.output and "must end in" in result.output

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading, project_points
-from nrc_data.geometry.epipolar import clip_line, epipolar_lines, epipole, fundamental_matrix, rotation_matches
+from nrc_data.geometry.epipolar import (
+    clip_line,
+    epipolar_distances,
+    epipolar_lines,
+    epipole,
+    fundamental_matrix,
+    rotation_matches,
+)
 
 K_T = intrinsics_from_fov(64, 48, 60.0)
 K_S = np.array([[70.0, 0.0, 30.0], [0.0, 72.0, 25.0], [0.0, 0.0, 1.0]])
@@ -83,3 +90,32 @@ def test_a_forward_move_gives_the_pixel_straight_ahead_no_line_and_its_matches_t
 def test_a_line_is_clipped_to_the_image(line, ends):
     got = clip_line(np.array(line), 100, 50)
     assert (got is None) if ends is None else np.allclose(got, ends)
+
+
+def test_a_matchs_distance_is_the_mean_of_its_distances_to_the_lines_opencv_draws_both_ways():
+    rng = np.random.default_rng(1)
+    points = ray_points(K_T, TGT, rng.uniform([0, 0], [64, 48], (40, 2)), [3.0])
+    points += rng.normal(0, 0.5, points.shape)
+    (uv_t, _), (uv_s, _) = project_points(points, K_T, TGT), project_points(points, K_S, SRC)
+    F_cv, _ = cv2.findFundamentalMat(uv_t, uv_s, cv2.FM_8POINT)  # from the exact matches alone
+    moved_s = uv_s + rng.normal(0, 2.0, uv_s.shape)  # matches off their lines, as a wrong pose leaves them
+
+    def to_lines(points, which, xy):
+        lines = cv2.computeCorrespondEpilines(points.reshape(-1, 1, 2), which, F_cv).reshape(-1, 3)
+        return np.abs(np.sum(lines[:, :2] * xy, 1) + lines[:, 2])  # OpenCV's lines have unit normals
+
+    expected = (to_lines(uv_t, 1, moved_s) + to_lines(moved_s, 2, uv_t)) / 2
+    np.testing.assert_allclose(epipolar_distances(uv_t, moved_s, K_T, TGT, K_S, SRC), expected, atol=1e-3)
+    np.testing.assert_allclose(epipolar_distances(uv_t, uv_s, K_T, TGT, K_S, SRC), 0, atol=1e-9)
+
+
+def test_under_a_pure_rotation_a_matchs_distance_is_from_where_the_rotation_takes_it():
+    turned = pose_from_heading(TGT[:3, 3], 40.0, -5.0)
+    pixels = np.array([[20.5, 10.5], [32.0, 24.0], [50.0, 40.0]])
+    uv, _ = project_points(ray_points(K_T, TGT, pixels, [2.0]), K_S, turned)  # the true matches
+    off = np.array([[3.0, 4.0], [0.0, 0.0], [-1.0, 0.0]])
+    got = epipolar_distances(pixels, uv + off, K_T, TGT, K_S, turned)
+    # and back in the target, from where the inverse rotation takes the moved match
+    back, _ = project_points(ray_points(K_S, turned, uv + off, [2.0]), K_T, TGT)
+    np.testing.assert_allclose(got, (np.linalg.norm(off, axis=1) + np.linalg.norm(back - pixels, axis=1)) / 2,
+                               atol=1e-9)

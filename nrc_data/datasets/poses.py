@@ -1,0 +1,496 @@
+"""``nrc-data verify --poses``: do the stored cameras agree with the images?
+
+Every frame is checked against a few other views of its scene: the previous and next frame
+of its video (chosen without its pose, so that a frame whose pose is wrong still meets the
+views its image shares content with) and its ``views`` nearest views by camera centre among
+those whose optical axes are within ``max_angle``. Each such pair is measured two ways:
+
+- *features* (any frame): SIFT matches, kept by the ratio test, mutual nearest neighbours and
+  the inliers of a fundamental matrix RANSAC fits to the matches alone (geometry.matches), so
+  that the inliers owe nothing to the stored cameras; the pair's figure is the median over
+  its inliers of their distance, in pixels, from the epipolar lines the stored K and
+  cam2world imply (geometry.epipolar). A pair with fewer than ``min_inliers`` inliers
+  (textureless or small images, views that share nothing) is *unmeasured*.
+- *depth warp* (both frames with depth): each frame's pixels are carried through its depth and
+  the stored cameras into the other view, and the mean absolute colour difference there is
+  compared with the difference at the same pixels with no motion at all; the figure is
+  their ratio (right cameras: well below 1; wrong ones: about 1 or more). A pair is
+  unmeasured where less than ``min_overlap`` of the pixels land in the other view or the two
+  images differ by less than ``min_motion`` grey levels without motion (then nothing tells a
+  right warp from none).
+
+A frame's figure of each kind is the lower median of its measured pairs' (of an even count,
+the lower middle value: a neighbour of a wrong frame, one bad pair of two, keeps the figure of
+its good one). The rule that names a frame (``name_frames``): its figure exceeds the scene's
+median m of the frames' figures by more than max(``floor``, ``mads`` x 1.4826 MAD) (MAD: the
+median absolute deviation of the frames' figures, which a few wrong frames do not move; the
+floor keeps a scene of right poses from naming its noisiest frame). Frames are named one at a
+time, first the one with the most pairs past the threshold, then the farthest past it, and a
+named frame's pairs then no longer count for its partners: a wrong pose spoils its
+neighbours' pairs too, and each of them keeps its own figure from its other pairs. The
+scene's median and 90th percentile are then over its frames' figures without those pairs; a
+scene whose frames not named still have a median past the floor (2 px; a warp ratio of 0.8)
+is named as a whole: a convention or unit wrong for every frame moves the median, not the
+outliers. A frame without a measured pair is unmeasured: neither passed nor named.
+
+What the two measures cannot see: epipolar geometry does not change when a camera moves
+along the line of motion, nor (under a forward move, whose lines all run through the image
+centre) when its focal length is wrong; the depth warp sees both. And a camera level with
+the floor, turned about the vertical only, has R^T = R in the contract's axes (its rotation
+is symmetric): a transposed rotation shows only in a camera that pitches or rolls.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from nrc_data.contract.fields import DEPTH, RGB
+from nrc_data.contract.manifest import load_index, load_manifest, scene_names
+from nrc_data.contract.reader import FrameReader
+from nrc_data.contract.records import Frame
+from nrc_data.geometry.epipolar import epipolar_distances
+from nrc_data.geometry.matches import mutual_matches, ransac_inliers, sift_features
+from nrc_data.run.errors import ConfigError
+from nrc_data.run.executor import LocalExecutor, tally
+
+from .preview import pair_strip, warp_source_to_target, write_sheet
+
+MAD_TO_SIGMA = 1.4826  # MAD x this estimates a normal distribution's standard deviation
+JOB_PAIRS = 64  # pairs per job: a scene's pairs, in order, cut into jobs for the workers
+MARKED = 5  # inliers drawn per pair in the sheet of the worst pairs (preview's five colours)
+
+
+@dataclass(frozen=True)
+class PoseCheckConfig:
+    """How ``check_poses`` pairs and measures frames, and when it names one."""
+
+    views: int = 2
+    """nearest views by camera centre paired with each frame, besides its video's previous and next frame"""
+    max_angle: float = 60.0
+    """degrees: the largest angle between the optical axes of a frame and a nearest view"""
+    ratio: float = 0.75
+    """Lowe's ratio test: a match's descriptor distance below this share of the second nearest's"""
+    ransac_px: float = 1.0
+    """RANSAC's inlier distance from the fitted epipolar lines at 1000 px of image width (it scales with the width)"""
+    min_inliers: int = 15
+    """RANSAC inliers a pair needs to be measured by its features; fewer: unmeasured"""
+    floor_px: float = 2.0
+    """pixels: the least excess over the scene's median epipolar error that names a frame, and the
+    median that names a scene"""
+    floor_warp: float = 0.5
+    """the least excess over the scene's median warp ratio that names a frame"""
+    scene_warp: float = 0.8
+    """a scene whose median warp ratio exceeds this is named as a whole"""
+    mads: float = 5.0
+    """how many robust standard deviations (1.4826 MAD) past the scene's median name a frame"""
+    min_overlap: float = 0.2
+    """share of a frame's pixels its depth must carry into the other view for a warp to measure"""
+    min_motion: float = 4.0
+    """grey levels (0-255): the least mean colour difference without motion for a warp to measure"""
+    worst: int = 8
+    """pairs drawn in the sheet of the worst pairs"""
+
+    def __post_init__(self):
+        for name, low in (("views", 0), ("min_inliers", 8), ("worst", 1)):
+            if getattr(self, name) < low:
+                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
+        if not 0 < self.ratio < 1:
+            raise ConfigError("ratio", f"must be in (0, 1), got {self.ratio}")
+        if not 0 < self.max_angle <= 180:
+            raise ConfigError("max_angle", f"must be in (0, 180] degrees, got {self.max_angle}")
+
+
+@dataclass
+class PairFigures:
+    """One checked pair, ``a`` and ``b`` its frames' keys. ``epipolar_px``: the inliers' median
+    distance from the stored epipolar lines (None: unmeasured); ``warp_error`` and
+    ``no_motion_error`` (mean grey levels) and ``overlap`` where both have depth, ``warp_ratio``
+    where that measures; ``marked``: the worst inliers, (a u, a v, b u, b v, distance) each."""
+
+    a: str
+    b: str
+    inliers: int = 0
+    epipolar_px: float | None = None
+    warp_error: float | None = None
+    no_motion_error: float | None = None
+    overlap: float | None = None
+    warp_ratio: float | None = None
+    marked: list[list[float]] = field(default_factory=list)
+
+
+@dataclass
+class FrameFigures:
+    key: str
+    scene: int
+    video: int
+    t: int
+    pairs: int
+    epipolar_px: float | None = None
+    """the lower median over its measured pairs (its pairs with a named frame left out, a named frame's own kept)"""
+    warp_ratio: float | None = None
+    measured_pairs: int = 0
+    status: str = "unmeasured"
+    """ok, named, or unmeasured"""
+
+
+@dataclass
+class SceneFigures:
+    scene: int
+    name: str | None
+    width: int
+    frames: int
+    measured: int = 0
+    epipolar_px: dict | None = None
+    """median and p90 over its frames' figures (FrameFigures'), px"""
+    epipolar_share: dict | None = None
+    """the same as shares of the image width"""
+    warp_ratio: dict | None = None
+    thresholds: dict = field(default_factory=dict)
+    """the figures past which a frame is named"""
+    named: list[dict] = field(default_factory=list)
+    """the frames named, in the order named: {"key", "kind" (epipolar_px or warp_ratio), "figure"
+    (the frame's figure of that kind when it was named)}"""
+    suspect: str | None = None
+    """why the scene as a whole is named (its median past the floor), or None"""
+
+
+@dataclass
+class PoseReport:
+    scenes: list[SceneFigures]
+    frames: list[FrameFigures]
+    pairs: list[PairFigures]
+    config: PoseCheckConfig
+
+    @property
+    def ok(self) -> bool:
+        return not any(s.named or s.suspect for s in self.scenes)
+
+    def to_dict(self) -> dict:
+        pairs = [{k: v for k, v in asdict(p).items() if k != "marked"} for p in self.pairs]
+        return {"config": asdict(self.config), "scenes": [asdict(s) for s in self.scenes],
+                "frames": [asdict(f) for f in self.frames], "pairs": pairs}
+
+    def lines(self) -> list[str]:
+        """A line per scene, then one per named frame and suspect scene (the problems)."""
+        return [_scene_line(s) for s in self.scenes]
+
+    def problems(self, root: Path) -> list[str]:
+        """A line per suspect scene and per named frame, naming the dataset."""
+        out = []
+        for s in self.scenes:
+            if s.suspect:
+                out.append(f"{root}: scene {_scene_name(s)}: {s.suspect}")
+            out += [f"{root}: frame {named['key']}: {_named_why(named, s)}" for named in s.named]
+        return out
+
+
+def check_poses(root: Path, cfg: PoseCheckConfig = PoseCheckConfig(), workers: int = 1,
+                progress: Callable[[int, int], None] | None = None) -> PoseReport:
+    """Check every frame of the frame dataset at ``root`` against its nearest views (see the
+    module); ``progress(pairs done, pairs)`` as jobs end."""
+    root = Path(root)
+    manifest = load_manifest(root, kind="frames")
+    table = load_index(root, manifest)
+    rows = table.to_pylist()
+    by_scene: dict[int, list[int]] = {}
+    for i, row in enumerate(rows):
+        by_scene.setdefault(row["scene"], []).append(i)
+    planned = {scene: view_pairs(rows, positions, cfg) for scene, positions in sorted(by_scene.items())}
+    figures: list[PairFigures] = []
+    add = tally(progress or (lambda done, total: None), sum(len(p) for p in planned.values()))
+
+    def done(result: list[PairFigures]) -> None:
+        figures.extend(result)
+        add(len(result))
+
+    LocalExecutor(workers).map(measure_pairs, _jobs(root, rows, planned, cfg), done)
+    order = {(p.a, p.b): p for p in figures}
+    names = scene_names(manifest) or {}
+    scenes, frames, pairs = [], [], []
+    for scene, positions in sorted(by_scene.items()):
+        keys = [(rows[i]["key"], rows[i]["video"], rows[i]["t"]) for i in positions]
+        scene_pairs = [order[(rows[a]["key"], rows[b]["key"])] for a, b in planned[scene]]
+        figures_of_scene, frames_of_scene = judge_scene(scene, names.get(scene), rows[positions[0]]["width"], keys,
+                                                        scene_pairs, cfg)
+        scenes.append(figures_of_scene)
+        frames += frames_of_scene
+        pairs += scene_pairs
+    return PoseReport(scenes, frames, pairs, cfg)
+
+
+# --- which pairs ---------------------------------------------------------------------------
+
+def view_pairs(rows: list[dict], positions: list[int], cfg: PoseCheckConfig) -> list[tuple[int, int]]:
+    """The pairs (a, b) of row positions, a < b, to check in one scene: consecutive frames of
+    each video, and each frame with its ``cfg.views`` nearest views by camera centre among
+    those within ``cfg.max_angle`` (ties by position)."""
+    pairs: set[tuple[int, int]] = set()
+    by_video = sorted(positions, key=lambda i: (rows[i]["video"], rows[i]["t"]))
+    for a, b in zip(by_video, by_video[1:]):
+        if rows[a]["video"] == rows[b]["video"]:
+            pairs.add((min(a, b), max(a, b)))
+    poses = np.array([rows[i]["cam2world"] for i in positions], np.float64).reshape(-1, 4, 4)
+    for a, b in nearest_views(poses, cfg.views, cfg.max_angle):
+        pairs.add((min(positions[a], positions[b]), max(positions[a], positions[b])))
+    return sorted(pairs)
+
+
+def nearest_views(cam2world: np.ndarray, k: int, max_angle: float, block: int = 1024) -> list[tuple[int, int]]:
+    """(frame, view) positions into ``cam2world`` (N, 4, 4): each frame's ``k`` nearest other
+    views by distance between camera centres, among those whose optical axes are within
+    ``max_angle`` degrees; a block of frames at a time, so memory stays (block, N)."""
+    n = len(cam2world)
+    axes = cam2world[:, :3, 2] / np.linalg.norm(cam2world[:, :3, 2], axis=1, keepdims=True)
+    centres = cam2world[:, :3, 3]
+    out = []
+    for start in range(0, n if k > 0 else 0, block):
+        frames = np.arange(start, min(n, start + block))
+        angle = np.degrees(np.arccos(np.clip(axes[frames] @ axes.T, -1.0, 1.0)))  # (T, N)
+        distance = np.linalg.norm(centres[frames, None] - centres[None], axis=-1)
+        ok = angle <= max_angle
+        ok[np.arange(len(frames)), frames] = False
+        ranked = np.argsort(np.where(ok, distance, np.inf), axis=1, kind="stable")[:, :k]
+        out += [(int(f), int(v)) for f, views in zip(frames, ranked) for v in views if ok[f - start, v]]
+    return out
+
+
+def _jobs(root: Path, rows: list[dict], planned: dict[int, list[tuple[int, int]]], cfg: PoseCheckConfig):
+    """Each scene's pairs in order, JOB_PAIRS at a time, with the index rows they read."""
+    for pairs in planned.values():
+        for start in range(0, len(pairs), JOB_PAIRS):
+            chunk = pairs[start:start + JOB_PAIRS]
+            needed = sorted({i for pair in chunk for i in pair})
+            local = {i: j for j, i in enumerate(needed)}
+            yield str(root), [rows[i] for i in needed], [(local[a], local[b]) for a, b in chunk], cfg
+
+
+# --- measuring a pair ------------------------------------------------------------------------
+
+def measure_pairs(root: str, rows: list[dict], pairs: list[tuple[int, int]], cfg: PoseCheckConfig) -> list[PairFigures]:
+    """One job: the figures of ``pairs`` (positions into ``rows``), frames decoded as needed
+    (a few at a time) and each frame's features found once."""
+    with FrameReader(Path(root)) as reader:
+        @functools.lru_cache(maxsize=4)
+        def frame(i: int) -> Frame:
+            return reader.frame(rows[i], fields=(RGB.name, DEPTH.name), depth_dtype=np.float32)
+
+        @functools.lru_cache(maxsize=None)
+        def features(i: int):
+            return sift_features(frame(i).rgb)
+
+        return [measure_pair(frame(a), frame(b), features(a), features(b), cfg) for a, b in pairs]
+
+
+def measure_pair(a: Frame, b: Frame, features_a, features_b, cfg: PoseCheckConfig) -> PairFigures:
+    """The figures of frames ``a`` and ``b`` (their features given): see the module."""
+    figures = PairFigures(a.key, b.key)
+    cameras = [np.asarray(x, np.float64) for x in (a.record["K"], a.record["cam2world"], b.record["K"],
+                                                     b.record["cam2world"])]
+    points_a, points_b = mutual_matches(features_a, features_b, cfg.ratio)
+    inliers = ransac_inliers(points_a, points_b, cfg.ransac_px * max(1.0, a.rgb.shape[1] / 1000))
+    figures.inliers = int(inliers.sum())
+    if figures.inliers >= cfg.min_inliers:
+        points_a, points_b = points_a[inliers], points_b[inliers]
+        distances = epipolar_distances(points_a, points_b, *cameras)
+        defined = np.isfinite(distances)
+        if defined.sum() >= cfg.min_inliers:
+            figures.epipolar_px = float(np.median(distances[defined]))
+            worst = np.argsort(np.where(defined, -distances, np.inf), kind="stable")[:MARKED]
+            figures.marked = [[*points_a[i], *points_b[i], float(distances[i])] for i in worst if defined[i]]
+    if a.depth is not None and b.depth is not None and a.rgb.shape == b.rgb.shape:
+        figures.warp_error, figures.no_motion_error, figures.overlap = warp_errors(a, b)
+        if figures.overlap >= cfg.min_overlap and figures.no_motion_error >= cfg.min_motion:
+            figures.warp_ratio = figures.warp_error / figures.no_motion_error
+    return figures
+
+
+def warp_errors(a: Frame, b: Frame) -> tuple[float | None, float | None, float]:
+    """(warp error, no-motion error, overlap) of two frames of one size with depth: each
+    carried into the other's view by its own depth and the stored cameras (preview's warp),
+    the mean absolute difference (grey levels, over channels) from the image there, and at the
+    same pixels without motion; over the pixels of both directions that land in the other
+    view (None where none does), whose share is the overlap. At real sizes a grid of pixels
+    is warped, every s-th of each row and column with s = max(1, shorter side // 128), as
+    co-visibility counts."""
+    step = max(1, min(a.rgb.shape[:2]) // 128)
+    warped_errors, still_errors, total = [], [], 0
+    for near, far in ((a, b), (b, a)):
+        warped, seen = warp_source_to_target(far.rgb, near.depth, far.record["K"], far.record["cam2world"],
+                                             near.record["K"], near.record["cam2world"], step)
+        grid = (slice(step // 2, None, step),) * 2
+        here, still = near.rgb[grid][seen].astype(np.int16), far.rgb[grid][seen].astype(np.int16)
+        warped_errors.append(np.abs(warped[seen].astype(np.int16) - here).mean(axis=1))
+        still_errors.append(np.abs(still - here).mean(axis=1))
+        total += seen.size
+    warped_all, still_all = np.concatenate(warped_errors), np.concatenate(still_errors)
+    if not len(warped_all):
+        return None, None, 0.0
+    return float(warped_all.mean()), float(still_all.mean()), len(warped_all) / total
+
+
+# --- judging a scene -------------------------------------------------------------------------
+
+def judge_scene(scene: int, name: str | None, width: int, frames: list[tuple[str, int, int]],
+                pairs: list[PairFigures], cfg: PoseCheckConfig) -> tuple[SceneFigures, list[FrameFigures]]:
+    """A scene's figures and its frames' (``frames``: (key, video, t) each): the thresholds
+    from every frame's figure, the frames they name (``name_frames``), then each frame's
+    figure without its pairs with a named frame (a named frame keeps all of its own), the
+    scene's median and p90 over those, and the scene named as a whole where the median of
+    the frames not named still exceeds its limit."""
+    of_frame: dict[str, list[PairFigures]] = {key: [] for key, _, _ in frames}
+    for p in pairs:
+        of_frame[p.a].append(p)
+        of_frame[p.b].append(p)
+    out = SceneFigures(scene, name, width, len(frames))
+    out.thresholds = {"epipolar_px": _threshold(_frame_medians(of_frame, "epipolar_px", set()), cfg.floor_px, cfg.mads),
+                      "warp_ratio": _threshold(_frame_medians(of_frame, "warp_ratio", set()), cfg.floor_warp, cfg.mads)}
+    out.named = name_frames(of_frame, out.thresholds)
+    named = {n["key"] for n in out.named}
+    epipolar, warp = (_frame_medians(of_frame, kind, named) for kind in ("epipolar_px", "warp_ratio"))
+    out.epipolar_px, out.warp_ratio = _spread(epipolar), _spread(warp)
+    if out.epipolar_px:
+        out.epipolar_share = {k: v / width for k, v in out.epipolar_px.items()}
+    out.suspect = _suspect({k: v for k, v in epipolar.items() if k not in named},
+                           {k: v for k, v in warp.items() if k not in named}, cfg)
+    figures = []
+    for key, video, t in frames:
+        f = FrameFigures(key, scene, video, t, len(of_frame[key]), epipolar.get(key), warp.get(key))
+        f.measured_pairs = sum(1 for p in of_frame[key] if p.epipolar_px is not None or p.warp_ratio is not None)
+        f.status = "named" if key in named else "ok" if f.measured_pairs else "unmeasured"
+        figures.append(f)
+    out.measured = sum(1 for f in figures if f.measured_pairs)
+    return out, figures
+
+
+def _suspect(epipolar: dict[str, float], warp: dict[str, float], cfg: PoseCheckConfig) -> str | None:
+    """Why a scene is named as a whole (its frames' median past the limit), or None."""
+    if epipolar and np.median(list(epipolar.values())) > cfg.floor_px:
+        return (f"median epipolar error {np.median(list(epipolar.values())):.2f} px exceeds {cfg.floor_px:g} px: "
+                "every pose of the scene is suspect (a convention, a unit, the intrinsics)")
+    if warp and np.median(list(warp.values())) > cfg.scene_warp:
+        return (f"median depth-warp error {np.median(list(warp.values())):.2f} of no motion's exceeds "
+                f"{cfg.scene_warp:g}: every pose of the scene is suspect (a convention, a unit, the depth)")
+    return None
+
+
+def name_frames(of_frame: dict[str, list[PairFigures]], thresholds: dict[str, float | None]) -> list[dict]:
+    """The frames whose figure of a kind exceeds its threshold, named one at a time as {"key",
+    "kind", "figure"}: first the frame with the most pairs past the threshold, then the
+    farthest past it (as a multiple of it); a named frame's pairs are left out of its
+    partners' figures from then on. So of a wrong frame and a neighbour whose only measured
+    pair is the one they share, the wrong frame (with more bad pairs) is named, and the
+    neighbour is left unmeasured."""
+    named: list[dict] = []
+    while True:
+        left_out = {n["key"] for n in named}
+        worst, rank = None, (0, 1.0)
+        for kind, threshold in thresholds.items():
+            if threshold is None:
+                continue
+            for key, value in _frame_medians(of_frame, kind, left_out).items():
+                past = sum(1 for p in _counted(of_frame[key], kind, key, left_out) if getattr(p, kind) > threshold)
+                if key not in left_out and value > threshold and (past, value / threshold) > rank:
+                    worst, rank = {"key": key, "kind": kind, "figure": value}, (past, value / threshold)
+        if worst is None:
+            return named
+        named.append(worst)
+
+
+def _counted(pairs: list[PairFigures], kind: str, key: str, left_out: set[str]) -> list[PairFigures]:
+    """The pairs of frame ``key`` measured by ``kind``, but those with a frame of ``left_out``."""
+    return [p for p in pairs if getattr(p, kind) is not None and not ({p.a, p.b} - {key}) & left_out]
+
+
+def _frame_medians(of_frame: dict[str, list[PairFigures]], kind: str, left_out: set[str]) -> dict[str, float]:
+    """Each frame's lower median (of an even count, the lower middle value) of its pairs'
+    measured ``kind``, leaving out pairs with a frame of ``left_out`` other than itself. The
+    lower median names a frame only where at least half its pairs disagree: a neighbour of a
+    wrong frame, with one bad pair of two, keeps the figure of its good one."""
+    out = {}
+    for key, pairs in of_frame.items():
+        values = sorted(getattr(p, kind) for p in _counted(pairs, kind, key, left_out))
+        if values:
+            out[key] = float(values[(len(values) - 1) // 2])
+    return out
+
+
+def _spread(values: dict[str, float]) -> dict | None:
+    if not values:
+        return None
+    v = np.array(list(values.values()))
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
+
+
+def _threshold(values: dict[str, float], floor: float, mads: float) -> float | None:
+    """m + max(floor, mads x 1.4826 MAD) of the frames' figures; None without any."""
+    if not values:
+        return None
+    v = np.array(list(values.values()))
+    m = float(np.median(v))
+    return m + max(floor, mads * MAD_TO_SIGMA * float(np.median(np.abs(v - m))))
+
+
+# --- saying it -------------------------------------------------------------------------------
+
+def _scene_name(s: SceneFigures) -> str:
+    return f"{s.scene} ({s.name})" if s.name else str(s.scene)
+
+
+def _scene_line(s: SceneFigures) -> str:
+    parts = [f"scene {_scene_name(s)}: {s.measured} of {s.frames} frames measured"]
+    if s.epipolar_px:
+        e, share = s.epipolar_px, s.epipolar_share
+        parts.append(f"epipolar error median {e['median']:.2f} px ({100 * share['median']:.2f}% of the width), "
+                     f"p90 {e['p90']:.2f} px ({100 * share['p90']:.2f}%)")
+    if s.warp_ratio:
+        parts.append(f"depth-warp error median {s.warp_ratio['median']:.2f} of no motion's, "
+                     f"p90 {s.warp_ratio['p90']:.2f}")
+    parts.append(f"{len(s.named)} frame(s) named" if s.named else "no frame named")
+    return "; ".join(parts)
+
+
+def _named_why(named: dict, s: SceneFigures) -> str:
+    threshold = s.thresholds[named["kind"]]
+    if named["kind"] == "epipolar_px":
+        said = (f"epipolar error {named['figure']:.2f} px, its scene's median {s.epipolar_px['median']:.2f} px "
+                f"(named past {threshold:.2f} px)")
+    else:
+        said = (f"depth-warp error {named['figure']:.2f} of no motion's, its scene's median "
+                f"{s.warp_ratio['median']:.2f} (named past {threshold:.2f})")
+    return f"{said}: its pose or intrinsics disagree with its image"
+
+
+def draw_worst(root: Path, report: PoseReport, out: Path) -> Path:
+    """A contact sheet (preview's) of the report's worst measured pairs, by their figure as a
+    multiple of their scene's threshold: source | target | warp where both frames have depth,
+    else the target's worst inliers and their epipolar lines in the source."""
+    root = Path(root)
+    thresholds = {s.scene: s.thresholds for s in report.scenes}
+    scenes = {f.key: f.scene for f in report.frames}
+
+    def excess(p: PairFigures) -> float:
+        t = thresholds[scenes[p.a]]
+        return max((getattr(p, kind) or 0.0) / t[kind] if t[kind] else 0.0 for kind in ("epipolar_px", "warp_ratio"))
+
+    worst = sorted((p for p in report.pairs if p.epipolar_px is not None or p.warp_ratio is not None),
+                   key=lambda p: (-excess(p), p.a, p.b))[:report.config.worst]
+    if not worst:
+        raise ConfigError("preview", "has no pair to draw: no pair was measured")
+    manifest = load_manifest(root, kind="frames")
+    rows = {r["key"]: r for r in load_index(root, manifest).to_pylist()}
+    strips = []
+    with FrameReader(root) as reader:
+        for p in worst:
+            tgt, src = (reader.frame(rows[k], fields=(RGB.name, DEPTH.name)) for k in (p.a, p.b))
+            marked = np.array(p.marked).reshape(-1, 5)
+            figures = ([f"epipolar {p.epipolar_px:.2f} px"] if p.epipolar_px is not None else []) + (
+                [f"warp {p.warp_ratio:.2f} of no motion"] if p.warp_ratio is not None else [])
+            label = "  ".join([f"{p.a} with {p.b}", *figures])
+            strips.append(pair_strip(src, tgt, label, points=marked[:, :2], matches=marked[:, 2:4]))
+    return write_sheet(out, strips, "worst pairs of the pose check: source (the second frame) | target (the first) | "
+                                    "target depth's warp, or the target's worst inliers and their epipolar lines")
