@@ -339,6 +339,9 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
               help="idr, llff: the order the cameras follow where the images' names are not zero-padded: natural "
               "(2.png before 10.png) or sorted (10.png before 2.png, as the formats' own tools list them); "
               "unset, such a capture is refused")
+@field_option(IngestOptions, "undistort", "--no-undistort", "undistort", flag_value=False, show_default=False,
+              help="llff: keep the images as they are, with poses_bounds.npy's pinhole camera (by default the "
+              "camera of the capture's sparse/0/cameras.bin or .txt is taken and its distortion undone)")
 @field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
 @field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
 @field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
@@ -348,7 +351,7 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @one_line_errors
 @executor_options(gpus=True)
 def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_invalid, scale, intrinsics, fx, fy, cx, cy,
-           colmap_model, image_dir, frame_order, videos_per_scene, actions, resolution, fov, seed, no_progress,
+           colmap_model, image_dir, frame_order, undistort, videos_per_scene, actions, resolution, fov, seed, no_progress,
            executor):
     """Import the captures under SRC as a frame dataset: SRC is one capture (one scene), a
     folder of captures (SRC/<scene>/: a scene each) or of scene folders of captures
@@ -360,7 +363,8 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
     options = IngestOptions(resize=parse_size(resize), skip_missing=skip_missing, skip_bad=skip_bad,
                             depth_scale=depth_scale, depth_invalid=parse_values(depth_invalid), scale=scale,
                             intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
-                            image_dir=image_dir, frame_order=frame_order, videos_per_scene=videos_per_scene,
+                            image_dir=image_dir, frame_order=frame_order, undistort=undistort,
+                            videos_per_scene=videos_per_scene,
                             actions=actions, resolution=resolution, fov=fov, seed=seed)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)

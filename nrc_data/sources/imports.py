@@ -215,6 +215,10 @@ class IngestOptions:
     """idr, llff (cameras matched to the image files by position): the order the cameras follow,
     natural (by the numbers in the names: 2.png before 10.png) or sorted (by name as text: 10.png
     before 2.png); None: refused where the two orders differ (names not zero-padded)"""
+    undistort: bool = True
+    """llff: take the camera of the capture's COLMAP model (sparse/0/cameras.bin or .txt) where it
+    has one and undo its distortion, as colmap does; False: the images as they are, with
+    poses_bounds.npy's pinhole camera"""
     videos_per_scene: int = CollectConfig.videos_per_scene
     """ai2thor: videos per scene (as collect's)"""
     actions: int = CollectConfig.actions

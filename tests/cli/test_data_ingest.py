@@ -579,6 +579,29 @@ def test_frame_order_is_recorded_where_given_and_resumes_only_the_same(tmp_path)
     assert "made with other arguments (differs in frame_order)" in line
 
 
+def test_an_llff_capture_with_a_colmap_camera_is_undistorted_and_says_so_unless_no_undistort(tmp_path):
+    """The statue's sparse/0/cameras.bin (SIMPLE_RADIAL k1 = -0.55) was ignored without a word."""
+    src = matched_by_position("llff", tmp_path / "statue", [f"{i:02d}.png" for i in range(4)])
+    fixtures.write_colmap_binary(src / "sparse/0", [fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 32, 24,
+                                                                          [29.0, 16.5, 11.5, -0.55])], [])
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "a")
+    assert result.exit_code == 0, result.output
+    assert "undistorted 4 image(s) to pinhole" in result.output
+    assert ("the camera of sparse/0/cameras.bin (SIMPLE_RADIAL, params 29 16.5 11.5 -0.55) replaces "
+            "poses_bounds.npy's: its distortion undone, its principal point for the image centre (cx 16.5, cy 11.5 "
+            "at the images' size); pass --no-undistort to keep the images as they are") in result.output
+    generator = json.loads((tmp_path / "a/manifest.json").read_text())["generator"]
+    assert "undistort" not in generator  # recorded where given
+    _, recs = records(tmp_path / "a")
+    assert recs[0]["K"][0][2] == 16.5
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "b", "--no-undistort")
+    assert result.exit_code == 0 and "undistorted" not in result.output and "replaces" not in result.output
+    assert json.loads((tmp_path / "b/manifest.json").read_text())["generator"]["undistort"] is False
+    assert records(tmp_path / "b")[1][0]["K"][0][2] == 16.0  # LLFF's: the centre
+    line = one_line(run("ingest", src, "--format", "colmap", "--out", tmp_path / "c", "--no-undistort"))
+    assert line.endswith("--no-undistort applies to --format llff only, not colmap")
+
+
 def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tiny_dataset, tmp_path):
     """Import 5 scenes, shard; import the same 5 and a 6th, shard: the 5 keep their splits."""
     rows, recs = records(tiny_dataset)

@@ -166,13 +166,18 @@ def _view(entry: Image, cameras: dict[int, Camera], image_dir: Path, images_file
     if camera is None:
         cameras_file = images_file.with_name("cameras" + images_file.suffix)
         raise IngestError(f"{where}: refers to camera {entry.camera_id}, which {cameras_file.name} does not hold")
-    if camera.model not in MODEL_IDS:
-        raise IngestError(f"{where}: its camera {camera.camera_id} is a {camera.model}, which is not supported "
-                          f"(only {', '.join(MODEL_IDS)})")
-    K, distortion = intrinsics(camera, where)  # already checked as the camera was read
+    K, distortion = camera_intrinsics(camera, where)
     pose, deviation = cam2world_from_qt(entry.qvec, entry.tvec, where)
     return CameraView(entry.name, where, image_dir / entry.name, K, pose, camera.width, camera.height, deviation,
                       distortion)
+
+
+def camera_intrinsics(camera: Camera, where: str) -> tuple[np.ndarray, Distortion | None]:
+    """``intrinsics`` of the camera an image (``where``) uses; IngestError for a model not imported."""
+    if camera.model not in MODEL_IDS:
+        raise IngestError(f"{where}: its camera {camera.camera_id} is a {camera.model}, which is not supported "
+                          f"(only {', '.join(MODEL_IDS)})")
+    return intrinsics(camera, where)  # already checked as the camera was read
 
 
 def intrinsics(camera: Camera, where: str) -> tuple[np.ndarray, Distortion | None]:

@@ -19,6 +19,13 @@ spherify: the world stays LLFF's, i.e. COLMAP's):
   (unrefined) principal point is the centre in COLMAP's = the contract's pixel convention.
   (NeRF's ray code casts rays through integer pixel coordinates with that centre, half a
   pixel off this convention; we follow COLMAP's geometry, not that.)
+- distortion: LLFF itself ignores it, but its captures carry the COLMAP model its poses came
+  from: where ``sparse/0/cameras.bin`` (or ``cameras.txt``) is there (read by the COLMAP
+  importer's readers), its camera replaces hwf's (the same focal length, refused if not, and
+  the same size; COLMAP's principal point rather than the centre LLFF assumes), scaled to the
+  images, and its distortion is undone as the COLMAP importer undoes it (``pixels``), said in
+  the report; ``undistort`` False keeps the images as they are, with LLFF's camera. LLFF's
+  ``imgs2poses.py`` takes one camera for every image: a model of several is refused.
 - near/far: kept per view as ``near_far`` (z-depths, as LLFF computes them), in each frame's
   record.
 - a rotation off orthonormal by at most 1e-2 is repaired to the nearest rotation (SVD, and
@@ -33,6 +40,7 @@ differ (names not zero-padded; see ``order``).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,12 +48,14 @@ import numpy as np
 
 from nrc_data.sources.imports import IngestError, IngestOptions
 
+from . import colmap
 from .checks import MAX_COORDINATE, finite, image_size, number, pinhole, pose_from_rt, positive_int
 from .order import in_camera_order
 from .views import CameraView, VideoListing
 
 CAPTURE = "an LLFF capture (poses_bounds.npy and images/)"
-OPTIONS = ("image_dir", "frame_order")
+OPTIONS = ("image_dir", "frame_order", "undistort")
+SPARSE = Path("sparse") / "0"  # where LLFF's imgs2poses.py leaves COLMAP's model
 TOOLS = "LLFF's imgs2poses.py and NeRF's load_llff.py"  # that list the images in sorted order
 
 # LLFF's own filter (load_llff.py: f.endswith('JPG') or f.endswith('jpg') or f.endswith('png')).
@@ -54,11 +64,14 @@ IMAGE_SUFFIXES = ("JPG", "jpg", "png")
 
 @dataclass
 class LLFFCapture:
-    """The views, and per row the bounds (N, 2) = (near, far) and hwf (N, 3) as stored."""
+    """The views, and per row the bounds (N, 2) = (near, far) and hwf (N, 3) as stored; the
+    COLMAP camera that replaced hwf's, and its file, where one did."""
 
     views: list[CameraView]
     bounds: np.ndarray
     hwf: np.ndarray
+    camera: colmap.Camera | None = None
+    camera_file: Path | None = None
 
 
 def videos_of(path: Path) -> list[Path] | None:
@@ -66,12 +79,22 @@ def videos_of(path: Path) -> list[Path] | None:
 
 
 def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
-    return VideoListing(read_llff(path, options.image_dir or "images", options.frame_order).views)
+    capture = read_llff(path, options.image_dir or "images", options.frame_order, options.undistort)
+    notes = []
+    if capture.camera is not None:
+        c, K = capture.camera, capture.views[0].K
+        undone = "its distortion undone" if capture.views[0].distortion is not None else "no distortion"
+        notes.append(f"the camera of {capture.camera_file.relative_to(path).as_posix()} ({c.model}, params "
+                     f"{' '.join(f'{v:g}' for v in c.params)}) replaces poses_bounds.npy's: {undone}, its principal "
+                     f"point for the image centre (cx {K[0, 2]:g}, cy {K[1, 2]:g} at the images' size); pass "
+                     "`undistort` to keep the images as they are")
+    return VideoListing(capture.views, notes=notes)
 
 
-def read_llff(root: Path, images: str = "images", order: str | None = None) -> LLFFCapture:
+def read_llff(root: Path, images: str = "images", order: str | None = None, undistort: bool = True) -> LLFFCapture:
     """Read ``root/poses_bounds.npy`` with the images in ``root/<images>`` (e.g. "images_4"),
-    ``order`` the order its rows follow ("natural", "sorted"; None: the two must be the same)."""
+    ``order`` the order its rows follow ("natural", "sorted"; None: the two must be the same);
+    with ``undistort``, the camera of ``root/sparse/0/cameras.*`` where there is one."""
     root = Path(root)
     path = root / "poses_bounds.npy"
     table = load_poses_bounds(path)
@@ -80,7 +103,44 @@ def read_llff(root: Path, images: str = "images", order: str | None = None) -> L
         raise IngestError(f"{path}: {len(table)} poses but {len(files)} images in {root / images}")
     files = in_camera_order(files, root, order, f"{path.name}'s rows are matched to the images", TOOLS)
     views = [_view(row, file, f"{path} row {i} ({file.name})") for i, (row, file) in enumerate(zip(table, files))]
-    return LLFFCapture(views, table[:, 15:17].copy(), table[:, [4, 9, 14]].copy())
+    capture = LLFFCapture(views, table[:, 15:17].copy(), table[:, [4, 9, 14]].copy())
+    found = sparse_camera(root) if undistort else None
+    if found is not None:
+        capture.camera_file, capture.camera = found
+        capture.views = [_with_camera(view, hwf, *found) for view, hwf in zip(views, capture.hwf)]
+    return capture
+
+
+def sparse_camera(root: Path) -> tuple[Path, colmap.Camera] | None:
+    """(its file, the camera) of ``root/sparse/0/cameras.bin`` (else ``cameras.txt``, as COLMAP
+    prefers the binary model), read by the COLMAP importer's readers; None where neither is
+    there; IngestError for a model of more or fewer than one camera."""
+    for name, read in (("cameras.bin", colmap.read_cameras_binary), ("cameras.txt", colmap.read_cameras_text)):
+        path = root / SPARSE / name
+        if path.is_file():
+            cameras = read(path)
+            if len(cameras) != 1:
+                raise IngestError(f"{path}: holds {len(cameras)} cameras, but poses_bounds.npy has one (LLFF's "
+                                  "imgs2poses.py takes the first for every image); pass `undistort` to import the "
+                                  "images as they are, with poses_bounds.npy's camera")
+            return path, next(iter(cameras.values()))
+    return None
+
+
+def _with_camera(view: CameraView, hwf: np.ndarray, path: Path, camera: colmap.Camera) -> CameraView:
+    """``view`` with the COLMAP ``camera`` (of the size and focal length of ``hwf``, the
+    poses' h, w, focal) for its intrinsics, scaled to its image as LLFF scales its focal
+    length, and its distortion."""
+    where = f"{path} camera {camera.camera_id}"
+    K, distortion = colmap.camera_intrinsics(camera, where)
+    (h, w, focal) = hwf
+    if (camera.width, camera.height) != (w, h) or not np.isclose(K[0, 0], focal, rtol=1e-6):
+        raise IngestError(f"{where}: a {camera.width}x{camera.height} camera of focal length {K[0, 0]:g}, but "
+                          f"{view.where} is for {w:g}x{h:g} images of focal length {focal:g}: not the camera of "
+                          "the poses; pass `undistort` to import the images as they are, with poses_bounds.npy's")
+    K[0] *= view.width / camera.width
+    K[1] *= view.height / camera.height
+    return dataclasses.replace(view, K=K, distortion=distortion)
 
 
 def load_poses_bounds(path: Path) -> np.ndarray:

@@ -41,9 +41,9 @@ from .views import CameraView, VideoListing
 
 # The options every file format reads; each format adds its own (Importer.options).
 COMMON_OPTIONS = ("resize", "skip_missing", "skip_bad", "depth_scale", "depth_invalid", "scale")
-# Options the manifest records only where given: left unset, the import succeeds only where
-# their value would not matter, and its manifest (and claim) stays what it was before them.
-RECORDED_WHERE_GIVEN = ("frame_order",)
+# Options the manifest records only where not their default: an import that leaves them so
+# keeps the manifest (and claim) it had before they were options.
+RECORDED_WHERE_GIVEN = ("frame_order", "undistort")
 
 
 @dataclass
@@ -152,9 +152,11 @@ def _check_one_size(root: Path, views: list[CameraView]) -> None:
 
 def generator_of(fmt: str, root: Path, plan: ImportPlan, options: IngestOptions, read: tuple[str, ...]) -> dict:
     """What the manifest records: the format, the root, the scenes, a digest of their cameras,
-    and every option the format reads (each a JSON value; RECORDED_WHERE_GIVEN's where given)."""
+    and every option the format reads (each a JSON value; RECORDED_WHERE_GIVEN's where not their
+    default)."""
+    default = asdict(IngestOptions())
     settings = {name: value for name, value in asdict(options).items() if name in COMMON_OPTIONS + read
-                and not (name in RECORDED_WHERE_GIVEN and value is None)}
+                and not (name in RECORDED_WHERE_GIVEN and value == default[name])}
     settings = {name: str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v
                 for name, v in settings.items()}
     return {"backend": fmt, "seed": 0, "source": str(root), "scenes": [s.name for s in plan.scenes],

@@ -143,3 +143,83 @@ def test_an_imported_capture_projects_like_its_known_cameras_in_the_scaled_world
         assert_projects_like(frame, shifted(K, -0.5), R, 2 * t, 2 * X)
         assert frame.record["near_far"] == [2 * bound[0], 2 * bound[1]] and frame.rgb.shape == (12, 16, 3)
     assert [f.record["source"] for f in frames] == NAMES
+
+
+# --- the COLMAP camera of sparse/0 -----------------------------------------------------------
+
+RADIAL = fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 64, 48, [55.0, 31.2, 24.7, -0.08])  # hwf's size and focal
+
+
+def simple_radial(camera, pose, X, scale=1.0):
+    """COLMAP's SIMPLE_RADIAL written out (x_d = x (1 + k r^2), u = f x_d + cx), its pixels (the
+    contract's) scaled by ``scale`` for a downscaled image."""
+    R, t = fixtures.world_to_camera(pose)
+    Xc = X @ R.T + t
+    x, y = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
+    f, cx, cy, k = camera.params
+    d = 1 + k * (x * x + y * y)
+    return np.column_stack([f * x * d + cx, f * y * d + cy]) * scale
+
+
+@pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.parametrize("folder, scale", [("images", 1.0), ("images_4", 0.25)])
+def test_the_camera_of_sparse_0_replaces_hwfs_and_projects_like_colmaps_formula(capture, binary, folder, scale):
+    root, poses, _ = capture
+    writer = fixtures.write_colmap_binary if binary else fixtures.write_colmap_text
+    writer(root / "sparse/0", [RADIAL], [])
+    result = read_llff(root, images=folder)
+    assert result.camera == colmap_camera(RADIAL) and result.camera_file.name == ("cameras.bin" if binary else "cameras.txt")
+    for view, pose in zip(result.views, poses):
+        X = points_in_front(pose, spread=0.4)
+        R, t = fixtures.world_to_camera(view.cam2world)
+        got = project_opencv(shifted(view.K, -0.5), R, t, X, view.distortion.coeffs) + 0.5
+        np.testing.assert_allclose(got, simple_radial(RADIAL, pose, X, scale), atol=1e-6)
+    plain = read_llff(root, images=folder, undistort=False)  # LLFF's own pinhole camera, as before
+    assert plain.camera is None and all(v.distortion is None for v in plain.views)
+    np.testing.assert_allclose(plain.views[0].K[:2, 2], [32 * scale, 24 * scale])
+
+
+def colmap_camera(c):
+    from nrc_data.sources.formats.colmap import Camera
+
+    return Camera(c.camera_id, c.model, c.width, c.height, tuple(c.params))
+
+
+@pytest.mark.parametrize("cameras, fragments", [
+    ([RADIAL, fixtures.ColmapCamera(2, "PINHOLE", 64, 48, [55.0, 55.0, 32.0, 24.0])],
+     ["cameras.bin: holds 2 cameras", "pass `undistort`"]),
+    ([fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 64, 48, [50.0, 32.0, 24.0, -0.1])],
+     ["camera 1: a 64x48 camera of focal length 50", "row 0", "focal length 55", "not the camera of the poses"]),
+    ([fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 128, 96, [55.0, 64.0, 48.0, -0.1])], ["a 128x96 camera", "64x48"]),
+    ([fixtures.ColmapCamera(1, "OPENCV_FISHEYE", 64, 48, [55.0, 55.0, 32.0, 24.0, 0.1, 0, 0, 0])],
+     ["camera 1", "OPENCV_FISHEYE, which is not supported"]),
+])
+def test_a_sparse_model_that_is_not_the_poses_camera_is_refused(capture, cameras, fragments):
+    root = capture[0]
+    fixtures.write_colmap_binary(root / "sparse/0", cameras, [])
+    expect_error(lambda: read_llff(root), *fragments)
+    assert read_llff(root, undistort=False).camera is None  # not read at all
+
+
+def test_an_imported_capture_with_a_distorting_camera_is_undistorted_to_its_pinhole(tmp_path):
+    """Dots drawn where the SIMPLE_RADIAL lens puts known points; once imported, each dot lies
+    where the frame's record (K, cam2world) projects its point."""
+    import cv2
+    from capture_writers import blob_centroid, blob_image, import_shard_verify
+
+    camera = fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 160, 120, [120.0, 81.0, 59.0, -0.2])
+    poses = fixtures.orbit_poses(3, seed=5)
+    fixtures.write_llff(tmp_path / "c", poses, (120.0, 160.0, 120.0), [(1.0, 9.0)] * 3, ["a.png", "b.png", "c.png"], {})
+    x, y = np.meshgrid(np.linspace(-0.5, 0.5, 4), np.linspace(-0.33, 0.33, 3))  # dots well apart, to the edges
+    grid = np.column_stack([3 * x.ravel(), 3 * y.ravel(), np.full(x.size, 3.0)])  # 3 m in front of the camera
+    points = [grid @ pose[:3, :3].T + pose[:3, 3] for pose in poses]
+    for name, pose, X in zip("abc", poses, points):
+        image = blob_image((120, 160), simple_radial(camera, pose, X) - 0.5)  # OpenCV pixels
+        (tmp_path / "c/images").mkdir(exist_ok=True)
+        cv2.imwrite(str(tmp_path / f"c/images/{name}.png"), (255 * np.clip(image, 0, 1)).astype(np.uint8))
+    fixtures.write_colmap_binary(tmp_path / "c/sparse/0", [camera], [])
+    _, frames = import_shard_verify("llff", tmp_path / "c", tmp_path)
+    for frame, X in zip(frames, points):
+        grey = frame.rgb[..., 0].astype(np.float32)
+        for expected in project_contract(np.array(frame.record["K"]), np.array(frame.record["cam2world"]), X) - 0.5:
+            np.testing.assert_allclose(blob_centroid(grey, expected), expected, atol=0.3)
