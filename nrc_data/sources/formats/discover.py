@@ -18,6 +18,7 @@ manifest records both, and a pair dataset's split is keyed by the scene's.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -77,8 +78,8 @@ def _scene(folder: Path, videos: list[Path]) -> SceneSource:
     if len(videos) > MAX_VIDEOS:
         raise IngestError(f"{folder}: {len(videos)} videos; a scene holds at most {MAX_VIDEOS}")
 
-    def video_name(path: Path) -> str:
-        rel = path.resolve().relative_to(folder.resolve()).as_posix()
+    def video_name(path: Path) -> str:  # by the paths as given: a symlinked file (cp -rs) resolves elsewhere
+        rel = Path(os.path.relpath(path, folder)).as_posix()
         return name if rel == "." else f"{name}/{rel}"
 
     return SceneSource(name, folder, tuple(VideoSource(video_name(v), v) for v in videos))

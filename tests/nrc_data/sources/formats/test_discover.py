@@ -54,6 +54,26 @@ def test_transforms_json_files_are_the_videos_of_their_folder(tmp_path):
         ("lego", ["lego/transforms.json"], ["transforms.json"])]
 
 
+def test_a_tree_of_symlinks_is_read_as_the_paths_given(tmp_path):
+    """cp -rs: real folders, every file a link into the original tree; a symlinked
+    transforms_train.json ended in a raw "ValueError: ... is not in the subpath of ..." (exit 2)."""
+    lego = tmp_path / "synthetic" / "lego"
+    lego.mkdir(parents=True)
+    for name in ("transforms_train.json", "transforms_val.json"):
+        (lego / name).write_text("{}")
+    linked = tmp_path / "linked" / "lego"
+    linked.mkdir(parents=True)
+    for name in ("transforms_train.json", "transforms_val.json"):
+        (linked / name).symlink_to(lego / name)
+    (tmp_path / "linked" / "chess").mkdir()
+    (tmp_path / "linked" / "chess" / "seq-01").symlink_to(frames_folder(tmp_path / "7scenes" / "chess" / "seq-01"))
+    assert layout(find_scenes(tmp_path / "linked", transforms_videos, "json")) == [
+        ("lego", ["lego/transforms_train.json", "lego/transforms_val.json"],
+         ["transforms_train.json", "transforms_val.json"])]
+    assert layout(find_scenes(tmp_path / "linked", videos_of, "frames")) == [
+        ("chess", ["chess/seq-01"], ["seq-01"])]  # a linked sequence folder keeps the name it has here
+
+
 def test_a_root_without_captures_is_refused_saying_what_it_looked_for(tmp_path):
     (tmp_path / "empty" / "a" / "b" / "c").mkdir(parents=True)
     frames_folder(tmp_path / "empty" / "a" / "b" / "c" / "too-deep")
