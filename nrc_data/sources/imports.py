@@ -267,17 +267,24 @@ def parse_values(text: str) -> tuple[int, ...]:
         raise ConfigError("depth_invalid", f"must be integers separated by commas (or none), got {text!r}") from None
 
 
+def scaled_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """(3, 3) K of the same camera on a grid resized by (sx, sy): pixel edges stay put, so fx and
+    cx scale by sx, fy and cy by sy (the contract's pixel-centre convention)."""
+    K = np.array(K, np.float64)
+    K[0, 0], K[0, 2], K[1, 1], K[1, 2] = K[0, 0] * sx, K[0, 2] * sx, K[1, 1] * sy, K[1, 2] * sy
+    return K
+
+
 def resize_frame(frame: SourceFrame, size: tuple[int, int] | None) -> SourceFrame:
-    """Scale image and intrinsics together: pixel edges stay put, so fx and cx scale by W'/W
-    and fy and cy by H'/H (the contract's pixel-centre convention). Depth and instance ids:
-    nearest neighbour."""
+    """Scale image and intrinsics together (``scaled_intrinsics``). Depth and instance ids:
+    nearest neighbour, from whatever size they have (a depth map registered to the image at
+    another resolution, ``to_frames`` checks)."""
     if size is None:
         return frame
     h, w = frame.rgb.shape[:2]
     W, H = size
     sx, sy = W / w, H / h
-    K = frame.K.copy()
-    K[0, 0], K[0, 2], K[1, 1], K[1, 2] = K[0, 0] * sx, K[0, 2] * sx, K[1, 1] * sy, K[1, 2] * sy
+    K = scaled_intrinsics(frame.K, sx, sy)
     rgb = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
 
     def nearest(m):  # INTER_NEAREST_EXACT samples at pixel centres (plain INTER_NEAREST is shifted by up
@@ -298,8 +305,7 @@ def to_frames(sources: Iterable[SourceFrame], scene: int, video: int, size: tupl
             raise IngestError(f"{src.name}: a video holds at most {MAX_FRAMES_PER_VIDEO} frames")
         for name, m in (("depth", src.depth), ("instance map", src.inst)):
             if m is not None and m.shape != src.rgb.shape[:2]:  # before any resize
-                raise IngestError(f"{src.name}: {name} is {m.shape[1]}x{m.shape[0]}, image {src.rgb.shape[1]}x"
-                                  f"{src.rgb.shape[0]}: it must be registered to the image")
+                _check_registered(src, name, m.shape, size)
         try:
             check_pinhole(src.K)
         except ValueError as e:
@@ -315,6 +321,20 @@ def to_frames(sources: Iterable[SourceFrame], scene: int, video: int, size: tupl
         record = frame_record(scene, video, t, "Imported", src.K, src.cam2world, w, h, src.instances, src.source,
                               src.near_far)
         yield Frame(src.rgb, src.depth, src.inst, record)
+
+
+def _check_registered(src: SourceFrame, name: str, shape: tuple[int, int], size: tuple[int, int] | None) -> None:
+    """A depth or instance map of another size than its image is the image's grid at another
+    resolution where its aspect is the image's to within a pixel: then `resize` brings both to
+    one size (the map nearest); IngestError otherwise, or without `resize`."""
+    (h, w), (H, W) = shape, src.rgb.shape[:2]
+    said = f"{src.name}: {name} is {w}x{h}, image {W}x{H}"
+    if abs(h - w * H / W) > 1.0:
+        raise IngestError(f"{said}: it must be registered to the image (another aspect is not another resolution)")
+    if size is None:
+        raise IngestError(f"{said}: pass `resize` (e.g. `resize` {W}x{H}) to bring both to one size, the {name} "
+                          "nearest, if it is the image's view at another resolution; else it must be registered to "
+                          "the image")
 
 
 def _count_depth_loss(src: SourceFrame, report: ImportReport) -> None:

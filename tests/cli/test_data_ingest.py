@@ -279,6 +279,25 @@ def ingest_rgbd(src, out, *args):
     return run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", out, *args)
 
 
+def test_a_depth_at_twice_the_images_resolution_imports_with_resize_as_the_refusal_suggests(tiny_dataset, tmp_path):
+    """Colour at 24x24, depth at 48x48 (the same view): --resize was suggested, then refused."""
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq", frames=3)
+    for colour in sorted(src.glob("*.color.jpg")):
+        cv2.imwrite(str(colour), cv2.resize(cv2.imread(str(colour)), (24, 24), interpolation=cv2.INTER_AREA))
+    np.savetxt(src / "camera-intrinsics.txt", np.diag([0.5, 0.5, 1.0]) @ np.array(recs[0]["K"]))  # the colour's K
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert line.endswith("depth is 48x48, image 24x24: pass --resize (e.g. --resize 24x24) to bring both to one size, "
+                         "the depth nearest, if it is the image's view at another resolution; else it must be "
+                         "registered to the image")
+    result = ingest_rgbd(src, tmp_path / "d", "--resize", "24x24")
+    assert result.exit_code == 0, result.output
+    rows, imported = records(tmp_path / "d")
+    for row, rec in zip(rows, recs):
+        depth = decode_png16(read_field(tmp_path / "d", row, "depth"))
+        source = decode_png16((src / f"frame-{rec['t']:06d}.depth.png").read_bytes()).reshape(24, 2, 24, 2)
+        assert depth.shape == (24, 24) and (depth[:, None, :, None] == source).any(axis=(1, 3)).all()  # of its block
+
+
 @pytest.mark.parametrize("edit,message", [
     (lambda K: K.__setitem__((0, 1), 0.5), "skew"),
     (lambda K: K.__setitem__((2, 2), 2.0), "last row"),

@@ -17,7 +17,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from nrc_data.sources.imports import BadImage, ImportReport, IngestError, IngestOptions, SourceFrame
+from nrc_data.sources.imports import (
+    BadImage,
+    ImportReport,
+    IngestError,
+    IngestOptions,
+    SourceFrame,
+    scaled_intrinsics,
+)
 
 from .checks import shift_centres
 from .images import read_colour, read_map
@@ -63,8 +70,8 @@ def _read(view: CameraView, options: IngestOptions, report: ImportReport, known:
             raise IngestError(f"{view.where}: undistortion leaves {100 * unseen:.0f}% of the image without source "
                               f"pixels (at most {100 * MAX_UNSEEN:.0f}%): are the distortion coefficients "
                               f"{view.distortion.coeffs.tolist()} right?")
-        depth, inst = (None if m is None else undistort_to_pinhole(m, view.K, view.distortion, cv2.INTER_NEAREST)[0]
-                       for m in (depth, inst))
+        depth, inst = (None if m is None else undistort_to_pinhole(m, _on_grid_of(view.K, rgb, m), view.distortion,
+                                                                   cv2.INTER_NEAREST)[0] for m in (depth, inst))
         report.undistorted += 1
         report.largest_unseen = max(report.largest_unseen, unseen)
     report.pose(view.deviation, view.where)
@@ -72,6 +79,11 @@ def _read(view: CameraView, options: IngestOptions, report: ImportReport, known:
     pose[:3, 3] *= options.scale
     near_far = None if view.near_far is None else tuple(options.scale * v for v in view.near_far)
     return SourceFrame(view.where, rgb, depth, view.K.copy(), pose, inst, instances, view.name, near_far)
+
+
+def _on_grid_of(K: np.ndarray, image: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """K of ``image``'s camera on the grid of the map ``m`` (a depth map at another resolution)."""
+    return scaled_intrinsics(K, m.shape[1] / image.shape[1], m.shape[0] / image.shape[0])
 
 
 def _upright_image(view: CameraView, report: ImportReport) -> np.ndarray:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from nrc_data.run.errors import ConfigError
-from nrc_data.sources.imports import IngestOptions, SourceFrame, resize_frame
+from nrc_data.sources.imports import ImportReport, IngestError, IngestOptions, SourceFrame, resize_frame, to_frames
 
 
 def test_resize_scales_intrinsics_per_axis_and_keeps_depth_values():
@@ -42,3 +42,21 @@ def test_a_frame_order_other_than_natural_or_sorted_is_refused():
     with pytest.raises(ConfigError, match="frame_order.*must be natural or sorted, got 'numeric'"):
         IngestOptions(frame_order="numeric")
     assert IngestOptions(frame_order="sorted").frame_order == "sorted"
+
+
+def test_a_depth_map_at_another_resolution_is_resized_with_the_image_where_resize_is_given():
+    """rgbd-folder frames of 32x24 images and 64x48 depth: --resize was suggested, then refused
+    ("depth is 64x48, image 32x24"). The map's grid is the image's at twice the resolution."""
+    K = np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
+    blocks = np.arange(1, 16 * 12 + 1, dtype=np.float32).reshape(12, 16) / 10  # a value per 4x4 block of the map
+    depth = np.kron(blocks, np.ones((4, 4), np.float32))  # 64x48: the 2x2 blocks of the 32x24 image, twice over
+    frame = SourceFrame("f", np.zeros((24, 32, 3), np.uint8), depth, K, np.eye(4))
+    with pytest.raises(IngestError, match=r"^f: depth is 64x48, image 32x24: pass `resize` \(e.g. `resize` 32x24\) to "
+                                          "bring both to one size, the depth nearest"):
+        list(to_frames([frame], 0, 0, None, ImportReport()))
+    (out,) = to_frames([frame], 0, 0, (16, 12), ImportReport())
+    np.testing.assert_array_equal(out.depth, blocks)  # each 16x12 pixel: the block it covers
+    np.testing.assert_allclose(out.record["K"], [[15.0, 0, 8], [0, 15.0, 6], [0, 0, 1]])
+    other = SourceFrame("g", np.zeros((24, 32, 3), np.uint8), np.ones((48, 48), np.float32), K, np.eye(4))
+    with pytest.raises(IngestError, match="g: depth is 48x48, image 32x24: it must be registered to the image"):
+        list(to_frames([other], 0, 0, (16, 12), ImportReport()))

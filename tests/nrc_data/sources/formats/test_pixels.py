@@ -147,3 +147,20 @@ def test_label_ids_become_the_records_instances_and_an_unnamed_id_is_refused(tmp
     assert frame.instances == {"7": known[7], "300": known[300]}
     with pytest.raises(IngestError, match="instance id 300 of inst.png is not in its scene's classes.json"):
         read_view(view_of(tmp_path, labels=tmp_path / "inst.png"), IngestOptions(), ImportReport(), {7: known[7]})
+
+
+def test_a_depth_map_at_twice_the_images_resolution_is_undistorted_on_its_own_grid(tmp_path):
+    """Each depth pixel holds its own (column, row) + 1 (mm); undistorted, each reads back where
+    OpenCV's lens puts its ray on the map's grid: K with fx, cx, fy, cy doubled."""
+    v, u = np.mgrid[0:48, 0:64]
+    cv2.imwrite(str(tmp_path / "d.png"), (1 + u + 100 * v).astype(np.uint16))  # decodable back to (u, v)
+    frame = read_view(view_of(tmp_path, distortion=DISTORTION, depth=tmp_path / "d.png", depth_scale=1e-3),
+                      IngestOptions(), ImportReport())
+    read = np.rint(frame.depth * 1000).astype(int) - 1
+    K_map = np.diag([2.0, 2.0, 1.0]) @ np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
+    rays = np.column_stack([(u.ravel() + 0.5 - K_map[0, 2]) / K_map[0, 0], (v.ravel() + 0.5 - K_map[1, 2]) / K_map[1, 1],
+                            np.ones(u.size)])
+    lens = project_opencv(shifted(K_map, -0.5), *IDENTITY, rays, COEFFS).reshape(48, 64, 2)  # OpenCV pixels
+    inside = (lens[..., 0] > 1) & (lens[..., 0] < 62) & (lens[..., 1] > 1) & (lens[..., 1] < 46)
+    assert inside.mean() > 0.8 and frame.depth.shape == (48, 64)
+    np.testing.assert_allclose(np.stack([read % 100, read // 100], -1)[inside], lens[inside], atol=0.51)  # nearest
