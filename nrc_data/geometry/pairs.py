@@ -245,7 +245,7 @@ def no_scene_message(empty: list[str], split: dict[str, float], seed: int, names
     which = f"{', '.join(empty)}: no scene of the {scenes}"
     wanted = sum(1 for fraction in split.values() if fraction > 0)
     if names is None or scenes < wanted:
-        return f"{which} ({wanted} splits need at least {wanted} scenes)"
+        return f"{which} ({wanted} splits need at least {wanted} scenes; `split` train=1 puts every scene in train)"
     for other in range(seed + 1, seed + 1001):  # cheap: a hash per scene and seed
         if not empty_splits(split_scenes(list(names), split, other, names), split):
             hint = f"`seed` {other} gives every split a scene"

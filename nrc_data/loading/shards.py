@@ -35,8 +35,10 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | No
         entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
         if not entries:
             if split in manifest["splits"]:  # a split of the dataset, which the filters left empty
-                raise DatasetError(f"{path}: split {split!r} holds no pairs (its {len(manifest['splits'][split])} "
-                                   "scene(s) gave none that passed the filters)")
+                raise DatasetError(f"{path}: split {split!r} holds no pairs " + (
+                    f"(its {len(manifest['splits'][split])} scene(s) gave none that passed the filters)"
+                    if manifest["splits"][split] else "(no scene fell in it; a dataset of fewer scenes than splits, "
+                    "one capture say, trains on pairs sharded with nrc-data shard --split train=1)"))
             raise DatasetError(f"{path}: no split {split!r} (splits: {', '.join(manifest['splits'])})")
         return [str(path / e["path"]) for e in entries], [e["samples"] for e in entries]
     if "{" in spec and ".." in spec:

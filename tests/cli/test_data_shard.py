@@ -213,7 +213,8 @@ def test_a_split_without_a_scene_is_a_warning_by_default_and_an_error_when_given
     empty = [name for name in ("train", "val", "test") if not splits[name]]
     assert len(warnings) == 1 and empty, result.output
     assert warnings[0] == (f"nrc-data shard: warning: split {', '.join(empty)}: no scene of the 2 (3 splits need at "
-                           "least 3 scenes); an error where --split is given")
+                           "least 3 scenes; --split train=1 puts every scene in train); an error where --split is "
+                           "given")
     seed = next(seed for seed in range(100) if len(set(split_of(data, seed).values())) == 1)
     hint = next(other for other in range(seed + 1, 200) if len(set(split_of(data, other).values())) == 2)
     empty = "train" if set(split_of(data, seed).values()) == {"test"} else "test"
@@ -264,3 +265,21 @@ def test_a_split_whose_scenes_give_no_pair_is_a_warning_and_training_on_it_says_
 
     with pytest.raises(ValueError, match=r"split 'test' holds no pairs \(its 1 scene\(s\) gave none that passed"):
         resolve_shards(tmp_path / "p", "test")  # was "no shards in split 'test' (splits: train, test)"
+
+
+def test_a_one_scene_import_in_val_is_told_to_shard_with_split_train_1_and_training_on_it_too(tmp_path):
+    """A capture named fern falls in val (the default split, seed 0): train had 0 pairs, and
+    neither the warning nor train's error suggested --split train=1."""
+    from nrc_data.loading.shards import resolve_shards
+
+    data = write_named_scenes(tmp_path / "d", ["fern"])
+    result = run("shard", data, "--out", tmp_path / "p", "--window", 2, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert ("nrc-data shard: warning: split train, test: no scene of the 1 (3 splits need at least 3 scenes; --split "
+            "train=1 puts every scene in train); an error where --split is given") in result.output
+    with pytest.raises(ValueError, match=r"split 'train' holds no pairs \(no scene fell in it; .* nrc-data shard "
+                                         r"--split train=1\)$"):
+        resolve_shards(tmp_path / "p", "train")
+    result = run("shard", data, "--out", tmp_path / "q", "--window", 2, "--split", "train=1", "--no-progress")
+    assert result.exit_code == 0 and "warning" not in result.output, result.output
+    assert resolve_shards(tmp_path / "q", "train")[1] == [3]

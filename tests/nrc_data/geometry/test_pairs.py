@@ -202,7 +202,7 @@ def test_an_empty_split_is_explained_with_a_seed_that_fills_every_split():
     by_id = split_scenes([0, 1], {"train": 0.9, "val": 0.05, "test": 0.05}, 0)
     assert empty_splits(by_id, {"train": 0.9, "val": 0.05, "test": 0.05}) == ["val", "test"]
     assert no_scene_message(["val", "test"], {"train": 0.9, "val": 0.05, "test": 0.05}, 0, None, 2) == \
-        "val, test: no scene of the 2 (3 splits need at least 3 scenes)"
+        "val, test: no scene of the 2 (3 splits need at least 3 scenes; `split` train=1 puts every scene in train)"
 
 
 @pytest.mark.parametrize("text", ["train=0.9,val=0.2", "train", "train=x", "Train=1", "a=0.5,a=0.5"])
