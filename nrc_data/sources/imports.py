@@ -43,6 +43,11 @@ FIRST_FEW = 3  # frames a report names of each kind it skipped
 
 FRAME_ORDERS = ("natural", "sorted")  # `frame_order`'s values (see formats/order.py)
 
+# The repair to the nearest rotation is said where some pose's max |R^T R - I| exceeds this: it
+# turns rays by at most ~1.5 times the deviation, so below it no point moves by more than 0.15
+# px at a focal length of 1000 px (poses written to 7 digits, off by 1e-6, were said as repaired).
+VISIBLE_DEVIATION = 1e-4
+
 
 @dataclass
 class Skips:
@@ -151,7 +156,7 @@ class ImportReport:
         if self.depth_dropped:
             out.append(f"dropped {self.depth_dropped} depth value(s) in {self.depth_dropped_frames} frame(s): "
                        "beyond the 16-bit millimetre range (0.5 mm to 65.535 m), stored as 0 = no depth")
-        if self.orthonormalised:
+        if self.orthonormalised and self.largest_deviation > VISIBLE_DEVIATION:
             out.append(f"orthonormalised {self.orthonormalised} pose(s) to the nearest rotation; largest deviation of "
                        f"R^T R from identity {self.largest_deviation:.1e} ({self.largest_deviation_frame})")
         if self.oriented:

@@ -60,3 +60,25 @@ def test_a_depth_map_at_another_resolution_is_resized_with_the_image_where_resiz
     other = SourceFrame("g", np.zeros((24, 32, 3), np.uint8), np.ones((48, 48), np.float32), K, np.eye(4))
     with pytest.raises(IngestError, match="g: depth is 48x48, image 32x24: it must be registered to the image"):
         list(to_frames([other], 0, 0, (16, 12), ImportReport()))
+
+
+def test_the_repair_of_poses_is_said_only_past_a_deviation_that_moves_a_point_visibly():
+    """50 poses written to 7 digits (off by 1e-6) were said as "orthonormalised 50 pose(s)"."""
+    from nrc_data.geometry.camera import orthonormalise_pose
+    from nrc_data.sources.imports import VISIBLE_DEVIATION
+
+    rng = np.random.default_rng(0)
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R *= np.sign(np.linalg.det(R))
+    pose = np.eye(4)
+    pose[:3, :3] = R + rng.normal(0, VISIBLE_DEVIATION / 3, (3, 3))
+    repaired, deviation = orthonormalise_pose(pose)
+    turned = np.linalg.norm(repaired[:3, :3] - pose[:3, :3], 2)  # the most the repair turns a ray (radians)
+    assert 1000 * turned < 0.15 * deviation / VISIBLE_DEVIATION  # at 1000 px: under 0.15 px per VISIBLE_DEVIATION
+    quiet, said = ImportReport(), ImportReport()
+    for i in range(50):
+        quiet.pose(1e-6, f"frame {i}")
+        said.pose(1e-6 if i else 3e-4, f"frame {i}")
+    assert quiet.orthonormalised == 50 and quiet.lines() == []  # counted (the part keeps it), not said
+    assert said.lines() == ["orthonormalised 50 pose(s) to the nearest rotation; largest deviation of R^T R from "
+                            "identity 3.0e-04 (frame 0)"]
