@@ -14,6 +14,7 @@ from cli.common import ProgressBar, executor_options, field_option, in_cli_terms
 from nrc_data.contract.codecs import check_image_name
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
+from nrc_data.datasets.fit import fit_hints, measure_fit
 from nrc_data.datasets.merge import merge as merge_datasets
 from nrc_data.datasets.poses import PoseCheckConfig, check_poses, draw_worst
 from nrc_data.datasets.preview import preview as draw_preview
@@ -31,6 +32,7 @@ from nrc_data.sources.collect import collect as collect_frames
 from nrc_data.sources.formats import FORMATS
 from nrc_data.sources.formats import ingest as import_source
 from nrc_data.sources.imports import FRAME_ORDERS, IngestOptions, parse_size, parse_values
+from nrc_model.configs import RenderConfig
 
 RESUMABLE = "finished {} are kept, run the same command to resume"  # what Ctrl-C leaves
 
@@ -368,8 +370,11 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
                             actions=actions, resolution=resolution, fov=fov, seed=seed)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
+    ctx = click.get_current_context()
     for line in report.lines() if report else []:
-        click.echo(in_cli_terms(line, click.get_current_context()), err=True)
+        click.echo(in_cli_terms(line, ctx), err=True)
+    for line in fit_hints(measure_fit(out), RenderConfig.near, RenderConfig.far):
+        click.echo(f"nrc-data ingest: hint: {in_cli_terms(line, ctx)}", err=True)
     c = manifest["counts"]
     click.echo(f"{out}: {c['scenes']} scene(s), {c['videos']} video(s), {c['frames']} frames")
 

@@ -621,6 +621,18 @@ def test_an_llff_capture_with_a_colmap_camera_is_undistorted_and_says_so_unless_
     assert line.endswith("--no-undistort applies to --format llff only, not colmap")
 
 
+def test_an_import_whose_depths_the_renderer_does_not_reach_is_told_the_scale_that_fits(tmp_path):
+    """LLFF bounds of 1 to 9 against the renderer's 0.4 to 5.5: no word before."""
+    src = matched_by_position("llff", tmp_path / "room", [f"{i:02d}.png" for i in range(4)])  # bounds 1 to 9
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "a")
+    assert result.exit_code == 0, result.output
+    assert ("nrc-data ingest: hint: depths of 1 to 9 (the sampled frames' near_far) lie outside the renderer's near "
+            "0.4 to far 5.5 (nrc-model train's model.render near and far): --scale 0.49 brings them to 0.49 to "
+            "4.41") in result.output
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "b", "--scale", 0.49)
+    assert result.exit_code == 0 and "hint" not in result.output, result.output
+
+
 def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tiny_dataset, tmp_path):
     """Import 5 scenes, shard; import the same 5 and a 6th, shard: the 5 keep their splits."""
     rows, recs = records(tiny_dataset)
