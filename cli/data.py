@@ -142,7 +142,8 @@ def _verify_poses(dataset: Path, workers: int, report: Path | None, sheet: Path 
         write_json_atomic(report, checked.to_dict())
         click.echo(f"wrote {report}")
     if sheet is not None:
-        click.echo(f"wrote {draw_worst(dataset, checked, sheet)}")
+        drawn = draw_worst(dataset, checked, sheet)
+        click.echo(f"wrote {drawn}" if drawn else f"no pair was measured: {sheet} not written")
     if not checked.ok:
         problems = checked.problems(dataset)
         for problem in problems:

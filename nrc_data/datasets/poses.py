@@ -465,10 +465,11 @@ def _named_why(named: dict, s: SceneFigures) -> str:
     return f"{said}: its pose or intrinsics disagree with its image"
 
 
-def draw_worst(root: Path, report: PoseReport, out: Path) -> Path:
+def draw_worst(root: Path, report: PoseReport, out: Path) -> Path | None:
     """A contact sheet (preview's) of the report's worst measured pairs, by their figure as a
     multiple of their scene's threshold: source | target | warp where both frames have depth,
-    else the target's worst inliers and their epipolar lines in the source."""
+    else the target's worst inliers and their epipolar lines in the source; None (nothing
+    written) where no pair was measured."""
     root = Path(root)
     thresholds = {s.scene: s.thresholds for s in report.scenes}
     scenes = {f.key: f.scene for f in report.frames}
@@ -480,7 +481,7 @@ def draw_worst(root: Path, report: PoseReport, out: Path) -> Path:
     worst = sorted((p for p in report.pairs if p.epipolar_px is not None or p.warp_ratio is not None),
                    key=lambda p: (-excess(p), p.a, p.b))[:report.config.worst]
     if not worst:
-        raise ConfigError("preview", "has no pair to draw: no pair was measured")
+        return None
     manifest = load_manifest(root, kind="frames")
     rows = {r["key"]: r for r in load_index(root, manifest).to_pylist()}
     strips = []

@@ -190,3 +190,16 @@ def test_verify_poses_refuses_a_pair_dataset_and_its_options_without_it(tiny_pai
     assert result.exit_code == 2 and "--report needs --poses" in result.output
     result = run("verify", tiny_dataset, "--poses", "--preview", tmp_path / "worst.gif")
     assert result.exit_code == 2 and "--preview" in result.output and "must end in" in result.output
+
+
+def test_verify_poses_of_frames_without_a_pair_says_they_are_unmeasured_and_draws_nothing(tmp_path):
+    from conftest import write_frames
+
+    from nrc_data.geometry.camera import pose_from_heading
+
+    root = write_frames(tmp_path / "d", [pose_from_heading([0, 1.5, 0], 0.0)])  # one frame: nothing to pair
+    result = run("verify", root, "--poses", "--preview", tmp_path / "worst.png", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "scene 0: 0 of 1 frames measured; no frame named" in result.output
+    assert f"no pair was measured: {tmp_path / 'worst.png'} not written" in result.output
+    assert not (tmp_path / "worst.png").exists()
