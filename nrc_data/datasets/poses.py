@@ -76,7 +76,8 @@ class PoseCheckConfig:
     ratio: float = 0.75
     """Lowe's ratio test: a match's descriptor distance below this share of the second nearest's"""
     ransac_px: float = 1.0
-    """RANSAC's inlier distance from the fitted epipolar lines at 1000 px of image width (it scales with the width)"""
+    """RANSAC's inlier distance from the fitted epipolar lines at 1000 px of image width (it scales
+    with the width, never below this)"""
     min_inliers: int = 15
     """RANSAC inliers a pair needs to be measured by its features; fewer: unmeasured"""
     floor_px: float = 2.0
@@ -131,7 +132,8 @@ class FrameFigures:
     t: int
     pairs: int
     epipolar_px: float | None = None
-    """the lower median over its measured pairs (its pairs with a named frame left out, a named frame's own kept)"""
+    """the lower median over its measured pairs (its pairs with a named frame left out, a named
+    frame's own kept)"""
     warp_ratio: float | None = None
     measured_pairs: int = 0
     status: str = "unmeasured"
@@ -176,7 +178,7 @@ class PoseReport:
                 "frames": [asdict(f) for f in self.frames], "pairs": pairs}
 
     def lines(self) -> list[str]:
-        """A line per scene, then one per named frame and suspect scene (the problems)."""
+        """A line per scene: frames measured, its figures, how many frames it named."""
         return [_scene_line(s) for s in self.scenes]
 
     def problems(self, root: Path) -> list[str]:

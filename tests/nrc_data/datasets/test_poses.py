@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import object_capture, write_scenes
 
-from nrc_data.datasets.poses import PairFigures, PoseCheckConfig, check_poses, name_frames
+from nrc_data.datasets.poses import PairFigures, PoseCheckConfig, check_poses, name_frames, nearest_views
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import CollectConfig, render_scene
 
@@ -147,3 +147,19 @@ def test_the_warp_of_a_wall_seen_from_two_places_is_exact_and_no_motion_is_the_s
     expected = np.abs(a.rgb[:, shift:].astype(int) - b.rgb[:, shift:]).mean() / 2 + \
         np.abs(b.rgb[:, :w - shift].astype(int) - a.rgb[:, :w - shift]).mean() / 2
     assert still == pytest.approx(expected)
+
+
+def test_each_frames_nearest_views_are_the_closest_centres_within_the_angle_one_pose_at_a_time():
+    from conftest import sphere_views
+
+    poses = sphere_views(40, seed=3)
+    got = nearest_views(poses, 3, 50.0, block=7)  # blocks that cut across frames
+    expected = []
+    for f, frame in enumerate(poses):
+        ranked = []
+        for v, view in enumerate(poses):
+            cos = float(np.clip(frame[:3, 2] @ view[:3, 2], -1, 1))
+            if v != f and np.degrees(np.arccos(cos)) <= 50.0:
+                ranked.append((float(np.linalg.norm(frame[:3, 3] - view[:3, 3])), v))
+        expected += [(f, v) for _, v in sorted(ranked)[:3]]
+    assert got == expected
