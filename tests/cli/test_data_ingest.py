@@ -279,6 +279,25 @@ def ingest_rgbd(src, out, *args):
     return run("ingest", src, "--format", "rgbd-folder", "--intrinsics", src / "camera-intrinsics.txt", "--out", out, *args)
 
 
+def test_a_depth_at_twice_the_images_resolution_imports_with_resize_as_the_refusal_suggests(tiny_dataset, tmp_path):
+    """Colour at 24x24, depth at 48x48 (the same view): --resize was suggested, then refused."""
+    src, recs = rgbd_folder(tiny_dataset, tmp_path / "seq", frames=3)
+    for colour in sorted(src.glob("*.color.jpg")):
+        cv2.imwrite(str(colour), cv2.resize(cv2.imread(str(colour)), (24, 24), interpolation=cv2.INTER_AREA))
+    np.savetxt(src / "camera-intrinsics.txt", np.diag([0.5, 0.5, 1.0]) @ np.array(recs[0]["K"]))  # the colour's K
+    line = one_line(ingest_rgbd(src, tmp_path / "d"))
+    assert line.endswith("depth is 48x48, image 24x24: pass --resize (e.g. --resize 24x24) to bring both to one size, "
+                         "the depth nearest, if it is the image's view at another resolution; else it must be "
+                         "registered to the image")
+    result = ingest_rgbd(src, tmp_path / "d", "--resize", "24x24")
+    assert result.exit_code == 0, result.output
+    rows, imported = records(tmp_path / "d")
+    for row, rec in zip(rows, recs):
+        depth = decode_png16(read_field(tmp_path / "d", row, "depth"))
+        source = decode_png16((src / f"frame-{rec['t']:06d}.depth.png").read_bytes()).reshape(24, 2, 24, 2)
+        assert depth.shape == (24, 24) and (depth[:, None, :, None] == source).any(axis=(1, 3)).all()  # of its block
+
+
 @pytest.mark.parametrize("edit,message", [
     (lambda K: K.__setitem__((0, 1), 0.5), "skew"),
     (lambda K: K.__setitem__((2, 2), 2.0), "last row"),
@@ -577,6 +596,41 @@ def test_frame_order_is_recorded_where_given_and_resumes_only_the_same(tmp_path)
     assert run("ingest", src, "--format", "idr", "--out", tmp_path / "b", "--frame-order", "natural").exit_code == 0
     line = one_line(run("ingest", src, "--format", "idr", "--out", tmp_path / "b", "--frame-order", "sorted"))
     assert "made with other arguments (differs in frame_order)" in line
+
+
+def test_an_llff_capture_with_a_colmap_camera_is_undistorted_and_says_so_unless_no_undistort(tmp_path):
+    """The statue's sparse/0/cameras.bin (SIMPLE_RADIAL k1 = -0.55) was ignored without a word."""
+    src = matched_by_position("llff", tmp_path / "statue", [f"{i:02d}.png" for i in range(4)])
+    fixtures.write_colmap_binary(src / "sparse/0", [fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 32, 24,
+                                                                          [29.0, 16.5, 11.5, -0.55])], [])
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "a")
+    assert result.exit_code == 0, result.output
+    assert "undistorted 4 image(s) to pinhole" in result.output
+    assert ("the camera of sparse/0/cameras.bin (SIMPLE_RADIAL, params 29 16.5 11.5 -0.55) replaces "
+            "poses_bounds.npy's: its distortion undone, its principal point for the image centre (cx 16.5, cy 11.5 "
+            "at the images' size); pass --no-undistort to keep the images as they are") in result.output
+    generator = json.loads((tmp_path / "a/manifest.json").read_text())["generator"]
+    assert "undistort" not in generator  # recorded where given
+    _, recs = records(tmp_path / "a")
+    assert recs[0]["K"][0][2] == 16.5
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "b", "--no-undistort")
+    assert result.exit_code == 0 and "undistorted" not in result.output and "replaces" not in result.output
+    assert json.loads((tmp_path / "b/manifest.json").read_text())["generator"]["undistort"] is False
+    assert records(tmp_path / "b")[1][0]["K"][0][2] == 16.0  # LLFF's: the centre
+    line = one_line(run("ingest", src, "--format", "colmap", "--out", tmp_path / "c", "--no-undistort"))
+    assert line.endswith("--no-undistort applies to --format llff only, not colmap")
+
+
+def test_an_import_whose_depths_the_renderer_does_not_reach_is_told_the_scale_that_fits(tmp_path):
+    """LLFF bounds of 1 to 9 against the renderer's 0.4 to 5.5: no word before."""
+    src = matched_by_position("llff", tmp_path / "room", [f"{i:02d}.png" for i in range(4)])  # bounds 1 to 9
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "a")
+    assert result.exit_code == 0, result.output
+    assert ("nrc-data ingest: hint: depths of 1 to 9 (the sampled frames' near_far) lie outside the renderer's near "
+            "0.4 to far 5.5 (nrc-model train's model.render near and far): --scale 0.49 brings them to 0.49 to "
+            "4.41") in result.output
+    result = run("ingest", src, "--format", "llff", "--out", tmp_path / "b", "--scale", 0.49)
+    assert result.exit_code == 0 and "hint" not in result.output, result.output
 
 
 def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tiny_dataset, tmp_path):
