@@ -1,7 +1,8 @@
 """Decoding pair samples: encoded members straight into the rows of a batch's slab, rays sampled.
 
-A corrupt sample raises ``CorruptSample`` (skipped and counted by ``decode_into_slabs``); a pair
-whose images are of another size than its batch's raises ``MixedSizes``.
+A corrupt sample (bytes that do not decode, cameras the contract cannot mean) raises
+``CorruptSample`` (skipped and counted by ``decode_into_slabs``); a pair whose images are of
+another size than its batch's raises ``MixedSizes``.
 """
 
 from __future__ import annotations
@@ -13,9 +14,10 @@ import numpy as np
 import orjson
 
 from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
-from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD
-from nrc_data.geometry.camera import pixel_rays
+from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD, SIDES
+from nrc_data.geometry.camera import check_pinhole, pixel_rays
 from nrc_data.run.errors import DatasetError
+from nrc_data.sources.formats.checks import MAX_COORDINATE, MAX_FOCAL
 
 from .slabs import SlabRing, mixed_sizes_error, store_row
 from .stages import NothingDecodes
@@ -54,9 +56,10 @@ def _field(sample: dict, name: str, required: bool) -> bytes | None:
 
 def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict[str, np.ndarray] | None = None) -> dict:
     """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
-    bytes): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world
-    (4, 4) float32; and for each of ``maps`` the sample holds, src_depth, tgt_depth, src_inst,
-    tgt_inst (H, W) uint16 (converted to the batch's types out of a slab, see slabs.py).
+    bytes, or cameras the contract cannot mean: see check_cameras): src, tgt (H, W, 3) uint8;
+    K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world (4, 4) float32; and for each of
+    ``maps`` the sample holds, src_depth, tgt_depth, src_inst, tgt_inst (H, W) uint16
+    (converted to the batch's types out of a slab, see slabs.py).
 
     With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
     its arrays (MixedSizes if an image or map has another shape)."""
@@ -74,10 +77,9 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
                 data = _field(sample, name, required=False)
                 if data is not None:
                     pair[name] = decode_png16(data, out.get(name))
-        for name, shape in PAIR_CAMERAS.items():
-            pair[name] = value = np.array(record[name], np.float32)
-            if value.shape != shape:
-                raise ValueError(f"{name} of shape {value.shape}, not {shape}")
+        check_cameras(record, pair)
+        for name in PAIR_CAMERAS:
+            pair[name] = value = np.array(record[name], np.float32)  # within float32's range: checked
             if name in out:
                 out[name][...] = value
     except ImageShapeError as e:
@@ -85,6 +87,74 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
     except (ValueError, KeyError, TypeError, RuntimeError) as e:  # simplejpeg raises ValueError
         raise CorruptSample(f"{sample['__url__']}: sample {sample['__key__']}: {e}") from None
     return pair
+
+
+# How far a pose's rotation may be off orthonormal (see _pose_problem), and its last row off
+# [0, 0, 0, 1]: lenient, for only what the contract cannot mean is refused. Stored poses are off
+# by ~1e-16 (ingest repairs any past 1e-12), rounded to float32 by ~3e-8; shard and verify hold
+# frames to 1e-4.
+POSE_TOLERANCE = 1e-3
+_CAMERAS = tuple((side, f"K_{side}", f"{side}_cam2world") for side in SIDES)  # each side's image, K, pose
+
+
+def check_cameras(record: dict, pair: dict) -> None:
+    """ValueError naming the first camera of a pair record that the contract cannot mean, and
+    what is wrong with it; ``pair`` holds the decoded images (H, W, 3), which bound the
+    principal points. On the parsed numbers (plain floats: on 3x3 and 4x4 matrices numpy's
+    per-call overhead made the checks several times slower)."""
+    for side, intrinsics, pose in _CAMERAS:
+        height, width = pair[side].shape[:2]
+        for name in (intrinsics, pose):
+            try:
+                if name is intrinsics:
+                    problem = _pinhole_problem(record[name], width, height)
+                else:
+                    problem = _pose_problem(record[name])
+            except (TypeError, ValueError):  # not rows of numbers, or not as many
+                problem = "not a {}x{} matrix of numbers".format(*PAIR_CAMERAS[name])
+            if problem:
+                raise ValueError(f"{name}: {problem}")
+
+
+def _pinhole_problem(K: list, width: int, height: int) -> str | None:
+    """What keeps ``K`` (3 rows of 3 numbers) from being the contract's intrinsics of a
+    ``width`` x ``height`` image, or None: pinhole, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (as
+    check_pinhole accepts it), in the importers' ranges: fx and fy in (0, MAX_FOCAL], the
+    principal point within the image widened by its own size on each side."""
+    (fx, skew, cx), (zero, fy, cy), (l0, l1, l2) = K
+    if not (0 < fx <= MAX_FOCAL and 0 < fy <= MAX_FOCAL):
+        return f"focal lengths {fx:g}, {fy:g} not in (0, {MAX_FOCAL:g}]"
+    if skew or zero or l0 or l1 or l2 != 1:  # not as nrc writes it: check_pinhole decides (rare)
+        try:
+            check_pinhole(K)
+        except ValueError as e:
+            return str(e)
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        return (f"principal point ({cx:g}, {cy:g}) outside [{-width}, {2 * width}] x [{-height}, {2 * height}] "
+                f"(its image is {width} x {height})")
+    return None
+
+
+def _pose_problem(pose: list) -> str | None:
+    """What keeps ``pose`` (4 rows of 4 numbers) from being a contract cam2world, or None: its
+    last row [0, 0, 0, 1], its rotation orthonormal with determinant +1 (columns x and y of unit
+    length and orthogonal, z their cross product, each within POSE_TOLERANCE), its centre within
+    the importers' MAX_COORDINATE of the origin (so that every entry fits float32)."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z), (l0, l1, l2, l3) = pose
+    tol = POSE_TOLERANCE
+    if not (-tol <= l0 <= tol and -tol <= l1 <= tol and -tol <= l2 <= tol and -tol <= l3 - 1 <= tol):
+        return f"last row {pose[3]}, not [0, 0, 0, 1]"
+    if not (-tol <= a * a + d * d + g * g - 1 <= tol and -tol <= b * b + e * e + h * h - 1 <= tol
+            and -tol <= a * b + d * e + g * h <= tol and -tol <= d * h - g * e - c <= tol
+            and -tol <= g * b - a * h - f <= tol and -tol <= a * e - d * b - i <= tol):
+        with np.errstate(all="ignore"):  # wild entries: inf, shown as such
+            R = np.array(pose, np.float64)[:3, :3]
+            return (f"rotation not orthonormal with determinant +1 (R^T R differs from identity by "
+                    f"{np.abs(R.T @ R - np.eye(3)).max():.2g}, determinant {np.linalg.det(R):.3g})")
+    if not (-MAX_COORDINATE <= x <= MAX_COORDINATE and -MAX_COORDINATE <= y <= MAX_COORDINATE
+            and -MAX_COORDINATE <= z <= MAX_COORDINATE):
+        return f"camera centre ({x:g}, {y:g}, {z:g}) farther than {MAX_COORDINATE:g} from the origin"
+    return None
 
 
 def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:

@@ -64,13 +64,21 @@ def png_claiming(width, height):
             + chunk(b"IEND", b""))
 
 
+def with_record(data, edit):
+    """A pair's json member with its record changed by ``edit`` (in place)."""
+    record = json.loads(data)
+    edit(record)
+    return json.dumps(record).encode()
+
+
 @pytest.mark.parametrize("workers, batch_size", [(0, 1), (0, 3), (1, 3)])
 @pytest.mark.parametrize("member, spoil", [("tgt.jpg", zero_tail), ("tgt.jpg", taller_in_header),
                                            ("src_depth.png", lambda data: png_claiming(2**31 - 1, 2**31 - 1)),
                                            ("src_depth.png", lambda data: png_claiming(0, 5)),
                                            ("tgt_inst.png", lambda data: b""),
                                            ("json", lambda data: json.dumps({**json.loads(data), "K_tgt": [[1, 2, 3]]}).encode()),
-                                           ("json", lambda data: json.dumps({**json.loads(data), "src_cam2world": 5}).encode())])
+                                           ("json", lambda data: json.dumps({**json.loads(data), "src_cam2world": 5}).encode()),
+                                           ("json", lambda data: with_record(data, lambda r: r["tgt_cam2world"][0].__setitem__(3, 1e300)))])
 def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, workers, batch_size, member, spoil):
     # batch_size 3 puts the corrupt sample in a batch's third row, decoded in place: the next
     # sample must take the row whole, and damage must not pass for another image size.
@@ -190,3 +198,99 @@ def test_undecodable_bytes_a_missing_field_and_an_image_of_another_size_are_told
     with pytest.raises(MixedSizes) as e:
         decode_pair(sample, out={"src": np.empty((24, 24, 3), np.uint8)})
     assert (e.value.name, e.value.found) == ("src", "(48, 48, 3) uint8")
+
+
+def set_entry(name, row, column, value):
+    return lambda record: record[name][row].__setitem__(column, value)
+
+
+def scale_rotation(name, by):
+    def edit(record):
+        for row in record[name][:3]:
+            row[:3] = [v * by for v in row[:3]]
+    return edit
+
+
+def flip_x_axis(record):  # a reflection: determinant -1, columns still orthonormal
+    for row in record["src_cam2world"]:
+        row[0] = -row[0]
+
+
+@pytest.mark.parametrize("edit, says", [
+    (set_entry("tgt_cam2world", 0, 3, 1e300), r"tgt_cam2world: camera centre \(1e\+300, .*\) farther than 1e\+06 from the origin"),
+    (set_entry("src_cam2world", 2, 3, -2e6), r"src_cam2world: camera centre \(.*, -2e\+06\) farther than 1e\+06"),
+    (set_entry("src_cam2world", 0, 0, 1e39), r"src_cam2world: rotation not orthonormal with determinant \+1 \(R\^T R differs from identity by 1e\+78"),  # inf as float32
+    (scale_rotation("tgt_cam2world", 1.01), r"tgt_cam2world: rotation not orthonormal .* by 0\.02, determinant 1\.03\)"),
+    (flip_x_axis, r"src_cam2world: rotation not orthonormal with determinant \+1 \(.* by [0-9.e-]+, determinant -1\)"),
+    (set_entry("tgt_cam2world", 3, 2, 1.0), r"tgt_cam2world: last row \[0\.0, 0\.0, 1\.0, 1\.0\], not \[0, 0, 0, 1\]"),
+    (set_entry("K_src", 0, 0, 0.0), r"K_src: focal lengths 0, 24 not in \(0, 1e\+06\]"),
+    (set_entry("K_tgt", 1, 1, 1e300), r"K_tgt: focal lengths 24, 1e\+300 not in \(0, 1e\+06\]"),
+    (set_entry("K_src", 0, 1, 0.5), r"K_src: intrinsics have skew \(0\.5, 0 off the diagonal\)"),
+    (set_entry("K_tgt", 2, 2, 2.0), r"K_tgt: intrinsics' last row must be \[0, 0, 1\], got \[0\.0, 0\.0, 2\.0\]"),
+    (set_entry("K_src", 0, 2, 97.0), r"K_src: principal point \(97, 24\) outside \[-48, 96\] x \[-48, 96\] \(its image is 48 x 48\)"),
+    (set_entry("K_tgt", 1, 2, -48.5), r"K_tgt: principal point \(24, -48\.5\) outside"),
+    (lambda record: record.update(K_tgt=[[1, 2, 3]]), r"K_tgt: not a 3x3 matrix of numbers"),
+    (set_entry("K_src", 1, 2, "24"), r"K_src: not a 3x3 matrix of numbers"),
+    (lambda record: record["src_cam2world"][1].append(0.0), r"src_cam2world: not a 4x4 matrix of numbers"),
+    (set_entry("tgt_cam2world", 1, 0, None), r"tgt_cam2world: not a 4x4 matrix of numbers"),
+], ids=["far pose 1e300", "far pose 2e6", "float32 inf in rotation", "scale", "reflection", "pose last row", "fx 0", "fy 1e300", "skew", "K last row", "cx past 2W", "cy below -H", "K 1x3", "K string", "pose row of 5", "pose None"])
+def test_cameras_the_contract_cannot_mean_are_corrupt_naming_shard_key_field_and_what_is_wrong(tiny_pairs, edit, says):
+    # Issue 27, item 4: a pose value of 1e300 loaded as inf and training blamed the learning rate.
+    sample = first_shard_samples(tiny_pairs)[0]
+    where = re.escape(f"{sample['__url__']}: sample {sample['__key__']}: ")
+    with pytest.raises(CorruptSample, match=f"^{where}{says}"):
+        decode_pair({**sample, "json": with_record(sample["json"], edit)})
+
+
+def random_rotations(n, rng):
+    """(n, 3, 3) rotations: Q of the QR of Gaussian matrices, signs fixed so that det is +1."""
+    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    q[np.linalg.det(q) < 0, :, 0] *= -1
+    return q
+
+
+def test_poses_are_held_to_orthonormal_with_determinant_one_as_numpy_measures_them(tiny_pairs):
+    # The check works on the record's numbers as plain floats; numpy's R^T R and determinant are
+    # the reference: rotations off by float32 rounding or 1e-4 pass, a determinant of -1, a
+    # scale or a shear of 1e-2 are refused.
+    rng = np.random.default_rng(0)
+    sample = first_shard_samples(tiny_pairs)[0]
+    record = json.loads(sample["json"])
+
+    def decodes(R):
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, rng.uniform(-1e5, 1e5, 3)
+        try:
+            decode_pair({**sample, "json": json.dumps({**record, "src_cam2world": pose.tolist()}).encode()})
+            return True
+        except CorruptSample as e:
+            assert "src_cam2world: rotation not orthonormal" in str(e)
+            return False
+
+    for R in random_rotations(50, rng):
+        deviation = lambda M: np.abs(M.T @ M - np.eye(3)).max()
+        rounded = R.astype(np.float32).astype(np.float64)
+        off = R + rng.uniform(-3e-5, 3e-5, (3, 3))
+        assert 0 < deviation(rounded) < 1e-6 and deviation(off) < 2e-4
+        assert decodes(R) and decodes(rounded) and decodes(off)
+        reflected = R * [-1, 1, 1]
+        sheared = R @ (np.eye(3) + np.triu(rng.uniform(-1, 1, (3, 3)), 1) * 2e-2)
+        assert np.linalg.det(reflected) < 0 and deviation(sheared) > 2e-3
+        assert not decodes(reflected) and not decodes(sheared) and not decodes(R * 1.01)
+
+
+def test_cameras_as_ingest_and_verify_accept_them_decode(tiny_pairs):
+    # The checks refuse only what the contract cannot mean: a skew check_pinhole lets through, a
+    # last row a hair off, a principal point on the edge of its range, a pose far out but within
+    # 1e6 all decode as they are (float32).
+    sample = first_shard_samples(tiny_pairs)[0]
+    edits = [set_entry("K_src", 0, 1, 1e-9), set_entry("src_cam2world", 3, 3, 1 + 1e-4), set_entry("K_tgt", 0, 2, -48.0),
+             set_entry("K_tgt", 1, 2, 96.0), set_entry("tgt_cam2world", 1, 3, -1e6)]
+    text = sample["json"]
+    for edit in edits:
+        text = with_record(text, edit)
+    pair = decode_pair({**sample, "json": text})
+    record = json.loads(text)
+    for name in ("K_src", "K_tgt", "src_cam2world", "tgt_cam2world"):
+        np.testing.assert_array_equal(pair[name], np.array(record[name], np.float32))
