@@ -63,6 +63,8 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
 
     With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
     its arrays (MixedSizes if an image or map has another shape)."""
+    if "__corrupt__" in sample:  # found so in reading (see read_samples)
+        raise CorruptSample(f"{sample['__url__']}: sample {sample['__key__']}: {sample['__corrupt__']}")
     images = [_field(sample, name, required=True) for name in PAIR_IMAGES]
     text = _field(sample, RECORD, required=True)
     out = out or {}

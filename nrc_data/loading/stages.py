@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import random
 import warnings
+from collections import Counter
 from typing import Iterable, Iterator, Sequence
 
 import webdataset as wds
@@ -66,7 +67,9 @@ class NothingDecodes:
 def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> Iterator[dict]:
     """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
     parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
-    left after its last good sample. ``watch`` hears how many samples each read yielded."""
+    left after its last good sample. ``watch`` hears how many samples each read yielded. A
+    sample holding a member twice says which as "__corrupt__" (the decoder skips and counts it:
+    which copy is the pair's?)."""
     for url in urls:
         try:
             with wds.gopen(url) as stream:
@@ -79,6 +82,9 @@ def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> It
                 sample = {"__key__": key, "__url__": url}
                 for field, offset, size in members:
                     sample[field] = buf[offset:offset + size]
+                if len(sample) < len(members) + 2:  # a field held twice
+                    twice = next(field for field, n in Counter(field for field, _, _ in members).items() if n > 1)
+                    sample["__corrupt__"] = f"member {key}.{twice} written twice"
                 n += 1
                 yield sample
         except TarFormatError as e:

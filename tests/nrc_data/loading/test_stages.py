@@ -1,7 +1,7 @@
 """The loader's reading stages (loading/stages.py): shards resampled with replacement, a block of
 pairs read from the shards it lies in only, a damaged shard read up to the damage, URLs
-webdataset opens streamed, and a resampled stream of shards none of which can deliver a pair
-ending in an error."""
+webdataset opens streamed, a resampled stream of shards none of which can deliver a pair
+ending in an error, and a sample holding a member twice skipped and counted."""
 
 import itertools
 import random
@@ -11,6 +11,7 @@ import warnings
 import pytest
 from conftest import first_shard_samples, write_layout, write_pair_shard, zero_tail
 
+from nrc_data.contract.tar import TarShardWriter
 from nrc_data.loading import make_loader
 from nrc_data.loading.shards import resolve_shards
 from nrc_data.loading.stages import NothingDecodes, read_block, read_samples, resampled_shards
@@ -108,3 +109,42 @@ def test_the_watch_ends_a_stream_once_every_shard_is_known_to_deliver_nothing():
     alive.good()  # a pair decoded: watching ends
     alive.read("a.tar", 0)
     assert alive.dead == set()
+
+
+def members_of(samples):
+    """(name, bytes) of each member of ``samples``, in the order write_pair_shard writes them."""
+    return [(f"{s['__key__']}.{name}", s[name]) for s in samples for name in sorted(k for k in s if not k.startswith("__"))]
+
+
+def write_members(path, members):
+    with open(path, "wb") as f:
+        writer = TarShardWriter(f)
+        for name, data in members:
+            writer.add(name, data)
+        writer.close()
+    return str(path)
+
+
+def keys_and_warnings(loader):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        keys = [k for b in loader for k in b["__key__"]]
+    return keys, [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_a_sample_holding_a_member_twice_is_skipped_counted_and_named_in_either_mode(tiny_pairs, tmp_path, shuffle):
+    # Issue 27, item 6: the second src.jpg (another frame's) silently replaced the first.
+    samples = first_shard_samples(tiny_pairs)
+    bad = samples[2]["__key__"]
+    members = members_of(samples)
+    members.insert(members.index((f"{bad}.json", samples[2]["json"])), (f"{bad}.src.jpg", samples[0]["src.jpg"]))
+    path = write_members(tmp_path / "twice.tar", members)
+    loader = make_loader(path, batch_size=3, num_workers=0, shuffle=shuffle, epoch_pairs=45 if shuffle else None)
+    keys, caught = keys_and_warnings(loader)
+    assert bad not in keys and keys
+    if shuffle:
+        assert loader.skipped >= 1  # as often as it was drawn
+    else:
+        assert keys == [s["__key__"] for s in samples if s["__key__"] != bad] and loader.skipped == 1
+    assert f"skipping corrupt sample: {path}: sample {bad}: member {bad}.src.jpg written twice" in caught
