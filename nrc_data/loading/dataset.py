@@ -179,6 +179,8 @@ class PairStream(torch.utils.data.IterableDataset):
             batch["__skipped__"] = skipped[0] - reported  # corrupt samples since the last batch
             reported = skipped[0]
             yield batch
+        if skipped[0] > reported:  # in order, after the block's last batch (or all of it): a count alone
+            yield {"__skipped__": skipped[0] - reported}
 
 
 def as_is(batch: dict) -> dict:
@@ -227,12 +229,18 @@ class PairLoader:
         free = stream.free_slabs
         reader = SlabReader(free, cfg.compact, cfg.pin_memory and torch.cuda.is_available())
         failed = False  # an error or Ctrl-C, not an epoch's end or a loop left early
+        delivered, skipped = 0, self.skipped
         try:
             for batch in self.loader:
                 if "__error__" in batch:
                     raise _rebuilt(*batch["__error__"])
                 self.skipped += int(batch.pop("__skipped__"))
-                yield reader.read(batch) if "__slot__" in batch else batch
+                if "__key__" in batch:  # not a count alone
+                    delivered += 1
+                    yield reader.read(batch) if "__slot__" in batch else batch
+            if not delivered and self.skipped > skipped:  # in order (shuffled, NothingDecodes ends it sooner)
+                raise DatasetError(f"{shards_named(stream.urls)}: none of the {self.skipped - skipped} samples this "
+                                   "epoch read decodes (each skipped, see the warnings)")
         except (Exception, KeyboardInterrupt):
             failed = True
             raise
@@ -258,6 +266,10 @@ def _rebuilt(kind: type, message: str) -> Exception:
         return kind(message)
     except Exception:
         return DatasetError(message)
+
+
+def shards_named(urls: Sequence[str]) -> str:
+    return urls[0] if len(urls) == 1 else f"{urls[0]} and {len(urls) - 1} more shards"
 
 
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
@@ -290,7 +302,7 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         counts = count_pairs(urls, counts)
     known = None if None in counts else counts
     total = None if known is None else sum(known)
-    named = urls[0] if len(urls) == 1 else f"{urls[0]} and {len(urls) - 1} more shards"
+    named = shards_named(urls)
     if total == 0:
         raise DatasetError(f"{named}: the shards hold no pairs")
     if epoch_pairs is None:

@@ -113,6 +113,35 @@ def test_a_missing_required_field_is_a_clear_error_with_workers_or_without(tiny_
     assert messages[0] == messages[1] and "\n" not in messages[1]  # not torch's traceback of the worker
 
 
+@pytest.mark.filterwarnings("ignore:skipping corrupt sample")
+def test_in_order_samples_none_of_which_decodes_end_in_a_clear_error_with_workers_or_without(tiny_pairs, tmp_path):
+    # Not an epoch of no batches without a word (and loader.skipped 0).
+    shard = write_pair_shard(tmp_path / "corrupt.tar", first_shard_samples(tiny_pairs),
+                             lambda key, name, data: zero_tail(data) if name == "tgt.jpg" else data)
+    messages = []
+    for workers in (0, 2):
+        loader = make_loader(shard, batch_size=3, num_workers=workers, shuffle=False)
+        with pytest.raises(DatasetError, match="corrupt.tar: none of the 10 samples this epoch read decodes") as e:
+            list(loader)
+        assert loader.skipped == 10
+        messages.append(str(e.value))
+    assert messages[0] == messages[1] and "\n" not in messages[1]  # not torch's traceback of the worker
+
+
+@pytest.mark.filterwarnings("ignore:skipping corrupt sample")
+@pytest.mark.parametrize("workers", [0, 2])
+def test_in_order_corrupt_samples_after_a_reader_s_last_batch_are_counted(tiny_pairs, tmp_path, workers):
+    samples = first_shard_samples(tiny_pairs)
+    # Each after a full batch at the end of a block (one reader: 0..9; two, batch 3: 0..5, 6..9).
+    bad = {samples[i]["__key__"] for i in (3, 4, 5, 9)}
+    shard = write_pair_shard(tmp_path / "tail.tar", samples, lambda key, name, data: zero_tail(data)
+                             if key in bad and name == "tgt.jpg" else data)
+    loader = make_loader(shard, batch_size=3, num_workers=workers, shuffle=False)
+    keys = [k for b in loader for k in b["__key__"]]
+    assert sorted(keys) == sorted(s["__key__"] for s in samples if s["__key__"] not in bad)
+    assert loader.skipped == 4
+
+
 def test_a_batch_of_mixed_sizes_is_a_clear_error(tiny_pairs, tmp_path):
     samples = first_shard_samples(tiny_pairs)
     first, odd = samples[0]["__key__"], samples[1]["__key__"]
