@@ -12,7 +12,7 @@ import hashlib
 import mmap
 import re
 import tarfile
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Collection, Iterator
 
 import numpy as np
 
@@ -243,18 +243,19 @@ def _full_header(buf: bytes, pos: int, extended: dict[str, str], where: str) -> 
     return typeflag, name, size
 
 
-def count_samples(path) -> int:
-    """The samples of a tar file that ``iter_samples_in`` yields (those before any damage),
-    from its headers only: the file is mapped, not read, so its data pages are never copied
-    (as wids counts plain WebDataset shards)."""
+def count_samples(path, holding: Collection[str] | None = None) -> int:
+    """The samples of a tar file that ``iter_samples_in`` yields (those before any damage), or
+    those only that hold a member of ``holding`` (fields), from its headers only: the file is
+    mapped, not read, so its data pages are never copied (as wids counts plain WebDataset
+    shards)."""
     with open(path, "rb") as f:
         if f.seek(0, 2) == 0:
             return 0  # mmap refuses an empty file; it holds no sample either
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
             n = 0
             try:
-                for _ in iter_samples_in(buf, str(path)):
-                    n += 1
+                for _, members in iter_samples_in(buf, str(path)):
+                    n += holding is None or any(field in holding for field, _, _ in members)
             except TarFormatError:
                 pass  # the reader reports the damage when it gets there
             return n

@@ -1,8 +1,8 @@
 """Decoding pair samples: encoded members straight into the rows of a batch's slab, rays sampled.
 
-A corrupt sample (bytes that do not decode, cameras the contract cannot mean) raises
-``CorruptSample`` (skipped and counted by ``decode_into_slabs``); a pair whose images are of
-another size than its batch's raises ``MixedSizes``.
+A corrupt sample (bytes that do not decode, a member missing or held twice, cameras the
+contract cannot mean) raises ``CorruptSample`` (skipped and counted by ``decode_into_slabs``); a
+pair whose images are of another size than its batch's raises ``MixedSizes``.
 """
 
 from __future__ import annotations
@@ -16,11 +16,10 @@ import orjson
 from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
 from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD, SIDES
 from nrc_data.geometry.camera import check_pinhole, pixel_rays
-from nrc_data.run.errors import DatasetError
 from nrc_data.sources.formats.checks import MAX_COORDINATE, MAX_FOCAL
 
 from .slabs import SlabRing, mixed_sizes_error, store_row
-from .stages import NothingDecodes
+from .stages import MEMBER_NAMES, NothingDecodes
 
 if TYPE_CHECKING:
     from .dataset import LoaderConfig
@@ -41,16 +40,12 @@ class MixedSizes(Exception):
 DECODED_FIELDS = (*PAIR_FIELDS, *PAIR_CAMERAS)  # by decode_pair
 
 
-# A field's member may carry any image extension, or none (plain WebDataset tars made elsewhere).
-_MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name) for name in (*PAIR_FIELDS, RECORD)}
-
-
 def _field(sample: dict, name: str, required: bool) -> bytes | None:
-    for key in _MEMBER_NAMES[name]:
+    for key in MEMBER_NAMES[name]:
         if key in sample:
             return sample[key]
     if required:
-        raise DatasetError(f"{sample['__url__']}: sample {sample['__key__']} lacks its {name} field")
+        raise CorruptSample(f"{sample['__url__']}: sample {sample['__key__']} lacks its {name} field")
     return None
 
 
@@ -184,12 +179,17 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
     the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
     are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
     reported with a warning naming the sample and its shard (and told ``watch``, as are the
-    pairs that decode). Yields keys, URLs and the slot;
-    a finite ``samples`` ends with a short batch (its slab's first rows) if need be."""
+    pairs that decode); the strays riding on a sample (see read_samples) are counted and
+    reported too, not told ``watch`` (they are no pair samples of the shard). Yields keys, URLs
+    and the slot; a finite ``samples`` ends with a short batch (its slab's first rows) if need
+    be."""
     keys: list[str] = []
     urls: list[str] = []
     slot, slab, in_place, copied = 0, {}, [], []  # set by each batch's first pair
     for sample in samples:
+        for stray in sample.get("__strays__", ()):  # samples of the shard holding no pair member
+            skipped[0] += 1
+            warnings.warn(f"skipping a sample that holds no pair member: {stray}", stacklevel=2)
         row = len(keys)
         try:
             pair = decode_pair(sample, cfg.maps, {name: slab[name][row] for name in in_place} if row else None)

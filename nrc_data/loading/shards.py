@@ -13,6 +13,8 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.tar import count_samples
 from nrc_data.run.errors import DatasetError
 
+from .stages import PAIR_MEMBERS
+
 
 def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
     """Shard URLs of ``spec`` and, per shard, the pairs it holds when its pair dataset's manifest
@@ -80,6 +82,7 @@ def _counts_from_manifests(urls: Sequence[str]) -> list[int | None]:
 
 def count_pairs(urls: Sequence[str], counts: Sequence[int | None]) -> list[int | None]:
     """``counts`` with the unknown ones of local files counted from their tar headers (fast: the
-    data is never read); None stays for remote shards."""
-    return [count_samples(url) if n is None and _is_local(url) and Path(url).is_file() else n
+    data is never read): the samples holding a pair member, as the loader reads them; None
+    stays for remote shards."""
+    return [count_samples(url, PAIR_MEMBERS) if n is None and _is_local(url) and Path(url).is_file() else n
             for url, n in zip(urls, counts)]

@@ -1,8 +1,9 @@
 """The loader's reading stages, webdataset style: generators over shard URLs and samples.
 
 Shards resampled with replacement (training) or a reader's block of pairs in order
-(evaluation); each shard read whole and split into samples by the lean tar parser;
-``NothingDecodes`` watches an endless stream for shards that can never deliver a pair.
+(evaluation); each shard read whole and split into samples by the lean tar parser, of which
+those holding a pair member are the stream (what a manifest counts: a stray README.txt is not
+one); ``NothingDecodes`` watches an endless stream for shards that can never deliver a pair.
 """
 
 from __future__ import annotations
@@ -15,8 +16,13 @@ from typing import Iterable, Iterator, Sequence
 
 import webdataset as wds
 
+from nrc_data.contract.fields import PAIR_FIELDS, RECORD
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
+
+# A pair field's member may carry any image extension, or none (plain WebDataset tars made elsewhere).
+MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name) for name in (*PAIR_FIELDS, RECORD)}
+PAIR_MEMBERS = frozenset(member for names in MEMBER_NAMES.values() for member in names)
 
 
 def resampled_shards(urls: Sequence[str], rng: random.Random) -> Iterator[str]:
@@ -67,9 +73,12 @@ class NothingDecodes:
 def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> Iterator[dict]:
     """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
     parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
-    left after its last good sample. ``watch`` hears how many samples each read yielded. A
-    sample holding a member twice says which as "__corrupt__" (the decoder skips and counts it:
-    which copy is the pair's?)."""
+    left after its last good sample. ``watch`` hears how many samples each read yielded.
+
+    Only samples holding a pair member are yielded. The others (strays: a README.txt) ride on
+    the shard's next sample as "__strays__", a line naming each (those after the last ride on
+    the last), for the decoder to skip and count; a sample holding a member twice says which as
+    "__corrupt__" (the decoder skips and counts it: which copy is the pair's?)."""
     for url in urls:
         try:
             with wds.gopen(url) as stream:
@@ -77,20 +86,39 @@ def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> It
         except OSError as e:
             raise DatasetError(f"{url}: cannot read shard ({e})") from None
         n = 0
-        try:
-            for key, members in iter_samples_in(buf, url):
-                sample = {"__key__": key, "__url__": url}
-                for field, offset, size in members:
-                    sample[field] = buf[offset:offset + size]
-                if len(sample) < len(members) + 2:  # a field held twice
-                    twice = next(field for field, n in Counter(field for field, _, _ in members).items() if n > 1)
-                    sample["__corrupt__"] = f"member {key}.{twice} written twice"
-                n += 1
-                yield sample
-        except TarFormatError as e:
-            warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=2)
+        for sample in _pair_samples(buf, url):
+            n += 1
+            yield sample
         if watch is not None:
             watch.read(url, n)
+
+
+def _pair_samples(buf: bytes, url: str) -> Iterator[dict]:
+    """The samples of the shard ``buf`` that hold a pair member, strays riding on them (see
+    read_samples); a damaged shard warned of and left after its last good sample."""
+    held, strays = None, []  # the last sample, yielded once the next comes (the strays after it ride on it)
+    try:
+        for key, members in iter_samples_in(buf, url):
+            if not any(field in PAIR_MEMBERS for field, _, _ in members):
+                strays.append(f"{url}: sample {key} ({', '.join(f'{key}.{field}' for field, _, _ in members)})")
+                continue
+            sample = {"__key__": key, "__url__": url}
+            for field, offset, size in members:
+                sample[field] = buf[offset:offset + size]
+            if len(sample) < len(members) + 2:  # a field held twice
+                twice = next(field for field, n in Counter(field for field, _, _ in members).items() if n > 1)
+                sample["__corrupt__"] = f"member {key}.{twice} written twice"
+            if strays:
+                sample["__strays__"], strays = strays, []
+            if held is not None:
+                yield held
+            held = sample
+    except TarFormatError as e:
+        warnings.warn(f"{e}; skipping the rest of the shard", stacklevel=3)
+    if held is not None:
+        if strays:
+            held["__strays__"] = held.get("__strays__", []) + strays
+        yield held
 
 
 def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int) -> Iterator[dict]:

@@ -166,7 +166,8 @@ def test_an_error_in_the_loader_is_one_line_with_workers_too_and_leaves_no_confi
     shards = copy_pairs(tiny_pairs, tmp_path / "nojson", without_json)
     run = tmp_path / "run"
     code, _, err = finish(train_process("--shards", shards, "--out", run, "--workers", workers, "--no-progress"))
-    assert code == 2 and one_line_error(err, "lacks its json field"), err
+    # Samples lacking their json are corrupt, skipped (issue 27, item 12): none decodes.
+    assert code == 2 and one_line_error(err, "no sample in any of the 3 shards decodes", warned=True), err
     assert not (run / "config.json").exists()  # a run that never took a step leaves none
     # More rays than a 48 x 48 image has pixels: refused once the images are seen, not capped.
     code, _, err = finish(train_process("--shards", tiny_pairs, "--out", run, "--workers", workers, "--rays", 100000000,

@@ -11,6 +11,7 @@ from nrc_data.contract.tar import (
     TarFormatError,
     TarShardWriter,
     _tarfile_header,
+    count_samples,
     iter_samples_in,
     split_member_name,
     ustar_header,
@@ -73,6 +74,14 @@ def test_reader_groups_members_with_offsets_as_webdataset_does_and_catches_damag
         members_of(bytes(damaged))
     with pytest.raises(TarFormatError, match="truncated|past the end"):
         members_of(data[:1500])
+
+
+def test_samples_are_counted_all_or_those_holding_a_given_member(tmp_path):
+    # The loader counts a plain tar's pairs so: a README.txt among them is no pair (issue 27, item 12).
+    path = tmp_path / "a.tar"
+    path.write_bytes(make_tar([("README.txt", b"hi"), *MEMBERS, ("s000000_v00_t0002.txt", b"")])[0])
+    assert count_samples(path) == 4
+    assert count_samples(path, {"json", "rgb.jpg"}) == 2 and count_samples(path, {"txt"}) == 2
 
 
 def test_in_memory_reader_agrees_with_tarfile_and_yields_up_to_the_damage():

@@ -84,7 +84,7 @@ def test_persistent_workers_end_with_an_error_or_close_and_start_anew_after(tiny
     samples = first_shard_samples(tiny_pairs)
     bad = write_pair_shard(tmp_path / "nojson.tar", samples, lambda key, name, data: None if name == "json" else data)
     loader = make_loader([bad], batch_size=2, num_workers=2, epoch_pairs=8, persistent_workers=True)
-    with pytest.raises(DatasetError, match="lacks its json field"):
+    with pytest.raises(DatasetError, match="no sample in any of the 1 shards decodes"):
         list(loader)
     assert loader.loader._iterator is None  # were kept, reading on (and warning) after the error was reported
     good = make_loader(tiny_pairs, batch_size=2, num_workers=2, persistent_workers=True)

@@ -1,6 +1,6 @@
 """Decoding pairs into batches (loading/decode.py): values as the records and images hold them,
-rays that agree with the target camera, corrupt samples skipped, counted and named, a missing
-field or a pair of another size a clear error."""
+rays that agree with the target camera, corrupt samples (undecodable, lacking a field, cameras
+the contract cannot mean) skipped, counted and named, a pair of another size a clear error."""
 
 import json
 import re
@@ -76,6 +76,7 @@ def with_record(data, edit):
                                            ("src_depth.png", lambda data: png_claiming(2**31 - 1, 2**31 - 1)),
                                            ("src_depth.png", lambda data: png_claiming(0, 5)),
                                            ("tgt_inst.png", lambda data: b""),
+                                           ("json", lambda data: None), ("tgt.jpg", lambda data: None),  # left out
                                            ("json", lambda data: json.dumps({**json.loads(data), "K_tgt": [[1, 2, 3]]}).encode()),
                                            ("json", lambda data: json.dumps({**json.loads(data), "src_cam2world": 5}).encode()),
                                            ("json", lambda data: with_record(data, lambda r: r["tgt_cam2world"][0].__setitem__(3, 1e300)))])
@@ -100,17 +101,6 @@ def test_a_corrupt_image_is_skipped_counted_and_named(tiny_pairs, tmp_path, work
         depth = cv2.imdecode(np.frombuffer(sample["src_depth.png"], np.uint8), cv2.IMREAD_UNCHANGED)
         np.testing.assert_allclose(batch["src_depth"][i].numpy(), depth * 0.001, atol=1e-6)
         np.testing.assert_allclose(batch["K_src"][i].numpy(), json.loads(sample["json"])["K_src"], atol=1e-5)
-
-
-def test_a_missing_required_field_is_a_clear_error_with_workers_or_without(tiny_pairs, tmp_path):
-    shard = write_pair_shard(tmp_path / "nojson.tar", first_shard_samples(tiny_pairs),
-                        lambda key, name, data: None if name == "json" else data)
-    messages = []
-    for workers in (0, 1):
-        with pytest.raises(DatasetError, match="lacks its json field") as e:
-            next(iter(make_loader(shard, batch_size=1, num_workers=workers, epoch_pairs=4, shuffle=False)))
-        messages.append(str(e.value))
-    assert messages[0] == messages[1] and "\n" not in messages[1]  # not torch's traceback of the worker
 
 
 @pytest.mark.filterwarnings("ignore:skipping corrupt sample")
@@ -222,7 +212,7 @@ def test_undecodable_bytes_a_missing_field_and_an_image_of_another_size_are_told
         decode_pair({**sample, "tgt.jpg": zero_tail(sample["tgt.jpg"])})
     with pytest.raises(CorruptSample, match=f"^{re.escape(where)}: "):
         decode_pair({**sample, "json": b"{"})
-    with pytest.raises(DatasetError, match=f"^{re.escape(where)} lacks its tgt field$"):
+    with pytest.raises(CorruptSample, match=f"^{re.escape(where)} lacks its tgt field$"):
         decode_pair({k: v for k, v in sample.items() if k != "tgt.jpg"})
     with pytest.raises(MixedSizes) as e:
         decode_pair(sample, out={"src": np.empty((24, 24, 3), np.uint8)})

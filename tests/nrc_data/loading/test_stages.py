@@ -1,16 +1,19 @@
 """The loader's reading stages (loading/stages.py): shards resampled with replacement, a block of
 pairs read from the shards it lies in only, a damaged shard read up to the damage, URLs
 webdataset opens streamed, a resampled stream of shards none of which can deliver a pair
-ending in an error, and a sample holding a member twice skipped and counted."""
+ending in an error, a member written twice and stray members skipped and counted."""
 
 import itertools
+import json
 import random
+import shutil
 import signal
 import warnings
 
 import pytest
 from conftest import first_shard_samples, write_layout, write_pair_shard, zero_tail
 
+import nrc_data.loading.dataset as dataset_module
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.loading import make_loader
 from nrc_data.loading.shards import resolve_shards
@@ -148,3 +151,56 @@ def test_a_sample_holding_a_member_twice_is_skipped_counted_and_named_in_either_
     else:
         assert keys == [s["__key__"] for s in samples if s["__key__"] != bad] and loader.skipped == 1
     assert f"skipping corrupt sample: {path}: sample {bad}: member {bad}.src.jpg written twice" in caught
+
+
+STRAYS = [(0, "README.txt"), (4, "notes/about.md"), (10, "zz.txt")]  # before, between and after pair samples
+
+
+def with_strays(samples):
+    """The members of ``samples`` with STRAYS among them, none of which is a pair's member."""
+    members = members_of(samples)
+    per_sample = len(members) // len(samples)
+    for i, name in reversed(STRAYS):
+        members.insert(i * per_sample, (name, b"not a pair\n"))
+    return members
+
+
+@pytest.mark.filterwarnings("ignore:This DataLoader will create 3 worker processes")
+@pytest.mark.parametrize("workers", [0, 3])
+def test_in_order_stray_members_shift_no_reader_s_block_and_each_is_skipped_and_counted_once(tiny_pairs, tmp_path,
+                                                                                         monkeypatch, workers):
+    # Issue 27, item 12: a README.txt inside a tar aborted the loader ("sample README lacks its
+    # src field"); and it is no pair, so a block counted from the manifest must not shift by it.
+    samples = first_shard_samples(tiny_pairs)
+    plain = write_members(tmp_path / "strays.tar", with_strays(samples))
+    copy = tmp_path / "pairs"  # a pair dataset whose first shard gained the strays: its manifest counts 10
+    shutil.copytree(tiny_pairs, copy)
+    first = sorted((copy / "train").glob("*.tar"))[0]
+    write_members(first, with_strays(samples))
+    counted = json.loads((copy / "manifest.json").read_text())["shards"][0]
+    assert counted["path"] == f"train/{first.name}" and counted["samples"] == 10
+    for shards in ([plain], [str(first)]):
+        for world in (1, 2):
+            keys, skipped = [], 0
+            for rank in range(world):
+                monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (rank, world))
+                loader = make_loader(shards, batch_size=2, num_workers=workers, shuffle=False)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    keys += [k for b in loader for k in b["__key__"]]
+                skipped += loader.skipped
+            assert sorted(keys) == [s["__key__"] for s in samples] and skipped == len(STRAYS), (shards, world)
+    monkeypatch.undo()  # one rank again
+    keys, caught = keys_and_warnings(make_loader(plain, batch_size=3, num_workers=0, shuffle=False))
+    assert keys == [s["__key__"] for s in samples]
+    assert caught == [f"skipping a sample that holds no pair member: {plain}: sample {name.split('.')[0]} ({name})"
+                      for _, name in STRAYS]
+
+
+def test_shuffled_stray_members_are_skipped_and_counted(tiny_pairs, tmp_path):
+    samples = first_shard_samples(tiny_pairs)
+    path = write_members(tmp_path / "strays.tar", with_strays(samples))
+    loader = make_loader(path, batch_size=3, num_workers=0, epoch_pairs=30)
+    keys, caught = keys_and_warnings(loader)
+    assert len(keys) == 30 and set(keys) <= {s["__key__"] for s in samples}
+    assert loader.skipped >= 1 and all("holds no pair member" in m and "strays.tar: sample " in m for m in caught)
