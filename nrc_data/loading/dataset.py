@@ -196,9 +196,9 @@ class PairLoader:
     ``len(loader)`` is the batches per epoch on this rank (in order, fewer when corrupt samples
     empty a reader's last batch); ``set_epoch(e)`` reseeds the shuffles (and reaches persistent
     workers); ``close()`` ends the workers now; ``skipped`` counts the samples skipped so far
-    (corrupt, or strays holding no pair member). With workers, batches come through reusable shared slabs
-    (see SlabRing) and are converted here; a worker's error on bad data is raised here as it
-    would be without workers (one line, not torch's traceback of the worker)."""
+    (corrupt, or strays holding no pair member). With workers, batches come through reusable
+    shared slabs (see SlabRing) and are converted here; a worker's error on bad data is raised
+    here as it would be without workers (one line, not torch's traceback of the worker)."""
 
     def __init__(self, stream: PairStream, num_workers: int, prefetch_factor: int = PREFETCH_FACTOR):
         self.stream, self.num_workers = stream, num_workers

@@ -51,10 +51,11 @@ def _field(sample: dict, name: str, required: bool) -> bytes | None:
 
 def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict[str, np.ndarray] | None = None) -> dict:
     """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
-    bytes, or cameras the contract cannot mean: see check_cameras): src, tgt (H, W, 3) uint8;
-    K_src, K_tgt (3, 3) and src_cam2world, tgt_cam2world (4, 4) float32; and for each of
-    ``maps`` the sample holds, src_depth, tgt_depth, src_inst, tgt_inst (H, W) uint16
-    (converted to the batch's types out of a slab, see slabs.py).
+    bytes, a member missing or held twice, or cameras the contract cannot mean: see
+    check_cameras): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world,
+    tgt_cam2world (4, 4) float32; and for each of ``maps`` the sample holds, src_depth,
+    tgt_depth, src_inst, tgt_inst (H, W) uint16 (converted to the batch's types out of a slab,
+    see slabs.py).
 
     With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
     its arrays (MixedSizes if an image or map has another shape)."""
@@ -103,7 +104,7 @@ def check_cameras(record: dict, pair: dict) -> None:
         height, width = pair[side].shape[:2]
         for name in (intrinsics, pose):
             try:
-                if name is intrinsics:
+                if name == intrinsics:
                     problem = _pinhole_problem(record[name], width, height)
                 else:
                     problem = _pose_problem(record[name])
@@ -121,7 +122,7 @@ def _pinhole_problem(K: list, width: int, height: int) -> str | None:
     (fx, skew, cx), (zero, fy, cy), (l0, l1, l2) = K
     if not (0 < fx <= MAX_FOCAL and 0 < fy <= MAX_FOCAL):
         return f"focal lengths {fx:g}, {fy:g} not in (0, {MAX_FOCAL:g}]"
-    if skew or zero or l0 or l1 or l2 != 1:  # not as nrc writes it: check_pinhole decides (rare)
+    if not (skew == zero == l0 == l1 == 0 and l2 == 1):  # not as nrc writes it: check_pinhole decides (rare)
         try:
             check_pinhole(K)
         except ValueError as e:

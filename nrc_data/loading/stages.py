@@ -20,7 +20,8 @@ from nrc_data.contract.fields import PAIR_FIELDS, RECORD
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
 
-# A pair field's member may carry any image extension, or none (plain WebDataset tars made elsewhere).
+# A pair field's member may carry any image extension, or none (plain WebDataset tars made
+# elsewhere); a sample holding none of these members is no pair.
 MEMBER_NAMES = {name: (f"{name}.jpg", f"{name}.png", name) for name in (*PAIR_FIELDS, RECORD)}
 PAIR_MEMBERS = frozenset(member for names in MEMBER_NAMES.values() for member in names)
 

@@ -250,9 +250,10 @@ def flip_x_axis(record):  # a reflection: determinant -1, columns still orthonor
     (set_entry("K_tgt", 1, 2, -48.5), r"K_tgt: principal point \(24, -48\.5\) outside"),
     (lambda record: record.update(K_tgt=[[1, 2, 3]]), r"K_tgt: not a 3x3 matrix of numbers"),
     (set_entry("K_src", 1, 2, "24"), r"K_src: not a 3x3 matrix of numbers"),
+    (set_entry("K_src", 0, 1, None), r"K_src: intrinsics must be a finite 3x3 matrix .*nan"),  # null: NaN as float32
     (lambda record: record["src_cam2world"][1].append(0.0), r"src_cam2world: not a 4x4 matrix of numbers"),
     (set_entry("tgt_cam2world", 1, 0, None), r"tgt_cam2world: not a 4x4 matrix of numbers"),
-], ids=["far pose 1e300", "far pose 2e6", "float32 inf in rotation", "scale", "reflection", "pose last row", "fx 0", "fy 1e300", "skew", "K last row", "cx past 2W", "cy below -H", "K 1x3", "K string", "pose row of 5", "pose None"])
+], ids=["far pose 1e300", "far pose 2e6", "float32 inf in rotation", "scale", "reflection", "pose last row", "fx 0", "fy 1e300", "skew", "K last row", "cx past 2W", "cy below -H", "K 1x3", "K string", "K null skew", "pose row of 5", "pose None"])
 def test_cameras_the_contract_cannot_mean_are_corrupt_naming_shard_key_field_and_what_is_wrong(tiny_pairs, edit, says):
     # Issue 27, item 4: a pose value of 1e300 loaded as inf and training blamed the learning rate.
     sample = first_shard_samples(tiny_pairs)[0]
