@@ -100,7 +100,9 @@ def _pair_samples(buf: bytes, url: str) -> Iterator[dict]:
     held, strays = None, []  # the last sample, yielded once the next comes (the strays after it ride on it)
     try:
         for key, members in iter_samples_in(buf, url):
-            if not any(field in PAIR_MEMBERS for field, _, _ in members):
+            # A stray holds no pair member; a pair sample's first is one, as a rule (checked first:
+            # any() over all of them costs ~1.5 us a sample).
+            if members[0][0] not in PAIR_MEMBERS and not any(field in PAIR_MEMBERS for field, _, _ in members):
                 strays.append(f"{url}: sample {key} ({', '.join(f'{key}.{field}' for field, _, _ in members)})")
                 continue
             sample = {"__key__": key, "__url__": url}
