@@ -12,13 +12,13 @@ only, never code.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
 
 import torch
 
+from nrc_data.run.fileio import loads_json
 from nrc_model.encoder import SpatialEncoder
 
 RESNET34 = (64, (3, 4, 6))  # (width, blocks of layer1..3) of the encoder that takes a ResNet34's weights
@@ -62,12 +62,12 @@ def read_safetensors(path: Path) -> dict[str, torch.Tensor]:
         n = int.from_bytes(data[:8], "little")
         if len(data) < 8 or 8 + n > len(data):
             raise ValueError(f"a header of {n} bytes in a file of {len(data)}")
-        header = json.loads(bytes(data[8:8 + n]))
+        header = loads_json(bytes(data[8:8 + n]))
         if not isinstance(header, dict):
             raise ValueError("its header is not a JSON object")
         body = memoryview(data)[8 + n:]
         return {name: _safetensor(name, entry, body) for name, entry in header.items() if name != "__metadata__"}
-    except (ValueError, KeyError, TypeError) as e:  # json's errors are ValueErrors too
+    except (ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: not a readable safetensors file ({e})") from None
 
 

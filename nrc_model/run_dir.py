@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import atomic_path, parse_json, write_json_atomic
+from nrc_data.run.fileio import atomic_path, loads_json, parse_json, write_json_atomic
 
 
 def last_checkpoint(out) -> Path:
@@ -36,9 +36,9 @@ def truncate_metrics(out, step: int) -> None:
         rows = []
         for line in path.read_text().splitlines():
             try:
-                if json.loads(line)["step"] <= step:
+                if loads_json(line)["step"] <= step:
                     rows.append(line)
-            except (ValueError, RecursionError, KeyError, TypeError):  # JSON's errors are ValueErrors
+            except (ValueError, KeyError, TypeError):
                 pass  # a line cut short by a kill, or one that is no row of ours: a resume redoes its step
         with atomic_path(path) as tmp:
             tmp.write_text("".join(r + "\n" for r in rows))

@@ -33,6 +33,13 @@ COLLECT_ARGS = ["--scenes", str(TINY["scenes"]), "--videos-per-scene", str(TINY[
                 "--actions", str(TINY["actions"]), "--seed", str(TINY["seed"]), "--resolution", str(TINY["resolution"])]
 SHARD_ARGS = ["--window", 5, "--pairs-per-window", 2, "--pairs-per-shard", 10, "--seed", 3,
               "--split", "train=0.34,val=0.33,test=0.33"]
+# JSON no reader of the tool may trace back on: (text, what the error line says of it)
+PATHOLOGICAL_JSON = {
+    "deep": ("[" * 100_000 + "]" * 100_000, "nested too deeply"),  # json's RecursionError
+    "bigint": ('{"a": ' + "9" * 5000 + "}", "Exceeds the limit"),  # json's ValueError naming no file
+    "utf8": (b"{\"a\": \"\xff\"}", "codec can't decode"),
+    "syntax": ("{", "Expecting property name"),
+}
 
 
 def tiny_config(**overrides) -> CollectConfig:

@@ -6,7 +6,6 @@ shard and key of a field that does not decode; ``read`` gives a field's bytes as
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Callable, Sequence
@@ -14,6 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from nrc_data.run.errors import DatasetError
+from nrc_data.run.fileio import loads_json
 
 from .codecs import decode_png16, decode_rgb
 from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, RECORD, RGB, SIDES, parse_frame_key
@@ -49,7 +49,7 @@ class FrameReader:
         """The frame of a frames.parquet ``row``: its record, and each of ``fields`` it holds
         decoded (None where it has none, or was not asked for); depth in metres as
         ``depth_dtype``. DatasetError naming the shard and frame if a field does not decode."""
-        record = self._decoded(row, RECORD, "frame", json.loads)
+        record = self.record(row)
         scale = record.get("depth_scale") if isinstance(record, dict) else None
         if DEPTH.name in fields and row[f"{DEPTH.name}_offset"] is not None and not isinstance(scale, (int, float)):
             raise DatasetError(f"{self.root / row['shard']}: frame {row['key']}: bad {RECORD} field (no depth_scale)")
@@ -61,7 +61,7 @@ class FrameReader:
         each side's record holds its ids (scene, video, t: from its frame key, since a nearest
         pair's source may come from another video than the record's, the target's), ``K`` and
         ``cam2world``."""
-        record = self._decoded(row, RECORD, "pair", json.loads)
+        record = self.record(row, "pair")
         frames = []
         for side in SIDES:
             try:
@@ -77,6 +77,11 @@ class FrameReader:
             columns = {name: FIELDS[name].in_pair(side) for name in fields}
             frames.append(self._frame(row, "pair", columns, side_record, key, DEPTH_SCALE, depth_dtype))
         return frames[0], frames[1], record
+
+    def record(self, row: dict, what: str = "frame"):
+        """The JSON record of an index row, a frame's (or with ``what`` "pair" a pair's);
+        DatasetError naming the shard and key if it does not parse."""
+        return self._decoded(row, RECORD, what, loads_json)
 
     def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str,
                depth_scale: float, depth_dtype) -> Frame:

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from nrc_data.run.fileio import loads_json
+
 from . import schemas
 from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
 from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, MAPS, RECORD, RGB, SCHEMA_VERSION, frame_key
@@ -67,7 +69,7 @@ def camera_json(raw: bytes) -> tuple[bytes, bytes]:
         start = raw.find(marker)
         end = raw.find(b"]]", start)
         if start < 0 or end < 0 or raw.find(marker, start + 1) >= 0:
-            record = json.loads(raw)
+            record = loads_json(raw)
             fragments = [dumps_json_value(record["K"]), dumps_json_value(record["cam2world"])]
             break
         fragments.append(raw[start + len(marker) - 2:end + 2])

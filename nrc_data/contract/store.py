@@ -17,7 +17,7 @@ from typing import Callable, Iterable
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nrc_data.run.fileio import atomic_path, fsync_path, remove_stale_temps, sha256_file
+from nrc_data.run.fileio import atomic_path, fsync_path, parse_json, remove_stale_temps, sha256_file
 
 from . import schemas
 from .tar import TarShardWriter
@@ -85,14 +85,16 @@ class ShardStore:
         return entry
 
     def read_part(self, rel: str) -> tuple[pa.Table, dict]:
-        table = pq.read_table(self.part_path(rel))
-        entry = json.loads(table.schema.metadata[b"nrc_shard"])
+        path = self.part_path(rel)
+        table = pq.read_table(path)
+        entry = parse_json(table.schema.metadata[b"nrc_shard"], f"{path}: its nrc_shard metadata is not JSON")
         return table.replace_schema_metadata(None), entry
 
     def read_part_metadata(self, rel: str, name: str) -> dict | None:
         """What ``describe`` gave the part under ``name`` (None where it gave nothing)."""
-        value = (pq.read_schema(self.part_path(rel)).metadata or {}).get(name.encode())
-        return None if value is None else json.loads(value)
+        path = self.part_path(rel)
+        value = (pq.read_schema(path).metadata or {}).get(name.encode())
+        return None if value is None else parse_json(value, f"{path}: its {name} metadata is not JSON")
 
     def write_index(self, rels: list[str], name: str) -> tuple[list[dict], dict]:
         """Concatenate the parts of ``rels``, in order, into the index ``ROOT/name``, one part

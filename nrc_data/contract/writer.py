@@ -18,7 +18,6 @@ the parts, so they depend only on which shards exist, never on how or where they
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -27,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nrc_data.run.claim import DATASET_KINDS, claim_output, dataset_kind
-from nrc_data.run.fileio import write_json_atomic
+from nrc_data.run.fileio import read_json, write_json_atomic
 
 from . import schemas
 from .fields import SCHEMA_VERSION, frame_key, shard_name
@@ -64,7 +63,7 @@ class FrameStore:
     def read_generator(self) -> dict | None:
         if not self.generator_path.is_file():
             return None
-        return json.loads(self.generator_path.read_text())
+        return read_json(self.generator_path)
 
     def claim(self, generator: dict) -> None:
         """Tie this directory to ``generator`` (see run/claim.py); DatasetError if it holds

@@ -15,7 +15,6 @@ the pairs) or a frame dataset (every frame's camera, from its index; no pairs).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -23,7 +22,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
-from nrc_data.contract.fields import RECORD, parse_frame_key
+from nrc_data.contract.fields import parse_frame_key
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.run.errors import DatasetError
@@ -85,7 +84,7 @@ def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.nda
     pairs = []
     with FrameReader(root) as reader:
         for row in rows:
-            record = _pair_record(reader, root, row)
+            record = reader.record(row, "pair")
             for side in ("src", "tgt"):
                 cameras.setdefault(record[f"{side}_key"], np.array(record[f"{side}_cam2world"], np.float64))
             pairs.append((record["src_key"], record["tgt_key"]))
@@ -93,13 +92,6 @@ def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.nda
     position = {k: i for i, k in enumerate(keys)}
     videos = np.array([parse_frame_key(k)[1] for k in keys])
     return scene, keys, videos, np.stack([cameras[k] for k in keys]), [(position[a], position[b]) for a, b in pairs]
-
-
-def _pair_record(reader: FrameReader, root: Path, row: dict) -> dict:
-    try:
-        return json.loads(reader.read(row, RECORD))
-    except (ValueError, KeyError) as e:
-        raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable record ({e})") from None
 
 
 def draw_cameras(root: Path, out: Path, scene: int | None = None) -> Path:

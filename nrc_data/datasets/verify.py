@@ -12,7 +12,6 @@ is one line (not one per sample).
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -39,7 +38,7 @@ from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask
 from nrc_data.run.executor import LocalExecutor
-from nrc_data.run.fileio import sha256_file
+from nrc_data.run.fileio import loads_json, sha256_file
 
 FRAME_MEMBERS, PAIR_MEMBERS = frame_members(), pair_members()
 
@@ -203,10 +202,11 @@ def _read_record(f, where: str, members: dict, schema: str) -> tuple[dict | None
     f.seek(members["json"][0])
     raw = f.read(members["json"][1])
     try:
-        record = json.loads(raw)
-        schemas.validate(record, schema, where=where)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        record = loads_json(raw)
+    except ValueError as e:
         return None, [f"{where}: json field is not valid JSON ({e})"]
+    try:
+        schemas.validate(record, schema, where=where)
     except schemas.SchemaError as e:
         return None, [str(e)]
     return record, []

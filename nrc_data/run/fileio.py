@@ -81,21 +81,30 @@ def write_json_atomic(path: Path, obj) -> None:
     write_bytes_atomic(path, dumps_json(obj).encode())
 
 
-def parse_json(data: bytes | str, failure: str):
-    """The JSON value in ``data``; ValueError ``failure`` (naming the file, or the file and its
-    line) and the reason for anything that does not parse, however pathological: bad UTF-8 or
-    syntax, nesting too deep for the parser, an integer too long to convert."""
+def loads_json(data: bytes | str):
+    """The JSON value in ``data``: the one reader of every JSON the tool reads (a file, a record
+    in a shard, a parquet file's metadata). ValueError saying why for anything that does not
+    parse, however pathological: bad UTF-8 or syntax, nesting too deep for the parser, an integer
+    too long to convert (json's own errors: a RecursionError, a ValueError naming no file)."""
     try:
-        return json.loads(data)
-    except (UnicodeDecodeError, ValueError) as e:  # json.JSONDecodeError and the digits limit are ValueErrors
-        raise ValueError(f"{failure} ({e})") from None
+        return json.loads(data)  # bad UTF-8, bad syntax, too many digits: ValueErrors already
     except RecursionError:
-        raise ValueError(f"{failure} (nested too deeply)") from None
+        raise ValueError("nested too deeply") from None
 
 
-def read_json(path: Path):
-    """The JSON value in the file at ``path``; ValueError naming it if it does not parse."""
-    return parse_json(Path(path).read_bytes(), f"{path}: not a readable JSON file")
+def parse_json(data: bytes | str, failure: str):
+    """``loads_json(data)``; ValueError ``failure`` (naming the file, or the file and its line)
+    and the reason for anything that does not parse."""
+    try:
+        return loads_json(data)
+    except ValueError as e:
+        raise ValueError(f"{failure} ({e})") from None
+
+
+def read_json(path: Path, what: str = "JSON file"):
+    """The JSON value in the file at ``path``; ValueError naming it (``what`` it should be) if it
+    does not parse."""
+    return parse_json(Path(path).read_bytes(), f"{path}: not a readable {what}")
 
 
 def read_json_object(path: Path, keys: tuple[str, ...], writer: str) -> dict:

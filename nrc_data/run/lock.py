@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from .errors import DatasetError
-from .fileio import make_folder
+from .fileio import loads_json, make_folder
 
 LOCK_NAME = ".nrc.lock"
 
@@ -78,7 +78,7 @@ def output_lock(root: Path, command: str):
 
 def _holder(fd: int) -> str:
     try:
-        h = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        h = loads_json(os.pread(fd, 4096, 0) or b"{}")
         return f"{h['command']}, pid {h['pid']} on {h['host']}, since {h['started']}"
     except (ValueError, KeyError, TypeError):
         return "holder unknown"

@@ -7,7 +7,6 @@ anything else is refused, never emptied.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +61,7 @@ def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
     frames = []
     with FrameReader(data) as reader:
         for row in rows:
-            record = json.loads(reader.read(row, "json"))
+            record = reader.record(row)
             ext = row["rgb_name"].split(".", 1)[1]
             image = f"images/{row['key']}.{ext}"
             write_bytes_atomic(out / image, reader.read(row, "rgb"))

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import importlib.util
-import json
 import math
 import zlib
 from dataclasses import asdict
@@ -190,7 +189,7 @@ def _seen_classes(store: FrameStore) -> dict[str, str]:
     with FrameReader(store.root) as reader:
         for scene in store.completed_scenes():
             for row in store.read_part(scene)[0].to_pylist():
-                for inst in json.loads(reader.read(row, "json"))["instances"].values():
+                for inst in reader.record(row)["instances"].values():
                     seen[str(inst["class_id"])] = inst["class_name"]
     return dict(sorted(seen.items(), key=lambda kv: int(kv[0])))
 

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from capture_writers import truncated
 from click.testing import CliRunner
-from conftest import tree_bytes
+from conftest import PATHOLOGICAL_JSON, tree_bytes
 
 from cli.data import main
 from nrc_data.contract.codecs import decode_png16
@@ -549,3 +549,12 @@ def test_imported_scenes_keep_their_splits_when_a_scene_is_added_to_the_root(tin
         splits.append({frames[str(s)]["name"]: split for split, scenes in pairs.items() for s in scenes})
     assert set(splits[0].values()) == {"train", "test"} and len(splits[1]) == 6
     assert {name: split for name, split in splits[1].items() if name != "attic"} == splits[0]
+
+
+@pytest.mark.parametrize("name", ["deep", "bigint"])
+def test_a_transforms_json_nested_too_deeply_or_with_a_5000_digit_number_is_one_line_naming_it(exported, tmp_path,
+                                                                                              name):
+    text, reason = PATHOLOGICAL_JSON[name]
+    (exported / "transforms.json").write_text(text)
+    line = one_line(ingest_tj(exported, tmp_path / "d"))  # was a RecursionError traceback; a line naming no file
+    assert f"{exported / 'transforms.json'}: not a readable transforms.json" in line and reason in line

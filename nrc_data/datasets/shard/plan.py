@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 from nrc_data.geometry.pairs import draw_pairs, nearest_pairs, pair_angles, pair_baselines, rank_within
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.executor import Executor
-from nrc_data.run.fileio import atomic_path
+from nrc_data.run.fileio import atomic_path, parse_json
 
 from .config import ShardConfig
 from .index import FrameIndex
@@ -163,8 +163,8 @@ def load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report)
 
 
 def plan_counts(out: Path) -> dict:
-    meta = pq.read_schema(out / "parts" / "plan.parquet").metadata
-    return json.loads(meta[b"nrc_counts"])
+    path = out / "parts" / "plan.parquet"
+    return parse_json(pq.read_schema(path).metadata[b"nrc_counts"], f"{path}: its nrc_counts metadata is not JSON")
 
 
 def _describe(counts: dict) -> str:

@@ -10,7 +10,6 @@ has (depth, labels, its own intrinsics) every frame of the video must have.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nrc_data.geometry.camera import check_pinhole
+from nrc_data.run.fileio import read_json
 from nrc_data.sources.imports import IngestError, IngestOptions
 
 from .checks import checked_pose, image_size, pinhole
@@ -105,11 +105,13 @@ def read_classes(scene: Path) -> dict[int, str]:
     """A scene's ``classes.json``: instance id -> class name."""
     path = scene / "classes.json"
     try:
-        doc = json.loads(path.read_text())
+        doc = read_json(path)
     except FileNotFoundError:
         raise IngestError(f"{path}: missing (the scene's frames have inst.png labels; classes.json names their "
                           "instance ids' classes)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except ValueError as e:  # naming the file already
+        raise IngestError(str(e)) from None
+    except OSError as e:
         raise IngestError(f"{path}: not readable JSON ({e})") from None
     if not isinstance(doc, dict) or not all(isinstance(k, str) and k.isdigit() and 0 < int(k) <= 65535
                                             and isinstance(v, str) and v for k, v in doc.items()):

@@ -10,13 +10,13 @@ stay the source's.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from nrc_data.geometry.camera import opengl_to_opencv
+from nrc_data.run.fileio import read_json
 from nrc_data.sources.imports import IngestError, IngestOptions
 
 from .checks import MAX_FOCAL, checked_pose, distortion_coefficients, finite, image_size, number, pinhole, positive_int
@@ -56,8 +56,10 @@ def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
 
 def _load(path: Path) -> dict:
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        doc = read_json(path, "transforms.json")
+    except ValueError as e:  # naming the file already
+        raise IngestError(str(e)) from None
+    except OSError as e:
         raise IngestError(f"{path}: not a readable transforms.json ({e})") from None
     if not isinstance(doc, dict):
         raise IngestError(f"{path}: must hold a JSON object with a 'frames' list")
