@@ -48,22 +48,39 @@ def _no_file_among(folders) -> None:
 
 @contextlib.contextmanager
 def atomic_path(path: Path):
-    """Yield a temporary path to write; on success it is fsynced and renamed to ``path``."""
+    """Yield a temporary path to write; on success it is fsynced and renamed to ``path``. An
+    OSError in the block that names no file, or the temporary one, names ``path`` (a full disk
+    was "[Errno 28] No space left on device", naming nothing)."""
     path = Path(path)
     make_folder(path.parent)
     tmp = temp_path(path)
     try:
-        yield tmp
-        fsync_path(tmp)
-        os.replace(tmp, path)
+        with naming(path, tmp):
+            yield tmp
+            fsync_path(tmp)
+            os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
 
 
+@contextlib.contextmanager
+def naming(path: Path, *aliases: Path):
+    """Re-raise an OSError of the block that names no file (a write's, an fsync's: ENOSPC, EIO),
+    or one of ``aliases``, as the same error naming ``path``, the file being written."""
+    try:
+        yield
+    except OSError as e:
+        named = e.filename is not None and os.fspath(e.filename) not in {os.fspath(a) for a in aliases}
+        if e.errno is None or named:
+            raise
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from e  # its errno's subclass, as os raises it
+
+
 def fsync_path(path: Path) -> None:
-    """Flush a file's data to disk."""
-    with open(path, "rb+") as f:
+    """Flush a file's data to disk (an error names ``path``: the flush may run on another thread,
+    inside another file's atomic_path)."""
+    with naming(path), open(path, "rb+") as f:
         os.fsync(f.fileno())
 
 

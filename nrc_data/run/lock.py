@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from .errors import DatasetError
-from .fileio import loads_json, make_folder
+from .fileio import loads_json, make_folder, naming
 
 LOCK_NAME = ".nrc.lock"
 
@@ -62,8 +62,9 @@ def output_lock(root: Path, command: str):
                                 "or use another `out`") from None
         holder = {"command": command, "pid": os.getpid(), "host": socket.gethostname(),
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
+        with naming(root / LOCK_NAME):  # a full disk: the first write of a run
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
         _HELD.add(fd)
         try:
             yield

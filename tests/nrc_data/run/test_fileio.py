@@ -1,10 +1,14 @@
-"""nrc_data/run/fileio.py's JSON reader: whatever a file holds, a failure is one ValueError
-naming the file, never a RecursionError or a message without it."""
+"""nrc_data/run/fileio.py: its JSON reader (whatever a file holds, a failure is one ValueError
+naming the file, never a RecursionError or a message without it) and its atomic writes (a
+full disk names the file being written)."""
+
+import errno
+import os
 
 import pytest
 from conftest import PATHOLOGICAL_JSON as PATHOLOGICAL
 
-from nrc_data.run.fileio import read_json, read_json_object
+from nrc_data.run.fileio import atomic_path, fsync_path, read_json, read_json_object, write_json_atomic
 
 
 @pytest.mark.parametrize("name", sorted(PATHOLOGICAL))
@@ -38,3 +42,43 @@ def test_every_json_the_tool_reads_goes_through_the_one_reader():
                for n, line in enumerate(path.read_text().splitlines(), 1)
                if "json.load(" in line or "json.loads(" in line and "json.loads(json.dumps(" not in line]
     assert readers == []  # was: transforms.json, classes.json, parts/generator.json, records, parquet metadata
+
+
+# --- a full disk names the file being written ---------------------------------------------------
+
+def no_space(*args):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as write() and fsync() raise it: naming no file
+
+
+def test_a_write_failing_for_want_of_space_names_the_file_and_leaves_nothing(tmp_path):
+    path = tmp_path / "d" / "shard.tar"
+    with pytest.raises(OSError) as e:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(b"half")
+            no_space()
+    assert str(e.value) == f"[Errno 28] No space left on device: '{path}'"  # was: naming no file
+    assert e.value.errno == errno.ENOSPC and os.listdir(tmp_path / "d") == []
+
+
+def test_an_fsync_failing_names_the_file_not_its_temporary(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "fsync", no_space)
+    with pytest.raises(OSError, match=f"^\\[Errno 28\\] No space left on device: '{tmp_path / 'a.json'}'$"):
+        write_json_atomic(tmp_path / "a.json", {"a": 1})
+
+
+def test_a_flush_of_one_file_inside_anothers_block_names_its_own(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "fsync", no_space)
+    with pytest.raises(OSError) as e:
+        with atomic_path(tmp_path / "shard.tar") as tar_tmp:
+            tar_tmp.write_bytes(b"tar")
+            with atomic_path(tmp_path / "part.parquet") as part_tmp:  # as the shard store writes a shard's part
+                part_tmp.write_bytes(b"part")
+                fsync_path(tar_tmp)  # the tar's flush, finished inside the part's block
+    assert e.value.filename == str(tmp_path / "shard.tar")
+
+
+def test_an_error_naming_another_file_keeps_its_name(tmp_path):
+    with pytest.raises(FileNotFoundError) as e:
+        with atomic_path(tmp_path / "copy") as tmp:
+            (tmp_path / "missing").read_bytes()  # a source read while writing
+    assert e.value.filename == str(tmp_path / "missing")
