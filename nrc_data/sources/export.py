@@ -1,8 +1,8 @@
 """``nrc-data export --format transforms-json``: frames out to a nerfstudio transforms.json.
 
 An export is written whole: into an empty folder, or over an older export (marked by
-``.nrc-export``), which is cleared first so that none of its images survive; a folder holding
-anything else is refused, never emptied.
+``.nrc-export``, which lists its files), whose files go first so that none of its images
+survive; a folder holding anything else is refused, never emptied.
 """
 
 from __future__ import annotations
@@ -14,12 +14,13 @@ import numpy as np
 from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import GL_TO_CV
-from nrc_data.run.claim import clear_marked_output
+from nrc_data.run.claim import replace_marked_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
 from nrc_data.run.lock import output_lock
 
-MARKER = ".nrc-export"  # written first: an export, finished or interrupted, that may be replaced
+MARKER = ".nrc-export"  # written first, listing its files: an export, finished or interrupted, that may be replaced
+LAST = "transforms.json"  # written last: its presence means the export is complete
 
 
 def export_transforms_json(data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
@@ -30,9 +31,9 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
     rows = load_index(data, manifest).to_pylist()
     scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
+    files = [f for row in rows for f in frame_files(row) if f is not None] + [LAST]
     with output_lock(out, "nrc-data export"):
-        clear_marked_output(out, MARKER, "an export", last="transforms.json")
-        write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video})
+        replace_marked_output(out, MARKER, "an export", files, LAST, {"source": str(data), "scene": scene, "video": video})
         return _write_export(data, out, rows)
 
 
@@ -57,22 +58,27 @@ def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, vid
     return scene, of_scene[0] if video is None else video
 
 
+def frame_files(row: dict) -> tuple[str, str | None]:
+    """The image and depth files of a frame (its index row) in an export; depth None without one."""
+    ext = row["rgb_name"].split(".", 1)[1]
+    return f"images/{row['key']}.{ext}", None if row["depth_offset"] is None else f"depth/{row['key']}.png"
+
+
 def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
     frames = []
     with FrameReader(data) as reader:
         for row in rows:
             record = reader.record(row)
-            ext = row["rgb_name"].split(".", 1)[1]
-            image = f"images/{row['key']}.{ext}"
+            image, depth = frame_files(row)
             write_bytes_atomic(out / image, reader.read(row, "rgb"))
             K = record["K"]
             # GL_TO_CV is its own inverse: cam2world_gl = cam2world_cv @ GL_TO_CV.
             entry = {"file_path": image, "transform_matrix": (np.array(record["cam2world"]) @ GL_TO_CV).tolist(),
                      "fl_x": K[0][0], "fl_y": K[1][1], "cx": K[0][2], "cy": K[1][2], "w": record["width"], "h": record["height"]}
-            if row["depth_offset"] is not None:
-                entry["depth_file_path"] = f"depth/{row['key']}.png"
-                write_bytes_atomic(out / entry["depth_file_path"], reader.read(row, "depth"))
+            if depth is not None:
+                entry["depth_file_path"] = depth
+                write_bytes_atomic(out / depth, reader.read(row, "depth"))
             frames.append(entry)
     doc = {"camera_model": "OPENCV", "depth_unit_scale_factor": 1e-3, "frames": frames}
-    write_json_atomic(out / "transforms.json", doc)  # last: its presence means the export is complete
-    return out / "transforms.json"
+    write_json_atomic(out / LAST, doc)
+    return out / LAST

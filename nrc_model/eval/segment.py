@@ -9,7 +9,8 @@ without an instance map (an import without labels) get masks and visualisations 
 scores; where none has one, nothing is scored and the result says so.
 
 An output folder holds one run: it is written whole, into an empty folder or over an older
-segment output (marked by ``.nrc-segment``, cleared first), under the output lock.
+segment output (marked by ``.nrc-segment``, which lists its files: those go first), under the
+output lock.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from nrc_data.run.claim import clear_marked_output
+from nrc_data.run.claim import replace_marked_output
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
 from nrc_data.run.lock import output_lock
 from nrc_model.eval.baselines import PER_FRAME_BASELINES, GlobalColourKMeans
@@ -32,6 +33,13 @@ from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
 from nrc_model.eval.results import MARKER, PER_FRAME_METRICS, result_identity
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
+LAST = "metrics.json"  # written last: its presence means the output is complete
+CLASSES, SHEET = "classes.json", "categories.png"  # what the codes hold, written after the frames
+
+
+def frame_files(key: str) -> tuple[str, str]:
+    """A frame's mask and visualisation in a segment output."""
+    return f"masks/{key}.png", f"vis/{key}.png"
 
 
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
@@ -123,12 +131,13 @@ def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = No
     frames_root, out = Path(cfg.frames), Path(cfg.out)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     identity = result_identity(cfg)
+    files = [f for row in rows for f in frame_files(row["key"])] + [CLASSES, SHEET, LAST]
     with output_lock(out, "nrc-model segment"):
-        clear_marked_output(out, MARKER, "a segment output", last="metrics.json")
-        write_json_atomic(out / MARKER, {"checkpoint": str(cfg.checkpoint), "frames": str(frames_root), **identity})
+        replace_marked_output(out, MARKER, "a segment output", files, LAST,
+                              {"checkpoint": str(cfg.checkpoint), "frames": str(frames_root), **identity})
         metrics = {"protocol": cfg.protocol, "checkpoint": str(cfg.checkpoint), "identity": identity,
                    **_segment_frames(model, cfg, rows, progress)}
-        write_json_atomic(out / "metrics.json", metrics)  # last: its presence means the output is complete
+        write_json_atomic(out / LAST, metrics)
     return metrics
 
 
@@ -152,10 +161,11 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
     for frame, codes in frames_with_codes(model, frames_root, rows, (), progress):
         pixels += np.bincount(codes.ravel(), minlength=k)[:k]
         crops.add(frame.rgb, codes, frame.record["scene"])
-        write_bytes_atomic(out / "masks" / f"{frame.key}.png", png(codes))
+        mask, vis = frame_files(frame.key)
+        write_bytes_atomic(out / mask, png(codes))
         truth_panel = [] if frame.inst is None else [colourise(frame.inst)]
         panels = [frame.rgb, *truth_panel, colourise(codes.astype(np.int64) + 1)]
-        write_bytes_atomic(out / "vis" / f"{frame.key}.png", png(np.concatenate(panels, 1)))
+        write_bytes_atomic(out / vis, png(np.concatenate(panels, 1)))
         if frame.inst is None:  # no labels: drawn, not scored
             continue
         truth = frame_truth(frame, cfg.protocol)
@@ -165,10 +175,10 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
         for name, make in baselines.items():
             scores[name].add(frame.key, truth, make(frame, k, rng))
     codes_used = code_table(described, class_names) if described.pixels else unlabelled_code_table(pixels)
-    write_json_atomic(out / "classes.json", {
+    write_json_atomic(out / CLASSES, {
         "method": "nrc", "pixels": "every pixel with an instance of the evaluated frames, whatever the protocol",
         "classes": class_table(described, class_names), "codes": codes_used})
-    write_bytes_atomic(out / "categories.png", png(categories_sheet(crops, codes_used)))
+    write_bytes_atomic(out / SHEET, png(categories_sheet(crops, codes_used)))
     nrc = scores.pop("nrc")
     return {"frames": len(rows), "scored_frames": len(nrc.per_frame), "active_codes": k, **nrc.summary(),
             "baselines": {name: s.summary() for name, s in scores.items()},

@@ -47,3 +47,14 @@ def test_export_refuses_a_folder_that_holds_something_else(tiny_dataset, tmp_pat
     lines = result.output.strip().splitlines()
     assert result.exit_code == 2 and len(lines) == 1 and "not an export" in lines[0], result.output
     assert sorted(p.name for p in (tmp_path / "mine").iterdir() if p.name != ".nrc.lock") == ["notes.txt"]
+
+
+def test_export_over_an_older_export_refuses_it_where_the_user_added_files_and_leaves_them(tiny_dataset, exported):
+    (exported / "user.txt").write_text("keep me")
+    (exported / "mydir").mkdir()
+    result = run("export", tiny_dataset, "--format", "transforms-json", "--out", exported, "--scene", 2, "--video", 1)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output  # was: exit 0, both gone
+    assert f"{exported}: holds mydir/, which is no file of an export" in lines[0]
+    assert (exported / "user.txt").read_text() == "keep me" and (exported / "mydir").is_dir()
+    assert (exported / "transforms.json").is_file()  # the older export untouched

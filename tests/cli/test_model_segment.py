@@ -171,3 +171,18 @@ def test_frames_without_instance_maps_get_masks_and_figures_and_are_said_to_be_u
     assert report.exit_code == 0 and "nothing scored" in report.output
     sheet = run("codebook", "--checkpoint", tiny_checkpoint, "--frames", frames, "--out", tmp_path / "codebook.png")
     assert sheet.exit_code == 0 and cv2.imread(str(tmp_path / "codebook.png")) is not None
+
+
+def test_a_rerun_refuses_a_folder_where_the_user_added_files_and_leaves_them(tiny_checkpoint, tiny_dataset, tmp_path):
+    args = ("segment", "--checkpoint", tiny_checkpoint, "--frames", tiny_dataset, "--max-frames", 2,
+            "--out", tmp_path / "sg2", "--no-progress")
+    assert run(*args).exit_code == 0
+    (tmp_path / "sg2/notes").mkdir()
+    (tmp_path / "sg2/notes/important.txt").write_text("mine")
+    (tmp_path / "sg2/README.user").write_text("mine too")
+    before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "sg2").rglob("*"))
+    result = run(*args)
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output  # was: exit 0, both gone
+    assert f"{tmp_path / 'sg2'}: holds README.user, which is no file of a segment output" in result.output
+    assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "sg2").rglob("*")) == before
+    assert (tmp_path / "sg2/notes/important.txt").read_text() == "mine"

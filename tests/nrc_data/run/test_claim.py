@@ -9,7 +9,7 @@ import pytest
 from conftest import tiny_config
 
 from nrc_data.contract.writer import FrameStore
-from nrc_data.run.claim import claim_output
+from nrc_data.run.claim import claim_output, replace_marked_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.sources.collect import collect
 
@@ -101,3 +101,60 @@ def test_an_out_left_by_a_failed_run_can_be_reused(tmp_path, monkeypatch):
         collect(tmp_path / "d", tiny_config(scenes=1, actions=2))
     monkeypatch.undo()
     collect(tmp_path / "d", tiny_config(scenes=1, actions=3))  # other arguments, nothing finished: fine
+
+
+# --- an output written whole, marked by a file listing its files -------------------------------
+
+def write_whole(root, files, last="done.json"):
+    """An output of ``files`` written whole into ``root``, as export and segment write theirs."""
+    replace_marked_output(root, ".mark", "a test output", files, last, {"by": "test"})
+    for f in files:
+        (root / f).parent.mkdir(parents=True, exist_ok=True)
+        (root / f).write_text(f)
+
+
+def tree(root):
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))
+
+
+def test_a_marked_output_is_replaced_by_removing_the_files_its_marker_lists(tmp_path):
+    write_whole(tmp_path, ["a/1.png", "a/2.png", "b/c/3.png", "done.json"])
+    (tmp_path / "a/.2.png.tmp").write_text("an interrupted write")
+    write_whole(tmp_path, ["a/1.png", "d/4.png", "done.json"])
+    assert tree(tmp_path) == [".mark", "a", "a/1.png", "d", "d/4.png", "done.json"]  # b/ and b/c/ went
+    assert json.loads((tmp_path / ".mark").read_text()) == {"by": "test", "files": ["a/1.png", "d/4.png", "done.json"]}
+
+
+@pytest.mark.parametrize("stranger,named", [("notes/important.txt", "notes/"), ("a/mine.png", "a/mine.png"),
+                                            ("README.user", "README.user"), ("a/sub/x", "a/sub/")])
+def test_a_marked_output_holding_anything_else_is_refused_and_left_whole(tmp_path, stranger, named):
+    write_whole(tmp_path, ["a/1.png", "done.json"])
+    (tmp_path / stranger).parent.mkdir(parents=True, exist_ok=True)
+    (tmp_path / stranger).write_text("mine")
+    before = tree(tmp_path)
+    with pytest.raises(DatasetError, match=f"^{tmp_path}: holds {re.escape(named)}, which is no file of a test output"):
+        write_whole(tmp_path, ["done.json"])
+    assert tree(tmp_path) == before
+
+
+def test_a_symlink_where_a_listed_folder_was_is_refused_and_its_target_untouched(tmp_path):
+    write_whole(tmp_path / "out", ["a/1.png", "done.json"])
+    shutil.rmtree(tmp_path / "out/a")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine/1.png").write_text("mine")
+    (tmp_path / "out/a").symlink_to(tmp_path / "mine")
+    with pytest.raises(DatasetError, match="holds a, which is no file"):
+        write_whole(tmp_path / "out", ["done.json"])
+    assert (tmp_path / "mine/1.png").read_text() == "mine"
+
+
+@pytest.mark.parametrize("marker,says", [({"source": "x"}, "lists no files (written by an older nrc?)"),
+                                         ({"files": ["../outside.txt"]}, "lists '../outside.txt', not a path inside"),
+                                         ({"files": ["/etc/passwd"]}, "lists '/etc/passwd', not a path inside")])
+def test_a_marker_that_lists_no_files_or_files_outside_is_refused(tmp_path, marker, says):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out/.mark").write_text(json.dumps(marker))
+    (tmp_path / "outside.txt").write_text("mine")
+    with pytest.raises(DatasetError, match=re.escape(f"{tmp_path / 'out/.mark'}: {says}")):
+        write_whole(tmp_path / "out", ["done.json"])
+    assert (tmp_path / "outside.txt").exists() and tree(tmp_path / "out") == [".mark"]
