@@ -22,7 +22,7 @@ def temp_path(path: Path) -> Path:
 
 def make_folder(path: Path) -> None:
     """Create the folder ``path`` and its parents if need be; DatasetError naming the one that
-    is a file (mkdir's "[Errno 17] File exists" named no fault)."""
+    is a file or a dangling symlink (mkdir's "[Errno 17] File exists" named no fault)."""
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -33,7 +33,8 @@ def make_folder(path: Path) -> None:
 
 def check_file_target(path: Path) -> None:
     """DatasetError unless a file can be written at ``path``: it is no folder and no folder
-    above it is a file. For a result written at the end of a long run, checked before it."""
+    above it is a file or a dangling symlink. For a result written at the end of a long run,
+    checked before it."""
     path = Path(path)
     if path.is_dir():
         raise DatasetError(f"{path}: is a folder, not a file")
@@ -42,6 +43,9 @@ def check_file_target(path: Path) -> None:
 
 def _no_file_among(folders) -> None:
     for p in folders:
+        if p.is_symlink() and not p.exists():
+            raise DatasetError(f"{p}: a symlink to {os.readlink(p)}, which does not exist; make that folder, or "
+                               "use another")
         if p.exists() and not p.is_dir():
             raise DatasetError(f"{p}: is a file, not a folder")
 

@@ -1,5 +1,6 @@
 """One-line errors: bad input is one line and exit status 2; NRC_TRACEBACK=1 shows the traceback."""
 
+import pytest
 from click.testing import CliRunner
 
 from cli.data import main
@@ -69,3 +70,15 @@ def test_a_reader_that_leaves_the_pipe_ends_the_command_quietly_as_sigpipe_would
     proc.stdout.close()  # as `| head -0` does, before the command prints
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141 and err == b""  # was "error: [Errno 32] Broken pipe" and exit 2
+
+
+@pytest.mark.parametrize("args", [["collect", "--actions", "3"], ["shard", "{frames}"], ["merge", "{frames}"],
+                                  ["export", "{frames}", "--format", "transforms-json", "--scene", "0", "--video", "0"],
+                                  ["ingest", "{exported}", "--format", "transforms-json"]])
+def test_an_out_folder_that_is_a_dangling_symlink_is_one_line_naming_it(tiny_dataset, exported, tmp_path, args):
+    (tmp_path / "dl").symlink_to(tmp_path / "nowhere")
+    args = [a.format(frames=tiny_dataset, exported=exported) for a in args]
+    result = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "dl")], prog_name="nrc-data")
+    assert result.exit_code == 2 and result.stderr == (  # was "[Errno 17] File exists: '.../dl'"
+        f"nrc-data {args[0]}: error: {tmp_path / 'dl'}: a symlink to {tmp_path / 'nowhere'}, which does not exist; "
+        "make that folder, or use another\n")

@@ -30,6 +30,20 @@ def test_an_out_folder_that_is_a_file_is_one_line_naming_it(tiny_checkpoint, tin
     assert (tmp_path / "afile").read_text() == "mine"
 
 
+@pytest.mark.parametrize("command", ["segment", "export-features", "train"])
+def test_an_out_folder_that_is_a_dangling_symlink_is_one_line_naming_it(tiny_checkpoint, tiny_dataset, tiny_pairs,
+                                                                        tmp_path, command):
+    (tmp_path / "dl").symlink_to(tmp_path / "nowhere")
+    if command == "train":
+        result = run("train", "--shards", tiny_pairs, "--out", tmp_path / "dl", "--steps", 1, "--no-progress")
+    else:
+        result = evaluation(command, tiny_checkpoint, tiny_dataset, tmp_path / "dl")
+    assert result.exit_code == 2 and result.output == (  # was "[Errno 17] File exists: '.../dl'"
+        f"nrc-model {command}: error: {tmp_path / 'dl'}: a symlink to {tmp_path / 'nowhere'}, which does not exist; "
+        "make that folder, or use another\n")
+    assert not (tmp_path / "nowhere").exists()
+
+
 @pytest.mark.parametrize("command, out", [("depth-order", "seg"), ("codebook", "book.png")])
 def test_an_out_file_that_is_a_folder_is_refused_before_any_work(tiny_checkpoint, tiny_dataset, tmp_path, monkeypatch,
                                                                   command, out):

@@ -1,6 +1,7 @@
 """nrc_data/run/fileio.py: its JSON reader (whatever a file holds, a failure is one ValueError
 naming the file, never a RecursionError or a message without it) and its atomic writes (a
-full disk names the file being written)."""
+full disk names the file being written), the folders it makes (a file or a dangling symlink
+in the way is named)."""
 
 import errno
 import os
@@ -8,7 +9,16 @@ import os
 import pytest
 from conftest import PATHOLOGICAL_JSON as PATHOLOGICAL
 
-from nrc_data.run.fileio import atomic_path, fsync_path, read_json, read_json_object, write_json_atomic
+from nrc_data.run.errors import DatasetError
+from nrc_data.run.fileio import (
+    atomic_path,
+    check_file_target,
+    fsync_path,
+    make_folder,
+    read_json,
+    read_json_object,
+    write_json_atomic,
+)
 
 
 @pytest.mark.parametrize("name", sorted(PATHOLOGICAL))
@@ -82,3 +92,13 @@ def test_an_error_naming_another_file_keeps_its_name(tmp_path):
         with atomic_path(tmp_path / "copy") as tmp:
             (tmp_path / "missing").read_bytes()  # a source read while writing
     assert e.value.filename == str(tmp_path / "missing")
+
+
+def test_a_dangling_symlink_where_a_folder_goes_is_named_as_one(tmp_path):
+    (tmp_path / "dl").symlink_to("nowhere")
+    says = f"^{tmp_path / 'dl'}: a symlink to nowhere, which does not exist"
+    for folder in (tmp_path / "dl", tmp_path / "dl" / "sub"):
+        with pytest.raises(DatasetError, match=says):  # was "[Errno 17] File exists: '.../dl'"
+            make_folder(folder)
+    with pytest.raises(DatasetError, match=says):
+        check_file_target(tmp_path / "dl" / "result.json")
