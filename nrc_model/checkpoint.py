@@ -111,6 +111,9 @@ def load_encoder(model: NRC, path: Path) -> str:
     naming the file when it cannot be read or does not fit. The file is read with
     ``torch.load(weights_only=True)`` (an nrc checkpoint holds only tensors and containers)."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a weights file (an nrc checkpoint, or a ResNet34's .pth or "
+                         ".safetensors)")
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
     loaded = read_weights(path)

@@ -384,3 +384,12 @@ def test_weights_that_do_not_fit_are_refused_in_one_line_naming_the_file(tiny_pa
         assert not (Path(args[4]) / "config.json").exists() and not (Path(args[4]) / "checkpoints").exists()
     result = run_cli(*tiny, "--input-norm", "zscore")
     assert result.exit_code == 2 and "'zscore' is not one of 'symmetric', 'imagenet'" in result.output
+
+
+def test_an_init_from_folder_is_one_line_saying_it_is_a_folder(tiny_pairs, tiny_checkpoint, tmp_path):
+    result = run_cli("train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0,
+                     "--no-progress", "--init-from", tiny_checkpoint.parent)
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+    assert result.output.strip().endswith(  # was "...: no such file"
+        f"{tiny_checkpoint.parent}: is a folder, not a weights file (an nrc checkpoint, or a ResNet34's .pth or "
+        ".safetensors)")
