@@ -4,6 +4,7 @@ and how many pairs each holds (from the pair dataset's manifest, or counted from
 from __future__ import annotations
 
 import glob
+import re
 from pathlib import Path
 from typing import Sequence
 
@@ -13,14 +14,16 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.tar import count_samples
 from nrc_data.run.errors import DatasetError
 
+BRACES = re.compile(r"\{[^{}]*(,|\.\.)[^{}]*\}")  # {a,b} or {0..9}: what braceexpand expands
+
 
 def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
     """Shard URLs of ``spec`` and, per shard, the pairs it holds when its pair dataset's manifest
     says so (None otherwise; ``count_pairs`` counts local tars from their headers).
 
-    ``spec``: a pair dataset directory (its ``split`` shards), a brace pattern
-    (``pairs-{000000..000009}.tar``), a glob, a path or any URL webdataset opens (``pipe:``,
-    fsspec), or a list of those."""
+    ``spec``: a pair dataset directory (its ``split`` shards), a brace pattern as webdataset
+    expands it (a range ``pairs-{000000..000009}.tar`` or a list ``{train,val}/pairs-000000.tar``),
+    a glob, a path or any URL webdataset opens (``pipe:``, fsspec), or a list of those."""
     if isinstance(spec, (list, tuple)):
         urls, counts = [], []
         for item in spec:
@@ -39,8 +42,11 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | No
                                    "scene(s) gave none that passed the filters)")
             raise DatasetError(f"{path}: no split {split!r} (splits: {', '.join(manifest['splits'])})")
         return [str(path / e["path"]) for e in entries], [e["samples"] for e in entries]
-    if "{" in spec and ".." in spec:
+    if BRACES.search(spec):
         urls = list(wds.shardlists.expand_urls(spec))
+        missing = next((url for url in urls if _is_local(url) and not Path(url).exists()), None)
+        if missing is not None:
+            raise DatasetError(f"{missing}: no such shard (of {spec})")
     elif _is_local(spec) and any(c in spec for c in "*?["):
         urls = sorted(glob.glob(spec))
     elif _is_local(spec) and not path.exists():

@@ -5,6 +5,7 @@ import json
 import re
 import shutil
 import warnings
+from pathlib import Path
 
 import pytest
 import webdataset as wds
@@ -85,3 +86,15 @@ def test_what_is_not_a_shard_or_a_pair_dataset_is_named(tiny_dataset, tmp_path):
         resolve_shards(tmp_path / "nope.tar")
     with pytest.raises(DatasetError, match="a frames dataset, expected a pairs dataset"):
         resolve_shards(tiny_dataset)
+
+
+def test_a_brace_list_expands_as_webdataset_expands_it_and_a_missing_shard_is_named(tiny_pairs):
+    (train, train_counts), (val, val_counts) = (resolve_shards(tiny_pairs, split) for split in ("train", "val"))
+    name = Path(train[0]).name
+    listed = str(tiny_pairs / f"{{train,val}}/{name}")  # was "no such shard or pair dataset directory"
+    urls, counts = resolve_shards(listed)
+    assert urls == [train[0], str(tiny_pairs / "val" / name)] == list(wds.shardlists.expand_urls(listed))
+    assert counts == [train_counts[0], val_counts[val.index(urls[1])]]
+    for spec in (str(tiny_pairs / "{train,nope}/pairs-000000.tar"), str(tiny_pairs / "train/pairs-{000000..000099}.tar")):
+        with pytest.raises(DatasetError, match=f"^{re.escape(str(tiny_pairs))}/.*: no such shard \\(of "):
+            resolve_shards(spec)  # was a list holding the missing shard, refused later for its unknown count
