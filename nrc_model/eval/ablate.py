@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from nrc_data.run.errors import ConfigError
+from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.fileio import sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock
 from nrc_model.checkpoint import load_checkpoint
@@ -116,11 +116,10 @@ def train_config(cfg: AblationConfig, variant: Variant) -> TrainConfig:
 def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: AblationProgress) -> dict:
     """Train (or resume) a variant's run to its budget; ROW/trained.json says it is done."""
     run = Path(cfg.out) / variant.name
-    done_file = run / "trained.json"
+    done_file, last = run / "trained.json", last_checkpoint(run)
     if done_file.exists():
-        return read_result(done_file, TRAINED, WRITER)
+        return _read_trained(done_file, last)
     tcfg = train_config(cfg, variant)
-    last = last_checkpoint(run)
     resume = last.exists()
     step = load_checkpoint(last)["step"] if resume else None
     budget = TimeBudget(run / "budget.json", cfg.minutes, tcfg.checkpoint_every, tcfg.steps, step)
@@ -139,6 +138,17 @@ def _train_row(cfg: AblationConfig, variant: Variant, index: int, progress: Abla
     seconds = budget.before if finished else budget.seconds()
     trained = {"step": load_checkpoint(last)["step"], "train_seconds": round(seconds, 3)}
     write_json_atomic(done_file, trained)
+    return trained
+
+
+def _read_trained(done_file: Path, last: Path) -> dict:
+    """ROW/trained.json, its step checked against the checkpoint the row is scored on (where it
+    came from); DatasetError naming the file where they differ."""
+    trained = read_result(done_file, TRAINED, WRITER)
+    step = load_checkpoint(last)["step"]
+    if trained["step"] != step:
+        raise DatasetError(f"{done_file}: says step {trained['step']}, but the row's {last} is at step {step}; "
+                           f"remove {done_file.name}, and a rerun writes it again from the checkpoint")
     return trained
 
 

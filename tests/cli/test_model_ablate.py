@@ -118,3 +118,21 @@ def test_a_damaged_ablation_or_trained_file_is_one_line_naming_it(tiny_dataset, 
     result = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 1))
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
     assert f"{out / name}: {says}" in result.output, result.output
+
+
+def test_a_trained_json_whose_step_is_not_its_checkpoints_is_one_line_naming_it(tiny_dataset, tiny_pairs, tmp_path,
+                                                                                 monkeypatch):
+    out = tmp_path / "abl"
+
+    def killed(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("nrc_model.eval.ablate._evaluate_row", killed)  # the first row trained, then Ctrl-C
+    assert run(*args(tiny_dataset, tiny_pairs, out, "--steps", 1)).exit_code == 130
+    monkeypatch.undo()
+    (out / "fixed/trained.json").write_text('{"step": 999, "train_seconds": 1.0}')
+    result = run(*args(tiny_dataset, tiny_pairs, out, "--steps", 1))
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output  # was: step 999
+    assert (f"{out / 'fixed/trained.json'}: says step 999, but the row's {out / 'fixed/checkpoints/last.pt'} is at "
+            "step 1") in result.output
+    assert json.loads((out / "ablation.json").read_text())["rows"] == {}
