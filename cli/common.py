@@ -18,6 +18,7 @@ import typing
 import click
 from tqdm import tqdm
 
+from cli.startup import ctrl_c_as_keyboard_interrupt
 from nrc_data.contract.tar import TarFormatError
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
@@ -37,6 +38,7 @@ def one_line_errors(fn):
     def wrapper(*args, **kwargs):
         try:
             with on_ctrl_c(EARLY_CTRL_C):  # before (or outside) the block where a command says what it kept
+                ctrl_c_as_keyboard_interrupt()  # start-up's handler hands over
                 return fn(*args, **kwargs)
         except BrokenPipeError:  # stdout's reader left (`| head`): the work is done, there is no one to tell
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor a second error at exit's flush

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from cli.startup import exit_on_ctrl_c_while_starting
+
+exit_on_ctrl_c_while_starting("nrc-data")  # first: the imports below take a second
+
 import json
 import sys
 from dataclasses import dataclass

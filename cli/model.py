@@ -6,6 +6,10 @@ the modules that import torch are imported inside the commands, so ``--help`` lo
 
 from __future__ import annotations
 
+from cli.startup import exit_on_ctrl_c_while_starting
+
+exit_on_ctrl_c_while_starting("nrc-model")  # first: the imports below take half a second
+
 import dataclasses
 import json
 import os
