@@ -15,6 +15,7 @@ import click
 from click.core import ParameterSource
 
 from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
+from nrc_data.contract.fields import MAX_VIDEOS
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.merge import merge as merge_datasets
@@ -25,15 +26,17 @@ from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
 from nrc_data.geometry.pairs import format_split, parse_split
-from nrc_data.run.errors import ConfigError
+from nrc_data.run.errors import MAX_COUNT, ConfigError, check_range
+from nrc_data.run.executor import check_workers
 from nrc_data.sim.planner import PlannerConfig
-from nrc_data.sources.collect import CollectConfig, parse_scene_range
+from nrc_data.sources.collect import MAX_SCENES, CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
 from nrc_data.sources.formats import FORMATS
 from nrc_data.sources.formats import ingest as import_source
 from nrc_data.sources.imports import IngestOptions, parse_size, parse_values
 
 RESUMABLE = "finished {} are kept, run the same command to resume"  # what Ctrl-C leaves
+SCENE = click.IntRange(0, MAX_SCENES - 1)  # a scene id: keys hold 6 digits
 
 
 @click.group()
@@ -189,7 +192,7 @@ def stats(dataset, sample):
 @field_option(draw_preview, "split", help="split to draw from")
 @click.option("--cameras", is_flag=True,
               help="draw where the cameras of one scene are and look, and its pairs, instead")
-@field_option(draw_cameras, "scene", type=int, help="--cameras: the scene to draw (default: the lowest)")
+@field_option(draw_cameras, "scene", type=SCENE, help="--cameras: the scene to draw (default: the lowest)")
 @one_line_errors
 def preview(data, out, n, split, cameras, scene):
     """Draw a contact sheet of the pairs of DATA (a pair dataset): source, target, and the
@@ -212,12 +215,19 @@ def preview(data, out, n, split, cameras, scene):
 @dataclass(frozen=True)
 class BenchLoaderSettings:
     """What bench-loader measures unless told otherwise. The command owns these settings (the
-    library's bench_loader takes each one), so that they are known without importing torch."""
+    library's bench_loader takes each one), so that they are known, and their ranges checked,
+    without importing torch."""
 
     batches: int = 50
     batch_size: int = 16
     workers: tuple[int, ...] = (0, 1, 2)
     rounds: int = 3
+
+    def __post_init__(self):
+        for name in ("batches", "batch_size", "rounds"):
+            check_range(name, getattr(self, name), 1, MAX_COUNT)
+        for count in self.workers:
+            check_workers(count, low=0)
 
 
 @main.command("bench-loader")
@@ -237,6 +247,7 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
         counts = tuple(int(w) for w in workers.split(","))
     except ValueError:
         raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
+    BenchLoaderSettings(batches, batch_size, counts, rounds)  # their ranges, before torch is imported
     from nrc_data.loading.bench import bench_loader as run_loader_bench  # torch: only here
     from nrc_data.loading.bench import loader_runs_per_round
 
@@ -310,8 +321,8 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--format", "fmt", type=click.Choice(["transforms-json"]), required=True)
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="directory to write")
-@click.option("--scene", type=int, default=None, help="the scene to export (needed when DATA holds several videos)")
-@click.option("--video", type=int, default=None, help="the video of --scene to export")
+@click.option("--scene", type=SCENE, default=None, help="the scene to export (needed when DATA holds several videos)")
+@click.option("--video", type=click.IntRange(0, MAX_VIDEOS - 1), default=None, help="the video of --scene to export")
 @one_line_errors
 def export(data, fmt, out, scene, video):
     """Export one video of the frame dataset DATA for other NeRF tools (one transforms.json is

@@ -53,7 +53,8 @@ class CodebookConfig:
     """learn the number of codes with the score s; False: a fixed codebook of fixed_codes"""
     fixed_codes: int = 25
     """codes of a fixed codebook (the paper's ablation default); at most max_codes where
-    learned_size is False (a learned codebook does not read it); in [1, inf)"""
+    learned_size is False (a learned codebook does not read it; segment's masks hold a code in 16
+    bits); in [1, 65536]"""
     lam: float = 10.0
     """lambda: code i is on when s > i^2 / lambda (not given in the paper); in (0, inf)"""
     init_score: float = 10.0
@@ -128,9 +129,9 @@ class RenderConfig:
     far: float = 5.5
     """metres where rays end (the paper: 5.5); in (near, inf)"""
     coarse: int = 64
-    """stratified samples per ray; in [1, inf)"""
+    """stratified samples per ray; in [1, 2147483647]"""
     fine: int = 32
-    """importance samples per ray from the coarse weights; 0: no fine pass; in [0, inf)"""
+    """importance samples per ray from the coarse weights; 0: no fine pass; in [0, 2147483647]"""
     outside: str = "border"
     """points behind the source camera or outside its image: "border" decodes them from the
     border features (pixelNeRF); "empty" makes them empty space (sigma 0)"""
@@ -220,11 +221,11 @@ class TrainConfig:
     preset: str = "tiny"
     """model and training defaults: tiny (CPU, a minute), small (CPU, the category recipe) or paper (GPU)"""
     steps: int = TINY_TRAIN["steps"]
-    """optimizer steps in all (a resumed run goes on to this count); in [1, inf)"""
+    """optimizer steps in all (a resumed run goes on to this count); in [1, 2147483647]"""
     batch_size: int = TINY_TRAIN["batch_size"]
-    """pairs per step per rank; in [1, inf)"""
+    """pairs per step per rank; in [1, 2147483647]"""
     rays: int = TINY_TRAIN["rays"]
-    """target rays per pair; in [1, inf)"""
+    """target rays per pair; in [1, 2147483647]"""
     lr: float = TINY_TRAIN["lr"]
     """Adam learning rate (the paper: 1e-4); in (0, 3.4028234663852886e38] (float32's largest)"""
     device: str = "auto"
@@ -234,12 +235,12 @@ class TrainConfig:
     seed: int = 0
     """seeds the model's weights, its samples and the loader's shuffle; in [0, 2147483647]"""
     workers: int = 2
-    """loader worker processes per rank; in [0, inf)"""
+    """loader worker processes per rank; in [0, 1024]"""
     persistent_workers: bool = True
     """keep the loader's workers from one epoch to the next (the same batches, without a restart
     that re-imports and re-opens the shards every epoch)"""
     checkpoint_every: int = 1000
-    """steps between numbered checkpoints (checkpoints/last.pt is written with each); in [1, inf)"""
+    """steps between numbered checkpoints (checkpoints/last.pt is written with each); in [1, 2147483647]"""
     init_from: str | None = None
     """start the encoder from this file: an nrc checkpoint's encoder, or a ResNet34's conv1 and
     layer1-3 (torchvision's state dict as .pth or .safetensors, or a MoCo checkpoint; the paper
@@ -248,7 +249,7 @@ class TrainConfig:
     """the sha256 of the init_from file, which train records; given, a file with another is refused"""
     freeze_encoder_steps: int = 0
     """the first steps, in which the encoder's weights and BatchNorm statistics stay as they
-    started (then it trains at lr); 0: none; in [0, inf)"""
+    started (then it trains at lr); 0: none; in [0, 2147483647]"""
     model: dict = field(default_factory=dict)
     """overrides of the preset's model config, by section (encoder, codebook, ...)"""
 

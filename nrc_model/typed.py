@@ -136,8 +136,10 @@ def range_problem(config, name: str) -> str | None:
         return None
     opening, low, high, closing = stated
     lo, hi = (_bound(config, b) for b in (low, high))
-    if any(v < lo or v > hi or (opening == "(" and v == lo) or (closing == ")" and v == hi) for v in values):
-        return f"must be {each}{words}, got {value!r}"
+    if any(v < lo or (opening == "(" and v == lo) for v in values):
+        return f"must be {each}{_low_in_words(opening, low)}, got {value!r}"
+    if any(v > hi or (closing == ")" and v == hi) for v in values):
+        return f"must be {each}{'at most' if closing == ']' else 'less than'} {high}, got {value!r}"
     return None
 
 
@@ -147,8 +149,13 @@ def _in_words(opening: str, low: str, high: str, closing: str) -> str:
     if high == "inf" and low == "-inf":
         return ""
     if high == "inf":
-        return f"at least {low}" if opening == "[" else "positive" if low == "0" else f"more than {low}"
+        return _low_in_words(opening, low)
     return f"in {opening}{low}, {high}{closing}"
+
+
+def _low_in_words(opening: str, low: str) -> str:
+    """A range's lower bound as a message says it: "at least 1", "positive", "more than 2"."""
+    return f"at least {low}" if opening == "[" else "positive" if low == "0" else f"more than {low}"
 
 
 def _bound(config, text: str) -> float:

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 SCHEMA_VERSION = 2
 READ_VERSIONS = (1, 2)
 MAX_FRAMES_PER_VIDEO = 1_000_000  # t < this (the index's t is int32; a bound on typos, 9 hours at 30 fps)
+MAX_VIDEOS = 100  # per scene: frame keys hold the video in 2 digits
+MAX_PAIRS = 10**9  # pair ids < this: pair keys hold 9 digits
 DEPTH_SCALE = 0.001  # metres per unit of depth.png (millimetres)
 RECORD = "json"  # the member holding a sample's record, in frame and pair samples alike
 SIDES = ("src", "tgt")  # a pair's input view and the novel view to reconstruct

@@ -29,12 +29,13 @@ from nrc_data.geometry.epipolar import (
     relative_pose,
     rotation_matches,
 )
-from nrc_data.run.errors import ConfigError, DatasetError
+from nrc_data.run.errors import DatasetError, check_range
 from nrc_data.run.fileio import write_bytes_atomic
 
 GAP = 4
 LABEL_H = 14
 MAX_WIDTH = 2000  # px: a sheet of large frames (1920 x 1080 imports) is scaled down to it
+MAX_PREVIEW_PAIRS = 1000  # pairs on one sheet: 500 rows of two
 # Target points to mark, as shares of (W, H): no two on one line through the centre (a forward
 # move's epipolar lines all pass through it).
 MARKS = ((0.5, 0.5), (0.2, 0.3), (0.7, 0.2), (0.25, 0.75), (0.8, 0.65))
@@ -160,8 +161,7 @@ def _tile(reader: FrameReader, row: dict, width: int) -> np.ndarray:
 def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: int = 2) -> Path:
     """Draw ``n`` pairs of ``split`` as a contact sheet at most MAX_WIDTH px wide at ``out``,
     encoded by its extension (.png, .jpg, .jpeg)."""
-    if n < 1:
-        raise ConfigError("n", f"must be at least 1, got {n}")
+    check_range("n", n, 1, MAX_PREVIEW_PAIRS)
     root, out = Path(root), check_image_name(out)
     manifest = load_manifest(root, kind="pairs")
     tiles = []

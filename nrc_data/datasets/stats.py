@@ -16,14 +16,13 @@ from nrc_data.contract.fields import DEPTH, INST
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures
 from nrc_data.contract.reader import FrameReader
-from nrc_data.run.errors import ConfigError
+from nrc_data.run.errors import MAX_COUNT, check_range
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:
     """Counts from the index; class coverage and depth from ``sample`` evenly spaced frames
     (0: counts only)."""
-    if sample < 0:
-        raise ConfigError("sample", f"must be at least 0 (0: counts only), got {sample}")
+    check_range("sample", sample, 0, MAX_COUNT)
     root = Path(root)
     manifest = load_manifest(root, kind="frames")
     table = load_index(root, manifest)

@@ -37,7 +37,7 @@ from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask
-from nrc_data.run.executor import LocalExecutor
+from nrc_data.run.executor import LocalExecutor, check_workers
 from nrc_data.run.fileio import loads_json, sha256_file
 
 FRAME_MEMBERS, PAIR_MEMBERS = frame_members(), pair_members()
@@ -60,6 +60,7 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
 
     The index is read one shard's rows at a time, and at most two shards per worker wait to be
     checked, so memory does not grow with the dataset."""
+    check_workers(workers)
     root = Path(root)
     manifest = load_manifest(root)
     kind = manifest["kind"]

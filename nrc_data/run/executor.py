@@ -38,11 +38,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
-from .errors import ConfigError
+from .errors import ConfigError, check_range
 from .fileio import sha256_file, write_bytes_atomic
 
 EXECUTORS = ("local", "ray")
 RAY_MISSING = "`executor` ray needs Ray: pip install 'nrc[ray]'"
+MAX_WORKERS = 1024  # local worker processes: more is a typo (and past a C int, a process pool's OverflowError)
 PROBE_NAME = ".nrc-probe"  # in the output directory while the nodes check that they see it
 PROBE_TIMEOUT_S = 120.0
 CONNECT_TIMEOUT_S = 10.0
@@ -74,8 +75,7 @@ class ExecutorConfig:
     def __post_init__(self):
         if self.kind not in EXECUTORS:
             raise ValueError(f"`executor` must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
-        if self.workers < 1:
-            raise ConfigError("workers", f"must be at least 1, got {self.workers}")
+        check_workers(self.workers)
         if not self.gpus_per_task >= 0:
             raise ValueError(f"`ray_gpus_per_task` must be at least 0, got {self.gpus_per_task}")
         if self.max_retries < 0:
@@ -125,6 +125,11 @@ def open_executor(cfg: ExecutorConfig, out: Path, inputs: Sequence[Path] = (),
 
 
 # --- local ---------------------------------------------------------------------------------------
+
+def check_workers(workers: int, low: int = 1) -> None:
+    """ConfigError unless ``workers`` (local processes) is in [low, MAX_WORKERS]."""
+    check_range("workers", workers, low, MAX_WORKERS)
+
 
 class LocalExecutor:
     def __init__(self, workers: int = 1):

@@ -13,11 +13,11 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
+from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO, MAX_VIDEOS
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
-from nrc_data.run.errors import ConfigError
+from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
@@ -48,19 +48,12 @@ class CollectConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        for name, low in (("scenes", 1), ("videos_per_scene", 1), ("actions", 1), ("resolution", 8), ("seed", 0)):
-            if getattr(self, name) < low:
-                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
-        if self.scenes > MAX_SCENES:
-            raise ConfigError("scenes", f"must be at most {MAX_SCENES} (keys and shard names hold 6 digits), got {self.scenes}")
-        if self.resolution > 4096:
-            raise ConfigError("resolution", f"must be at most 4096, got {self.resolution}")
-        if self.videos_per_scene > 100:
-            raise ConfigError("videos_per_scene", f"must be at most 100 (keys hold 2 digits), got {self.videos_per_scene}")
-        if self.actions > MAX_FRAMES_PER_VIDEO:
-            raise ConfigError("actions", f"must be at most {MAX_FRAMES_PER_VIDEO} (frames per video), got {self.actions}")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ConfigError("jpeg_quality", f"must be in 1..100, got {self.jpeg_quality}")
+        for name, low, high, why in (("scenes", 1, MAX_SCENES, "keys and shard names hold 6 digits"),
+                                     ("videos_per_scene", 1, MAX_VIDEOS, "keys hold 2 digits"),
+                                     ("actions", 1, MAX_FRAMES_PER_VIDEO, "frames per video"),
+                                     ("resolution", 8, 4096, ""), ("seed", 0, MAX_SEED, ""),
+                                     ("jpeg_quality", 1, 100, "")):
+            check_range(name, getattr(self, name), low, high, why)
         intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov
 
     def generator(self) -> dict:

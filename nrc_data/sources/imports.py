@@ -14,7 +14,7 @@ from nrc_data.contract.codecs import depth_range_loss
 from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
-from nrc_data.run.errors import ConfigError, DatasetError
+from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError, check_range
 from nrc_data.sources.collect import CollectConfig
 
 
@@ -228,8 +228,10 @@ class IngestOptions:
         if any(not 0 < v <= 65535 for v in self.depth_invalid):
             raise ConfigError("depth_invalid", f"values must be in 1..65535 (0 is always no depth), "
                                                f"got {list(self.depth_invalid)}")
-        if self.colmap_model is not None and self.colmap_model < 0:
-            raise ConfigError("colmap_model", f"must be at least 0, got {self.colmap_model}")
+        if self.colmap_model is not None:
+            check_range("colmap_model", self.colmap_model, 0, MAX_COUNT)
+        CollectConfig(videos_per_scene=self.videos_per_scene, actions=self.actions, resolution=self.resolution,
+                      seed=self.seed)  # ai2thor's counts: collect's ranges
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:

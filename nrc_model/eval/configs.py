@@ -28,7 +28,7 @@ class EvalConfig:
     protocol: str = "paper"
     """paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"""
     max_frames: int | None = None
-    """at most this many frames, evenly spaced; in [1, inf)"""
+    """at most this many frames, evenly spaced; in [1, 2147483647]"""
     device: str = "cpu"
     """cpu or cuda"""
     seed: int = 0
@@ -47,9 +47,9 @@ class SegmentConfig(EvalConfig):
 @dataclass
 class DepthOrderConfig(EvalConfig):
     pairs: int = 2000
-    """object pairs to score; in [1, inf)"""
+    """object pairs to score; in [1, 2147483647]"""
     stride: int = 4
-    """render depth at every stride-th pixel; in [1, inf)"""
+    """render depth at every stride-th pixel; in [1, 2147483647]"""
 
 
 @dataclass
@@ -57,7 +57,7 @@ class SheetConfig(EvalConfig):
     """The codebook sheet (the paper's Figure 1)."""
 
     max_frames: int | None = 64
-    """at most this many frames, evenly spaced; in [1, inf)"""
+    """at most this many frames, evenly spaced; in [1, 2147483647]"""
     crops: int = 8
     """crops per code; in [1, inf)"""
     crop: int = 32
@@ -69,7 +69,7 @@ class SheetConfig(EvalConfig):
 @dataclass
 class FeaturesConfig(EvalConfig):
     grid: int = 8
-    """instance codes pooled to grid x grid; in [1, inf)"""
+    """instance codes pooled to grid x grid; in [1, 2147483647]"""
 
 
 @dataclass(frozen=True)
@@ -101,15 +101,15 @@ class AblationConfig:
     preset: str = "tiny"
     """model and training defaults of every row"""
     steps: int | None = None
-    """optimizer steps per row (default: the preset's); exclusive with minutes; in [1, inf)"""
+    """optimizer steps per row (default: the preset's); exclusive with minutes; in [1, 2147483647]"""
     minutes: float | None = None
     """wall-clock training budget per row, instead of steps; in (0, inf)"""
     seed: int = 0
     """seeds training and evaluation, the same for every row; in [0, 2147483647]"""
     fixed_codes: int = 25
-    """codebook size of the fixed rows (the paper: 25); in [1, inf)"""
+    """codebook size of the fixed rows (the paper: 25); in [1, 65536]"""
     workers: int = 2
-    """loader worker processes of training; in [0, inf)"""
+    """loader worker processes of training; in [0, 1024]"""
     device: str = "auto"
     """auto, cpu or cuda, for training and evaluation"""
     split: str = "test"
@@ -117,7 +117,7 @@ class AblationConfig:
     protocol: str = "paper"
     """paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"""
     max_frames: int | None = None
-    """evaluate at most this many frames, evenly spaced; in [1, inf)"""
+    """evaluate at most this many frames, evenly spaced; in [1, 2147483647]"""
 
     def __post_init__(self):
         if self.steps is not None and self.minutes is not None:

@@ -12,9 +12,10 @@ def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
-@pytest.mark.parametrize("args,message", [(["--rounds", "0"], "rounds must be at least 1"),
-                                          (["--batches", "0"], "batches and rounds must be at least 1"),
-                                          (["--workers", "one"], "--workers must be worker counts")])
+@pytest.mark.parametrize("args,message", [(["--rounds", "0"], "--rounds must be at least 1"),
+                                          (["--batches", "0"], "--batches must be at least 1"),
+                                          (["--workers", "one"], "--workers must be worker counts"),
+                                          (["--workers", "0,99999999999999999999"], "--workers must be at most 1024")])
 def test_bench_loader_refuses_bad_options_in_one_line(tiny_pairs, args, message):
     result = run("bench-loader", tiny_pairs, *args, "--no-progress")
     assert result.exit_code == 2 and message in result.output

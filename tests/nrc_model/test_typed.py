@@ -97,11 +97,11 @@ class Ranged:
 
 @pytest.mark.parametrize("values, field, message", [
     ({"count": 0}, "count", "must be at least 1, got 0"),
-    ({"rate": 0.0}, "rate", "must be in (0, 1], got 0.0"),
-    ({"rate": 1.5}, "rate", "must be in (0, 1], got 1.5"),
+    ({"rate": 0.0}, "rate", "must be positive, got 0.0"),  # the bound it is past
+    ({"rate": 1.5}, "rate", "must be at most 1, got 1.5"),
     ({"rate": float("nan")}, "rate", "must be a finite number (in (0, 1]), got nan"),
-    ({"low": 2.0}, "low", "must be in [0, high), got 2.0"),  # a bound named by another field
-    ({"sizes": (1, 17)}, "sizes", "must be each in [1, 16], got (1, 17)"),
+    ({"low": 2.0}, "low", "must be less than high, got 2.0"),  # a bound named by another field
+    ({"sizes": (1, 17)}, "sizes", "must be each at most 16, got (1, 17)"),
     ({"anything": float("inf")}, "anything", "must be a finite number, got inf"),
     ({"limit": 0}, "limit", "must be at least 1, got 0"),
 ])

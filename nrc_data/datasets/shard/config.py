@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nrc_data.contract.fields import FIELDS, RGB
-from nrc_data.run.errors import ConfigError
+from nrc_data.contract.fields import FIELDS, MAX_FRAMES_PER_VIDEO, MAX_PAIRS, RGB
+from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
 
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
 PAIRINGS = ("window", "nearest")
@@ -49,12 +49,12 @@ class ShardConfig:
     def __post_init__(self):
         if self.pairing not in PAIRINGS:
             raise ConfigError("pairing", f"must be one of {', '.join(PAIRINGS)}, got {self.pairing!r}")
-        if self.window < 2:
-            raise ConfigError("window", f"must be at least 2, got {self.window}")
-        for name, low in (("stride", 1), ("pairs_per_window", 1), ("pairs_per_frame", 1), ("frame_step", 1),
-                          ("pairs_per_shard", 1), ("seed", 0)):
-            if getattr(self, name) < low:
-                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
+        frames = MAX_FRAMES_PER_VIDEO, "frames per video"
+        for name, low, (high, why) in (("window", 2, frames), ("stride", 1, frames), ("frame_step", 1, frames),
+                                       ("pairs_per_frame", 1, frames), ("pairs_per_window", 1, (MAX_PAIRS, "")),
+                                       ("pairs_per_shard", 1, (MAX_PAIRS, "pair keys hold 9 digits")),
+                                       ("seed", 0, (MAX_SEED, ""))):
+            check_range(name, getattr(self, name), low, high, why)
         if self.pairs_per_window > self.window * (self.window - 1):
             raise ConfigError("pairs_per_window", f"{self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
                              f"ordered pairs of a window of {self.window}")

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from nrc_data.contract.fields import MAX_VIDEOS
 from nrc_data.sources.collect import MAX_SCENES
 from nrc_data.sources.imports import IngestError
 
-MAX_VIDEOS = 100  # per scene: keys hold the video in 2 digits
 
 VideosOf = Callable[[Path], "list[Path] | None"]
 

@@ -30,7 +30,7 @@ def test_the_protocols_are_the_protocol_modules():
     (lambda: AblationConfig("s", "f", "p", "o", minutes=float("nan")), "minutes",
      "must be a finite number (positive), got nan"),
     (lambda: AblationConfig("s", "f", "p", "o", minutes=0.0), "minutes", "must be positive, got 0.0"),
-    (lambda: SegmentConfig("c", "f", "o", seed=-1), "seed", "must be in [0, 2147483647], got -1"),  # was numpy's error
+    (lambda: SegmentConfig("c", "f", "o", seed=-1), "seed", "must be at least 0, got -1"),  # was numpy's error
     (lambda: SegmentConfig("c", "f", "o", kmeans_samples=0), "kmeans_samples", "must be at least 1, got 0"),
     (lambda: SheetConfig("c", "f", "o", tile=0), "tile", "must be at least 1, got 0"),
 ])
