@@ -22,7 +22,7 @@ def temp_path(path: Path) -> Path:
 
 def make_folder(path: Path) -> None:
     """Create the folder ``path`` and its parents if need be; DatasetError naming the one that
-    is a file (mkdir's "[Errno 17] File exists" named no fault)."""
+    is a file or a dangling symlink (mkdir's "[Errno 17] File exists" named no fault)."""
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -33,7 +33,8 @@ def make_folder(path: Path) -> None:
 
 def check_file_target(path: Path) -> None:
     """DatasetError unless a file can be written at ``path``: it is no folder and no folder
-    above it is a file. For a result written at the end of a long run, checked before it."""
+    above it is a file or a dangling symlink. For a result written at the end of a long run,
+    checked before it."""
     path = Path(path)
     if path.is_dir():
         raise DatasetError(f"{path}: is a folder, not a file")
@@ -42,28 +43,48 @@ def check_file_target(path: Path) -> None:
 
 def _no_file_among(folders) -> None:
     for p in folders:
+        if p.is_symlink() and not p.exists():
+            raise DatasetError(f"{p}: a symlink to {os.readlink(p)}, which does not exist; make that folder, or "
+                               "use another")
         if p.exists() and not p.is_dir():
             raise DatasetError(f"{p}: is a file, not a folder")
 
 
 @contextlib.contextmanager
 def atomic_path(path: Path):
-    """Yield a temporary path to write; on success it is fsynced and renamed to ``path``."""
+    """Yield a temporary path to write; on success it is fsynced and renamed to ``path``. An
+    OSError in the block that names no file, or the temporary one, names ``path`` (a full disk
+    was "[Errno 28] No space left on device", naming nothing)."""
     path = Path(path)
     make_folder(path.parent)
     tmp = temp_path(path)
     try:
-        yield tmp
-        fsync_path(tmp)
-        os.replace(tmp, path)
+        with naming(path, tmp):
+            yield tmp
+            fsync_path(tmp)
+            os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
 
 
+@contextlib.contextmanager
+def naming(path: Path, *aliases: Path):
+    """Re-raise an OSError of the block that names no file (a write's, an fsync's: ENOSPC, EIO),
+    or one of ``aliases``, as the same error naming ``path``, the file being written."""
+    try:
+        yield
+    except OSError as e:
+        named = e.filename is not None and os.fspath(e.filename) not in {os.fspath(a) for a in aliases}
+        if e.errno is None or named:
+            raise
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from e  # its errno's subclass, as os raises it
+
+
 def fsync_path(path: Path) -> None:
-    """Flush a file's data to disk."""
-    with open(path, "rb+") as f:
+    """Flush a file's data to disk (an error names ``path``: the flush may run on another thread,
+    inside another file's atomic_path)."""
+    with naming(path), open(path, "rb+") as f:
         os.fsync(f.fileno())
 
 
@@ -81,21 +102,30 @@ def write_json_atomic(path: Path, obj) -> None:
     write_bytes_atomic(path, dumps_json(obj).encode())
 
 
-def parse_json(data: bytes | str, failure: str):
-    """The JSON value in ``data``; ValueError ``failure`` (naming the file, or the file and its
-    line) and the reason for anything that does not parse, however pathological: bad UTF-8 or
-    syntax, nesting too deep for the parser, an integer too long to convert."""
+def loads_json(data: bytes | str):
+    """The JSON value in ``data``: the one reader of every JSON the tool reads (a file, a record
+    in a shard, a parquet file's metadata). ValueError saying why for anything that does not
+    parse, however pathological: bad UTF-8 or syntax, nesting too deep for the parser, an integer
+    too long to convert (json's own errors: a RecursionError, a ValueError naming no file)."""
     try:
-        return json.loads(data)
-    except (UnicodeDecodeError, ValueError) as e:  # json.JSONDecodeError and the digits limit are ValueErrors
-        raise ValueError(f"{failure} ({e})") from None
+        return json.loads(data)  # bad UTF-8, bad syntax, too many digits: ValueErrors already
     except RecursionError:
-        raise ValueError(f"{failure} (nested too deeply)") from None
+        raise ValueError("nested too deeply") from None
 
 
-def read_json(path: Path):
-    """The JSON value in the file at ``path``; ValueError naming it if it does not parse."""
-    return parse_json(Path(path).read_bytes(), f"{path}: not a readable JSON file")
+def parse_json(data: bytes | str, failure: str):
+    """``loads_json(data)``; ValueError ``failure`` (naming the file, or the file and its line)
+    and the reason for anything that does not parse."""
+    try:
+        return loads_json(data)
+    except ValueError as e:
+        raise ValueError(f"{failure} ({e})") from None
+
+
+def read_json(path: Path, what: str = "JSON file"):
+    """The JSON value in the file at ``path``; ValueError naming it (``what`` it should be) if it
+    does not parse."""
+    return parse_json(Path(path).read_bytes(), f"{path}: not a readable {what}")
 
 
 def read_json_object(path: Path, keys: tuple[str, ...], writer: str) -> dict:
