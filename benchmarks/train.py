@@ -5,6 +5,9 @@ number of objects): one JSON line.
   backward, Adam) on batches of 128 px pairs;
 - what_if_cost: the tiny step's time over the same step with a fixed codebook of as many codes
   (no what-if decode of the next code's points: what letting the size learn costs);
+- guard_cost: the tiny step with train's check of its state (every weight and BatchNorm
+  statistic against its bound, read with the loss) over the same step reading the loss alone
+  (the two timed in turns, the fastest round of each);
 - render_cost_ratio_30_vs_2_objects: NRC rendering the same rays from a source view of a
   30-object scene over a 2-object scene (codes are assigned per point: one decode per point);
 - slot_baseline_ratio: the same ratio for a slot-composition renderer of the same decoder size
@@ -29,6 +32,7 @@ from nrc_data.sim.render import BoxRenderer
 from nrc_data.sim.scene import Scene
 from nrc_model.configs import preset_model
 from nrc_model.decoder import NeRFDecoder
+from nrc_model.divergence import StateBounds
 from nrc_model.model import NRC
 from nrc_model.render import composite, stratified_samples
 
@@ -100,6 +104,34 @@ def train_throughput(preset: str, device, steps: int, fixed_size: bool = False) 
     return {"pairs_per_s": round(4 / seconds, 2), "rays_per_s": round(4 * 128 / seconds, 1), "step_s": round(seconds, 4)}
 
 
+def guard_cost(device, rounds: int = 5, steps: int = 3) -> float:
+    """The tiny step with ``StateBounds``' check read with the loss, over the step reading the
+    loss alone: timed in turns, the ratio of each's fastest round (the least disturbed by a
+    machine whose load drifts)."""
+    torch.manual_seed(0)
+    model = NRC(preset_model("tiny")).to(device)
+    opt = torch.optim.Adam(model.param_groups(1e-4), lr=1e-4)
+    bounds = StateBounds(model)
+    batch = batch_for(box_room(8), 4, 128, device)
+
+    def step(guarded: bool):
+        loss = model(batch)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        loss = loss.detach()
+        if guarded:
+            torch.stack([loss, bounds.unfit(bounds.largest()).float()]).tolist()
+        else:
+            loss.item()
+
+    plain, guarded = [], []
+    for _ in range(rounds):
+        plain.append(timed(lambda: step(False), device, steps))
+        guarded.append(timed(lambda: step(True), device, steps))
+    return round(min(guarded) / min(plain), 3)
+
+
 class SlotRenderer(torch.nn.Module):
     """Slot composition: every point decoded once per slot latent, densities summed, colours
     density-weighted: the cost grows with the slots."""
@@ -158,6 +190,7 @@ def main() -> None:
               "tiny": train_throughput("tiny", device, 10)}
     fixed = train_throughput("tiny", device, 10, fixed_size=True)
     result["what_if_cost"] = round(fixed["pairs_per_s"] / result["tiny"]["pairs_per_s"], 3)
+    result["guard_cost"] = guard_cost(device)
     if device.type == "cuda":
         result["paper"] = train_throughput("paper", device, 10)
     else:

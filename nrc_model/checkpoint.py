@@ -12,6 +12,7 @@ import torch
 from nrc_data.run.fileio import atomic_path
 from nrc_model.configs import ModelConfig, TrainConfig
 from nrc_model.distributed import restore_rng
+from nrc_model.divergence import first_unfit
 from nrc_model.model import NRC
 from nrc_model.pretrained import load_resnet34, read_weights
 
@@ -69,12 +70,11 @@ def checked_checkpoint(state, path: Path) -> dict:
     model = state["model"]
     if "codebook.active_seen" in model:  # the buffer's name in the first checkpoints
         model["codebook.drawn"] = model.pop("codebook.active_seen")
-    # train never saves such weights: a file that holds them was damaged, and would evaluate
-    # to made-up scores or start a run that fails at its first step
-    spoiled = next((name for name, v in model.items()
-                    if torch.is_tensor(v) and v.is_floating_point() and not bool(v.isfinite().all())), None)
-    if spoiled:
-        raise ValueError(f"{path}: not a usable checkpoint: its {spoiled!r} holds NaN or infinite values")
+    # train never saves such weights (divergence.py): a file that holds them was damaged or
+    # diverged, and would evaluate to made-up scores or start a run that fails at its first step
+    unfit = first_unfit(model.items())
+    if unfit:
+        raise ValueError(f"{path}: not a usable checkpoint: its {unfit}")
     return state
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from nrc_model.divergence import first_unfit
 from nrc_model.encoder import SpatialEncoder
 
 RESNET34 = (64, (3, 4, 6))  # (width, blocks of layer1..3) of the encoder that takes a ResNet34's weights
@@ -120,7 +121,7 @@ def load_resnet34(encoder: SpatialEncoder, loaded, path: Path) -> str:
     ``path``) into ``encoder``; return the line saying what was loaded and what ignored.
     ValueError naming the file for an encoder that is not a ResNet34's, a missing key (a
     BatchNorm's num_batches_tracked may be: older files lack it, and eval does not use it), the
-    first tensor of another shape, or one that is not finite."""
+    first tensor of another shape, or one that is not finite or past its bound (divergence.py)."""
     state = state_dict_in(loaded, path)  # what the file is comes first, then whether it fits
     prefix = backbone_prefix(state, path)
     width, blocks = encoder.cfg.width, tuple(encoder.cfg.blocks)
@@ -139,8 +140,9 @@ def load_resnet34(encoder: SpatialEncoder, loaded, path: Path) -> str:
         if not torch.is_tensor(theirs) or theirs.shape != mine.shape:
             found = tuple(theirs.shape) if torch.is_tensor(theirs) else type(theirs).__name__
             raise ValueError(f"{path}: {key!r} is {found} in the file; the encoder's {name!r} is {tuple(mine.shape)}")
-        if theirs.is_floating_point() and not bool(theirs.isfinite().all()):
-            raise ValueError(f"{path}: {key!r} holds NaN or infinite values")
+        unfit = first_unfit([(key, theirs)])  # not finite, or past a bound train holds weights to
+        if unfit:
+            raise ValueError(f"{path}: {unfit}")
         taken[key] = name
     ignored = _ignored_groups(state, prefix, taken, path)
     encoder.load_state_dict({**own, **{name: state[key].to(own[name].dtype) for key, name in taken.items()}})

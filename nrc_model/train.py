@@ -6,23 +6,23 @@ loop (step, log, checkpoint; the encoder held fixed for the first ``freeze_encod
 Only rank 0 writes. Checkpoints are explicit dicts written atomically (``checkpoint.py``); a
 resume restores model, optimizer, step and the random generators' states, and forces the
 architecture from the checkpoint; Ctrl-C saves a checkpoint first. A run that diverges stops
-before anything of it is saved: a loss that is not finite, or weights that exploded (one past
-MAX_WEIGHT in absolute value, the codebook's score s aside: the loss, bounded by the sigmoid,
-can stay finite while they grow without bound). Under DDP the ranks agree on it every step
-(one collective), so all stop at the same step.
+before anything of it is saved: a loss that is not finite, or a weight or BatchNorm statistic
+past its bound (divergence.py: the loss, bounded by the sigmoid, can stay finite while they
+grow without bound), checked every step; the line says why (the data, a fixed encoder's
+features, or the learning rate). Under DDP the ranks agree on it every step (one collective),
+so all stop at the same step.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 import signal
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import torch
 
@@ -39,13 +39,9 @@ from nrc_model.checkpoint import (
 )
 from nrc_model.configs import TrainConfig, model_config
 from nrc_model.distributed import any_rank, gather_rng, rng_state, setup_device, teardown
+from nrc_model.divergence import StateBounds, divergence
 from nrc_model.model import NRC
 from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, truncate_metrics, write_run_config
-
-
-# Past this a weight has exploded: Adam moves a weight by about its learning rate a step, so a
-# healthy run stays far below (the paper preset's 300k steps at 1e-4: ~30 at most).
-MAX_WEIGHT = 1e3
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], None] | None = None,
@@ -72,7 +68,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
 @dataclass
 class Run:
     """What the loop works on: the model (and its DDP wrapper), Adam, where it runs, the step
-    it starts from and the step checkpoints/last.pt holds (None: none written yet)."""
+    it starts from, the step checkpoints/last.pt holds (None: none written yet) and the
+    bounds of the model's state, checked every step."""
 
     cfg: TrainConfig
     model: NRC
@@ -83,6 +80,7 @@ class Run:
     world: int
     start: int
     saved: int | None
+    bounds: StateBounds
 
     @property
     def master(self) -> bool:
@@ -110,7 +108,8 @@ def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: 
     optimizer = torch.optim.Adam(model.param_groups(cfg.lr), lr=cfg.lr)
     step = 0 if state is None else resumed_step(state, last, cfg, model, optimizer, rank, device)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step)
+    return Run(cfg, model, ddp, optimizer, device, rank, world, start=step, saved=None if state is None else step,
+               bounds=StateBounds(model))
 
 
 def build_model(cfg: TrainConfig) -> NRC:
@@ -183,13 +182,13 @@ def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callab
             for batch in loader:
                 tic = time.perf_counter()
                 fixed = step < cfg.freeze_encoder_steps
-                loss, psnr, score, largest, diverged = train_step(run, batch_to(batch, run.device), autocast,
-                                                                  encoder_fixed=fixed)
+                batch = batch_to(batch, run.device)
+                result = train_step(run, batch, autocast, encoder_fixed=fixed)
                 step += 1
                 done = time.perf_counter()
-                if diverged:  # here or on another rank: every rank stops at this step
-                    raise NonFiniteLoss(_stopped(step, _divergence(loss, largest), run.saved))
-                row = metrics_row(run, step, loss, psnr, score, data_s=tic - waited_from, step_s=done - tic)
+                if result.diverged:  # here or on another rank: every rank stops at this step
+                    raise diverged_at(run, step, batch, result, fixed)
+                row = metrics_row(run, step, result, data_s=tic - waited_from, step_s=done - tic)
                 stopping = stop is not None and stop(row)
                 log_and_checkpoint(run, step, row, stopping)
                 if progress:
@@ -205,7 +204,6 @@ def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callab
         teardown(run.world)
     if interrupted.set:
         if run.master and step > run.start:  # whole steps only: Ctrl-C is honoured between steps
-            check_finite(run.model, step, run.saved)
             save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, [rng_state(run.device)])
         raise KeyboardInterrupt
     return row
@@ -215,12 +213,21 @@ def batch_to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
-def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> tuple[float, float, float, float, bool]:
-    """One optimizer step on ``batch``; (loss, psnr, the codebook's score s, the largest
-    absolute weight but s after the step, whether the run diverged here or on any rank), read
-    from the device together: the step's one host sync. With ``encoder_fixed`` the encoder stays
-    as it is: in eval mode (its BatchNorm statistics do not move) and without a gradient, so Adam
-    skips its weights (no update, no moments, no step count: after the freeze they start afresh)."""
+class StepResult(NamedTuple):
+    """A training step's figures, read on the host (the step's one sync), and the largest |x|
+    of each state tensor after it (``StateBounds.largest``), left on the device."""
+
+    loss: float
+    psnr: float
+    score: float
+    diverged: bool  # here or on any rank: the loss not finite, or a state tensor past its bound
+    largest: torch.Tensor
+
+
+def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> StepResult:
+    """One optimizer step on ``batch``. With ``encoder_fixed`` the encoder stays as it is: in
+    eval mode (its BatchNorm statistics do not move) and without a gradient, so Adam skips its
+    weights (no update, no moments, no step count: after the freeze they start afresh)."""
     run.model.encoder.train(not encoder_fixed)
     with autocast:
         result = run.ddp(batch, encoder_fixed=encoder_fixed)
@@ -232,27 +239,33 @@ def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> 
     run.optimizer.step()
     codebook = run.model.codebook
     loss = result["loss"].detach().float()
-    largest = largest_weight(run.model)
-    diverged = any_rank((~torch.isfinite(loss) | ~(largest <= MAX_WEIGHT)).float(), run.world)
-    loss, psnr, score, largest, diverged = torch.stack([loss, result["psnr"].float(), codebook.score.detach(),
-                                                        largest, diverged]).tolist()
+    largest = run.bounds.largest()
+    diverged = any_rank((~torch.isfinite(loss) | run.bounds.unfit(largest)).float(), run.world)
+    loss, psnr, score, diverged = torch.stack([loss, result["psnr"].float(), codebook.score.detach(),
+                                              diverged]).tolist()
     codebook.know_score(score)  # the next step's k, without reading s again
-    return loss, psnr, score, largest, bool(diverged)
+    return StepResult(loss, psnr, score, bool(diverged), largest)
 
 
-def largest_weight(model: NRC) -> torch.Tensor:
-    """0-dim: the largest absolute value of the model's parameters but the codebook's score s
-    (a gate's position, of the scale max_codes^2 / lambda); NaN if any is NaN."""
-    weights = [p.detach() for p in model.parameters() if p is not model.codebook.score]
-    return torch.nn.utils.get_total_norm(weights, float("inf"))
+def diverged_at(run: Run, step: int, batch: dict, result: StepResult, encoder_fixed: bool) -> "NonFiniteLoss":
+    """The error that stops a run whose ``step`` diverged, saying why (``divergence``): with
+    the encoder fixed, its features on ``batch`` are measured (eval mode: nothing moves)."""
+    features = None
+    if encoder_fixed:
+        with torch.no_grad():
+            features = float(run.model.encode(batch["src"]).abs().max())
+    what, optimizer = divergence(result.loss, run.bounds.first(result.largest), batch, features)
+    kept = "no checkpoint written" if run.saved is None else f"checkpoints/last.pt kept at step {run.saved}"
+    advice = "; a smaller learning rate may help" if optimizer else ""
+    return NonFiniteLoss(f"step {step}: {what}; stopped ({kept}){advice}")
 
 
-def metrics_row(run: Run, step: int, loss: float, psnr: float, score: float, data_s: float, step_s: float) -> dict:
+def metrics_row(run: Run, step: int, result: StepResult, data_s: float, step_s: float) -> dict:
     """A row of the metrics log: the step's figures, throughput over all ranks, the time
     spent waiting for the batch (and on CUDA, the peak memory)."""
-    row = {"step": step, "loss": loss, "psnr": psnr, "active_codes": run.model.codebook.codes_on(score),
-           "score": round(score, 4), "pairs_per_s": round(run.cfg.batch_size * run.world / step_s, 2),
-           "data_s": round(data_s, 5)}
+    row = {"step": step, "loss": result.loss, "psnr": result.psnr,
+           "active_codes": run.model.codebook.codes_on(result.score), "score": round(result.score, 4),
+           "pairs_per_s": round(run.cfg.batch_size * run.world / step_s, 2), "data_s": round(data_s, 5)}
     if run.device.type == "cuda":
         row["gpu_mem_mb"] = round(torch.cuda.max_memory_allocated(run.device) / 2**20, 1)
     return row
@@ -273,9 +286,8 @@ def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool) -> None:
 
 def checkpoint(run: Run, step: int) -> None:
     """checkpoints/last.pt (and step-NNNNNNN.pt every checkpoint_every steps), with every rank's
-    random generators (all ranks call this at the same steps). Weights that are no longer finite
-    are never saved."""
-    check_finite(run.model, step, run.saved)
+    random generators (all ranks call this at the same steps), after a step whose state was
+    found sane (``train_step``)."""
     rng = gather_rng(run.device, run.world)
     if run.master:
         cfg = run.cfg
@@ -294,32 +306,8 @@ class RunExists(ValueError):
 
 
 class NonFiniteLoss(ValueError):
-    """The run diverged (a loss or weights not finite, weights that exploded): it stops, its
+    """The run diverged (a loss not finite, a state tensor past its bound): it stops, its
     checkpoints kept."""
-
-
-def _divergence(loss: float, largest: float) -> str:
-    """What diverged at a step, for the message: this rank's loss or weights, or another rank's."""
-    if not math.isfinite(loss):
-        return f"the loss is {loss}"
-    if not math.isfinite(largest):
-        return "the weights are no longer finite"
-    if largest > MAX_WEIGHT:
-        return f"the weights exploded (one reached {largest:.5g}, past {MAX_WEIGHT:g})"
-    return "the loss or the weights diverged on another rank"
-
-
-def check_finite(model: NRC, step: int, saved: int | None) -> None:
-    """NonFiniteLoss unless every weight and buffer (batch norm's running statistics) is finite
-    (one host sync: called at checkpoints only)."""
-    tensors = [t.detach() for t in (*model.parameters(), *model.buffers()) if t.is_floating_point()]
-    if not bool(torch.stack([t.isfinite().all() for t in tensors]).all()):
-        raise NonFiniteLoss(_stopped(step, "the weights are no longer finite", saved))
-
-
-def _stopped(step: int, what: str, saved: int | None) -> str:
-    kept = "no checkpoint written" if saved is None else f"checkpoints/last.pt kept at step {saved}"
-    return f"step {step}: {what}; stopped ({kept}); a smaller learning rate may help"
 
 
 class _InterruptFlag:

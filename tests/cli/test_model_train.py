@@ -265,7 +265,8 @@ def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoi
     good = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     result = run_cli(*args, "--steps", 40, "--resume", "--lr", 1e10, "--checkpoint-every", 1)
     lines = result.output.strip().splitlines()
-    assert result.exit_code == 2 and len(lines) == 1 and re.search(r"error: step \d+: the (loss is nan|loss is inf|weights)", lines[0]), result.output
+    assert result.exit_code == 2 and len(lines) == 1 and \
+        re.search(r"error: step \d+: (the loss is (nan|inf)|[\w.]+ (reaches|holds))", lines[0]), result.output
     last = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     assert last["step"] >= good["step"] and f"kept at step {last['step']}" in lines[0]
     assert all(torch.isfinite(v).all() for v in last["model"].values() if v.is_floating_point())

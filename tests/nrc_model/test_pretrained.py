@@ -156,6 +156,17 @@ def test_what_does_not_fit_is_refused_in_one_line_naming_the_file_and_the_key(tm
                                            "as the paper preset's; this model's has width 8 and blocks (1, 1, 1)")
 
 
+def test_weights_or_statistics_past_their_bounds_are_refused_naming_the_file_and_the_key(tmp_path):
+    sd = resnet34_state_dict()  # issue 27, 4: such a file loaded, and the run failed at step 1 blaming the lr
+    assert refusal(tmp_path, {**sd, "layer1.0.conv1.weight": torch.full((64, 64, 3, 3), 1e30)}) == \
+        "'layer1.0.conv1.weight' reaches 1e+30 (past 1000, a weight's bound)"
+    assert refusal(tmp_path, {**sd, "layer2.0.bn1.running_var": torch.full((128,), -2e10)}) == \
+        "'layer2.0.bn1.running_var' reaches 2e+10 (past 1e+06, a BatchNorm statistic's bound)"
+    large_statistic = {**sd, "layer2.0.bn1.running_var": torch.full((128,), 5e5)}  # a weight's bound would refuse it
+    torch.save(large_statistic, tmp_path / "ok.pth")
+    assert "loaded 174 tensors" in loaded_encoder(tmp_path / "ok.pth")[1]
+
+
 def test_a_file_that_is_not_a_state_dict_is_refused_naming_the_file(tmp_path):
     assert refusal(tmp_path, [1, 2, 3]) == \
         "not a state dict (a dict of named tensors, or a checkpoint holding one under 'state_dict'): it holds list"

@@ -4,6 +4,7 @@ the generators go on."""
 import hashlib
 import json
 import os
+import re
 import socket
 import time
 
@@ -216,7 +217,8 @@ def test_a_resume_keeps_its_init_and_refuses_another_and_a_wrong_sha256_is_refus
 
 
 def test_weights_that_explode_but_stay_finite_stop_the_run_keeping_its_last_checkpoint(tiny_pairs, tmp_path):
-    from nrc_model.train import MAX_WEIGHT, NonFiniteLoss
+    from nrc_model.divergence import MAX_WEIGHT
+    from nrc_model.train import NonFiniteLoss
 
     run = tmp_path / "run"
     train(tiny(tiny_pairs, run, steps=2))
@@ -224,11 +226,91 @@ def test_weights_that_explode_but_stay_finite_stop_the_run_keeping_its_last_chec
     # step; 15 such steps used to finish and save them (4.9e3 in the weights, 2e17 in batch norm's variances)
     with pytest.raises(NonFiniteLoss) as e:
         train(tiny(tiny_pairs, run, steps=15, lr=1e3, checkpoint_every=1), resume=True)
-    assert str(e.value).startswith("step 3: the weights exploded (one reached ")
-    assert f"past {MAX_WEIGHT:g}); stopped (checkpoints/last.pt kept at step 2)" in str(e.value)
+    assert re.fullmatch(rf"step 3: [\w.]+\.weight reaches [\d.e+]+ \(past {MAX_WEIGHT:g}, a weight's bound\); "
+                        r"stopped \(checkpoints/last.pt kept at step 2\); a smaller learning rate may help",
+                        str(e.value)), e.value
     last = load_checkpoint(run / "checkpoints/last.pt")
     assert last["step"] == 2 and all(v.abs().max() < 100 for v in last["model"].values() if v.is_floating_point())
     assert [r["step"] for r in rows(run)] == [1, 2]
+
+
+def test_batch_norm_statistics_that_explode_under_sane_weights_stop_the_run_before_last_pt_is_overwritten(tiny_pairs,
+                                                                                                         tmp_path):
+    from nrc_model.train import NonFiniteLoss
+
+    # issue 27, 3: at lr 10 the weights grow by ~10 a step, far below their bound, while the
+    # variances of what they compute reach 2e6 at step 2 (2e10 by step 40, all of it saved)
+    run = tmp_path / "run"
+    with pytest.raises(NonFiniteLoss) as e:
+        train(tiny(tiny_pairs, run, steps=6, lr=10.0, checkpoint_every=1))
+    assert re.fullmatch(r"step 2: encoder\.[\w.]+\.running_(var|mean) reaches [\d.e+]+ \(past 1e\+06, a "
+                        r"BatchNorm statistic's bound\); stopped \(checkpoints/last.pt kept at step 1\); a smaller "
+                        r"learning rate may help", str(e.value)), e.value
+    last = load_checkpoint(run / "checkpoints/last.pt")
+    assert last["step"] == 1 and [r["step"] for r in rows(run)] == [1]
+    assert all(v.abs().max() <= (1e6 if "running" in k else 1e3)  # the bounds of divergence.py
+               for k, v in last["model"].items() if v.is_floating_point() and k != "codebook.score")
+
+
+def test_weights_of_1e30_in_an_init_from_file_are_refused_at_load_naming_the_file_and_the_tensor(tiny_pairs, tmp_path):
+    state = torch.load(tiny_pairs_checkpoint(tiny_pairs, tmp_path), weights_only=False)
+    state["model"]["encoder.conv1.0.weight"].fill_(1e30)  # finite: it loaded, and step 1 blamed the learning rate
+    torch.save(state, tmp_path / "huge.pt")
+    with pytest.raises(ValueError) as e:
+        train(tiny(tiny_pairs, tmp_path / "run", steps=2, init_from=str(tmp_path / "huge.pt")))
+    assert str(e.value) == (f"{tmp_path / 'huge.pt'}: not a usable checkpoint: its 'encoder.conv1.0.weight' reaches "
+                            "1e+30 (past 1000, a weight's bound)")
+    assert not (tmp_path / "run/checkpoints").exists()
+
+
+def tiny_pairs_checkpoint(tiny_pairs, tmp_path):
+    """checkpoints/last.pt of a one-step tiny run in ``tmp_path``/first."""
+    train(tiny(tiny_pairs, tmp_path / "first", steps=1))
+    return tmp_path / "first/checkpoints/last.pt"
+
+
+def test_codes_seeded_from_a_fixed_encoders_huge_features_blame_its_statistics_not_the_learning_rate(tiny_pairs,
+                                                                                                    tmp_path):
+    from nrc_model.train import NonFiniteLoss
+
+    # an encoder whose BatchNorm statistics do not fit the images (variances of 1e-3, a
+    # thousandth of the data's): held fixed in eval mode, it multiplies its features ~30x a layer
+    state = torch.load(tiny_pairs_checkpoint(tiny_pairs, tmp_path), weights_only=False)
+    for name, value in state["model"].items():
+        if name.endswith("running_var"):
+            value.fill_(1e-3)
+    torch.save(state, tmp_path / "misfit.pt")
+    with pytest.raises(NonFiniteLoss) as e:
+        train(tiny(tiny_pairs, tmp_path / "run", steps=3, freeze_encoder_steps=3,
+                   init_from=str(tmp_path / "misfit.pt")))
+    message = str(e.value)
+    assert re.fullmatch(r"step 1: codebook\.codes reaches [\d.e+]+ \(past 1000, a weight's bound\), from the encoder's "
+                        r"features, which reach [\d.e+]+ on this batch: held fixed in eval mode "
+                        r"\(`freeze_encoder_steps`\), the encoder normalises with BatchNorm statistics that do not fit "
+                        r"these images \(a random encoder's, or one trained on other images: see `init_from`\); "
+                        r"stopped \(no checkpoint written\)", message), message
+    assert not (tmp_path / "run/checkpoints").exists()
+
+
+def test_a_nan_loss_from_a_batch_that_is_not_finite_names_its_pairs_not_the_learning_rate(tiny_pairs, tmp_path,
+                                                                                         monkeypatch):
+    import nrc_model.train as t
+    from nrc_model.train import NonFiniteLoss
+
+    moved, spoiled_pairs = t.batch_to, []
+
+    def spoiled(batch, device):  # a pose of 1e300 in a pair record loads as inf (issue 27, 4)
+        batch = moved(batch, device)
+        batch["src_cam2world"][1, 0, 3] = float("inf")
+        spoiled_pairs.append(f"{batch['__key__'][1]} ({batch['__url__'][1]})")
+        return batch
+
+    monkeypatch.setattr(t, "batch_to", spoiled)
+    with pytest.raises(NonFiniteLoss) as e:
+        train(tiny(tiny_pairs, tmp_path / "run", steps=2))
+    assert str(e.value) == (f"step 1: the loss is nan, from a batch that is not finite: src_cam2world of pair "
+                            f"{spoiled_pairs[0]} holds NaN or infinite values; stopped (no checkpoint written)")
+    assert spoiled_pairs[0].startswith("p") and str(tiny_pairs) in spoiled_pairs[0]
 
 
 def _rank_with_a_nan_loss(rank, world, port, cfg, out):
