@@ -278,28 +278,43 @@ def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> 
     """Preset defaults, then the JSON file ``config_file``, then command-line values (not None);
     the model overrides merge section by section. With ``resume``, the settings the run's last
     checkpoint was trained with come between the preset's defaults and the file (over them
-    when a preset is given anew), so a resumed run goes on as it was unless told otherwise."""
+    when a preset is given anew), so a resumed run goes on as it was unless told otherwise; its
+    model is the checkpoint's (the model overrides given are ignored), and the config says so:
+    its ``model`` holds what the checkpoint's model config sets apart from the preset's."""
     file_values = read_config_file(config_file) if config_file else {}
     given = {k: v for k, v in cli.items() if v is not None}
-    recorded = {}
+    recorded, running = {}, None
     if resume:
         from nrc_model.checkpoint import load_checkpoint  # torch: only a resume needs it
 
-        out = given.get("out", file_values.get("out", ""))
+        path = last_checkpoint(given.get("out", file_values.get("out", "")))
+        state = load_checkpoint(path)
         fields = {f.name for f in dataclasses.fields(TrainConfig)}
-        recorded = {k: v for k, v in load_checkpoint(last_checkpoint(out))["train_config"].items() if k in fields}
+        recorded = {k: v for k, v in state["train_config"].items() if k in fields}
+        running = ModelConfig.from_dict(state["model_config"], f"{path}: model_config")
     explicit = given.get("preset") or file_values.get("preset")
     preset = explicit or recorded.get("preset") or TrainConfig.preset
     check_preset(preset)
     defaults = PRESETS[preset]["train"]
     base = {**recorded, **defaults} if explicit else {**defaults, **recorded}
-    model = _merge_sections(file_values.get("model", {}), given.pop("model", {}), config_file)
-    model = _merge_sections(recorded.get("model", {}), model, "the checkpoint's train_config")
+    given_model = given.pop("model", {})
+    if running is not None:
+        model = file_model = overrides_of(running, preset)
+    else:
+        model = _merge_sections(file_values.get("model", {}), given_model, config_file)
+        file_model = file_values.get("model", {})
     if config_file:  # the file on its own first: a value the command line overrides is checked too, and named
-        file_model = _merge_sections(recorded.get("model", {}), file_values.get("model", {}), config_file)
         _check_file_values({**base, **file_values, "model": file_model, "preset": preset}, config_file)
     values = {**base, **file_values, **given, "model": model, "preset": preset}
     return from_dict(TrainConfig, values, config_file or "config")
+
+
+def overrides_of(model: ModelConfig, preset: str) -> dict:
+    """The model overrides (TrainConfig.model) that make ``preset``'s model config ``model``:
+    by section, the fields whose values differ."""
+    base = preset_model(preset).to_dict()
+    return {section: changed for section, values in model.to_dict().items()
+            if (changed := {k: v for k, v in values.items() if base[section].get(k) != v})}
 
 
 def _check_file_values(values: dict, path: str) -> None:

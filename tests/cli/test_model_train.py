@@ -315,6 +315,23 @@ def test_a_resume_says_it_ignores_the_model_section_of_its_config(tiny_pairs, tm
     assert load_checkpoint(tmp_path / "r/checkpoints/last.pt")["model_config"]["encoder"]["width"] == 8  # as it was
 
 
+def test_a_resume_records_the_model_that_runs_not_the_model_flags_it_ignores(tiny_pairs, tmp_path):
+    from nrc_model.configs import TrainConfig, model_config
+
+    args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--workers", 0, "--no-progress"]
+    assert run_cli(*args, "--steps", 1, "--input-norm", "imagenet").exit_code == 0
+    for steps, more in [(2, []), (3, ["--preset", "small"])]:  # issue 27, 5: config.json said symmetric
+        result = run_cli(*args, "--steps", steps, "--resume", "--input-norm", "symmetric", "--fixed-codes", 5, *more)
+        assert result.exit_code == 0, result.output
+        assert "ignores the model flags" in result.output
+        recorded = json.loads((tmp_path / "r/config.json").read_text())
+        running = load_checkpoint(tmp_path / "r/checkpoints/last.pt")["model_config"]
+        assert recorded["train"]["model"]["encoder"] == {"input_norm": "imagenet"}
+        assert model_config(TrainConfig(**recorded["train"])).to_dict() == running
+        assert json.loads(json.dumps(running)) == recorded["model"]
+        assert running["encoder"]["input_norm"] == "imagenet" and running["codebook"]["learned_size"] is True
+
+
 # --- progress in a log ---------------------------------------------------------------------------
 
 
