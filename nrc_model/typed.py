@@ -130,7 +130,7 @@ def range_problem(config, name: str) -> str | None:
     each = "each " if isinstance(value, tuple) else ""
     stated = field_ranges(type(config)).get(name)
     words = "" if stated is None else _in_words(*stated)
-    if not all(math.isfinite(v) for v in values):
+    if not all(_finite(v) for v in values):
         return f"must be {each}a finite number{f' ({words})' if words else ''}, got {value!r}"
     if stated is None:
         return None

@@ -112,6 +112,14 @@ def test_a_number_outside_the_range_its_docstring_states_is_a_config_error_namin
     assert Ranged(rate=1.0, low=1.5, sizes=(16, 1), anything=-1e300).rate == 1.0  # the ends the brackets include
 
 
+def test_an_integer_past_a_floats_range_is_judged_exactly_not_a_traceback():
+    huge = 10**400  # math.isfinite(huge) raised OverflowError: `--batch-size 1000...0` was a traceback
+    assert Ranged(count=huge, limit=huge).count == huge
+    with pytest.raises(ConfigError) as e:
+        Ranged(sizes=(1, huge))
+    assert (e.value.field, e.value.message) == ("sizes", f"must be each in [1, 16], got (1, {huge})")
+
+
 def test_field_ranges_read_the_docstrings_and_a_nested_sections_range_names_its_path():
     assert field_ranges(Ranged)["rate"] == ("(", "0", "1", "]") and "name" not in field_ranges(Outer)
 
