@@ -40,6 +40,7 @@ from nrc_model.checkpoint import (
 from nrc_model.configs import TrainConfig, model_config
 from nrc_model.distributed import any_rank, gather_rng, rng_state, setup_device, teardown
 from nrc_model.divergence import StateBounds, divergence
+from nrc_model.memory import check_step_fits
 from nrc_model.model import NRC
 from nrc_model.run_dir import last_checkpoint, log_row, numbered_checkpoint, truncate_metrics, write_run_config
 
@@ -53,16 +54,29 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     loaded."""
     device, rank, world = setup_device(cfg.device)
     # data first: bad shards are refused before anything is written
+    image = image_size(cfg)
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda",
                          persistent_workers=cfg.persistent_workers)
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
         try:
-            run = build_or_resume(cfg, resume, device, rank, world, note if rank == 0 else None)
+            run = build_or_resume(cfg, resume, device, rank, world, image, note if rank == 0 else None)
             return loop(run, loader, progress, stop)
         finally:
             loader.close()  # persistent workers end with the run, before its error is reported
+
+
+def image_size(cfg: TrainConfig) -> tuple[int, int]:
+    """(H, W) of the shards' images: their first pair's, from a loader of its own (one pair and
+    its rays, no workers: what the loader refuses, it refuses here), for the memory estimate
+    made before the run's loader allocates a batch."""
+    peek = make_loader(cfg.shards, batch_size=1, num_workers=0, rays=cfg.rays, seed=cfg.seed, shuffle_buffer=1,
+                       maps=())
+    try:
+        return tuple(next(iter(peek))["src"].shape[-2:])
+    finally:
+        peek.close()
 
 
 @dataclass
@@ -88,19 +102,23 @@ class Run:
 
 
 def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int,
-                    note: Callable[[str], None] | None = None) -> Run:
+                    image: tuple[int, int], note: Callable[[str], None] | None = None) -> Run:
     """The model and Adam: from scratch (the encoder from ``init_from``, if given, its sha256
     recorded in the run's config), or resumed from OUT's last checkpoint (its architecture,
-    weights, Adam's state, step and generators; ``init_from`` is not loaded again)."""
+    weights, Adam's state, step and generators; ``init_from`` is not loaded again). First, a
+    step on (H, W) = ``image`` images is refused where it cannot fit in memory (memory.py)."""
     last = last_checkpoint(cfg.out)
     torch.manual_seed(cfg.seed + rank)
     if resume:
         state = load_checkpoint(last)
         cfg = resumed_init(cfg, state["train_config"])
-        model = model_from_checkpoint(state, last).to(device)
+        model = model_from_checkpoint(state, last)
+        check_step_fits(model.cfg, cfg.batch_size, cfg.rays, image, device)
+        model = model.to(device)
     else:
         if last.exists():
             raise RunExists(cfg.out)
+        check_step_fits(model_config(cfg), cfg.batch_size, cfg.rays, image, device)
         state, model = None, build_model(cfg)
         if cfg.init_from:
             cfg = init_encoder(cfg, model, note)

@@ -332,6 +332,21 @@ def test_a_resume_records_the_model_that_runs_not_the_model_flags_it_ignores(tin
         assert running["encoder"]["input_norm"] == "imagenet" and running["codebook"]["learned_size"] is True
 
 
+def test_a_step_too_large_for_memory_is_one_line_with_the_estimate_before_anything_is_allocated(tiny_pairs, tmp_path):
+    args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0, "--no-progress"]
+    # issue 27, 7: killed by the OOM killer at 24 GB, or a traceback from an allocation
+    for flags, terms in [(["--samples", 100_000_000], "--batch-size 4 x --rays 128 x 100000000 samples a ray"),
+                         (["--fine-samples", 99_999_999_999], "x 16 coarse + 99999999999 fine samples a ray"),
+                         (["--batch-size", 99999999999999999999], "--batch-size 99999999999999999999 x --rays 128"),
+                         (["--batch-size", 10**400], f"--batch-size {10**400} x")]:  # past a float, too
+        result = run_cli(*args, *flags)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+        assert re.match(r"main train: error: a training step needs about [\d.e+]+ [kMGTPE]?B, more than this "
+                        r"machine's [\d.]+ GB of memory \(", lines[0]) and terms in lines[0], lines[0]
+        assert not (tmp_path / "r/checkpoints").exists()
+
+
 # --- progress in a log ---------------------------------------------------------------------------
 
 

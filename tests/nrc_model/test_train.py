@@ -369,9 +369,16 @@ def test_persistent_loader_workers_train_the_run_restarted_ones_do(tiny_pairs, t
 
 
 def test_a_model_too_large_to_build_is_one_line_and_leaves_no_run(tiny_pairs, tmp_path):
+    from nrc_model.train import build_model
+
     cfg = tiny(tiny_pairs, tmp_path / "run", steps=1, model={"codebook": {"max_codes": 10**20}})  # past an int64
     with pytest.raises(ValueError) as e:
-        train(cfg)
-    assert str(e.value).startswith("model config: no model of these sizes can be built here (") and "\n" not in str(e.value)
+        build_model(cfg)  # where the estimate lets a model through that torch cannot build
+    assert str(e.value).startswith("model config: no model of these sizes can be built here (")
+    assert "\n" not in str(e.value)
     assert "Exception raised from" not in str(e.value)
+    with pytest.raises(ValueError) as e:
+        train(cfg)  # the memory estimate refuses it first, before anything is allocated
+    assert str(e.value).startswith("a training step needs about ") and "\n" not in str(e.value)
+    assert str(e.value).endswith("the weights with their gradients and Adam's moments: 1.02e+23 B)")
     assert not (tmp_path / "run/checkpoints").exists()
