@@ -23,7 +23,9 @@ CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "trai
 
 
 def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
-    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand)."""
+    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand).
+    OSError in one line naming ``path`` where it cannot be written (a full disk), the file
+    there before left as it was."""
     state = {
         "version": CHECKPOINT_VERSION,
         "model": model.state_dict(),
@@ -33,8 +35,11 @@ def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConf
         "step": step,
         "rng": rng,
     }
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            torch.save(state, f)  # through Python's file: a full disk is OSError(ENOSPC), not torch's C++ trace
+    except OSError as e:
+        raise OSError(f"{path}: cannot write the checkpoint ({e.strerror or e}); nothing there was replaced") from None
 
 
 def load_checkpoint(path: Path) -> dict:

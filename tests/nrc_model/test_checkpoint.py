@@ -1,6 +1,8 @@
 """nrc_model/checkpoint.py: the format (version 1, its keys), the round trip, checkpoints of
 older code, and files that are not checkpoints."""
 
+import os
+
 import pytest
 import torch
 
@@ -47,6 +49,27 @@ def test_save_then_load_gives_back_what_was_saved(tmp_path):
     assert state["model_config"] == model.cfg.to_dict()
     assert all(torch.equal(v, state["model"][k]) for k, v in model.state_dict().items())
     assert not list(tmp_path.glob("*.tmp*"))  # written atomically, nothing left beside it
+
+
+def test_a_full_disk_is_one_line_naming_the_checkpoint_and_leaves_the_one_there_intact(tmp_path, monkeypatch):
+    model = NRC(preset_model("tiny"))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    path, cfg = tmp_path / "checkpoints/last.pt", TrainConfig(shards="s", out="o")
+    save_checkpoint(path, model, optimizer, 7, cfg, [])
+    before = path.read_bytes()
+    save = torch.save
+
+    def onto_a_full_disk(obj, f):  # what torch writes goes to /dev/full, as a full disk takes it
+        if isinstance(f, (str, os.PathLike)):  # torch's own writer: "[enforce fail at inline_container.cc...]"
+            return save(obj, "/dev/full")
+        with open("/dev/full", "wb") as full:
+            return save(obj, full)
+
+    monkeypatch.setattr(torch, "save", onto_a_full_disk)
+    with pytest.raises(OSError) as e:  # issue 27, 8: a 50-line RuntimeError from torch's C++ writer
+        save_checkpoint(path, model, optimizer, 8, cfg, [])
+    assert str(e.value) == f"{path}: cannot write the checkpoint (No space left on device); nothing there was replaced"
+    assert path.read_bytes() == before and os.listdir(path.parent) == ["last.pt"]
 
 
 def test_a_checkpoint_of_the_first_code_loads_with_its_buffer_renamed(tiny_checkpoint, tmp_path):
