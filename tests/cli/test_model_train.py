@@ -266,7 +266,8 @@ def test_a_bad_lr_is_refused_and_a_diverging_run_stops_keeping_its_good_checkpoi
     good = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     result = run_cli(*args, "--steps", 40, "--resume", "--lr", 1e10, "--checkpoint-every", 1)
     lines = result.output.strip().splitlines()
-    assert result.exit_code == 2 and len(lines) == 1 and re.search(r"error: step \d+: the (loss is nan|loss is inf|weights)", lines[0]), result.output
+    assert result.exit_code == 2 and len(lines) == 1 and \
+        re.search(r"error: step \d+: (the loss is (nan|inf)|[\w.]+ (reaches|holds))", lines[0]), result.output
     last = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
     assert last["step"] >= good["step"] and f"kept at step {last['step']}" in lines[0]
     assert all(torch.isfinite(v).all() for v in last["model"].values() if v.is_floating_point())
@@ -313,6 +314,41 @@ def test_a_resume_says_it_ignores_the_model_section_of_its_config(tiny_pairs, tm
     assert ("nrc-model train: note: --resume takes the model from the checkpoint and ignores the model flags and "
             "--config's model section") in result.output
     assert load_checkpoint(tmp_path / "r/checkpoints/last.pt")["model_config"]["encoder"]["width"] == 8  # as it was
+
+
+def test_a_resume_records_the_model_that_runs_not_the_model_flags_it_ignores(tiny_pairs, tmp_path):
+    from nrc_model.configs import TrainConfig, model_config
+
+    args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--workers", 0, "--no-progress"]
+    assert run_cli(*args, "--steps", 1, "--input-norm", "imagenet").exit_code == 0
+    for steps, more in [(2, []), (3, ["--preset", "small"])]:  # issue 27, 5: config.json said symmetric
+        result = run_cli(*args, "--steps", steps, "--resume", "--input-norm", "symmetric", "--fixed-codes", 5, *more)
+        assert result.exit_code == 0, result.output
+        assert "ignores the model flags" in result.output
+        recorded = json.loads((tmp_path / "r/config.json").read_text())
+        running = load_checkpoint(tmp_path / "r/checkpoints/last.pt")["model_config"]
+        assert recorded["train"]["model"]["encoder"] == {"input_norm": "imagenet"}
+        assert model_config(TrainConfig(**recorded["train"])).to_dict() == running
+        assert json.loads(json.dumps(running)) == recorded["model"]
+        assert running["encoder"]["input_norm"] == "imagenet" and running["codebook"]["learned_size"] is True
+
+
+def test_a_step_too_large_for_memory_is_one_line_with_the_estimate_before_anything_is_allocated(tiny_pairs, tmp_path):
+    args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--steps", 1, "--workers", 0, "--no-progress"]
+    # issue 27, 7: killed by the OOM killer at 24 GB, or a traceback from an allocation
+    for flags, terms in [(["--samples", 100_000_000], "--batch-size 4 x --rays 128 x 100000000 samples a ray"),
+                         (["--fine-samples", 2_000_000_000], "x 16 coarse + 2000000000 fine samples a ray"),
+                         (["--batch-size", 2_000_000_000], "--batch-size 2000000000 x --rays 128")]:
+        result = run_cli(*args, *flags)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, result.output
+        assert re.match(r"main train: error: a training step needs about [\d.e+]+ [kMGTPE]?B, more than this "
+                        r"machine's [\d.]+ GB of memory \(", lines[0]) and terms in lines[0], lines[0]
+        assert not (tmp_path / "r/checkpoints").exists()
+    for flags in (["--batch-size", 99999999999999999999], ["--batch-size", 10**400]):  # past 64 bits, past a float
+        result = run_cli(*args, *flags)
+        assert result.exit_code == 2 and result.output.strip().splitlines() == [
+            f"main train: error: --batch-size must be at most 2147483647, got {flags[1]}"], result.output
 
 
 # --- progress in a log ---------------------------------------------------------------------------
