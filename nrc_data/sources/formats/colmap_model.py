@@ -1,0 +1,215 @@
+"""COLMAP's model files as COLMAP writes them, text (``cameras.txt``, ``images.txt``) or binary
+(``cameras.bin``, ``images.bin``), per its "Output Format" documentation (doc/format.rst) and
+its reader (src/colmap/scene/reconstruction_io_binary.cc, reconstruction_io_text.cc). Each
+entry is read as written (``colmap`` makes views of them); every error is one line naming the
+file and the line, entry or byte. ``points3D`` is not read.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nrc_data.sources.imports import IngestError
+
+from .checks import positive_int
+from .colmap_cameras import BY_ID, BY_NAME, IMPORTED, UNKNOWN_MODELS, Camera, intrinsics
+
+
+@dataclass(frozen=True)
+class Image:
+    """One images.* entry: world-to-camera quaternion (qw, qx, qy, qz) and translation."""
+
+    image_id: int
+    qvec: tuple[float, float, float, float]
+    tvec: tuple[float, float, float]
+    camera_id: int
+    name: str
+
+
+# --- text model ---------------------------------------------------------------------------
+
+def _data_lines(path: Path) -> list[tuple[int, str]]:
+    """(1-based line number, text) of every line; comments and blanks are the caller's."""
+    try:
+        return list(enumerate(path.read_text(encoding="utf-8").splitlines(), start=1))
+    except FileNotFoundError:
+        raise IngestError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise IngestError(f"{path}: cannot read it as text ({e})") from None
+
+
+def _skip(text: str) -> bool:
+    stripped = text.strip()
+    return not stripped or stripped.startswith("#")
+
+
+def read_cameras_text(path: Path) -> dict[int, Camera]:
+    """cameras.txt: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line."""
+    cameras: dict[int, Camera] = {}
+    for line_no, text in _data_lines(path):
+        if _skip(text):
+            continue
+        where = f"{path} line {line_no}"
+        tokens = text.split()
+        if len(tokens) < 4:
+            raise IngestError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[], got {text.strip()!r}")
+        camera_id = _int_token(tokens[0], where, "CAMERA_ID")
+        model = tokens[1]
+        if model not in BY_NAME:
+            raise IngestError(f"{where}: camera model {model} is not supported "
+                              f"(only {', '.join(IMPORTED)})")
+        n = len(BY_NAME[model].params)
+        if len(tokens) != 4 + n:
+            raise IngestError(f"{where}: {model} takes {n} params, got {len(tokens) - 4}")
+        width = positive_int(tokens[2], where, "WIDTH")
+        height = positive_int(tokens[3], where, "HEIGHT")
+        params = tuple(_float_token(v, where, "params") for v in tokens[4:])
+        _add_camera(cameras, Camera(camera_id, model, width, height, params), where)
+    return cameras
+
+
+def read_images_text(path: Path) -> list[Image]:
+    """images.txt: two lines per image, ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` and
+    the POINTS2D line (X Y POINT3D_ID triples, possibly empty)."""
+    lines = _data_lines(path)
+    entries: list[Image] = []
+    i = 0
+    while i < len(lines):
+        line_no, text = lines[i]
+        if _skip(text):
+            i += 1
+            continue
+        where = f"{path} line {line_no}"
+        tokens = text.split()
+        if len(tokens) < 10:
+            raise IngestError(f"{where}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, "
+                              f"got {len(tokens)} value(s)")
+        values = [_float_token(v, where, "the pose") for v in tokens[1:8]]
+        entries.append(Image(_int_token(tokens[0], where, "IMAGE_ID"), tuple(values[:4]), tuple(values[4:]),
+                             _int_token(tokens[8], where, "CAMERA_ID"), " ".join(tokens[9:])))
+        points = lines[i + 1][1].split() if i + 1 < len(lines) else []
+        if len(points) % 3:  # most likely the second line is missing and this is the next image
+            raise IngestError(f"{path} line {line_no + 1}: expected the POINTS2D line (X Y POINT3D_ID "
+                              f"triples) of image {tokens[0]}, got {len(points)} value(s)")
+        i += 2
+    _check_unique_ids(entries, path)
+    return entries
+
+
+def _int_token(token: str, where: str, what: str) -> int:
+    try:
+        return int(token)
+    except ValueError:
+        raise IngestError(f"{where}: {what} must be an integer, got {token!r}") from None
+
+
+def _float_token(token: str, where: str, what: str) -> float:
+    try:
+        value = float(token)
+    except ValueError:
+        raise IngestError(f"{where}: {what} must be numbers, got {token!r}") from None
+    if not np.isfinite(value):
+        raise IngestError(f"{where}: {what} must be finite, got {token!r}")
+    return value
+
+
+def _add_camera(cameras: dict[int, Camera], camera: Camera, where: str) -> None:
+    if BY_NAME[camera.model].lens is not None:  # refuse bad params where they are written (another model's: where used)
+        intrinsics(camera, where)
+    if camera.camera_id in cameras:
+        raise IngestError(f"{where}: this camera id is defined twice")
+    cameras[camera.camera_id] = camera
+
+
+def _check_unique_ids(entries: list[Image], path: Path) -> None:
+    seen: set[int] = set()
+    for entry in entries:
+        if entry.image_id in seen:
+            raise IngestError(f"{path}: image id {entry.image_id} is listed twice")
+        seen.add(entry.image_id)
+
+
+# --- binary model -------------------------------------------------------------------------
+
+class _Reader:
+    """Little-endian reads from a whole file, a truncation naming the file and the field."""
+
+    def __init__(self, path: Path):
+        try:
+            self.data = path.read_bytes()
+        except FileNotFoundError:
+            raise IngestError(f"{path}: missing") from None
+        except OSError as e:
+            raise IngestError(f"{path}: cannot read it ({e.strerror or e})") from None
+        self.path, self.offset = path, 0
+
+    def take(self, size: int, what: str) -> bytes:
+        if size > len(self.data) - self.offset:
+            raise IngestError(f"{self.path}: truncated at byte {len(self.data)} (reading {what}, "
+                              f"{size} byte(s) from byte {self.offset})")
+        chunk = self.data[self.offset:self.offset + size]
+        self.offset += size
+        return chunk
+
+    def unpack(self, fmt: str, what: str) -> tuple:
+        return struct.unpack("<" + fmt, self.take(struct.calcsize("<" + fmt), what))
+
+    def name(self, what: str) -> str:
+        end = self.data.find(b"\0", self.offset)
+        if end < 0:
+            raise IngestError(f"{self.path}: truncated at byte {len(self.data)} (reading {what}: "
+                              "no terminating NUL)")
+        raw = self.take(end + 1 - self.offset, what)[:-1]
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise IngestError(f"{self.path}: {what} at byte {self.offset - len(raw) - 1} is not UTF-8") from None
+
+    def finish(self) -> None:
+        if self.offset != len(self.data):
+            raise IngestError(f"{self.path}: {len(self.data) - self.offset} byte(s) after the last entry "
+                              "(not a COLMAP binary model, or a count is wrong)")
+
+
+def read_cameras_binary(path: Path) -> dict[int, Camera]:
+    """cameras.bin: uint64 count, then per camera uint32 camera_id (COLMAP's camera_t; the same
+    bytes as int32 for ids < 2^31), int32 model_id, uint64 width, uint64 height, float64 params[]."""
+    reader = _Reader(path)
+    (count,) = reader.unpack("Q", "the camera count")
+    cameras: dict[int, Camera] = {}
+    for i in range(count):
+        camera_id, model_id, width, height = reader.unpack("IiQQ", f"camera {i + 1} of {count}")
+        where = f"{path} camera {camera_id}"
+        if model_id not in BY_ID:  # its params' count unknown: the rest of the file cannot be read
+            name = UNKNOWN_MODELS.get(model_id, f"id {model_id}")
+            raise IngestError(f"{where}: camera model {name} is not supported "
+                              f"(only {', '.join(IMPORTED)})")
+        name, n = BY_ID[model_id].name, len(BY_ID[model_id].params)
+        params = reader.unpack(f"{n}d", f"camera {camera_id}'s {n} params")
+        _add_camera(cameras, Camera(camera_id, name, positive_int(width, where, "width"),
+                                    positive_int(height, where, "height"), params), where)
+    reader.finish()
+    return cameras
+
+
+def read_images_binary(path: Path) -> list[Image]:
+    """images.bin: uint64 count, then per image uint32 image_id, float64 qvec[4], float64
+    tvec[3], uint32 camera_id, NUL-terminated name, uint64 num_points2D, then num_points2D x
+    (float64 x, float64 y, int64 point3D_id), which are skipped."""
+    reader = _Reader(path)
+    (count,) = reader.unpack("Q", "the image count")
+    entries: list[Image] = []
+    for i in range(count):
+        what = f"image {i + 1} of {count}"
+        image_id, *pose, camera_id = reader.unpack("I7dI", what)
+        name = reader.name(f"{what}'s name")
+        (num_points,) = reader.unpack("Q", f"{what}'s point count")
+        reader.take(num_points * 24, f"{what}'s {num_points} points")
+        entries.append(Image(image_id, tuple(pose[:4]), tuple(pose[4:]), camera_id, name))
+    reader.finish()
+    _check_unique_ids(entries, path)
+    return entries
