@@ -335,7 +335,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.option("--fy", type=float, default=None)
 @click.option("--cx", type=float, default=None)
 @click.option("--cy", type=float, default=None)
-@field_option(IngestOptions, "colmap_model", metavar="N", help="colmap: read sparse/N (default: sparse/0, else sparse/)")
+@field_option(IngestOptions, "colmap_model", metavar="N",
+              help="colmap: read sparse/N (default: the sparse/N with the most images, else sparse/)")
 @field_option(IngestOptions, "image_dir", metavar="DIR", help="colmap, llff: the images' folder in each capture "
               "(llff: images_4 for the 4x downscaled ones; default: images)")
 @field_option(IngestOptions, "frame_order", type=click.Choice(FRAME_ORDERS),

@@ -213,7 +213,7 @@ class IngestOptions:
     cx: float | None = None
     cy: float | None = None
     colmap_model: int | None = None
-    """colmap: read sparse/N; None: sparse/0, else sparse/"""
+    """colmap: read sparse/N; None: the sparse/N with the most images, else sparse/"""
     image_dir: str | None = None
     """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
     frame_order: str | None = None

@@ -2,9 +2,12 @@
 ``images.bin``), per COLMAP's "Output Format" documentation (doc/format.rst) and its reader
 (src/colmap/scene/reconstruction_io_binary.cc). ``points3D`` is not read.
 
-Layout: ``ROOT/images/<image name>`` (``image_dir`` names another folder) and ``ROOT/sparse/0/``
-(or ``ROOT/sparse/`` directly; ``colmap_model`` N picks ``ROOT/sparse/N``). When a folder holds
-both, the binary model is read, as COLMAP itself prefers it.
+Layout: ``ROOT/images/<image name>`` (``image_dir`` names another folder) and the model in
+``ROOT/sparse/N/`` (or ``ROOT/sparse/`` directly). Where COLMAP split a scene into several
+models (``sparse/0``, ``sparse/1``, ...; 0 is not always the largest), the one with the most
+(registered) images is read, said with the others' sizes; ``colmap_model`` N picks
+``ROOT/sparse/N``. When a folder holds both, the binary model is read, as COLMAP itself
+prefers it.
 
 Transforms applied, and none other (the world stays COLMAP's):
 
@@ -40,7 +43,7 @@ from nrc_data.sources.imports import IngestError, IngestOptions
 
 from .checks import finite, image_size, pose_from_rt
 from .colmap_cameras import Camera, camera_intrinsics
-from .colmap_model import Image, read_cameras_binary, read_cameras_text, read_images_binary, read_images_text
+from .colmap_model import Image, count_images, read_cameras_binary, read_cameras_text, read_images_binary, read_images_text
 from .views import CameraView, VideoListing
 
 CAPTURE = "a COLMAP project (images/ and sparse/)"
@@ -50,12 +53,13 @@ OPTIONS = ("colmap_model", "image_dir")
 @dataclass
 class ColmapModel:
     """A read model: its views (sorted by name), those whose image is missing (one line each),
-    the folder and which format was read."""
+    the folder, which format was read, and what to say of it (which of several models)."""
 
     views: list[CameraView]
     missing: list[str]
     model_dir: Path
     binary: bool
+    notes: list[str]
 
 
 def videos_of(path: Path) -> list[Path] | None:
@@ -67,7 +71,7 @@ def list_video(path: Path, scene: Path, options: IngestOptions) -> VideoListing:
     views, scaled = zip(*(scaled_to_image(v) for v in model.views)) if model.views else ((), ())
     notes = [f"scaled {sum(scaled)} camera(s) to their images' size (a downscaled image folder: fx, cx by "
              "the width's ratio, fy, cy by the height's)"] if any(scaled) else []
-    return VideoListing(list(views), model.missing, notes=notes)
+    return VideoListing(list(views), model.missing, notes=model.notes + notes)
 
 
 def scaled_to_image(view: CameraView) -> tuple[CameraView, bool]:
@@ -88,7 +92,7 @@ def read_colmap(root: Path, model: int | None = None, images: str = "images",
                 fmt: str = "auto") -> ColmapModel:
     """Read the COLMAP capture at ``root``; ``fmt`` is "auto", "binary" or "text"."""
     root = Path(root)
-    model_dir, binary = locate_model(root, model, fmt)
+    model_dir, binary, notes = locate_model(root, model, fmt)
     if binary:
         cameras = read_cameras_binary(model_dir / "cameras.bin")
         entries = read_images_binary(model_dir / "images.bin")
@@ -105,26 +109,50 @@ def read_colmap(root: Path, model: int | None = None, images: str = "images",
         raise IngestError(f"{images_file}: image name {duplicate!r} is listed more than once")
     views.sort(key=lambda v: v.name)
     missing = [f"{v.where}: {v.image} missing" for v in views if not v.image.is_file()]
-    return ColmapModel([v for v in views if v.image.is_file()], missing, model_dir, binary)
+    return ColmapModel([v for v in views if v.image.is_file()], missing, model_dir, binary, notes)
 
 
-def locate_model(root: Path, model: int | None, fmt: str = "auto") -> tuple[Path, bool]:
-    """The model folder and whether to read it as binary."""
+def locate_model(root: Path, model: int | None, fmt: str = "auto") -> tuple[Path, bool, list[str]]:
+    """The model folder, whether to read it as binary, and a note saying which was read where
+    ``sparse/`` holds several models (the one with the most images, the lowest N of those
+    tied; ``model`` N: ``sparse/N``)."""
     if fmt not in ("auto", "binary", "text"):
         raise IngestError(f"{root}: fmt must be auto, binary or text, got {fmt!r}")
+    sparse = root / "sparse"
     if model is not None:
-        folder = root / "sparse" / str(model)
-    else:
-        folder = root / "sparse" / "0" if (root / "sparse" / "0").is_dir() else root / "sparse"
-    has_bin = (folder / "cameras.bin").is_file() and (folder / "images.bin").is_file()
-    has_txt = (folder / "cameras.txt").is_file() and (folder / "images.txt").is_file()
-    if fmt != "text" and has_bin:
-        return folder, True
-    if fmt != "binary" and has_txt:
-        return folder, False
-    wanted = {"auto": "cameras.bin + images.bin or cameras.txt + images.txt",
-              "binary": "cameras.bin + images.bin", "text": "cameras.txt + images.txt"}[fmt]
-    raise IngestError(f"{folder}: no COLMAP model there ({wanted} missing)")
+        return *_model_format(sparse / str(model), fmt), []
+    numbered = sorted((p for p in sparse.iterdir() if p.name.isdigit()), key=lambda p: int(p.name)) \
+        if sparse.is_dir() else []
+    found = [(folder, binary) for folder in numbered if (binary := _has_model(folder, fmt)) is not None]
+    if not found:
+        return *_model_format(sparse, fmt), []
+    if len(found) == 1:
+        return *found[0], []
+    sizes = [count_images(folder, binary) for folder, binary in found]
+    best = max(range(len(found)), key=lambda i: (sizes[i], -i))
+    others = ", ".join(f"sparse/{found[i][0].name}: {sizes[i]}" for i in range(len(found)) if i != best)
+    note = (f"read sparse/{found[best][0].name} ({sizes[best]} images), the largest of {len(found)} models "
+            f"({others}); `colmap_model` N reads sparse/N")
+    return *found[best], [note]
+
+
+def _has_model(folder: Path, fmt: str) -> bool | None:
+    """Whether ``folder``'s model (of ``fmt``) is to be read as binary; None where it has none."""
+    if fmt != "text" and (folder / "cameras.bin").is_file() and (folder / "images.bin").is_file():
+        return True
+    if fmt != "binary" and (folder / "cameras.txt").is_file() and (folder / "images.txt").is_file():
+        return False
+    return None
+
+
+def _model_format(folder: Path, fmt: str) -> tuple[Path, bool]:
+    """``folder`` and whether to read its model as binary; IngestError where it holds none."""
+    binary = _has_model(folder, fmt)
+    if binary is None:
+        wanted = {"auto": "cameras.bin + images.bin or cameras.txt + images.txt",
+                  "binary": "cameras.bin + images.bin", "text": "cameras.txt + images.txt"}[fmt]
+        raise IngestError(f"{folder}: no COLMAP model there ({wanted} missing)")
+    return folder, binary
 
 
 def _view(entry: Image, cameras: dict[int, Camera], image_dir: Path, images_file: Path) -> CameraView:

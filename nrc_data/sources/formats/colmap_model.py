@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -75,14 +76,8 @@ def read_cameras_text(path: Path) -> dict[int, Camera]:
 def read_images_text(path: Path) -> list[Image]:
     """images.txt: two lines per image, ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` and
     the POINTS2D line (X Y POINT3D_ID triples, possibly empty)."""
-    lines = _data_lines(path)
     entries: list[Image] = []
-    i = 0
-    while i < len(lines):
-        line_no, text = lines[i]
-        if _skip(text):
-            i += 1
-            continue
+    for line_no, text, points_text in _image_lines(path):
         where = f"{path} line {line_no}"
         tokens = text.split()
         if len(tokens) < 10:
@@ -91,13 +86,35 @@ def read_images_text(path: Path) -> list[Image]:
         values = [_float_token(v, where, "the pose") for v in tokens[1:8]]
         entries.append(Image(_int_token(tokens[0], where, "IMAGE_ID"), tuple(values[:4]), tuple(values[4:]),
                              _int_token(tokens[8], where, "CAMERA_ID"), " ".join(tokens[9:])))
-        points = lines[i + 1][1].split() if i + 1 < len(lines) else []
+        points = points_text.split()
         if len(points) % 3:  # most likely the second line is missing and this is the next image
             raise IngestError(f"{path} line {line_no + 1}: expected the POINTS2D line (X Y POINT3D_ID "
                               f"triples) of image {tokens[0]}, got {len(points)} value(s)")
-        i += 2
     _check_unique_ids(entries, path)
     return entries
+
+
+def _image_lines(path: Path) -> Iterator[tuple[int, str, str]]:
+    """(line number, image line, the POINTS2D line after it) of each image of images.txt: the
+    comments and blank lines before an image line are passed over, the line after it is its
+    POINTS2D line even where blank (no points)."""
+    lines = _data_lines(path)
+    i = 0
+    while i < len(lines):
+        line_no, text = lines[i]
+        if _skip(text):
+            i += 1
+            continue
+        yield line_no, text, lines[i + 1][1] if i + 1 < len(lines) else ""
+        i += 2
+
+
+def count_images(model_dir: Path, binary: bool) -> int:
+    """How many images (COLMAP writes the registered ones) the model in ``model_dir`` holds, without
+    reading them: images.bin's count, or images.txt's image lines."""
+    if binary:
+        return _Reader(model_dir / "images.bin", size=8).unpack("Q", "the image count")[0]
+    return sum(1 for _ in _image_lines(model_dir / "images.txt"))
 
 
 def _int_token(token: str, where: str, what: str) -> int:
@@ -136,11 +153,13 @@ def _check_unique_ids(entries: list[Image], path: Path) -> None:
 # --- binary model -------------------------------------------------------------------------
 
 class _Reader:
-    """Little-endian reads from a whole file, a truncation naming the file and the field."""
+    """Little-endian reads from a whole file (or its first ``size`` bytes), a truncation naming
+    the file and the field."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, size: int = -1):
         try:
-            self.data = path.read_bytes()
+            with open(path, "rb") as f:
+                self.data = f.read(size)
         except FileNotFoundError:
             raise IngestError(f"{path}: missing") from None
         except OSError as e:

@@ -112,11 +112,53 @@ def test_auto_prefers_binary_and_finds_the_model_folder(tmp_path):
     fixtures.write_colmap_capture(tmp_path, cameras, images, model_dir="sparse", binary=False)
     model = read_colmap(tmp_path)
     assert not model.binary and model.model_dir == tmp_path / "sparse"
-    fixtures.write_colmap_binary(tmp_path / "sparse" / "2", cameras, images[:2])
-    model = read_colmap(tmp_path, model=2)
-    assert model.binary and len(model.views) == 2
     fixtures.write_colmap_binary(tmp_path / "sparse", cameras, images)
     assert read_colmap(tmp_path).binary
+    fixtures.write_colmap_binary(tmp_path / "sparse" / "2", cameras, images[:2])
+    model = read_colmap(tmp_path)  # a numbered model goes before sparse/ itself
+    assert model.binary and model.model_dir == tmp_path / "sparse" / "2" and len(model.views) == 2
+
+
+# --- several models -------------------------------------------------------------------------
+
+def several_models(root, sizes: dict[str, int], binary=True):
+    """A capture whose sparse/<name> holds the first ``sizes[name]`` images of colmap_scene."""
+    cameras, images, _ = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(root, cameras, images, model_dir="sparse/0", binary=binary, text=not binary)
+    for name, n in sizes.items():
+        writer = fixtures.write_colmap_binary if binary else fixtures.write_colmap_text
+        writer(root / "sparse" / name, cameras, images[:n])
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_the_largest_of_several_models_is_read_and_said_with_the_others_sizes(tmp_path, binary):
+    """COLMAP's mapper numbers models as it starts them: sparse/0 is not always the largest."""
+    several_models(tmp_path, {"0": 2, "1": 5, "2": 3, "10": 4}, binary)
+    model = read_colmap(tmp_path)
+    assert model.model_dir == tmp_path / "sparse" / "1" and len(model.views) == 5  # was sparse/0's 2
+    assert model.notes == ["read sparse/1 (5 images), the largest of 4 models (sparse/0: 2, sparse/2: 3, "
+                           "sparse/10: 4); `colmap_model` N reads sparse/N"]
+    chosen = read_colmap(tmp_path, model=0)
+    assert chosen.model_dir == tmp_path / "sparse" / "0" and len(chosen.views) == 2 and chosen.notes == []
+    listing = list_video(tmp_path, tmp_path, IngestOptions())
+    assert listing.notes == model.notes and len(listing.views) == 5
+
+
+def test_models_of_as_many_images_give_the_lowest_number_and_folders_without_one_are_passed_over(tmp_path):
+    several_models(tmp_path, {"0": 2, "3": 4, "1": 4, "2": 1})
+    (tmp_path / "sparse" / "7").mkdir()  # no model in it
+    (tmp_path / "sparse" / "notes").mkdir()
+    fixtures.write_colmap_binary(tmp_path / "sparse" / "geo", *fixtures.colmap_scene()[:2])  # not a number
+    model = read_colmap(tmp_path)
+    assert model.model_dir == tmp_path / "sparse" / "1"
+    assert model.notes[0].startswith("read sparse/1 (4 images), the largest of 4 models (sparse/0: 2, sparse/2: 1, "
+                                     "sparse/3: 4)")
+
+
+def test_one_numbered_model_says_nothing(tmp_path):
+    cameras, images, _ = fixtures.colmap_scene()
+    fixtures.write_colmap_capture(tmp_path, cameras, images)
+    assert read_colmap(tmp_path).notes == []
 
 
 def test_the_pose_is_the_inverse_of_world_to_camera(tmp_path):
