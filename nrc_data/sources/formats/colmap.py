@@ -17,11 +17,11 @@ Transforms applied, and none other (the world stays COLMAP's):
 - pixels: COLMAP puts the upper-left image corner at (0, 0) and the centre of the upper-left
   pixel at (0.5, 0.5) (doc/database.rst, "Keypoints and Descriptors"), the contract's
   convention: fx, fy, cx, cy are copied unchanged.
-- distortion: SIMPLE_RADIAL (k), RADIAL (k1, k2) and OPENCV (k1, k2, p1, p2) use OpenCV's
-  formulas on normalised coordinates (src/colmap/sensor/models.h), so they become OpenCV's
-  (k1, k2, p1, p2, k3) with the missing ones 0; all-zero distortion becomes None.
-  ``pixels.undistort_to_pinhole`` removes it. Fisheye and other models are refused where an
-  image uses one (a camera no image uses is read and left alone).
+- distortion: COLMAP's models use OpenCV's formulas (``colmap_cameras``), so each becomes
+  OpenCV's coefficients, of its standard model or of cv2.fisheye's; ``pixels.undistort_to_pinhole``
+  removes it, to the same K. Models OpenCV has no formula for (FOV, the thin-prism and
+  division models, ...) are refused where an image uses one (a camera no image uses is read
+  and left alone).
 
 Views are sorted by image name (image ids are unordered identifiers): the capture is one
 video. Cameras of different sizes are fine (K per view; the import then needs ``resize``).

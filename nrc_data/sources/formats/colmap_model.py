@@ -17,7 +17,7 @@ import numpy as np
 from nrc_data.sources.imports import IngestError
 
 from .checks import positive_int
-from .colmap_cameras import BY_ID, BY_NAME, IMPORTED, UNKNOWN_MODELS, Camera, intrinsics
+from .colmap_cameras import BY_ID, BY_NAME, IMPORTED, Camera, intrinsics
 
 
 @dataclass(frozen=True)
@@ -61,8 +61,8 @@ def read_cameras_text(path: Path) -> dict[int, Camera]:
         camera_id = _int_token(tokens[0], where, "CAMERA_ID")
         model = tokens[1]
         if model not in BY_NAME:
-            raise IngestError(f"{where}: camera model {model} is not supported "
-                              f"(only {', '.join(IMPORTED)})")
+            raise IngestError(f"{where}: camera model {model} is unknown (not one of COLMAP 4's; imported: "
+                              f"{', '.join(IMPORTED)})")
         n = len(BY_NAME[model].params)
         if len(tokens) != 4 + n:
             raise IngestError(f"{where}: {model} takes {n} params, got {len(tokens) - 4}")
@@ -204,9 +204,8 @@ def read_cameras_binary(path: Path) -> dict[int, Camera]:
         camera_id, model_id, width, height = reader.unpack("IiQQ", f"camera {i + 1} of {count}")
         where = f"{path} camera {camera_id}"
         if model_id not in BY_ID:  # its params' count unknown: the rest of the file cannot be read
-            name = UNKNOWN_MODELS.get(model_id, f"id {model_id}")
-            raise IngestError(f"{where}: camera model {name} is not supported "
-                              f"(only {', '.join(IMPORTED)})")
+            raise IngestError(f"{where}: camera model id {model_id} is unknown (COLMAP 4's are 0 to {max(BY_ID)}; "
+                              f"imported: {', '.join(IMPORTED)})")
         name, n = BY_ID[model_id].name, len(BY_ID[model_id].params)
         params = reader.unpack(f"{n}d", f"camera {camera_id}'s {n} params")
         _add_camera(cameras, Camera(camera_id, name, positive_int(width, where, "width"),

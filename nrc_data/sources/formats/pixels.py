@@ -133,9 +133,14 @@ def undistort_to_pinhole(image: np.ndarray, K: np.ndarray, distortion: Distortio
     a source are 0) and the share of such pixels, whose ray falls outside the source image.
     """
     h, w = image.shape[:2]
-    coeffs = distortion.coeffs if isinstance(distortion, Distortion) else np.asarray(distortion, np.float64)
+    if not isinstance(distortion, Distortion):
+        distortion = Distortion("OPENCV", np.asarray(distortion, np.float64))
     K_cv = shift_centres(K, -0.5)  # OpenCV puts pixel centres at integers
-    map_x, map_y = cv2.initUndistortRectifyMap(K_cv, coeffs, None, K_cv, (w, h), cv2.CV_32FC1)
+    if distortion.fisheye:
+        map_x, map_y = cv2.fisheye.initUndistortRectifyMap(K_cv, distortion.coeffs, np.eye(3), K_cv, (w, h),
+                                                           cv2.CV_32FC1)
+    else:
+        map_x, map_y = cv2.initUndistortRectifyMap(K_cv, distortion.coeffs, None, K_cv, (w, h), cv2.CV_32FC1)
     # In OpenCV pixels the source image covers [-0.5, w - 0.5) x [-0.5, h - 0.5).
     inside = (np.isfinite(map_x) & np.isfinite(map_y) & (map_x >= -0.5) & (map_x < w - 0.5)
               & (map_y >= -0.5) & (map_y < h - 0.5))

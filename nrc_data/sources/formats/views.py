@@ -25,13 +25,16 @@ from nrc_data.sources.imports import IngestError
 class Distortion:
     """Lens distortion the image still holds, as OpenCV coefficients.
 
-    ``coeffs`` (5,) float64 is OpenCV's ``(k1, k2, p1, p2, k3)`` on normalised camera
-    coordinates (``cv2.projectPoints`` / ``cv2.initUndistortRectifyMap`` take it as is, with
-    K in OpenCV's pixel convention); ``model`` is how the source named the model.
+    ``coeffs`` (5,) or (8,) float64 is OpenCV's ``(k1, k2, p1, p2, k3[, k4, k5, k6])`` on
+    normalised camera coordinates (``cv2.projectPoints`` / ``cv2.initUndistortRectifyMap`` take
+    it as is, with K in OpenCV's pixel convention); with ``fisheye``, (4,) the ``(k1, k2, k3,
+    k4)`` of OpenCV's equidistant fisheye model (``cv2.fisheye.projectPoints`` /
+    ``initUndistortRectifyMap``). ``model`` is how the source named the model.
     """
 
     model: str
     coeffs: np.ndarray
+    fisheye: bool = False
 
 
 @dataclass

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 
+import cv2
 import numpy as np
 import pytest
 
@@ -16,15 +17,32 @@ from nrc_data.sources.formats.pixels import read_view
 from nrc_data.sources.imports import ImportReport, IngestOptions
 
 
+ONE_FOCAL = ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "SIMPLE_FISHEYE")
+
+
 def truth_K(camera: ColmapCamera) -> np.ndarray:
     """K from the params as COLMAP defines them (its pixels are the contract's)."""
     p = camera.params
-    if camera.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+    if camera.model in ONE_FOCAL:
         fx = fy = p[0]
         cx, cy = p[1], p[2]
     else:
         fx, fy, cx, cy = p[:4]
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def truth_distortion(camera: ColmapCamera) -> tuple[bool, np.ndarray]:
+    """(fisheye, OpenCV's coefficients) of a camera, from the parameters' order in COLMAP's
+    models.h: OpenCV's standard model's (k1, k2, p1, p2[, k3, k4, k5, k6]), or cv2.fisheye's
+    (k1, k2, k3, k4)."""
+    p, model = list(camera.params), camera.model
+    standard = {"SIMPLE_PINHOLE": [], "PINHOLE": [], "SIMPLE_RADIAL": p[3:4], "RADIAL": p[3:5], "OPENCV": p[4:8],
+                "FULL_OPENCV": p[4:12]}
+    fisheye = {"OPENCV_FISHEYE": p[4:8], "SIMPLE_RADIAL_FISHEYE": p[3:4], "RADIAL_FISHEYE": p[3:5],
+               "SIMPLE_FISHEYE": [], "FISHEYE": []}
+    coeffs = standard.get(model, fisheye.get(model))
+    n = 4 if model in fisheye else max(5, len(coeffs))
+    return model in fisheye, np.array(coeffs + [0.0] * (n - len(coeffs)))
 
 
 def colmap_project(camera: ColmapCamera, R, t, X) -> np.ndarray:
@@ -91,6 +109,72 @@ def test_distortion_maps_to_opencv_coefficients(scene):
         got = project_opencv(shifted(view.K, -0.5), R, t, X, view.distortion.coeffs) + 0.5
         np.testing.assert_allclose(got, colmap_project(camera, image.R, image.t, X), atol=1e-6)
     assert models_seen == {"SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV"}
+
+
+# --- camera models: COLMAP's own (pycolmap), undone by OpenCV ---------------------------------
+
+# One camera of each imported model, parameters in COLMAP's order (doc/cameras.rst, models.h).
+IMPORTED = {"SIMPLE_PINHOLE": [100.0, 80.0, 60.0], "PINHOLE": [100.0, 104.0, 81.0, 59.0],
+            "SIMPLE_RADIAL": [100.0, 80.0, 60.0, -0.1], "RADIAL": [100.0, 80.0, 60.0, -0.1, 0.02],
+            "OPENCV": [100.0, 104.0, 81.0, 59.0, -0.1, 0.02, 0.003, -0.002],
+            "OPENCV_FISHEYE": [90.0, 92.0, 81.0, 59.0, 0.05, -0.02, 0.004, -0.001],
+            "FULL_OPENCV": [100.0, 104.0, 81.0, 59.0, -0.1, 0.02, 0.003, -0.002, 0.004, 0.05, -0.01, 0.003],
+            "SIMPLE_RADIAL_FISHEYE": [90.0, 80.0, 60.0, 0.04], "RADIAL_FISHEYE": [90.0, 80.0, 60.0, 0.04, -0.01],
+            "SIMPLE_FISHEYE": [90.0, 80.0, 60.0], "FISHEYE": [90.0, 93.0, 81.0, 59.0]}
+
+
+def test_the_camera_models_are_colmaps():
+    """Ids, names and parameters as COLMAP's own library has them; every model it has is known."""
+    import pycolmap
+
+    from nrc_data.sources.formats.colmap_cameras import MODELS
+
+    theirs = {m.value: name for name, m in pycolmap.CameraModelId.__members__.items() if m.value >= 0}
+    assert {m.model_id: m.name for m in MODELS} == theirs
+    for m in MODELS:
+        camera = pycolmap.Camera(model=m.name, width=160, height=120)
+        assert tuple(camera.params_info.replace(" ", "").split(",")) == m.params
+    assert {m.name for m in MODELS if m.lens} == set(IMPORTED)
+
+
+def opencv_pixels(K: np.ndarray, distortion, Xc: np.ndarray) -> np.ndarray:
+    """OpenCV's projection (projectPoints, its fisheye one for a fisheye) of camera points Xc
+    (N, 3) with the contract's K: contract pixels."""
+    K_cv, zero = shifted(K, -0.5), np.zeros(3)
+    points = Xc.reshape(-1, 1, 3).astype(np.float64)
+    if distortion is None:
+        uv, _ = cv2.projectPoints(points, zero, zero, K_cv, None)
+    elif distortion.fisheye:
+        uv, _ = cv2.fisheye.projectPoints(points, zero, zero, K_cv, distortion.coeffs)
+    else:
+        uv, _ = cv2.projectPoints(points, zero, zero, K_cv, distortion.coeffs)
+    return uv.reshape(-1, 2) + 0.5
+
+
+def camera_points(n: int = 40, max_angle: float = 50.0, seed: int = 0) -> np.ndarray:
+    """(n, 3) camera-frame points up to ``max_angle`` degrees off the optical axis, 1-5 m away."""
+    rng = np.random.default_rng(seed)
+    theta = np.radians(rng.uniform(0, max_angle, n))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    rays = np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    return rays * rng.uniform(1.0, 5.0, n)[:, None]
+
+
+@pytest.mark.parametrize("model", sorted(IMPORTED))
+def test_each_model_read_projects_through_opencv_where_colmap_projects(model):
+    """The reader's K and coefficients, put through OpenCV's distortion functions, give the
+    pixels COLMAP's own projection (pycolmap's img_from_cam) gives: the parameters' mapping."""
+    import pycolmap
+
+    from nrc_data.sources.formats.colmap_cameras import Camera, intrinsics
+
+    params = IMPORTED[model]
+    K, distortion = intrinsics(Camera(1, model, 160, 120, tuple(params)), "test")
+    assert (distortion is None) == (model in ("SIMPLE_PINHOLE", "PINHOLE"))
+    assert distortion is None or distortion.fisheye == ("FISHEYE" in model)
+    Xc = camera_points()
+    colmaps = pycolmap.Camera(model=model, width=160, height=120, params=params).img_from_cam(Xc)
+    np.testing.assert_allclose(opencv_pixels(K, distortion, Xc), colmaps, atol=1e-6)
 
 
 def test_text_and_binary_give_identical_views(scene):
@@ -176,6 +260,68 @@ def test_the_pose_is_the_inverse_of_world_to_camera(tmp_path):
     np.testing.assert_allclose(np.linalg.inv(view.cam2world)[:3, 3], t, atol=1e-12)
 
 
+def distorted_pixels(camera: ColmapCamera, R, t, X) -> np.ndarray:
+    """Where the lens puts world points X (N, 3), by OpenCV's own functions (projectPoints with
+    the full coefficient vector; cv2.fisheye.projectPoints for a fisheye): OpenCV pixels."""
+    fisheye, coeffs = truth_distortion(camera)
+    K_cv = shifted(truth_K(camera), -0.5)
+    rvec, _ = cv2.Rodrigues(R)
+    points = X.reshape(-1, 1, 3).astype(np.float64)
+    if fisheye:
+        uv, _ = cv2.fisheye.projectPoints(points, rvec, t, K_cv, coeffs)
+    else:
+        uv, _ = cv2.projectPoints(points, rvec, t, K_cv, coeffs)
+    return uv.reshape(-1, 2)
+
+
+def dots_capture(root, models: list[str]) -> tuple[dict, dict]:
+    """A 160x120 image per camera model of dots where its lens puts known points (a grid 3 m in
+    front, reaching towards the pinhole view's edges); {name: camera}, {name: (R, t, X)}."""
+    cameras, truth = [], {}
+    poses = fixtures.orbit_poses(len(models), seed=3)
+    x, y = np.meshgrid(np.linspace(-0.55, 0.55, 4), np.linspace(-0.45, 0.45, 3))
+    grid = np.column_stack([3 * x.ravel(), 3 * y.ravel(), np.full(x.size, 3.0)])
+    for i, (model, pose) in enumerate(zip(models, poses)):
+        camera = ColmapCamera(i + 1, model, 160, 120, IMPORTED[model])
+        R, t = fixtures.world_to_camera(pose)
+        X = grid @ pose[:3, :3].T + pose[:3, 3]
+        name = f"{model.lower()}.png"
+        image = fixtures.blob_image((120, 160), distorted_pixels(camera, R, t, X))
+        (root / "images").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(root / "images" / name), (255 * np.clip(image, 0, 1)).astype(np.uint8))
+        cameras.append(camera)
+        truth[name] = (camera, R, t, X)
+    images = [ColmapImage(i + 1, R, t, camera.camera_id, name) for i, (name, (camera, R, t, _)) in enumerate(truth.items())]
+    fixtures.write_colmap_binary(root / "sparse" / "0", cameras, images)
+    return truth
+
+
+def dot_errors(frame, X: np.ndarray) -> np.ndarray:
+    """(N,) pixel distances from each dot's centroid in an imported frame to where its record's
+    pinhole camera projects the dot's point."""
+    expected = project_contract(np.array(frame.record["K"]), np.array(frame.record["cam2world"]), X) - 0.5
+    grey = frame.rgb[..., 0].astype(np.float32)
+    return np.array([np.linalg.norm(fixtures.blob_centroid(grey, e) - e) for e in expected])
+
+
+def test_each_model_undistorted_puts_the_dots_where_its_pinhole_projects_them(tmp_path):
+    """Dots drawn where each lens puts known points (OpenCV's own distortion functions, from
+    COLMAP's parameter order); once imported, each lies where the frame's record (K, cam2world)
+    projects its point: the undistorted image is that pinhole camera's."""
+    from capture_writers import import_shard_verify
+
+    models = [m for m in IMPORTED if m not in ("SIMPLE_PINHOLE", "PINHOLE")]
+    truth = dots_capture(tmp_path / "c", models)
+    _, frames = import_shard_verify("colmap", tmp_path / "c", tmp_path)
+    assert sorted(f.record["source"] for f in frames) == sorted(truth)
+    for frame in frames:
+        camera, R, t, X = truth[frame.record["source"]]
+        before = np.linalg.norm(distorted_pixels(camera, R, t, X) - project_opencv(shifted(truth_K(camera), -0.5),
+                                                                                    R, t, X), axis=1)
+        after = dot_errors(frame, X)
+        assert after.max() < 0.3 < before.max(), (camera.model, before.max(), after.max())
+
+
 # --- bad input ------------------------------------------------------------------------------
 
 def write_scene(root, binary=True, text=True, **changes):
@@ -239,15 +385,32 @@ def test_zero_size_in_cameras_bin(tmp_path):
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_an_unsupported_model_is_refused_where_an_image_uses_it_and_left_alone_where_none_does(tmp_path, binary):
-    fisheye = ColmapCamera(9, "FULL_OPENCV", 64, 48, [50.0, 50.0, 32.0, 24.0, 0.1, 0.0, 0.0, 0.0, 0, 0, 0, 0])
+@pytest.mark.parametrize("model, params", [("FOV", [50.0, 50.0, 32.0, 24.0, 0.9]),
+                                           ("THIN_PRISM_FISHEYE", [50.0, 50.0, 32.0, 24.0, 0.1] + [0.0] * 7),
+                                           ("DIVISION", [50.0, 50.0, 32.0, 24.0, -0.1])])
+def test_a_model_opencv_cannot_undistort_is_refused_where_an_image_uses_it_and_left_alone_where_none_does(
+        tmp_path, binary, model, params):
+    odd = ColmapCamera(9, model, 64, 48, params)
     cameras, images, _ = fixtures.colmap_scene()
-    fixtures.write_colmap_capture(tmp_path / "unused", [*cameras, fisheye], images, binary=binary, text=not binary)
+    fixtures.write_colmap_capture(tmp_path / "unused", [*cameras, odd], images, binary=binary, text=not binary)
     assert len(read_colmap(tmp_path / "unused").views) == len(images)  # a camera no image uses: read, left alone
     images[0].camera_id = 9
-    fixtures.write_colmap_capture(tmp_path / "used", [*cameras, fisheye], images, binary=binary, text=not binary)
+    fixtures.write_colmap_capture(tmp_path / "used", [*cameras, odd], images, binary=binary, text=not binary)
     expect_error(lambda: read_colmap(tmp_path / "used"), "images.bin" if binary else "images.txt",
-                 f"image {images[0].image_id} ({images[0].name}): its camera 9 is a FULL_OPENCV, which is not supported")
+                 f"image {images[0].image_id} ({images[0].name}): its camera 9 is a {model}, which is not supported "
+                 "(OpenCV has no model to undistort it; imported: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, "
+                 "OPENCV, OPENCV_FISHEYE, FULL_OPENCV, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, SIMPLE_FISHEYE, FISHEYE)")
+
+
+def test_a_model_colmap_does_not_have_is_refused_where_it_is_written(tmp_path):
+    root = write_scene(tmp_path / "t", binary=False, camera__0__model="BROWN")
+    expect_error(lambda: read_colmap(root.parent.parent), "cameras.txt line 4", "camera model BROWN is unknown")
+    root = write_scene(tmp_path / "b", text=False)
+    data = bytearray((root / "cameras.bin").read_bytes())
+    data[12:16] = struct.pack("<i", 19)  # the first camera's model id
+    (root / "cameras.bin").write_bytes(bytes(data))
+    expect_error(lambda: read_colmap(root.parent.parent), "cameras.bin camera 3", "camera model id 19 is unknown "
+                 "(COLMAP 4's are 0 to 17")
 
 
 def test_a_negative_focal_length(tmp_path):

@@ -191,8 +191,8 @@ def colmap_camera(c):
     ([fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 64, 48, [50.0, 32.0, 24.0, -0.1])],
      ["camera 1: a 64x48 camera of focal length 50", "row 0", "focal length 55", "not the camera of the poses"]),
     ([fixtures.ColmapCamera(1, "SIMPLE_RADIAL", 128, 96, [55.0, 64.0, 48.0, -0.1])], ["a 128x96 camera", "64x48"]),
-    ([fixtures.ColmapCamera(1, "OPENCV_FISHEYE", 64, 48, [55.0, 55.0, 32.0, 24.0, 0.1, 0, 0, 0])],
-     ["camera 1", "OPENCV_FISHEYE, which is not supported"]),
+    ([fixtures.ColmapCamera(1, "FOV", 64, 48, [55.0, 55.0, 32.0, 24.0, 0.9])],
+     ["camera 1", "FOV, which is not supported"]),
 ])
 def test_a_sparse_model_that_is_not_the_poses_camera_is_refused(capture, cameras, fragments):
     root = capture[0]
