@@ -219,6 +219,25 @@ def write_colmap_capture(root: Path, cameras: list[ColmapCamera], images: list[C
         write_colmap_text(root / model_dir, cameras, images)
 
 
+def colmap_rig_capture(root: Path, binary: bool, cameras_per_rig: int = 2, seed: int = 1):
+    """A COLMAP model synthesised and written by COLMAP itself (pycolmap): two rigs of
+    ``cameras_per_rig`` cameras, three frames each; its images written at the cameras' size.
+    Returns the reconstruction."""
+    import pycolmap
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_cameras_per_rig, options.num_frames_per_rig = 2, cameras_per_rig, 3
+    options.num_points3D, options.camera_width, options.camera_height = 20, 64, 48
+    options.camera_params = [60.0, 32.0, 24.0, 0.01]  # SIMPLE_RADIAL
+    pycolmap.set_random_seed(seed)
+    reconstruction = pycolmap.synthesize_dataset(options)
+    (root / "sparse" / "0").mkdir(parents=True)
+    (reconstruction.write_binary if binary else reconstruction.write_text)(str(root / "sparse" / "0"))
+    for image in reconstruction.images.values():
+        write_image(root / "images" / image.name, 64, 48, seed=image.image_id)
+    return reconstruction
+
+
 # --- LLFF -----------------------------------------------------------------------------------
 
 def llff_matrix(cam2world: np.ndarray, hwf) -> np.ndarray:

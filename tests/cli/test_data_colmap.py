@@ -24,3 +24,12 @@ def test_ingest_of_a_scene_split_into_several_models_reads_the_largest_and_says_
                  "--colmap-model", "0")
     assert result.exit_code == 0 and "largest" not in result.output
     assert result.output.strip().endswith("1 scene(s), 1 video(s), 2 frames")
+
+
+def test_ingest_of_a_rig_capture_is_one_video_posed_by_its_frames_and_says_so(tmp_path):
+    fixtures.colmap_rig_capture(tmp_path / "rig", binary=True)
+    result = run("ingest", tmp_path / "rig", "--format", "colmap", "--out", tmp_path / "a")
+    assert result.exit_code == 0, result.output
+    assert ("posed by their frames' rig poses and their cameras' in the rig: rig 1 of cameras 1, 2 (3 frames); "
+            "rig 2 of cameras 3, 4 (3 frames); one video, its images in name order") in result.output
+    assert result.output.strip().endswith("1 scene(s), 1 video(s), 12 frames")

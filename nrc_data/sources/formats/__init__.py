@@ -40,7 +40,7 @@ class Importer:
 FORMATS = {
     "transforms-json": Importer("nerfstudio / instant-ngp / NeRF-synthetic transforms.json", transforms_json),
     "rgbd-folder": Importer("7-Scenes / ScanNet-export style frame-NNNNNN.color|depth|pose files", rgbd_folder),
-    "colmap": Importer("COLMAP images/ and sparse/0 (text or binary)", colmap),
+    "colmap": Importer("COLMAP images/ and sparse/N (text or binary)", colmap),
     "llff": Importer("LLFF poses_bounds.npy and images/", llff),
     "idr": Importer("IDR / NeuS cameras_sphere.npz and image/ (DTU, BlendedMVS)", idr),
     "scannet": Importer("ScanNet SensReader export: color/ depth/ pose/ intrinsic/", scannet),

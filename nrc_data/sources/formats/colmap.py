@@ -13,7 +13,9 @@ Transforms applied, and none other (the world stays COLMAP's):
 
 - pose: an image stores world-to-camera ``X_c = R(q) X_w + t``, q = (qw, qx, qy, qz) a Hamilton
   quaternion; ``cam2world = [R^T | -R^T t]``. q is normalised (a |q| off 1 by more than 1e-3
-  is refused). COLMAP's camera frame is OpenCV's (x right, y down, z forward): kept.
+  is refused). COLMAP's camera frame is OpenCV's (x right, y down, z forward): kept. From
+  COLMAP 3.12 on, where the model has rigs and frames, (R, t) is its frame's rig pose composed
+  with its camera's pose in the rig, as COLMAP reads it (``colmap_poses``).
 - pixels: COLMAP puts the upper-left image corner at (0, 0) and the centre of the upper-left
   pixel at (0.5, 0.5) (doc/database.rst, "Keypoints and Descriptors"), the contract's
   convention: fx, fy, cx, cy are copied unchanged.
@@ -24,7 +26,7 @@ Transforms applied, and none other (the world stays COLMAP's):
   and left alone).
 
 Views are sorted by image name (image ids are unordered identifiers): the capture is one
-video. Cameras of different sizes are fine (K per view; the import then needs ``resize``).
+video, a rig's cameras' images too. Cameras of different sizes are fine (K per view; the import then needs ``resize``).
 An image stored at its camera's size resized (``image_dir`` images_2, beside a model of the
 full-size images, as mip-NeRF 360 ships them) gets its intrinsics scaled to it (said in the
 report); any other image, upright by its EXIF orientation, must have its camera's size
@@ -41,9 +43,10 @@ import numpy as np
 
 from nrc_data.sources.imports import IngestError, IngestOptions
 
-from .checks import finite, image_size, pose_from_rt
-from .colmap_cameras import Camera, camera_intrinsics
-from .colmap_model import Image, count_images, read_cameras_binary, read_cameras_text, read_images_binary, read_images_text
+from .checks import image_size, pose_from_rt
+from .colmap_cameras import camera_intrinsics
+from .colmap_model import Image, Model, count_images, read_model
+from .colmap_poses import image_where, world_to_camera
 from .views import CameraView, VideoListing
 
 CAPTURE = "a COLMAP project (images/ and sparse/)"
@@ -93,23 +96,18 @@ def read_colmap(root: Path, model: int | None = None, images: str = "images",
     """Read the COLMAP capture at ``root``; ``fmt`` is "auto", "binary" or "text"."""
     root = Path(root)
     model_dir, binary, notes = locate_model(root, model, fmt)
-    if binary:
-        cameras = read_cameras_binary(model_dir / "cameras.bin")
-        entries = read_images_binary(model_dir / "images.bin")
-    else:
-        cameras = read_cameras_text(model_dir / "cameras.txt")
-        entries = read_images_text(model_dir / "images.txt")
-    images_file = model_dir / ("images.bin" if binary else "images.txt")
-    if not entries:
-        raise IngestError(f"{images_file}: lists no images")
-    views = [_view(entry, cameras, root / images, images_file) for entry in entries]
+    files = read_model(model_dir, binary)
+    if not files.images:
+        raise IngestError(f"{files.path('images')}: lists no images")
+    poses, pose_notes = world_to_camera(files)
+    views = [_view(files, entry, root / images, poses[entry.image_id]) for entry in files.images]
     names = [v.name for v in views]
     if len(set(names)) != len(names):
         duplicate = next(n for n in names if names.count(n) > 1)
-        raise IngestError(f"{images_file}: image name {duplicate!r} is listed more than once")
+        raise IngestError(f"{files.path('images')}: image name {duplicate!r} is listed more than once")
     views.sort(key=lambda v: v.name)
     missing = [f"{v.where}: {v.image} missing" for v in views if not v.image.is_file()]
-    return ColmapModel([v for v in views if v.image.is_file()], missing, model_dir, binary, notes)
+    return ColmapModel([v for v in views if v.image.is_file()], missing, model_dir, binary, notes + pose_notes)
 
 
 def locate_model(root: Path, model: int | None, fmt: str = "auto") -> tuple[Path, bool, list[str]]:
@@ -155,27 +153,13 @@ def _model_format(folder: Path, fmt: str) -> tuple[Path, bool]:
     return folder, binary
 
 
-def _view(entry: Image, cameras: dict[int, Camera], image_dir: Path, images_file: Path) -> CameraView:
-    where = f"{images_file} image {entry.image_id} ({entry.name})"
-    camera = cameras.get(entry.camera_id)
+def _view(model: Model, entry: Image, image_dir: Path, world_to_camera: tuple[np.ndarray, np.ndarray]) -> CameraView:
+    where = image_where(model, entry)
+    camera = model.cameras.get(entry.camera_id)
     if camera is None:
-        cameras_file = images_file.with_name("cameras" + images_file.suffix)
-        raise IngestError(f"{where}: refers to camera {entry.camera_id}, which {cameras_file.name} does not hold")
+        raise IngestError(f"{where}: refers to camera {entry.camera_id}, which {model.path('cameras').name} does not hold")
     K, distortion = camera_intrinsics(camera, where)
-    pose, deviation = cam2world_from_qt(entry.qvec, entry.tvec, where)
+    R, t = world_to_camera
+    pose, deviation = pose_from_rt(R.T, -R.T @ t, where)
     return CameraView(entry.name, where, image_dir / entry.name, K, pose, camera.width, camera.height, deviation,
                       distortion)
-
-
-def cam2world_from_qt(qvec, tvec, where: str) -> tuple[np.ndarray, float]:
-    """((4, 4) cam2world, deviation) from COLMAP's world-to-camera quaternion (qw, qx, qy, qz) and t."""
-    q = finite(qvec, where, "the quaternion")
-    t = finite(tvec, where, "the translation")
-    norm = np.linalg.norm(q)
-    if abs(norm - 1.0) > 1e-3:
-        raise IngestError(f"{where}: the quaternion must have unit length, got |q| = {norm:g}")
-    w, x, y, z = q / norm
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-    return pose_from_rt(R.T, -R.T @ t, where)

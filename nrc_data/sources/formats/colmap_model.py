@@ -1,12 +1,14 @@
-"""COLMAP's model files as COLMAP writes them, text (``cameras.txt``, ``images.txt``) or binary
-(``cameras.bin``, ``images.bin``), per its "Output Format" documentation (doc/format.rst) and
-its reader (src/colmap/scene/reconstruction_io_binary.cc, reconstruction_io_text.cc). Each
-entry is read as written (``colmap`` makes views of them); every error is one line naming the
-file and the line, entry or byte. ``points3D`` is not read.
+"""COLMAP's model files as COLMAP writes them, text (``cameras.txt``, ``images.txt``, and from
+COLMAP 3.12 on ``rigs.txt``, ``frames.txt``) or binary (the same as ``.bin``), per its "Output
+Format" documentation (doc/format.rst) and its reader and writer
+(src/colmap/scene/reconstruction_io_binary.cc, reconstruction_io_text.cc). Each entry is read
+as written (``colmap`` makes views of them); every error is one line naming the file and the
+line, entry or byte. ``points3D`` is not read.
 """
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +31,132 @@ class Image:
     tvec: tuple[float, float, float]
     camera_id: int
     name: str
+
+
+Pose = tuple[tuple[float, float, float, float], tuple[float, float, float]]  # quaternion (qw, qx, qy, qz), t
+Sensor = tuple[str, int]  # (type, id): ("CAMERA", a camera id), ("IMU", ...)
+SENSOR_TYPES = {0: "CAMERA", 1: "IMU"}  # COLMAP's SensorType (src/colmap/sensor/rig.h): binary ids, text names
+
+
+@dataclass(frozen=True)
+class Rig:
+    """One rigs.* entry (COLMAP 3.12 on): its sensors, the reference sensor first (it defines the
+    rig's frame), each with its sensor_from_rig pose, None for the reference and where COLMAP
+    does not know it."""
+
+    rig_id: int
+    sensors: dict[Sensor, Pose | None]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frames.* entry: a rig's pose at one instant, rig_from_world, and its data: (sensor,
+    data id) pairs, a camera's data id being an image id."""
+
+    frame_id: int
+    rig_id: int
+    rig_from_world: Pose
+    data: tuple[tuple[Sensor, int], ...]
+
+
+@dataclass
+class Model:
+    """A model folder's files read: rigs and frames None where it has none (before COLMAP 3.12:
+    each image is posed by its own entry)."""
+
+    folder: Path
+    binary: bool
+    cameras: dict[int, Camera]
+    images: list[Image]
+    rigs: dict[int, Rig] | None
+    frames: dict[int, Frame] | None
+
+    def path(self, name: str) -> Path:
+        """The file of ``name`` ("images", "frames", ...) in the format read."""
+        return self.folder / f"{name}.{'bin' if self.binary else 'txt'}"
+
+
+def read_model(folder: Path, binary: bool) -> Model:
+    """The model in ``folder``, binary or text: cameras and images, and rigs and frames where
+    there (COLMAP writes both or neither)."""
+    ext = "bin" if binary else "txt"
+    cameras = (read_cameras_binary if binary else read_cameras_text)(folder / f"cameras.{ext}")
+    images = (read_images_binary if binary else read_images_text)(folder / f"images.{ext}")
+    rigs_path, frames_path = folder / f"rigs.{ext}", folder / f"frames.{ext}"
+    if rigs_path.is_file() != frames_path.is_file():
+        there, absent = (rigs_path, frames_path) if rigs_path.is_file() else (frames_path, rigs_path)
+        raise IngestError(f"{there}: {absent.name} is missing, which COLMAP writes with it (an image's pose is its "
+                          "frame's rig pose and its camera's pose in the rig)")
+    if not rigs_path.is_file():
+        return Model(folder, binary, cameras, images, None, None)
+    rigs = _read_entries(rigs_path, binary, "rig", _read_rig, lambda r: r.rig_id)
+    frames = _read_entries(frames_path, binary, "frame", _read_frame, lambda f: f.frame_id)
+    return Model(folder, binary, cameras, images, rigs, frames)
+
+
+def _read_entries(path: Path, binary: bool, kind: str, parse, key) -> dict:
+    """{id: entry} of a rigs or frames file: one entry a line (text), or a uint64 count and
+    the entries (binary), each read by ``parse(source, what)`` from a ``_Reader`` or a line's
+    ``_Tokens``, which give the same fields in the same order."""
+    entries: dict = {}
+
+    def add(entry, where: str) -> None:
+        if key(entry) in entries:
+            raise IngestError(f"{where}: {kind} id {key(entry)} is listed twice")
+        entries[key(entry)] = entry
+
+    if binary:
+        reader = _Reader(path)
+        (count,) = reader.unpack("Q", f"the {kind} count")
+        for i in range(count):
+            add(parse(reader, f"{kind} {i + 1} of {count}"), f"{path} {kind} {i + 1}")
+        reader.finish()
+        return entries
+    for line_no, text in _data_lines(path):
+        if not _skip(text):
+            tokens = _Tokens(text, f"{path} line {line_no}")
+            add(parse(tokens, f"the {kind}"), tokens.where)
+            tokens.finish()
+    return entries
+
+
+def _read_rig(source, what: str) -> Rig:
+    """``RIG_ID NUM_SENSORS [REF_SENSOR_TYPE REF_SENSOR_ID] (SENSOR_TYPE SENSOR_ID HAS_POSE
+    [QW QX QY QZ TX TY TZ])...`` (src/colmap/scene/reconstruction_io_*.cc: uint32 ids and
+    count, int32 types, uint8 HAS_POSE in binary)."""
+    rig_id, count = source.unpack("II", f"{what}'s RIG_ID and NUM_SENSORS")
+    sensors: dict[Sensor, Pose | None] = {}
+    for k in range(count):
+        sensor = _sensor(source, f"{what}'s sensor {k + 1}")
+        if k == 0:
+            sensors[sensor] = None  # the reference: the rig's own frame
+            continue
+        (has_pose,) = source.unpack("B", f"{what}'s sensor {k + 1}'s HAS_POSE")
+        if has_pose not in (0, 1):
+            raise IngestError(f"{source.where}: {what}'s sensor {k + 1}'s HAS_POSE must be 0 or 1, got {has_pose}")
+        sensors[sensor] = _pose(source, f"{what}'s sensor {k + 1}'s sensor_from_rig") if has_pose else None
+    return Rig(rig_id, sensors)
+
+
+def _read_frame(source, what: str) -> Frame:
+    """``FRAME_ID RIG_ID QW QX QY QZ TX TY TZ NUM_DATA_IDS (SENSOR_TYPE SENSOR_ID DATA_ID)...``
+    (binary: uint32 ids and count, int32 types, uint64 data ids)."""
+    frame_id, rig_id = source.unpack("II", f"{what}'s FRAME_ID and RIG_ID")
+    pose = _pose(source, f"{what}'s RIG_FROM_WORLD")
+    (count,) = source.unpack("I", f"{what}'s NUM_DATA_IDS")
+    data = tuple((_sensor(source, f"{what}'s data {k + 1}"), source.unpack("Q", f"{what}'s data {k + 1}'s DATA_ID")[0])
+                 for k in range(count))
+    return Frame(frame_id, rig_id, pose, data)
+
+
+def _sensor(source, what: str) -> Sensor:
+    kind = source.sensor_type(f"{what}'s type")
+    return kind, source.unpack("I", f"{what}'s id")[0]
+
+
+def _pose(source, what: str) -> Pose:
+    values = source.unpack("7d", what)
+    return tuple(values[:4]), tuple(values[4:])
 
 
 # --- text model ---------------------------------------------------------------------------
@@ -117,6 +245,43 @@ def count_images(model_dir: Path, binary: bool) -> int:
     return sum(1 for _ in _image_lines(model_dir / "images.txt"))
 
 
+class _Tokens:
+    """The values of one text line, read in order as ``_Reader`` reads a binary file's (the
+    same ``unpack`` formats: integers I i Q B, floats d), running out naming the line."""
+
+    def __init__(self, text: str, where: str):
+        self.tokens, self.where, self.i = text.split(), where, 0
+
+    def _next(self, what: str) -> str:
+        if self.i >= len(self.tokens):
+            raise IngestError(f"{self.where}: the line ends before {what}")
+        self.i += 1
+        return self.tokens[self.i - 1]
+
+    def unpack(self, fmt: str, what: str) -> tuple:
+        values = []
+        for code in "".join(c * int(n or 1) for n, c in re.findall(r"(\d*)([IiQBd])", fmt)):
+            token = self._next(what)
+            if code == "d":
+                values.append(_float_token(token, self.where, what))
+                continue
+            value = _int_token(token, self.where, what)
+            if code != "i" and value < 0:
+                raise IngestError(f"{self.where}: {what} must be at least 0, got {value}")
+            values.append(value)
+        return tuple(values)
+
+    def sensor_type(self, what: str) -> str:
+        token = self._next(what)
+        if token not in SENSOR_TYPES.values():
+            raise IngestError(f"{self.where}: {what} must be {' or '.join(SENSOR_TYPES.values())}, got {token!r}")
+        return token
+
+    def finish(self) -> None:
+        if self.i != len(self.tokens):
+            raise IngestError(f"{self.where}: {len(self.tokens) - self.i} value(s) after the last one expected")
+
+
 def _int_token(token: str, where: str, what: str) -> int:
     try:
         return int(token)
@@ -187,6 +352,17 @@ class _Reader:
             return raw.decode("utf-8")
         except UnicodeDecodeError:
             raise IngestError(f"{self.path}: {what} at byte {self.offset - len(raw) - 1} is not UTF-8") from None
+
+    @property
+    def where(self) -> str:
+        return str(self.path)
+
+    def sensor_type(self, what: str) -> str:
+        (value,) = self.unpack("i", what)
+        if value not in SENSOR_TYPES:
+            raise IngestError(f"{self.path}: {what} must be {' or '.join(f'{v} ({k})' for k, v in SENSOR_TYPES.items())}"
+                              f", got {value}")
+        return SENSOR_TYPES[value]
 
     def finish(self) -> None:
         if self.offset != len(self.data):

@@ -48,8 +48,9 @@ import numpy as np
 
 from nrc_data.sources.imports import IngestError, IngestOptions
 
-from . import colmap
 from .checks import MAX_COORDINATE, finite, image_size, number, pinhole, pose_from_rt, positive_int
+from .colmap_cameras import Camera, camera_intrinsics
+from .colmap_model import read_cameras_binary, read_cameras_text
 from .order import in_camera_order
 from .views import CameraView, VideoListing
 
@@ -70,7 +71,7 @@ class LLFFCapture:
     views: list[CameraView]
     bounds: np.ndarray
     hwf: np.ndarray
-    camera: colmap.Camera | None = None
+    camera: Camera | None = None
     camera_file: Path | None = None
 
 
@@ -111,11 +112,11 @@ def read_llff(root: Path, images: str = "images", order: str | None = None, undi
     return capture
 
 
-def sparse_camera(root: Path) -> tuple[Path, colmap.Camera] | None:
+def sparse_camera(root: Path) -> tuple[Path, Camera] | None:
     """(its file, the camera) of ``root/sparse/0/cameras.bin`` (else ``cameras.txt``, as COLMAP
     prefers the binary model), read by the COLMAP importer's readers; None where neither is
     there; IngestError for a model of more or fewer than one camera."""
-    for name, read in (("cameras.bin", colmap.read_cameras_binary), ("cameras.txt", colmap.read_cameras_text)):
+    for name, read in (("cameras.bin", read_cameras_binary), ("cameras.txt", read_cameras_text)):
         path = root / SPARSE / name
         if path.is_file():
             cameras = read(path)
@@ -127,12 +128,12 @@ def sparse_camera(root: Path) -> tuple[Path, colmap.Camera] | None:
     return None
 
 
-def _with_camera(view: CameraView, hwf: np.ndarray, path: Path, camera: colmap.Camera) -> CameraView:
+def _with_camera(view: CameraView, hwf: np.ndarray, path: Path, camera: Camera) -> CameraView:
     """``view`` with the COLMAP ``camera`` (of the size and focal length of ``hwf``, the
     poses' h, w, focal) for its intrinsics, scaled to its image as LLFF scales its focal
     length, and its distortion."""
     where = f"{path} camera {camera.camera_id}"
-    K, distortion = colmap.camera_intrinsics(camera, where)
+    K, distortion = camera_intrinsics(camera, where)
     (h, w, focal) = hwf
     if (camera.width, camera.height) != (w, h) or not np.isclose(K[0, 0], focal, rtol=1e-6):
         raise IngestError(f"{where}: a {camera.width}x{camera.height} camera of focal length {K[0, 0]:g}, but "

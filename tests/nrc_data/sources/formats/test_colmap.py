@@ -322,6 +322,96 @@ def test_each_model_undistorted_puts_the_dots_where_its_pinhole_projects_them(tm
         assert after.max() < 0.3 < before.max(), (camera.model, before.max(), after.max())
 
 
+# --- COLMAP 3.12's rigs and frames ----------------------------------------------------------
+
+def colmaps_cam2world(reconstruction) -> dict[str, np.ndarray]:
+    """{image name: (4, 4) cam2world} as COLMAP poses each image."""
+    return {im.name: np.linalg.inv(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
+            for im in reconstruction.images.values()}
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_the_images_of_a_rig_are_posed_as_colmap_poses_them_and_the_rigs_said(tmp_path, binary):
+    reconstruction = fixtures.colmap_rig_capture(tmp_path, binary)
+    model = read_colmap(tmp_path)
+    truth = colmaps_cam2world(reconstruction)
+    assert sorted(v.name for v in model.views) == sorted(truth) and len(truth) == 12
+    for view in model.views:
+        np.testing.assert_allclose(view.cam2world, truth[view.name], atol=1e-9)
+    assert model.notes == ["posed by their frames' rig poses and their cameras' in the rig: rig 1 of cameras 1, 2 "
+                           "(3 frames); rig 2 of cameras 3, 4 (3 frames); one video, its images in name order"]
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_an_image_entry_that_disagrees_with_its_frame_is_posed_by_the_frame_as_colmap_reads_it(tmp_path, binary):
+    """A tool that rewrote the images' poses and left frames.* as they were: COLMAP (its
+    reader, pycolmap's) takes the frames', and so does the import, saying so."""
+    import pycolmap
+
+    reconstruction = fixtures.colmap_rig_capture(tmp_path, binary)
+    cameras = [ColmapCamera(c.camera_id, c.model.name, c.width, c.height, list(c.params))
+               for c in reconstruction.cameras.values()]
+    moved = [ColmapImage(im.image_id, np.eye(3), np.array([0.0, 0.0, 1.0]), im.camera_id, im.name)
+             for im in reconstruction.images.values()]
+    (fixtures.write_colmap_binary if binary else fixtures.write_colmap_text)(tmp_path / "sparse" / "0", cameras, moved)
+    truth = colmaps_cam2world(pycolmap.Reconstruction(str(tmp_path / "sparse" / "0")))
+    model = read_colmap(tmp_path)
+    for view in model.views:
+        np.testing.assert_allclose(view.cam2world, truth[view.name], atol=1e-9)
+    assert any(note.startswith(f"12 image(s) of images.{'bin' if binary else 'txt'} hold other poses than their frames "
+                               f"of frames.{'bin' if binary else 'txt'} (up to ") and
+               note.endswith("the frames' are read, as COLMAP reads them") for note in model.notes), model.notes
+
+
+def test_a_model_of_one_camera_rigs_says_nothing_of_rigs(tmp_path):
+    """What COLMAP 3.12 writes for an ordinary capture: a rig per camera, a frame per image."""
+    reconstruction = fixtures.colmap_rig_capture(tmp_path, binary=True, cameras_per_rig=1)
+    model = read_colmap(tmp_path)
+    assert model.notes == [] and len(model.views) == 6
+    truth = colmaps_cam2world(reconstruction)
+    for view in model.views:
+        np.testing.assert_allclose(view.cam2world, truth[view.name], atol=1e-9)
+
+
+def edit_text(path, line_starts: str, change) -> None:
+    """``change(tokens)`` applied to the first data line of a text model file starting with ``line_starts``."""
+    lines = path.read_text().splitlines()
+    i = next(i for i, line in enumerate(lines) if line.startswith(line_starts))
+    lines[i] = " ".join(change(lines[i].split()))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("edit, fragments", [
+    (lambda root: (root / "frames.txt").unlink(), ["rigs.txt: frames.txt is missing, which COLMAP writes with it"]),
+    (lambda root: edit_text(root / "frames.txt", "1 1 ", lambda t: t[:1] + ["7"] + t[2:]),
+     ["frames.txt frame 1: refers to rig 7, which rigs.txt does not hold"]),
+    (lambda root: edit_text(root / "frames.txt", "1 1 ", lambda t: t[:9] + ["1"] + t[10:13]),
+     ["images.txt image 2 (camera000002_frame000000.png): in no frame of frames.txt"]),
+    (lambda root: edit_text(root / "rigs.txt", "1 2 ", lambda t: t[:6] + ["0"]),
+     ["rigs.txt rig 1: camera 2 has no pose in the rig (HAS_POSE 0)", "so frame 1's image of it cannot be posed"]),
+    (lambda root: edit_text(root / "rigs.txt", "1 2 ", lambda t: t[:4] + ["LIDAR"] + t[5:]),
+     ["rigs.txt line 4: the rig's sensor 2's type must be CAMERA or IMU, got 'LIDAR'"]),
+    (lambda root: edit_text(root / "rigs.txt", "1 2 ", lambda t: t[:-1]),
+     ["rigs.txt line 4: the line ends before the rig's sensor 2's sensor_from_rig"]),
+    (lambda root: edit_text(root / "frames.txt", "1 1 ", lambda t: t + ["5"]),
+     ["frames.txt line 4: 1 value(s) after the last one expected"]),
+    (lambda root: edit_text(root / "frames.txt", "2 1 ", lambda t: ["1"] + t[1:]), ["frames.txt line 5: frame id 1 "
+                                                                                    "is listed twice"]),
+])
+def test_rigs_and_frames_that_do_not_hold_together_are_one_line_naming_the_file(tmp_path, edit, fragments):
+    fixtures.colmap_rig_capture(tmp_path, binary=False)
+    edit(tmp_path / "sparse" / "0")
+    expect_error(lambda: read_colmap(tmp_path), *fragments)
+
+
+@pytest.mark.parametrize("name, cut", [("rigs.bin", 20), ("frames.bin", -5)])
+def test_truncated_rigs_and_frames_bin(tmp_path, name, cut):
+    fixtures.colmap_rig_capture(tmp_path, binary=True)
+    path = tmp_path / "sparse" / "0" / name
+    path.write_bytes(path.read_bytes()[:cut])
+    expect_error(lambda: read_colmap(tmp_path), name, "truncated")
+
+
 # --- bad input ------------------------------------------------------------------------------
 
 def write_scene(root, binary=True, text=True, **changes):

@@ -180,7 +180,7 @@ def test_the_camera_of_sparse_0_replaces_hwfs_and_projects_like_colmaps_formula(
 
 
 def colmap_camera(c):
-    from nrc_data.sources.formats.colmap import Camera
+    from nrc_data.sources.formats.colmap_cameras import Camera
 
     return Camera(c.camera_id, c.model, c.width, c.height, tuple(c.params))
 
