@@ -383,15 +383,17 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
 
 @main.command()
 @click.argument("data", type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["transforms-json"]), required=True)
+@click.option("--format", "fmt", type=click.Choice(["transforms-json", "colmap"]), required=True)
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="directory to write")
 @click.option("--scene", type=int, default=None, help="the scene to export (needed when DATA holds several videos)")
 @click.option("--video", type=int, default=None, help="the video of --scene to export")
 @one_line_errors
 def export(data, fmt, out, scene, video):
-    """Export one video of the frame dataset DATA for other NeRF tools (one transforms.json is
-    one scene): OUT/transforms.json (OpenGL camera-to-world, per-frame intrinsics),
-    OUT/images/, OUT/depth/ (16-bit mm)."""
-    from nrc_data.sources.export import export_transforms_json
+    """Export the frame dataset DATA for other NeRF tools. transforms-json: one video (one
+    transforms.json is one scene) as OUT/transforms.json (OpenGL camera-to-world, per-frame
+    intrinsics), OUT/images/, OUT/depth/ (16-bit mm). colmap: one scene with all its videos (or
+    --video alone) as a COLMAP model, OUT/sparse/0/ (cameras, images, points3D from the depth;
+    text and binary), OUT/images/, OUT/depth/."""
+    from nrc_data.sources.export import export_as
 
-    click.echo(f"wrote {export_transforms_json(data, out, scene, video)}")
+    click.echo(f"wrote {export_as(fmt, data, out, scene, video)}")

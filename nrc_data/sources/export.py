@@ -37,6 +37,16 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
         return _write_export(data, out, rows)
 
 
+def export_as(fmt: str, data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
+    """``nrc-data export --format fmt``: "transforms-json" (one video), "colmap" (one scene, all
+    its videos or ``video`` alone: ``export_colmap``)."""
+    if fmt == "transforms-json":
+        return export_transforms_json(data, out, scene, video)
+    from nrc_data.sources.export_colmap import export_colmap  # it builds on this module
+
+    return export_colmap(data, out, scene, video)
+
+
 def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, video: int | None) -> tuple[int, int]:
     """The (scene, video) asked for among ``videos`` (sorted), either left out where only one
     fits; DatasetError saying what exists otherwise."""
