@@ -68,6 +68,12 @@ def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, vid
     return scene, of_scene[0] if video is None else video
 
 
+def frame_files(row: dict) -> tuple[str, str | None]:
+    """The image and depth files of a frame (its index row) in an export; depth None without one."""
+    ext = row["rgb_name"].split(".", 1)[1]
+    return f"images/{row['key']}.{ext}", None if row["depth_offset"] is None else f"depth/{row['key']}.png"
+
+
 def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
     frames = []
     with FrameReader(data) as reader:

@@ -38,11 +38,12 @@ from nrc_data.run.claim import clear_marked_output
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
 from nrc_data.run.lock import output_lock
-from nrc_data.sources.export import MARKER, pick_video
+from nrc_data.sources.export import MARKER, frame_files, pick_video
 from nrc_data.sources.formats.colmap_poses import quaternion
 
 MODEL = "sparse/0"
-LAST = f"{MODEL}/points3D.bin"  # written last: its presence means the export is complete
+MODEL_FILES = [f"{MODEL}/{name}.{ext}" for ext in ("txt", "bin") for name in ("cameras", "images", "points3D")]
+LAST = MODEL_FILES[-1]  # points3D.bin, written last: its presence means the export is complete
 MAX_POINTS = 100_000  # of points3D a scene's depth gives, about (gsplat starts from the points)
 PINHOLE = 1  # COLMAP's model id (src/colmap/sensor/models/base.h)
 
@@ -95,9 +96,11 @@ def export_colmap(data: Path, out: Path, scene: int | None = None, video: int | 
         scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = sorted((r for r in rows if r["scene"] == scene and video in (None, r["video"])),
                   key=lambda r: (r["video"], r["t"]))
+    files = [f for row in rows for f in frame_files(row) if f is not None] + MODEL_FILES
     with output_lock(out, "nrc-data export"):
         clear_marked_output(out, MARKER, "an export", last=LAST)
-        write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video, "format": "colmap"})
+        write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video, "format": "colmap",
+                                         "files": sorted(files)})
         model = _write_frames(data, out, rows)
         write_text_model(out / MODEL, model)
         write_binary_model(out / MODEL, model)  # points3D.bin, LAST, at the very end
@@ -121,19 +124,18 @@ def _write_frames(data: Path, out: Path, rows: list[dict]) -> ExportModel:
     model, stride = ExportModel(), _stride(rows)
     with FrameReader(data) as reader:
         for image_id, row in enumerate(rows, start=1):
-            has_depth = row["depth_offset"] is not None
-            frame = reader.frame(row, fields=("rgb", "depth") if has_depth else ())
+            image_file, depth_file = frame_files(row)
+            frame = reader.frame(row, fields=("rgb", "depth") if depth_file else ())
             record = frame.record
-            name = f"{row['key']}.{row['rgb_name'].split('.', 1)[1]}"
-            write_bytes_atomic(out / "images" / name, reader.read(row, "rgb"))
-            if has_depth:
-                write_bytes_atomic(out / "depth" / f"{row['key']}.png", reader.read(row, "depth"))
+            write_bytes_atomic(out / image_file, reader.read(row, "rgb"))
+            if depth_file:
+                write_bytes_atomic(out / depth_file, reader.read(row, "depth"))
             K, cam2world = np.array(record["K"]), np.array(record["cam2world"])
             key = (record["width"], record["height"], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
             camera_id = model.cameras.setdefault(key, len(model.cameras) + 1)
             R = cam2world[:3, :3].T  # world-to-camera: the inverse of cam2world
-            image = ExportImage(image_id, quaternion(R), -R @ cam2world[:3, 3], camera_id, name)
-            if has_depth:
+            image = ExportImage(image_id, quaternion(R), -R @ cam2world[:3, 3], camera_id, Path(image_file).name)
+            if depth_file:
                 image.points = _frame_points(frame.rgb, frame.depth, K, cam2world, stride, model.num_points + 1)
                 model.num_points += len(image.points.xy)
             model.images.append(image)
