@@ -35,7 +35,7 @@ class Image:
 
 Pose = tuple[tuple[float, float, float, float], tuple[float, float, float]]  # quaternion (qw, qx, qy, qz), t
 Sensor = tuple[str, int]  # (type, id): ("CAMERA", a camera id), ("IMU", ...)
-SENSOR_TYPES = {0: "CAMERA", 1: "IMU"}  # COLMAP's SensorType (src/colmap/sensor/rig.h): binary ids, text names
+SENSOR_TYPES = {0: "CAMERA", 1: "IMU"}  # COLMAP's SensorType: its ids in binary files, its names in text
 
 
 @dataclass(frozen=True)

@@ -128,8 +128,9 @@ def undistort_to_pinhole(image: np.ndarray, K: np.ndarray, distortion: Distortio
                          interpolation: int = cv2.INTER_LINEAR) -> tuple[np.ndarray, float]:
     """The image a distortion-free camera with the same ``K`` (contract pixels) would take.
 
-    ``image`` (H, W) or (H, W, C), any dtype ``cv2.remap`` takes; bilinear by default (nearest
-    for depth and ids, never blended). Returns the image (same shape and dtype; pixels without
+    ``image`` (H, W) or (H, W, C), any dtype ``cv2.remap`` takes; ``distortion`` a Distortion
+    (OpenCV's standard or fisheye model), or the standard model's coefficients; bilinear by
+    default (nearest for depth and ids, never blended). Returns the image (same shape and dtype; pixels without
     a source are 0) and the share of such pixels, whose ray falls outside the source image.
     """
     h, w = image.shape[:2]
