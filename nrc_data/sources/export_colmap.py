@@ -79,6 +79,9 @@ class ExportImage:
 
 @dataclass
 class ExportModel:
+    """What the model's files hold: the cameras by their values, the images in order, how many
+    points their depth gave."""
+
     cameras: dict[tuple, int] = field(default_factory=dict)  # (width, height, fx, fy, cx, cy) -> camera id
     images: list[ExportImage] = field(default_factory=list)
     num_points: int = 0
