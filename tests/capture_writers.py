@@ -25,7 +25,10 @@ from nrc_data.sources.imports import IngestError
 
 # COLMAP model ids and parameter counts (src/colmap/sensor/models.h).
 COLMAP_MODEL_IDS = {"SIMPLE_PINHOLE": (0, 3), "PINHOLE": (1, 4), "SIMPLE_RADIAL": (2, 4), "RADIAL": (3, 5),
-                    "OPENCV": (4, 8), "OPENCV_FISHEYE": (5, 8), "FULL_OPENCV": (6, 12)}
+                    "OPENCV": (4, 8), "OPENCV_FISHEYE": (5, 8), "FULL_OPENCV": (6, 12), "FOV": (7, 5),
+                    "SIMPLE_RADIAL_FISHEYE": (8, 4), "RADIAL_FISHEYE": (9, 5), "THIN_PRISM_FISHEYE": (10, 12),
+                    "RAD_TAN_THIN_PRISM_FISHEYE": (11, 16), "SIMPLE_DIVISION": (12, 4), "DIVISION": (13, 5),
+                    "SIMPLE_FISHEYE": (14, 3), "FISHEYE": (15, 4), "EUCM": (16, 6), "EQUIRECTANGULAR": (17, 2)}
 
 
 # --- geometry helpers -----------------------------------------------------------------------
@@ -214,6 +217,25 @@ def write_colmap_capture(root: Path, cameras: list[ColmapCamera], images: list[C
         write_colmap_binary(root / model_dir, cameras, images)
     if text:
         write_colmap_text(root / model_dir, cameras, images)
+
+
+def colmap_rig_capture(root: Path, binary: bool, cameras_per_rig: int = 2, seed: int = 1):
+    """A COLMAP model synthesised and written by COLMAP itself (pycolmap): two rigs of
+    ``cameras_per_rig`` cameras, three frames each; its images written at the cameras' size.
+    Returns the reconstruction."""
+    import pycolmap
+
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_rigs, options.num_cameras_per_rig, options.num_frames_per_rig = 2, cameras_per_rig, 3
+    options.num_points3D, options.camera_width, options.camera_height = 20, 64, 48
+    options.camera_params = [60.0, 32.0, 24.0, 0.01]  # SIMPLE_RADIAL
+    pycolmap.set_random_seed(seed)
+    reconstruction = pycolmap.synthesize_dataset(options)
+    (root / "sparse" / "0").mkdir(parents=True)
+    (reconstruction.write_binary if binary else reconstruction.write_text)(str(root / "sparse" / "0"))
+    for image in reconstruction.images.values():
+        write_image(root / "images" / image.name, 64, 48, seed=image.image_id)
+    return reconstruction
 
 
 # --- LLFF -----------------------------------------------------------------------------------

@@ -128,14 +128,20 @@ def undistort_to_pinhole(image: np.ndarray, K: np.ndarray, distortion: Distortio
                          interpolation: int = cv2.INTER_LINEAR) -> tuple[np.ndarray, float]:
     """The image a distortion-free camera with the same ``K`` (contract pixels) would take.
 
-    ``image`` (H, W) or (H, W, C), any dtype ``cv2.remap`` takes; bilinear by default (nearest
-    for depth and ids, never blended). Returns the image (same shape and dtype; pixels without
+    ``image`` (H, W) or (H, W, C), any dtype ``cv2.remap`` takes; ``distortion`` a Distortion
+    (OpenCV's standard or fisheye model), or the standard model's coefficients; bilinear by
+    default (nearest for depth and ids, never blended). Returns the image (same shape and dtype; pixels without
     a source are 0) and the share of such pixels, whose ray falls outside the source image.
     """
     h, w = image.shape[:2]
-    coeffs = distortion.coeffs if isinstance(distortion, Distortion) else np.asarray(distortion, np.float64)
+    if not isinstance(distortion, Distortion):
+        distortion = Distortion("OPENCV", np.asarray(distortion, np.float64))
     K_cv = shift_centres(K, -0.5)  # OpenCV puts pixel centres at integers
-    map_x, map_y = cv2.initUndistortRectifyMap(K_cv, coeffs, None, K_cv, (w, h), cv2.CV_32FC1)
+    if distortion.fisheye:
+        map_x, map_y = cv2.fisheye.initUndistortRectifyMap(K_cv, distortion.coeffs, np.eye(3), K_cv, (w, h),
+                                                           cv2.CV_32FC1)
+    else:
+        map_x, map_y = cv2.initUndistortRectifyMap(K_cv, distortion.coeffs, None, K_cv, (w, h), cv2.CV_32FC1)
     # In OpenCV pixels the source image covers [-0.5, w - 0.5) x [-0.5, h - 0.5).
     inside = (np.isfinite(map_x) & np.isfinite(map_y) & (map_x >= -0.5) & (map_x < w - 0.5)
               & (map_y >= -0.5) & (map_y < h - 0.5))
