@@ -34,9 +34,9 @@ import numpy as np
 from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth
-from nrc_data.run.claim import clear_marked_output
+from nrc_data.run.claim import replace_marked_output
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import write_bytes_atomic, write_json_atomic
+from nrc_data.run.fileio import write_bytes_atomic
 from nrc_data.run.lock import output_lock
 from nrc_data.sources.export import MARKER, frame_files, pick_video
 from nrc_data.sources.formats.colmap_poses import quaternion
@@ -101,9 +101,8 @@ def export_colmap(data: Path, out: Path, scene: int | None = None, video: int | 
                   key=lambda r: (r["video"], r["t"]))
     files = [f for row in rows for f in frame_files(row) if f is not None] + MODEL_FILES
     with output_lock(out, "nrc-data export"):
-        clear_marked_output(out, MARKER, "an export", last=LAST)
-        write_json_atomic(out / MARKER, {"source": str(data), "scene": scene, "video": video, "format": "colmap",
-                                         "files": sorted(files)})
+        replace_marked_output(out, MARKER, "an export", files, LAST,
+                              {"source": str(data), "scene": scene, "video": video, "format": "colmap"})
         model = _write_frames(data, out, rows)
         write_text_model(out / MODEL, model)
         write_binary_model(out / MODEL, model)  # points3D.bin, LAST, at the very end
