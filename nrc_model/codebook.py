@@ -46,8 +46,11 @@ class CodebookAssigner(nn.Module):
         self.register_buffer("drawn", torch.tensor(0, dtype=torch.long))  # codes drawn fresh so far
         self.register_buffer("draws", torch.tensor(0, dtype=torch.long))  # draws of any kind: seeds each
         self.register_buffer("idle", torch.zeros(cfg.max_codes, dtype=torch.long))  # passes since last taken
+        # Training passes so far: idle codes are looked for every 10th. A buffer, so that a resumed
+        # run looks at the passes the uninterrupted one would have.
+        self.register_buffer("passes", torch.tensor(0, dtype=torch.long))
         self._drawn = 0  # ``drawn`` on the host, so that a pass need not read it from the device
-        self._passes = 0  # training passes of this process: idle codes are looked for every 10th
+        self._passes = 0  # ``passes`` on the host
         self._known = (-1, 0)  # (s's version counter, k): k as last read from s on the host
 
     def gate(self, i: int, k: int) -> torch.Tensor:
@@ -107,6 +110,7 @@ class CodebookAssigner(nn.Module):
             self._drawn = kept
             self.drawn.fill_(kept)
         self._passes += 1
+        self.passes.fill_(self._passes)
         if self.cfg.reseed_after and self._passes % 10 == 0:  # a host sync: not every pass
             for i in torch.nonzero(self.idle[:k] >= self.cfg.reseed_after).flatten().tolist():
                 others = torch.cat([self.codes[:i], self.codes[i + 1:k]]).detach()
@@ -145,12 +149,14 @@ class CodebookAssigner(nn.Module):
         return (nearest == k).reshape(x.shape[:-1]), extra, self.gate(k, k)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # Checkpoints made before re-seeding existed: every draw was a new code, none idle.
+        # Checkpoints made before re-seeding existed: every draw was a new code, none idle; and
+        # before the passes were kept, each resume counted them from 0.
         if prefix + "drawn" in state_dict:
             state_dict.setdefault(prefix + "draws", state_dict[prefix + "drawn"].clone())
             state_dict.setdefault(prefix + "idle", torch.zeros_like(self.idle))
+            state_dict.setdefault(prefix + "passes", torch.zeros_like(self.passes))  # counted from 0 on each resume
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        self._drawn = int(self.drawn)
+        self._drawn, self._passes = int(self.drawn), int(self.passes)
 
     def nearest(self, features: torch.Tensor) -> torch.Tensor:
         """(..., D) -> (...,) index of the nearest code that is on (segmentation, inference)."""

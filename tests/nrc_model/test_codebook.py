@@ -94,6 +94,28 @@ def test_an_idle_code_is_reseeded_among_the_features():
     assert any(torch.equal(cb.codes[1], f) for f in features) and int(cb.idle[1]) < 10
 
 
+def test_a_reloaded_codebook_reseeds_at_the_passes_the_uninterrupted_one_does():
+    # Issue 28: the pass counter lived on the host only, so a resumed run re-seeded idle codes
+    # at other passes than the run never stopped.
+    features = torch.randn(64, 16)
+    whole = codebook(init_score=2.5, reseed_after=3)
+    cut = codebook(init_score=2.5, reseed_after=3)
+    for cb in (whole, cut):
+        cb.codes.data[1] = 1000.0  # idle from the start
+    for _ in range(7):
+        whole(features), cut(features)
+    resumed = codebook(init_score=2.5, reseed_after=3)
+    resumed.load_state_dict(cut.state_dict())
+    assert int(resumed.passes) == 7
+    for _ in range(3):  # pass 10 looks for idle codes: in both, or in neither
+        whole(features), resumed(features)
+    assert torch.equal(whole.codes, resumed.codes) and torch.equal(whole.idle, resumed.idle)
+    older = {k: v for k, v in cut.state_dict().items() if k != "passes"}  # a checkpoint of older code
+    again = codebook(init_score=2.5, reseed_after=3)
+    again.load_state_dict(older)
+    assert int(again.passes) == 0
+
+
 def test_the_penalty_lowers_the_score_and_a_fixed_codebook_has_no_score():
     cb = codebook(score_weight=1.0)
     opt = torch.optim.SGD([cb.score], lr=1.0)
