@@ -6,8 +6,11 @@ pair), and two ratios for one worker measured in the same run (each figure the b
 - ratio_vs_decode_limit: the loader over decoding the same encoded images in a tight loop
   in one process (the cost of tar parsing, shuffling and collation);
 - ratio_vs_naive: over a per-file loader (PNG files and json read one by one with PIL);
-and ``epochs``: --epochs epochs of --batches batches with 2 workers, started anew every epoch
-against kept (persistent), their ratio and the cost of one restart.
+- ratio_exact_vs_resampled: exact epochs (pairs read by offset, the default) over resampled
+  shards (read whole), without rays and with 128 per pair;
+``epochs``: --epochs epochs of --batches batches with 2 workers, started anew every epoch
+against kept (persistent), their ratio and the cost of one restart; and ``coverage``: per
+epoch, the share of its pairs that are distinct, exact and resampled.
 
     python benchmarks/loader.py [--batches 60] [--rounds 3] [--epochs 4]
 """
@@ -27,7 +30,7 @@ import torch
 import webdataset as wds
 
 from nrc_data.datasets.shard import ShardConfig, shard
-from nrc_data.loading.bench import bench_epochs, bench_loader, loader_pairs_per_s
+from nrc_data.loading.bench import bench_epochs, bench_loader, epoch_coverage, loader_pairs_per_s
 from nrc_data.sources.collect import CollectConfig, collect
 
 
@@ -83,7 +86,8 @@ def naive_pairs_per_s(root: Path, batches: int, batch_size: int) -> float:
 
 
 def make_datasets(tmp: Path) -> None:
-    collect(tmp / "frames", CollectConfig(scenes=3, videos_per_scene=2, actions=150, resolution=128))
+    # 4 scenes: ~1100 train pairs, so that --batches 60 of 16 fit in one exact epoch (no restart between)
+    collect(tmp / "frames", CollectConfig(scenes=4, videos_per_scene=2, actions=150, resolution=128))
     shard(tmp / "frames", tmp / "pairs", ShardConfig(window=5, split=(("train", 1.0),), pairs_per_shard=200))
     export_per_file(tmp / "pairs", tmp / "files")
 
@@ -109,18 +113,26 @@ def main() -> None:
             raise SystemExit(f"making the benchmark's datasets failed (exit code {child.exitcode})")
         pairs = tmp / "pairs"
         figures = bench_loader(pairs, args.batches, args.batch_size, (0, 1, 2), args.rounds)
-        with_rays = one = naive = 0.0
-        for _ in range(args.rounds):  # the naive loader interleaved with ours
+        with_rays = one = naive = resampled = resampled_rays = 0.0
+        for _ in range(args.rounds):  # the naive loader and resampled epochs interleaved with ours
             with_rays = max(with_rays, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128))
+            resampled_rays = max(resampled_rays, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, rays=128,
+                                                                    sampling="resample"))
             one = max(one, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size))
+            resampled = max(resampled, loader_pairs_per_s(pairs, 1, args.batches, args.batch_size, sampling="resample"))
             naive = max(naive, naive_pairs_per_s(tmp / "files", args.batches, args.batch_size))
         epochs = bench_epochs(pairs, 2, args.epochs, args.batches, args.batch_size, args.rounds)
+        coverage = {sampling: epoch_coverage(pairs, sampling, args.batch_size) for sampling in ("exact", "resample")}
     print(json.dumps({
         "benchmark": "loader", "resolution": 128, **figures,
         "pairs_per_s_1_worker_128_rays": round(with_rays, 1),
+        "resampled_pairs_per_s_1_worker": round(resampled, 1),
+        "ratio_exact_vs_resampled": round(one / resampled, 3),
+        "ratio_exact_vs_resampled_128_rays": round(with_rays / resampled_rays, 3),
         "naive_pairs_per_s": round(naive, 1),
         "ratio_vs_naive": round(one / naive, 2),
         "epochs": epochs,
+        "coverage": coverage,
         "main_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }))
 

@@ -17,6 +17,7 @@ import os
 import click
 
 from cli.common import ProgressBar, field_option, on_ctrl_c, one_line_errors
+from nrc_data.loading.order import SAMPLINGS
 from nrc_model.configs import (
     DEVICES,
     INPUT_NORMS,
@@ -62,6 +63,7 @@ def main():
 @field_option(TrainConfig, "amp", fallback=f"off, {RESUMED}")
 @field_option(TrainConfig, "seed", fallback=f"{TrainConfig.seed}, {RESUMED}")
 @field_option(TrainConfig, "workers", fallback=f"{TrainConfig.workers}, {RESUMED}")
+@field_option(TrainConfig, "sampling", type=click.Choice(SAMPLINGS), fallback=f"{TrainConfig.sampling}, {RESUMED}")
 @field_option(TrainConfig, "persistent_workers", "--persistent-workers/--restart-workers",
               fallback=f"persistent, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
@@ -76,7 +78,7 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
+          sampling, persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
           resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, score, pairs_per_s, data_s, and on a GPU
@@ -88,7 +90,7 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
+           "sampling": sampling, "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
            "freeze_encoder_steps": freeze_encoder_steps, "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
     ignored = [what for what, given in (("the model flags", model),

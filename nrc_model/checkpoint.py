@@ -1,6 +1,7 @@
 """The checkpoint: an explicit dict, written atomically, read back with its keys and types
 checked. Version 1 holds: version, model (the state dict), optimizer (Adam's), model_config,
-train_config (the TrainConfig as a dict), step, and rng (each rank's random generators)."""
+train_config (the TrainConfig as a dict), step, rng (each rank's random generators) and stream
+(where the loader's stream stands: ``PairLoader.state_dict``; older checkpoints lack it)."""
 
 from __future__ import annotations
 
@@ -22,10 +23,11 @@ CHECKPOINT_VERSION = 1
 CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "model_config": dict, "train_config": dict, "step": int}
 
 
-def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict]) -> None:
-    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand).
-    OSError in one line naming ``path`` where it cannot be written (a full disk), the file
-    there before left as it was."""
+def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConfig, rng: list[dict],
+                    stream: dict | None = None) -> None:
+    """``rng``: each rank's ``rng_state``, by rank (rank 0's alone when the others' are not at hand);
+    ``stream``: the loader's state after ``step``. OSError in one line naming ``path`` where it
+    cannot be written (a full disk), the file there before left as it was."""
     state = {
         "version": CHECKPOINT_VERSION,
         "model": model.state_dict(),
@@ -34,6 +36,7 @@ def save_checkpoint(path: Path, model: NRC, optimizer, step: int, cfg: TrainConf
         "train_config": dataclasses.asdict(cfg),
         "step": step,
         "rng": rng,
+        "stream": stream,
     }
     try:
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -67,7 +70,7 @@ def checked_checkpoint(state, path: Path) -> dict:
     missing = [key for key in CHECKPOINT_KEYS if key not in state]
     if missing:
         raise ValueError(f"{path}: not a complete nrc checkpoint (no {', '.join(missing)})")
-    kinds = {**CHECKPOINT_KEYS, "rng": list}
+    kinds = {**CHECKPOINT_KEYS, "rng": list, "stream": (dict, type(None))}
     wrong = [key for key, kind in kinds.items() if key in state and not isinstance(state[key], kind)]
     if wrong or isinstance(state["step"], bool) or state["step"] < 0:
         bad = ", ".join(f"{key} {type(state[key]).__name__}" for key in wrong) or f"step {state['step']!r}"

@@ -8,6 +8,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nrc_data.loading.order import SAMPLINGS
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import read_json
 from nrc_model.run_dir import last_checkpoint
@@ -236,6 +237,10 @@ class TrainConfig:
     """seeds the model's weights, its samples and the loader's shuffle; in [0, 2147483647]"""
     workers: int = 2
     """loader worker processes per rank; in [0, 1024]"""
+    sampling: str = "exact"
+    """how the loader draws an epoch: exact (every pair once, in an order of the seed and epoch
+    alone, the same on any workers and ranks, resumed to the batch) or resample (shards drawn
+    with replacement)"""
     persistent_workers: bool = True
     """keep the loader's workers from one epoch to the next (the same batches, without a restart
     that re-imports and re-opens the shards every epoch)"""
@@ -263,6 +268,8 @@ class TrainConfig:
             raise ConfigError("seed", f"must be in 0..{MAX_SEED}, got {self.seed}")
         if self.device not in DEVICES:
             raise ConfigError("device", f"must be auto, cpu or cuda, got {self.device!r}")
+        if self.sampling not in SAMPLINGS:
+            raise ConfigError("sampling", f"must be {' or '.join(SAMPLINGS)}, got {self.sampling!r}")
         check_ranges(self)  # every other number: the range its docstring states
         model_config(self)  # the model overrides too: refused now, not after the data is loaded
 

@@ -53,7 +53,7 @@ def gather_rng(device: torch.device, world: int) -> list[dict]:
 
 
 def any_rank(flag: torch.Tensor, world: int) -> torch.Tensor:
-    """``flag`` (a 0-dim float tensor, 1 for yes) set where it is set on any rank: the ranks
+    """``flag`` (float flags, 1 for yes, of any shape) set where it is set on any rank: the ranks
     agree on whether to stop (all ranks must call it together; one collective, no host sync)."""
     if world > 1:
         dist.all_reduce(flag, op=dist.ReduceOp.MAX)

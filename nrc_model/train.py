@@ -37,7 +37,7 @@ from nrc_model.checkpoint import (
     restore_training_state,
     save_checkpoint,
 )
-from nrc_model.configs import TrainConfig, model_config
+from nrc_model.configs import ModelConfig, TrainConfig, model_config
 from nrc_model.distributed import any_rank, gather_rng, rng_state, setup_device, teardown
 from nrc_model.divergence import StateBounds, divergence
 from nrc_model.memory import check_step_fits
@@ -53,18 +53,59 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     ``note(line)`` (rank 0's) hears what the run has to say beside its metrics: what ``init_from``
     loaded."""
     device, rank, world = setup_device(cfg.device)
-    # data first: bad shards are refused before anything is written
+    note = note if rank == 0 else None
+    resumed = load_checkpoint(last_checkpoint(cfg.out)) if resume else None
+    cfg = rank_batch_size(cfg, resumed, world, note)
+    # data first: bad shards are refused before anything is written; then a step that cannot fit
+    # in memory (memory.py), before the loader or the model allocates anything
     image = image_size(cfg)
+    model_cfg = model_config(cfg) if resumed is None else ModelConfig.from_dict(resumed["model_config"])
+    check_step_fits(model_cfg, cfg.batch_size, cfg.rays, image, device)
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda",
-                         persistent_workers=cfg.persistent_workers)
+                         persistent_workers=cfg.persistent_workers, sampling=cfg.sampling)
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
         try:
-            run = build_or_resume(cfg, resume, device, rank, world, image, note if rank == 0 else None)
+            run = build_or_resume(cfg, resumed, device, rank, world, note)
+            resume_stream(loader, resumed, run, note)
             return loop(run, loader, progress, stop)
         finally:
             loader.close()  # persistent workers end with the run, before its error is reported
+
+
+def rank_batch_size(cfg: TrainConfig, resumed: dict | None, world: int, note: Callable[[str], None] | None) -> TrainConfig:
+    """The config with the batch per rank a resume on ``world`` ranks takes: the run's global
+    batch (per-rank batch x world size, in its checkpoint's stream) split over the ranks there
+    are now, unless ``--batch-size`` asked for another (then it must make the same global batch).
+    ConfigError in one line for a global batch the ranks cannot split."""
+    stream = (resumed or {}).get("stream")
+    if stream is None or cfg.batch_size * world == stream["global_batch"]:
+        return cfg
+    total = stream["global_batch"]
+    if cfg.batch_size != resumed["train_config"]["batch_size"] or total % world:
+        split = f"--batch-size {total // world}" if total % world == 0 else f"a world size that divides {total}"
+        raise ConfigError("batch_size", f"{cfg.batch_size} on {world} rank(s) is a global batch of "
+                                        f"{cfg.batch_size * world}, but {cfg.out} trains on global batches of {total} "
+                                        f"pairs: resume with {split}")
+    if note:
+        note(f"{world} rank(s): a batch of {total // world} pairs per rank, the run's global batch of {total}")
+    return dataclasses.replace(cfg, batch_size=total // world)
+
+
+def resume_stream(loader, resumed: dict | None, run: "Run", note: Callable[[str], None] | None) -> None:
+    """Set the loader where the resumed run's stream stood; a checkpoint from before the stream
+    was saved resumes as such runs did (a new epoch order from its step), and says so."""
+    if resumed is None:
+        return
+    path = last_checkpoint(run.cfg.out)
+    if resumed.get("stream") is None:
+        loader.set_epoch(run.start)
+        if note:
+            note(f"{path}: holds no loader state (saved before it was kept): its data goes on in a new order, "
+                 "not the batches an uninterrupted run would have seen")
+        return
+    loader.load_state_dict(resumed["stream"], str(path))
 
 
 def image_size(cfg: TrainConfig) -> tuple[int, int]:
@@ -72,7 +113,7 @@ def image_size(cfg: TrainConfig) -> tuple[int, int]:
     its rays, no workers: what the loader refuses, it refuses here), for the memory estimate
     made before the run's loader allocates a batch."""
     peek = make_loader(cfg.shards, batch_size=1, num_workers=0, rays=cfg.rays, seed=cfg.seed, shuffle_buffer=1,
-                       maps=())
+                       maps=(), sampling=cfg.sampling)
     try:
         return tuple(next(iter(peek))["src"].shape[-2:])
     finally:
@@ -101,25 +142,21 @@ class Run:
         return self.rank == 0
 
 
-def build_or_resume(cfg: TrainConfig, resume: bool, device: torch.device, rank: int, world: int,
-                    image: tuple[int, int], note: Callable[[str], None] | None = None) -> Run:
+def build_or_resume(cfg: TrainConfig, state: dict | None, device: torch.device, rank: int, world: int,
+                    note: Callable[[str], None] | None = None) -> Run:
     """The model and Adam: from scratch (the encoder from ``init_from``, if given, its sha256
-    recorded in the run's config), or resumed from OUT's last checkpoint (its architecture,
-    weights, Adam's state, step and generators; ``init_from`` is not loaded again). First, a
-    step on (H, W) = ``image`` images is refused where it cannot fit in memory (memory.py)."""
+    recorded in the run's config), or resumed from ``state``, OUT's last checkpoint (its
+    architecture, weights, Adam's state, step and generators; ``init_from`` is not loaded
+    again)."""
     last = last_checkpoint(cfg.out)
     torch.manual_seed(cfg.seed + rank)
-    if resume:
-        state = load_checkpoint(last)
+    if state is not None:
         cfg = resumed_init(cfg, state["train_config"])
-        model = model_from_checkpoint(state, last)
-        check_step_fits(model.cfg, cfg.batch_size, cfg.rays, image, device)
-        model = model.to(device)
+        model = model_from_checkpoint(state, last).to(device)
     else:
         if last.exists():
             raise RunExists(cfg.out)
-        check_step_fits(model_config(cfg), cfg.batch_size, cfg.rays, image, device)
-        state, model = None, build_model(cfg)
+        model = build_model(cfg)
         if cfg.init_from:
             cfg = init_encoder(cfg, model, note)
         model = model.to(device)
@@ -181,48 +218,53 @@ def resumed_step(state: dict, path: Path, cfg: TrainConfig, model: NRC, optimize
 
 
 def loop(run: Run, loader, progress: Callable[[dict], None] | None, stop: Callable[[dict], bool] | None) -> dict:
-    """Steps from ``run.start`` to ``cfg.steps`` (or until ``stop`` says so), an epoch of the
-    loader after another; each step logged, checkpoints at their steps. Ctrl-C ends the loop
-    between steps, with checkpoints/last.pt saved, and raises KeyboardInterrupt."""
+    """Steps from ``run.start`` to ``cfg.steps`` (or until ``stop`` says so), the loader's
+    batches from where its stream stands, epoch after epoch; each step logged, checkpoints (with
+    the stream's state) at their steps. Ctrl-C ends the loop between steps, on every rank at the
+    same step, with checkpoints/last.pt saved, and raises KeyboardInterrupt."""
     cfg = run.cfg
     if run.master:
         truncate_metrics(cfg.out, run.start)
-    step, row, stopping = run.start, {}, False
+    step, row, stopping, agreed = run.start, {}, False, False
     interrupted = _InterruptFlag()
     amp = cfg.amp and run.device.type == "cuda"
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if amp else contextlib.nullcontext()
     try:
-        epoch = run.start  # a resumed run draws fresh data: a new epoch seed per resume point
-        while step < cfg.steps and not interrupted.set and not stopping:
-            loader.set_epoch(epoch)
-            epoch += 1
+        while step < cfg.steps and not agreed and not stopping:
             waited_from = time.perf_counter()
             for batch in loader:
                 tic = time.perf_counter()
                 fixed = step < cfg.freeze_encoder_steps
                 batch = batch_to(batch, run.device)
-                result = train_step(run, batch, autocast, encoder_fixed=fixed)
+                result = train_step(run, batch, autocast, interrupted, encoder_fixed=fixed)
                 step += 1
                 done = time.perf_counter()
                 if result.diverged:  # here or on another rank: every rank stops at this step
                     raise diverged_at(run, step, batch, result, fixed)
                 row = metrics_row(run, step, result, data_s=tic - waited_from, step_s=done - tic)
                 stopping = stop is not None and stop(row)
-                log_and_checkpoint(run, step, row, stopping)
+                log_and_checkpoint(run, step, row, stopping, loader)
                 if progress:
                     progress(row)
-                if step >= cfg.steps or interrupted.set or stopping:
+                # Ctrl-C: alone, honoured once the step is done; with other ranks, at the step they agree on
+                agreed = result.interrupted or (run.world == 1 and interrupted.set)
+                if step >= cfg.steps or agreed or stopping:
                     break
                 waited_from = time.perf_counter()
+            else:  # the epoch read to its end
+                loader.set_epoch(loader.epoch + 1)
+        if agreed and step > run.start and run.saved != step:  # whole steps only, every rank at this one
+            checkpoint(run, step, loader)
     except Exception:
         if not interrupted.set:  # a real error; an interrupted loader's workers also end here
             raise
+        if run.master and step > run.start and run.saved != step:  # this rank alone is left: its generators saved
+            save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, [rng_state(run.device)],
+                            loader.state_dict())
     finally:
         interrupted.restore()
         teardown(run.world)
-    if interrupted.set:
-        if run.master and step > run.start:  # whole steps only: Ctrl-C is honoured between steps
-            save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, [rng_state(run.device)])
+    if interrupted.set or agreed:
         raise KeyboardInterrupt
     return row
 
@@ -239,13 +281,17 @@ class StepResult(NamedTuple):
     psnr: float
     score: float
     diverged: bool  # here or on any rank: the loss not finite, or a state tensor past its bound
+    interrupted: bool  # Ctrl-C here or on any rank
     largest: torch.Tensor
 
 
-def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> StepResult:
-    """One optimizer step on ``batch``. With ``encoder_fixed`` the encoder stays as it is: in
-    eval mode (its BatchNorm statistics do not move) and without a gradient, so Adam skips its
-    weights (no update, no moments, no step count: after the freeze they start afresh)."""
+def train_step(run: Run, batch: dict, autocast, interrupted: "_InterruptFlag | None" = None,
+               encoder_fixed: bool = False) -> StepResult:
+    """One optimizer step on ``batch``; ``interrupted``: Ctrl-C on this rank, which the ranks
+    agree on with the step's divergence (one collective, read as late as it can be). With ``encoder_fixed`` the encoder
+    stays as it is: in eval mode (its BatchNorm statistics do not move) and without a gradient,
+    so Adam skips its weights (no update, no moments, no step count: after the freeze they start
+    afresh)."""
     run.model.encoder.train(not encoder_fixed)
     with autocast:
         result = run.ddp(batch, encoder_fixed=encoder_fixed)
@@ -258,11 +304,13 @@ def train_step(run: Run, batch: dict, autocast, encoder_fixed: bool = False) -> 
     codebook = run.model.codebook
     loss = result["loss"].detach().float()
     largest = run.bounds.largest()
-    diverged = any_rank((~torch.isfinite(loss) | run.bounds.unfit(largest)).float(), run.world)
-    loss, psnr, score, diverged = torch.stack([loss, result["psnr"].float(), codebook.score.detach(),
-                                              diverged]).tolist()
+    flags = torch.stack([(~torch.isfinite(loss) | run.bounds.unfit(largest)).float(),
+                         torch.tensor(float(interrupted is not None and interrupted.set), device=loss.device)])
+    diverged, stop = any_rank(flags, run.world)
+    loss, psnr, score, diverged, stop = torch.stack([loss, result["psnr"].float(), codebook.score.detach(),
+                                                    diverged, stop]).tolist()
     codebook.know_score(score)  # the next step's k, without reading s again
-    return StepResult(loss, psnr, score, bool(diverged), largest)
+    return StepResult(loss, psnr, score, bool(diverged), bool(stop), largest)
 
 
 def diverged_at(run: Run, step: int, batch: dict, result: StepResult, encoder_fixed: bool) -> "NonFiniteLoss":
@@ -289,7 +337,7 @@ def metrics_row(run: Run, step: int, result: StepResult, data_s: float, step_s: 
     return row
 
 
-def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool) -> None:
+def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool, loader) -> None:
     """Rank 0 logs the row (and after the first step, writes config.json: validated and one
     step taken, the run exists); every rank checkpoints at the checkpoint steps, at the last
     step and when stopping."""
@@ -299,19 +347,19 @@ def log_and_checkpoint(run: Run, step: int, row: dict, stopping: bool) -> None:
             write_run_config(cfg.out, dataclasses.asdict(cfg), run.model.cfg.to_dict(), run.world)
         log_row(cfg.out, row)
     if step % cfg.checkpoint_every == 0 or step == cfg.steps or stopping:
-        checkpoint(run, step)
+        checkpoint(run, step, loader)
 
 
-def checkpoint(run: Run, step: int) -> None:
+def checkpoint(run: Run, step: int, loader) -> None:
     """checkpoints/last.pt (and step-NNNNNNN.pt every checkpoint_every steps), with every rank's
-    random generators (all ranks call this at the same steps), after a step whose state was
-    found sane (``train_step``)."""
+    random generators (all ranks call this at the same steps) and where the loader's stream
+    stands, after a step whose state was found sane (``train_step``)."""
     rng = gather_rng(run.device, run.world)
     if run.master:
-        cfg = run.cfg
-        save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, rng)
+        cfg, stream = run.cfg, loader.state_dict()
+        save_checkpoint(last_checkpoint(cfg.out), run.model, run.optimizer, step, cfg, rng, stream)
         if step % cfg.checkpoint_every == 0:
-            save_checkpoint(numbered_checkpoint(cfg.out, step), run.model, run.optimizer, step, cfg, rng)
+            save_checkpoint(numbered_checkpoint(cfg.out, step), run.model, run.optimizer, step, cfg, rng, stream)
     run.saved = step
 
 

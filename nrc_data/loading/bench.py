@@ -4,8 +4,9 @@
 
 from __future__ import annotations
 
+import itertools
 import time
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -20,12 +21,15 @@ from .stages import read_samples
 
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
-                       compact: bool = False, on_batch: Callable[[], None] | None = None) -> float:
-    """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up)."""
+                       compact: bool = False, on_batch: Callable[[], None] | None = None,
+                       sampling: str = "exact") -> float:
+    """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up);
+    exact epochs shorter than that follow one another, the workers kept (no restart)."""
     urls, _ = resolve_shards(shards)
+    epoch_pairs = (batches + 1) * batch_size if sampling == "resample" else None
     loader = make_loader(urls, batch_size=batch_size, num_workers=workers, rays=rays, compact=compact,
-                         epoch_pairs=(batches + 1) * batch_size)
-    it = iter(loader)
+                         sampling=sampling, epoch_pairs=epoch_pairs, persistent_workers=workers > 0)
+    it = itertools.islice(_epoch_after_epoch(loader), batches + 1)
     next(it)
     start = time.perf_counter()
     n = 0
@@ -33,7 +37,29 @@ def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16,
         n += len(batch["__key__"])
         if on_batch:
             on_batch()
-    return n / (time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    loader.close()
+    return n / seconds
+
+
+def epoch_coverage(shards, sampling: str, batch_size: int = 16, epochs: int = 3) -> list[float]:
+    """Per epoch, the share of an epoch's pairs that are distinct (1.0: every pair once)."""
+    urls, _ = resolve_shards(shards)
+    loader = make_loader(urls, batch_size=batch_size, num_workers=1, maps=(), sampling=sampling,
+                         persistent_workers=True)
+    shares = []
+    for epoch in range(epochs):
+        loader.set_epoch(epoch)
+        keys = [k for batch in loader for k in batch["__key__"]]
+        shares.append(round(len(set(keys)) / len(keys), 3))
+    loader.close()
+    return shares
+
+
+def _epoch_after_epoch(loader) -> Iterator[dict]:
+    for epoch in itertools.count():
+        loader.set_epoch(epoch)
+        yield from loader
 
 
 def decode_limit_pairs_per_s(shards, pairs: int, batch_size: int | None = None) -> float:
@@ -68,7 +94,8 @@ def convert_pairs_per_s(shards, batch_size: int, compact: bool, repeats: int = 2
     urls, _ = resolve_shards(shards)
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=batch_size)
     ring = SlabRing(1)
-    slot = next(decode_into_slabs(read_samples(urls * batch_size), cfg, ring, [0], np.random.default_rng(0)))["__slot__"]
+    rng = np.random.default_rng(0)
+    slot = next(decode_into_slabs(read_samples(urls * batch_size), cfg, ring, [0], lambda sample: rng))["__slot__"]
     batch = None
     start = time.perf_counter()
     for _ in range(repeats):  # as in a training loop, the last batch is held while the next comes
@@ -84,7 +111,7 @@ def epochs_seconds(shards, workers: int, epochs: int, epoch_batches: int, batch_
     the first epoch's start-up included, which both pay."""
     urls, _ = resolve_shards(shards)
     loader = make_loader(urls, batch_size=batch_size, num_workers=workers, epoch_pairs=epoch_batches * batch_size,
-                         persistent_workers=persistent)
+                         persistent_workers=persistent, sampling="resample")
     start = time.perf_counter()
     for epoch in range(epochs):
         loader.set_epoch(epoch)

@@ -8,7 +8,7 @@ pair whose images are of another size than its batch's raises ``MixedSizes``.
 from __future__ import annotations
 
 import warnings
-from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import orjson
@@ -16,6 +16,7 @@ import orjson
 from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
 from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD, SIDES
 from nrc_data.geometry.camera import check_pinhole, pixel_rays
+from nrc_data.run.errors import DatasetError
 from nrc_data.sources.formats.checks import MAX_COORDINATE, MAX_FOCAL
 
 from .slabs import SlabRing, mixed_sizes_error, store_row
@@ -173,21 +174,41 @@ def add_rays(pair: dict, n_rays: int, rng: np.random.Generator) -> None:
         pair["rays_depth"] = pair["tgt_depth"][v, u].astype(np.float32) * DEPTH_SCALE
 
 
-def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing, skipped: list[int],
-                      rng: np.random.Generator, watch: NothingDecodes | None = None) -> Iterator[dict]:
+class BatchEnd:
+    """A mark in a stream of samples: the ``pairs`` samples of batch ``batch`` (a global batch
+    number) end here; the batch comes short if some of them were corrupt."""
+
+    def __init__(self, batch: int, pairs: int):
+        self.batch, self.pairs = batch, pairs
+
+
+def decode_into_slabs(samples: Iterable[dict | BatchEnd], cfg: LoaderConfig, ring: SlabRing, skipped: list[int],
+                      rays_rng: Callable[[dict], np.random.Generator],
+                      watch: NothingDecodes | None = None) -> Iterator[dict]:
     """Batches of ``cfg.batch_size`` pairs, each decoded straight into its row of a slab of
     ``ring`` (copying decoded pairs into the slab cost ~10% of the loader's time at 128 px);
     the batch's first pair, decoded on its own, sets the slab's layout. With ``cfg.rays``, rays
-    are sampled from each pair. Corrupt samples are skipped, counted in ``skipped[0]`` and
-    reported with a warning naming the sample and its shard (and told ``watch``, as are the
-    pairs that decode); the strays riding on a sample (see read_samples) are counted and
-    reported too, not told ``watch`` (they are no pair samples of the shard). Yields keys, URLs
-    and the slot; a finite ``samples`` ends with a short batch (its slab's first rows) if need
+    are sampled from each pair with the generator ``rays_rng(sample)``. Corrupt samples are
+    skipped, counted in ``skipped[0]`` and reported with a warning naming the sample and its
+    shard (and told ``watch``, as are the pairs that decode); the strays riding on a sample
+    (see read_samples) are counted and reported too, not told ``watch`` (they are no pair
+    samples of the shard). Yields keys, URLs and the slot; a ``BatchEnd`` in ``samples`` ends a
+    batch there (DatasetError if none of its pairs decodes: every rank must yield its
+    batches), and a finite ``samples`` ends with a short batch (its slab's first rows) if need
     be."""
     keys: list[str] = []
     urls: list[str] = []
     slot, slab, in_place, copied = 0, {}, [], []  # set by each batch's first pair
+    since_end = 0  # pairs decoded since the last BatchEnd
     for sample in samples:
+        if isinstance(sample, BatchEnd):
+            if not since_end:
+                raise DatasetError(f"global batch {sample.batch}: none of its {sample.pairs} pair(s) decodes (each "
+                                   "skipped, see the warnings)")
+            if keys:  # a batch made short by corrupt samples
+                yield {"__key__": keys, "__url__": urls, "__slot__": slot}
+            keys, urls, since_end = [], [], 0
+            continue
         for stray in sample.get("__strays__", ()):  # samples of the shard holding no pair member
             skipped[0] += 1
             warnings.warn(f"skipping a sample that holds no pair member: {stray}", stacklevel=2)
@@ -205,7 +226,7 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
         if watch is not None:
             watch.good()
         if cfg.rays:
-            add_rays(pair, cfg.rays, rng)
+            add_rays(pair, cfg.rays, rays_rng(sample))
         if not row:
             slot, slab = ring.acquire(pair, cfg.batch_size)
             in_place = [name for name in DECODED_FIELDS if name in slab]
@@ -213,6 +234,7 @@ def decode_into_slabs(samples: Iterable[dict], cfg: LoaderConfig, ring: SlabRing
         store_row(pair, slab, row, keys[0] if keys else pair["__key__"], copied if row else slab)
         keys.append(pair["__key__"])
         urls.append(pair["__url__"])
+        since_end += 1
         if len(keys) == cfg.batch_size:
             yield {"__key__": keys, "__url__": urls, "__slot__": slot}
             keys, urls = [], []

@@ -26,7 +26,7 @@ def test_a_bad_count_is_a_one_line_error(script, args):
 
 def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tmp_path):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--frames", "100",
-                             "--resolution", "32", "--workers", "1", "--out", str(tmp_path / "s")],
+                             "--resolution", "32", "--workers", "1", "--batch-size", "2", "--out", str(tmp_path / "s")],
                             capture_output=True, text=True, timeout=900, cwd=ROOT)  # against a hang only
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()

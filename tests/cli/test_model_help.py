@@ -64,6 +64,6 @@ def test_the_preset_docstring_names_every_preset():
 @pytest.mark.parametrize("args", [["--help"], ["train", "--help"], ["ablate", "--help"]])
 def test_help_imports_no_torch(args):
     code = ("import sys\nfrom cli.model import main\ntry:\n    main(sys.argv[1:], prog_name='nrc-model')\n"
-            "except SystemExit:\n    pass\nprint(sorted(m for m in ('torch', 'nrc_data.loading') if m in sys.modules))")
+            "except SystemExit:\n    pass\nprint(sorted(m for m in ('torch', 'nrc_data.loading.dataset') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True, text=True, check=True)
     assert "Usage: nrc-model" in out.stdout and out.stdout.strip().splitlines()[-1] == "[]", out.stdout

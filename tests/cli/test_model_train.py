@@ -144,6 +144,19 @@ def every_target_cut(data: bytes) -> bytes:
     return edit_members(data, lambda field, member: member[:100] if field == "tgt.jpg" else member)
 
 
+def every_target_zeroed(data: bytes) -> bytes:
+    """The tar, its every sample's target JPEG zeroed but for its first bytes, in place: no
+    sample decodes, and the index's offsets still hold."""
+    from nrc_data.contract.tar import iter_samples_in
+
+    out = bytearray(data)
+    for _, members in iter_samples_in(data):
+        for field, offset, size in members:
+            if field == "tgt.jpg":
+                out[offset + 40:offset + size] = bytes(size - 40)
+    return bytes(out)
+
+
 def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_path):
     from nrc_data.contract.tar import TarShardWriter
 
@@ -152,22 +165,33 @@ def test_no_train_shard_with_a_sample_is_one_line_and_no_hang(tiny_pairs, tmp_pa
     (tmp_path / "zero.tar").write_bytes(b"")
     damaged = copy_pairs(tiny_pairs, tmp_path / "damaged", lambda data: b"\x01" + data[1:])  # each first header
     corrupt = copy_pairs(tiny_pairs, tmp_path / "corrupt", every_target_cut)  # tars intact, no sample decodes
-    cases = [(tmp_path / "empty.tar", "hold no pairs"), (tmp_path / "zero.tar", "hold no pairs"),
-             (damaged, "no sample in any of the 3 shards"),  # the manifest's counts say 10 each
-             (corrupt, "no sample in any of the 3 shards decodes")]
-    for shards, says in cases:
-        code, _, err = finish(train_process("--shards", shards, "--out", tmp_path / "run", "--steps", 2, "--no-progress"))
-        assert code == 2 and one_line_error(err, says, warned=shards in (damaged, corrupt)), (shards, err)
+    zeroed = copy_pairs(tiny_pairs, tmp_path / "zeroed", every_target_zeroed)  # the same, at the same offsets
+    # (exact: the first pair, which train reads to size a step)
+    exact_cut = "global batch 0: none of its 1 pair(s) decodes (each skipped, see the warnings)"
+    cases = [(tmp_path / "empty.tar", "exact", "hold no pairs"), (tmp_path / "zero.tar", "exact", "hold no pairs"),
+             (damaged, "resample", "no sample in any of the 3 shards"),  # the manifest's counts say 10 each
+             (corrupt, "resample", "no sample in any of the 3 shards decodes"), (zeroed, "exact", exact_cut)]
+    for shards, sampling, says in cases:
+        code, _, err = finish(train_process("--shards", shards, "--out", tmp_path / "run", "--steps", 2,
+                                            "--sampling", sampling, "--no-progress"))
+        assert code == 2 and one_line_error(err, says, warned=shards in (damaged, corrupt, zeroed)), (shards, err)
         assert not (tmp_path / "run/config.json").exists()
+    # Exact epochs read pairs by the index's offsets: damaged headers, the pairs' bytes intact, do not stop them.
+    code, _, err = finish(train_process("--shards", damaged, "--out", tmp_path / "run", "--steps", 2, "--no-progress"))
+    assert code == 0, err
 
 
 @pytest.mark.parametrize("workers", [0, 2])
 def test_an_error_in_the_loader_is_one_line_with_workers_too_and_leaves_no_config(tiny_pairs, tmp_path, workers):
     shards = copy_pairs(tiny_pairs, tmp_path / "nojson", without_json)
     run = tmp_path / "run"
-    code, _, err = finish(train_process("--shards", shards, "--out", run, "--workers", workers, "--no-progress"))
+    code, _, err = finish(train_process("--shards", shards, "--out", run, "--workers", workers, "--sampling", "resample",
+                                        "--no-progress"))
     # Samples lacking their json are corrupt, skipped (issue 27, item 12): none decodes.
     assert code == 2 and one_line_error(err, "no sample in any of the 3 shards decodes", warned=True), err
+    # Exact epochs read by the index's offsets, which no longer hold in shards written anew: said before any reading.
+    code, _, err = finish(train_process("--shards", shards, "--out", run, "--workers", workers, "--no-progress"))
+    assert code == 2 and one_line_error(err, "bytes, but", "it was written anew"), err
     assert not (run / "config.json").exists()  # a run that never took a step leaves none
     # More rays than a 48 x 48 image has pixels: refused once the images are seen, not capped.
     code, _, err = finish(train_process("--shards", tiny_pairs, "--out", run, "--workers", workers, "--rays", 100000000,
@@ -321,7 +345,9 @@ def test_a_resume_records_the_model_that_runs_not_the_model_flags_it_ignores(tin
 
     args = ["train", "--shards", tiny_pairs, "--out", tmp_path / "r", "--workers", 0, "--no-progress"]
     assert run_cli(*args, "--steps", 1, "--input-norm", "imagenet").exit_code == 0
-    for steps, more in [(2, []), (3, ["--preset", "small"])]:  # issue 27, 5: config.json said symmetric
+    # issue 27, 5: config.json said symmetric. (Another preset's batch would make another global
+    # batch, which the run's stream cannot go on with: the run's is kept.)
+    for steps, more in [(2, []), (3, ["--preset", "small", "--batch-size", 4])]:
         result = run_cli(*args, "--steps", steps, "--resume", "--input-norm", "symmetric", "--fixed-codes", 5, *more)
         assert result.exit_code == 0, result.output
         assert "ignores the model flags" in result.output

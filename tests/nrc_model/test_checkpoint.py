@@ -22,8 +22,8 @@ from nrc_model.model import NRC
 def test_the_format_is_version_1_with_exactly_its_keys(tiny_checkpoint):
     state = torch.load(tiny_checkpoint, weights_only=False)
     assert CHECKPOINT_VERSION == 1 and state["version"] == 1
-    assert set(state) == {"version", "model", "optimizer", "model_config", "train_config", "step", "rng"}
-    assert set(CHECKPOINT_KEYS) == set(state) - {"version", "rng"}
+    assert set(state) == {"version", "model", "optimizer", "model_config", "train_config", "step", "rng", "stream"}
+    assert set(CHECKPOINT_KEYS) == set(state) - {"version", "rng", "stream"}
     assert set(state["train_config"]) == {f for f in TrainConfig.__dataclass_fields__}
 
 

@@ -95,15 +95,18 @@ def _rank(rank, world, port, cfg, out):
             super().__init__(*a, **k)
             captured["model"] = self
 
+    keys, to_device = [], t.batch_to
     t.NRC = Spy
+    t.batch_to = lambda batch, device: keys.append(list(batch["__key__"])) or to_device(batch, device)
     t.train(cfg)
     total = sum(float(p.detach().double().sum()) for p in captured["model"].parameters())
     with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
-        json.dump({"checksum": total}, f)
+        json.dump({"checksum": total, "keys": keys}, f)
 
 
 def two_ranks(cfg: TrainConfig, tmp_path) -> None:
-    """Train ``cfg`` on two gloo ranks (processes of their own); each writes its weights' checksum."""
+    """Train ``cfg`` on two gloo ranks (processes of their own); each writes its weights' checksum
+    and the keys of its batches."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -382,3 +385,157 @@ def test_a_model_too_large_to_build_is_one_line_and_leaves_no_run(tiny_pairs, tm
     assert str(e.value).startswith("a training step needs about ") and "\n" not in str(e.value)
     assert str(e.value).endswith("the weights with their gradients and Adam's moments: 1.02e+23 B)")
     assert not (tmp_path / "run/checkpoints").exists()
+
+
+# --- the data stream: a resumed run sees the batches the uninterrupted one would -------------
+
+def keys_per_step(monkeypatch) -> list:
+    """The pair keys of each step's batch, as train hands them to the device (filled as it runs)."""
+    import nrc_model.train as t
+
+    seen, to_device = [], t.batch_to
+    monkeypatch.setattr(t, "batch_to", lambda batch, device: seen.append(list(batch["__key__"])) or
+                        to_device(batch, device))
+    return seen
+
+
+def weights(run) -> dict:
+    return load_checkpoint(run / "checkpoints/last.pt")["model"]
+
+
+def losses(run) -> list:
+    return [(r["step"], r["loss"], r["psnr"], r["score"]) for r in rows(run)]
+
+
+def test_a_run_stopped_and_resumed_sees_the_same_batches_and_ends_bit_identical(tiny_pairs, tmp_path, monkeypatch):
+    # Issue 28: a resume set the epoch to its step ("a resumed run draws fresh data"). 30 train
+    # pairs in batches of 4: 7 steps an epoch, so the runs cross epochs, and the stop falls mid-epoch.
+    seen = keys_per_step(monkeypatch)
+    train(tiny(tiny_pairs, tmp_path / "whole", steps=12, batch_size=4, checkpoint_every=4))
+    whole = seen[:]
+    seen.clear()
+    train(tiny(tiny_pairs, tmp_path / "cut", steps=5, batch_size=4, checkpoint_every=4))
+    stream = load_checkpoint(tmp_path / "cut/checkpoints/last.pt")["stream"]
+    assert (stream["epoch"], stream["batches"], stream["global_batch"], stream["pairs"]) == (0, 5, 4, 30)
+    train(tiny(tiny_pairs, tmp_path / "cut", steps=12, batch_size=4, checkpoint_every=4, workers=2), resume=True)
+    assert seen == whole and len(whole) == 12
+    assert len({k for batch in whole[:7] for k in batch}) == 28  # epoch 0: every pair once (2 dropped)
+    a, b = weights(tmp_path / "whole"), weights(tmp_path / "cut")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)  # bit-identical, other workers too
+    assert losses(tmp_path / "whole") == losses(tmp_path / "cut")
+
+
+KEYS_LOGGED = """
+import json, sys
+import nrc_model.train as t
+to_device = t.batch_to
+def logged(batch, device):
+    with open(sys.argv[1], "a") as f:
+        f.write(json.dumps(batch["__key__"]) + "\\n")
+    return to_device(batch, device)
+t.batch_to = logged
+from cli.model import main
+main(sys.argv[2:], prog_name="nrc-model")
+"""
+
+
+def test_a_run_killed_after_a_checkpoint_resumes_to_the_same_batches_and_weights(tiny_pairs, tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    seen = keys_per_step(monkeypatch)
+    train(tiny(tiny_pairs, tmp_path / "whole", steps=10, batch_size=4, checkpoint_every=3))
+    run, log = tmp_path / "killed", tmp_path / "keys.jsonl"
+    args = ["train", "--shards", str(tiny_pairs), "--out", str(run), "--workers", "0", "--seed", "1",
+            "--batch-size", "4", "--checkpoint-every", "3", "--no-progress"]
+    killed = subprocess.Popen([sys.executable, "-c", KEYS_LOGGED, str(log), *args, "--steps", "100000"],
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 600  # against a hang only
+        while time.time() < deadline and killed.poll() is None and not (
+                (run / "checkpoints/step-0000003.pt").exists() and len(log.read_text().splitlines()) >= 5):
+            time.sleep(0.05)
+    finally:
+        killed.kill()  # kill -9, some steps past its last checkpoint
+        killed.wait()
+    assert (run / "checkpoints/step-0000003.pt").exists(), killed.stderr.read()
+    at = load_checkpoint(run / "checkpoints/last.pt")["step"]
+    before = [json.loads(line) for line in log.read_text().splitlines()][:at]
+    log.unlink()
+    resumed = subprocess.run([sys.executable, "-c", KEYS_LOGGED, str(log), *args, "--steps", "10", "--resume"],
+                             env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert before + [json.loads(line) for line in log.read_text().splitlines()] == seen
+    a, b = weights(tmp_path / "whole"), weights(run)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert losses(tmp_path / "whole") == losses(run)
+
+
+def test_a_run_on_two_ranks_resumes_on_one_with_the_same_global_batches(tiny_pairs, tmp_path, monkeypatch):
+    seen = keys_per_step(monkeypatch)
+    train(tiny(tiny_pairs, tmp_path / "one", steps=6, batch_size=8))  # a global batch of 8 on one rank
+    reference = seen[:]
+    two_ranks(tiny(tiny_pairs, tmp_path / "run", steps=3, batch_size=4), tmp_path)  # 4 per rank x 2
+    per_rank = [json.loads((tmp_path / f"rank{r}.json").read_text())["keys"] for r in range(2)]
+    assert [a + b for a, b in zip(*per_rank)] == reference[:3]  # each rank its slice of the global batch
+    seen.clear()
+    notes = []
+    train(tiny(tiny_pairs, tmp_path / "run", steps=6), resume=True, note=notes.append)  # on one rank now
+    assert seen == reference[3:]
+    assert "1 rank(s): a batch of 8 pairs per rank, the run's global batch of 8" in notes
+    with pytest.raises(ConfigError, match="resume with --batch-size 8"):
+        train(tiny(tiny_pairs, tmp_path / "run", steps=9, batch_size=3), resume=True)
+
+
+def test_a_checkpoint_without_a_stream_resumes_in_a_new_order_and_says_so(tiny_pairs, tmp_path):
+    train(tiny(tiny_pairs, tmp_path / "old", steps=2))
+    path = tmp_path / "old/checkpoints/last.pt"
+    state = torch.load(path, weights_only=False)
+    del state["stream"]  # as older code saved it
+    torch.save(state, path)
+    notes = []
+    train(tiny(tiny_pairs, tmp_path / "old", steps=3), resume=True, note=notes.append)
+    assert [n for n in notes if "holds no loader state" in n] == [
+        f"{path}: holds no loader state (saved before it was kept): its data goes on in a new order, not the "
+        "batches an uninterrupted run would have seen"]
+    assert load_checkpoint(path)["stream"]["epoch"] == 2  # the epoch set to the step, as such runs did
+
+
+def _rank_interrupted_at_step_2(rank, world, port, cfg, out):
+    import signal
+
+    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "MASTER_ADDR": "127.0.0.1",
+                       "MASTER_PORT": str(port), "LOCAL_RANK": str(rank)})
+    import nrc_model.train as t
+
+    row_of = t.metrics_row
+
+    def ctrl_c_on_rank_1(run, step, *args, **kwargs):
+        if rank == 1 and step == 2:
+            signal.raise_signal(signal.SIGINT)  # as Ctrl-C reaching one rank first
+        return row_of(run, step, *args, **kwargs)
+
+    t.metrics_row = ctrl_c_on_rank_1
+    try:
+        t.train(cfg)
+        ended = "finished"
+    except KeyboardInterrupt:
+        ended = "interrupted"
+    with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
+        json.dump({"ended": ended}, f)
+
+
+def test_ctrl_c_on_one_rank_stops_every_rank_at_one_step_saving_every_ranks_generators(tiny_pairs, tmp_path):
+    # Issue 28: on Ctrl-C only rank 0's generators were saved (a resume reseeded the others).
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tiny(tiny_pairs, tmp_path / "run", steps=50, batch_size=2)
+    torch_mp.spawn(_rank_interrupted_at_step_2, args=(2, port, cfg, str(tmp_path)), nprocs=2, join=True)
+    assert [json.loads((tmp_path / f"rank{r}.json").read_text())["ended"] for r in range(2)] == ["interrupted"] * 2
+    state = load_checkpoint(tmp_path / "run/checkpoints/last.pt")
+    assert state["step"] == 3 and len(state["rng"]) == 2  # the step after, which the ranks agreed on
+    assert not torch.equal(state["rng"][0]["torch"], state["rng"][1]["torch"])
+    assert state["stream"]["batches"] == 3 and state["stream"]["global_batch"] == 4

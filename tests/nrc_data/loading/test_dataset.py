@@ -2,6 +2,7 @@
 every pair once in order, split between ranks and workers."""
 
 import datetime
+import itertools
 import json
 import os
 
@@ -83,7 +84,8 @@ def test_persistent_workers_give_each_epoch_the_batches_of_workers_started_anew(
 def test_persistent_workers_end_with_an_error_or_close_and_start_anew_after(tiny_pairs, tmp_path):
     samples = first_shard_samples(tiny_pairs)
     bad = write_pair_shard(tmp_path / "nojson.tar", samples, lambda key, name, data: None if name == "json" else data)
-    loader = make_loader([bad], batch_size=2, num_workers=2, epoch_pairs=8, persistent_workers=True)
+    loader = make_loader([bad], batch_size=2, num_workers=2, epoch_pairs=8, persistent_workers=True,
+                         sampling="resample")
     with pytest.raises(DatasetError, match="no sample in any of the 1 shards decodes"):
         list(loader)
     assert loader.loader._iterator is None  # were kept, reading on (and warning) after the error was reported
@@ -116,29 +118,6 @@ def test_a_loop_left_early_lets_the_next_epoch_run(tiny_pairs):
     for _ in loader:
         break  # workers may be waiting for a slab the main process holds
     assert sum(1 for _ in loader) == len(loader)
-
-
-def _rank_main(rank, world, init, shards, out, epoch_pairs):
-    # A timeout: a rank left waiting in a collective fails the test instead of hanging it (generous:
-    # on a busy machine the other rank may be slow to come).
-    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world, timeout=datetime.timedelta(seconds=300))
-    loader = make_loader(shards, batch_size=2, num_workers=1, epoch_pairs=epoch_pairs)
-    n = 0
-    for batch in loader:
-        total = torch.tensor([batch["src"].shape[0]])
-        dist.all_reduce(total)  # what DDP does every step: a rank that ran dry would hang here
-        n += 1
-    with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
-        json.dump({"batches": n, "len": len(loader)}, f)
-    dist.destroy_process_group()
-
-
-def test_two_ranks_over_three_uneven_shards_yield_equal_batch_counts(tiny_pairs, tmp_path):
-    samples = first_shard_samples(tiny_pairs)
-    shards = [write_pair_shard(tmp_path / f"uneven-{i}.tar", samples[a:b]) for i, (a, b) in enumerate([(0, 5), (5, 7), (7, 8)])]  # 5, 2, 1 pairs
-    torch_mp.spawn(_rank_main, args=(2, f"file://{tmp_path}/init", shards, str(tmp_path), 8), nprocs=2, join=True)
-    counts = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
-    assert counts[0] == counts[1] == {"batches": 2, "len": 2}
 
 
 # --- in order: every pair exactly once -------------------------------------------------------
@@ -227,3 +206,134 @@ def test_shards_that_hold_no_pair_are_refused(tiny_pairs, tmp_path):
     empty = write_pair_shard(tmp_path / "empty.tar", [])
     with pytest.raises(DatasetError, match="hold no pairs"):
         make_loader([empty, empty], batch_size=2)
+
+
+# --- exact shuffled epochs: every pair once, one global order, resumable ---------------------
+
+def steps_of(tiny_pairs, monkeypatch, world, workers, epochs=2, global_batch=8, state=None, **kwargs):
+    """Per epoch, per step, the global batch's keys and rays as ``world`` ranks (each simulated
+    in turn through rank_and_world) with ``workers`` workers see them: each rank's slice, in rank
+    order. ``state``: a loader state the loaders resume from."""
+    per_rank = []
+    for rank in range(world):
+        monkeypatch.setattr(dataset_module, "rank_and_world", lambda rank=rank: (rank, world))
+        loader = make_loader(tiny_pairs, batch_size=global_batch // world, num_workers=workers, rays=4, **kwargs)
+        if state is not None:
+            loader.load_state_dict(state)
+        epochs_seen = []
+        for epoch in range(epochs):
+            if epoch or state is None:
+                loader.set_epoch(loader.epoch + 1 if epoch else 0)
+            epochs_seen.append([(b["__key__"], b["rays_uv"]) for b in loader])
+        per_rank.append(epochs_seen)
+    merged = []
+    for epoch in range(epochs):
+        steps = zip(*[per_rank[r][epoch] for r in range(world)])
+        merged.append([([k for keys, _ in parts for k in keys], torch.cat([uv for _, uv in parts])) for parts in steps])
+    return merged
+
+
+def same_steps(a, b) -> bool:
+    return all(len(x) == len(y) and all(ka == kb and torch.equal(ua, ub) for (ka, ua), (kb, ub) in zip(x, y))
+               for x, y in zip(a, b))
+
+
+def test_an_exact_epoch_holds_every_pair_once_and_epochs_differ(tiny_pairs, monkeypatch):
+    every = sorted(all_records(tiny_pairs))  # 30 pairs: 3 global batches of 8, 6 pairs dropped each epoch
+    epochs = steps_of(tiny_pairs, monkeypatch, world=1, workers=0, epochs=3)
+    for steps in epochs:
+        keys = [k for batch, _ in steps for k in batch]
+        assert len(steps) == len(every) // 8 and len(keys) == len(set(keys)) == 24 and set(keys) <= set(every)
+    assert len({tuple(k for batch, _ in steps for k in batch) for steps in epochs}) == 3
+    seen = {k for steps in epochs for batch, _ in steps for k in batch}
+    assert len(seen) > 24  # the pairs dropped change from epoch to epoch
+
+
+@pytest.mark.filterwarnings("ignore:This DataLoader will create")
+def test_the_global_batches_are_the_same_for_any_workers_and_world_size(tiny_pairs, monkeypatch):
+    # Issue 28: every reader had its own generator, so other workers or ranks gave other pairs.
+    reference = steps_of(tiny_pairs, monkeypatch, world=1, workers=0)
+    for world, workers in [(1, 1), (1, 2), (2, 0), (2, 2), (4, 1)]:
+        assert same_steps(steps_of(tiny_pairs, monkeypatch, world=world, workers=workers), reference), (world, workers)
+
+
+def test_a_resumed_stream_goes_on_with_the_same_batches_on_any_workers_and_world(tiny_pairs, monkeypatch):
+    reference = steps_of(tiny_pairs, monkeypatch, world=1, workers=0, epochs=2)
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    loader = make_loader(tiny_pairs, batch_size=8, num_workers=2, rays=4)
+    taken = [b["__key__"] for b in itertools.islice(loader, 2)]  # stopped after step 2 of epoch 0
+    assert taken == [keys for keys, _ in reference[0][:2]]
+    state = loader.state_dict()
+    assert (state["epoch"], state["batches"], state["global_batch"], state["pairs"]) == (0, 2, 8, 30)
+    for world, workers in [(1, 0), (2, 2), (4, 0)]:
+        resumed = steps_of(tiny_pairs, monkeypatch, world=world, workers=workers, epochs=2, state=state)
+        assert same_steps(resumed, [reference[0][2:], reference[1]]), (world, workers)
+    at_end = dict(state, batches=3)  # an epoch read to its end resumes at the next one's start
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    loader.load_state_dict(at_end)
+    assert list(loader) == [] and len(loader) == 0
+    for _ in loader:
+        pass
+    assert loader.state_dict()["epoch"] == 1 and loader.state_dict()["batches"] == 0
+
+
+def test_a_resume_of_other_data_or_order_is_refused_in_one_line(tiny_pairs, monkeypatch):
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    state = make_loader(tiny_pairs, batch_size=8, num_workers=0).state_dict()
+    for kwargs, message in [(dict(seed=1), "its seed was 0, now 1"),
+                            (dict(batch_size=4), "its global_batch was 8, now 4"),
+                            (dict(split="val"), "its pairs was 30, now 27"),
+                            (dict(shuffle_block=2), "its shuffle_block was None, now 2")]:
+        loader = make_loader(tiny_pairs, **{"batch_size": 8, "num_workers": 0, **kwargs})
+        with pytest.raises(DatasetError, match=message) as e:
+            loader.load_state_dict(state, "ck.pt")
+        assert str(e.value).startswith("ck.pt: cannot resume its data stream") and "\n" not in str(e.value)
+
+
+def test_persistent_workers_take_a_resumed_start_and_then_whole_epochs(tiny_pairs, monkeypatch):
+    reference = steps_of(tiny_pairs, monkeypatch, world=1, workers=0, epochs=2)
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    loader = make_loader(tiny_pairs, batch_size=8, num_workers=2, rays=4, persistent_workers=True)
+    loader.load_state_dict(dict(loader.state_dict(), batches=1))
+    first = [b["__key__"] for b in loader]
+    loader.set_epoch(1)
+    second = [b["__key__"] for b in loader]
+    loader.close()
+    assert first == [k for k, _ in reference[0][1:]] and second == [k for k, _ in reference[1]]
+
+
+def test_exact_epochs_refuse_epoch_pairs_remote_shards_and_fewer_pairs_than_a_global_batch(tiny_pairs, tmp_path):
+    with pytest.raises(ValueError, match="epoch_pairs applies to sampling='resample'"):
+        make_loader(tiny_pairs, batch_size=2, epoch_pairs=10)
+    shard = write_layout(tmp_path, first_shard_samples(tiny_pairs), [10])[0]
+    with pytest.raises(ValueError, match="not one"):
+        make_loader([f"pipe:cat {shard}"], batch_size=2)
+    with pytest.raises(DatasetError, match="10 pairs, fewer than one global batch of 16"):
+        make_loader([shard], batch_size=16)
+
+
+def _keys_per_step_main(rank, world, init, shards, out):
+    # A timeout: a rank left waiting in a collective fails the test instead of hanging it (generous:
+    # on a busy machine the other ranks may be slow to come).
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world,
+                            timeout=datetime.timedelta(seconds=300))
+    loader = make_loader(shards, batch_size=8 // world, num_workers=0)
+    steps = []
+    for batch in loader:
+        parts = [None] * world
+        dist.all_gather_object(parts, batch["__key__"])  # a collective every step, as DDP's: a rank run dry hangs
+        steps.append([k for part in parts for k in part])
+    with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
+        json.dump({"steps": steps, "len": len(loader)}, f)
+    dist.destroy_process_group()
+
+
+@pytest.mark.parametrize("world", [2, 4])
+def test_ranks_of_a_real_process_group_see_the_global_batches_of_one_process(tiny_pairs, tmp_path, world):
+    samples = list(all_records(tiny_pairs).values())
+    shards = write_layout(tmp_path, samples, [17, 9, 4])  # uneven shards: no rank may run dry
+    reference = [b["__key__"] for b in make_loader(shards, batch_size=8, num_workers=0)]
+    torch_mp.spawn(_keys_per_step_main, args=(world, f"file://{tmp_path}/init", shards, str(tmp_path)),
+                   nprocs=world, join=True)
+    for rank in range(world):
+        assert json.loads((tmp_path / f"rank{rank}.json").read_text()) == {"steps": reference, "len": 3}

@@ -48,10 +48,11 @@ def test_shuffled_shards_none_of_whose_samples_decodes_end_in_an_error_not_an_en
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             with pytest.raises(DatasetError, match="no sample in any of the 3 shards decodes") as e:
-                list(make_loader(corrupt + [empty], batch_size=2, num_workers=workers, epoch_pairs=8))
+                list(make_loader(corrupt + [empty], batch_size=2, num_workers=workers, epoch_pairs=8,
+                                 sampling="resample"))
             assert "\n" not in str(e.value)
-            keys = [k for b in make_loader(corrupt + [one_good], batch_size=2, num_workers=workers, epoch_pairs=8)
-                    for k in b["__key__"]]
+            keys = [k for b in make_loader(corrupt + [one_good], batch_size=2, num_workers=workers, epoch_pairs=8,
+                                           sampling="resample") for k in b["__key__"]]
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
@@ -135,21 +136,27 @@ def keys_and_warnings(loader):
     return keys, [str(w.message) for w in caught]
 
 
-@pytest.mark.parametrize("shuffle", [False, True])
-def test_a_sample_holding_a_member_twice_is_skipped_counted_and_named_in_either_mode(tiny_pairs, tmp_path, shuffle):
+READINGS = {"in order": dict(shuffle=False), "exact": dict(), "resample": dict(sampling="resample", epoch_pairs=45)}
+
+
+@pytest.mark.parametrize("reading", READINGS)
+def test_a_sample_holding_a_member_twice_is_skipped_counted_and_named_in_every_mode(tiny_pairs, tmp_path, reading):
     # Issue 27, item 6: the second src.jpg (another frame's) silently replaced the first.
     samples = first_shard_samples(tiny_pairs)
     bad = samples[2]["__key__"]
     members = members_of(samples)
     members.insert(members.index((f"{bad}.json", samples[2]["json"])), (f"{bad}.src.jpg", samples[0]["src.jpg"]))
     path = write_members(tmp_path / "twice.tar", members)
-    loader = make_loader(path, batch_size=3, num_workers=0, shuffle=shuffle, epoch_pairs=45 if shuffle else None)
+    loader = make_loader(path, batch_size=3, num_workers=0, **READINGS[reading])
     keys, caught = keys_and_warnings(loader)
     assert bad not in keys and keys
-    if shuffle:
+    if reading == "resample":
         assert loader.skipped >= 1  # as often as it was drawn
-    else:
+    elif reading == "in order":
         assert keys == [s["__key__"] for s in samples if s["__key__"] != bad] and loader.skipped == 1
+    else:  # an exact epoch (9 of the 10 pairs, the bad one among them): every other pair once
+        assert len(set(keys)) == len(keys) == 8 and set(keys) <= {s["__key__"] for s in samples}
+        assert loader.skipped == 1
     assert f"skipping corrupt sample: {path}: sample {bad}: member {bad}.src.jpg written twice" in caught
 
 
@@ -197,10 +204,21 @@ def test_in_order_stray_members_shift_no_reader_s_block_and_each_is_skipped_and_
                       for _, name in STRAYS]
 
 
-def test_shuffled_stray_members_are_skipped_and_counted(tiny_pairs, tmp_path):
+@pytest.mark.parametrize("reading", ["exact", "resample"])
+def test_shuffled_stray_members_are_skipped_and_counted(tiny_pairs, tmp_path, reading):
     samples = first_shard_samples(tiny_pairs)
     path = write_members(tmp_path / "strays.tar", with_strays(samples))
-    loader = make_loader(path, batch_size=3, num_workers=0, epoch_pairs=30)
-    keys, caught = keys_and_warnings(loader)
-    assert len(keys) == 30 and set(keys) <= {s["__key__"] for s in samples}
-    assert loader.skipped >= 1 and all("holds no pair member" in m and "strays.tar: sample " in m for m in caught)
+    loader = make_loader(path, batch_size=3, num_workers=0, **READINGS[reading])
+    if reading == "resample":
+        keys, caught = keys_and_warnings(loader)
+        assert len(keys) == 45 and set(keys) <= {s["__key__"] for s in samples}
+        assert loader.skipped >= 1
+    else:  # left out of the epoch's catalog, said and counted once, as it is made
+        with warnings.catch_warnings(record=True) as made:
+            warnings.simplefilter("always")
+            loader = make_loader(path, batch_size=3, num_workers=0)
+        keys, caught = keys_and_warnings(loader)
+        caught += [str(w.message) for w in made]
+        assert len(samples) == 10 and len(set(keys)) == len(keys) == 9  # 10 // 3 batches: one pair dropped
+        assert set(keys) <= {s["__key__"] for s in samples} and loader.skipped == len(STRAYS)
+    assert caught and all("holds no pair member" in m and "strays.tar: sample " in m for m in caught)

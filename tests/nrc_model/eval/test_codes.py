@@ -15,7 +15,7 @@ from nrc_model.eval.codes import code_maps, load_model
 
 def test_evaluation_imports_neither_the_loop_nor_the_loader():
     code = ("import sys, nrc_model.eval.segment, nrc_model.eval.depth_order, nrc_model.eval.features, "
-            "nrc_model.eval.figures\nprint(sorted(m for m in ('nrc_data.loading', 'nrc_model.train') if m in sys.modules))")
+            "nrc_model.eval.figures\nprint(sorted(m for m in ('nrc_data.loading.dataset', 'nrc_model.train') if m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "[]"
 
 
