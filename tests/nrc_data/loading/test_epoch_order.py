@@ -1,6 +1,7 @@
-"""The order of a shuffled epoch (loading/order.py): a permutation that is a pure function of
-(seed, epoch), block-shuffled for shards read whole, sliced per rank; the per-pair generator;
-the stream's state and what a resume checks."""
+"""The order of a shuffled epoch (loading/order.py; this file is named apart from the test of
+sources/formats/order.py): a permutation that is a pure function of (seed, epoch),
+block-shuffled for shards read whole, sliced per rank; the per-pair generator; the stream's
+state and what a resume checks."""
 
 import numpy as np
 import pytest
