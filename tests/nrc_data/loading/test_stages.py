@@ -208,8 +208,8 @@ def test_in_order_stray_members_shift_no_reader_s_block_and_each_is_skipped_and_
 def test_shuffled_stray_members_are_skipped_and_counted(tiny_pairs, tmp_path, reading):
     samples = first_shard_samples(tiny_pairs)
     path = write_members(tmp_path / "strays.tar", with_strays(samples))
-    loader = make_loader(path, batch_size=3, num_workers=0, **READINGS[reading])
     if reading == "resample":
+        loader = make_loader(path, batch_size=3, num_workers=0, **READINGS[reading])
         keys, caught = keys_and_warnings(loader)
         assert len(keys) == 45 and set(keys) <= {s["__key__"] for s in samples}
         assert loader.skipped >= 1
