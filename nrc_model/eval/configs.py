@@ -60,8 +60,6 @@ class SheetConfig(EvalConfig):
     """at most this many frames, evenly spaced; in [1, 2147483647]"""
     crops: int = 8
     """crops per code; in [1, inf)"""
-    crop: int = 32
-    """pixels of the square cut around a region's centre; in [1, inf)"""
     tile: int = 48
     """pixels of a crop on the sheet; in [1, inf)"""
 

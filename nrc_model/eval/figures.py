@@ -36,31 +36,43 @@ def png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-class CodeCrops:
-    """For each code, crops (tile, tile, 3) around the largest region it covers in a frame,
-    collected as frames stream by: the largest regions of different scenes first (round robin
-    over scenes), at most ``per_code`` kept per code."""
+MASKED = (128, 128, 128)  # a crop's pixels outside the code's region, and the padding around it
 
-    def __init__(self, per_code: int = 8, crop: int = 32, tile: int = 48):
-        self.per_code, self.crop, self.tile = per_code, crop, tile
+
+class CodeCrops:
+    """For each code, crops (tile, tile, 3) of the largest region it covers in a frame, its
+    own pixels alone: the region's bounding box, the pixels outside the region grey, scaled to
+    fit the tile (so a background region shows the background, not the object it surrounds,
+    and a region of a 1600 px image is no speck). Collected as frames stream by: the largest
+    regions of different scenes first (round robin over scenes), at most ``per_code`` kept per
+    code."""
+
+    def __init__(self, per_code: int = 8, tile: int = 48):
+        self.per_code, self.tile = per_code, tile
         self._found: dict[int, list[tuple[int, int, np.ndarray]]] = {}  # code -> (area, scene, crop)
 
     def add(self, rgb: np.ndarray, codes: np.ndarray, scene: int) -> None:
         """Offer the regions of a frame: image (H, W, 3) uint8, code map (H, W)."""
         for c in np.unique(codes):
-            n, _, stats, centroids = cv2.connectedComponentsWithStats((codes == c).astype(np.uint8))
+            n, regions, stats, _ = cv2.connectedComponentsWithStats((codes == c).astype(np.uint8))
             if n > 1:
                 j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
                 pool = self._found.setdefault(int(c), [])
-                pool.append((int(stats[j, cv2.CC_STAT_AREA]), scene, self._cut(rgb, *centroids[j])))
+                pool.append((int(stats[j, cv2.CC_STAT_AREA]), scene, self._cut(rgb, regions, j, stats[j])))
                 self._found[int(c)] = self._ranked(pool)[:self.per_code]
 
-    def _cut(self, rgb: np.ndarray, cx: float, cy: float) -> np.ndarray:
-        h, w = rgb.shape[:2]
-        x0 = int(np.clip(cx - self.crop / 2, 0, max(0, w - self.crop)))
-        y0 = int(np.clip(cy - self.crop / 2, 0, max(0, h - self.crop)))
-        patch = rgb[y0:y0 + self.crop, x0:x0 + self.crop]
-        return cv2.resize(patch, (self.tile, self.tile), interpolation=cv2.INTER_NEAREST)
+    def _cut(self, rgb: np.ndarray, regions: np.ndarray, j: int, stat: np.ndarray) -> np.ndarray:
+        """Region ``j`` of ``regions`` (H, W) labels, its bounding box ``stat`` (x, y, w, h, ...)."""
+        x, y, w, h = (int(v) for v in stat[:4])
+        patch = rgb[y:y + h, x:x + w].copy()
+        patch[regions[y:y + h, x:x + w] != j] = MASKED
+        scale = self.tile / max(w, h)
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        patch = cv2.resize(patch, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_NEAREST)
+        tile = np.full((self.tile, self.tile, 3), MASKED, np.uint8)
+        top, left = (self.tile - size[1]) // 2, (self.tile - size[0]) // 2
+        tile[top:top + size[1], left:left + size[0]] = patch
+        return tile
 
     @staticmethod
     def _ranked(pool: list) -> list:
@@ -108,7 +120,7 @@ def codebook_sheet(cfg: SheetConfig) -> Path:
     frames_root, crops, tile = Path(cfg.frames), cfg.crops, cfg.tile
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
-    picker = CodeCrops(crops, cfg.crop, tile)
+    picker = CodeCrops(crops, tile)
     pixels = np.zeros(k, np.int64)
     for frame, codes in frames_with_codes(model, frames_root, rows):
         picker.add(frame.rgb, codes, frame.record["scene"])
