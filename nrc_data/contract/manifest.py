@@ -1,4 +1,8 @@
-"""A dataset's manifest and Parquet index, loaded and checked against the contract."""
+"""A dataset's files, its manifest and Parquet index, loaded and checked against the contract.
+
+A dataset directory holds its manifest (``MANIFEST``) and its index (``INDEX_NAMES`` by kind)
+at its root; every reader and writer names them from here.
+"""
 
 from __future__ import annotations
 
@@ -13,11 +17,15 @@ from nrc_data.run.fileio import parse_json, sha256_file
 
 from . import schemas
 
+MANIFEST = "manifest.json"  # every dataset's manifest, at its root
+INDEX_NAMES = {"frames": "frames.parquet", "pairs": "pairs.parquet"}  # each kind's Parquet index, at its root
+DATASET_KINDS = {"frames": "a frame dataset", "pairs": "a pair dataset"}  # the manifest's kinds, in words
+
 
 def load_manifest(root: Path, kind: str | None = None) -> dict:
-    """Read and validate ``root/manifest.json``; DatasetError with a one-line reason otherwise."""
+    """Read and validate ``root``'s MANIFEST; DatasetError with a one-line reason otherwise."""
     root = Path(root)
-    path = root / "manifest.json"
+    path = root / MANIFEST
     if not root.is_dir():
         raise DatasetError(f"{root}: no such dataset directory")
     if not path.is_file():
@@ -37,12 +45,25 @@ def load_index(root: Path, manifest: dict) -> pa.Table:
     schema; DatasetError naming the file otherwise."""
     path = Path(root) / manifest["index"]["path"]
     if not path.is_file():
-        raise DatasetError(f"{path}: missing (listed in {Path(root) / 'manifest.json'})")
+        raise DatasetError(f"{path}: missing (listed in {Path(root) / MANIFEST})")
     if sha256_file(path) != manifest["index"]["sha256"]:
         raise DatasetError(f"{path}: sha256 differs from the manifest's; run nrc-data verify {root}")
     table = pq.read_table(path)
     schemas.check_index_schema(table.schema, manifest["kind"], str(path))
     return table
+
+
+def dataset_kind(root: Path) -> str | None:
+    """What the dataset directory ``root`` is, by its manifest, in words ("a pair dataset"), for
+    a message refusing it; None without a MANIFEST."""
+    manifest = Path(root) / MANIFEST
+    if not manifest.is_file():
+        return None
+    try:
+        kind = parse_json(manifest.read_bytes(), str(manifest)).get("kind")
+    except (ValueError, AttributeError):
+        return f"a {MANIFEST} that is not a dataset's"
+    return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")
 
 
 def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:

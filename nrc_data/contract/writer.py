@@ -25,12 +25,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nrc_data.run.claim import DATASET_KINDS, claim_output, dataset_kind
+from nrc_data.run.claim import claim_output
 from nrc_data.run.fileio import read_json, write_json_atomic
 
 from . import schemas
 from .fields import SCHEMA_VERSION, frame_key, shard_name
-from .manifest import scene_ranges
+from .manifest import DATASET_KINDS, INDEX_NAMES, MANIFEST, dataset_kind, scene_ranges
 from .records import Frame, encode_frame, index_row, rows_to_table
 from .store import ShardStore
 
@@ -82,7 +82,7 @@ class FrameStore:
             return None
 
         claim_output(self.root, self.generator_path, generator, foreign=foreign, mismatch=mismatch,
-                     started=lambda: bool(self.completed_scenes()) or (self.root / "manifest.json").exists())
+                     started=lambda: bool(self.completed_scenes()) or (self.root / MANIFEST).exists())
 
     def completed_scenes(self) -> list[int]:
         scenes = (int(tar.stem.split("-")[1]) for tar in self.frames_dir.glob("frames-*.tar"))
@@ -119,7 +119,7 @@ class FrameStore:
     def finalize(self, classes: dict[str, str]) -> dict:
         """Write frames.parquet and manifest.json from the completed shards; return the manifest."""
         scenes = self.completed_scenes()
-        shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], "frames.parquet")
+        shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], INDEX_NAMES["frames"])
         videos = _count_videos(self.root / index["path"])
         manifest = {
             "kind": "frames",
@@ -135,8 +135,8 @@ class FrameStore:
         if sources:
             manifest["sources"] = {s: {k: v for k, v in source.items() if k in MANIFEST_SOURCE_KEYS}
                                    for s, source in sources.items()}
-        schemas.validate(manifest, "manifest", where=str(self.root / "manifest.json"))
-        write_json_atomic(self.root / "manifest.json", manifest)
+        schemas.validate(manifest, "manifest", where=str(self.root / MANIFEST))
+        write_json_atomic(self.root / MANIFEST, manifest)
         return manifest
 
 

@@ -33,7 +33,7 @@ from nrc_data.contract.fields import (
     pair_key,
     pair_members,
 )
-from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.manifest import MANIFEST, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask
@@ -91,7 +91,7 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     LocalExecutor(workers).map(_check_shard, jobs(), lambda result: results.__setitem__(*result))
     report.problems.extend(index_problems)
     if figures.complete:  # the figures of a whole, readable index
-        report.problems.extend(manifest_problems(manifest, figures, str(root / "manifest.json")))
+        report.problems.extend(manifest_problems(manifest, figures, str(root / MANIFEST)))
     for path in entries:
         samples, problems = results[path]
         report.samples += samples
@@ -103,7 +103,7 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     total_key = "frames" if kind == "frames" else "pairs"
     counted = sum(e["samples"] for e in manifest["shards"])
     if counted != manifest["counts"].get(total_key):
-        report.problems.append(f"{root / 'manifest.json'}: counts.{total_key} is {manifest['counts'].get(total_key)} but the shards hold {counted}")
+        report.problems.append(f"{root / MANIFEST}: counts.{total_key} is {manifest['counts'].get(total_key)} but the shards hold {counted}")
     return report
 
 

@@ -17,7 +17,7 @@ from pathlib import Path, PurePosixPath
 from typing import Callable
 
 from .errors import DatasetError
-from .fileio import parse_json, read_json, temp_path, write_json_atomic
+from .fileio import read_json, temp_path, write_json_atomic
 from .lock import LOCK_NAME
 
 
@@ -111,19 +111,3 @@ def _remove_listed(root: Path, files: list[str]) -> None:
         path = root / folder
         if path.is_dir() and not any(path.iterdir()):
             path.rmdir()
-
-
-DATASET_KINDS = {"frames": "a frame dataset", "pairs": "a pair dataset"}
-
-
-def dataset_kind(root: Path) -> str | None:
-    """What the dataset directory ``root`` is, by its manifest, in words ("a pair dataset"), for
-    a message refusing it; None without a manifest.json."""
-    manifest = root / "manifest.json"
-    if not manifest.is_file():
-        return None
-    try:
-        kind = parse_json(manifest.read_bytes(), str(manifest)).get("kind")
-    except (ValueError, AttributeError):
-        return "a manifest.json that is not a dataset's"
-    return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")

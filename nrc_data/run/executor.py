@@ -112,9 +112,9 @@ def tally(report: Callable[[int, int], None], total: int) -> Callable[[int], Non
 def open_executor(cfg: ExecutorConfig, out: Path, inputs: Sequence[Path] = (),
                   node_probe: Callable[[dict[str, str]], list[str]] | None = None) -> Iterator[Executor]:
     """The executor ``cfg`` names, for a run that writes the directory ``out`` and reads the
-    datasets ``inputs``. A Ray run first checks that every node sees them (``node_probe``: what
-    the check runs on each node, ``read_on_node``), and at the end disconnects from the
-    cluster, or stops the Ray it started."""
+    files ``inputs`` (its input datasets' manifests) and what lies beside them. A Ray run first
+    checks that every node sees them (``node_probe``: what the check runs on each node,
+    ``read_on_node``), and at the end disconnects from the cluster, or stops the Ray it started."""
     if cfg.kind == "local":
         yield LocalExecutor(cfg.workers)
         return
@@ -272,15 +272,16 @@ def read_on_node(expected: dict[str, str]) -> list[str]:
 
 def check_shared_storage(ray, nodes: list[dict], out: Path, inputs: list[Path],
                          node_probe: Callable[[dict[str, str]], list[str]]) -> None:
-    """Refuse the run, naming the node, unless a task on each of ``nodes`` reads the probe file
-    the driver writes into ``out`` (a random token) and the inputs' manifests as the driver does."""
+    """Refuse the run, naming the node (and the folder it cannot see), unless a task on each of
+    ``nodes`` reads the probe file the driver writes into ``out`` (a random token) and the files
+    ``inputs`` (the input datasets' manifests) as the driver does."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     out.mkdir(parents=True, exist_ok=True)
     probe = out / PROBE_NAME
     write_bytes_atomic(probe, secrets.token_hex(16).encode())
     try:
-        where = {str(probe): out, **{str(p / "manifest.json"): p for p in inputs}}
+        where = {str(probe): out, **{str(p): p.parent for p in inputs}}
         expected = {path: sha256_file(Path(path)) for path in where}
         task = ray.remote(node_probe)
         refs = {task.options(num_cpus=0, max_retries=0,

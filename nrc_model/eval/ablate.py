@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from nrc_data.contract.manifest import MANIFEST
 from nrc_data.run.errors import ConfigError, DatasetError
 from nrc_data.run.fileio import sha256_file, write_json_atomic
 from nrc_data.run.lock import output_lock
@@ -173,7 +174,7 @@ def _trained_some(run: Path) -> bool:
 def dataset_identity(spec: str) -> str:
     """What a dataset argument names, by content: its manifest's sha256 for a dataset directory;
     anything else (a shard pattern, a URL) as written."""
-    manifest = Path(spec) / "manifest.json"
+    manifest = Path(spec) / MANIFEST
     return f"manifest sha256 {sha256_file(manifest)}" if manifest.is_file() else spec
 
 

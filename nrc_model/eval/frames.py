@@ -9,7 +9,7 @@ from typing import Iterator
 import numpy as np
 
 from nrc_data.contract.fields import RGB
-from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.manifest import MANIFEST, load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame
 from nrc_data.run.errors import ConfigError, DatasetError
@@ -27,7 +27,7 @@ def select_frames(frames: Path, split_from: Path | None = None, split: str = "te
     rows = load_index(frames, manifest).to_pylist()
     if split_from is not None:
         pairs = load_manifest(Path(split_from), kind="pairs")
-        if pairs["source"]["manifest_sha256"] != sha256_file(frames / "manifest.json"):
+        if pairs["source"]["manifest_sha256"] != sha256_file(frames / MANIFEST):
             raise DatasetError(f"{split_from}: its pairs were made from another frame dataset than {frames}")
         if split not in pairs["splits"]:
             raise DatasetError(f"{split_from}: no split {split!r} (splits: {', '.join(pairs['splits'])})")

@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 from typing import Callable
 
+from nrc_data.contract.manifest import MANIFEST
 from nrc_data.run.fileio import read_json_object, sha256_file
 
 # A kind of value: (what it must be, as said in an error; the test it passes).
@@ -137,9 +138,9 @@ def result_identity(cfg) -> dict:
     """What an evaluation result of ``cfg`` (an EvalConfig) was computed on, by content: the
     checkpoint's sha256 and the frame dataset's manifest's; the split (null: every scene) and the
     manifest sha256 of the pair dataset it is of; the frame limit."""
-    split_from = None if cfg.split_from is None else sha256_file(Path(cfg.split_from) / "manifest.json")
+    split_from = None if cfg.split_from is None else sha256_file(Path(cfg.split_from) / MANIFEST)
     return {"checkpoint_sha256": sha256_file(Path(cfg.checkpoint)),
-            "frames_sha256": sha256_file(Path(cfg.frames) / "manifest.json"),
+            "frames_sha256": sha256_file(Path(cfg.frames) / MANIFEST),
             "split": None if cfg.split_from is None else cfg.split, "split_from_sha256": split_from,
             "max_frames": cfg.max_frames}
 

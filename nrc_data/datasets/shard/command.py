@@ -9,7 +9,7 @@ from typing import Callable
 
 from nrc_data.contract import schemas
 from nrc_data.contract.fields import DEPTH, FIELDS, INST, RGB, SCHEMA_VERSION
-from nrc_data.contract.manifest import load_manifest, scene_names
+from nrc_data.contract.manifest import INDEX_NAMES, MANIFEST, load_manifest, scene_names
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.pairs import empty_splits, no_scene_message, split_scenes
 from nrc_data.run.claim import claim_output
@@ -37,7 +37,7 @@ def check_frame_shards(data_root: Path, source: dict, run: Executor = LocalExecu
 
 
 def _check_frame_shard(data_root: str, rel: str, sha256: str) -> None:
-    path, manifest = Path(data_root) / rel, Path(data_root) / "manifest.json"
+    path, manifest = Path(data_root) / rel, Path(data_root) / MANIFEST
     if not path.is_file():
         raise DatasetError(f"{path}: missing (listed in {manifest})")
     if sha256_file(path) != sha256:
@@ -84,24 +84,24 @@ def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: Fr
            splits: dict[str, list[int]], executor: ExecutorConfig, report: Progress) -> dict:
     config = cfg.record(fields)
     store = ShardStore(out, "pairs")
-    _claim(out, config, sha256_file(data_root / "manifest.json"))
-    with open_executor(executor, out, inputs=[data_root]) as run:
+    _claim(out, config, sha256_file(data_root / MANIFEST))
+    with open_executor(executor, out, inputs=[data_root / MANIFEST]) as run:
         check_frame_shards(data_root, source, run, report)
         ordered = load_or_make_plan(data_root, out, index, cfg, splits, run, report)
         store.remove_stale_temps(*splits)
         shards = write_shards(data_root, out, ordered, index, fields, run, report)
 
-    entries, index_entry = store.write_index(shards, "pairs.parquet")
+    entries, index_entry = store.write_index(shards, INDEX_NAMES["pairs"])
     split_col = ordered.column("split").to_numpy(zero_copy_only=False)
     counts = {"pairs": ordered.num_rows, **{name: int((split_col == name).sum()) for name in splits}}
     counts.update(plan_counts(out))
     manifest = {
         "kind": "pairs", "schema_version": SCHEMA_VERSION,
-        "source": {"manifest_sha256": sha256_file(data_root / "manifest.json"), "path": str(data_root)},
+        "source": {"manifest_sha256": sha256_file(data_root / MANIFEST), "path": str(data_root)},
         "config": config, "splits": splits, "counts": counts, "index": index_entry, "shards": entries,
     }
-    schemas.validate(manifest, "manifest", where=str(out / "manifest.json"))
-    write_json_atomic(out / "manifest.json", manifest)
+    schemas.validate(manifest, "manifest", where=str(out / MANIFEST))
+    write_json_atomic(out / MANIFEST, manifest)
     return manifest
 
 
@@ -126,9 +126,9 @@ def _claim(out: Path, config: dict, source_sha: str) -> None:
         return f"holds pairs made from {what}; use another `out` or the same arguments"
 
     def foreign() -> str | None:
-        return "holds a dataset this command did not make; use another `out`" if (out / "manifest.json").exists() else None
+        return "holds a dataset this command did not make; use another `out`" if (out / MANIFEST).exists() else None
 
     claim_output(out, out / "parts" / "config.json", {"config": config, "source_manifest_sha256": source_sha},
-                 started=lambda: (out / "parts" / "plan.parquet").exists() or (out / "manifest.json").exists(),
+                 started=lambda: (out / "parts" / "plan.parquet").exists() or (out / MANIFEST).exists(),
                  foreign=foreign, mismatch=mismatch,
                  release=lambda: shutil.rmtree(out / "parts" / "covisibility", ignore_errors=True))

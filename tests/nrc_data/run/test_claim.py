@@ -77,7 +77,7 @@ def test_a_frame_store_refuses_another_generator_naming_what_differs_and_frames_
 
 
 def test_a_frame_store_on_a_pair_dataset_says_what_the_folder_is(tiny_pairs, tmp_path):
-    from nrc_data.run.claim import dataset_kind
+    from nrc_data.contract.manifest import dataset_kind
 
     root = shutil.copytree(tiny_pairs, tmp_path / "p")
     with pytest.raises(DatasetError) as e:  # was: "holds frames without generator.json"

@@ -20,6 +20,7 @@ from conftest import FakeController, is_alive, tiny_config, tree_bytes, wait_unt
 from executor_jobs import blind, dies_once_mid_scene, exit_at_once, refuse_three, sleep_recording_pid, square
 
 import nrc_data.sources.collect
+from nrc_data.contract.manifest import MANIFEST
 from nrc_data.datasets.shard import ShardConfig, shard
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import ExecutorConfig, ExecutorError, open_executor
@@ -151,7 +152,7 @@ def test_a_node_that_cannot_see_the_output_or_the_input_is_refused_by_name(tiny_
     node = ray.nodes()[0]
     out = tmp_path / "out"
     with pytest.raises(ExecutorError) as e:
-        with open_executor(RAY, out, inputs=[tiny_dataset], node_probe=blind(str(out) if hidden == "out" else
+        with open_executor(RAY, out, inputs=[tiny_dataset / MANIFEST], node_probe=blind(str(out) if hidden == "out" else
                                                                              str(tiny_dataset))):
             pass
     message = str(e.value)
@@ -159,7 +160,7 @@ def test_a_node_that_cannot_see_the_output_or_the_input_is_refused_by_name(tiny_
     assert node["NodeManagerHostname"] in message and node["NodeManagerAddress"] in message
     assert "\n" not in message and "shared filesystem" in message
     assert list(out.iterdir()) == []  # the probe file is gone
-    with open_executor(RAY, out, inputs=[tiny_dataset]):  # the node does see them, so the real probe passes
+    with open_executor(RAY, out, inputs=[tiny_dataset / MANIFEST]):  # the node does see them, so the real probe passes
         pass
 
 
