@@ -1,5 +1,5 @@
 """Frames and their records: the ``Frame`` every source yields and every reader returns, its
-encoding into tar fields, and its row in the Parquet index."""
+encoding into tar fields, and its row in the Parquet index; a pair's record."""
 
 from __future__ import annotations
 
@@ -7,13 +7,14 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
+import orjson
 import pyarrow as pa
 
 from nrc_data.run.fileio import loads_json
 
 from . import schemas
 from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
-from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, MAPS, RECORD, RGB, SCHEMA_VERSION, frame_key
+from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, MAPS, PAIR_CAMERAS, RECORD, RGB, SCHEMA_VERSION, frame_key
 
 
 @dataclass
@@ -52,6 +53,25 @@ def frame_record(scene: int, video: int, t: int, action: str, K, cam2world, widt
     if near_far is not None:
         record["near_far"] = [float(v) for v in near_far]
     return record
+
+
+# The cameras' keys in a pair record, in its order, as the JSON text that precedes each value.
+_K_SRC, _K_TGT, _SRC_POSE, _TGT_POSE = (f',"{name}":'.encode() for name in PAIR_CAMERAS)
+
+
+def pair_record(pair_id: int, scene: int, video: int, src_t: int, tgt_t: int, src_key: str, tgt_key: str,
+                angle_deg: float, baseline_m: float, covisibility: float | None, split: str,
+                cameras: tuple[bytes, bytes, bytes, bytes]) -> bytes:
+    """A pair's record as the contract lays it out (schemas/pair.schema.json), as its JSON bytes;
+    ``cameras`` is the JSON text of K_src, K_tgt, src_cam2world and tgt_cam2world, each cut out
+    of its frame's record (``camera_json``) and spliced in as it is: exact, and never parsed
+    (the sharder's hot path)."""
+    head = orjson.dumps({"schema_version": SCHEMA_VERSION, "pair_id": pair_id, "scene": scene, "video": video,
+                         "src_t": src_t, "tgt_t": tgt_t, "src_key": src_key, "tgt_key": tgt_key,
+                         "angle_deg": angle_deg, "baseline_m": baseline_m, "covisibility": covisibility,
+                         "split": split})
+    k_src, k_tgt, src_pose, tgt_pose = cameras
+    return b"".join((head[:-1], _K_SRC, k_src, _K_TGT, k_tgt, _SRC_POSE, src_pose, _TGT_POSE, tgt_pose, b"}"))
 
 
 def dumps_record(record: dict) -> bytes:

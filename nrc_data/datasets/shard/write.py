@@ -6,12 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import orjson
 import pyarrow as pa
 
-from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, RECORD, RGB, SCHEMA_VERSION, SIDES, pair_key
+from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, RECORD, RGB, SIDES, pair_key
 from nrc_data.contract.reader import FrameReader
-from nrc_data.contract.records import camera_json
+from nrc_data.contract.records import camera_json, pair_record
 from nrc_data.contract.store import ShardStore
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import Executor, LocalExecutor, tally
@@ -50,17 +49,10 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
 
         def samples():
             for i, key in enumerate(keys):
-                record = orjson.dumps({
-                    "schema_version": SCHEMA_VERSION, "pair_id": plan["pair_id"][i], "scene": plan["scene"][i],
-                    "video": plan["video"][i], "src_t": src["t"][i], "tgt_t": tgt["t"][i],
-                    "src_key": src["key"][i], "tgt_key": tgt["key"][i],
-                    "angle_deg": plan["angle_deg"][i], "baseline_m": plan["baseline_m"][i],
-                    "covisibility": plan["covisibility"][i], "split": plan["split"][i],
-                })
-                # The cameras go in as the frames' own JSON text: exact, and never parsed here.
                 (k_src, pose_src), (k_tgt, pose_tgt) = cameras(src, i), cameras(tgt, i)
-                record = b"".join((record[:-1], b',"K_src":', k_src, b',"K_tgt":', k_tgt, b',"src_cam2world":',
-                                   pose_src, b',"tgt_cam2world":', pose_tgt, b"}"))
+                record = pair_record(plan["pair_id"][i], plan["scene"][i], plan["video"][i], src["t"][i], tgt["t"][i],
+                                     src["key"][i], tgt["key"][i], plan["angle_deg"][i], plan["baseline_m"][i],
+                                     plan["covisibility"][i], plan["split"][i], (k_src, k_tgt, pose_src, pose_tgt))
                 yield key, members("src", src, i) + members("tgt", tgt, i) + [(RECORD, record)]
 
         def make_index(spans):

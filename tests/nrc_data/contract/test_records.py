@@ -26,3 +26,21 @@ def test_camera_json_cuts_out_exactly_what_a_json_parser_reads(tiny_dataset):
             for layout in ({"separators": (",", ":")}, {"indent": 1}):
                 with pytest.raises(ValueError, match="non-finite"):
                     camera_json(json.dumps(record, **layout).encode())
+
+
+def test_a_pair_record_holds_its_frames_camera_text_as_it_is_and_follows_the_pair_schema(tiny_dataset):
+    from nrc_data.contract import schemas
+    from nrc_data.contract.records import pair_record
+
+    rows = pq.read_table(tiny_dataset / "frames.parquet").slice(0, 2).to_pylist()
+    (k_src, pose_src), (k_tgt, pose_tgt) = (camera_json(read_field(tiny_dataset, row, "json")) for row in rows)
+    raw = pair_record(7, 0, 0, 0, 1, rows[0]["key"], rows[1]["key"], 12.5, 0.25, None, "train",
+                      (k_src, k_tgt, pose_src, pose_tgt))
+    record = json.loads(raw)
+    schemas.validate(record, "pair")
+    assert list(record) == ["schema_version", "pair_id", "scene", "video", "src_t", "tgt_t", "src_key", "tgt_key",
+                            "angle_deg", "baseline_m", "covisibility", "split", "K_src", "K_tgt", "src_cam2world",
+                            "tgt_cam2world"]
+    assert (record["pair_id"], record["covisibility"], record["split"]) == (7, None, "train")
+    for name, text in (("K_src", k_src), ("K_tgt", k_tgt), ("src_cam2world", pose_src), ("tgt_cam2world", pose_tgt)):
+        assert f'"{name}":'.encode() + text in raw  # the frames' own text, byte for byte
