@@ -21,6 +21,11 @@ MANIFEST = "manifest.json"  # every dataset's manifest, at its root
 INDEX_NAMES = {"frames": "frames.parquet", "pairs": "pairs.parquet"}  # each kind's Parquet index, at its root
 DATASET_KINDS = {"frames": "a frame dataset", "pairs": "a pair dataset"}  # the manifest's kinds, in words
 
+# The settings a pair manifest's config records only where they are not these defaults (they
+# came after schema 1's settings: window pairings made as before keep their bytes); a reader
+# takes an absent one as its default (``pair_setting``). They are ShardConfig's defaults.
+PAIR_CONFIG_DEFAULTS = {"pairing": "window", "frame_step": 1, "min_baseline": None}
+
 
 def load_manifest(root: Path, kind: str | None = None) -> dict:
     """Read and validate ``root``'s MANIFEST; DatasetError with a one-line reason otherwise."""
@@ -51,6 +56,12 @@ def load_index(root: Path, manifest: dict) -> pa.Table:
     table = pq.read_table(path)
     schemas.check_index_schema(table.schema, manifest["kind"], str(path))
     return table
+
+
+def pair_setting(config: dict, name: str):
+    """A pair manifest config's setting ``name`` (one of PAIR_CONFIG_DEFAULTS), its default where
+    the config records none."""
+    return config.get(name, PAIR_CONFIG_DEFAULTS[name])
 
 
 def dataset_kind(root: Path) -> str | None:

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from .fields import MAPS
-from .manifest import scene_ranges
+from .manifest import pair_setting, scene_ranges
 
 # Pair counts that are not splits, in the plan's order; the last one a manifest has is what the index holds.
 PLAN_COUNTS = ("candidates", "after_angle_filter", "after_baseline_filter", "shortlisted", "after_covisibility_filter",
@@ -92,11 +92,11 @@ class IndexFigures:
         self._extreme("baseline", table.column("baseline_m").to_numpy(), key, min)
         self._extreme("covisibility", table.column("covisibility").fill_null(-1.0).to_numpy(), key, min)
         config = self.manifest.get("config", {})
-        step = config.get("frame_step", 1)  # the kept frames are every step-th of a video, from t = 0
+        step = pair_setting(config, "frame_step")  # the kept frames are every step-th of a video, from t = 0
         src_t, tgt_t = _ints(table, "src_t"), _ints(table, "tgt_t")
         self._contradiction("frame_step", table, (src_t % step != 0) | (tgt_t % step != 0),
                             lambda i: f"pair {{key}} joins frames t = {src_t[i]} and {tgt_t[i]}")
-        if config.get("pairing") == "nearest":
+        if pair_setting(config, "pairing") == "nearest":
             self.targets.update(table.column("tgt_key").to_pylist())
         for field in MAPS:
             nulls = table.column(f"src_{field}_offset").null_count
@@ -219,13 +219,13 @@ def _config_problems(config: dict, figures: IndexFigures, where: str) -> list[st
     problems = []
     (gap, gap_key), (angle, angle_key), (covis, covis_key), (baseline, baseline_key) = (
         figures.extreme[c] for c in ("gap", "angle", "covisibility", "baseline"))
-    step = config.get("frame_step", 1)  # absent: the default
-    if config.get("pairing", "window") == "window" and gap > (config["window"] - 1) * step:
+    step = pair_setting(config, "frame_step")
+    if pair_setting(config, "pairing") == "window" and gap > (config["window"] - 1) * step:
         problems.append(f"{where}: config.window is {config['window']}{f' (frame_step {step})' if step > 1 else ''} "
                         f"but pair {gap_key} is {gap} frames apart")
     if config["max_angle"] is not None and angle > config["max_angle"]:
         problems.append(f"{where}: config.max_angle is {config['max_angle']} but pair {angle_key} has angle_deg {angle}")
-    if config.get("min_baseline") is not None and baseline < config["min_baseline"]:
+    if pair_setting(config, "min_baseline") is not None and baseline < config["min_baseline"]:
         problems.append(f"{where}: config.min_baseline is {config['min_baseline']} but pair {baseline_key} has "
                         f"baseline_m {baseline}")
     if config["min_covisibility"] is not None and covis < config["min_covisibility"]:

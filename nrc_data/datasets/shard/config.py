@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from nrc_data.contract.fields import FIELDS, MAX_FRAMES_PER_VIDEO, MAX_PAIRS, RGB
+from nrc_data.contract.manifest import PAIR_CONFIG_DEFAULTS
 from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
 
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
@@ -14,7 +15,7 @@ PAIRINGS = ("window", "nearest")
 
 @dataclass(frozen=True)
 class ShardConfig:
-    pairing: str = "window"
+    pairing: str = PAIR_CONFIG_DEFAULTS["pairing"]
     """how pairs are drawn: window (pairs of frames close in a video, drawn per sliding window)
     or nearest (every frame a target, its sources the views of its scene nearest in viewing
     direction, in any video or order)"""
@@ -26,11 +27,11 @@ class ShardConfig:
     """window pairing: (source, target) pairs drawn per window"""
     pairs_per_frame: int = 1
     """nearest pairing: sources per target frame"""
-    frame_step: int = 1
+    frame_step: int = PAIR_CONFIG_DEFAULTS["frame_step"]
     """keep every N-th frame of each video before pairs are drawn"""
     max_angle: float | None = None
     """keep pairs whose optical axes differ by at most this many degrees"""
-    min_baseline: float | None = None
+    min_baseline: float | None = PAIR_CONFIG_DEFAULTS["min_baseline"]
     """keep pairs whose camera centres are at least this far apart (the dataset's units: metres
     for collected frames)"""
     min_covisibility: float | None = None
@@ -84,14 +85,15 @@ class ShardConfig:
     def record(self, fields: list[str]) -> dict:
         """The manifest's config: every argument the pairs depend on. The settings added after
         schema 1's (pairing, pairs_per_frame, frame_step, min_baseline) are recorded only when
-        they are not their defaults, and a reader takes an absent one as its default: window
-        pairings made as before keep their bytes; a nearest pairing records no window."""
+        they are not their defaults (PAIR_CONFIG_DEFAULTS), and a reader takes an absent one as
+        its default: window pairings made as before keep their bytes; a nearest pairing records
+        no window."""
         if self.pairing == "window":
             drawing = {"window": self.window, "stride": self.stride, "pairs_per_window": self.pairs_per_window}
         else:
             drawing = {"pairing": self.pairing, "pairs_per_frame": self.pairs_per_frame}
         added = {name: getattr(self, name) for name in ("frame_step", "min_baseline")
-                 if getattr(self, name) != getattr(ShardConfig, name)}
+                 if getattr(self, name) != PAIR_CONFIG_DEFAULTS[name]}
         return {**drawing, **added, "max_angle": self.max_angle, "min_covisibility": self.min_covisibility,
                 "split": dict(self.split), "seed": self.seed, "fields": fields,
                 "pairs_per_shard": self.pairs_per_shard}

@@ -143,3 +143,38 @@ def test_a_manifest_that_does_not_parse_is_one_line_naming_it(tmp_path, text, re
     message = str(e.value)
     assert message.startswith(f"{tmp_path / 'manifest.json'}: not valid JSON (") and reason in message
     assert "\n" not in message
+
+
+def _schema_version_enums(node, where=""):
+    """(JSON path, enum) of every ``schema_version`` a schema document enumerates (not the
+    conditions on it: ``{"minimum": 2}`` where a property came with version 2)."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "properties" and "enum" in value.get("schema_version", {}):
+                yield f"{where}/properties/schema_version", value["schema_version"]["enum"]
+            yield from _schema_version_enums(value, f"{where}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _schema_version_enums(value, f"{where}/{i}")
+
+
+def test_every_schemas_readable_versions_are_the_contracts_read_versions():
+    from nrc_data.contract.fields import READ_VERSIONS, SCHEMA_VERSION
+
+    found = {name: list(_schema_version_enums(schemas._read(name))) for name in schemas.SCHEMA_FILES}
+    assert {name: len(enums) for name, enums in found.items()} == {"frame.schema.json": 1, "pair.schema.json": 1,
+                                                                   "manifest.schema.json": 2}
+    for name, enums in found.items():
+        for where, enum in enums:
+            assert enum == list(READ_VERSIONS), f"{name}#{where}"
+    assert SCHEMA_VERSION == max(READ_VERSIONS)
+
+
+def test_the_pair_manifest_schemas_defaults_are_the_contracts():
+    from nrc_data.contract.manifest import PAIR_CONFIG_DEFAULTS
+    from nrc_data.datasets.shard import ShardConfig
+
+    config = schemas._read("manifest.schema.json")["$defs"]["pairs"]["properties"]["config"]["properties"]
+    for name, default in PAIR_CONFIG_DEFAULTS.items():
+        assert config[name].get("default") == default, name  # None: stated by no "default"
+        assert getattr(ShardConfig(), name) == default
