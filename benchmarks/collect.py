@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nrc_data.contract.codecs import JPEG_QUALITY
 from nrc_data.contract.records import Frame, encode_frame
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.geometry.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
@@ -73,7 +74,7 @@ def main() -> None:
     t_render = (time.perf_counter() - t0) / len(poses)
     record = {"scene": 0, "video": 0, "t": 0}
     t0 = time.perf_counter()
-    encoded = [encode_frame(Frame(r.rgb, r.depth, r.instance, record)) for r in renders]
+    encoded = [encode_frame(Frame(r.rgb, r.depth, r.instance, record), JPEG_QUALITY) for r in renders]
     t_encode = (time.perf_counter() - t0) / len(poses)
     buf = io.BytesIO()
     writer = TarShardWriter(buf)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nrc_data.contract.codecs import JPEG_QUALITY
 from nrc_data.contract.fields import DEPTH
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.reader import FrameReader
@@ -63,7 +64,7 @@ def room_at_640x480(root: Path, frames: int, tmp: Path) -> Path:
 
     store = FrameStore(root)
     store.claim({"backend": "benchmark", "seed": SEED, "width": W, "height": H})
-    store.write_shard(0, rendered(), jpeg_quality=90)
+    store.write_shard(0, rendered(), jpeg_quality=JPEG_QUALITY)
     store.finalize(class_table())
     return root
 

@@ -16,6 +16,12 @@ from nrc_data.run.errors import ConfigError
 
 from .fields import DEPTH_SCALE
 
+# rgb.jpg's JPEG quality: rendered frames (collect) at JPEG_QUALITY; frames from outside (real
+# captures, THOR) at SOURCE_JPEG_QUALITY, higher: their images are re-encoded once on the way
+# in, and never again.
+JPEG_QUALITY = 90
+SOURCE_JPEG_QUALITY = 95
+
 
 def encode_rgb_jpeg(rgb: np.ndarray, quality: int) -> bytes:
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])

@@ -102,8 +102,8 @@ def dumps_json_value(value) -> bytes:
     return json.dumps(value, separators=(",", ":")).encode()
 
 
-def encode_frame(frame: Frame, jpeg_quality: int = 90) -> list[tuple[str, bytes]]:
-    """The tar members of one frame sample, in their order in the shard."""
+def encode_frame(frame: Frame, jpeg_quality: int) -> list[tuple[str, bytes]]:
+    """The tar members of one frame sample, in their order in the shard; rgb.jpg at ``jpeg_quality``."""
     members = [(RGB.members()[0], encode_rgb_jpeg(frame.rgb, jpeg_quality))]
     if frame.depth is not None:
         members.append((DEPTH.members()[0], encode_png16(depth_to_png16(frame.depth))))

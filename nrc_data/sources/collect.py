@@ -13,6 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from nrc_data.contract.codecs import JPEG_QUALITY
 from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO, MAX_VIDEOS
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
@@ -43,7 +44,7 @@ class CollectConfig:
     """image width and height in pixels"""
     fov: float = 90.0
     """vertical field of view in degrees"""
-    jpeg_quality: int = 90
+    jpeg_quality: int = JPEG_QUALITY
     """JPEG quality of rgb.jpg"""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 

@@ -35,10 +35,6 @@ class BadImage(IngestError):
 # most the odd reading past 65.535 m, which is dropped and counted.
 MAX_DEPTH_LOSS = 0.5
 
-# Frames from outside (real captures, THOR) are stored as JPEG at this quality, above collect's
-# 90: their images are re-encoded once on the way in and never again.
-SOURCE_JPEG_QUALITY = 95
-
 FIRST_FEW = 3  # frames a report names of each kind it skipped
 
 FRAME_ORDERS = ("natural", "sorted")  # `frame_order`'s values (see formats/order.py)

@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from nrc_data.contract.codecs import SOURCE_JPEG_QUALITY
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
@@ -26,7 +27,7 @@ from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_IDS
 from nrc_data.sim.planner import AgentState, Explorer, PlannerConfig, ReachableSpace, start_states
 from nrc_data.sources.driver import SceneJob, write_scenes
-from nrc_data.sources.imports import SOURCE_JPEG_QUALITY, IngestOptions
+from nrc_data.sources.imports import IngestOptions
 
 FLIP_Z = np.diag([1.0, 1.0, -1.0])
 THOR_MISSING = "`format` ai2thor needs AI2-THOR: pip install 'nrc[thor]' (ai2thor)"

@@ -22,12 +22,12 @@ from typing import Callable
 
 import numpy as np
 
+from nrc_data.contract.codecs import SOURCE_JPEG_QUALITY
 from nrc_data.contract.writer import FrameStore
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sources.driver import SceneJob, write_scenes
 from nrc_data.sources.imports import (
     FIRST_FEW,
-    SOURCE_JPEG_QUALITY,
     ImportReport,
     IngestError,
     IngestOptions,
