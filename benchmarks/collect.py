@@ -25,7 +25,7 @@ from nrc_data.contract.records import Frame, encode_frame
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.geometry.camera import intrinsics_from_fov, pixel_directions, pose_from_heading
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
-from nrc_data.sim.render import BoxRenderer
+from nrc_data.sim.render import RENDERED, BoxRenderer
 from nrc_data.sim.scene import make_scene, scene_rng
 from nrc_data.sources.collect import CollectConfig, collect
 
@@ -74,7 +74,7 @@ def main() -> None:
     t_render = (time.perf_counter() - t0) / len(poses)
     record = {"scene": 0, "video": 0, "t": 0}
     t0 = time.perf_counter()
-    encoded = [encode_frame(Frame(r.rgb, r.depth, r.instance, record), JPEG_QUALITY) for r in renders]
+    encoded = [encode_frame(Frame(record, r.fields(RENDERED)), JPEG_QUALITY) for r in renders]
     t_encode = (time.perf_counter() - t0) / len(poses)
     buf = io.BytesIO()
     writer = TarShardWriter(buf)

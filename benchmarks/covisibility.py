@@ -60,7 +60,7 @@ def room_at_640x480(root: Path, frames: int, tmp: Path) -> Path:
             pose = np.array(row["cam2world"], np.float64).reshape(4, 4)
             out = renderer.render(pose)
             record = frame_record(0, row["video"], row["t"], row["action"], K, pose, W, H)
-            yield Frame(out.rgb, out.depth, None, record)
+            yield Frame(record, out.fields(("rgb", "depth")))
 
     store = FrameStore(root)
     store.claim({"backend": "benchmark", "seed": SEED, "width": W, "height": H})

@@ -16,7 +16,7 @@ from click.core import ParameterSource
 
 from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
 from nrc_data.contract.codecs import check_image_name
-from nrc_data.contract.fields import MAX_VIDEOS
+from nrc_data.contract.fields import FIELDS, MAX_VIDEOS, parse_field_names
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.fit import fit_hints, measure_fit
@@ -33,6 +33,7 @@ from nrc_data.run.errors import MAX_COUNT, ConfigError, check_range
 from nrc_data.run.executor import check_workers
 from nrc_data.run.fileio import write_json_atomic
 from nrc_data.sim.planner import PlannerConfig
+from nrc_data.sim.render import RENDERED
 from nrc_data.sources.collect import MAX_SCENES, CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
 from nrc_data.sources.formats import FORMATS
@@ -58,12 +59,14 @@ def main():
 @field_option(CollectConfig, "seed", help="dataset seed; scene s depends on (seed, s) only")
 @field_option(CollectConfig, "resolution", help="image width and height in pixels")
 @field_option(CollectConfig, "fov", help="vertical field of view, degrees")
+@field_option(CollectConfig, "fields", as_text=",".join,
+              help=f"frame fields to render, of {', '.join(RENDERED)} (rgb always)")
 @click.option("--scene-range", default=None, metavar="A:B", help="collect only scenes A..B-1 (to split across machines)")
 @click.option("--look-updown", is_flag=True, help="let the planner tilt the camera too (LookUp / LookDown)")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, fov, scene_range, look_updown,
+def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, fov, fields, scene_range, look_updown,
             no_progress):
     """Walk a heuristic planner through procedural indoor scenes and record its videos.
 
@@ -73,7 +76,8 @@ def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, 
     processes or (--executor ray) on a Ray cluster, whose nodes must all see OUT.
     """
     cfg = CollectConfig(scenes=scenes, videos_per_scene=videos_per_scene, actions=actions, seed=seed,
-                        resolution=resolution, fov=fov, planner=PlannerConfig(look_updown=look_updown))
+                        resolution=resolution, fov=fov, fields=parse_field_names(fields),
+                        planner=PlannerConfig(look_updown=look_updown))
     scene_range = parse_scene_range(scene_range, scenes)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("collect", "frame", enabled=not no_progress) as bar:
         manifest = collect_frames(out, cfg, scene_range, executor=executor, progress=bar)
@@ -189,7 +193,8 @@ def merge(sources, out):
 @click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
 @field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
 @field_option(ShardConfig, "pairs_per_shard")
-@click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
+@click.option("--fields", default=None,
+              help=f"frame fields to copy, of {', '.join(FIELDS)} (rgb always; default: all the frames have)")
 @field_option(ShardConfig, "seed", help="seed for pair drawing, splits and shuffling")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
@@ -212,7 +217,7 @@ def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame,
                       min_baseline=min_baseline, min_covisibility=min_covisibility,
                       split=tuple(parse_split(split).items()),
                       pairs_per_shard=pairs_per_shard, seed=seed, every_split=given,
-                      fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
+                      fields=None if fields is None else parse_field_names(fields))
     bars: dict[str, ProgressBar] = {}
 
     def progress(stage, done, total):

@@ -98,9 +98,9 @@ def write_frames(root: Path, poses, depth=True, size=(32, 24), fov=60.0, K=None,
     frames = []
     for t, pose in enumerate(poses):
         record = frame_record(0, 0, t, "Test", K, pose, w, h, {"1": {"class_id": 1, "class_name": "Wall"}} if inst else {})
-        frames.append(Frame(rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
-                            np.full((h, w), 2.0, np.float32) if depth else None,
-                            np.ones((h, w), np.uint16) if inst else None, record))
+        frames.append(Frame(record, {"rgb": rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
+                                     "depth": np.full((h, w), 2.0, np.float32) if depth else None,
+                                     "inst": np.ones((h, w), np.uint16) if inst else None}))
     store.write_shard(0, frames, jpeg_quality=90)
     store.finalize({"1": "Wall"} if inst else {})
     return root
@@ -119,9 +119,9 @@ def write_named_scenes(root: Path, names: list[str], frames: int = 4, size=(32, 
     store = FrameStore(root)
     store.claim({"backend": "test", "seed": 0, "scenes": names})
     for scene, name in enumerate(names):
-        video = [Frame(np.full((h, w, 3), 40 * t, np.uint8), np.full((h, w), 2.0, np.float32), None,
-                       frame_record(scene, 0, t, "Imported", K,
-                                    pose_from_heading([0.0 if name in turning else 0.1 * t, 1.5, 0.0], 5.0 * t), w, h))
+        video = [Frame(frame_record(scene, 0, t, "Imported", K,
+                                    pose_from_heading([0.0 if name in turning else 0.1 * t, 1.5, 0.0], 5.0 * t), w, h),
+                       {"rgb": np.full((h, w, 3), 40 * t, np.uint8), "depth": np.full((h, w), 2.0, np.float32)})
                  for t in range(frames)]
         store.write_shard(scene, video, 95, lambda name=name: {"name": name, "videos": [name]})
     store.finalize({})
@@ -570,7 +570,7 @@ def hand_made():
 
     inst = np.repeat(np.array([[1, 1, 2, 2, 3, 3, 4, 4]], np.uint16), 4, 0)
     depth = inst.astype(np.float32)
-    return Frame(np.zeros((4, 8, 3), np.uint8), depth, inst, {"instances": HAND_MADE_CLASSES}, "k")
+    return Frame({"instances": HAND_MADE_CLASSES}, {"rgb": np.zeros((4, 8, 3), np.uint8), "depth": depth, "inst": inst}, "k")
 
 
 # --- rendered captures with known cameras, for the pose check ------------------------------------
@@ -593,7 +593,7 @@ def object_capture(views: int = 10, size: int = 256, scene: int = 0) -> list:
     for t, angle in enumerate(np.linspace(-0.3, 1.3, views)):
         pose = look_at(centre + [1.6 * np.sin(angle), 1.2, 1.6 * np.cos(angle)], centre, up=(0.0, 1.0, 0.0))
         out = renderer.render(pose)
-        frames.append(Frame(out.rgb, out.depth, None, frame_record(scene, 0, t, "Imported", K, pose, size, size)))
+        frames.append(Frame(frame_record(scene, 0, t, "Imported", K, pose, size, size), {"rgb": out.rgb, "depth": out.depth}))
     return frames
 
 
@@ -613,7 +613,7 @@ def write_scenes(root: Path, scenes: dict, edits: dict | None = None, depth: boo
         for f in frames:
             record = {**copy.deepcopy(f.record), "instances": {}}  # no labels
             (edits or {}).get((scene, record["t"]), lambda r: None)(record)
-            written.append(Frame(f.rgb, f.depth if depth else None, None, record))
+            written.append(Frame(record, {"rgb": f.rgb, "depth": f.depth if depth else None}))
         store.write_shard(scene, written, 90)
     store.finalize({})
     return root

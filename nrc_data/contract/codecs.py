@@ -1,20 +1,22 @@
 """Image codecs of the contract: RGB as JPEG (or PNG), depth and instance maps as 16-bit PNG.
 
+Each is a ``Codec`` (``JPEG``, ``PNG16``), which the field table (fields.py) names per field:
+what writes a field's member, and what decodes it, straight into a batch's buffer in the loader.
 Also the encoding of figures (preview sheets, codebook images) by their file name's extension.
 """
 
 from __future__ import annotations
 
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
 import simplejpeg
 
 from nrc_data.run.errors import ConfigError
-
-from .fields import DEPTH_SCALE
 
 # rgb.jpg's JPEG quality: rendered frames (collect) at JPEG_QUALITY; frames from outside (real
 # captures, THOR) at SOURCE_JPEG_QUALITY, higher: their images are re-encoded once on the way
@@ -63,21 +65,6 @@ def encode_png16(image: np.ndarray) -> bytes:
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
-
-
-def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
-    """(H, W) metres to (H, W) uint16 millimetres; beyond 65.535 m counts as invalid (0)."""
-    with np.errstate(over="ignore"):  # past float32's range: inf, invalid like any other far value
-        mm = np.rint(depth_m / DEPTH_SCALE)
-    mm[(mm > 65535) | ~np.isfinite(mm) | (mm < 0)] = 0
-    return mm.astype(np.uint16)
-
-
-def depth_range_loss(depth_m: np.ndarray) -> tuple[int, int]:
-    """(valid, lost) of a (H, W) metres map: its depths > 0 (inf included, NaN not), and how
-    many of those ``depth_to_png16`` stores as 0 = no depth (past 65.535 m, or under 0.5 mm)."""
-    valid = depth_m > 0
-    return int(valid.sum()), int((valid & (depth_to_png16(depth_m) == 0)).sum())
 
 
 def decode_rgb(data: bytes) -> np.ndarray:
@@ -206,3 +193,24 @@ def decode_image(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     if out is not None:  # a smaller image is decoded into the start of ``out``
         check_shape(img.shape, out)
     return img
+
+
+@dataclass(frozen=True)
+class Codec:
+    """How a field's member is written and read."""
+
+    name: str
+    encode: Callable[[np.ndarray, int], bytes]
+    """its stored array to the member's bytes, ``encode(image, jpeg_quality)`` (the quality: a
+    lossy codec's; the others take none)"""
+    decode: Callable[..., np.ndarray]
+    """the member's bytes to its stored array, ``decode(data, out=None)``: into ``out`` when given
+    (ImageShapeError if the image does not fit it); ValueError for bytes that do not decode"""
+
+
+def _encode_png16(image: np.ndarray, jpeg_quality: int) -> bytes:
+    return encode_png16(image)  # lossless: no quality
+
+
+JPEG = Codec("jpeg", encode_rgb_jpeg, decode_image)  # (H, W, 3) uint8 RGB; a PNG member decodes too
+PNG16 = Codec("png16", _encode_png16, decode_png16)  # (H, W) uint16

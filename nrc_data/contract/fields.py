@@ -1,19 +1,23 @@
-"""The contract's fields and names: what a frame sample holds, what a pair sample calls the
-fields of its two frames, and how samples and shards are keyed. Writers, readers, verify, the
-sharder and the loader all take their names from here.
+"""The contract's fields and names: the field table (``FIELDS``: each per-pixel field's members,
+codec, stored and batch types, index columns), what a pair sample calls the fields of its two
+frames, and how samples and shards are keyed. Writers, readers, verify, the sharder and the
+loader all take their names and their handling of each field from here.
 
 A frame sample ``s000000_v00_t0000`` holds ``rgb.jpg`` (or ``rgb.png``), ``depth.png``,
-``inst.png`` and ``json`` (its record); the index has ``<field>_offset`` and ``<field>_size``
-columns for each. A pair sample ``p000000000`` holds each frame field of its source and target,
-``src.jpg`` ``tgt.jpg`` ``src_depth.png`` ``tgt_depth.png`` ``src_inst.png`` ``tgt_inst.png``,
-and its own ``json``; in the pair index and in a loader batch the same names without
-extension (``src``, ``tgt_depth``).
+``inst.png`` (each field's member, those the frame has) and ``json`` (its record); the index
+has ``<field>_offset`` and ``<field>_size`` columns for each (an opt-in field's only in the
+index of a dataset that holds it). A pair sample ``p000000000`` holds each frame field of its
+source and target, ``src.jpg`` ``tgt.jpg`` ``src_depth.png`` ``tgt_depth.png``
+``src_inst.png`` ``tgt_inst.png``, and its own ``json``; in the pair index and in a loader
+batch the same names without extension (``src``, ``tgt_depth``).
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+
+from .codecs import JPEG, PNG16, Codec
 
 # The contract's version, of every record and manifest written (schemas/*.schema.json); readers
 # take every version in READ_VERSIONS. Version 2 added the frame record's `source` and
@@ -32,16 +36,41 @@ SIDES = ("src", "tgt")  # a pair's input view and the novel view to reconstruct
 
 @dataclass(frozen=True)
 class Field:
-    """One per-pixel field of a frame."""
+    """One per-pixel field of a frame: how its member is stored and decoded, what a loader batch
+    holds of it, and its index columns. Every writer, reader, check and loader stage takes a
+    field's handling from here, so a new field is one entry of FIELDS (and a source making it)."""
 
     name: str
     """its member's name in a frame sample and its index columns' prefix"""
     extensions: tuple[str, ...]
     """its member's extensions by codec; nrc writes the first"""
+    codec: Codec
+    """what encodes its stored values into its member and decodes them (into a slab's row too)"""
     stored: str
-    """what the member decodes to"""
+    """the numpy dtype of its stored values"""
+    channels: int
+    """values per pixel: 1 is stored (H, W) and batched (B, H, W); C > 1 is stored (H, W, C) and
+    batched channels first, (B, C, H, W)"""
     batch: str
-    """what a loader batch holds for it (per side of the pair)"""
+    """its dtype (numpy's name, torch's alike) in a loader batch; a compact batch holds the stored
+    values (channels first)"""
+    scale: float | None = None
+    """a batch holds (stored - zero) * scale (rgb in [0, 1], depth in metres); None: the stored
+    values, cast (ids)"""
+    zero: int = 0
+    """the stored value meaning 0, which also means none (no depth, void)"""
+    in_units: bool = False
+    """a Frame holds (stored - zero) * scale too, as float (depth in metres); else its stored
+    values (rgb uint8, ids uint16)"""
+    record_scale: str | None = None
+    """the frame record's key that says its scale in that frame (depth_scale), where the record
+    says it"""
+    is_map: bool = True
+    """a map beside the colour image, which a sample may lack; the image (rgb) is in every sample"""
+    opt_in: bool = False
+    """made and read only where asked for by name (``collect --fields``, ``make_loader(maps=)``),
+    its index columns only in the index of a dataset holding it; schema 1's fields (rgb, depth,
+    inst) are made and read by default, their columns in every index (null where a frame lacks one)"""
 
     def members(self) -> tuple[str, ...]:
         """Its member names in a frame sample: ``("rgb.jpg", "rgb.png")``."""
@@ -55,12 +84,19 @@ class Field:
         """Its member names in a pair sample: ``("src.jpg", "src.png")``, ``("tgt_depth.png",)``."""
         return tuple(f"{self.in_pair(side)}.{ext}" for ext in self.extensions)
 
+    def stored_shape(self, height: int, width: int) -> tuple[int, ...]:
+        """(H, W), or (H, W, C) for a field of C > 1 channels."""
+        return (height, width) if self.channels == 1 else (height, width, self.channels)
 
-RGB = Field("rgb", ("jpg", "png"), "(H, W, 3) uint8 RGB", "(B, 3, H, W) float32 in [0, 1]")
-DEPTH = Field("depth", ("png",), "(H, W) uint16 z-depth in millimetres, 0 = none", "(B, H, W) float32 metres")
-INST = Field("inst", ("png",), "(H, W) uint16 instance ids, 0 = void", "(B, H, W) int64")
+
+RGB = Field("rgb", ("jpg", "png"), JPEG, "uint8", 3, "float32", scale=1 / 255, is_map=False)
+DEPTH = Field("depth", ("png",), PNG16, "uint16", 1, "float32", scale=DEPTH_SCALE, in_units=True,
+              record_scale="depth_scale")  # z-depth in millimetres, 0 = none; batched in metres
+INST = Field("inst", ("png",), PNG16, "uint16", 1, "int64")  # instance ids, 0 = void
 FIELDS = {f.name: f for f in (RGB, DEPTH, INST)}  # in their order within a sample
-MAPS = (DEPTH.name, INST.name)  # the per-pixel maps beside the colour image, each optional
+MAPS = tuple(name for name, f in FIELDS.items() if f.is_map)  # the per-pixel maps beside the colour image
+DEFAULT_FIELDS = tuple(name for name, f in FIELDS.items() if not f.opt_in)  # what collect makes by default
+DEFAULT_MAPS = tuple(name for name in MAPS if not FIELDS[name].opt_in)  # what the loader decodes by default
 
 # A pair's fields by their pair name ("src_depth" -> DEPTH), and the names of a batch's images
 # and maps; the cameras of a pair record with their shapes.
@@ -68,6 +104,18 @@ PAIR_FIELDS = {f.in_pair(side): f for f in FIELDS.values() for side in SIDES}
 PAIR_IMAGES = tuple(RGB.in_pair(side) for side in SIDES)
 PAIR_MAPS = {name: tuple(FIELDS[name].in_pair(side) for side in SIDES) for name in MAPS}
 PAIR_CAMERAS = {**{f"K_{side}": (3, 3) for side in SIDES}, **{f"{side}_cam2world": (4, 4) for side in SIDES}}
+
+
+def parse_field_names(text: str) -> tuple[str, ...]:
+    """``"rgb, depth"`` to ("rgb", "depth") (the CLI's ``--fields``); the names are checked by the
+    config that takes them."""
+    return tuple(name.strip() for name in text.split(",") if name.strip())
+
+
+def field_of_member(name: str) -> Field | None:
+    """The field a frame or pair member is of (``depth.png``, ``tgt_depth.png``: DEPTH), or None."""
+    stem = name.split(".")[0]
+    return FIELDS.get(stem) or PAIR_FIELDS.get(stem)
 
 
 def frame_members() -> set[str]:

@@ -15,7 +15,7 @@ from collections import Counter
 import numpy as np
 import pyarrow as pa
 
-from .fields import MAPS
+from .fields import FIELDS, MAPS, SIDES
 from .manifest import pair_setting, scene_ranges
 
 # Pair counts that are not splits, in the plan's order; the last one a manifest has is what the index holds.
@@ -99,7 +99,8 @@ class IndexFigures:
         if pair_setting(config, "pairing") == "nearest":
             self.targets.update(table.column("tgt_key").to_pylist())
         for field in MAPS:
-            nulls = table.column(f"src_{field}_offset").null_count
+            column = f"{FIELDS[field].in_pair(SIDES[0])}_offset"  # absent: an opt-in field no pair holds
+            nulls = table.column(column).null_count if column in table.column_names else table.num_rows
             if nulls < table.num_rows:
                 self.maps[field].add(True)  # a pair holds the field
             if nulls:

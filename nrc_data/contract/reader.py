@@ -15,9 +15,8 @@ import numpy as np
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import loads_json
 
-from .codecs import decode_png16, decode_rgb
-from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, RECORD, RGB, SIDES, parse_frame_key
-from .records import Frame
+from .fields import DEPTH_SCALE, FIELDS, RECORD, SIDES, parse_frame_key
+from .records import Frame, from_stored
 
 
 class FrameReader:
@@ -30,7 +29,7 @@ class FrameReader:
     def read(self, row: dict, field: str) -> bytes:
         """The bytes of one field ("rgb", "depth", "inst", "json"; a pair's "src", "tgt_depth", ...)
         of an index row."""
-        offset, size = row[f"{field}_offset"], row[f"{field}_size"]
+        offset, size = row.get(f"{field}_offset"), row.get(f"{field}_size")
         if offset is None:
             raise KeyError(f"frame {row['key']} has no {field} field")
         return self.read_span(row["shard"], offset, size)
@@ -45,18 +44,21 @@ class FrameReader:
             raise DatasetError(f"{self.root / shard}: truncated reading {size} bytes at {offset}")
         return data
 
-    def frame(self, row: dict, fields: Sequence[str] = tuple(FIELDS), depth_dtype=np.float64) -> Frame:
+    def frame(self, row: dict, fields: Sequence[str] = tuple(FIELDS), float_dtype=np.float64) -> Frame:
         """The frame of a frames.parquet ``row``: its record, and each of ``fields`` it holds
-        decoded (None where it has none, or was not asked for); depth in metres as
-        ``depth_dtype``. DatasetError naming the shard and frame if a field does not decode."""
+        decoded (absent where it has none, or was not asked for); the fields held in units (depth
+        in metres) as ``float_dtype``, by the scale its record says. DatasetError naming the
+        shard and frame if a field does not decode or its record lacks its scale."""
         record = self.record(row)
-        scale = record.get("depth_scale") if isinstance(record, dict) else None
-        if DEPTH.name in fields and row[f"{DEPTH.name}_offset"] is not None and not isinstance(scale, (int, float)):
-            raise DatasetError(f"{self.root / row['shard']}: frame {row['key']}: bad {RECORD} field (no depth_scale)")
-        return self._frame(row, "frame", {name: name for name in fields}, record, row["key"], scale, depth_dtype)
+        for name in fields:
+            key = FIELDS[name].record_scale
+            if key and row.get(f"{name}_offset") is not None and not isinstance(
+                    record.get(key) if isinstance(record, dict) else None, (int, float)):
+                raise DatasetError(f"{self.root / row['shard']}: frame {row['key']}: bad {RECORD} field (no {key})")
+        return self._frame(row, "frame", {name: name for name in fields}, record, row["key"], float_dtype)
 
     def pair(self, row: dict, fields: Sequence[str] = tuple(FIELDS),
-             depth_dtype=np.float64) -> tuple[Frame, Frame, dict]:
+             float_dtype=np.float64) -> tuple[Frame, Frame, dict]:
         """(source, target, pair record) of a pairs.parquet ``row``, as ``frame`` decodes a frame;
         each side's record holds its ids (scene, video, t: from its frame key, since a nearest
         pair's source may come from another video than the record's, the target's), ``K`` and
@@ -75,7 +77,7 @@ class FrameReader:
             except ValueError as e:
                 raise DatasetError(f"{self.root / row['shard']}: pair {row['key']}: bad {RECORD} field ({e})") from None
             columns = {name: FIELDS[name].in_pair(side) for name in fields}
-            frames.append(self._frame(row, "pair", columns, side_record, key, DEPTH_SCALE, depth_dtype))
+            frames.append(self._frame(row, "pair", columns, side_record, key, float_dtype))
         return frames[0], frames[1], record
 
     def record(self, row: dict, what: str = "frame"):
@@ -83,21 +85,21 @@ class FrameReader:
         DatasetError naming the shard and key if it does not parse."""
         return self._decoded(row, RECORD, what, loads_json)
 
-    def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str,
-               depth_scale: float, depth_dtype) -> Frame:
-        """A Frame of the fields ``columns`` maps (field name -> the row's column) to."""
-        def decoded(field, decode):
-            column = columns.get(field.name)
-            return None if column is None else self._decoded(row, column, what, decode)
-
-        rgb = decoded(RGB, decode_rgb)
-        inst = decoded(INST, decode_png16)
-        depth = decoded(DEPTH, lambda data: decode_png16(data).astype(depth_dtype) * depth_scale)
-        return Frame(rgb, depth, inst, record, key)
+    def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str, float_dtype) -> Frame:
+        """A Frame of the fields ``columns`` maps (field name -> the row's column) to, each decoded
+        by its codec, those in units scaled by the record's scale (``Field.record_scale``)."""
+        fields = {}
+        for name, column in columns.items():
+            field = FIELDS[name]
+            stored = self._decoded(row, column, what, field.codec.decode)
+            if stored is not None:
+                scale = record[field.record_scale] if field.in_units and field.record_scale else None
+                fields[name] = from_stored(field, stored, scale, float_dtype)
+        return Frame(record, fields, key)
 
     def _decoded(self, row: dict, column: str, what: str, decode: Callable[[bytes], object]):
         """``decode`` of the row's field ``column``; None if the row has none."""
-        if row[f"{column}_offset"] is None:
+        if row.get(f"{column}_offset") is None:
             return None
         try:
             return decode(self.read(row, column))

@@ -13,29 +13,75 @@ import pyarrow as pa
 from nrc_data.run.fileio import loads_json
 
 from . import schemas
-from .codecs import depth_to_png16, encode_png16, encode_rgb_jpeg
-from .fields import DEPTH, DEPTH_SCALE, FIELDS, INST, MAPS, PAIR_CAMERAS, RECORD, RGB, SCHEMA_VERSION, frame_key
+from .fields import DEPTH, DEPTH_SCALE, FIELDS, PAIR_CAMERAS, RECORD, RGB, SCHEMA_VERSION, Field, frame_key
 
 
 @dataclass
 class Frame:
-    """One frame, as a source yields it to be written and as a reader returns it.
+    """One frame, as a source yields it to be written and as a reader returns it: its record
+    (the frame's json record; for a pair's side, that side's cameras and ids), its ``fields``
+    (field name -> values, as FIELDS holds them in a Frame: rgb (H, W, 3) uint8 RGB, depth (H, W)
+    float z-depth in metres with 0 = invalid, inst (H, W) uint16 instance ids with 0 = void),
+    those it has (a reader's, those it was asked for), and its sample key (by default the
+    record's). Each field is an attribute too: ``frame.depth``, None where the frame has none."""
 
-    rgb (H, W, 3) uint8 RGB (None where a reader was not asked for it); depth (H, W) float
-    z-depth in metres, 0 = invalid, or None; inst (H, W) uint16 instance ids, 0 = void, or
-    None; record: the frame's json record (for a pair's side, that side's cameras and ids);
-    key: its sample key (by default the record's).
-    """
-
-    rgb: np.ndarray | None
-    depth: np.ndarray | None
-    inst: np.ndarray | None
     record: dict
+    fields: dict[str, np.ndarray]
     key: str = ""
 
     def __post_init__(self):
+        unknown = set(self.fields) - set(FIELDS)
+        if unknown:
+            raise ValueError(f"unknown frame fields {sorted(unknown)} (the fields are {', '.join(FIELDS)})")
+        self.fields = {name: values for name, values in self.fields.items() if values is not None}
         if not self.key:
             self.key = frame_key(self.record["scene"], self.record["video"], self.record["t"])
+
+    def __getattr__(self, name: str):
+        if name in FIELDS:  # only called for names that are no attribute: the table's fields
+            return self.__dict__.get("fields", {}).get(name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value) -> None:
+        if name not in FIELDS:
+            super().__setattr__(name, value)
+        elif value is None:
+            self.fields.pop(name, None)
+        else:
+            self.fields[name] = value
+
+
+def to_stored(field: Field, values: np.ndarray) -> np.ndarray:
+    """A Frame's values of ``field`` as its member stores them: cast, or for a field held in
+    units, quantized to round(value / scale) + zero, with the field's none (``zero``) for a value
+    the stored type cannot hold (depth past 65.535 m, or under 0.5 mm) or not finite."""
+    if not field.in_units:
+        return np.asarray(values).astype(field.stored, copy=False)
+    with np.errstate(over="ignore"):  # past float32's range: inf, invalid like any other far value
+        q = np.rint(values / field.scale)
+    if field.zero:
+        q += field.zero
+    limits = np.iinfo(field.stored)
+    q[(q > limits.max) | ~np.isfinite(q) | (q < limits.min)] = field.zero
+    return q.astype(field.stored)
+
+
+def from_stored(field: Field, stored: np.ndarray, scale: float | None = None, dtype=np.float64) -> np.ndarray:
+    """A field's stored values as a Frame holds them: for a field held in units, (stored - zero)
+    * ``scale`` (default the field's) as ``dtype``; else the stored values."""
+    if not field.in_units:
+        return stored
+    values = stored.astype(dtype)
+    if field.zero:
+        values -= field.zero
+    return values * (field.scale if scale is None else scale)
+
+
+def depth_range_loss(depth_m: np.ndarray) -> tuple[int, int]:
+    """(valid, lost) of a (H, W) metres map: its depths > 0 (inf included, NaN not), and how
+    many of those depth.png stores as 0 = no depth (past 65.535 m, or under 0.5 mm)."""
+    valid = depth_m > 0
+    return int(valid.sum()), int((valid & (to_stored(DEPTH, depth_m) == 0)).sum())
 
 
 def frame_record(scene: int, video: int, t: int, action: str, K, cam2world, width: int, height: int,
@@ -103,12 +149,10 @@ def dumps_json_value(value) -> bytes:
 
 
 def encode_frame(frame: Frame, jpeg_quality: int) -> list[tuple[str, bytes]]:
-    """The tar members of one frame sample, in their order in the shard; rgb.jpg at ``jpeg_quality``."""
-    members = [(RGB.members()[0], encode_rgb_jpeg(frame.rgb, jpeg_quality))]
-    if frame.depth is not None:
-        members.append((DEPTH.members()[0], encode_png16(depth_to_png16(frame.depth))))
-    if frame.inst is not None:
-        members.append((INST.members()[0], encode_png16(frame.inst)))
+    """The tar members of one frame sample, in their order in the shard: each field the frame
+    has, by its codec (rgb.jpg at ``jpeg_quality``), then its record."""
+    members = [(f.members()[0], f.codec.encode(to_stored(f, frame.fields[name]), jpeg_quality))
+               for name, f in FIELDS.items() if name in frame.fields]
     members.append((RECORD, dumps_record(frame.record)))
     return members
 
@@ -133,12 +177,17 @@ def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> 
         "shard": shard,
         "rgb_name": rgb_name,
     }
-    members = {RGB.name: rgb_name, **{name: FIELDS[name].members()[0] for name in MAPS}, RECORD: RECORD}
-    for column, member in members.items():
-        offset, size = offsets.get(member, (None, None))
-        row[f"{column}_offset"], row[f"{column}_size"] = offset, size
+    for f in FIELDS.values():
+        member = next((m for m in f.members() if m in offsets), None)
+        if member is None and f.opt_in:
+            continue  # an opt-in field's columns are only where frames have it
+        row[f"{f.name}_offset"], row[f"{f.name}_size"] = offsets.get(member, (None, None))
+    row[f"{RECORD}_offset"], row[f"{RECORD}_size"] = offsets[RECORD]
     return row
 
 
 def rows_to_table(rows: list[dict]) -> pa.Table:
-    return pa.Table.from_pylist(rows, schema=schemas.index_schema("frames"))
+    """frames.parquet rows as a table in the index schema (with the opt-in fields' columns where
+    a row has them)."""
+    held = [name for name, f in FIELDS.items() if f.opt_in and any(f"{name}_offset" in row for row in rows)]
+    return pa.Table.from_pylist(rows, schema=schemas.index_schema("frames", held))

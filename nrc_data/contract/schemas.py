@@ -6,10 +6,13 @@ import functools
 import json
 import reprlib
 from importlib import resources
+from typing import Iterable
 
 import jsonschema
 import pyarrow as pa
 from referencing import Registry, Resource
+
+from .fields import FIELDS, field_of_member
 
 SCHEMA_FILES = ("frame.schema.json", "pair.schema.json", "manifest.schema.json")
 
@@ -89,18 +92,37 @@ _ARROW_TYPES = {
 }
 
 
+def index_schema(kind: str, held: Iterable[str] = ()) -> pa.Schema:
+    """Arrow schema of the Parquet index of a "frames" or "pairs" dataset whose frames hold the
+    opt-in fields ``held`` (field names): their columns are in it, the other opt-in fields' not
+    (schema 1's fields' columns are in every index)."""
+    return _index_schema(kind, tuple(sorted(set(held))))
+
+
 @functools.cache
-def index_schema(kind: str) -> pa.Schema:
-    """Arrow schema of the Parquet index of a "frames" or "pairs" dataset."""
-    columns = _read("index.arrow.json")[kind]
+def _index_schema(kind: str, held: tuple[str, ...]) -> pa.Schema:
+    columns = [c for c in _read("index.arrow.json")[kind] if not c.get("optional") or _field_name(c["name"]) in held]
     return pa.schema(
         [pa.field(c["name"], _ARROW_TYPES[c["type"]], nullable=c.get("nullable", False)) for c in columns]
     )
 
 
+def _field_name(column: str) -> str | None:
+    """The frame field whose offset or size ``column`` is (``tgt_depth_size``: depth), or None."""
+    field = field_of_member(column.removesuffix("_offset").removesuffix("_size"))
+    return None if field is None else field.name
+
+
+def held_fields(schema: pa.Schema) -> tuple[str, ...]:
+    """The opt-in fields whose columns an index schema has."""
+    return tuple(name for name, f in FIELDS.items() if f.opt_in
+                 and any(_field_name(column) == name for column in schema.names))
+
+
 def check_index_schema(table_schema: pa.Schema, kind: str, where: str) -> None:
-    """Raise SchemaError unless a Parquet table's schema is the contract's index schema."""
-    expected = index_schema(kind)
+    """Raise SchemaError unless a Parquet table's schema is the contract's index schema (for the
+    opt-in fields whose columns it has)."""
+    expected = index_schema(kind, held_fields(table_schema))
     for field in expected:
         if field.name not in table_schema.names:
             raise SchemaError(f"{where}: index lacks column '{field.name}'")

@@ -76,7 +76,8 @@ class ShardStore:
                     flushed.result()
             flushed = flusher.submit(fsync_path, tmp_tar)
             entry = {"path": rel, "sha256": writer.sha256.hexdigest(), "bytes": writer.offset, "samples": len(spans)}
-            table = make_index(spans).cast(schemas.index_schema(self.kind))
+            table = make_index(spans)
+            table = table.cast(schemas.index_schema(self.kind, schemas.held_fields(table.schema)))
             extra = {name: json.dumps(value, sort_keys=True) for name, value in (describe() if describe else {}).items()}
             table = table.replace_schema_metadata({"nrc_shard": json.dumps(entry, sort_keys=True), **extra})
             with atomic_path(self.part_path(rel)) as tmp_part:
@@ -98,13 +99,19 @@ class ShardStore:
 
     def write_index(self, rels: list[str], name: str) -> tuple[list[dict], dict]:
         """Concatenate the parts of ``rels``, in order, into the index ``ROOT/name``, one part
-        in memory at a time; return the shards' manifest entries and the index's entry."""
+        in memory at a time; return the shards' manifest entries and the index's entry. The
+        index has the columns of every opt-in field a part has (null in the parts without)."""
         entries, n_rows = [], 0
         path = self.root / name
+        held = {f for rel in rels for f in schemas.held_fields(pq.read_schema(self.part_path(rel)))}
+        schema = schemas.index_schema(self.kind, held)
         with atomic_path(path) as tmp:
-            with pq.ParquetWriter(tmp, schemas.index_schema(self.kind)) as writer:
+            with pq.ParquetWriter(tmp, schema) as writer:
                 for rel in rels:
                     table, entry = self.read_part(rel)
+                    if table.schema != schema:  # a part without some opt-in field: its columns null
+                        table = pa.table([table.column(c.name) if c.name in table.schema.names
+                                          else pa.nulls(table.num_rows, c.type) for c in schema], schema=schema)
                     writer.write_table(table)
                     entries.append(entry)
                     n_rows += table.num_rows

@@ -279,7 +279,7 @@ def measure_pairs(root: str, rows: list[dict], pairs: list[tuple[int, int]], cfg
     with FrameReader(Path(root)) as reader:
         @functools.lru_cache(maxsize=4)
         def frame(i: int) -> Frame:
-            return reader.frame(rows[i], fields=(RGB.name, DEPTH.name), depth_dtype=np.float32)
+            return reader.frame(rows[i], fields=(RGB.name, DEPTH.name), float_dtype=np.float32)
 
         @functools.lru_cache(maxsize=None)
         def features(i: int):

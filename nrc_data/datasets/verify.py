@@ -20,14 +20,13 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.codecs import decode_png16, decode_rgb
 from nrc_data.contract.fields import (
     FIELDS,
     INST,
-    PAIR_IMAGES,
     RECORD,
     RGB,
     SIDES,
+    field_of_member,
     frame_key,
     frame_members,
     pair_key,
@@ -291,7 +290,7 @@ def _check_pair_sample(f, where: str, key: str, members: dict, row: dict | None,
                                                                               record["split"]):
         return [f"{where}: index row's frames or split differ from the record"]
     if decode:
-        shape = decode_rgb(_read(f, members[src])).shape[:2]
+        shape = RGB.codec.decode(_read(f, members[src])).shape[:2]
         names = [m for f in FIELDS.values() for side in SIDES for m in f.pair_members(side)]
         return _check_images(f, where, members, names, shape, None)
     return []
@@ -318,16 +317,20 @@ def _read(f, span: tuple[int, int]) -> bytes:
 
 
 def _check_images(f, where: str, members: dict, names: list[str], shape: tuple[int, int], instances: dict | None) -> list[str]:
-    """Every image in ``names`` that the sample has decodes to ``shape`` (H, W); inst.png's ids
-    are the record's instances when ``instances`` is given."""
+    """Every member in ``names`` that the sample has decodes by its field's codec to ``shape``
+    (H, W) with the field's channels; inst.png's ids are the record's instances when
+    ``instances`` is given."""
     try:
         for name in names:
             if name not in members:
                 continue
-            data = _read(f, members[name])
-            image = decode_rgb(data) if name.split(".")[0] in PAIR_IMAGES + (RGB.name,) else decode_png16(data)
+            field = field_of_member(name)
+            image = field.codec.decode(_read(f, members[name]))
             if image.shape[:2] != shape:
                 return [f"{where}: {name} is {image.shape[1]}x{image.shape[0]}, expected {shape[1]}x{shape[0]}"]
+            if image.shape != field.stored_shape(*shape):  # a codec decodes its own channels; a check all the same
+                return [f"{where}: {name} has {image.shape[2] if image.ndim == 3 else 1} channels, expected "
+                        f"{field.channels}"]
             if name in INST.members() and instances is not None:
                 if set(np.unique(image).tolist()) - {0} != {int(k) for k in instances}:
                     return [f"{where}: inst.png's instance ids differ from the record's instances"]

@@ -10,8 +10,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrc_data.contract.codecs import decode_image, decode_png16
-from nrc_data.contract.fields import PAIR_FIELDS, PAIR_IMAGES
+from nrc_data.contract.fields import PAIR_FIELDS
 
 from .dataset import PREFETCH_FACTOR, LoaderConfig, make_loader
 from .decode import decode_into_slabs, decode_pair
@@ -71,8 +70,8 @@ def decode_limit_pairs_per_s(shards, pairs: int, batch_size: int | None = None) 
     stream = read_samples(urls * (pairs // 10 + 1))
     while len(samples) < pairs:
         samples.append(next(stream))
-    names = [(name, decode_image if name in PAIR_IMAGES else decode_png16, (f"{name}.jpg", f"{name}.png"))
-             for name in PAIR_FIELDS]
+    names = [(name, field.codec.decode, (f"{name}.jpg", f"{name}.png"))  # what the loader decodes by default
+             for name, field in PAIR_FIELDS.items() if not field.opt_in]
     ring = []
     if batch_size:
         first = decode_pair(samples[0])

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 import webdataset as wds
 
-from nrc_data.contract.fields import PAIR_MAPS
+from nrc_data.contract.fields import DEFAULT_MAPS, PAIR_MAPS
 from nrc_data.run.errors import DatasetError
 
 from .catalog import CatalogReader, PairCatalog, catalog_of, wanted_members
@@ -81,7 +81,7 @@ class LoaderConfig:
     """resample: encoded samples held for shuffling (128 px pairs: ~15 kB each)"""
     rays: int | None = None
     """target rays sampled per pair in the workers; None: none"""
-    maps: tuple[str, ...] = ("depth", "inst")
+    maps: tuple[str, ...] = DEFAULT_MAPS
     """per-pixel maps to decode when the shards hold them"""
     compact: bool = False
     """deliver images as uint8 and maps as uint16 (convert on the device with expand_compact)"""
@@ -401,14 +401,15 @@ def shards_named(urls: Sequence[str]) -> str:
 
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
-                shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
+                shuffle_buffer: int = 1000, maps: Sequence[str] = DEFAULT_MAPS,
                 compact: bool = False, pin_memory: bool = False, persistent_workers: bool = False,
                 sampling: str = "exact", shuffle_block: int | None = None) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
     src_cam2world, tgt_cam2world (B, 4, 4); __key__ and __url__ (lists); when the shards hold
-    them, src_depth, tgt_depth (B, H, W) metres and src_inst, tgt_inst (B, H, W) int64; with
+    them, src_depth, tgt_depth (B, H, W) metres and src_inst, tgt_inst (B, H, W) int64 (any other
+    map of ``maps`` as the field table batches it: contract/fields.py); with
     ``rays``, rays_o, rays_d, rays_rgb (B, R, 3), rays_uv (B, R, 2), rays_depth (B, R).
     ``compact=True`` delivers src, tgt as uint8 and depth (millimetres) and ids as uint16, a
     quarter of the bytes to pass between processes and to a GPU; ``expand_compact(batch)``

@@ -13,8 +13,19 @@ from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
 import numpy as np
 import orjson
 
-from nrc_data.contract.codecs import ImageShapeError, decode_image, decode_png16
-from nrc_data.contract.fields import DEPTH_SCALE, PAIR_CAMERAS, PAIR_FIELDS, PAIR_IMAGES, PAIR_MAPS, RECORD, SIDES
+from nrc_data.contract.codecs import ImageShapeError
+from nrc_data.contract.fields import (
+    DEFAULT_MAPS,
+    DEPTH_SCALE,
+    FIELDS,
+    PAIR_CAMERAS,
+    PAIR_FIELDS,
+    PAIR_IMAGES,
+    PAIR_MAPS,
+    RECORD,
+    RGB,
+    SIDES,
+)
 from nrc_data.geometry.camera import check_pinhole, pixel_rays
 from nrc_data.run.errors import DatasetError
 from nrc_data.sources.formats.checks import MAX_COORDINATE, MAX_FOCAL
@@ -50,13 +61,13 @@ def _field(sample: dict, name: str, required: bool) -> bytes | None:
     return None
 
 
-def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict[str, np.ndarray] | None = None) -> dict:
-    """One encoded pair sample to arrays, as decoded (raises CorruptSample on undecodable
-    bytes, a member missing or held twice, or cameras the contract cannot mean: see
+def decode_pair(sample: dict, maps: Sequence[str] = DEFAULT_MAPS, out: dict[str, np.ndarray] | None = None) -> dict:
+    """One encoded pair sample to arrays, each field by its codec (raises CorruptSample on
+    undecodable bytes, a member missing or held twice, or cameras the contract cannot mean: see
     check_cameras): src, tgt (H, W, 3) uint8; K_src, K_tgt (3, 3) and src_cam2world,
-    tgt_cam2world (4, 4) float32; and for each of ``maps`` the sample holds, src_depth,
-    tgt_depth, src_inst, tgt_inst (H, W) uint16 (converted to the batch's types out of a slab,
-    see slabs.py).
+    tgt_cam2world (4, 4) float32; and for each of ``maps`` the sample holds, its two sides'
+    stored values (src_depth, tgt_depth, src_inst, tgt_inst (H, W) uint16; a map of C channels
+    (H, W, C)), converted to the batch's types out of a slab (see slabs.py).
 
     With ``out`` (field -> array, a slab's row), the fields it names are decoded straight into
     its arrays (MixedSizes if an image or map has another shape)."""
@@ -70,12 +81,13 @@ def decode_pair(sample: dict, maps: Sequence[str] = ("depth", "inst"), out: dict
     try:
         record = orjson.loads(text)
         for name, data in zip(PAIR_IMAGES, images):
-            pair[name] = decode_image(data, out.get(name))
+            pair[name] = RGB.codec.decode(data, out.get(name))
         for m in maps:
+            decode = FIELDS[m].codec.decode
             for name in PAIR_MAPS[m]:
                 data = _field(sample, name, required=False)
                 if data is not None:
-                    pair[name] = decode_png16(data, out.get(name))
+                    pair[name] = decode(data, out.get(name))
         check_cameras(record, pair)
         for name in PAIR_CAMERAS:
             pair[name] = value = np.array(record[name], np.float32)  # within float32's range: checked

@@ -1,8 +1,9 @@
 """Batch buffers ("slabs"): pairs are decoded into reusable buffers, which are then converted
 into the documented batch types.
 
-A slab holds one batch's fields as decoded: images (B, H, W, 3) uint8, maps (B, H, W) uint16,
-cameras float32, rays. It is allocated once and reused: allocating, page-faulting and zeroing
+A slab holds one batch's fields as decoded: each field's stored values (images (B, H, W, 3)
+uint8, maps (B, H, W) uint16, a map of C channels (B, H, W, C)), cameras float32, rays. Their
+batch types and shapes are the field table's (contract/fields.py). It is allocated once and reused: allocating, page-faulting and zeroing
 fresh memory for each batch (~12 MB at 128 px for 16 pairs, ~1 ms per 3 MB in shared memory)
 cost a DataLoader worker as much as decoding. In a worker the slabs lie in shared memory
 (``SlabRing(shared=True)``): the worker only parses and decodes each pair into its row (the
@@ -18,49 +19,54 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from nrc_data.contract.fields import DEPTH_SCALE, PAIR_IMAGES, PAIR_MAPS
+from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, Field
 from nrc_data.run.errors import DatasetError
 
 # --- converting to the documented types --------------------------------------------------------
 
 
-def _convert_images(slab: np.ndarray, out: np.ndarray) -> None:
-    # (B, H, W, 3) uint8 -> (B, 3, H, W) float32 in [0, 1], in one pass over the whole batch
-    # (row by row measured 1.4x slower)
-    np.multiply(slab.transpose(0, 3, 1, 2), np.float32(1 / 255), out=out, casting="unsafe")
+def _converter(field: Field | None, compact: bool):
+    """``convert(slab, out)``: a slab's stored values of ``field`` (B, H, W) or (B, H, W, C) into
+    the batch's ``out`` (B, H, W) or (B, C, H, W), in one pass over the whole batch (row by row
+    measured 1.4x slower): (stored - zero) * scale, or for a compact batch or a field without a
+    scale, the stored values cast. None for a field not in the table (cameras, rays): copied."""
+    first = field is not None and field.channels > 1
+    scale = None if field is None or compact or field.scale is None else np.float32(field.scale)
+    zero = np.float32(field.zero) if scale is not None and field.zero else None  # float32: uint16 - zero would wrap
 
-
-def _convert_depths(slab: np.ndarray, out: np.ndarray) -> None:  # millimetres -> metres
-    np.multiply(slab, np.float32(DEPTH_SCALE), out=out, casting="unsafe")
-
-
-def _convert_copy(slab: np.ndarray, out: np.ndarray) -> None:
-    np.copyto(out, slab, casting="unsafe")
-
-
-def _convert_channels_first(slab: np.ndarray, out: np.ndarray) -> None:
-    np.copyto(out, slab.transpose(0, 3, 1, 2))
+    def convert(slab: np.ndarray, out: np.ndarray) -> None:
+        values = slab.transpose(0, 3, 1, 2) if first else slab
+        if scale is None:
+            np.copyto(out, values, casting="unsafe")
+        elif zero is None:
+            np.multiply(values, scale, out=out, casting="unsafe")
+        else:
+            np.subtract(values, zero, out=out, casting="unsafe")
+            np.multiply(out, scale, out=out)
+    return convert
 
 
 def _batch_layout(name: str, first: np.ndarray, compact: bool) -> tuple[tuple, torch.dtype, object]:
-    """Per-pair shape, batch dtype and converter of a decoded field."""
-    if name in PAIR_IMAGES:
-        h, w, c = first.shape
-        return ((c, h, w), torch.uint8, _convert_channels_first) if compact else ((c, h, w), torch.float32, _convert_images)
-    if name in PAIR_MAPS["depth"] + PAIR_MAPS["inst"] and compact:
-        return first.shape, torch.uint16, _convert_copy
-    if name in PAIR_MAPS["depth"]:
-        return first.shape, torch.float32, _convert_depths
-    if name in PAIR_MAPS["inst"]:
-        return first.shape, torch.int64, _convert_copy
-    return first.shape, torch.from_numpy(first[:0]).dtype, _convert_copy
+    """Per-pair shape, batch dtype and converter of a decoded field (the table's, for a field
+    of it: channels first; the batch's type, or in a compact batch the stored one)."""
+    field = PAIR_FIELDS.get(name)
+    convert = _CONVERTERS[field, compact] if field is not None else _COPY
+    if field is None:
+        return first.shape, torch.from_numpy(first[:0]).dtype, convert
+    shape = first.shape if field.channels == 1 else (first.shape[2], *first.shape[:2])
+    return shape, getattr(torch, field.stored if compact else field.batch), convert
+
+
+_COPY = _converter(None, False)
+_CONVERTERS = {(f, compact): _converter(f, compact) for f in FIELDS.values() for compact in (False, True)}
 
 
 def convert_slab(slab: dict[str, np.ndarray], compact: bool = False, pin: bool = False,
                  rows: int | None = None) -> dict[str, torch.Tensor]:
-    """Batch tensors from a slab's fields (B, ...), converting types on the way: images
-    (B, 3, H, W) float32 in [0, 1], depth float32 metres, ids int64; ``compact`` keeps images
-    uint8 and maps uint16 (a quarter of the bytes; ``expand_compact`` converts). ``pin``:
+    """Batch tensors from a slab's fields (B, ...), converting types on the way as the field
+    table says: images (B, 3, H, W) float32 in [0, 1], depth float32 metres, ids int64; ``compact``
+    keeps the stored types, images uint8 and maps uint16, channels first (a quarter of the bytes;
+    ``expand_compact`` converts). ``pin``:
     page-locked memory, for fast copies to a GPU. ``rows``: the slab's first rows only (a
     short batch)."""
     out = {}
@@ -75,16 +81,20 @@ def convert_slab(slab: dict[str, np.ndarray], compact: bool = False, pin: bool =
 
 def expand_compact(batch: dict) -> dict:
     """A compact batch (see ``make_loader(compact=True)``) in the documented types, on the
-    tensors' own device: images to float32 in [0, 1], depth to float32 metres, ids to int64."""
+    tensors' own device, as the field table says: images to float32 in [0, 1], depth to float32
+    metres, ids to int64."""
     out = dict(batch)
-    for name in PAIR_IMAGES:
-        out[name] = batch[name].float() / 255.0
-    for name in PAIR_MAPS["depth"]:
-        if name in batch:
-            out[name] = batch[name].to(torch.int32).float() * DEPTH_SCALE
-    for name in PAIR_MAPS["inst"]:
-        if name in batch:
-            out[name] = batch[name].to(torch.int64)
+    for name, field in PAIR_FIELDS.items():
+        if name not in batch:
+            continue
+        values = batch[name]
+        if field.scale is None:
+            out[name] = values.to(getattr(torch, field.batch))
+            continue
+        if values.dtype == torch.uint16:  # read unsigned, through int32 (uint16's arithmetic is sparse)
+            values = values.to(torch.int32)
+        values = values.to(getattr(torch, field.batch))
+        out[name] = (values - field.zero if field.zero else values) * field.scale
     return out
 
 

@@ -10,9 +10,11 @@ Rays have camera z = 1, so a hit's ray parameter is its z-depth.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterable
 
 import numpy as np
 
+from nrc_data.contract.fields import DEPTH, INST, RGB
 from nrc_data.geometry.camera import invert_pose, pixel_directions
 
 from .materials import CHECKER, PLAIN, PLANKS, SPECKLE, STRIPES
@@ -26,6 +28,7 @@ _CORNERS = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], boo
 _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1])
 # For a face whose normal is along axis a, the two in-plane axes used as texture coordinates.
 _FACE_AXES = np.array([[2, 1], [0, 2], [0, 1]])
+RENDERED = (RGB.name, DEPTH.name, INST.name)  # the frame fields (the field table's names) a BoxRenderer makes
 
 
 @dataclass
@@ -35,13 +38,22 @@ class Render:
     instance: np.ndarray  # (H, W) uint16, 0 = void
     class_id: np.ndarray  # (H, W) uint16, 0 = void
 
+    def fields(self, names: Iterable[str]) -> dict[str, np.ndarray]:
+        """Its frame fields ``names`` (of RENDERED), by the field table's names."""
+        made = {RGB.name: self.rgb, DEPTH.name: self.depth, INST.name: self.instance}
+        return {name: made[name] for name in names}
+
 
 class BoxRenderer:
-    """Renders one scene from any camera with intrinsics ``K`` at ``width`` x ``height``."""
+    """Renders one scene from any camera with intrinsics ``K`` at ``width`` x ``height``, making
+    the frame fields ``fields`` (of RENDERED)."""
 
-    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int):
+    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, fields: Iterable[str] = RENDERED):
         if len(scene.lo) >= 1 << _BOX_BITS:
             raise ValueError(f"at most {1 << _BOX_BITS} boxes, scene has {len(scene.lo)}")
+        self.fields = tuple(fields)
+        if not set(self.fields) <= set(RENDERED):
+            raise ValueError(f"renders {', '.join(RENDERED)}, not {', '.join(sorted(set(self.fields) - set(RENDERED)))}")
         self.scene, self.K, self.width, self.height = scene, np.asarray(K, float), width, height
         self.dirs_cam = pixel_directions(self.K, width, height).reshape(-1, 3).astype(np.float32)
         lo, hi = scene.lo, scene.hi

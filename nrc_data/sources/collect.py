@@ -14,7 +14,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from nrc_data.contract.codecs import JPEG_QUALITY
-from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO, MAX_VIDEOS
+from nrc_data.contract.fields import DEFAULT_FIELDS, FIELDS, MAX_FRAMES_PER_VIDEO, MAX_VIDEOS, RGB
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
@@ -22,7 +22,7 @@ from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
-from nrc_data.sim.render import BoxRenderer
+from nrc_data.sim.render import RENDERED, BoxRenderer
 from nrc_data.sim.scene import make_scene, scene_rng
 from nrc_data.sources.driver import SceneJob, write_scenes
 
@@ -47,6 +47,8 @@ class CollectConfig:
     jpeg_quality: int = JPEG_QUALITY
     """JPEG quality of rgb.jpg"""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    fields: tuple[str, ...] = DEFAULT_FIELDS
+    """frame fields to render (rgb is always one)"""
 
     def __post_init__(self):
         for name, low, high, why in (("scenes", 1, MAX_SCENES, "keys and shard names hold 6 digits"),
@@ -56,10 +58,23 @@ class CollectConfig:
                                      ("jpeg_quality", 1, 100, "")):
             check_range(name, getattr(self, name), low, high, why)
         intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov
+        unknown = [name for name in self.fields if name not in RENDERED]
+        if unknown:
+            raise ConfigError("fields", f": {unknown[0]!r} is not rendered (choose from {', '.join(RENDERED)})")
+        if RGB.name not in self.fields:
+            raise ConfigError("fields", "must include rgb")
+        object.__setattr__(self, "fields", tuple(name for name in FIELDS if name in self.fields))  # in sample order
 
     def generator(self) -> dict:
-        """What the manifest records: everything the frames' bytes depend on."""
-        return {"backend": "procedural", "sim_version": SIM_VERSION, **asdict(self)}
+        """What the manifest records: everything the frames' bytes depend on. The fields only
+        where they are not the default (collections made before they could be chosen keep their
+        bytes, and resume)."""
+        generator = {"backend": "procedural", "sim_version": SIM_VERSION, **asdict(self)}
+        if self.fields == DEFAULT_FIELDS:
+            del generator["fields"]
+        else:
+            generator["fields"] = list(self.fields)  # as JSON reads it back (the claim compares)
+        return generator
 
 
 def parse_scene_range(text: str | None, scenes: int) -> range:
@@ -83,7 +98,7 @@ def render_scene(cfg: CollectConfig, index: int) -> Iterator[Frame]:
     free = FreeSpace(scene, cfg.planner.agent_radius)
     res = cfg.resolution
     K = intrinsics_from_fov(res, res, cfg.fov)
-    renderer = BoxRenderer(scene, K, res, res)
+    renderer = BoxRenderer(scene, K, res, res, cfg.fields)
     starts = start_states(free, cfg.videos_per_scene, cfg.planner.rotate_step, scene_rng(cfg.seed, index, 1))
     for video, start in enumerate(starts):
         states, actions = plan_video(free, start, cfg.actions, cfg.planner, scene_rng(cfg.seed, index, 2 + video))
@@ -96,7 +111,7 @@ def render_scene(cfg: CollectConfig, index: int) -> Iterator[Frame]:
                 for i in ids if i
             }
             record = frame_record(index, video, t, action, K, pose, res, res, instances)
-            yield Frame(out.rgb, out.depth, out.instance, record)
+            yield Frame(record, out.fields(cfg.fields))
 
 
 def class_table() -> dict[str, str]:

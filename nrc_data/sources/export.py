@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nrc_data.contract.fields import DEPTH, FIELDS, RGB
 from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import GL_TO_CV
@@ -21,6 +22,9 @@ from nrc_data.run.lock import output_lock
 
 MARKER = ".nrc-export"  # written first, listing its files: an export, finished or interrupted, that may be replaced
 LAST = "transforms.json"  # written last: its presence means the export is complete
+# The fields an export writes, each into its folder, under the transforms.json key nerfstudio
+# reads it by (it reads no other per-pixel field); in the order of the frames' entries.
+EXPORTED = {RGB.name: ("images", "file_path"), DEPTH.name: ("depth", "depth_file_path")}
 
 
 def export_transforms_json(data: Path, out: Path, scene: int | None = None, video: int | None = None) -> Path:
@@ -31,7 +35,7 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
     rows = load_index(data, manifest).to_pylist()
     scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]
-    files = [f for row in rows for f in frame_files(row) if f is not None] + [LAST]
+    files = [f for row in rows for f in frame_files(row).values()] + [LAST]
     with output_lock(out, "nrc-data export"):
         replace_marked_output(out, MARKER, "an export", files, LAST, {"source": str(data), "scene": scene, "video": video})
         return _write_export(data, out, rows)
@@ -68,10 +72,15 @@ def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, vid
     return scene, of_scene[0] if video is None else video
 
 
-def frame_files(row: dict) -> tuple[str, str | None]:
-    """The image and depth files of a frame (its index row) in an export; depth None without one."""
-    ext = row["rgb_name"].split(".", 1)[1]
-    return f"images/{row['key']}.{ext}", None if row["depth_offset"] is None else f"depth/{row['key']}.png"
+def frame_files(row: dict) -> dict[str, str]:
+    """The files of a frame (its index row) in an export: field name -> path, of each field of
+    EXPORTED that the frame has (the image's extension the frame's own)."""
+    files = {}
+    for name, (folder, _) in EXPORTED.items():
+        if row.get(f"{name}_offset") is not None:
+            ext = row["rgb_name"].split(".", 1)[1] if name == RGB.name else FIELDS[name].extensions[0]
+            files[name] = f"{folder}/{row['key']}.{ext}"
+    return files
 
 
 def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
@@ -79,16 +88,15 @@ def _write_export(data: Path, out: Path, rows: list[dict]) -> Path:
     with FrameReader(data) as reader:
         for row in rows:
             record = reader.record(row)
-            image, depth = frame_files(row)
-            write_bytes_atomic(out / image, reader.read(row, "rgb"))
+            files = frame_files(row)
+            for name, path in files.items():
+                write_bytes_atomic(out / path, reader.read(row, name))
             K = record["K"]
             # GL_TO_CV is its own inverse: cam2world_gl = cam2world_cv @ GL_TO_CV.
-            entry = {"file_path": image, "transform_matrix": (np.array(record["cam2world"]) @ GL_TO_CV).tolist(),
+            entry = {"file_path": files.pop(RGB.name),
+                     "transform_matrix": (np.array(record["cam2world"]) @ GL_TO_CV).tolist(),
                      "fl_x": K[0][0], "fl_y": K[1][1], "cx": K[0][2], "cy": K[1][2], "w": record["width"], "h": record["height"]}
-            if depth is not None:
-                entry["depth_file_path"] = depth
-                write_bytes_atomic(out / depth, reader.read(row, "depth"))
-            frames.append(entry)
+            frames.append({**entry, **{EXPORTED[name][1]: path for name, path in files.items()}})
     doc = {"camera_model": "OPENCV", "depth_unit_scale_factor": 1e-3, "frames": frames}
     write_json_atomic(out / LAST, doc)
     return out / LAST

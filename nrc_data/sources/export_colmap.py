@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nrc_data.contract.fields import DEPTH, RGB
 from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth
@@ -99,7 +100,7 @@ def export_colmap(data: Path, out: Path, scene: int | None = None, video: int | 
         scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = sorted((r for r in rows if r["scene"] == scene and video in (None, r["video"])),
                   key=lambda r: (r["video"], r["t"]))
-    files = [f for row in rows for f in frame_files(row) if f is not None] + MODEL_FILES
+    files = [f for row in rows for f in frame_files(row).values()] + MODEL_FILES
     with output_lock(out, "nrc-data export"):
         replace_marked_output(out, MARKER, "an export", files, LAST,
                               {"source": str(data), "scene": scene, "video": video, "format": "colmap"})
@@ -126,8 +127,9 @@ def _write_frames(data: Path, out: Path, rows: list[dict]) -> ExportModel:
     model, stride = ExportModel(), _stride(rows)
     with FrameReader(data) as reader:
         for image_id, row in enumerate(rows, start=1):
-            image_file, depth_file = frame_files(row)
-            frame = reader.frame(row, fields=("rgb", "depth") if depth_file else ())
+            files = frame_files(row)
+            image_file, depth_file = files[RGB.name], files.get(DEPTH.name)
+            frame = reader.frame(row, fields=(RGB.name, DEPTH.name) if depth_file else ())
             record = frame.record
             write_bytes_atomic(out / image_file, reader.read(row, "rgb"))
             if depth_file:

@@ -10,9 +10,8 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from nrc_data.contract.codecs import depth_range_loss
-from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
-from nrc_data.contract.records import Frame, frame_record
+from nrc_data.contract.fields import DEPTH, INST, MAX_FRAMES_PER_VIDEO, RGB
+from nrc_data.contract.records import Frame, depth_range_loss, frame_record
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
 from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError, check_range
 from nrc_data.sources.collect import CollectConfig
@@ -323,7 +322,7 @@ def to_frames(sources: Iterable[SourceFrame], scene: int, video: int, size: tupl
             raise IngestError(f"{src.name}: image is {w}x{h}, earlier frames are {shape[1]}x{shape[0]}; pass `resize`")
         record = frame_record(scene, video, t, "Imported", src.K, src.cam2world, w, h, src.instances, src.source,
                               src.near_far)
-        yield Frame(src.rgb, src.depth, src.inst, record)
+        yield Frame(record, {RGB.name: src.rgb, DEPTH.name: src.depth, INST.name: src.inst})
 
 
 def _check_registered(src: SourceFrame, name: str, shape: tuple[int, int], size: tuple[int, int] | None) -> None:

@@ -20,6 +20,7 @@ from typing import Any, Callable
 import numpy as np
 
 from nrc_data.contract.codecs import SOURCE_JPEG_QUALITY
+from nrc_data.contract.fields import DEPTH, INST, RGB
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
@@ -112,7 +113,8 @@ def thor_frame(event, scene: int, video: int, t: int, action: str, ids: dict[str
         lut[j] = iid
     record = frame_record(scene, video, t, action, K, pose, w, h, dict(sorted(instances.items(), key=lambda kv: int(kv[0]))))
     inst = lut[inverse.ravel()].reshape(h, w)
-    return Frame(np.ascontiguousarray(event.frame, np.uint8), np.asarray(event.depth_frame, np.float32), inst, record)
+    return Frame(record, {RGB.name: np.ascontiguousarray(event.frame, np.uint8),
+                          DEPTH.name: np.asarray(event.depth_frame, np.float32), INST.name: inst})
 
 
 def _action_args(action: str, cfg) -> dict:

@@ -51,7 +51,7 @@ def read_frames(root: Path, rows: list[dict], need: tuple[str, ...] = ()) -> lis
                 if row[f"{field}_offset"] is None:
                     what = {"depth": "depth maps", "inst": "instance maps"}[field]
                     raise DatasetError(f"{root}: frame {row['key']} has no {field} field; this command needs {what}")
-            out.append(reader.frame(row, depth_dtype=np.float32))
+            out.append(reader.frame(row, float_dtype=np.float32))
     return out
 
 

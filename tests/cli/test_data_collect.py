@@ -40,6 +40,8 @@ def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tmp_path):
     (["--workers", "0"], "--workers"),
     (["--scenes", str(10**20)], "--scenes must be at most 1000000"),  # hung building its scene list
     (["--seed", "-1"], "--seed must be at least 0"),
+    (["--fields", "depth,inst"], "--fields must include rgb"),
+    (["--fields", "rgb,colour"], "--fields: 'colour' is not rendered (choose from rgb, depth, inst"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
@@ -218,3 +220,35 @@ def test_an_address_where_no_cluster_answers_is_a_one_line_error_at_once(tmp_pat
 def test_executor_options_that_do_not_fit_are_refused_in_one_line(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, *args, "--no-progress")
     assert result.exit_code == 2 and message in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_fields_pick_what_is_rendered_and_the_generator_records_a_choice_other_than_the_default(tiny_dataset, tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from conftest import SHARD_ARGS
+    from nrc_data.contract.fields import DEFAULT_FIELDS
+
+    assert "fields" not in json.loads((tiny_dataset / "manifest.json").read_text())["generator"]  # the default: as before
+    out = tmp_path / "d"
+    for _ in range(2):  # the second run finds its own claim and resumes (nothing left to do)
+        result = run("collect", "--out", out, *COLLECT_ARGS, "--fields", "depth, rgb", "--no-progress")
+        assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["generator"]["fields"] == ["rgb", "depth"]  # in sample order
+    index = pq.read_table(out / "frames.parquet")
+    assert index.column("inst_offset").null_count == index.num_rows and index.column("depth_offset").null_count == 0
+    result = run("collect", "--out", out, *COLLECT_ARGS, "--fields", ",".join(DEFAULT_FIELDS), "--no-progress")
+    assert result.exit_code == 2 and "differs in fields" in result.output  # other fields: another dataset
+    result = run("shard", out, "--out", tmp_path / "p", *SHARD_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "p" / "manifest.json").read_text())["config"]["fields"] == ["rgb", "depth"]
+
+
+def test_the_fields_options_name_the_field_tables_fields():
+    from nrc_data.contract.fields import FIELDS
+    from nrc_data.sim.render import RENDERED
+
+    assert f"of {', '.join(RENDERED)} (rgb always)" in " ".join(run("collect", "--help").output.split())
+    assert f"of {', '.join(FIELDS)} (rgb always;" in " ".join(run("shard", "--help").output.split())

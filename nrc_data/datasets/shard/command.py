@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from nrc_data.contract import schemas
-from nrc_data.contract.fields import DEPTH, FIELDS, INST, RGB, SCHEMA_VERSION
+from nrc_data.contract.fields import DEPTH, FIELDS, SCHEMA_VERSION
 from nrc_data.contract.manifest import INDEX_NAMES, MANIFEST, load_manifest, scene_names
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.pairs import empty_splits, no_scene_message, split_scenes
@@ -106,13 +106,14 @@ def _shard(data_root: Path, out: Path, cfg: ShardConfig, source: dict, index: Fr
 
 
 def _fields(cfg: ShardConfig, index: FrameIndex, data_root: Path) -> list[str]:
-    available = {RGB.name: True, DEPTH.name: index.has_depth, INST.name: index.has_inst}
-    if cfg.min_covisibility is not None and not index.has_depth:
+    """The fields to copy, in sample order: those asked for, every one the frames all have by
+    default; ConfigError for one the frames lack."""
+    if cfg.min_covisibility is not None and not index.holds(DEPTH.name):
         raise ConfigError("min_covisibility", f"needs depth, and {data_root} has no depth maps")
     if cfg.fields is None:
-        return [f for f in FIELDS if available[f]]
+        return list(index.held)
     for f in cfg.fields:
-        if not available[f]:
+        if not index.holds(f):
             raise ConfigError("fields", f"{f}: {data_root} has no {f} maps")
     return [f for f in FIELDS if f in cfg.fields]
 

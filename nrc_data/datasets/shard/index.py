@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from nrc_data.contract.fields import FIELDS
 from nrc_data.contract.manifest import load_index
 from nrc_data.geometry.camera import rigid_mask
 from nrc_data.run.errors import DatasetError
@@ -22,8 +23,7 @@ class FrameIndex:
     video: np.ndarray
     t: np.ndarray
     cam2world: np.ndarray  # (N, 4, 4) float64
-    has_depth: bool
-    has_inst: bool
+    held: tuple[str, ...]  # the fields every frame has (rgb among them), in sample order
 
     @classmethod
     def load(cls, root: Path, manifest: dict) -> "FrameIndex":
@@ -40,9 +40,14 @@ class FrameIndex:
         if not rigid.all():  # angles, baselines and co-visibility assume rigid poses
             raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))].as_py()} "
                                f"has a cam2world that is not a rigid transform; see nrc-data verify {root}")
-        return cls(table, scene, video, t, cam2world,
-                   has_depth=table.column("depth_offset").null_count == 0 and len(table) > 0,
-                   has_inst=table.column("inst_offset").null_count == 0 and len(table) > 0)
+        held = tuple(name for name, f in FIELDS.items() if not f.is_map  # the image: in every frame
+                     or (len(table) and f"{name}_offset" in table.column_names
+                         and table.column(f"{name}_offset").null_count == 0))
+        return cls(table, scene, video, t, cam2world, held)
+
+    def holds(self, field: str) -> bool:
+        """Does every frame have ``field`` (a field name)?"""
+        return field in self.held
 
     def videos(self) -> list[tuple[int, int, int, int]]:
         """(scene, video, first row, frame count) per video."""

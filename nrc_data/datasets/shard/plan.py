@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from nrc_data.contract.fields import DEPTH
 from nrc_data.geometry.pairs import draw_pairs, nearest_pairs, pair_angles, pair_baselines, rank_within
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.executor import Executor
@@ -75,7 +76,7 @@ def _nearest_pairs(index: FrameIndex, cfg: ShardConfig) -> tuple[np.ndarray, dic
     views (geometry.pairs.nearest_pairs), by scene, target and rank; and the counts of every
     ordered pair of a scene's views, of those within the angle and of those also beyond the
     baseline (when it filters)."""
-    measured = cfg.min_covisibility is not None and index.has_depth
+    measured = cfg.min_covisibility is not None and index.holds(DEPTH.name)
     k = cfg.pairs_per_frame * (NEAREST_SHORTLIST if measured else 1)
     by_scene: dict[int, list[np.ndarray]] = {}
     for scene, _, rows in _kept_frames(index, cfg.frame_step):
@@ -140,7 +141,7 @@ def load_or_make_plan(data_root, out, index, cfg, splits, run: Executor, report)
     if counts["candidates"] == 0:  # no filter to loosen: nothing to pair
         kept = f" at `frame_step` {cfg.frame_step}" if cfg.frame_step > 1 else ""
         raise ValueError(f"no pairs to draw: no scene has two views{kept}")
-    if index.has_depth:
+    if index.holds(DEPTH.name):
         plan["covisibility"] = measure(data_root, out, index, plan, run, report)
         if cfg.min_covisibility is not None:
             plan = select(plan, plan["covisibility"] >= cfg.min_covisibility)

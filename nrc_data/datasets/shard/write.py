@@ -61,6 +61,9 @@ def write_pair_shard(data_root: str, out_root: str, rel: str, pairs: pa.Table, s
                        **{c: plan[c] for c in ("angle_deg", "baseline_m", "covisibility")}, "shard": [rel] * len(keys)}
             names = {name.split(".")[0]: name for name in spans[0]} if spans else {}  # same fields in every sample
             for column in PAIR_COLUMNS:
+                field = PAIR_FIELDS.get(column)
+                if field is not None and field.opt_in and field.name not in fields:
+                    continue  # an opt-in field's columns only in an index of pairs carrying it
                 name = names.get(column)
                 columns[f"{column}_offset"] = [s[name][0] for s in spans] if name else [None] * len(spans)
                 columns[f"{column}_size"] = [s[name][1] for s in spans] if name else [None] * len(spans)

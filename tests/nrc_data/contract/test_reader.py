@@ -40,9 +40,9 @@ def test_frame_decodes_what_the_frame_shards_hold(tiny_dataset):
             np.testing.assert_array_equal(frame.inst, opencv(tiny_dataset, row, "inst"))
             depth_bytes = stored(tiny_dataset, row, "depth")
             assert reader.read(row, "depth") == depth_bytes == read_field(tiny_dataset, row, "depth")
-        only = reader.frame(rows[0], fields=("rgb",), depth_dtype=np.float32)
+        only = reader.frame(rows[0], fields=("rgb",), float_dtype=np.float32)
         assert only.depth is None and only.inst is None and only.rgb.shape == (48, 48, 3)
-        assert reader.frame(rows[0], depth_dtype=np.float32).depth.dtype == np.float32
+        assert reader.frame(rows[0], float_dtype=np.float32).depth.dtype == np.float32
 
 
 def test_pair_decodes_what_the_pair_shards_hold(tiny_pairs):

@@ -44,3 +44,21 @@ def test_a_pair_record_holds_its_frames_camera_text_as_it_is_and_follows_the_pai
     assert (record["pair_id"], record["covisibility"], record["split"]) == (7, None, "train")
     for name, text in (("K_src", k_src), ("K_tgt", k_tgt), ("src_cam2world", pose_src), ("tgt_cam2world", pose_tgt)):
         assert f'"{name}":'.encode() + text in raw  # the frames' own text, byte for byte
+
+
+def test_a_frames_fields_are_its_attributes_and_only_the_tables_fields_are_taken():
+    import numpy as np
+
+    from nrc_data.contract.records import Frame
+
+    frame = Frame({"scene": 1, "video": 2, "t": 3}, {"rgb": np.zeros((2, 3, 3), np.uint8), "depth": None})
+    assert frame.key == "s000001_v02_t0003" and set(frame.fields) == {"rgb"}
+    assert frame.rgb.shape == (2, 3, 3) and frame.depth is None and frame.inst is None
+    frame.inst = np.ones((2, 3), np.uint16)  # an attribute set is the field set
+    assert frame.fields["inst"] is frame.inst
+    frame.inst = None
+    assert "inst" not in frame.fields
+    with pytest.raises(AttributeError):
+        frame.colour
+    with pytest.raises(ValueError, match="unknown frame fields \\['colour'\\]"):
+        Frame({}, {"colour": np.zeros((2, 3, 3), np.uint8)}, "k")

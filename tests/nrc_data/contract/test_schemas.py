@@ -178,3 +178,20 @@ def test_the_pair_manifest_schemas_defaults_are_the_contracts():
     for name, default in PAIR_CONFIG_DEFAULTS.items():
         assert config[name].get("default") == default, name  # None: stated by no "default"
         assert getattr(ShardConfig(), name) == default
+
+
+def test_the_index_schemas_field_columns_are_the_field_tables():
+    """index.arrow.json lists each field's offset and size columns, in the table's order, before
+    the record's: nullable for a map (a frame may lack it), optional for an opt-in field (an index
+    holds them only where its frames have the field)."""
+    from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, RECORD
+
+    for kind, fields in (("frames", FIELDS), ("pairs", PAIR_FIELDS)):
+        columns = schemas._read("index.arrow.json")[kind]
+        first = next(i for i, c in enumerate(columns) if c["name"].endswith(("_offset", "_size")))
+        expected = [{"name": f"{name}_{part}", "type": "int64", **({"nullable": True} if f.is_map else {}),
+                     **({"optional": True} if f.opt_in else {})} for name, f in fields.items() for part in ("offset", "size")]
+        expected += [{"name": f"{RECORD}_{part}", "type": "int64"} for part in ("offset", "size")]
+        assert columns[first:] == expected, kind
+        held_all = [name for name, f in FIELDS.items() if f.opt_in]
+        assert [c["name"] for c in columns] == schemas.index_schema(kind, held_all).names

@@ -14,8 +14,8 @@ def frames(scene: int, videos: int = 2):
     K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
     for video in range(videos):
         for t in range(2):
-            yield Frame(np.full((12, 16, 3), 10 * t, np.uint8), None, None,
-                        frame_record(scene, video, t, "Imported", K, np.eye(4), 16, 12, source=f"{t}.png"))
+            yield Frame(frame_record(scene, video, t, "Imported", K, np.eye(4), 16, 12, source=f"{t}.png"),
+                        {"rgb": np.full((12, 16, 3), 10 * t, np.uint8)})
 
 
 def test_an_imported_scenes_source_is_kept_in_its_part_and_listed_by_the_manifest(tmp_path):
@@ -57,9 +57,9 @@ def test_frames_past_t_9999_are_keyed_with_more_digits_verify_and_shard(tmp_path
     K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
     store = FrameStore(tmp_path / "d")
     store.claim({"backend": "test", "seed": 0})
-    video = [Frame(np.full((12, 16, 3), t % 200, np.uint8), np.full((12, 16), 2.0, np.float32), None,
-                   frame_record(0, 0, t, "Imported", K, pose_from_heading([0.01 * t, 1.5, 0.0], 0.1 * t), 16, 12,
-                                near_far=(0.5, 4.0) if t % 2 else None))
+    video = [Frame(frame_record(0, 0, t, "Imported", K, pose_from_heading([0.01 * t, 1.5, 0.0], 0.1 * t), 16, 12,
+                                near_far=(0.5, 4.0) if t % 2 else None),
+                   {"rgb": np.full((12, 16, 3), t % 200, np.uint8), "depth": np.full((12, 16), 2.0, np.float32)})
              for t in range(9998, 10003)]
     store.write_shard(0, video, 90)
     store.finalize({})

@@ -48,8 +48,8 @@ def test_measured_from_the_sampled_depth_maps_else_the_records_near_far(tmp_path
     store = FrameStore(tmp_path / "n")
     store.claim({"backend": "test", "seed": 0})
     K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
-    store.write_shard(0, [Frame(np.zeros((12, 16, 3), np.uint8), None, None,
-                                frame_record(0, 0, t, "Imported", K, np.eye(4), 16, 12, near_far=b))
+    store.write_shard(0, [Frame(frame_record(0, 0, t, "Imported", K, np.eye(4), 16, 12, near_far=b),
+                                {"rgb": np.zeros((12, 16, 3), np.uint8)})
                           for t, b in enumerate([(0.7, 4.0), (1.5, 15.7)])], 90)
     store.finalize({})
     assert measure_fit(tmp_path / "n") == Fit((16, 12), (0.7, 15.7), "near_far", 1.0)

@@ -30,7 +30,7 @@ def walk():
 
 
 def in_scene(frames, scene):
-    return [type(f)(f.rgb, f.depth, f.inst, {**f.record, "scene": scene}) for f in frames]
+    return [type(f)({**f.record, "scene": scene}, dict(f.fields)) for f in frames]
 
 
 def pose_of(frames, t):
@@ -136,8 +136,8 @@ def test_the_warp_of_a_wall_seen_from_two_places_is_exact_and_no_motion_is_the_s
         row = (128 + 100 * np.sin(2 * np.pi * world_x / 0.37)).round().astype(np.uint8)
         pose = np.eye(4)
         pose[0, 3] = x
-        return Frame(np.repeat(np.repeat(row[None, :, None], h, 0), 3, 2), np.full((h, w), z, np.float32), None,
-                     frame_record(0, 0, t, "Test", K, pose, w, h))
+        return Frame(frame_record(0, 0, t, "Test", K, pose, w, h),
+                     {"rgb": np.repeat(np.repeat(row[None, :, None], h, 0), 3, 2), "depth": np.full((h, w), z, np.float32)})
 
     a, b = frame(0.0, 0), frame(d, 1)
     warp, still, overlap = warp_errors(a, b)

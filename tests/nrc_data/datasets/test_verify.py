@@ -36,8 +36,8 @@ def test_verify_refuses_a_near_bound_beyond_the_far_one(tmp_path):
     store = FrameStore(tmp_path / "d")
     store.claim({"backend": "test", "seed": 0})
     K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
-    store.write_shard(0, [Frame(np.zeros((12, 16, 3), np.uint8), None, None,
-                                frame_record(0, 0, t, "Imported", K, np.eye(4), 16, 12, near_far=near_far))
+    store.write_shard(0, [Frame(frame_record(0, 0, t, "Imported", K, np.eye(4), 16, 12, near_far=near_far),
+                                {"rgb": np.zeros((12, 16, 3), np.uint8)})
                           for t, near_far in enumerate([(0.5, 4.0), (4.0, 0.5)])], 90)
     store.finalize({})
     assert verify(tmp_path / "d").problems == [

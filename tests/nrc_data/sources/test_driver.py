@@ -27,8 +27,8 @@ def scene_frames(scene: int, fail_at: int | None = None):
             raise RuntimeError(f"scene {scene}: render failed")
         record = frame_record(scene, 0, t, "MoveAhead", K, pose_from_heading([0.25 * t, 1.5, scene], 30.0 * t), 16, 12,
                               {"1": {"class_id": 1, "class_name": "Wall"}})
-        yield Frame(rng.integers(0, 255, (12, 16, 3), dtype=np.uint8), np.full((12, 16), 2.0, np.float32),
-                    np.ones((12, 16), np.uint16), record)
+        yield Frame(record, {"rgb": rng.integers(0, 255, (12, 16, 3), dtype=np.uint8),
+                             "depth": np.full((12, 16), 2.0, np.float32), "inst": np.ones((12, 16), np.uint16)})
 
 
 def test_a_half_written_scene_is_redone(tiny_dataset, tmp_path):

@@ -13,7 +13,7 @@ INSTANCES = {"1": {"class_id": 1, "class_name": "Floor"}, "2": {"class_id": 8, "
 def frame(bands, key="k", scene=0):
     """A 4 x 2*len(bands) frame: vertical bands of instance ids, 2 pixels wide."""
     inst = np.repeat(np.repeat(np.array([bands], np.uint16), 2, 1), 4, 0)
-    return Frame(np.zeros((*inst.shape, 3), np.uint8), None, inst, {"instances": INSTANCES, "scene": scene}, key)
+    return Frame({"instances": INSTANCES, "scene": scene}, {"rgb": np.zeros((*inst.shape, 3), np.uint8), "inst": inst}, key)
 
 
 def coloured_frame(rgb_of_instance, bands, key):

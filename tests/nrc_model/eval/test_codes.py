@@ -22,7 +22,7 @@ def test_evaluation_imports_neither_the_loop_nor_the_loader():
 def test_the_model_is_in_eval_mode_and_maps_every_pixel_to_an_active_code(tiny_checkpoint):
     model = load_model(tiny_checkpoint)
     assert not model.training
-    frames = [Frame(np.random.default_rng(i).integers(0, 255, (48, 40, 3), dtype=np.uint8), None, None, {}, f"k{i}")
+    frames = [Frame({}, {"rgb": np.random.default_rng(i).integers(0, 255, (48, 40, 3), dtype=np.uint8)}, f"k{i}")
               for i in range(3)]
     maps = code_maps(model, frames, batch=2)
     assert [m.shape for m in maps] == [(48, 40)] * 3 and all(m.dtype == np.uint16 for m in maps)

@@ -20,7 +20,7 @@ NAMES = {1: "Floor", 8: "Chair", 9: "DiningTable"}
 def frame(bands, key="k", scene=0):
     """A 4 x 2*len(bands) frame: vertical bands of instance ids, 2 pixels wide."""
     inst = np.repeat(np.repeat(np.array([bands], np.uint16), 2, 1), 4, 0)
-    return Frame(np.zeros((*inst.shape, 3), np.uint8), None, inst, {"instances": INSTANCES, "scene": scene}, key)
+    return Frame({"instances": INSTANCES, "scene": scene}, {"rgb": np.zeros((*inst.shape, 3), np.uint8), "inst": inst}, key)
 
 
 def labels_of(f, mapping):
