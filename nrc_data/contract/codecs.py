@@ -1,6 +1,7 @@
-"""Image codecs of the contract: RGB as JPEG (or PNG), depth and instance maps as 16-bit PNG.
+"""Image codecs of the contract: RGB as JPEG (or PNG), depth and instance maps as 16-bit grey
+PNG, three-channel maps (normals) as 16-bit RGB PNG.
 
-Each is a ``Codec`` (``JPEG``, ``PNG16``), which the field table (fields.py) names per field:
+Each is a ``Codec`` (``JPEG``, ``PNG16``, ``PNG16X3``), which the field table (fields.py) names per field:
 what writes a field's member, and what decodes it, straight into a batch's buffer in the loader.
 Also the encoding of figures (preview sheets, codebook images) by their file name's extension.
 """
@@ -61,6 +62,9 @@ _PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1] + (
 
 
 def encode_png16(image: np.ndarray) -> bytes:
+    """(H, W) uint16 as a grey 16-bit PNG, or (H, W, 3) as an RGB one (channel 0 its red)."""
+    if image.ndim == 3:
+        image = np.ascontiguousarray(image[..., ::-1])  # OpenCV writes BGR
     ok, buf = cv2.imencode(".png", image.astype(np.uint16, copy=False), _PNG_PARAMS)
     if not ok:
         raise RuntimeError("PNG encoding failed")
@@ -90,26 +94,37 @@ def decode_png16(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
     The PNGs this project writes (grey, 16 bits, rows unfiltered) are inflated with zlib and
     byte-swapped by numpy straight into the output: 1.3x faster than OpenCV, whose libpng swaps
     in a pass of its own (the loader's largest cost after JPEG). Others go to OpenCV."""
-    img = _decode_unfiltered_png16(data, out)
+    return _decode_png16(data, out, 1)
+
+
+def decode_png16x3(data: bytes, out: np.ndarray | None = None) -> np.ndarray:
+    """16-bit RGB PNG bytes to (H, W, 3) uint16 (channel 0 its red), as ``decode_png16`` decodes
+    grey ones (the fast path for ours, OpenCV for others); into ``out`` (H, W, 3) uint16 when given."""
+    return _decode_png16(data, out, 3)
+
+
+def _decode_png16(data: bytes, out: np.ndarray | None, channels: int) -> np.ndarray:
+    img = _decode_unfiltered_png16(data, out, channels)
     if img is None:
         img = _cv2_decode(data, cv2.IMREAD_UNCHANGED)
-        if img is None or img.dtype != np.uint16 or img.ndim != 2:
-            raise ValueError("not a single-channel 16-bit PNG")
-        return into_buffer(img, out)
+        if img is None or img.dtype != np.uint16 or img.shape[2:] != ((channels,) if channels > 1 else ()):
+            raise ValueError("not a single-channel 16-bit PNG" if channels == 1 else f"not a {channels}-channel 16-bit PNG")
+        return into_buffer(img if channels == 1 else img[..., ::-1], out)  # OpenCV reads BGR
     return img
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-_GREY16 = bytes([16, 0, 0, 0, 0])  # bit depth, colour type grey, deflate, adaptive filters, no interlace
+# IHDR after the size: bit depth 16, the colour type (grey 0, RGB 2), deflate, adaptive filters, no interlace
+_HEADER16 = {1: bytes([16, 0, 0, 0, 0]), 3: bytes([16, 2, 0, 0, 0])}
 
 
-def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray | None:
-    """The fast path of ``decode_png16``; None for a PNG it does not cover (OpenCV's then).
-    Checks every chunk's CRC and zlib's Adler-32, as libpng does: a damaged file is a
-    ValueError, never an image."""
-    if data[:8] != _PNG_SIGNATURE or data[8:16] != b"\0\0\0\x0dIHDR" or data[24:29] != _GREY16:
+def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None, channels: int = 1) -> np.ndarray | None:
+    """The fast path of ``decode_png16`` (``channels`` 1) and ``decode_png16x3`` (3); None for a
+    PNG it does not cover (OpenCV's then). Checks every chunk's CRC and zlib's Adler-32, as
+    libpng does: a damaged file is a ValueError, never an image."""
+    if data[:8] != _PNG_SIGNATURE or data[8:16] != b"\0\0\0\x0dIHDR" or data[24:29] != _HEADER16[channels]:
         return None
     width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
     if not (0 < width < 2**31 and 0 < height < 2**31):
@@ -134,7 +149,7 @@ def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray 
         else:
             after_idat = bool(idat)
         pos = end + 4
-    row = 1 + 2 * width  # a filter-type byte, then big-endian samples
+    row = 1 + 2 * width * channels  # a filter-type byte, then big-endian samples
     stream = idat[0] if len(idat) == 1 else b"".join(idat)
     inflate = zlib.decompressobj()
     try:  # never more than the header's size (+1, to tell more): a small file can inflate to GBs
@@ -146,11 +161,12 @@ def _decode_unfiltered_png16(data: bytes, out: np.ndarray | None) -> np.ndarray 
     if raw[::row].count(0) != height:  # filtered rows (written elsewhere): OpenCV undoes the filters
         return None
     rows = np.frombuffer(raw, np.uint8).reshape(height, row)
+    shape = (height, width) if channels == 1 else (height, width, channels)
     if out is None:
-        out = np.empty((height, width), np.uint16)
+        out = np.empty(shape, np.uint16)
     else:
-        check_shape((height, width), out)
-    out[...] = rows[:, 1:].view(">u2")
+        check_shape(shape, out)
+    out[...] = rows[:, 1:].view(">u2").reshape(shape)
     return out
 
 
@@ -214,3 +230,4 @@ def _encode_png16(image: np.ndarray, jpeg_quality: int) -> bytes:
 
 JPEG = Codec("jpeg", encode_rgb_jpeg, decode_image)  # (H, W, 3) uint8 RGB; a PNG member decodes too
 PNG16 = Codec("png16", _encode_png16, decode_png16)  # (H, W) uint16
+PNG16X3 = Codec("png16x3", _encode_png16, decode_png16x3)  # (H, W, 3) uint16, lossless

@@ -60,6 +60,35 @@ def test_png16_decodes_as_opencv_does(make, fast):
         decode_png16(data, np.empty((56, 40), np.uint16))
 
 
+@pytest.mark.parametrize("make, fast", [
+    (lambda img: encode_png16(img), OURS_UNFILTERED),  # ours: rows unfiltered
+    (lambda img: split_idat(encode_png16(img), 3), OURS_UNFILTERED),
+    (lambda img: cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))[1].tobytes(), False),  # OpenCV's filters
+])
+def test_a_three_channel_png16_decodes_as_opencv_does_red_first(make, fast):
+    from nrc_data.contract.codecs import decode_png16x3
+
+    rng = np.random.default_rng(4)
+    img = np.stack([depth_like(), rng.integers(0, 65536, (40, 56)), 65535 - depth_like()], -1).astype(np.uint16)
+    data = make(img)
+    np.testing.assert_array_equal(reference(data)[..., ::-1], img)  # OpenCV reads BGR: channel 0 is red
+    assert (_decode_unfiltered_png16(data, None, 3) is not None) == fast
+    np.testing.assert_array_equal(decode_png16x3(data), img)
+    out = np.zeros((40, 56, 3), np.uint16)
+    assert decode_png16x3(data, out) is out
+    np.testing.assert_array_equal(out, img)
+    with pytest.raises(ImageShapeError):
+        decode_png16x3(data, np.empty((40, 56), np.uint16))
+    with pytest.raises(ValueError, match="not a single-channel 16-bit PNG"):
+        decode_png16(data)
+    with pytest.raises(ValueError, match="not a 3-channel 16-bit PNG"):
+        decode_png16x3(encode_png16(depth_like()))
+    damaged = bytearray(data)
+    damaged[len(data) // 2] ^= 0x5A
+    with pytest.raises(ValueError):
+        decode_png16x3(bytes(damaged))
+
+
 def test_a_damaged_png16_is_an_error_not_an_image():
     data = encode_png16(depth_like())
     for where in (20, 40, len(data) // 2, len(data) - 20):  # IHDR size, IDAT header, data, data
