@@ -179,6 +179,29 @@ def tiny_pairs(tiny_dataset, tmp_path_factory) -> Path:
     return out
 
 
+NORMALS = dict(scenes=1, videos_per_scene=2, actions=10, seed=5, resolution=64,
+               fields=("rgb", "depth", "inst", "normal"))  # a frame dataset with surface normals
+
+
+@pytest.fixture(scope="session")
+def normal_dataset(tmp_path_factory) -> Path:
+    """One scene of 20 frames at 64 px with every field, surface normals too (read-only)."""
+    root = tmp_path_factory.mktemp("normals") / "data"
+    collect(root, CollectConfig(**NORMALS))
+    return root
+
+
+@pytest.fixture(scope="session")
+def normal_pairs(normal_dataset, tmp_path_factory) -> Path:
+    """Pairs of ``normal_dataset``, every field copied: window 5, 2 pairs per window, all in train."""
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    out = tmp_path_factory.mktemp("normal_pairs") / "pairs"
+    shard(normal_dataset, out, ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=10, seed=3,
+                                           split=(("train", 1.0),)))
+    return out
+
+
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tiny_pairs, tmp_path_factory) -> Path:
     """A tiny-preset checkpoint after a few steps on the tiny pairs."""

@@ -4,12 +4,13 @@ frames, and how samples and shards are keyed. Writers, readers, verify, the shar
 loader all take their names and their handling of each field from here.
 
 A frame sample ``s000000_v00_t0000`` holds ``rgb.jpg`` (or ``rgb.png``), ``depth.png``,
-``inst.png`` (each field's member, those the frame has) and ``json`` (its record); the index
-has ``<field>_offset`` and ``<field>_size`` columns for each (an opt-in field's only in the
-index of a dataset that holds it). A pair sample ``p000000000`` holds each frame field of its
-source and target, ``src.jpg`` ``tgt.jpg`` ``src_depth.png`` ``tgt_depth.png``
-``src_inst.png`` ``tgt_inst.png``, and its own ``json``; in the pair index and in a loader
-batch the same names without extension (``src``, ``tgt_depth``).
+``inst.png``, ``normal.png`` (each field's member, those the frame has) and ``json`` (its
+record); the index has ``<field>_offset`` and ``<field>_size`` columns for each (an opt-in
+field's, normal's, only in the index of a dataset that holds it). A pair sample
+``p000000000`` holds each frame field of its source and target, ``src.jpg`` ``tgt.jpg``
+``src_depth.png`` ``tgt_depth.png`` ``src_inst.png`` ``tgt_inst.png`` (``src_normal.png``
+``tgt_normal.png``), and its own ``json``; in the pair index and in a loader batch the same
+names without extension (``src``, ``tgt_depth``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from .codecs import JPEG, PNG16, Codec
+from .codecs import JPEG, PNG16, PNG16X3, Codec
 
 # The contract's version, of every record and manifest written (schemas/*.schema.json); readers
 # take every version in READ_VERSIONS. Version 2 added the frame record's `source` and
@@ -93,7 +94,13 @@ RGB = Field("rgb", ("jpg", "png"), JPEG, "uint8", 3, "float32", scale=1 / 255, i
 DEPTH = Field("depth", ("png",), PNG16, "uint16", 1, "float32", scale=DEPTH_SCALE, in_units=True,
               record_scale="depth_scale")  # z-depth in millimetres, 0 = none; batched in metres
 INST = Field("inst", ("png",), PNG16, "uint16", 1, "int64")  # instance ids, 0 = void
-FIELDS = {f.name: f for f in (RGB, DEPTH, INST)}  # in their order within a sample
+# Surface normals: the hit face's normal in the camera's OpenCV frame (x right, y down, z forward),
+# unit length, facing the camera (n . ray < 0). Stored losslessly for 16 bits as an RGB PNG of
+# 32768 + round(32767 n) per channel (x red, y green, z blue): 1 to 65535, and (32768, 32768,
+# 32768) is exactly 0, no surface; (v - 32768) / 32767 reads them back.
+NORMAL = Field("normal", ("png",), PNG16X3, "uint16", 3, "float32", scale=1 / 32767, zero=32768, in_units=True,
+               opt_in=True)
+FIELDS = {f.name: f for f in (RGB, DEPTH, INST, NORMAL)}  # in their order within a sample
 MAPS = tuple(name for name, f in FIELDS.items() if f.is_map)  # the per-pixel maps beside the colour image
 DEFAULT_FIELDS = tuple(name for name, f in FIELDS.items() if not f.opt_in)  # what collect makes by default
 DEFAULT_MAPS = tuple(name for name in MAPS if not FIELDS[name].opt_in)  # what the loader decodes by default

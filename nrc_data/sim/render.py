@@ -1,10 +1,12 @@
-"""A box ray caster: RGB, z-depth and instance ids that agree exactly with K and the pose.
+"""A box ray caster: RGB, z-depth, instance ids and surface normals that agree exactly with K
+and the pose.
 
 Testing every pixel's ray against every box is too slow in numpy (~65 ms a frame at 128 px).
 Each box is first projected into the image (clipped at the near plane) and only the rays in
 its pixel rectangle are tested, all boxes at once: the candidate (pixel, box) pairs go through
 one vectorised slab test and a per-pixel minimum over (depth, box) keys picks the nearest hit.
-Rays have camera z = 1, so a hit's ray parameter is its z-depth.
+Rays have camera z = 1, so a hit's ray parameter is its z-depth. A hit's face is the box's
+slab the ray entered last, so its normal is that axis, signed against the ray.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Iterable
 
 import numpy as np
 
-from nrc_data.contract.fields import DEPTH, INST, RGB
+from nrc_data.contract.fields import DEFAULT_FIELDS, DEPTH, INST, NORMAL, RGB
 from nrc_data.geometry.camera import invert_pose, pixel_directions
 
 from .materials import CHECKER, PLAIN, PLANKS, SPECKLE, STRIPES
@@ -28,7 +30,7 @@ _CORNERS = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], boo
 _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1])
 # For a face whose normal is along axis a, the two in-plane axes used as texture coordinates.
 _FACE_AXES = np.array([[2, 1], [0, 2], [0, 1]])
-RENDERED = (RGB.name, DEPTH.name, INST.name)  # the frame fields (the field table's names) a BoxRenderer makes
+RENDERED = (RGB.name, DEPTH.name, INST.name, NORMAL.name)  # the frame fields (the field table's names) a BoxRenderer makes
 
 
 @dataclass
@@ -37,18 +39,19 @@ class Render:
     depth: np.ndarray  # (H, W) float32 z-depth in metres, 0 where no surface
     instance: np.ndarray  # (H, W) uint16, 0 = void
     class_id: np.ndarray  # (H, W) uint16, 0 = void
+    normal: np.ndarray | None = None  # (H, W, 3) float32 unit normals, camera frame, facing it; 0 where no surface
 
     def fields(self, names: Iterable[str]) -> dict[str, np.ndarray]:
-        """Its frame fields ``names`` (of RENDERED), by the field table's names."""
-        made = {RGB.name: self.rgb, DEPTH.name: self.depth, INST.name: self.instance}
+        """Its frame fields ``names`` (of RENDERED, made by its renderer), by the field table's names."""
+        made = {RGB.name: self.rgb, DEPTH.name: self.depth, INST.name: self.instance, NORMAL.name: self.normal}
         return {name: made[name] for name in names}
 
 
 class BoxRenderer:
     """Renders one scene from any camera with intrinsics ``K`` at ``width`` x ``height``, making
-    the frame fields ``fields`` (of RENDERED)."""
+    the frame fields ``fields`` (of RENDERED; by default collect's, the opt-in normals not)."""
 
-    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, fields: Iterable[str] = RENDERED):
+    def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, fields: Iterable[str] = DEFAULT_FIELDS):
         if len(scene.lo) >= 1 << _BOX_BITS:
             raise ValueError(f"at most {1 << _BOX_BITS} boxes, scene has {len(scene.lo)}")
         self.fields = tuple(fields)
@@ -85,15 +88,23 @@ class BoxRenderer:
         t_min, _ = _slab(lo_o[winner], hi_o[winner], inv)  # exact depth and entry face per pixel
         t = np.maximum(np.maximum(t_min[:, 0], t_min[:, 1]), t_min[:, 2])
         axis = np.where(t_min[:, 0] == t, 0, np.where(t_min[:, 1] == t, 1, 2))
+        sign = -np.sign(np.take_along_axis(dirs, axis[:, None], 1)[:, 0])  # the face's normal points at the camera
         t = np.where(seen, np.maximum(t, NEAR), 0.0).astype(np.float32)
-        rgb = self._shade(winner, t, axis, dirs, origin)
+        rgb = self._shade(winner, t, axis, sign, dirs, origin)
         rgb[~seen] = 0
         instance = np.where(seen, self.scene.box_instance[winner], 0).astype(np.uint16)
+        normal = None
+        if NORMAL.name in self.fields:
+            # The world normal sign * e_axis in the camera's frame: R^T e_axis is row `axis` of R.
+            normal = (sign[:, None] * cam2world[:3, :3][axis]).astype(np.float32)
+            normal[~seen] = 0
+            normal = normal.reshape(H, W, 3)
         return Render(
             rgb=rgb.reshape(H, W, 3),
             depth=t.reshape(H, W),
             instance=instance.reshape(H, W),
             class_id=self.class_of_instance[instance].reshape(H, W),
+            normal=normal,
         )
 
     def _candidates(self, world2cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,11 +149,11 @@ class BoxRenderer:
         v1 = np.clip(np.ceil(np.where(any_valid, vmax, 0)), 0, H).astype(np.int64)
         return u0, v0, u1, v1
 
-    def _shade(self, box, t, axis, dirs, origin) -> np.ndarray:
-        """(HW, 3) uint8 colour: procedural texture times ambient + two directional lights."""
+    def _shade(self, box, t, axis, sign, dirs, origin) -> np.ndarray:
+        """(HW, 3) uint8 colour: procedural texture times ambient + two directional lights; the
+        hit face's normal is ``sign`` (HW,) times world axis ``axis`` (HW,)."""
         scene = self.scene
         point = origin.astype(np.float32) + t[:, None] * dirs
-        sign = -np.sign(np.take_along_axis(dirs, axis[:, None], 1)[:, 0])  # normal points at the camera
         uv = np.take_along_axis(point, _FACE_AXES[axis], 1)  # (HW, 2) in-plane coordinates
         mat = scene.box_material[box]
         scale = scene.materials["scale"][mat]

@@ -252,3 +252,29 @@ def test_the_fields_options_name_the_field_tables_fields():
 
     assert f"of {', '.join(RENDERED)} (rgb always)" in " ".join(run("collect", "--help").output.split())
     assert f"of {', '.join(FIELDS)} (rgb always;" in " ".join(run("shard", "--help").output.split())
+
+
+def test_fields_with_normals_render_them_shard_carries_them_unless_left_out_and_verify_decodes_them(normal_dataset,
+                                                                                                 tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from conftest import NORMALS
+
+    args = ["--scenes", NORMALS["scenes"], "--videos-per-scene", NORMALS["videos_per_scene"], "--actions",
+            NORMALS["actions"], "--seed", NORMALS["seed"], "--resolution", NORMALS["resolution"]]
+    result = run("collect", "--out", tmp_path / "d", *args, "--fields", "rgb,depth,inst,normal", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "d") == tree_bytes(normal_dataset)  # the option is the config's field
+    assert json.loads((tmp_path / "d" / "manifest.json").read_text())["generator"]["fields"] == list(NORMALS["fields"])
+    assert pq.read_table(tmp_path / "d" / "frames.parquet").column("normal_size").null_count == 0
+    shard_args = ["--window", 5, "--split", "train=1", "--no-progress"]
+    carried = {f"{side}_normal_{part}" for side in ("src", "tgt") for part in ("offset", "size")}
+    for out, fields, columns in (("all", [], carried), ("some", ["--fields", "rgb,depth"], set())):
+        result = run("shard", tmp_path / "d", "--out", tmp_path / out, *shard_args, *fields)
+        assert result.exit_code == 0, result.output
+        names = pq.read_schema(tmp_path / out / "pairs.parquet").names
+        assert {name for name in names if "normal" in name} == columns
+        result = run("verify", tmp_path / out, "--decode")
+        assert result.exit_code == 0 and "images decoded" in result.output, result.output

@@ -195,3 +195,25 @@ def test_the_index_schemas_field_columns_are_the_field_tables():
         assert columns[first:] == expected, kind
         held_all = [name for name, f in FIELDS.items() if f.opt_in]
         assert [c["name"] for c in columns] == schemas.index_schema(kind, held_all).names
+
+
+def test_an_index_is_checked_for_the_opt_in_fields_it_holds_and_accepted_without_them(tiny_dataset, normal_dataset):
+    plain, with_normals = (pq.read_schema(root / "frames.parquet") for root in (tiny_dataset, normal_dataset))
+    assert "normal_offset" not in plain.names and {"normal_offset", "normal_size"} <= set(with_normals.names)
+    for schema in (plain, with_normals):
+        schemas.check_index_schema(schema, "frames", "frames.parquet")
+    assert schemas.held_fields(plain) == () and schemas.held_fields(with_normals) == ("normal",)
+    half = with_normals.remove(with_normals.get_field_index("normal_size"))
+    with pytest.raises(schemas.SchemaError, match="frames.parquet: index lacks column 'normal_size'"):
+        schemas.check_index_schema(half, "frames", "frames.parquet")
+    wrong = with_normals.set(with_normals.get_field_index("normal_offset"), pa.field("normal_offset", pa.string()))
+    with pytest.raises(schemas.SchemaError, match="'normal_offset' is string, expected int64"):
+        schemas.check_index_schema(wrong, "frames", "frames.parquet")
+
+
+def test_the_frame_schema_requires_the_record_keys_that_say_a_fields_scale():
+    from nrc_data.contract.fields import FIELDS
+
+    frame = schemas._read("frame.schema.json")
+    for key in {f.record_scale for f in FIELDS.values() if f.record_scale}:
+        assert key in frame["required"] and frame["properties"][key] == {"type": "number", "exclusiveMinimum": 0}

@@ -337,3 +337,26 @@ def test_ranks_of_a_real_process_group_see_the_global_batches_of_one_process(tin
                    nprocs=world, join=True)
     for rank in range(world):
         assert json.loads((tmp_path / f"rank{rank}.json").read_text()) == {"steps": reference, "len": 3}
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_maps_asked_for_by_name_deliver_normals_channels_first_as_the_stored_pngs_say(normal_pairs, compact):
+    from nrc_data.contract.codecs import decode_png16x3
+    from nrc_data.loading import expand_compact
+
+    loader = make_loader(normal_pairs, batch_size=2, num_workers=0, shuffle=False, maps=("depth", "normal"),
+                         compact=compact)
+    batch = next(iter(loader))
+    assert "src_inst" not in batch and tuple(batch["src_depth"].shape) == (2, 64, 64)
+    if compact:
+        assert batch["tgt_normal"].dtype == torch.uint16
+        batch = expand_compact(batch)
+    samples = all_records(normal_pairs)
+    for side in ("src", "tgt"):
+        normal = batch[f"{side}_normal"]
+        assert tuple(normal.shape) == (2, 3, 64, 64) and normal.dtype == torch.float32
+        for row, key in enumerate(batch["__key__"]):
+            stored = decode_png16x3(samples[key][f"{side}_normal.png"]).astype(np.float64)
+            np.testing.assert_allclose(normal[row].numpy(), ((stored - 32768) / 32767).transpose(2, 0, 1), atol=1e-6)
+    np.testing.assert_allclose(torch.linalg.vector_norm(batch["tgt_normal"], dim=1).numpy(), 1, atol=1e-4)
+    assert "src_normal" not in next(iter(make_loader(normal_pairs, batch_size=2, num_workers=0, shuffle=False)))

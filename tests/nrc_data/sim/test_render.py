@@ -93,3 +93,62 @@ def test_rgb_is_shaded_by_the_lights():
     front = out.rgb[out.instance == 2].mean()
     # Same material; the floor faces the key light (+y), the box's front face does not.
     assert floor > front > 0
+
+
+def test_normals_are_the_seen_faces_in_the_cameras_frame_unit_and_facing_it():
+    scene = box_scene([((-5, -0.1, -5), (5, 0.0, 5), 1), ((-1, 0, 2), (1, 2, 3), 2)], {1: "Floor", 2: "Cabinet"})
+    K = intrinsics_from_fov(32, 32, 90.0)
+    out = BoxRenderer(scene, K, 32, 32, fields=("rgb", "normal")).render(pose_from_heading([0, 1.5, 0], 0.0))
+    assert out.normal.shape == (32, 32, 3) and out.normal.dtype == np.float32
+    np.testing.assert_allclose(out.normal[out.instance == 2], [[0, 0, -1]] * (out.instance == 2).sum(), atol=1e-6)
+    # The floor's normal, world +y, is camera -y (the camera's y points down).
+    np.testing.assert_allclose(out.normal[out.instance == 1], [[0, -1, 0]] * (out.instance == 1).sum(), atol=1e-6)
+    assert (out.normal[out.instance == 0] == 0).all() and (out.instance == 0).any()
+    assert BoxRenderer(scene, K, 32, 32).render(pose_from_heading([0, 1.5, 0], 0.0)).normal is None  # opt-in
+
+
+def brute_force_normals(scene, K, W, H, pose, inst):
+    """Each pixel's hit face's normal, found by testing its ray against the box of its id ``inst``
+    alone (the slab it enters last), in the camera's frame and against the ray; 0 where none."""
+    dirs = pixel_directions(K, W, H).reshape(-1, 3) @ pose[:3, :3].T
+    o = pose[:3, 3]
+    normals = np.zeros((W * H, 3))
+    for p, (d, iid) in enumerate(zip(dirs, inst.ravel())):
+        best = None
+        for lo, hi, box_iid in zip(scene.lo, scene.hi, scene.box_instance):
+            if box_iid != iid:
+                continue
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1, t2 = (lo - o) / d, (hi - o) / d
+            entry = np.nan_to_num(np.minimum(t1, t2), nan=-np.inf)
+            t_near, t_far = entry.max(), np.nanmin(np.maximum(t1, t2))
+            if t_near <= t_far and t_far > 0 and (best is None or t_near < best[0]):
+                axis = int(np.argmax(entry))
+                world = np.zeros(3)
+                world[axis] = -np.sign(d[axis])
+                best = (t_near, pose[:3, :3].T @ world)
+        if best is not None:
+            normals[p] = best[1]
+    return normals.reshape(H, W, 3)
+
+
+@pytest.mark.parametrize("index", [0, 5])
+def test_normals_agree_with_brute_force_in_a_generated_scene(index):
+    scene = make_scene(3, index)
+    W = H = 24
+    K = intrinsics_from_fov(W, H, 90.0)
+    free = np.argwhere(~scene.occupancy.blocked)
+    rng = np.random.default_rng(index)
+    renderer = BoxRenderer(scene, K, W, H, fields=("rgb", "inst", "normal"))
+    for _ in range(3):
+        i, k = free[rng.integers(len(free))]
+        pose = pose_from_heading([(i + 0.5) * 0.05, 1.5, (k + 0.5) * 0.05], rng.uniform(0, 360), rng.uniform(-30, 30))
+        out = renderer.render(pose)
+        expected = brute_force_normals(scene, K, W, H, pose, out.instance)
+        # Where a ray grazes an edge (two faces at one depth) either face may win; elsewhere they agree.
+        same = np.abs(out.normal - expected).max(-1) < 1e-5
+        assert same.mean() > 0.97
+        rays = pixel_directions(K, W, H)
+        seen = out.instance > 0
+        np.testing.assert_allclose(np.linalg.norm(out.normal[seen], axis=-1), 1, atol=1e-6)
+        assert ((out.normal * rays).sum(-1)[seen] < 0).all()  # facing the camera

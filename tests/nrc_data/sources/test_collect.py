@@ -57,3 +57,32 @@ def test_records_list_exactly_the_instances_in_inst_png(tiny_dataset):
         assert {int(k) for k in record["instances"]} == set(np.unique(inst).tolist()) - {0}
         assert (depth > 0).all()  # closed rooms: every pixel sees a surface
         assert depth.max() < 20
+
+
+def test_stored_normals_agree_with_normals_from_the_stored_depth_on_face_interiors(normal_dataset):
+    """The reference: each pixel's point back-projected from depth.png, and the normal of the plane
+    through its neighbours' points (central differences), against normal.png, where the pixel and
+    its 8 neighbours see one face (one instance, one stored normal)."""
+    from nrc_data.contract.reader import FrameReader
+    from nrc_data.geometry.camera import pixel_directions
+
+    angles = []
+    with FrameReader(normal_dataset) as reader:
+        for row in pq.read_table(normal_dataset / "frames.parquet").to_pylist():
+            frame = reader.frame(row)
+            h, w = frame.depth.shape
+            points = pixel_directions(np.array(frame.record["K"]), w, h) * frame.depth[..., None]  # camera frame
+            reference = np.cross(points[1:-1, 2:] - points[1:-1, :-2], points[2:, 1:-1] - points[:-2, 1:-1])
+            reference /= np.linalg.norm(reference, axis=-1, keepdims=True)
+            reference *= -np.sign((reference * points[1:-1, 1:-1]).sum(-1, keepdims=True))  # facing the camera
+            one_face = np.ones((h - 2, w - 2), bool)
+            for dv in (0, 1, 2):
+                for du in (0, 1, 2):
+                    one_face &= frame.inst[dv:h - 2 + dv, du:w - 2 + du] == frame.inst[1:-1, 1:-1]
+                    one_face &= (frame.normal[dv:h - 2 + dv, du:w - 2 + du] == frame.normal[1:-1, 1:-1]).all(-1)
+            stored = frame.normal[1:-1, 1:-1][one_face]
+            cosine = np.clip((reference[one_face] * stored).sum(-1), -1, 1)
+            angles.append(np.degrees(np.arccos(cosine)))
+    angles = np.concatenate(angles)
+    assert len(angles) > 0.5 * 20 * 62 * 62  # most pixels lie inside a face
+    assert np.median(angles) < 2 and np.mean(angles < 10) > 0.9
