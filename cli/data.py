@@ -107,7 +107,8 @@ VERIFY_HELP = f"""Check every shard of DATASET against its manifest (sha256, sam
 @main.command(help=VERIFY_HELP)
 @click.argument("dataset", type=click.Path(path_type=Path))
 @field_option(verify_dataset, "workers", help="processes checking shards (and with --poses, pairs) in parallel")
-@click.option("--decode", is_flag=True, help="also decode every image and check its size and instance ids")
+@click.option("--decode", is_flag=True, help="also decode every image and map and check its size and channels, "
+              "the instance ids and the normals' unit length")
 @click.option("--poses", is_flag=True, help="also check every frame's camera against its images (a frame dataset): "
               "SIFT inliers against the stored epipolar lines, and the depth warp where frames have depth; "
               "names the frames whose figure is far above their scene's")

@@ -72,6 +72,8 @@ class Field:
     """made and read only where asked for by name (``collect --fields``, ``make_loader(maps=)``),
     its index columns only in the index of a dataset holding it; schema 1's fields (rgb, depth,
     inst) are made and read by default, their columns in every index (null where a frame lacks one)"""
+    unit_length: bool = False
+    """its values are unit vectors where it is not none (normals): verify checks their length"""
 
     def members(self) -> tuple[str, ...]:
         """Its member names in a frame sample: ``("rgb.jpg", "rgb.png")``."""
@@ -99,7 +101,7 @@ INST = Field("inst", ("png",), PNG16, "uint16", 1, "int64")  # instance ids, 0 =
 # 32768 + round(32767 n) per channel (x red, y green, z blue): 1 to 65535, and (32768, 32768,
 # 32768) is exactly 0, no surface; (v - 32768) / 32767 reads them back.
 NORMAL = Field("normal", ("png",), PNG16X3, "uint16", 3, "float32", scale=1 / 32767, zero=32768, in_units=True,
-               opt_in=True)
+               opt_in=True, unit_length=True)
 FIELDS = {f.name: f for f in (RGB, DEPTH, INST, NORMAL)}  # in their order within a sample
 MAPS = tuple(name for name, f in FIELDS.items() if f.is_map)  # the per-pixel maps beside the colour image
 DEFAULT_FIELDS = tuple(name for name, f in FIELDS.items() if not f.opt_in)  # what collect makes by default

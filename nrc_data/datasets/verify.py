@@ -3,8 +3,10 @@
 Every shard: present, its size and sha256 as listed, its tar well formed, its samples as many
 as listed, each sample's fields complete and its json record valid (a frame's instances of
 classes the manifest's class table names alike), and each index row pointing at exactly the
-bytes of its field; the manifest's own figures (counts, scene ranges, settings) against the
-index (``manifest_check``). Problems are collected, one line each, naming the file and what is
+bytes of its field; with ``decode``, every field decoded by its codec to the record's size and
+the field's channels, inst.png's ids the record's instances, a unit-vector field's (normals')
+lengths 1; the manifest's own figures (counts, scene ranges, settings) against the index
+(``manifest_check``). Problems are collected, one line each, naming the file and what is
 wrong. Without a readable index, the shards are checked on their own and the index's problem
 is one line (not one per sample).
 """
@@ -26,6 +28,7 @@ from nrc_data.contract.fields import (
     RECORD,
     RGB,
     SIDES,
+    Field,
     field_of_member,
     frame_key,
     frame_members,
@@ -34,6 +37,7 @@ from nrc_data.contract.fields import (
 )
 from nrc_data.contract.manifest import MANIFEST, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
+from nrc_data.contract.records import from_stored
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask
 from nrc_data.run.executor import LocalExecutor, check_workers
@@ -311,6 +315,22 @@ def _check_row(where: str, members: dict, row: dict | None) -> list[str]:
     return problems
 
 
+# How far a unit vector's stored length may be off 1: 16 bits per channel round it by at most
+# ~3e-5; a wrong encoding (another scale, 8 bits) is off by far more.
+UNIT_TOLERANCE = 1e-3
+
+
+def _length_problem(field: Field, stored: np.ndarray) -> str | None:
+    """What is wrong with the lengths of a unit-vector field's values (H, W, C) where it is
+    not none (not every channel its ``zero``), or None."""
+    valid = (stored != field.zero).any(-1)
+    lengths = np.linalg.norm(from_stored(field, stored[valid]), axis=-1)
+    off = np.abs(lengths - 1) > UNIT_TOLERANCE
+    if not off.any():
+        return None
+    return f"{int(off.sum())} of its {int(valid.sum())} vectors are not of unit length (one is {lengths[off][0]:.4g} long)"
+
+
 def _read(f, span: tuple[int, int]) -> bytes:
     f.seek(span[0])
     return f.read(span[1])
@@ -331,6 +351,10 @@ def _check_images(f, where: str, members: dict, names: list[str], shape: tuple[i
             if image.shape != field.stored_shape(*shape):  # a codec decodes its own channels; a check all the same
                 return [f"{where}: {name} has {image.shape[2] if image.ndim == 3 else 1} channels, expected "
                         f"{field.channels}"]
+            if field.unit_length:
+                problem = _length_problem(field, image)
+                if problem:
+                    return [f"{where}: {name}: {problem}"]
             if name in INST.members() and instances is not None:
                 if set(np.unique(image).tolist()) - {0} != {int(k) for k in instances}:
                     return [f"{where}: inst.png's instance ids differ from the record's instances"]

@@ -90,3 +90,27 @@ def record_key(record):
     from nrc_data.contract.fields import frame_key
 
     return frame_key(record["scene"], record["video"], record["t"])
+
+
+def test_decoding_verify_checks_that_normals_are_unit_where_a_surface_is_and_names_the_frame(tmp_path):
+    import numpy as np
+
+    from nrc_data.contract.records import Frame, frame_record
+    from nrc_data.contract.writer import FrameStore
+    from nrc_data.datasets.verify import verify
+
+    unit = np.zeros((12, 16, 3))
+    unit[:, :8] = (0.6, 0, -0.8)  # the right half: no surface (0)
+    short = unit.copy()
+    short[3, 2] = (0.3, 0, -0.4)  # one vector half as long
+    store = FrameStore(tmp_path / "d")
+    store.claim({"backend": "test", "seed": 0})
+    K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
+    store.write_shard(0, [Frame(frame_record(0, 0, t, "Imported", K, np.eye(4), 16, 12),
+                                {"rgb": np.zeros((12, 16, 3), np.uint8), "normal": normal})
+                          for t, normal in enumerate([unit, short])], 90)
+    store.finalize({})
+    assert verify(tmp_path / "d").ok  # without decoding, the images are not looked at
+    assert verify(tmp_path / "d", decode=True).problems == [
+        f"{tmp_path / 'd/frames/frames-000000.tar'}: sample s000000_v00_t0001: normal.png: 1 of its 96 vectors are "
+        "not of unit length (one is 0.5 long)"]
