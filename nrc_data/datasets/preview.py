@@ -3,8 +3,9 @@
 Each pair shows source, target, and the source warped into the target view through the
 target's depth: where poses, intrinsics and depth agree, the warp looks like the target.
 Frames without depth show instead a few marked target points and their epipolar lines in the
-source (geometry.epipolar): where the poses agree, each point's match lies on its line. Tiles
-are scaled down so that the sheet is at most MAX_WIDTH px wide.
+source (geometry.epipolar): where the poses agree, each point's match lies on its line. Pairs
+with normals show the target's too, as colours (they should follow its surfaces). Tiles are
+scaled down so that the sheet is at most MAX_WIDTH px wide.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
-from nrc_data.contract.fields import DEPTH, RGB
+from nrc_data.contract.fields import DEPTH, NORMAL, RGB
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame
@@ -44,6 +45,14 @@ MARK_COLOURS = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (14
 HEADING_WARP = "source | target | source warped into target by target depth"
 HEADING_EPIPOLAR = ("no depth: source with the epipolar lines of the target's marked points | target "
                     "(each point's match lies on its line if the poses are right)")
+HEADING_NORMALS = " | the target's normals as colours (n + 1) / 2 (x red, y green, z blue; black: none)"
+
+
+def normal_colours(normal: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals as (H, W, 3) uint8 colours (n + 1) / 2 x 255, black where none (0)."""
+    colours = np.rint((np.asarray(normal) + 1) * 127.5).astype(np.uint8)
+    colours[~np.asarray(normal).any(-1)] = 0
+    return colours
 
 
 def warp_source_to_target(src_rgb: np.ndarray, tgt_depth: np.ndarray, K_src, src_c2w, K_tgt, tgt_c2w,
@@ -150,7 +159,7 @@ def mark_epipolar(src_rgb: np.ndarray, tgt_rgb: np.ndarray, K_src, src_c2w, K_tg
 
 def _tile(reader: FrameReader, row: dict, width: int) -> np.ndarray:
     """One pair's strip (``pair_strip``), labelled with its key and geometry."""
-    src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name))
+    src, tgt, record = reader.pair(row, fields=(RGB.name, DEPTH.name, NORMAL.name))
     cov = "-" if record["covisibility"] is None else f"{record['covisibility']:.2f}"
     return pair_strip(src, tgt, f"{row['key']}  {record['angle_deg']:.0f}deg  {record['baseline_m']:.2f}m  cov {cov}",
                       width)
@@ -160,15 +169,18 @@ def pair_strip(src: Frame, tgt: Frame, label: str, width: int = (MAX_WIDTH - 2 *
                points: np.ndarray | None = None, matches: np.ndarray | None = None) -> np.ndarray:
     """Two frames' strip under ``label``, at most ``width`` px wide: source | target | source
     warped into the target (a target with depth), or source with epipolar lines | target with
-    their points (``mark_epipolar``'s ``points`` and ``matches``)."""
+    their points (``mark_epipolar``'s ``points`` and ``matches``); then the target's normals
+    where it has them (``normal_colours``)."""
     cameras = (src.record["K"], src.record["cam2world"], tgt.record["K"], tgt.record["cam2world"])
-    columns = 3 if tgt.depth is not None else 2
+    columns = (3 if tgt.depth is not None else 2) + (tgt.normal is not None)
     scale = min(1.0, (width - 2 * (columns - 1)) / (src.rgb.shape[1] + tgt.rgb.shape[1] * (columns - 1)))
     if tgt.depth is not None:
         warped, _ = warp_source_to_target(src.rgb, tgt.depth, *cameras)
         images = [_scaled(i, scale) for i in (src.rgb, tgt.rgb, warped)]
     else:
         images = list(mark_epipolar(src.rgb, tgt.rgb, *cameras, scale=scale, points=points, matches=matches))
+    if tgt.normal is not None:
+        images.append(_scaled(normal_colours(tgt.normal), scale))
     h = max(i.shape[0] for i in images)
     gap = np.full((h, 2, 3), 255, np.uint8)
     parts = [np.pad(i, ((0, h - i.shape[0]), (0, 0), (0, 0)), constant_values=255) for i in images]
@@ -191,7 +203,8 @@ def preview(root: Path, out: Path, n: int = 16, split: str = "train", columns: i
                 raise
             except (ValueError, KeyError, TypeError) as e:  # a broken record or image
                 raise DatasetError(f"{root / row['shard']}: pair {row['key']}: unreadable ({type(e).__name__}: {e})") from None
-    heading = HEADING_WARP if DEPTH.name in manifest["config"]["fields"] else HEADING_EPIPOLAR
+    fields = manifest["config"]["fields"]
+    heading = (HEADING_WARP if DEPTH.name in fields else HEADING_EPIPOLAR) + (HEADING_NORMALS if NORMAL.name in fields else "")
     return write_sheet(out, tiles, heading, columns)
 
 

@@ -86,3 +86,30 @@ def test_a_heading_wraps_at_the_words_that_fit_its_width_as_opencv_measures_them
         longer = f"{line} {after.split(' ')[0]}"
         assert cv2.getTextSize(longer, cv2.FONT_HERSHEY_PLAIN, 0.9, 1)[0][0] > 296
     assert preview.text_band(text, 300).shape == (preview.LABEL_H * len(lines) + 2, 300, 3)
+
+
+def test_normals_are_drawn_as_colours_after_the_warp_black_where_no_surface():
+    from nrc_data.datasets import preview
+
+    normal = np.array([[[1, 0, 0], [0, -1, 0]], [[0, 0, -1], [0, 0, 0]]], np.float64)
+    np.testing.assert_array_equal(preview.normal_colours(normal),
+                                  [[[255, 128, 128], [128, 0, 128]], [[128, 128, 0], [0, 0, 0]]])
+
+
+def test_a_pair_with_normals_shows_the_targets_normals_last_and_says_so(normal_pairs, tmp_path):
+    import pyarrow.parquet as pq
+
+    from nrc_data.contract.reader import FrameReader
+    from nrc_data.datasets import preview
+
+    row = pq.read_table(normal_pairs / "pairs.parquet").to_pylist()[0]
+    with FrameReader(normal_pairs) as reader:
+        src, tgt, _ = reader.pair(row)
+    strip = preview.pair_strip(src, tgt, row["key"], width=1000)  # wide enough: not scaled
+    assert strip.shape[1] == 4 * 64 + 3 * 2  # source | target | warped | normals
+    np.testing.assert_array_equal(strip[-64:, -64:], preview.normal_colours(tgt.normal))
+    without = preview.pair_strip(src, preview.Frame(tgt.record, {"rgb": tgt.rgb, "depth": tgt.depth}), "", width=1000)
+    assert without.shape[1] == 3 * 64 + 2 * 2
+    sheet = cv2.imread(str(preview.preview(normal_pairs, tmp_path / "sheet.png", n=2)))[..., ::-1]
+    heading = preview.text_band(preview.HEADING_WARP + preview.HEADING_NORMALS, sheet.shape[1])
+    np.testing.assert_array_equal(sheet[:len(heading)], heading)
