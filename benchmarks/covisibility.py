@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nrc_data.contract.codecs import JPEG_QUALITY
 from nrc_data.contract.fields import DEPTH
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.contract.reader import FrameReader
@@ -59,11 +60,11 @@ def room_at_640x480(root: Path, frames: int, tmp: Path) -> Path:
             pose = np.array(row["cam2world"], np.float64).reshape(4, 4)
             out = renderer.render(pose)
             record = frame_record(0, row["video"], row["t"], row["action"], K, pose, W, H)
-            yield Frame(out.rgb, out.depth, None, record)
+            yield Frame(record, out.fields(("rgb", "depth")))
 
     store = FrameStore(root)
     store.claim({"backend": "benchmark", "seed": SEED, "width": W, "height": H})
-    store.write_shard(0, rendered(), jpeg_quality=90)
+    store.write_shard(0, rendered(), jpeg_quality=JPEG_QUALITY)
     store.finalize(class_table())
     return root
 

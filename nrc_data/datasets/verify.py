@@ -3,8 +3,10 @@
 Every shard: present, its size and sha256 as listed, its tar well formed, its samples as many
 as listed, each sample's fields complete and its json record valid (a frame's instances of
 classes the manifest's class table names alike), and each index row pointing at exactly the
-bytes of its field; the manifest's own figures (counts, scene ranges, settings) against the
-index (``manifest_check``). Problems are collected, one line each, naming the file and what is
+bytes of its field; with ``decode``, every field decoded by its codec to the record's size and
+the field's channels, inst.png's ids the record's instances, a unit-vector field's (normals')
+lengths 1; the manifest's own figures (counts, scene ranges, settings) against the index
+(``manifest_check``). Problems are collected, one line each, naming the file and what is
 wrong. Without a readable index, the shards are checked on their own and the index's problem
 is one line (not one per sample).
 """
@@ -20,21 +22,22 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from nrc_data.contract import schemas
-from nrc_data.contract.codecs import decode_png16, decode_rgb
 from nrc_data.contract.fields import (
     FIELDS,
     INST,
-    PAIR_IMAGES,
     RECORD,
     RGB,
     SIDES,
+    Field,
+    field_of_member,
     frame_key,
     frame_members,
     pair_key,
     pair_members,
 )
-from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.manifest import MANIFEST, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures, manifest_problems
+from nrc_data.contract.records import from_stored
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.geometry.camera import check_pinhole, rigid_mask
 from nrc_data.run.executor import LocalExecutor, check_workers
@@ -91,7 +94,7 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     LocalExecutor(workers).map(_check_shard, jobs(), lambda result: results.__setitem__(*result))
     report.problems.extend(index_problems)
     if figures.complete:  # the figures of a whole, readable index
-        report.problems.extend(manifest_problems(manifest, figures, str(root / "manifest.json")))
+        report.problems.extend(manifest_problems(manifest, figures, str(root / MANIFEST)))
     for path in entries:
         samples, problems = results[path]
         report.samples += samples
@@ -103,7 +106,7 @@ def verify(root: Path, workers: int = 1, decode: bool = False) -> Report:
     total_key = "frames" if kind == "frames" else "pairs"
     counted = sum(e["samples"] for e in manifest["shards"])
     if counted != manifest["counts"].get(total_key):
-        report.problems.append(f"{root / 'manifest.json'}: counts.{total_key} is {manifest['counts'].get(total_key)} but the shards hold {counted}")
+        report.problems.append(f"{root / MANIFEST}: counts.{total_key} is {manifest['counts'].get(total_key)} but the shards hold {counted}")
     return report
 
 
@@ -291,7 +294,7 @@ def _check_pair_sample(f, where: str, key: str, members: dict, row: dict | None,
                                                                               record["split"]):
         return [f"{where}: index row's frames or split differ from the record"]
     if decode:
-        shape = decode_rgb(_read(f, members[src])).shape[:2]
+        shape = RGB.codec.decode(_read(f, members[src])).shape[:2]
         names = [m for f in FIELDS.values() for side in SIDES for m in f.pair_members(side)]
         return _check_images(f, where, members, names, shape, None)
     return []
@@ -312,22 +315,46 @@ def _check_row(where: str, members: dict, row: dict | None) -> list[str]:
     return problems
 
 
+# How far a unit vector's stored length may be off 1: 16 bits per channel round it by at most
+# ~3e-5; a wrong encoding (another scale, 8 bits) is off by far more.
+UNIT_TOLERANCE = 1e-3
+
+
+def _length_problem(field: Field, stored: np.ndarray) -> str | None:
+    """What is wrong with the lengths of a unit-vector field's values (H, W, C) where it is
+    not none (not every channel its ``zero``), or None."""
+    valid = (stored != field.zero).any(-1)
+    lengths = np.linalg.norm(from_stored(field, stored[valid]), axis=-1)
+    off = np.abs(lengths - 1) > UNIT_TOLERANCE
+    if not off.any():
+        return None
+    return f"{int(off.sum())} of its {int(valid.sum())} vectors are not of unit length (one is {lengths[off][0]:.4g} long)"
+
+
 def _read(f, span: tuple[int, int]) -> bytes:
     f.seek(span[0])
     return f.read(span[1])
 
 
 def _check_images(f, where: str, members: dict, names: list[str], shape: tuple[int, int], instances: dict | None) -> list[str]:
-    """Every image in ``names`` that the sample has decodes to ``shape`` (H, W); inst.png's ids
-    are the record's instances when ``instances`` is given."""
+    """Every member in ``names`` that the sample has decodes by its field's codec to ``shape``
+    (H, W) with the field's channels; inst.png's ids are the record's instances when
+    ``instances`` is given."""
     try:
         for name in names:
             if name not in members:
                 continue
-            data = _read(f, members[name])
-            image = decode_rgb(data) if name.split(".")[0] in PAIR_IMAGES + (RGB.name,) else decode_png16(data)
+            field = field_of_member(name)
+            image = field.codec.decode(_read(f, members[name]))
             if image.shape[:2] != shape:
                 return [f"{where}: {name} is {image.shape[1]}x{image.shape[0]}, expected {shape[1]}x{shape[0]}"]
+            if image.shape != field.stored_shape(*shape):  # a codec decodes its own channels; a check all the same
+                return [f"{where}: {name} has {image.shape[2] if image.ndim == 3 else 1} channels, expected "
+                        f"{field.channels}"]
+            if field.unit_length:
+                problem = _length_problem(field, image)
+                if problem:
+                    return [f"{where}: {name}: {problem}"]
             if name in INST.members() and instances is not None:
                 if set(np.unique(image).tolist()) - {0} != {int(k) for k in instances}:
                     return [f"{where}: inst.png's instance ids differ from the record's instances"]

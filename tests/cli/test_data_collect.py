@@ -40,6 +40,8 @@ def test_output_bytes_do_not_depend_on_workers(tiny_dataset, tmp_path):
     (["--workers", "0"], "--workers"),
     (["--scenes", str(10**20)], "--scenes must be at most 1000000"),  # hung building its scene list
     (["--seed", "-1"], "--seed must be at least 0"),
+    (["--fields", "depth,inst"], "--fields must include rgb"),
+    (["--fields", "rgb,colour"], "--fields: 'colour' is not rendered (choose from rgb, depth, inst"),
 ])
 def test_bad_arguments_get_one_line_and_a_nonzero_exit(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", "--scenes", 3, "--actions", 5, *args)
@@ -218,3 +220,61 @@ def test_an_address_where_no_cluster_answers_is_a_one_line_error_at_once(tmp_pat
 def test_executor_options_that_do_not_fit_are_refused_in_one_line(tmp_path, args, message):
     result = run("collect", "--out", tmp_path / "d", *COLLECT_ARGS, *args, "--no-progress")
     assert result.exit_code == 2 and message in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_fields_pick_what_is_rendered_and_the_generator_records_a_choice_other_than_the_default(tiny_dataset, tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from conftest import SHARD_ARGS
+    from nrc_data.contract.fields import DEFAULT_FIELDS
+
+    assert "fields" not in json.loads((tiny_dataset / "manifest.json").read_text())["generator"]  # the default: as before
+    out = tmp_path / "d"
+    for _ in range(2):  # the second run finds its own claim and resumes (nothing left to do)
+        result = run("collect", "--out", out, *COLLECT_ARGS, "--fields", "depth, rgb", "--no-progress")
+        assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["generator"]["fields"] == ["rgb", "depth"]  # in sample order
+    index = pq.read_table(out / "frames.parquet")
+    assert index.column("inst_offset").null_count == index.num_rows and index.column("depth_offset").null_count == 0
+    result = run("collect", "--out", out, *COLLECT_ARGS, "--fields", ",".join(DEFAULT_FIELDS), "--no-progress")
+    assert result.exit_code == 2 and "differs in fields" in result.output  # other fields: another dataset
+    result = run("shard", out, "--out", tmp_path / "p", *SHARD_ARGS, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "p" / "manifest.json").read_text())["config"]["fields"] == ["rgb", "depth"]
+
+
+def test_the_fields_options_name_the_field_tables_fields():
+    from nrc_data.contract.fields import FIELDS
+    from nrc_data.sim.render import RENDERED
+
+    assert f"of {', '.join(RENDERED)} (rgb always)" in " ".join(run("collect", "--help").output.split())
+    assert f"of {', '.join(FIELDS)} (rgb always;" in " ".join(run("shard", "--help").output.split())
+
+
+def test_fields_with_normals_render_them_shard_carries_them_unless_left_out_and_verify_decodes_them(normal_dataset,
+                                                                                                 tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from conftest import NORMALS
+
+    args = ["--scenes", NORMALS["scenes"], "--videos-per-scene", NORMALS["videos_per_scene"], "--actions",
+            NORMALS["actions"], "--seed", NORMALS["seed"], "--resolution", NORMALS["resolution"]]
+    result = run("collect", "--out", tmp_path / "d", *args, "--fields", "rgb,depth,inst,normal", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert tree_bytes(tmp_path / "d") == tree_bytes(normal_dataset)  # the option is the config's field
+    assert json.loads((tmp_path / "d" / "manifest.json").read_text())["generator"]["fields"] == list(NORMALS["fields"])
+    assert pq.read_table(tmp_path / "d" / "frames.parquet").column("normal_size").null_count == 0
+    shard_args = ["--window", 5, "--split", "train=1", "--no-progress"]
+    carried = {f"{side}_normal_{part}" for side in ("src", "tgt") for part in ("offset", "size")}
+    for out, fields, columns in (("all", [], carried), ("some", ["--fields", "rgb,depth"], set())):
+        result = run("shard", tmp_path / "d", "--out", tmp_path / out, *shard_args, *fields)
+        assert result.exit_code == 0, result.output
+        names = pq.read_schema(tmp_path / out / "pairs.parquet").names
+        assert {name for name in names if "normal" in name} == columns
+        result = run("verify", tmp_path / out, "--decode")
+        assert result.exit_code == 0 and "images decoded" in result.output, result.output

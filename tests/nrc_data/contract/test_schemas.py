@@ -143,3 +143,77 @@ def test_a_manifest_that_does_not_parse_is_one_line_naming_it(tmp_path, text, re
     message = str(e.value)
     assert message.startswith(f"{tmp_path / 'manifest.json'}: not valid JSON (") and reason in message
     assert "\n" not in message
+
+
+def _schema_version_enums(node, where=""):
+    """(JSON path, enum) of every ``schema_version`` a schema document enumerates (not the
+    conditions on it: ``{"minimum": 2}`` where a property came with version 2)."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "properties" and "enum" in value.get("schema_version", {}):
+                yield f"{where}/properties/schema_version", value["schema_version"]["enum"]
+            yield from _schema_version_enums(value, f"{where}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _schema_version_enums(value, f"{where}/{i}")
+
+
+def test_every_schemas_readable_versions_are_the_contracts_read_versions():
+    from nrc_data.contract.fields import READ_VERSIONS, SCHEMA_VERSION
+
+    found = {name: list(_schema_version_enums(schemas._read(name))) for name in schemas.SCHEMA_FILES}
+    assert {name: len(enums) for name, enums in found.items()} == {"frame.schema.json": 1, "pair.schema.json": 1,
+                                                                   "manifest.schema.json": 2}
+    for name, enums in found.items():
+        for where, enum in enums:
+            assert enum == list(READ_VERSIONS), f"{name}#{where}"
+    assert SCHEMA_VERSION == max(READ_VERSIONS)
+
+
+def test_the_pair_manifest_schemas_defaults_are_the_contracts():
+    from nrc_data.contract.manifest import PAIR_CONFIG_DEFAULTS
+    from nrc_data.datasets.shard import ShardConfig
+
+    config = schemas._read("manifest.schema.json")["$defs"]["pairs"]["properties"]["config"]["properties"]
+    for name, default in PAIR_CONFIG_DEFAULTS.items():
+        assert config[name].get("default") == default, name  # None: stated by no "default"
+        assert getattr(ShardConfig(), name) == default
+
+
+def test_the_index_schemas_field_columns_are_the_field_tables():
+    """index.arrow.json lists each field's offset and size columns, in the table's order, before
+    the record's: nullable for a map (a frame may lack it), optional for an opt-in field (an index
+    holds them only where its frames have the field)."""
+    from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, RECORD
+
+    for kind, fields in (("frames", FIELDS), ("pairs", PAIR_FIELDS)):
+        columns = schemas._read("index.arrow.json")[kind]
+        first = next(i for i, c in enumerate(columns) if c["name"].endswith(("_offset", "_size")))
+        expected = [{"name": f"{name}_{part}", "type": "int64", **({"nullable": True} if f.is_map else {}),
+                     **({"optional": True} if f.opt_in else {})} for name, f in fields.items() for part in ("offset", "size")]
+        expected += [{"name": f"{RECORD}_{part}", "type": "int64"} for part in ("offset", "size")]
+        assert columns[first:] == expected, kind
+        held_all = [name for name, f in FIELDS.items() if f.opt_in]
+        assert [c["name"] for c in columns] == schemas.index_schema(kind, held_all).names
+
+
+def test_an_index_is_checked_for_the_opt_in_fields_it_holds_and_accepted_without_them(tiny_dataset, normal_dataset):
+    plain, with_normals = (pq.read_schema(root / "frames.parquet") for root in (tiny_dataset, normal_dataset))
+    assert "normal_offset" not in plain.names and {"normal_offset", "normal_size"} <= set(with_normals.names)
+    for schema in (plain, with_normals):
+        schemas.check_index_schema(schema, "frames", "frames.parquet")
+    assert schemas.held_fields(plain) == () and schemas.held_fields(with_normals) == ("normal",)
+    half = with_normals.remove(with_normals.get_field_index("normal_size"))
+    with pytest.raises(schemas.SchemaError, match="frames.parquet: index lacks column 'normal_size'"):
+        schemas.check_index_schema(half, "frames", "frames.parquet")
+    wrong = with_normals.set(with_normals.get_field_index("normal_offset"), pa.field("normal_offset", pa.string()))
+    with pytest.raises(schemas.SchemaError, match="'normal_offset' is string, expected int64"):
+        schemas.check_index_schema(wrong, "frames", "frames.parquet")
+
+
+def test_the_frame_schema_requires_the_record_keys_that_say_a_fields_scale():
+    from nrc_data.contract.fields import FIELDS
+
+    frame = schemas._read("frame.schema.json")
+    for key in {f.record_scale for f in FIELDS.values() if f.record_scale}:
+        assert key in frame["required"] and frame["properties"][key] == {"type": "number", "exclusiveMinimum": 0}
