@@ -23,9 +23,15 @@ from .codecs import JPEG, PNG16, Codec
 # take every version in READ_VERSIONS. Version 2 added the frame record's `source` and
 # `near_far`, the frame manifest's `sources` (each imported scene's source name, its videos'
 # names and what the import dropped), and frame keys past t = 9999 (the t part grows past 4
-# digits); version 1 datasets read unchanged.
+# digits); version 1 datasets read unchanged. Version 3 added frames without a pose (a single
+# image's import: NYU Depth v2): their record says `"posed": false` over an identity cam2world,
+# their index rows `posed` false, their manifest `counts.unposed`. Only those records, and the
+# manifest of a dataset holding one, are written as version 3: posed data keeps version 2's
+# bytes (SCHEMA_VERSION), and no pair is ever unposed.
 SCHEMA_VERSION = 2
-READ_VERSIONS = (1, 2)
+UNPOSED_VERSION = 3
+READ_VERSIONS = (1, 2, 3)
+POSED = "posed"  # the record's key and the index's column saying a frame has no pose (false)
 MAX_FRAMES_PER_VIDEO = 1_000_000  # t < this (the index's t is int32; a bound on typos, 9 hours at 30 fps)
 MAX_VIDEOS = 100  # per scene: frame keys hold the video in 2 digits
 MAX_PAIRS = 10**9  # pair ids < this: pair keys hold 9 digits
@@ -104,6 +110,16 @@ PAIR_FIELDS = {f.in_pair(side): f for f in FIELDS.values() for side in SIDES}
 PAIR_IMAGES = tuple(RGB.in_pair(side) for side in SIDES)
 PAIR_MAPS = {name: tuple(FIELDS[name].in_pair(side) for side in SIDES) for name in MAPS}
 PAIR_CAMERAS = {**{f"K_{side}": (3, 3) for side in SIDES}, **{f"{side}_cam2world": (4, 4) for side in SIDES}}
+
+
+def unread_version(record) -> str | None:
+    """Why a record or manifest is not read for its ``schema_version`` (one this nrc does not
+    read: READ_VERSIONS), in words; None where it is read (or is no JSON object: the caller's
+    schema says so)."""
+    version = record.get("schema_version") if isinstance(record, dict) else None
+    if version in READ_VERSIONS or not isinstance(record, dict):
+        return None
+    return f"schema_version {version!r}, this nrc reads {', '.join(map(str, READ_VERSIONS))} (a newer nrc wrote it?)"
 
 
 def parse_field_names(text: str) -> tuple[str, ...]:

@@ -16,6 +16,7 @@ from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import parse_json, sha256_file
 
 from . import schemas
+from .fields import unread_version
 
 MANIFEST = "manifest.json"  # every dataset's manifest, at its root
 INDEX_NAMES = {"frames": "frames.parquet", "pairs": "pairs.parquet"}  # each kind's Parquet index, at its root
@@ -39,6 +40,9 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
         manifest = parse_json(path.read_bytes(), f"{path}: not valid JSON")
     except ValueError as e:  # however it fails to parse, one line naming the file
         raise DatasetError(str(e)) from None
+    problem = unread_version(manifest)
+    if problem:  # before the schema, whose enum says less
+        raise DatasetError(f"{path}: {problem}")
     schemas.validate(manifest, "manifest", where=str(path))
     if kind is not None and manifest["kind"] != kind:
         raise DatasetError(f"{path}: a {manifest['kind']} dataset, expected a {kind} dataset")

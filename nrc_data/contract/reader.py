@@ -15,7 +15,7 @@ import numpy as np
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import loads_json
 
-from .fields import DEPTH_SCALE, FIELDS, RECORD, SIDES, parse_frame_key
+from .fields import DEPTH_SCALE, FIELDS, RECORD, SIDES, parse_frame_key, unread_version
 from .records import Frame, from_stored
 
 
@@ -82,8 +82,13 @@ class FrameReader:
 
     def record(self, row: dict, what: str = "frame"):
         """The JSON record of an index row, a frame's (or with ``what`` "pair" a pair's);
-        DatasetError naming the shard and key if it does not parse."""
-        return self._decoded(row, RECORD, what, loads_json)
+        DatasetError naming the shard and key if it does not parse or is of a schema version
+        this nrc does not read (READ_VERSIONS)."""
+        record = self._decoded(row, RECORD, what, loads_json)
+        problem = unread_version(record)
+        if problem:
+            raise DatasetError(f"{self.root / row['shard']}: {what} {row['key']}: {problem}")
+        return record
 
     def _frame(self, row: dict, what: str, columns: dict[str, str], record: dict, key: str, float_dtype) -> Frame:
         """A Frame of the fields ``columns`` maps (field name -> the row's column) to, each decoded
@@ -122,3 +127,4 @@ def read_field(root: Path, row: dict, field: str) -> bytes:
     """One field of one indexed frame (opens and closes its shard; use FrameReader for many)."""
     with FrameReader(root) as reader:
         return reader.read(row, field)
+

@@ -13,7 +13,8 @@ import pyarrow as pa
 from nrc_data.run.fileio import loads_json
 
 from . import schemas
-from .fields import DEPTH, DEPTH_SCALE, FIELDS, PAIR_CAMERAS, RECORD, RGB, SCHEMA_VERSION, Field, frame_key
+from .fields import (DEPTH, DEPTH_SCALE, FIELDS, PAIR_CAMERAS, POSED, RECORD, RGB, SCHEMA_VERSION, UNPOSED_VERSION,
+                     Field, frame_key)
 
 
 @dataclass
@@ -87,18 +88,35 @@ def depth_range_loss(depth_m: np.ndarray) -> tuple[int, int]:
 def frame_record(scene: int, video: int, t: int, action: str, K, cam2world, width: int, height: int,
                  instances: dict | None = None, source: str | None = None, near_far=None) -> dict:
     """A frame's record as the contract lays it out (schemas/frame.schema.json); ``K`` (3, 3) and
-    ``cam2world`` (4, 4) arrays or nested lists, ``instances`` {"<id>": {class_id, class_name}};
-    an imported frame's ``source`` (its file as the source names it) and ``near_far`` (the
-    source's z-depth bounds of the view, in the dataset's units) where given."""
-    record = {"schema_version": SCHEMA_VERSION, "scene": scene, "video": video, "t": t, "action": action,
-              "width": width, "height": height, "K": np.asarray(K, np.float64).tolist(),
-              "cam2world": np.asarray(cam2world, np.float64).tolist(), "depth_scale": DEPTH_SCALE,
-              "instances": {} if instances is None else instances}
+    ``cam2world`` (4, 4) arrays or nested lists, or ``cam2world`` None for a frame without a pose
+    (version 3: ``"posed": false`` over an identity cam2world; a posed frame's record stays
+    version 2's bytes), ``instances`` {"<id>": {class_id, class_name}}; an imported frame's
+    ``source`` (its file as the source names it) and ``near_far`` (the source's z-depth bounds
+    of the view, in the dataset's units) where given."""
+    posed = cam2world is not None
+    record = {"schema_version": SCHEMA_VERSION if posed else UNPOSED_VERSION, "scene": scene, "video": video,
+              "t": t, "action": action, "width": width, "height": height, "K": np.asarray(K, np.float64).tolist(),
+              "cam2world": np.asarray(cam2world if posed else np.eye(4), np.float64).tolist(),
+              "depth_scale": DEPTH_SCALE, "instances": {} if instances is None else instances}
+    if not posed:
+        record[POSED] = False
     if source is not None:
         record["source"] = source
     if near_far is not None:
         record["near_far"] = [float(v) for v in near_far]
     return record
+
+
+def is_posed(record: dict) -> bool:
+    """Does a frame record have a pose (every record before version 3 does)?"""
+    return record.get(POSED, True) is not False
+
+
+def own_view_pose(record: dict) -> np.ndarray:
+    """(4, 4) float64: the cam2world a frame is rendered from in its own view: its record's, or
+    for a frame without a pose the identity (its camera frame as the world), never the record's
+    placeholder."""
+    return np.array(record["cam2world"], np.float64) if is_posed(record) else np.eye(4)
 
 
 # The cameras' keys in a pair record, in its order, as the JSON text that precedes each value.
@@ -177,6 +195,8 @@ def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> 
         "shard": shard,
         "rgb_name": rgb_name,
     }
+    if not is_posed(record):
+        row[POSED] = False  # the column is only in the index of a dataset holding unposed frames
     for f in FIELDS.values():
         member = next((m for m in f.members() if m in offsets), None)
         if member is None and f.opt_in:
@@ -188,6 +208,9 @@ def index_row(record: dict, shard: str, offsets: dict[str, tuple[int, int]]) -> 
 
 def rows_to_table(rows: list[dict]) -> pa.Table:
     """frames.parquet rows as a table in the index schema (with the opt-in fields' columns where
-    a row has them)."""
+    a row has them, and ``posed`` where a frame has no pose: true for the others)."""
     held = [name for name, f in FIELDS.items() if f.opt_in and any(f"{name}_offset" in row for row in rows)]
+    if any(POSED in row for row in rows):
+        held.append(POSED)
+        rows = [{**row, POSED: row.get(POSED, True)} for row in rows]
     return pa.Table.from_pylist(rows, schema=schemas.index_schema("frames", held))

@@ -12,7 +12,7 @@ import jsonschema
 import pyarrow as pa
 from referencing import Registry, Resource
 
-from .fields import FIELDS, field_of_member
+from .fields import FIELDS, POSED, field_of_member
 
 SCHEMA_FILES = ("frame.schema.json", "pair.schema.json", "manifest.schema.json")
 
@@ -82,6 +82,7 @@ def _reason(error: jsonschema.ValidationError) -> str:
 
 
 _ARROW_TYPES = {
+    "bool": pa.bool_(),
     "string": pa.string(),
     "int16": pa.int16(),
     "int32": pa.int32(),
@@ -94,14 +95,14 @@ _ARROW_TYPES = {
 
 def index_schema(kind: str, held: Iterable[str] = ()) -> pa.Schema:
     """Arrow schema of the Parquet index of a "frames" or "pairs" dataset whose frames hold the
-    opt-in fields ``held`` (field names): their columns are in it, the other opt-in fields' not
-    (schema 1's fields' columns are in every index)."""
+    opt-in fields ``held`` (field names; and POSED where some frame has no pose): their columns
+    are in it, the other optional columns not (schema 1's fields' columns are in every index)."""
     return _index_schema(kind, tuple(sorted(set(held))))
 
 
 @functools.cache
 def _index_schema(kind: str, held: tuple[str, ...]) -> pa.Schema:
-    columns = [c for c in _read("index.arrow.json")[kind] if not c.get("optional") or _field_name(c["name"]) in held]
+    columns = [c for c in _read("index.arrow.json")[kind] if not c.get("optional") or _owner(c["name"]) in held]
     return pa.schema(
         [pa.field(c["name"], _ARROW_TYPES[c["type"]], nullable=c.get("nullable", False)) for c in columns]
     )
@@ -113,10 +114,16 @@ def _field_name(column: str) -> str | None:
     return None if field is None else field.name
 
 
+def _owner(column: str) -> str:
+    """What an optional index column is held for: its frame field's name, or its own (POSED)."""
+    return _field_name(column) or column
+
+
 def held_fields(schema: pa.Schema) -> tuple[str, ...]:
-    """The opt-in fields whose columns an index schema has."""
-    return tuple(name for name, f in FIELDS.items() if f.opt_in
-                 and any(_field_name(column) == name for column in schema.names))
+    """The opt-in fields whose columns an index schema has, and POSED where it has that column."""
+    fields = tuple(name for name, f in FIELDS.items() if f.opt_in
+                   and any(_field_name(column) == name for column in schema.names))
+    return fields + ((POSED,) if POSED in schema.names else ())
 
 
 def check_index_schema(table_schema: pa.Schema, kind: str, where: str) -> None:

@@ -23,13 +23,14 @@ from typing import Callable, Iterable
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from nrc_data.run.claim import claim_output
 from nrc_data.run.fileio import read_json, write_json_atomic
 
 from . import schemas
-from .fields import SCHEMA_VERSION, frame_key, shard_name
+from .fields import POSED, SCHEMA_VERSION, UNPOSED_VERSION, frame_key, shard_name
 from .manifest import DATASET_KINDS, INDEX_NAMES, MANIFEST, dataset_kind, scene_ranges
 from .records import Frame, encode_frame, index_row, rows_to_table
 from .store import ShardStore
@@ -121,12 +122,14 @@ class FrameStore:
         scenes = self.completed_scenes()
         shards, index = self.shards.write_index([self.shard_rel(s) for s in scenes], INDEX_NAMES["frames"])
         videos = _count_videos(self.root / index["path"])
+        unposed = count_unposed(self.root / index["path"])
+        counts = {"scenes": len(scenes), "videos": videos, "frames": index["rows"], **({"unposed": unposed} if unposed else {})}
         manifest = {
             "kind": "frames",
-            "schema_version": SCHEMA_VERSION,
+            "schema_version": UNPOSED_VERSION if unposed else SCHEMA_VERSION,  # posed data: version 2's bytes
             "generator": self.read_generator(),
             "scene_ranges": scene_ranges(scenes),
-            "counts": {"scenes": len(scenes), "videos": videos, "frames": index["rows"]},
+            "counts": counts,
             "classes": classes,
             "index": index,
             "shards": shards,
@@ -149,3 +152,13 @@ def _count_videos(index_path: Path) -> int:
         key = ids.column("scene").to_numpy().astype(np.int64) * 1000 + ids.column("video").to_numpy()
         videos.update(np.unique(key).tolist())
     return len(videos)
+
+
+def count_unposed(index_path: Path) -> int:
+    """Frames of an index without a pose (its ``posed`` column false; none without the column),
+    read one row group at a time."""
+    index = pq.ParquetFile(index_path)
+    if POSED not in index.schema_arrow.names:
+        return 0
+    return sum(pc.sum(pc.invert(index.read_row_group(g, columns=[POSED]).column(POSED).fill_null(True))).as_py() or 0
+               for g in range(index.num_row_groups))

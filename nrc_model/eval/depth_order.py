@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from nrc_data.contract.records import Frame
+from nrc_data.contract.records import Frame, own_view_pose
 from nrc_data.geometry.camera import pixel_rays
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import check_file_target, write_json_atomic
@@ -29,13 +29,15 @@ from nrc_model.model import NRC
 @torch.no_grad()
 def depth_map(model: NRC, frame: Frame, stride: int = 4, chunk: int = 4096) -> np.ndarray:
     """(H, W) float32 z-depth (metres) rendered by the decoder from the frame's own view:
-    expected termination depth of rays through every ``stride``-th pixel, upsampled."""
+    expected termination depth of rays through every ``stride``-th pixel, upsampled. The view's
+    pose is its record's, or for a frame without a pose the identity (``own_view_pose``): the
+    source and the rendered view are one camera, so the world they share is any."""
     device = next(model.parameters()).device
     h, w = frame.rgb.shape[:2]
     if stride > min(h, w):
         raise ConfigError("stride", f"{stride} is larger than frame {frame.key} ({w} x {h} px); at most {min(h, w)}")
     K = np.array(frame.record["K"], np.float64)
-    pose = np.array(frame.record["cam2world"], np.float64)
+    pose = own_view_pose(frame.record)
     vv, uu = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
     origins, dirs = pixel_rays(K, pose, uu.ravel(), vv.ravel())
     t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32, device=device)

@@ -54,6 +54,7 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
     data_root, out = Path(data_root), Path(out)
     source = load_manifest(data_root, kind="frames")
     index = FrameIndex.load(data_root, source)
+    _check_posed(index, data_root)
     fields = _fields(cfg, index, data_root)
     check_window(index, cfg)  # bad arguments before the frame shards' check
     splits = _splits(cfg, source, index, warn)
@@ -65,6 +66,16 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
             warn(f"split {name}: its {len(scenes)} scene(s) give no pair that passes the filters; training or "
                  f"evaluating on it will find none")
     return manifest
+
+
+def _check_posed(index: FrameIndex, data_root: Path) -> None:
+    """DatasetError for frames without a pose: a pair's angle, baseline and co-visibility, and
+    the novel view it trains, need both cameras' poses."""
+    key = index.unposed_key()
+    if key is not None:
+        raise DatasetError(f"{data_root}: {int((~index.posed).sum())} frame(s) have no pose (first: {key}; an import "
+                           "of single images, such as NYU Depth v2): pairs need posed frames; evaluate such frames "
+                           "with nrc-model segment, depth-order or codebook instead")
 
 
 def _splits(cfg: ShardConfig, source: dict, index: FrameIndex, warn: Callable[[str], None]) -> dict[str, list[int]]:

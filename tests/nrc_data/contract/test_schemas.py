@@ -84,7 +84,7 @@ def test_version_2_records_take_keys_past_9999_and_a_source_version_1_records_do
         with pytest.raises(schemas.SchemaError, match=f"at {where}: "):
             schemas.validate({**v1, **bad}, "frame")
     with pytest.raises(schemas.SchemaError, match="schema_version"):
-        schemas.validate({**v1, "schema_version": 3}, "frame")
+        schemas.validate({**v1, "schema_version": 4}, "frame")
     with pytest.raises(schemas.SchemaError, match="near_far"):
         schemas.validate({**v2, "near_far": [0.0, 1.0]}, "frame")
 
@@ -159,7 +159,7 @@ def _schema_version_enums(node, where=""):
 
 
 def test_every_schemas_readable_versions_are_the_contracts_read_versions():
-    from nrc_data.contract.fields import READ_VERSIONS, SCHEMA_VERSION
+    from nrc_data.contract.fields import READ_VERSIONS, SCHEMA_VERSION, UNPOSED_VERSION
 
     found = {name: list(_schema_version_enums(schemas._read(name))) for name in schemas.SCHEMA_FILES}
     assert {name: len(enums) for name, enums in found.items()} == {"frame.schema.json": 1, "pair.schema.json": 1,
@@ -167,7 +167,7 @@ def test_every_schemas_readable_versions_are_the_contracts_read_versions():
     for name, enums in found.items():
         for where, enum in enums:
             assert enum == list(READ_VERSIONS), f"{name}#{where}"
-    assert SCHEMA_VERSION == max(READ_VERSIONS)
+    assert SCHEMA_VERSION == 2 and max(READ_VERSIONS) == UNPOSED_VERSION == 3  # posed data keeps version 2's bytes
 
 
 def test_the_pair_manifest_schemas_defaults_are_the_contracts():
@@ -184,7 +184,7 @@ def test_the_index_schemas_field_columns_are_the_field_tables():
     """index.arrow.json lists each field's offset and size columns, in the table's order, before
     the record's: nullable for a map (a frame may lack it), optional for an opt-in field (an index
     holds them only where its frames have the field)."""
-    from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, RECORD
+    from nrc_data.contract.fields import FIELDS, PAIR_FIELDS, POSED, RECORD
 
     for kind, fields in (("frames", FIELDS), ("pairs", PAIR_FIELDS)):
         columns = schemas._read("index.arrow.json")[kind]
@@ -193,5 +193,5 @@ def test_the_index_schemas_field_columns_are_the_field_tables():
                      **({"optional": True} if f.opt_in else {})} for name, f in fields.items() for part in ("offset", "size")]
         expected += [{"name": f"{RECORD}_{part}", "type": "int64"} for part in ("offset", "size")]
         assert columns[first:] == expected, kind
-        held_all = [name for name, f in FIELDS.items() if f.opt_in]
+        held_all = [name for name, f in FIELDS.items() if f.opt_in] + [POSED]
         assert [c["name"] for c in columns] == schemas.index_schema(kind, held_all).names
