@@ -366,6 +366,8 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @field_option(IngestOptions, "undistort", "--no-undistort", "undistort", flag_value=False, show_default=False,
               help="llff: keep the images as they are, with poses_bounds.npy's pinhole camera (by default the "
               "camera of the capture's sparse/0/cameras.bin or .txt is taken and its distortion undone)")
+@field_option(IngestOptions, "splits", type=click.Path(path_type=Path), metavar="SPLITS.MAT")
+@field_option(IngestOptions, "class_map", type=click.Path(path_type=Path), metavar="FILE")
 @field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
 @field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
 @field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
@@ -375,27 +377,30 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @one_line_errors
 @executor_options(gpus=True)
 def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_invalid, scale, intrinsics, fx, fy, cx, cy,
-           colmap_model, image_dir, frame_order, undistort, videos_per_scene, actions, resolution, fov, seed, no_progress,
-           executor):
+           colmap_model, image_dir, frame_order, undistort, splits, class_map, videos_per_scene, actions, resolution, fov,
+           seed, no_progress, executor):
     """Import the captures under SRC as a frame dataset: SRC is one capture (one scene), a
     folder of captures (SRC/<scene>/: a scene each) or of scene folders of captures
     (SRC/<scene>/<sequence>/: a video each), in sorted name order. Writes
     OUT/frames/frames-<scene>.tar, OUT/frames.parquet and OUT/manifest.json (each scene's
     source name and videos in its sources). One job per scene in local processes or
     (--executor ray) on a Ray cluster; run the same command again to resume. With --format
-    ai2thor, SRC names THOR scenes, each collected live with its own THOR controller."""
+    ai2thor, SRC names THOR scenes, each collected live with its own THOR controller; with
+    --format nyu, SRC is NYU Depth v2's nyu_depth_v2_labeled.mat, its images frames without a
+    pose (evaluated by nrc-model segment, depth-order and codebook; never paired)."""
     options = IngestOptions(resize=parse_size(resize), skip_missing=skip_missing, skip_bad=skip_bad,
                             depth_scale=depth_scale, depth_invalid=parse_values(depth_invalid), scale=scale,
                             intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
-                            image_dir=image_dir, frame_order=frame_order, undistort=undistort,
-                            videos_per_scene=videos_per_scene,
+                            image_dir=image_dir, frame_order=frame_order, undistort=undistort, splits=splits,
+                            class_map=class_map, videos_per_scene=videos_per_scene,
                             actions=actions, resolution=resolution, fov=fov, seed=seed)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     ctx = click.get_current_context()
     for line in report.lines() if report else []:
         click.echo(in_cli_terms(line, ctx), err=True)
-    for line in fit_hints(measure_fit(out), RenderConfig.near, RenderConfig.far):
+    hints = () if manifest["counts"].get("unposed") else fit_hints(measure_fit(out), RenderConfig.near, RenderConfig.far)
+    for line in hints:  # training's near and far: frames without a pose are never trained on
         click.echo(f"nrc-data ingest: hint: {in_cli_terms(line, ctx)}", err=True)
     c = manifest["counts"]
     click.echo(f"{out}: {c['scenes']} scene(s), {c['videos']} video(s), {c['frames']} frames")

@@ -219,6 +219,11 @@ class IngestOptions:
     """llff: take the camera of the capture's COLMAP model (sparse/0/cameras.bin or .txt) where it
     has one and undo its distortion, as colmap does; False: the images as they are, with
     poses_bounds.npy's pinhole camera"""
+    splits: Path | None = None
+    """nyu: the official splits.mat: import its test images alone (testNdxs, NYU's 654)"""
+    class_map: Path | None = None
+    """nyu: group the file's class names: classMapping40.mat (the common 40 classes) or a JSON object
+    {name: group}; None: each of the file's names a class"""
     videos_per_scene: int = CollectConfig.videos_per_scene
     """ai2thor: videos per scene (as collect's)"""
     actions: int = CollectConfig.actions

@@ -15,7 +15,7 @@ from nrc_data.run.executor import ExecutorConfig
 from nrc_data.sources import thor
 from nrc_data.sources.imports import ImportReport, IngestOptions
 
-from . import colmap, idr, llff, rgbd_folder, scannet, transforms_json
+from . import colmap, idr, llff, nyu, rgbd_folder, scannet, transforms_json
 from .plan import COMMON_OPTIONS, generator_of, plan_import, run_import
 
 THOR_OPTIONS = ("videos_per_scene", "actions", "resolution", "fov", "seed")
@@ -24,16 +24,21 @@ THOR_OPTIONS = ("videos_per_scene", "actions", "resolution", "fov", "seed")
 @dataclass(frozen=True)
 class Importer:
     """A format: ``reader`` (a module with ``videos_of``, ``list_video``, ``CAPTURE``,
-    ``OPTIONS``), or ``live`` (``live(src, out, options, executor, progress)`` returns the
-    manifest: ai2thor)."""
+    ``OPTIONS``), or ``whole`` (a module with ``OPTIONS`` and ``ingest(src, out, options,
+    executor, progress)`` returning the manifest and report: one file holding every frame,
+    nyu), or ``live`` (``live(src, out, options, executor, progress)`` returns the manifest:
+    ai2thor)."""
 
     help: str
     reader: ModuleType | None = None
     live: Callable | None = None
+    whole: ModuleType | None = None
 
     @property
     def options(self) -> tuple[str, ...]:
         """The IngestOptions fields it reads."""
+        if self.whole:
+            return self.whole.OPTIONS
         return COMMON_OPTIONS + self.reader.OPTIONS if self.reader else THOR_OPTIONS
 
 
@@ -44,6 +49,7 @@ FORMATS = {
     "llff": Importer("LLFF poses_bounds.npy and images/", llff),
     "idr": Importer("IDR / NeuS cameras_sphere.npz and image/ (DTU, BlendedMVS)", idr),
     "scannet": Importer("ScanNet SensReader export: color/ depth/ pose/ intrinsic/", scannet),
+    "nyu": Importer("NYU Depth v2 labelled: SRC is nyu_depth_v2_labeled.mat (frames without a pose)", whole=nyu),
     "ai2thor": Importer("SRC is a comma-separated list of THOR scenes, collected live by the planner", live=thor.ingest),
 }
 
@@ -58,6 +64,8 @@ def ingest(fmt: str, src: Path, out: Path, options: IngestOptions = IngestOption
         raise ConfigError("format", f"{fmt!r} is not a format (choose from {', '.join(FORMATS)})")
     importer = FORMATS[fmt]
     _check_options(fmt, importer, options)
+    if importer.whole:
+        return importer.whole.ingest(Path(src), out, options, executor, progress)
     if importer.live:
         return importer.live(src, out, options, executor, progress), None
     reader = importer.reader

@@ -171,10 +171,16 @@ def run_import(out: Path, generator: dict, plan: ImportPlan, options: IngestOpti
     jobs = [SceneJob(i, (i, scene, options), sum(len(v.views) for v in scene.videos))
             for i, scene in enumerate(plan.scenes)]
     manifest = write_scenes(out, "nrc-data ingest", generator, write_scene, jobs, plan.classes, executor, progress)
-    store, report = FrameStore(Path(out)), ImportReport()
+    return manifest, merged_report(Path(out))
+
+
+def merged_report(out: Path) -> ImportReport:
+    """The report of every scene of the import ``out`` (those a resumed run finished before
+    included), merged in scene order."""
+    store, report = FrameStore(out), ImportReport()
     for scene in store.completed_scenes():
         report.merge(ImportReport.from_dict(store.read_source(scene)["report"]))
-    return manifest, report
+    return report
 
 
 def write_scene(root: str, scene: int, plan: ScenePlan, options: IngestOptions) -> dict:
