@@ -22,9 +22,10 @@ class EvalConfig:
     out: str
     """where the results go"""
     split_from: str | None = None
-    """a pair dataset made from FRAMES: evaluate the scenes of its split"""
+    """a pair dataset made from FRAMES: evaluate the scenes of its split; or NYU's splits.mat, for
+    an nyu import: the images of its split (test: testNdxs, NYU's 654)"""
     split: str = "test"
-    """the split of split_from whose scenes are evaluated"""
+    """the split of split_from whose scenes (or NYU images) are evaluated"""
     protocol: str = "paper"
     """paper: the paper's 20 largest categories plus floor and ceiling; all: every pixel with an instance"""
     max_frames: int | None = None

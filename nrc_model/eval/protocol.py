@@ -17,7 +17,10 @@ PAPER_CLASSES = ("ArmChair", "Bathtub", "BathtubBasin", "Bed", "Cabinet", "Drawe
                  "CounterTop", "Curtains", "Desk", "Desktop", "CoffeeTable", "DiningTable", "SideTable", "Floor",
                  "Fridge", "Television", "TVStand", "Toilet", "Ceiling")
 PROTOCOLS = ("paper", "all")
-BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")  # left out of FG-ARI and of the objects of depth ordering
+# Left out of FG-ARI and of the objects of depth ordering, named in any case: THOR's Wall, NYU's
+# wall (its names are lower case), a class map's.
+BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")
+_BACKGROUND = {name.lower() for name in BACKGROUND_CLASSES}
 
 
 def check_protocol(protocol: str) -> None:
@@ -31,7 +34,7 @@ def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]
     classes = {int(k): v["class_name"] for k, v in frame.record["instances"].items()}
     ids = np.unique(frame.inst)
     keep = {int(i) for i in ids if i and (protocol == "all" or classes.get(int(i)) in PAPER_CLASSES)}
-    fg = {int(i) for i in keep if classes.get(int(i)) not in BACKGROUND_CLASSES}
+    fg = {int(i) for i in keep if str(classes.get(int(i))).lower() not in _BACKGROUND}
     return np.isin(frame.inst, list(keep)), np.isin(frame.inst, list(fg))
 
 

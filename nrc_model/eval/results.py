@@ -137,8 +137,10 @@ def read_depth_order(path: Path) -> dict:
 def result_identity(cfg) -> dict:
     """What an evaluation result of ``cfg`` (an EvalConfig) was computed on, by content: the
     checkpoint's sha256 and the frame dataset's manifest's; the split (null: every scene) and the
-    manifest sha256 of the pair dataset it is of; the frame limit."""
-    split_from = None if cfg.split_from is None else sha256_file(Path(cfg.split_from) / MANIFEST)
+    manifest sha256 of the pair dataset it is of (or the sha256 of NYU's splits.mat); the frame
+    limit."""
+    split_from = None if cfg.split_from is None else Path(cfg.split_from)
+    split_from = None if split_from is None else sha256_file(split_from if split_from.is_file() else split_from / MANIFEST)
     return {"checkpoint_sha256": sha256_file(Path(cfg.checkpoint)),
             "frames_sha256": sha256_file(Path(cfg.frames) / MANIFEST),
             "split": None if cfg.split_from is None else cfg.split, "split_from_sha256": split_from,
