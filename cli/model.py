@@ -16,7 +16,7 @@ import os
 
 import click
 
-from cli.common import ProgressBar, field_option, on_ctrl_c, one_line_errors
+from cli.common import ProgressBar, field_option, in_cli_terms, on_ctrl_c, one_line_errors
 from nrc_data.loading.order import SAMPLINGS
 from nrc_model.configs import (
     DEVICES,
@@ -175,7 +175,10 @@ def segment(no_progress, verbose, **values):
     (ARI and FG-ARI against instances and classes, per frame and mean; NMI and purity against
     classes over all frames pooled), OUT/classes.json (per class: its code, the code's share
     of it and purity) and OUT/categories.png (the most used codes' crops, from different
-    scenes, with their majority class). Frames without instance maps are drawn, not scored.
+    scenes, with their majority class). Frames without instance maps are drawn, not scored;
+    mask-only frames (one foreground instance each) are scored foreground against background
+    (each method's best IoU with the foreground), and a protocol that keeps none of the frames'
+    pixels says why in one line.
     OUT holds one run: an older segment output there is replaced, a folder holding anything
     else refused."""
     from nrc_model.eval.report import classes_table, segment_table, segment_title
@@ -185,8 +188,9 @@ def segment(no_progress, verbose, **values):
     with on_ctrl_c(f"{cfg.out} holds no metrics.json, no finished segment run; rerunning the same command starts "
                    "over"), ProgressBar("segment", "frame", enabled=not no_progress) as bar:
         metrics = run(cfg, progress=bar)
-    if metrics["scored_frames"] == 0:
-        click.echo(f"{segment_title(metrics)}; wrote {cfg.out}/masks/, vis/ and categories.png, unscored")
+    if metrics["scored_frames"] == 0 or "nothing_scored" in metrics:
+        click.echo(in_cli_terms(f"{segment_title(metrics)}; wrote {cfg.out}/masks/, vis/ and categories.png, unscored",
+                                click.get_current_context()))
         return
     click.echo(segment_table(metrics))
     if verbose:

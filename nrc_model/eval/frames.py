@@ -62,6 +62,14 @@ def nyu_split_rows(frames: Path, manifest: dict, rows: list[dict], split_from: P
         return [r for r in rows if nyu.image_number(reader.record(r).get("source")) in numbers]
 
 
+def mask_only(root: Path, rows: list[dict]) -> bool:
+    """Are the frames mask-only: some have an instance map, and each that has one names at most
+    one instance (a foreground mask: an IDR/DTU import's)? From their records."""
+    labelled = [r for r in rows if r.get("inst_offset") is not None]
+    with FrameReader(Path(root)) as reader:
+        return bool(labelled) and all(len(reader.record(r)["instances"]) <= 1 for r in labelled)
+
+
 def read_frames(root: Path, rows: list[dict], need: tuple[str, ...] = ()) -> list[Frame]:
     """The frames of index rows, every field they have decoded (depth as float32 metres);
     ``need``: fields ("depth", "inst") the caller cannot do without (DatasetError if a frame

@@ -58,6 +58,18 @@ def masked_ari(true: np.ndarray, pred: np.ndarray, mask: np.ndarray) -> float:
     return adjusted_rand_index(true[mask], pred[mask])
 
 
+def best_iou(region: np.ndarray, labels: np.ndarray) -> float:
+    """The largest IoU (Jaccard index) of any one label's pixels with ``region`` (H, W) bool: how
+    well the labeling's best segment covers it; NaN for an empty region."""
+    if not region.any():
+        return float("nan")
+    table = contingency_table(region, labels)  # (P, 2) counts: outside, inside the region
+    if table.shape[1] == 1:  # the region is every pixel: the largest label covers most of it
+        return float(table[:, 0].max() / region.size)
+    inside = table[:, 1]
+    return float((inside / (table.sum(1) + inside.sum() - inside)).max())
+
+
 def _entropy(counts: np.ndarray) -> float:
     p = counts[counts > 0] / counts.sum()
     return float(-(p * np.log(p)).sum())

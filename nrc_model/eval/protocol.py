@@ -58,6 +58,13 @@ class Truth:
     foreground: np.ndarray  # bool: the scored pixels that are not Wall, Floor or Ceiling
 
 
+def mask_truth(frame: Frame) -> Truth:
+    """A mask-only frame's truth (one instance, its foreground): every pixel scored, the
+    instance's pixels foreground, classes 1 there and 0 elsewhere."""
+    foreground = frame.inst > 0
+    return Truth(frame.inst, foreground.astype(np.int64), np.ones(frame.inst.shape, bool), foreground)
+
+
 def frame_truth(frame: Frame, protocol: str) -> Truth:
     scored, foreground = protocol_masks(frame, protocol)
     return Truth(frame.inst, class_map(frame), scored, foreground)

@@ -14,6 +14,7 @@ from nrc_model.eval.results import joined_identity, read_depth_order, read_segme
 SEGMENT_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
                    ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
                    ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
+MASK_COLUMNS = (("FG IoU", "fg_iou"), ("BG IoU", "bg_iou"), ("ARI fg/bg", "ari_fg_bg"), ("NMI fg/bg", "category_nmi"))
 ABLATION_COLUMNS = (("ARI", "ari"), ("FG-ARI class", "fg_ari_class"), ("NMI fg", "category_nmi_fg"),
                     ("codes", "active_codes"), ("PSNR", "final_psnr"), ("steps", "step"))
 
@@ -32,13 +33,19 @@ def format_table(rows, header) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in cells)
 
 
+def is_mask(metrics: dict) -> bool:
+    """Was a segment result scored foreground against background (mask-only frames)?"""
+    return metrics.get("truth") == "mask"
+
+
 def segment_rows(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
     """(header, rows) of segment's table from a metrics.json: the method (a per-frame one
-    marked *), then SEGMENT_COLUMNS, for NRC and each baseline."""
+    marked *), then SEGMENT_COLUMNS (MASK_COLUMNS for mask-only frames), for NRC and each baseline."""
+    columns = MASK_COLUMNS if is_mask(metrics) else SEGMENT_COLUMNS
     methods = [("NRC", metrics)] + list(metrics["baselines"].items())
-    rows = [(name if s["shared_labels"] else name + " *", *(s[key] for _, key in SEGMENT_COLUMNS))
+    rows = [(name if s["shared_labels"] else name + " *", *(s.get(key) for _, key in columns))
             for name, s in methods]
-    return ("method", *(h for h, _ in SEGMENT_COLUMNS)), rows
+    return ("method", *(h for h, _ in columns)), rows
 
 
 def segment_title(metrics: dict) -> str:
@@ -47,6 +54,10 @@ def segment_title(metrics: dict) -> str:
     scored = metrics.get("scored_frames", metrics["frames"])
     if scored == 0:
         return title + ": nothing scored (no frame has an instance map)"
+    if "nothing_scored" in metrics:
+        return title + f": nothing scored ({metrics['nothing_scored']})"
+    if is_mask(metrics):
+        title += ", mask-only frames (one instance each): foreground against background"
     if scored < metrics["frames"]:
         return title + f" ({scored} scored; the others have no instance map)"
     return title
@@ -57,8 +68,10 @@ def segment_table(metrics: dict, extra: tuple[str, dict] | None = None) -> str:
     header, rows = segment_rows(metrics)
     if extra:
         header, rows = header + (extra[0],), [r + (extra[1].get(r[0].removesuffix(" *")),) for r in rows]
-    return "\n".join([segment_title(metrics), format_table(rows, header),
-                      "ARI, FG-ARI: per frame the better of instance and class level; NMI, purity: all frames pooled",
+    legend = (["IoU: per frame the best one segment's with the foreground / background; ARI fg/bg: per frame, every "
+               "pixel; NMI: all frames pooled"] if is_mask(metrics) else
+              ["ARI, FG-ARI: per frame the better of instance and class level; NMI, purity: all frames pooled"])
+    return "\n".join([segment_title(metrics), format_table(rows, header), *legend,
                       "* labels per frame, no identity across frames: NMI and purity pool unrelated labels"])
 
 

@@ -93,9 +93,11 @@ def read_result(path: Path, spec: dict, writer: str) -> dict:
 
 PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")  # ARIs
 POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")  # NMI and purity
-SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION)}
-SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT, **SCORES,
-                  "baselines": each({"shared_labels": FLAG, **SCORES})}
+MASK_METRICS = ("fg_iou", "bg_iou", "ari_fg_bg")  # mask-only frames' (truth "mask"), per frame
+SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION),
+          "fg_iou?": FRACTION, "bg_iou?": FRACTION, "ari_fg_bg?": ARI}
+SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT,
+                  "truth?": TEXT, "nothing_scored?": TEXT, **SCORES, "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
                       "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT}

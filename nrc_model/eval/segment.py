@@ -6,7 +6,14 @@ Per frame: ARI and FG-ARI against instance ids and against class ids, and the pa
 the two. Across frames: NMI and purity of the labels against class ids over the scored pixels
 of all frames pooled, from contingency tables accumulated as the frames stream by. Frames
 without an instance map (an import without labels) get masks and visualisations but no
-scores; where none has one, nothing is scored and the result says so.
+scores; where none has one, nothing is scored and the result says so, as it says why where
+the protocol keeps no pixel of the frames' classes.
+
+Mask-only data (every labelled frame holds one instance, a foreground mask: DTU's) has no
+instances to tell apart: an ARI over one instance is 0 for every labeling. Its frames are
+scored foreground against background instead (``truth`` "mask"): per frame the best IoU of
+one segment with the foreground and with the background, and the ARI of the labels against
+the two over every pixel; pooled, the NMI of labels against foreground and background.
 
 An output folder holds one run: it is written whole, into an empty folder or over an older
 segment output (marked by ``.nrc-segment``, which lists its files: those go first), under the
@@ -27,10 +34,10 @@ from nrc_model.eval.baselines import PER_FRAME_BASELINES, GlobalColourKMeans
 from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import SegmentConfig
 from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
-from nrc_model.eval.frames import read_images, select_frames
-from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
-from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
-from nrc_model.eval.results import MARKER, PER_FRAME_METRICS, result_identity
+from nrc_model.eval.frames import mask_only, read_images, select_frames
+from nrc_model.eval.metrics import Contingency, best_iou, masked_ari, normalized_mutual_info, purity
+from nrc_model.eval.protocol import PAPER_CLASSES, Truth, check_protocol, frame_truth, mask_truth
+from nrc_model.eval.results import MARKER, MASK_METRICS, PER_FRAME_METRICS, POOLED_METRICS, result_identity
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
 LAST = "metrics.json"  # written last: its presence means the output is complete
@@ -53,34 +60,48 @@ def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
     return {name: s[name] for name in PER_FRAME_METRICS}
 
 
+def score_mask(truth: Truth, labels: np.ndarray) -> dict[str, float]:
+    """The per-frame scores of a labeling (H, W) of a mask-only frame (``mask_truth``): the best
+    IoU of one segment with the foreground and with the background, and the ARI of the labels
+    against the two; NaN where the frame has no foreground (or no background) for an IoU."""
+    fg = truth.foreground
+    return {"fg_iou": best_iou(fg, labels), "bg_iou": best_iou(~fg, labels),
+            "ari_fg_bg": masked_ari(fg, labels, truth.scored)}
+
+
 def _finite_or_none(v: float) -> float | None:
     return None if v != v else float(v)
 
 
 class MethodScores:
     """One method's scores as frames stream by: per-frame rows, and the pooled (label, class)
-    counts of the scored pixels and of the foreground pixels."""
+    counts of the scored pixels and of the foreground pixels. ``mask``: the frames are
+    mask-only, scored foreground against background (``score_mask``)."""
 
-    def __init__(self, shared_labels: bool):
+    def __init__(self, shared_labels: bool, mask: bool = False):
         self.shared_labels = shared_labels  # do labels mean the same in every frame?
+        self.mask = mask
         self.per_frame: list[dict] = []
         self.scored, self.foreground = Contingency(), Contingency()
 
     def add(self, key: str, truth: Truth, labels: np.ndarray) -> None:
-        self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in score_frame(truth, labels).items()}})
+        scores = score_mask(truth, labels) if self.mask else score_frame(truth, labels)
+        self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in scores.items()}})
         self.scored.add(labels[truth.scored], truth.classes[truth.scored])
         self.foreground.add(labels[truth.foreground], truth.classes[truth.foreground])
 
     def summary(self) -> dict:
         """Means of the per-frame scores (frames without a score left out), pooled scores
-        (None without pixels), the per-frame rows."""
-        out = {}
-        for name in PER_FRAME_METRICS:
+        (None without pixels, and those of the foreground alone for mask-only frames: one
+        class), the per-frame rows."""
+        out = {name: None for name in PER_FRAME_METRICS + POOLED_METRICS}
+        for name in MASK_METRICS if self.mask else PER_FRAME_METRICS:
             v = [r[name] for r in self.per_frame if r[name] is not None]
             out[name] = float(np.mean(v)) if v else None
-        pooled = {"category_nmi": (self.scored, normalized_mutual_info),
-                  "category_nmi_fg": (self.foreground, normalized_mutual_info),
-                  "code_purity_fg": (self.foreground, purity)}
+        pooled = {"category_nmi": (self.scored, normalized_mutual_info)}
+        if not self.mask:
+            pooled.update({"category_nmi_fg": (self.foreground, normalized_mutual_info),
+                           "code_purity_fg": (self.foreground, purity)})
         for name, (counts, metric) in pooled.items():
             out[name] = metric(counts.table()[2]) if counts.pixels else None
         return {**out, "shared_labels": self.shared_labels, "per_frame": self.per_frame}
@@ -122,6 +143,18 @@ def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
     return rows
 
 
+def _why_nothing(protocol: str, class_names: dict[int, str]) -> str:
+    """Why frames with instance maps gave no pixel to score, in words: the protocol keeps no
+    class they have."""
+    names = sorted(set(class_names.values()))
+    shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+    if protocol == "paper":
+        return (f"no pixel is of the paper's {len(PAPER_CLASSES)} THOR categories (the frames' classes: {shown}); "
+                "`protocol` all scores every pixel with an instance, or an import's class map can name its classes "
+                "as THOR does")
+    return f"no pixel has an instance (the frames' classes: {shown})"
+
+
 def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Segment frames with the codebook and score NRC and the baselines; write OUT/masks/,
     OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png (OUT emptied of an older
@@ -148,16 +181,18 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
     protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold).
     Longer than most: one pass over the frames feeds every output."""
     frames_root, out = Path(cfg.frames), Path(cfg.out)
+    by_mask = mask_only(frames_root, rows) and cfg.protocol == "all"  # the paper's: its categories, never a mask's
     k = model.codebook.active_codes()
     global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, cfg.kmeans_samples, cfg.seed)
     baselines = {GLOBAL_KMEANS: lambda f, k, rng: global_kmeans.labels(f.rgb), **PER_FRAME_BASELINES}
-    scores = {"nrc": MethodScores(shared_labels=True),
-              **{name: MethodScores(shared_labels=name == GLOBAL_KMEANS) for name in baselines}}
+    scores = {"nrc": MethodScores(shared_labels=True, mask=by_mask),
+              **{name: MethodScores(shared_labels=name == GLOBAL_KMEANS, mask=by_mask) for name in baselines}}
     rng = np.random.default_rng(cfg.seed)
     crops = CodeCrops()
     described = Contingency()  # NRC's codes against classes on every pixel with an instance: what a code holds
     pixels = np.zeros(k, np.int64)  # NRC's codes on every pixel
     class_names: dict[int, str] = {}
+    protocol_pixels = 0  # the pixels the protocol keeps, of every scored frame
     for frame, codes in frames_with_codes(model, frames_root, rows, (), progress):
         pixels += np.bincount(codes.ravel(), minlength=k)[:k]
         crops.add(frame.rgb, codes, frame.record["scene"])
@@ -168,7 +203,8 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
         write_bytes_atomic(out / vis, png(np.concatenate(panels, 1)))
         if frame.inst is None:  # no labels: drawn, not scored
             continue
-        truth = frame_truth(frame, cfg.protocol)
+        truth = mask_truth(frame) if by_mask else frame_truth(frame, cfg.protocol)
+        protocol_pixels += int(truth.scored.sum())
         class_names.update({int(v["class_id"]): v["class_name"] for v in frame.record["instances"].values()})
         scores["nrc"].add(frame.key, truth, codes)
         described.add(codes[frame.inst > 0], truth.classes[frame.inst > 0])
@@ -180,6 +216,8 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
         "classes": class_table(described, class_names), "codes": codes_used})
     write_bytes_atomic(out / SHEET, png(categories_sheet(crops, codes_used)))
     nrc = scores.pop("nrc")
-    return {"frames": len(rows), "scored_frames": len(nrc.per_frame), "active_codes": k, **nrc.summary(),
+    why = {} if protocol_pixels or not nrc.per_frame else {"nothing_scored": _why_nothing(cfg.protocol, class_names)}
+    return {"frames": len(rows), "scored_frames": len(nrc.per_frame), "active_codes": k,
+            "truth": "mask" if by_mask else "instances", **why, **nrc.summary(),
             "baselines": {name: s.summary() for name, s in scores.items()},
             "global_kmeans": {"clusters": len(global_kmeans.centres), "samples": cfg.kmeans_samples, "seed": cfg.seed}}

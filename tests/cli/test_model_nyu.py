@@ -89,3 +89,13 @@ def test_splits_mat_selects_an_nyu_imports_images_alone_and_says_so_in_one_line(
                      "--split", split, "--out", tmp_path / "seg", "--no-progress")
         assert result.exit_code == 2 and message in result.output, result.output
         assert len(result.output.strip().splitlines()) == 1
+
+
+def test_the_paper_protocol_on_nyus_own_names_says_why_it_scores_nothing(tiny_checkpoint, nyu, tmp_path):
+    frames, splits = nyu
+    result = run("segment", "--checkpoint", tiny_checkpoint, "--frames", frames, "--split-from", splits,
+                 "--protocol", "paper", "--out", tmp_path / "seg", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert ("nothing scored (no pixel is of the paper's 21 THOR categories (the frames' classes: bed, chair, floor, "
+            "table, wall); --protocol all scores") in result.output

@@ -114,3 +114,21 @@ def test_depth_order_accuracy_counts_ties_half():
     # pairs: right, wrong, right, tie
     assert depth_order_accuracy([True, False, True, True], [1.0, 1.0, 2.0, 3.0], [2.0, 2.0, 3.0, 3.0]) == 2.5 / 4
     assert np.isnan(depth_order_accuracy([], [], []))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_best_iou_is_scikit_learns_largest_jaccard_score_of_one_label(seed):
+    from sklearn.metrics import jaccard_score
+
+    from nrc_model.eval.metrics import best_iou
+
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(0, 5, (9, 11))
+    region = rng.random((9, 11)) < 0.3
+    region[:4, :4] |= labels[:4, :4] == 2  # one label mostly inside
+    expected = max(jaccard_score(region.ravel(), (labels == v).ravel()) for v in np.unique(labels))
+    assert best_iou(region, labels) == pytest.approx(expected)
+    everything = np.ones_like(region)
+    assert best_iou(everything, labels) == pytest.approx(max(jaccard_score(everything.ravel(), (labels == v).ravel())
+                                                             for v in np.unique(labels)))
+    assert np.isnan(best_iou(np.zeros_like(region), labels))
