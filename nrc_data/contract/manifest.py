@@ -62,6 +62,15 @@ def load_index(root: Path, manifest: dict) -> pa.Table:
     return table
 
 
+def refuse_unposed(root: Path, manifest: dict, needs: str) -> None:
+    """DatasetError naming ``root`` where its frame manifest counts frames without a pose
+    (schema 3's ``counts.unposed``), for a command that ``needs`` poses (says why, in words)."""
+    unposed = manifest.get("counts", {}).get("unposed", 0)
+    if unposed:
+        raise DatasetError(f"{root}: {unposed} of its {manifest['counts']['frames']} frames have no pose (an import "
+                           f"of single images, such as NYU Depth v2): {needs}")
+
+
 def pair_setting(config: dict, name: str):
     """A pair manifest config's setting ``name`` (one of PAIR_CONFIG_DEFAULTS), its default where
     the config records none."""

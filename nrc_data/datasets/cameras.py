@@ -23,7 +23,7 @@ import pyarrow.compute as pc
 
 from nrc_data.contract.codecs import check_image_name, encode_image_as
 from nrc_data.contract.fields import parse_frame_key
-from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed
 from nrc_data.contract.reader import FrameReader
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
@@ -71,6 +71,7 @@ def scene_cameras(root: Path, scene: int | None) -> tuple[int, list[str], np.nda
     """(scene, frame keys, videos (N,), cam2world (N, 4, 4), pairs as (source, target)
     positions) of ``scene`` (default: the lowest) of the dataset at ``root``."""
     manifest = load_manifest(root)
+    refuse_unposed(root, manifest, "--cameras draws where the cameras are")
     table = load_index(root, manifest)
     scenes = sorted(set(table.column("scene").to_pylist()))
     if not scenes or (scene is not None and scene not in scenes):

@@ -50,7 +50,7 @@ from typing import Callable
 import numpy as np
 
 from nrc_data.contract.fields import DEPTH, RGB
-from nrc_data.contract.manifest import load_index, load_manifest, scene_names
+from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed, scene_names
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame
 from nrc_data.geometry.epipolar import epipolar_distances
@@ -197,6 +197,7 @@ def check_poses(root: Path, cfg: PoseCheckConfig = PoseCheckConfig(), workers: i
     module); ``progress(pairs done, pairs)`` as jobs end."""
     root = Path(root)
     manifest = load_manifest(root, kind="frames")
+    refuse_unposed(root, manifest, "--poses checks poses against the images")
     table = load_index(root, manifest)
     rows = table.to_pylist()
     by_scene: dict[int, list[int]] = {}

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nrc_data.contract.fields import DEPTH, FIELDS, RGB
-from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
+from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import GL_TO_CV
 from nrc_data.run.claim import replace_marked_output
@@ -32,6 +32,7 @@ def export_transforms_json(data: Path, out: Path, scene: int | None = None, vide
     DIR/transforms.json with OpenGL camera-to-world matrices and per-frame intrinsics."""
     data, out = Path(data), Path(out)
     manifest = load_manifest(data, kind="frames")
+    refuse_unposed(data, manifest, "an export writes each frame's camera pose")
     rows = load_index(data, manifest).to_pylist()
     scene, video = pick_video(data, sorted({(r["scene"], r["video"]) for r in rows}), scene, video)
     rows = [r for r in rows if (r["scene"], r["video"]) == (scene, video)]

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from nrc_data.contract.fields import DEPTH, RGB
-from nrc_data.contract.manifest import load_index, load_manifest, scene_ranges
+from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed, scene_ranges
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth
 from nrc_data.run.claim import replace_marked_output
@@ -93,6 +93,7 @@ def export_colmap(data: Path, out: Path, scene: int | None = None, video: int | 
     its videos, or its ``video`` alone, as a COLMAP project in ``out``; return the model's folder."""
     data, out = Path(data), Path(out)
     manifest = load_manifest(data, kind="frames")
+    refuse_unposed(data, manifest, "an export writes each frame's camera pose")
     rows = load_index(data, manifest).to_pylist()
     if video is None:
         scene = pick_scene(data, sorted({r["scene"] for r in rows}), scene)

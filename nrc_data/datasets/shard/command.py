@@ -9,7 +9,7 @@ from typing import Callable
 
 from nrc_data.contract import schemas
 from nrc_data.contract.fields import DEPTH, FIELDS, SCHEMA_VERSION
-from nrc_data.contract.manifest import INDEX_NAMES, MANIFEST, load_manifest, scene_names
+from nrc_data.contract.manifest import INDEX_NAMES, MANIFEST, load_manifest, refuse_unposed, scene_names
 from nrc_data.contract.store import ShardStore
 from nrc_data.geometry.pairs import empty_splits, no_scene_message, split_scenes
 from nrc_data.run.claim import claim_output
@@ -53,8 +53,9 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
     scene (a ConfigError instead with ``cfg.every_split``), and for one whose scenes give no pair."""
     data_root, out = Path(data_root), Path(out)
     source = load_manifest(data_root, kind="frames")
+    refuse_unposed(data_root, source, "pairs need posed frames; evaluate such frames with nrc-model segment, "
+                   "depth-order or codebook instead")
     index = FrameIndex.load(data_root, source)
-    _check_posed(index, data_root)
     fields = _fields(cfg, index, data_root)
     check_window(index, cfg)  # bad arguments before the frame shards' check
     splits = _splits(cfg, source, index, warn)
@@ -66,16 +67,6 @@ def shard(data_root: Path, out: Path, cfg: ShardConfig, executor: ExecutorConfig
             warn(f"split {name}: its {len(scenes)} scene(s) give no pair that passes the filters; training or "
                  f"evaluating on it will find none")
     return manifest
-
-
-def _check_posed(index: FrameIndex, data_root: Path) -> None:
-    """DatasetError for frames without a pose: a pair's angle, baseline and co-visibility, and
-    the novel view it trains, need both cameras' poses."""
-    key = index.unposed_key()
-    if key is not None:
-        raise DatasetError(f"{data_root}: {int((~index.posed).sum())} frame(s) have no pose (first: {key}; an import "
-                           "of single images, such as NYU Depth v2): pairs need posed frames; evaluate such frames "
-                           "with nrc-model segment, depth-order or codebook instead")
 
 
 def _splits(cfg: ShardConfig, source: dict, index: FrameIndex, warn: Callable[[str], None]) -> dict[str, list[int]]:

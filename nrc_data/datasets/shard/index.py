@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from nrc_data.contract.fields import FIELDS, POSED
+from nrc_data.contract.fields import FIELDS
 from nrc_data.contract.manifest import load_index
 from nrc_data.geometry.camera import rigid_mask
 from nrc_data.run.errors import DatasetError
@@ -22,8 +22,7 @@ class FrameIndex:
     scene: np.ndarray  # (N,)
     video: np.ndarray
     t: np.ndarray
-    cam2world: np.ndarray  # (N, 4, 4) float64; the identity for a frame without a pose
-    posed: np.ndarray  # (N,) bool: has the frame a pose (schema 3's index says which has not)
+    cam2world: np.ndarray  # (N, 4, 4) float64
     held: tuple[str, ...]  # the fields every frame has (rgb among them), in sample order
 
     @classmethod
@@ -37,20 +36,14 @@ class FrameIndex:
             table, scene, video, t = table.take(order), scene[order], video[order], t[order]
         flat = table.column("cam2world").combine_chunks().flatten().to_numpy()
         cam2world = flat.reshape(-1, 4, 4).astype(np.float64)
-        posed = (table.column(POSED).fill_null(True).to_numpy(zero_copy_only=False).astype(bool)
-                 if POSED in table.column_names else np.ones(len(table), bool))
-        rigid = rigid_mask(cam2world) | ~posed
+        rigid = rigid_mask(cam2world)
         if not rigid.all():  # angles, baselines and co-visibility assume rigid poses
             raise DatasetError(f"{Path(root) / manifest['index']['path']}: frame {table.column('key')[int(np.argmin(rigid))].as_py()} "
                                f"has a cam2world that is not a rigid transform; see nrc-data verify {root}")
         held = tuple(name for name, f in FIELDS.items() if not f.is_map  # the image: in every frame
                      or (len(table) and f"{name}_offset" in table.column_names
                          and table.column(f"{name}_offset").null_count == 0))
-        return cls(table, scene, video, t, cam2world, posed, held)
-
-    def unposed_key(self) -> str | None:
-        """The key of the first frame without a pose; None where every frame has one."""
-        return None if self.posed.all() else self.table.column("key")[int(np.argmin(self.posed))].as_py()
+        return cls(table, scene, video, t, cam2world, held)
 
     def holds(self, field: str) -> bool:
         """Does every frame have ``field`` (a field name)?"""

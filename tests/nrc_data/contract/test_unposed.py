@@ -52,8 +52,7 @@ def test_a_dataset_holding_unposed_frames_is_version_3_its_index_saying_which_fr
     assert load_manifest(tmp_path / "d") == manifest
     table = load_index(tmp_path / "d", manifest)
     assert table.column("posed").to_pylist() == [None, None, False, False]  # the posed scene's part has none
-    index = FrameIndex.load(tmp_path / "d", manifest)
-    assert index.posed.tolist() == [True, True, False, False] and index.unposed_key() == "s000001_v00_t0000"
+    assert len(FrameIndex.load(tmp_path / "d", manifest).scene) == 4  # the sharder's index takes them
     with FrameReader(tmp_path / "d") as reader:
         frame = reader.frame(table.to_pylist()[2])
     assert frame.record["posed"] is False and frame.rgb.shape == (12, 16, 3)
@@ -63,16 +62,25 @@ def test_a_posed_dataset_is_version_2_without_a_posed_column_or_count(tmp_path):
     manifest = load_manifest(write_frames(tmp_path / "d", [MOVED, MOVED]))
     assert manifest["schema_version"] == 2 and "unposed" not in manifest["counts"]
     assert "posed" not in pq.read_schema(tmp_path / "d" / "frames.parquet").names
-    assert FrameIndex.load(tmp_path / "d", manifest).posed.all()
 
 
-def test_shard_refuses_unposed_frames_in_one_line_naming_the_dataset(tmp_path):
+def test_commands_that_need_poses_refuse_unposed_frames_in_one_line_naming_the_dataset(tmp_path):
+    from nrc_data.datasets.cameras import scene_cameras
+    from nrc_data.datasets.poses import check_poses
+    from nrc_data.sources.export import export_as
+
     data = write_frames(tmp_path / "d", [None, None, None])
-    with pytest.raises(DatasetError) as e:
-        shard(data, tmp_path / "p", ShardConfig(window=2, max_angle=None))
-    message = str(e.value)
-    assert message.startswith(f"{data}: 3 frame(s) have no pose (first: s000000_v00_t0000") and "\n" not in message
-    assert not (tmp_path / "p").exists()
+    needs = [(lambda: shard(data, tmp_path / "p", ShardConfig(window=2, max_angle=None)), "pairs need posed frames"),
+             (lambda: check_poses(data), "--poses checks poses"), (lambda: scene_cameras(data, None), "--cameras draws"),
+             (lambda: export_as("transforms-json", data, tmp_path / "e"), "an export writes each frame's camera pose"),
+             (lambda: export_as("colmap", data, tmp_path / "c"), "an export writes each frame's camera pose")]
+    for command, why in needs:
+        with pytest.raises(DatasetError) as e:
+            command()
+        message = str(e.value)
+        assert message.startswith(f"{data}: 3 of its 3 frames have no pose (an import of single images") and why in message
+        assert "\n" not in message
+    assert not any((tmp_path / name).exists() for name in "pec")
 
 
 def test_a_record_or_manifest_of_a_version_this_nrc_does_not_read_is_refused_in_one_line(tmp_path):
