@@ -213,8 +213,8 @@ def depth_order(no_progress, **values):
     cfg = eval_config(DepthOrderConfig, **values)
     with on_ctrl_c(NOT_WRITTEN.format(cfg.out)), ProgressBar("depth-order", "frame", enabled=not no_progress) as bar:
         result = run(cfg, progress=bar)
-    click.echo(depth_order_title(result))
-    if result["scored_frames"]:
+    click.echo(in_cli_terms(depth_order_title(result), click.get_current_context()))
+    if result["scored_frames"] and "nothing_scored" not in result:
         click.echo(depth_order_table(result))
 
 

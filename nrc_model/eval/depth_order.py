@@ -21,7 +21,7 @@ from nrc_model.eval.codes import frames_with_codes, load_model
 from nrc_model.eval.configs import DepthOrderConfig
 from nrc_model.eval.frames import select_frames
 from nrc_model.eval.metrics import depth_order_accuracy
-from nrc_model.eval.protocol import check_protocol, protocol_masks
+from nrc_model.eval.protocol import check_protocol, protocol_masks, why_nothing_scored
 from nrc_model.eval.results import result_identity
 from nrc_model.model import NRC
 
@@ -80,14 +80,17 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
     frames_root = Path(cfg.frames)
     rows = select_frames(frames_root, cfg.split_from, cfg.split, cfg.max_frames)
     k = model.codebook.active_codes()
-    candidates, scored = {"nrc": [], "kmeans_rgb": []}, 0
+    candidates, scored, objects = {"nrc": [], "kmeans_rgb": []}, 0, 0
+    class_names: dict[int, str] = {}
     for frame, codes in frames_with_codes(model, frames_root, rows, (), progress):
         if frame.depth is None or frame.inst is None:  # no truth to order objects by
             continue
         scored += 1
+        class_names.update({int(v["class_id"]): v["class_name"] for v in frame.record["instances"].values()})
         pred = depth_map(model, frame, cfg.stride)
         for name, segments in (("nrc", codes), ("kmeans_rgb", kmeans_labels(frame, k, False, cfg.seed))):
             objs = object_depths(frame, segments, pred, cfg.protocol)
+            objects += len(objs) if name == "nrc" else 0
             for i in range(len(objs)):
                 for j in range(i + 1, len(objs)):
                     if objs[i][0] != objs[j][0]:
@@ -95,6 +98,10 @@ def depth_order(cfg: DepthOrderConfig, progress: Callable[[int, int], None] | No
     rng = np.random.default_rng(cfg.seed)
     result = {"protocol": cfg.protocol, "frames": len(rows), "scored_frames": scored, "checkpoint": str(cfg.checkpoint),
               "identity": result_identity(cfg)}
+    if scored and not candidates["nrc"]:  # frames with truth, and no pair to order: say why
+        result["nothing_scored"] = (why_nothing_scored(cfg.protocol, class_names) if not objects else
+                                    "no frame holds two objects (not walls, floors or ceilings; 20 pixels or more) "
+                                    "at different depths")
     for name, cands in candidates.items():
         picked = [cands[i] for i in rng.permutation(len(cands))[:cfg.pairs]]
         acc = depth_order_accuracy([p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked])

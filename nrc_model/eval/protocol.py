@@ -38,6 +38,18 @@ def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]
     return np.isin(frame.inst, list(keep)), np.isin(frame.inst, list(fg))
 
 
+def why_nothing_scored(protocol: str, class_names: dict[int, str]) -> str:
+    """Why frames with instance maps (of the classes ``class_names`` names) gave nothing to
+    score under ``protocol``, in words: under the paper's, none of their classes is its."""
+    names = sorted(set(class_names.values()))
+    shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+    if protocol == "paper" and not set(names) & set(PAPER_CLASSES):
+        return (f"no pixel is of the paper's {len(PAPER_CLASSES)} THOR categories (the frames' classes: {shown}); "
+                "`protocol` all scores every pixel with an instance, or an import's class map can name its classes "
+                "as THOR does")
+    return f"the protocol keeps no pixel of the frames (their classes: {shown})"
+
+
 def class_map(frame: Frame) -> np.ndarray:
     """(H, W) int64 class id of each pixel's instance (0 for void and for instances the
     frame's record does not name)."""

@@ -93,6 +93,8 @@ def depth_order_title(result: dict) -> str:
     if scored == 0:
         return (f"depth order{protocol}: nothing scored (none of the {result['frames']} frames has both depth and an "
                 "instance map)")
+    if "nothing_scored" in result:
+        return f"depth order{protocol}: nothing scored ({result['nothing_scored']})"
     return f"{result['n_pairs']} object pairs for depth order, from {scored} frames{protocol}"
 
 

@@ -100,7 +100,7 @@ SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "a
                   "truth?": TEXT, "nothing_scored?": TEXT, **SCORES, "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
-                      "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT}
+                      "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT, "nothing_scored?": TEXT}
 ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
                 "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}

@@ -36,7 +36,7 @@ from nrc_model.eval.configs import SegmentConfig
 from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import mask_only, read_images, select_frames
 from nrc_model.eval.metrics import Contingency, best_iou, masked_ari, normalized_mutual_info, purity
-from nrc_model.eval.protocol import PAPER_CLASSES, Truth, check_protocol, frame_truth, mask_truth
+from nrc_model.eval.protocol import Truth, check_protocol, frame_truth, mask_truth, why_nothing_scored
 from nrc_model.eval.results import MARKER, MASK_METRICS, PER_FRAME_METRICS, POOLED_METRICS, result_identity
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
@@ -143,18 +143,6 @@ def class_table(counts: Contingency, class_names: dict[int, str]) -> list[dict]:
     return rows
 
 
-def _why_nothing(protocol: str, class_names: dict[int, str]) -> str:
-    """Why frames with instance maps gave no pixel to score, in words: the protocol keeps no
-    class they have."""
-    names = sorted(set(class_names.values()))
-    shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
-    if protocol == "paper":
-        return (f"no pixel is of the paper's {len(PAPER_CLASSES)} THOR categories (the frames' classes: {shown}); "
-                "`protocol` all scores every pixel with an instance, or an import's class map can name its classes "
-                "as THOR does")
-    return f"no pixel has an instance (the frames' classes: {shown})"
-
-
 def segment(cfg: SegmentConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Segment frames with the codebook and score NRC and the baselines; write OUT/masks/,
     OUT/vis/, OUT/metrics.json, OUT/classes.json and OUT/categories.png (OUT emptied of an older
@@ -216,7 +204,7 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
         "classes": class_table(described, class_names), "codes": codes_used})
     write_bytes_atomic(out / SHEET, png(categories_sheet(crops, codes_used)))
     nrc = scores.pop("nrc")
-    why = {} if protocol_pixels or not nrc.per_frame else {"nothing_scored": _why_nothing(cfg.protocol, class_names)}
+    why = {} if protocol_pixels or not nrc.per_frame else {"nothing_scored": why_nothing_scored(cfg.protocol, class_names)}
     return {"frames": len(rows), "scored_frames": len(nrc.per_frame), "active_codes": k,
             "truth": "mask" if by_mask else "instances", **why, **nrc.summary(),
             "baselines": {name: s.summary() for name, s in scores.items()},

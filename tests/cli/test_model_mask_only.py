@@ -82,3 +82,12 @@ def test_the_paper_protocol_on_mask_only_frames_says_why_it_scores_nothing(tiny_
         "name its classes as THOR does); wrote {}/masks/, vis/ and categories.png, unscored".format(
             json.loads((tmp_path / "seg/metrics.json").read_text())["active_codes"], tmp_path / "seg")]
     assert read_segment(tmp_path / "seg")["nothing_scored"].startswith("no pixel is of the paper's 21 THOR categories")
+
+
+def test_depth_order_on_mask_only_frames_says_there_is_no_pair_to_order(tiny_checkpoint, masked, tmp_path):
+    result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", masked, "--protocol", "all",
+                 "--stride", 8, "--out", tmp_path / "do.json", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert result.output.strip().splitlines() == [
+        "depth order, protocol all: nothing scored (no frame holds two objects (not walls, floors or ceilings; 20 "
+        "pixels or more) at different depths)"]

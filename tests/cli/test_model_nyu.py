@@ -99,3 +99,11 @@ def test_the_paper_protocol_on_nyus_own_names_says_why_it_scores_nothing(tiny_ch
     assert len(result.output.strip().splitlines()) == 1
     assert ("nothing scored (no pixel is of the paper's 21 THOR categories (the frames' classes: bed, chair, floor, "
             "table, wall); --protocol all scores") in result.output
+    result = run("depth-order", "--checkpoint", tiny_checkpoint, "--frames", frames, "--split-from", splits,
+                 "--protocol", "paper", "--stride", 8, "--out", tmp_path / "do.json", "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert result.output.strip().splitlines() == [
+        "depth order, protocol paper: nothing scored (no pixel is of the paper's 21 THOR categories (the frames' "
+        "classes: bed, chair, floor, table, wall); --protocol all scores every pixel with an instance, or an import's "
+        "class map can name its classes as THOR does)"]  # was: a table of dashes
+    assert json.loads((tmp_path / "do.json").read_text())["accuracy"] is None
