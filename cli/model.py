@@ -273,7 +273,7 @@ def report(seg_dir, do_json):
     text, notes = table(seg_dir, do_json)
     for note in notes:
         click.echo(f"nrc-model report: warning: {note}", err=True)
-    click.echo(text)
+    click.echo(in_cli_terms(text, click.get_current_context()))  # a result's reason names settings
 
 
 @main.command()
