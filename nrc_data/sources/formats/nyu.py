@@ -223,15 +223,17 @@ def plan_nyu(path: Path, options: IngestOptions) -> NyuPlan:
 def instance_map(labels: np.ndarray, instances: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """((H, W) uint16 instance ids, each id's label) of a frame's (H, W) labels and instance
     numbers, as get_instance_masks.m makes them: an instance per (label, instance) pair present,
-    ids 1.. in the pairs' sorted order (MATLAB's unique rows), label 0 void."""
-    labelled = labels > 0
-    pairs = labels.astype(np.int64) * 65536 + instances.astype(np.int64)
-    present, inverse = np.unique(pairs[labelled], return_inverse=True)
+    ids 1.. in the pairs' sorted order (MATLAB's unique rows), label 0 void. The pairs are
+    counted by one bincount of label * base + instance, not sorted (benchmarks/nyu_import.py)."""
+    base = int(instances.max(initial=0)) + 1
+    pairs = labels.astype(np.int64) * base + instances
+    counts = np.bincount(pairs.ravel(), minlength=base)
+    present = np.flatnonzero(counts[base:]) + base  # the labelled pairs, in sorted order
     if len(present) > 65535:
         raise ValueError(f"{len(present)} instances, more than a 16-bit instance map holds")
-    ids = np.zeros(labels.shape, np.uint16)
-    ids[labelled] = inverse.reshape(-1) + 1
-    return ids, (present // 65536).tolist()
+    lookup = np.zeros(len(counts), np.uint16)
+    lookup[present] = np.arange(1, len(present) + 1)
+    return lookup[pairs], (present // base).tolist()
 
 
 def read_frame(f, plan: NyuPlan, number: int) -> SourceFrame:
