@@ -72,9 +72,8 @@ class Truth:
 
 def mask_truth(frame: Frame) -> Truth:
     """A mask-only frame's truth (one instance, its foreground): every pixel scored, the
-    instance's pixels foreground, classes 1 there and 0 elsewhere."""
-    foreground = frame.inst > 0
-    return Truth(frame.inst, foreground.astype(np.int64), np.ones(frame.inst.shape, bool), foreground)
+    instance's pixels foreground (of its class; the background is class 0)."""
+    return Truth(frame.inst, class_map(frame), np.ones(frame.inst.shape, bool), frame.inst > 0)
 
 
 def frame_truth(frame: Frame, protocol: str) -> Truth:
