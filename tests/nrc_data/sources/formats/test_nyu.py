@@ -91,6 +91,7 @@ def test_wrong_files_are_refused_in_one_line(labeled, tmp_path):
         del f["images"]
         f["images"] = arrays["images"]
     write_labeled(tmp_path / "shape.mat", {**arrays, "depths": arrays["depths"][:, :, :-1]})
+    write_labeled(tmp_path / "names.mat", arrays, names=NAMES[:4])
     savemat(tmp_path / "splits.mat", {"trainNdxs": np.array([[1.0]])})
     cases = [
         (["--format", "nyu", tmp_path / "v5.mat"], "v5.mat: not an HDF5 file (MATLAB v7.3)"),
@@ -98,6 +99,7 @@ def test_wrong_files_are_refused_in_one_line(labeled, tmp_path):
         (["--format", "nyu", tmp_path / "python.mat"], "python.mat: images is uint8 (5, 12, 16, 3), expected uint8 "
                                                         "(N, 3, W, H)"),
         (["--format", "nyu", tmp_path / "shape.mat"], "shape.mat: depths is (5, 15, 12), expected (N, W, H) = (5, 16, 12)"),
+        (["--format", "nyu", tmp_path / "names.mat"], "names.mat: image 1: label 5 past the file's 4 names"),
         (["--format", "nyu", path, "--splits", tmp_path / "splits.mat"], "splits.mat: no testNdxs"),
         (["--format", "nyu", path, "--class-map", tmp_path / "v5.mat"], "v5.mat: not a class map"),
         (["--format", "colmap", path, "--splits", tmp_path / "splits.mat"], "--splits applies to --format nyu only"),
