@@ -68,6 +68,18 @@ def _h5py():
     return h5py
 
 
+def _loadmat(path: Path) -> dict:
+    """A MATLAB v5 file's variables (scipy.io.loadmat); IngestError naming the file otherwise."""
+    try:
+        from scipy.io import loadmat
+    except ImportError:
+        raise IngestError(f"{path}: MATLAB v5 files are read with scipy: pip install 'nrc[nyu]'") from None
+    try:
+        return loadmat(path)
+    except (ValueError, TypeError, OSError, NotImplementedError) as e:
+        raise IngestError(f"{path}: not a MATLAB v5 file ({e})") from None
+
+
 def open_labeled(path: Path):
     """The file, open (h5py.File), its datasets checked; IngestError naming the file otherwise."""
     h5py, path = _h5py(), Path(path)
@@ -106,30 +118,33 @@ def _string(f, ref) -> str:
     return "".join(map(chr, np.asarray(f[ref][()]).ravel()))
 
 
-def class_names(f) -> list[str]:
+def _strings(f, path: Path, name: str) -> list[str]:
+    """A MATLAB cell of strings (``names``, ``scenes``) as text; IngestError naming the file."""
+    try:
+        return [_string(f, ref) for ref in np.asarray(f[name]).ravel()]
+    except (TypeError, ValueError, KeyError) as e:
+        raise IngestError(f"{path}: {name} is not a MATLAB cell of strings ({e})") from None
+
+
+def class_names(f, path: Path) -> list[str]:
     """The file's class names, label 1 first."""
-    return [_string(f, ref) for ref in np.asarray(f["names"]).ravel()]
+    return _strings(f, path, "names")
 
 
 def scene_of_each(f, path: Path) -> list[str]:
     """Each image's scene name (one scene, the file's stem, without ``scenes``)."""
     if "scenes" not in f:
         return [path.stem] * f["images"].shape[0]
-    return [_string(f, ref) for ref in np.asarray(f["scenes"]).ravel()]
+    return _strings(f, path, "scenes")
 
 
 def split_numbers(path: Path, split: str = "test") -> list[int]:
     """The 1-based image numbers of ``split`` in the official splits.mat (MATLAB v5, read with
     scipy); IngestError naming the file otherwise."""
-    from scipy.io import loadmat  # the nyu extra
-
     path = Path(path)
     if not path.is_file():
         raise IngestError(f"{path}: no such file (splits.mat, with NYU's testNdxs)")
-    try:
-        mat = loadmat(path)
-    except (ValueError, TypeError, OSError, NotImplementedError) as e:
-        raise IngestError(f"{path}: not a MATLAB v5 file as splits.mat is ({e})") from None
+    mat = _loadmat(path)
     key = SPLITS[split]
     if key not in mat:
         raise IngestError(f"{path}: no {key} (splits.mat holds testNdxs and trainNdxs)")
@@ -159,14 +174,12 @@ def read_class_map(path: Path, names: list[str]) -> tuple[dict[str, str], list[s
 
 
 def _class_map_mat(path: Path, names: list[str]) -> tuple[dict[str, str], list[str]]:
-    from scipy.io import loadmat
-
     try:
-        mat = loadmat(path)
+        mat = _loadmat(path)
         every = [str(np.asarray(v).ravel()[0]) for v in np.asarray(mat["allClassName"]).ravel()]
         groups = [str(np.asarray(v).ravel()[0]) for v in np.asarray(mat["className"]).ravel()]
         to_group = np.asarray(mat["mapClass"]).ravel().astype(int)
-    except (ValueError, TypeError, OSError, NotImplementedError, KeyError, IndexError) as e:
+    except (IngestError, KeyError, IndexError) as e:
         raise IngestError(f"{path}: not a class map as classMapping40.mat is (allClassName, className, mapClass: "
                           f"{e})") from None
     if len(to_group) != len(every) or not ((1 <= to_group) & (to_group <= len(groups))).all():
@@ -195,7 +208,7 @@ class NyuPlan:
 def plan_nyu(path: Path, options: IngestOptions) -> NyuPlan:
     path = Path(path)
     with open_labeled(path) as f:
-        names = class_names(f)
+        names = class_names(f, path)
         scene_names = scene_of_each(f, path)
     numbers = list(range(1, len(scene_names) + 1))
     if options.splits is not None:
