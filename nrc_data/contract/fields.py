@@ -113,11 +113,11 @@ PAIR_CAMERAS = {**{f"K_{side}": (3, 3) for side in SIDES}, **{f"{side}_cam2world
 
 
 def unread_version(record) -> str | None:
-    """Why a record or manifest is not read for its ``schema_version`` (one this nrc does not
-    read: READ_VERSIONS), in words; None where it is read (or is no JSON object: the caller's
-    schema says so)."""
+    """Why a record or manifest is not read for its ``schema_version`` (a version this nrc does
+    not read: READ_VERSIONS), in words; None where it is read, or says no version (or is no
+    JSON object): what else is wrong with it, its schema says."""
     version = record.get("schema_version") if isinstance(record, dict) else None
-    if version in READ_VERSIONS or not isinstance(record, dict):
+    if not isinstance(version, int) or isinstance(version, bool) or version in READ_VERSIONS:
         return None
     return f"schema_version {version!r}, this nrc reads {', '.join(map(str, READ_VERSIONS))} (a newer nrc wrote it?)"
 
