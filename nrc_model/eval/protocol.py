@@ -17,7 +17,10 @@ PAPER_CLASSES = ("ArmChair", "Bathtub", "BathtubBasin", "Bed", "Cabinet", "Drawe
                  "CounterTop", "Curtains", "Desk", "Desktop", "CoffeeTable", "DiningTable", "SideTable", "Floor",
                  "Fridge", "Television", "TVStand", "Toilet", "Ceiling")
 PROTOCOLS = ("paper", "all")
-BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")  # left out of FG-ARI and of the objects of depth ordering
+# Left out of FG-ARI and of the objects of depth ordering, named in any case: THOR's Wall, NYU's
+# wall (its names are lower case), a class map's.
+BACKGROUND_CLASSES = ("Wall", "Floor", "Ceiling")
+_BACKGROUND = {name.lower() for name in BACKGROUND_CLASSES}
 
 
 def check_protocol(protocol: str) -> None:
@@ -31,8 +34,20 @@ def protocol_masks(frame: Frame, protocol: str) -> tuple[np.ndarray, np.ndarray]
     classes = {int(k): v["class_name"] for k, v in frame.record["instances"].items()}
     ids = np.unique(frame.inst)
     keep = {int(i) for i in ids if i and (protocol == "all" or classes.get(int(i)) in PAPER_CLASSES)}
-    fg = {int(i) for i in keep if classes.get(int(i)) not in BACKGROUND_CLASSES}
+    fg = {int(i) for i in keep if str(classes.get(int(i))).lower() not in _BACKGROUND}
     return np.isin(frame.inst, list(keep)), np.isin(frame.inst, list(fg))
+
+
+def why_nothing_scored(protocol: str, class_names: dict[int, str]) -> str:
+    """Why frames with instance maps (of the classes ``class_names`` names) gave nothing to
+    score under ``protocol``, in words: under the paper's, none of their classes is its."""
+    names = sorted(set(class_names.values()))
+    shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+    if protocol == "paper" and not set(names) & set(PAPER_CLASSES):
+        return (f"no pixel is of the paper's {len(PAPER_CLASSES)} THOR categories (the frames' classes: {shown}); "
+                "`protocol` all scores every pixel with an instance, or an import's class map can name its classes "
+                "as THOR does")
+    return f"the protocol keeps no pixel of the frames (their classes: {shown})"
 
 
 def class_map(frame: Frame) -> np.ndarray:
@@ -53,6 +68,12 @@ class Truth:
     classes: np.ndarray  # class id of each pixel's instance
     scored: np.ndarray  # bool: the pixels the protocol evaluates
     foreground: np.ndarray  # bool: the scored pixels that are not Wall, Floor or Ceiling
+
+
+def mask_truth(frame: Frame) -> Truth:
+    """A mask-only frame's truth (one instance, its foreground): every pixel scored, the
+    instance's pixels foreground (of its class; the background is class 0)."""
+    return Truth(frame.inst, class_map(frame), np.ones(frame.inst.shape, bool), frame.inst > 0)
 
 
 def frame_truth(frame: Frame, protocol: str) -> Truth:

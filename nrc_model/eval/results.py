@@ -93,12 +93,14 @@ def read_result(path: Path, spec: dict, writer: str) -> dict:
 
 PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")  # ARIs
 POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")  # NMI and purity
-SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION)}
-SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT, **SCORES,
-                  "baselines": each({"shared_labels": FLAG, **SCORES})}
+MASK_METRICS = ("fg_iou", "bg_iou", "ari_fg_bg")  # mask-only frames' (truth "mask"), per frame
+SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION),
+          "fg_iou?": FRACTION, "bg_iou?": FRACTION, "ari_fg_bg?": ARI}
+SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT,
+                  "truth?": TEXT, "nothing_scored?": TEXT, **SCORES, "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
-                      "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT}
+                      "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT, "nothing_scored?": TEXT}
 ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
                 "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
@@ -137,8 +139,10 @@ def read_depth_order(path: Path) -> dict:
 def result_identity(cfg) -> dict:
     """What an evaluation result of ``cfg`` (an EvalConfig) was computed on, by content: the
     checkpoint's sha256 and the frame dataset's manifest's; the split (null: every scene) and the
-    manifest sha256 of the pair dataset it is of; the frame limit."""
-    split_from = None if cfg.split_from is None else sha256_file(Path(cfg.split_from) / MANIFEST)
+    manifest sha256 of the pair dataset it is of (or the sha256 of NYU's splits.mat); the frame
+    limit."""
+    split_from = None if cfg.split_from is None else Path(cfg.split_from)
+    split_from = None if split_from is None else sha256_file(split_from if split_from.is_file() else split_from / MANIFEST)
     return {"checkpoint_sha256": sha256_file(Path(cfg.checkpoint)),
             "frames_sha256": sha256_file(Path(cfg.frames) / MANIFEST),
             "split": None if cfg.split_from is None else cfg.split, "split_from_sha256": split_from,
