@@ -22,6 +22,7 @@ from cli.startup import ctrl_c_as_keyboard_interrupt
 from nrc_data.contract.tar import TarFormatError
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.executor import EXECUTORS, ExecutorConfig, ExecutorError
+from nrc_data.run.typed import field_docs
 
 TRACEBACK_VARIABLE = "NRC_TRACEBACK"  # set to 1: one-line errors show their traceback too
 
@@ -116,8 +117,6 @@ def field_option(owner, name: str, *decls: str, fallback: str | None = None, as_
     option takes as text (a split, a list). ``decls`` default to ``--name``."""
     default = default_of(owner, name)
     if dataclasses.is_dataclass(owner):
-        from nrc_model.typed import field_docs  # no torch: the config module's docstrings
-
         kind = typing.get_type_hints(owner)[name]
         if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
             kind = next(a for a in typing.get_args(kind) if a is not type(None))

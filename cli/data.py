@@ -29,9 +29,10 @@ from nrc_data.datasets.shard.config import PAIRINGS
 from nrc_data.datasets.stats import format_pair_stats, format_stats, frame_stats, pair_stats
 from nrc_data.datasets.verify import verify as verify_dataset
 from nrc_data.geometry.pairs import format_split, parse_split
-from nrc_data.run.errors import MAX_COUNT, ConfigError, check_range
+from nrc_data.run.errors import MAX_COUNT, ConfigError
 from nrc_data.run.executor import check_workers
 from nrc_data.run.fileio import write_json_atomic
+from nrc_data.run.typed import check_range
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import MAX_SCENES, CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames

@@ -12,7 +12,7 @@ from nrc_data.loading.order import SAMPLINGS
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import read_json
 from nrc_model.run_dir import last_checkpoint
-from nrc_model.typed import check_ranges, from_dict
+from nrc_data.run.typed import check_ranges, from_dict
 
 
 INPUT_NORMS = ("symmetric", "imagenet")  # EncoderConfig.input_norm's choices

@@ -30,8 +30,9 @@ from nrc_data.geometry.epipolar import (
     relative_pose,
     rotation_matches,
 )
-from nrc_data.run.errors import DatasetError, check_range
+from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
+from nrc_data.run.typed import check_range
 
 GAP = 4
 LABEL_H = 14

@@ -16,7 +16,8 @@ from nrc_data.contract.fields import DEPTH, INST
 from nrc_data.contract.manifest import load_index, load_manifest
 from nrc_data.contract.manifest_check import IndexFigures
 from nrc_data.contract.reader import FrameReader
-from nrc_data.run.errors import MAX_COUNT, check_range
+from nrc_data.run.errors import MAX_COUNT
+from nrc_data.run.typed import check_range
 
 
 def frame_stats(root: Path, sample: int = 64) -> dict:

@@ -24,13 +24,3 @@ class ConfigError(ValueError):
 
 MAX_SEED = 2**63 - 1  # int64's largest: a seed past it is a typo (numpy's generators would take it)
 MAX_COUNT = 2**31 - 1  # int32's largest: for a count with no bound of its own, past which it is a typo
-
-
-def check_range(field: str, value: int, low: int, high: int, why: str = "") -> None:
-    """ConfigError unless ``low <= value <= high`` ("must be at most 100 (why), got 101"): the
-    range of an integer setting, upper bound included, so that none reaches numpy or a process
-    pool past 64 bits (an IndexError, an OverflowError)."""
-    if value < low:
-        raise ConfigError(field, f"must be at least {low}, got {value}")
-    if value > high:
-        raise ConfigError(field, f"must be at most {high}{f' ({why})' if why else ''}, got {value}")

@@ -38,8 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
-from .errors import ConfigError, check_range
+from .errors import ConfigError
 from .fileio import sha256_file, write_bytes_atomic
+from .typed import check_range
 
 EXECUTORS = ("local", "ray")
 RAY_MISSING = "`executor` ray needs Ray: pip install 'nrc[ray]'"

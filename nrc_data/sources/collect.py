@@ -17,8 +17,9 @@ from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO, MAX_VIDEOS
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
-from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
+from nrc_data.run.errors import MAX_SEED, ConfigError
 from nrc_data.run.executor import ExecutorConfig
+from nrc_data.run.typed import check_range
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
 from nrc_data.sim.render import BoxRenderer

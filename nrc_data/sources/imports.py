@@ -14,7 +14,8 @@ from nrc_data.contract.codecs import depth_range_loss
 from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
-from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError, check_range
+from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError
+from nrc_data.run.typed import check_range
 from nrc_data.sources.collect import CollectConfig
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nrc_model.typed import check_ranges
+from nrc_data.run.typed import check_ranges
 
 PROTOCOLS = ("paper", "all")  # as eval/protocol.py defines them (a test checks), for the command line's choices
 EVAL_DEVICES = ("cpu", "cuda")

@@ -11,7 +11,7 @@ import pytest
 from cli.model import main
 from nrc_model.configs import PRESETS, CodebookConfig, RenderConfig, TrainConfig
 from nrc_model.eval.configs import AblationConfig, DepthOrderConfig, FeaturesConfig, SegmentConfig, SheetConfig
-from nrc_model.typed import field_docs
+from nrc_data.run.typed import field_docs
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = {"train": TrainConfig, "segment": SegmentConfig, "depth-order": DepthOrderConfig, "codebook": SheetConfig,

@@ -107,13 +107,13 @@ def numeric_fields(cls):
 @pytest.mark.parametrize("section", sorted(SECTIONS))
 def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_range(section, tmp_path):
     import nrc_model.configs as configs
-    from nrc_model.typed import field_ranges
+    from nrc_data.run.typed import field_ranges
 
     cls = getattr(configs, SECTIONS[section])
     numbers = numeric_fields(cls)
     assert numbers and set(numbers) <= set(field_ranges(cls)), set(numbers) - set(field_ranges(cls))
     for name, kind in numbers.items():
-        opening, low, _, _ = field_ranges(cls)[name]
+        opening, low = field_ranges(cls)[name][:2]
         bad = [float("nan"), float("inf"), -float("inf")] if kind.startswith("float") else []
         if low not in ("-inf",) and low[0].isdigit():  # just past its low end
             bad.append(float(low) - (0 if opening == "(" else 1))
@@ -126,7 +126,7 @@ def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_ran
 
 
 def test_every_number_of_the_train_config_states_its_range_and_nan_is_refused_by_name(tmp_path):
-    from nrc_model.typed import field_ranges
+    from nrc_data.run.typed import field_ranges
 
     numbers = numeric_fields(TrainConfig)
     assert set(numbers) <= set(field_ranges(TrainConfig)), set(numbers) - set(field_ranges(TrainConfig))

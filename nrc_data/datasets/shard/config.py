@@ -6,7 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from nrc_data.contract.fields import FIELDS, MAX_FRAMES_PER_VIDEO, MAX_PAIRS, RGB
-from nrc_data.run.errors import MAX_SEED, ConfigError, check_range
+from nrc_data.run.errors import MAX_SEED, ConfigError
+from nrc_data.run.typed import check_range
 
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
 PAIRINGS = ("window", "nearest")

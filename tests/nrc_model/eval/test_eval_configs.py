@@ -51,13 +51,13 @@ REQUIRED = {"checkpoint": "c", "frames": "f", "out": "o", "shards": "s", "split_
 
 @pytest.mark.parametrize("cls", [SegmentConfig, DepthOrderConfig, SheetConfig, FeaturesConfig, AblationConfig])
 def test_every_number_states_its_range_and_a_value_past_its_low_end_is_refused_naming_it(cls):
-    from nrc_model.typed import field_ranges
+    from nrc_data.run.typed import field_ranges
 
     required = {f.name: REQUIRED[f.name] for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING}
     numbers = {f.name: f.type for f in dataclasses.fields(cls) if f.type in ("int", "float", "int | None", "float | None")}
     assert numbers and set(numbers) <= set(field_ranges(cls)), set(numbers) - set(field_ranges(cls))
     for name, kind in numbers.items():
-        opening, low, _, _ = field_ranges(cls)[name]
+        opening, low = field_ranges(cls)[name][:2]
         below = float(low) - (0 if opening == "(" else 1)
         with pytest.raises(ConfigError) as e:
             cls(**required, **{name: below if "float" in kind else int(below)})

@@ -1,4 +1,4 @@
-"""nrc_model/typed.py: dataclasses from dicts, types and keys checked; field docstrings; numbers
+"""nrc_data/run/typed.py: dataclasses from dicts, types and keys checked; field docstrings; numbers
 within the ranges their docstrings state."""
 
 from dataclasses import dataclass, field
@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from nrc_data.run.errors import ConfigError
-from nrc_model.typed import check_ranges, field_docs, field_ranges, from_dict, type_name
+from nrc_data.run.typed import check_range, check_ranges, field_docs, field_ranges, from_dict, type_name
 
 
 @dataclass
@@ -121,7 +121,7 @@ def test_an_integer_past_a_floats_range_is_judged_exactly_not_a_traceback():
 
 
 def test_field_ranges_read_the_docstrings_and_a_nested_sections_range_names_its_path():
-    assert field_ranges(Ranged)["rate"] == ("(", "0", "1", "]") and "name" not in field_ranges(Outer)
+    assert field_ranges(Ranged)["rate"] == ("(", "0", "1", "]", None) and "name" not in field_ranges(Outer)
 
     @dataclass
     class Holder:
@@ -130,3 +130,57 @@ def test_field_ranges_read_the_docstrings_and_a_nested_sections_range_names_its_
     with pytest.raises(ValueError) as e:
         from_dict(Holder, {"inner": {"rate": float("nan")}}, "f.json")
     assert str(e.value) == "f.json: inner.rate must be a finite number (in (0, 1]), got nan"
+
+
+LIMIT = 100  # a bound a docstring names by this constant's name
+
+
+@dataclass
+class Noted:
+    count: int = 1
+    """how many
+
+    in [1, LIMIT] (keys hold 2 digits): said after a blank line, so not part of the help"""
+    share: float = 0.5
+    """a share; in [0, 1] (of the whole)"""
+
+
+def test_a_docstrings_first_paragraph_is_the_help_and_its_range_may_follow_it():
+    assert field_docs(Noted) == {"count": "how many", "share": "a share; in [0, 1] (of the whole)"}
+    assert field_ranges(Noted)["count"] == ("[", "1", "LIMIT", "]", "keys hold 2 digits")
+
+
+@pytest.mark.parametrize("values, field, message", [
+    ({"count": 101}, "count", "must be at most 100 (keys hold 2 digits), got 101"),  # the constant by its value
+    ({"count": 0}, "count", "must be at least 1, got 0"),  # the reason goes with the upper bound
+    ({"share": 1.5}, "share", "must be at most 1 (of the whole), got 1.5"),
+])
+def test_a_bound_may_be_a_constant_of_the_module_and_a_reason_is_said_with_the_upper_bound(values, field, message):
+    with pytest.raises(ConfigError) as e:
+        check_ranges(Noted(**values))
+    assert (e.value.field, e.value.message) == (field, message)
+    check_ranges(Noted(count=100))
+
+
+def test_a_bound_named_by_a_constant_is_judged_exactly_past_a_floats_precision():
+    @dataclass
+    class Seeded:
+        seed: int = 0
+        """in [0, SEED_LIMIT]"""
+
+    globals()["SEED_LIMIT"] = 2**63 - 1  # as a float, 2**63: a seed of 2**63 would pass
+    try:
+        check_ranges(Seeded(2**63 - 1))
+        with pytest.raises(ConfigError, match=f"must be at most {2**63 - 1}, got {2**63}"):
+            check_ranges(Seeded(2**63))
+    finally:
+        del globals()["SEED_LIMIT"]
+
+
+def test_check_range_says_an_integer_parameter_out_of_its_range_as_a_docstring_range_is():
+    check_range("n", 5, 1, 5)
+    with pytest.raises(ConfigError) as e:
+        check_range("n", 6, 1, 5, "a reason")
+    assert str(e.value) == "`n` must be at most 5 (a reason), got 6"
+    with pytest.raises(ConfigError, match="^`n` must be at least 1, got 0$"):
+        check_range("n", 0, 1, 5, "a reason")
