@@ -76,12 +76,16 @@ _FIELD = re.compile(r"`(\w+)`")  # a setting named in a library message
 
 def in_cli_terms(line: str, ctx: click.Context) -> str:
     """A library's line (an error's, a warning's) with each setting it names as the command's
-    option for it (the option whose parameter has the field's name), or as the bare field name."""
-    options = {}
+    option for it (the option whose parameter has the field's name, or that sets the field:
+    ``gpus_per_task``, --ray-gpus-per-task), or as the bare field name."""
+    options, fields = {}, {}
     for param in ctx.command.params:
         if isinstance(param, click.Option):
             flag = max(param.opts, key=len)
             options[param.name] = options[flag.lstrip("-").replace("-", "_")] = flag
+            if isinstance(param, FieldOption):
+                fields[param.source[1]] = flag
+    options = {**fields, **options}  # a parameter's own name first
     return _FIELD.sub(lambda m: options.get(m.group(1), m.group(1)), line)
 
 

@@ -32,7 +32,7 @@ from nrc_data.geometry.pairs import format_split, parse_split
 from nrc_data.run.errors import MAX_COUNT, ConfigError
 from nrc_data.run.executor import check_workers
 from nrc_data.run.fileio import write_json_atomic
-from nrc_data.run.typed import check_range
+from nrc_data.run.typed import check_ranges
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import MAX_SCENES, CollectConfig, parse_scene_range
 from nrc_data.sources.collect import collect as collect_frames
@@ -286,13 +286,22 @@ class BenchLoaderSettings:
     without importing torch."""
 
     batches: int = 50
+    """batches timed per measurement
+
+    in [1, MAX_COUNT]"""
     batch_size: int = 16
+    """pairs per batch
+
+    in [1, MAX_COUNT]"""
     workers: tuple[int, ...] = (0, 1, 2)
+    """worker counts to measure"""
     rounds: int = 3
+    """interleaved runs; each figure is the best
+
+    in [1, MAX_COUNT]"""
 
     def __post_init__(self):
-        for name in ("batches", "batch_size", "rounds"):
-            check_range(name, getattr(self, name), 1, MAX_COUNT)
+        check_ranges(self)  # the ranges the docstrings state; workers' as a function's parameter's
         for count in self.workers:
             check_workers(count, low=0)
 

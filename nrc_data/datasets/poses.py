@@ -55,8 +55,8 @@ from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.records import Frame
 from nrc_data.geometry.epipolar import epipolar_distances
 from nrc_data.geometry.matches import mutual_matches, ransac_inliers, sift_features
-from nrc_data.run.errors import ConfigError
 from nrc_data.run.executor import LocalExecutor, tally
+from nrc_data.run.typed import check_ranges
 
 from .preview import pair_strip, warp_source_to_target, write_sheet
 
@@ -70,40 +70,37 @@ class PoseCheckConfig:
     """How ``check_poses`` pairs and measures frames, and when it names one."""
 
     views: int = 2
-    """nearest views by camera centre paired with each frame, besides its video's previous and next frame"""
+    """nearest views by camera centre paired with each frame, besides its video's previous and
+    next frame; in [0, inf)"""
     max_angle: float = 60.0
-    """degrees: the largest angle between the optical axes of a frame and a nearest view"""
+    """degrees: the largest angle between the optical axes of a frame and a nearest view; in (0, 180]"""
     ratio: float = 0.75
-    """Lowe's ratio test: a match's descriptor distance below this share of the second nearest's"""
+    """Lowe's ratio test: a match's descriptor distance below this share of the second nearest's;
+    in (0, 1)"""
     ransac_px: float = 1.0
     """RANSAC's inlier distance from the fitted epipolar lines at 1000 px of image width (it scales
-    with the width, never below this)"""
+    with the width, never below this); in (0, inf)"""
     min_inliers: int = 15
-    """RANSAC inliers a pair needs to be measured by its features; fewer: unmeasured"""
+    """RANSAC inliers a pair needs to be measured by its features; fewer: unmeasured; in [8, inf)"""
     floor_px: float = 2.0
     """pixels: the least excess over the scene's median epipolar error that names a frame, and the
-    median that names a scene"""
+    median that names a scene; in [0, inf)"""
     floor_warp: float = 0.5
-    """the least excess over the scene's median warp ratio that names a frame"""
+    """the least excess over the scene's median warp ratio that names a frame; in [0, inf)"""
     scene_warp: float = 0.8
-    """a scene whose median warp ratio exceeds this is named as a whole"""
+    """a scene whose median warp ratio exceeds this is named as a whole; in [0, inf)"""
     mads: float = 5.0
-    """how many robust standard deviations (1.4826 MAD) past the scene's median name a frame"""
+    """how many robust standard deviations (1.4826 MAD) past the scene's median name a frame; in [0, inf)"""
     min_overlap: float = 0.2
-    """share of a frame's pixels its depth must carry into the other view for a warp to measure"""
+    """share of a frame's pixels its depth must carry into the other view for a warp to measure; in [0, 1]"""
     min_motion: float = 4.0
-    """grey levels (0-255): the least mean colour difference without motion for a warp to measure"""
+    """grey levels (0-255): the least mean colour difference without motion for a warp to measure;
+    in [0, 255]"""
     worst: int = 8
-    """pairs drawn in the sheet of the worst pairs"""
+    """pairs drawn in the sheet of the worst pairs; in [1, inf)"""
 
     def __post_init__(self):
-        for name, low in (("views", 0), ("min_inliers", 8), ("worst", 1)):
-            if getattr(self, name) < low:
-                raise ConfigError(name, f"must be at least {low}, got {getattr(self, name)}")
-        if not 0 < self.ratio < 1:
-            raise ConfigError("ratio", f"must be in (0, 1), got {self.ratio}")
-        if not 0 < self.max_angle <= 180:
-            raise ConfigError("max_angle", f"must be in (0, 180] degrees, got {self.max_angle}")
+        check_ranges(self)
 
 
 @dataclass

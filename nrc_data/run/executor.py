@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from .errors import ConfigError
 from .fileio import sha256_file, write_bytes_atomic
-from .typed import check_range
+from .typed import check_range, check_ranges
 
 EXECUTORS = ("local", "ray")
 RAY_MISSING = "`executor` ray needs Ray: pip install 'nrc[ray]'"
@@ -64,23 +64,25 @@ class ExecutorConfig:
     kind: str = "local"
     """local: this machine's processes; ray: one task per job on a Ray cluster"""
     workers: int = 1
-    """local: processes running the jobs (1: this process); the output does not depend on it"""
+    """local: processes running the jobs (1: this process); the output does not depend on it
+
+    in [1, MAX_WORKERS]"""
     ray_address: str | None = None
     """ray: the cluster to use, as given; None: the RAY_ADDRESS environment variable, else a local
     Ray started for the run, on 127.0.0.1 only"""
     gpus_per_task: float = 0.0
-    """ray: GPUs each task reserves (AI2-THOR renders on one; 0.25 runs four per GPU)"""
+    """ray: GPUs each task reserves (AI2-THOR renders on one; 0.25 runs four per GPU)
+
+    in [0, inf)"""
     max_retries: int = 3
-    """ray: reruns of a task whose worker process or node died (never of a job's own error)"""
+    """ray: reruns of a task whose worker process or node died (never of a job's own error)
+
+    in [0, inf)"""
 
     def __post_init__(self):
         if self.kind not in EXECUTORS:
             raise ValueError(f"`executor` must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
-        check_workers(self.workers)
-        if not self.gpus_per_task >= 0:
-            raise ValueError(f"`ray_gpus_per_task` must be at least 0, got {self.gpus_per_task}")
-        if self.max_retries < 0:
-            raise ValueError(f"max_retries must be at least 0, got {self.max_retries}")
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.kind == "local":
             if self.ray_address is not None:
                 raise ValueError("`ray_address` needs `executor` ray")
@@ -128,7 +130,8 @@ def open_executor(cfg: ExecutorConfig, out: Path, inputs: Sequence[Path] = (),
 # --- local ---------------------------------------------------------------------------------------
 
 def check_workers(workers: int, low: int = 1) -> None:
-    """ConfigError unless ``workers`` (local processes) is in [low, MAX_WORKERS]."""
+    """ConfigError unless ``workers`` (local processes: a function's parameter, where
+    ExecutorConfig's field states its range) is in [low, MAX_WORKERS]."""
     check_range("workers", workers, low, MAX_WORKERS)
 
 

@@ -16,6 +16,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from nrc_data.run.errors import ConfigError
+from nrc_data.run.typed import check_ranges
+
 from .furnish import RES
 from .layout import CELL
 from .scene import Scene
@@ -27,23 +30,22 @@ _NEIGHBOURS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1,
 @dataclass(frozen=True)
 class PlannerConfig:
     move_step: float = 0.25
-    """metres per MoveAhead"""
+    """metres per MoveAhead; in (0, inf)"""
     rotate_step: float = 30.0
-    """degrees per RotateLeft / RotateRight"""
+    """degrees per RotateLeft / RotateRight, a divisor of 360; in (0, 180]"""
     look_step: float = 30.0
-    """degrees per LookUp / LookDown"""
+    """degrees per LookUp / LookDown; in (-inf, inf)"""
     look_updown: bool = False
     """also tilt the camera now and then (pitch within +-look_step)"""
     agent_radius: float = 0.2
-    """the agent's body: the camera stays at least this far from walls and furniture"""
+    """the agent's body: the camera stays at least this far from walls and furniture; in (0, inf)"""
     camera_height: float = 1.5
-    """metres above the floor"""
+    """metres above the floor; in (-inf, inf)"""
 
     def __post_init__(self):
-        if self.move_step <= 0 or self.agent_radius <= 0:
-            raise ValueError("move_step and agent_radius must be positive")
-        if not 0 < self.rotate_step <= 180 or 360 % self.rotate_step:
-            raise ValueError(f"rotate_step must divide 360, got {self.rotate_step}")
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
+        if 360 % self.rotate_step:
+            raise ConfigError("rotate_step", f"must divide 360, got {self.rotate_step}")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from nrc_data.contract.writer import FrameStore
 from nrc_data.geometry.camera import intrinsics_from_fov, pose_from_heading
 from nrc_data.run.errors import MAX_SEED, ConfigError
 from nrc_data.run.executor import ExecutorConfig
-from nrc_data.run.typed import check_range
+from nrc_data.run.typed import check_ranges
 from nrc_data.sim.objects import CLASS_NAMES
 from nrc_data.sim.planner import FreeSpace, PlannerConfig, plan_video, start_states
 from nrc_data.sim.render import BoxRenderer
@@ -32,29 +32,37 @@ SIM_VERSION = 2  # bump whenever the same arguments would render or encode diffe
 
 @dataclass(frozen=True)
 class CollectConfig:
+    """What ``collect`` renders. Each number's docstring states its range (after the help, which
+    the command line shows); ``__post_init__`` checks them."""
+
     scenes: int = 500
-    """scenes in the dataset (the paper: 500)"""
+    """scenes in the dataset (the paper: 500)
+
+    in [1, MAX_SCENES] (keys and shard names hold 6 digits)"""
     videos_per_scene: int = 10
-    """videos per scene, each from its own start pose"""
+    """videos per scene, each from its own start pose
+
+    in [1, MAX_VIDEOS] (keys hold 2 digits)"""
     actions: int = 300
-    """actions per video; a video holds one frame per action"""
+    """actions per video; a video holds one frame per action
+
+    in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     seed: int = 0
-    """the dataset's seed: scene s is made from (seed, s) alone"""
+    """the dataset's seed: scene s is made from (seed, s) alone
+
+    in [0, MAX_SEED]"""
     resolution: int = 128
-    """image width and height in pixels"""
+    """image width and height in pixels
+
+    in [8, 4096]"""
     fov: float = 90.0
-    """vertical field of view in degrees"""
+    """vertical field of view in degrees (its range: intrinsics_from_fov's)"""
     jpeg_quality: int = 90
-    """JPEG quality of rgb.jpg"""
+    """JPEG quality of rgb.jpg; in [1, 100]"""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        for name, low, high, why in (("scenes", 1, MAX_SCENES, "keys and shard names hold 6 digits"),
-                                     ("videos_per_scene", 1, MAX_VIDEOS, "keys hold 2 digits"),
-                                     ("actions", 1, MAX_FRAMES_PER_VIDEO, "frames per video"),
-                                     ("resolution", 8, 4096, ""), ("seed", 0, MAX_SEED, ""),
-                                     ("jpeg_quality", 1, 100, "")):
-            check_range(name, getattr(self, name), low, high, why)
+        check_ranges(self)  # the ranges the docstrings state
         intrinsics_from_fov(self.resolution, self.resolution, self.fov)  # validates the fov
 
     def generator(self) -> dict:

@@ -15,7 +15,7 @@ from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.records import Frame, frame_record
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
 from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError
-from nrc_data.run.typed import check_range
+from nrc_data.run.typed import check_ranges
 from nrc_data.sources.collect import CollectConfig
 
 
@@ -199,13 +199,19 @@ class IngestOptions:
     skip_bad: bool = False
     """skip (and count) frames whose image, depth or label file does not decode whole, instead of refusing"""
     depth_scale: float | None = None
-    """metres per unit of the depth files, in (0, 1000]; None: the source's own (transforms.json's
-    depth_unit_scale_factor, else 0.001: millimetres)"""
+    """metres per unit of the depth files; None: the source's own (transforms.json's
+    depth_unit_scale_factor, else 0.001: millimetres)
+
+    in (0, 1000]"""
     depth_invalid: tuple[int, ...] = (65535,)
-    """depth file values meaning "no depth" besides 0 (16-bit PNG sensors write 65535), dropped and counted"""
+    """depth file values meaning "no depth" besides 0 (16-bit PNG sensors write 65535), dropped and counted
+
+    each in [1, 65535] (16-bit PNG values)"""
     scale: float = 1.0
-    """multiply the world by this, in [1e-6, 1e6]: camera centres, depth and near/far (the manifest
-    records it); 1: the source's world as it is"""
+    """multiply the world by this: camera centres, depth and near/far (the manifest records it);
+    1: the source's world as it is
+
+    in [1e-6, 1e6]"""
     intrinsics: Path | None = None
     """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file for every frame"""
     fx: float | None = None
@@ -214,7 +220,9 @@ class IngestOptions:
     cx: float | None = None
     cy: float | None = None
     colmap_model: int | None = None
-    """colmap: read sparse/N; None: the sparse/N with the most images, else sparse/"""
+    """colmap: read sparse/N; None: the sparse/N with the most images, else sparse/
+
+    in [0, MAX_COUNT]"""
     image_dir: str | None = None
     """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
     frame_order: str | None = None
@@ -237,15 +245,7 @@ class IngestOptions:
     """ai2thor: the planner's seed"""
 
     def __post_init__(self):
-        if self.depth_scale is not None and not 0 < self.depth_scale <= 1000:  # NaN too
-            raise ConfigError("depth_scale", f"must be in (0, 1000] metres per unit, got {self.depth_scale}")
-        if not 1e-6 <= self.scale <= 1e6:
-            raise ConfigError("scale", f"must be in [1e-6, 1e6], got {self.scale}")
-        if any(not 0 < v <= 65535 for v in self.depth_invalid):
-            raise ConfigError("depth_invalid", f"values must be in 1..65535 (0 is always no depth), "
-                                               f"got {list(self.depth_invalid)}")
-        if self.colmap_model is not None:
-            check_range("colmap_model", self.colmap_model, 0, MAX_COUNT)
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.frame_order not in (None, *FRAME_ORDERS):
             raise ConfigError("frame_order", f"must be {' or '.join(FRAME_ORDERS)}, got {self.frame_order!r}")
         CollectConfig(videos_per_scene=self.videos_per_scene, actions=self.actions, resolution=self.resolution,

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from nrc_data.contract.fields import FIELDS, MAX_FRAMES_PER_VIDEO, MAX_PAIRS, RGB
 from nrc_data.run.errors import MAX_SEED, ConfigError
-from nrc_data.run.typed import check_range
+from nrc_data.run.typed import check_ranges
 
 DEFAULT_SPLIT = (("train", 0.9), ("val", 0.05), ("test", 0.05))
 PAIRINGS = ("window", "nearest")
@@ -15,34 +15,58 @@ PAIRINGS = ("window", "nearest")
 
 @dataclass(frozen=True)
 class ShardConfig:
+    """How ``shard`` draws, filters, splits and writes pairs. Each number's docstring states its
+    range (after the help, which the command line shows); ``__post_init__`` checks them."""
+
     pairing: str = "window"
     """how pairs are drawn: window (pairs of frames close in a video, drawn per sliding window)
     or nearest (every frame a target, its sources the views of its scene nearest in viewing
     direction, in any video or order)"""
     window: int = 5
-    """window pairing: frames per sliding window (the paper: 5)"""
+    """window pairing: frames per sliding window (the paper: 5)
+
+    in [2, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     stride: int = 1
-    """window pairing: frames between window starts"""
+    """window pairing: frames between window starts
+
+    in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     pairs_per_window: int = 1
-    """window pairing: (source, target) pairs drawn per window"""
+    """window pairing: (source, target) pairs drawn per window
+
+    in [1, MAX_PAIRS]"""
     pairs_per_frame: int = 1
-    """nearest pairing: sources per target frame"""
+    """nearest pairing: sources per target frame
+
+    in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     frame_step: int = 1
-    """keep every N-th frame of each video before pairs are drawn"""
+    """keep every N-th frame of each video before pairs are drawn
+
+    in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     max_angle: float | None = None
-    """keep pairs whose optical axes differ by at most this many degrees"""
+    """keep pairs whose optical axes differ by at most this many degrees
+
+    in [0, 180] (degrees)"""
     min_baseline: float | None = None
     """keep pairs whose camera centres are at least this far apart (the dataset's units: metres
-    for collected frames)"""
+    for collected frames)
+
+    in [0, inf)"""
     min_covisibility: float | None = None
-    """keep pairs where at least this fraction of target depth pixels is seen by the source"""
+    """keep pairs where at least this fraction of target depth pixels is seen by the source
+
+    in [0, 1]"""
     split: tuple[tuple[str, float], ...] = DEFAULT_SPLIT
     """(name, fraction) per split; scenes are divided, never shared"""
     pairs_per_shard: int = 1000
-    """pairs per output tar"""
+    """pairs per output tar
+
+    in [1, MAX_PAIRS] (pair keys hold 9 digits)"""
     fields: tuple[str, ...] | None = None
     """frame fields to copy (rgb is always one); None: every field the frames have"""
     seed: int = 0
+    """seed for pair drawing, splits and shuffling
+
+    in [0, MAX_SEED]"""
     every_split: bool = False
     """refuse a split with a positive fraction that gets no scene (the CLI's choice when `split`
     is given); False: warn"""
@@ -50,22 +74,11 @@ class ShardConfig:
     def __post_init__(self):
         if self.pairing not in PAIRINGS:
             raise ConfigError("pairing", f"must be one of {', '.join(PAIRINGS)}, got {self.pairing!r}")
-        frames = MAX_FRAMES_PER_VIDEO, "frames per video"
-        for name, low, (high, why) in (("window", 2, frames), ("stride", 1, frames), ("frame_step", 1, frames),
-                                       ("pairs_per_frame", 1, frames), ("pairs_per_window", 1, (MAX_PAIRS, "")),
-                                       ("pairs_per_shard", 1, (MAX_PAIRS, "pair keys hold 9 digits")),
-                                       ("seed", 0, (MAX_SEED, ""))):
-            check_range(name, getattr(self, name), low, high, why)
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.pairs_per_window > self.window * (self.window - 1):
             raise ConfigError("pairs_per_window", f"{self.pairs_per_window} exceeds the {self.window * (self.window - 1)} "
                              f"ordered pairs of a window of {self.window}")
         self._check_pairing_reads_its_settings()
-        if self.max_angle is not None and not 0 <= self.max_angle <= 180:
-            raise ConfigError("max_angle", f"must be in [0, 180] degrees, got {self.max_angle}")
-        if self.min_baseline is not None and not self.min_baseline >= 0:
-            raise ConfigError("min_baseline", f"must be at least 0, got {self.min_baseline}")
-        if self.min_covisibility is not None and not 0 <= self.min_covisibility <= 1:
-            raise ConfigError("min_covisibility", f"must be in [0, 1], got {self.min_covisibility}")
         if self.fields is not None:
             unknown = [f for f in self.fields if f not in FIELDS]
             if unknown:
