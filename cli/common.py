@@ -91,11 +91,17 @@ def in_cli_terms(line: str, ctx: click.Context) -> str:
 
 class FieldOption(click.Option):
     """An option setting a config dataclass's field or a library function's parameter
-    (``source``: the owner and the name), whose default is written there alone."""
+    (``source``: the owner and the name), whose default is written there alone. An option taking
+    a field's value as text writes the default so (``as_text``) and reads a value given
+    (``from_text``: the text to the field's value, in the command, whose errors are one line)."""
 
-    def __init__(self, *decls, source: tuple, as_text=None, **kwargs):
+    def __init__(self, *decls, source: tuple, as_text=None, from_text=None, **kwargs):
         super().__init__(*decls, **kwargs)
-        self.source, self.as_text = source, as_text
+        self.source, self.as_text, self.from_text = source, as_text, from_text
+
+    def field_value(self, value):
+        """The field's value of the option's ``value`` (None, unset, as it is)."""
+        return value if self.from_text is None or value is None else self.from_text(value)
 
 
 _NONE = object()  # a field or parameter without a default
@@ -113,12 +119,15 @@ def default_of(owner, name: str):
     return _NONE if default is inspect.Parameter.empty else default
 
 
-def field_option(owner, name: str, *decls: str, fallback: str | None = None, as_text=None, **kwargs):
+def field_option(owner, name: str, *decls: str, fallback: str | None = None, as_text=None, from_text=None,
+                 **kwargs):
     """A click option setting field (or parameter) ``name`` of ``owner`` (see FieldOption): its
     default the owner's, shown; with ``fallback``, unset (None) and its help saying what it
-    falls back to (a preset's value, a resumed run's). A dataclass field gives the option its
-    type and, unless ``help`` is given, its docstring as help. ``as_text`` writes a default the
-    option takes as text (a split, a list). ``decls`` default to ``--name``."""
+    falls back to (a preset's value, a resumed run's); with ``default=None``, unset and silent
+    (a flag setting the field only when given). A dataclass field gives the option its type and,
+    unless ``help`` is given, its help (its docstring's first paragraph). ``as_text`` and
+    ``from_text`` write a default the option takes as text (a split, a list) and read a value
+    given. ``decls`` default to ``--name``."""
     default = default_of(owner, name)
     if dataclasses.is_dataclass(owner):
         kind = typing.get_type_hints(owner)[name]
@@ -134,11 +143,31 @@ def field_option(owner, name: str, *decls: str, fallback: str | None = None, as_
         kwargs["default"] = None
     elif default is _NONE:
         kwargs.setdefault("required", True)
-    elif "required" not in kwargs:
+    elif "required" not in kwargs and "default" not in kwargs:
         kwargs["default"] = as_text(default) if as_text and default is not None else default
         kwargs.setdefault("show_default", default is not None)
     return click.option(*(decls or ("--" + name.replace("_", "-"),)), cls=FieldOption, source=(owner, name),
-                        as_text=as_text, **kwargs)
+                        as_text=as_text, from_text=from_text, **kwargs)
+
+
+def bound_values(owner, values: dict) -> dict:
+    """The values, by field name, that the current command's options bound to fields of ``owner``
+    take in ``values`` (the command's arguments by parameter name), read as FieldOption reads
+    them; unset options' (None) too."""
+    return {param.source[1]: param.field_value(values[param.name]) for param in click.get_current_context().command.params
+            if isinstance(param, FieldOption) and param.source[0] is owner and param.name in values}
+
+
+def config_from(cls, values: dict, **fields):
+    """``cls`` made of the command's ``values`` (by parameter name) of the options bound to its
+    fields (``bound_values``), each section of it (a field that is a dataclass) the same way
+    where an option is bound to one of the section's fields, and the ``fields`` the command sets
+    itself: a command passes its values through, as they come."""
+    sections = {f.name: kind for f in dataclasses.fields(cls)
+                if dataclasses.is_dataclass(kind := typing.get_type_hints(cls)[f.name])}
+    bound = {param.source[0] for param in click.get_current_context().command.params if isinstance(param, FieldOption)}
+    made = {name: config_from(kind, values) for name, kind in sections.items() if kind in bound}
+    return cls(**bound_values(cls, values), **made, **fields)
 
 
 class ProgressBar:

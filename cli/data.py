@@ -14,9 +14,9 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from cli.common import ProgressBar, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
+from cli.common import ProgressBar, config_from, executor_options, field_option, in_cli_terms, on_ctrl_c, one_line_errors
 from nrc_data.contract.codecs import check_image_name
-from nrc_data.contract.fields import MAX_VIDEOS
+from nrc_data.contract.fields import FIELDS, MAX_VIDEOS, RECORD, SIDES
 from nrc_data.contract.manifest import load_manifest
 from nrc_data.datasets.cameras import draw_cameras
 from nrc_data.datasets.fit import fit_hints, measure_fit
@@ -50,32 +50,35 @@ def main():
     """nrc-data: posed multi-view frame datasets for Neural Radiance Field Codebooks."""
 
 
-@main.command()
+# The members of a frame sample and of a pair sample, as nrc writes them (the contract's field table)
+FRAME_MEMBERS = ", ".join([f.members()[0] for f in FIELDS.values()] + [RECORD])
+PAIR_MEMBERS = ", ".join([f.pair_members(side)[0] for f in FIELDS.values() for side in SIDES] + [RECORD])
+
+COLLECT_HELP = f"""Walk a heuristic planner through procedural indoor scenes and record its videos.
+
+    Writes OUT/frames/frames-<scene>.tar (WebDataset: {FRAME_MEMBERS} per frame),
+    OUT/frames.parquet and OUT/manifest.json. Run the same command again after an interruption
+    to resume; it redoes only unfinished scenes. One job per scene, in local processes or
+    (--executor ray) on a Ray cluster, whose nodes must all see OUT."""
+
+
+@main.command(help=COLLECT_HELP)
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="dataset directory to write (or resume)")
-@field_option(CollectConfig, "scenes", help="scenes in the dataset")
-@field_option(CollectConfig, "videos_per_scene",
-              help="videos per scene, each from its own start")
-@field_option(CollectConfig, "actions", help="actions (= frames) per video")
-@field_option(CollectConfig, "seed", help="dataset seed; scene s depends on (seed, s) only")
-@field_option(CollectConfig, "resolution", help="image width and height in pixels")
-@field_option(CollectConfig, "fov", help="vertical field of view, degrees")
+@field_option(CollectConfig, "scenes")
+@field_option(CollectConfig, "videos_per_scene")
+@field_option(CollectConfig, "actions")
+@field_option(CollectConfig, "seed")
+@field_option(CollectConfig, "resolution")
+@field_option(CollectConfig, "fov")
 @click.option("--scene-range", default=None, metavar="A:B", help="collect only scenes A..B-1 (to split across machines)")
-@click.option("--look-updown", is_flag=True, help="let the planner tilt the camera too (LookUp / LookDown)")
+@field_option(PlannerConfig, "look_updown")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def collect(out, scenes, videos_per_scene, actions, seed, executor, resolution, fov, scene_range, look_updown,
-            no_progress):
-    """Walk a heuristic planner through procedural indoor scenes and record its videos.
-
-    Writes OUT/frames/frames-<scene>.tar (WebDataset: rgb.jpg, depth.png, inst.png, json per
-    frame), OUT/frames.parquet and OUT/manifest.json. Run the same command again after an
-    interruption to resume; it redoes only unfinished scenes. One job per scene, in local
-    processes or (--executor ray) on a Ray cluster, whose nodes must all see OUT.
-    """
-    cfg = CollectConfig(scenes=scenes, videos_per_scene=videos_per_scene, actions=actions, seed=seed,
-                        resolution=resolution, fov=fov, planner=PlannerConfig(look_updown=look_updown))
-    scene_range = parse_scene_range(scene_range, scenes)
+def collect(out, scene_range, no_progress, executor, **values):
+    """The command; its help is COLLECT_HELP, which names the members as the contract does."""
+    cfg = config_from(CollectConfig, values)
+    scene_range = parse_scene_range(scene_range, cfg.scenes)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("collect", "frame", enabled=not no_progress) as bar:
         manifest = collect_frames(out, cfg, scene_range, executor=executor, progress=bar)
     c = manifest["counts"]
@@ -172,48 +175,49 @@ def merge(sources, out):
     click.echo(f"{out}: {c['scenes']} scenes, {c['frames']} frames, scene ranges {manifest['scene_ranges']}")
 
 
-@main.command()
+SHARD_HELP = f"""Turn the frame dataset DATA into posed frame-pair shards.
+
+    Writes OUT/{{train,val,test}}/pairs-*.tar (WebDataset: {PAIR_MEMBERS} per pair),
+    OUT/pairs.parquet and OUT/manifest.json. Splits are disjoint by scene. Run the same command
+    again after an interruption to resume. Co-visibility is measured in jobs of pairs of one
+    scene and shards are written one job per shard, in local processes or (--executor ray) on a
+    Ray cluster, whose nodes must all see DATA and OUT."""
+
+
+def split_items(text: str) -> tuple[tuple[str, float], ...]:
+    """``"train=0.9,val=0.1"`` as ShardConfig.split holds it: (name, fraction) per split."""
+    return tuple(parse_split(text).items())
+
+
+def names(text: str) -> tuple[str, ...]:
+    """``"rgb, depth"`` to ("rgb", "depth")."""
+    return tuple(name.strip() for name in text.split(",") if name.strip())
+
+
+@main.command(help=SHARD_HELP)
 @click.argument("data", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="pair dataset directory to write (or resume)")
-@field_option(ShardConfig, "pairing", metavar="|".join(PAIRINGS),
-              help="window: pairs of frames close in a video; nearest: every frame a target, its sources the "
-                   "views of its scene nearest in viewing direction (unordered views, object captures)")
-@field_option(ShardConfig, "window", help="window pairing: frames per sliding window")
+@field_option(ShardConfig, "pairing", metavar="|".join(PAIRINGS))
+@field_option(ShardConfig, "window")
 @field_option(ShardConfig, "stride")
 @field_option(ShardConfig, "pairs_per_window")
 @field_option(ShardConfig, "pairs_per_frame")
 @field_option(ShardConfig, "frame_step")
-@click.option("--max-angle", type=float, default=None, help="keep pairs whose optical axes differ by at most DEG degrees")
-@field_option(ShardConfig, "min_baseline", metavar="M",
-              help="keep pairs whose camera centres are at least M apart (in the dataset's units: metres for "
-                   "collected frames)")
-@click.option("--min-covisibility", type=float, default=None, help="keep pairs whose target depth is at least this fraction visible to the source")
-@field_option(ShardConfig, "split", as_text=format_split, help="fractions of scenes per split")
+@field_option(ShardConfig, "max_angle")
+@field_option(ShardConfig, "min_baseline", metavar="M")
+@field_option(ShardConfig, "min_covisibility")
+@field_option(ShardConfig, "split", as_text=format_split, from_text=split_items)
 @field_option(ShardConfig, "pairs_per_shard")
-@click.option("--fields", default=None, help="frame fields to copy, e.g. rgb,depth (default: all the frames have)")
-@field_option(ShardConfig, "seed", help="seed for pair drawing, splits and shuffling")
+@field_option(ShardConfig, "fields", from_text=names)
+@field_option(ShardConfig, "seed")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options()
-def shard(data, out, pairing, window, stride, pairs_per_window, pairs_per_frame, frame_step, max_angle, min_baseline,
-          min_covisibility, split, pairs_per_shard, fields, seed, executor, no_progress):
-    """Turn the frame dataset DATA into posed frame-pair shards.
-
-    Writes OUT/{train,val,test}/pairs-*.tar (WebDataset: src.jpg, tgt.jpg, src_depth.png,
-    tgt_depth.png, src_inst.png, tgt_inst.png, json per pair), OUT/pairs.parquet and
-    OUT/manifest.json. Splits are disjoint by scene. Run the same command again after an
-    interruption to resume. Co-visibility is measured in jobs of pairs of one scene and shards
-    are written one job per shard, in local processes or (--executor ray) on a Ray cluster,
-    whose nodes must all see DATA and OUT.
-    """
+def shard(data, out, executor, no_progress, **values):
+    """The command; its help is SHARD_HELP, which names the members as the contract does."""
     ctx = click.get_current_context()
     given = ctx.get_parameter_source("split") is ParameterSource.COMMANDLINE
-    cfg = ShardConfig(pairing=pairing, window=window, stride=stride, pairs_per_window=pairs_per_window,
-                      pairs_per_frame=pairs_per_frame, frame_step=frame_step, max_angle=max_angle,
-                      min_baseline=min_baseline, min_covisibility=min_covisibility,
-                      split=tuple(parse_split(split).items()),
-                      pairs_per_shard=pairs_per_shard, seed=seed, every_split=given,
-                      fields=None if fields is None else tuple(f.strip() for f in fields.split(",") if f.strip()))
+    cfg = config_from(ShardConfig, values, every_split=given)
     bars: dict[str, ProgressBar] = {}
 
     def progress(stage, done, total):
@@ -279,6 +283,14 @@ def preview(data, out, n, split, cameras, scene):
     click.echo(f"wrote {written}")
 
 
+def worker_counts(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` to (0, 1, 2)."""
+    try:
+        return tuple(int(w) for w in text.split(","))
+    except ValueError:
+        raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {text!r}") from None
+
+
 @dataclass(frozen=True)
 class BenchLoaderSettings:
     """What bench-loader measures unless told otherwise. The command owns these settings (the
@@ -308,33 +320,28 @@ class BenchLoaderSettings:
 
 @main.command("bench-loader")
 @click.argument("pairs", type=click.Path(path_type=Path))
-@field_option(BenchLoaderSettings, "batches", help="batches timed per measurement")
-@field_option(BenchLoaderSettings, "batch_size", help="pairs per batch")
-@field_option(BenchLoaderSettings, "workers", as_text=lambda counts: ",".join(map(str, counts)),
-              help="worker counts to measure")
-@field_option(BenchLoaderSettings, "rounds", help="interleaved runs; each figure is the best")
+@field_option(BenchLoaderSettings, "batches")
+@field_option(BenchLoaderSettings, "batch_size")
+@field_option(BenchLoaderSettings, "workers", as_text=lambda counts: ",".join(map(str, counts)), from_text=worker_counts)
+@field_option(BenchLoaderSettings, "rounds")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
-def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
+def bench_loader(pairs, no_progress, **values):
     """Measure the streaming loader on the pair shards of PAIRS (the train split): pairs/s for
     each worker count, and for one worker the ratio to decoding the same images in a tight
     loop. Prints one JSON line."""
-    try:
-        counts = tuple(int(w) for w in workers.split(","))
-    except ValueError:
-        raise ValueError(f"--workers must be worker counts separated by commas, like 0,1,2; got {workers!r}") from None
-    BenchLoaderSettings(batches, batch_size, counts, rounds)  # their ranges, before torch is imported
+    s = config_from(BenchLoaderSettings, values)  # their ranges, before torch is imported
     from nrc_data.loading.bench import bench_loader as run_loader_bench  # torch: only here
     from nrc_data.loading.bench import loader_runs_per_round
 
-    loader_runs = loader_runs_per_round(counts) * rounds
+    loader_runs = loader_runs_per_round(s.workers) * s.rounds
     bar, done = ProgressBar("bench-loader", "batch", enabled=not no_progress), [0]
 
     def on_batch():
         done[0] += 1
-        bar(done[0], loader_runs * batches)
+        bar(done[0], loader_runs * s.batches)
 
-    figures = run_loader_bench(pairs, batches, batch_size, counts, rounds, on_batch=on_batch)
+    figures = run_loader_bench(pairs, s.batches, s.batch_size, s.workers, s.rounds, on_batch=on_batch)
     bar.close()
     click.echo(json.dumps({"pairs": str(pairs), **figures}))
 
@@ -344,44 +351,33 @@ def bench_loader(pairs, batches, batch_size, workers, rounds, no_progress):
 @click.option("--format", "fmt", type=click.Choice(list(FORMATS)), required=True,
               help="; ".join(f"{name}: {importer.help}" for name, importer in FORMATS.items()))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="frame dataset directory to write (or resume)")
-@click.option("--resize", default=None, metavar="WxH", help="scale images (and intrinsics) to W x H")
-@field_option(IngestOptions, "skip_missing", help="skip (and count) frames missing their image, depth or pose file, "
-              "or (rgbd-folder) whose pose is invalid")
-@field_option(IngestOptions, "skip_bad", help="skip (and count) frames whose image, depth or label file does not "
-              "decode whole (truncated, corrupt)")
-@field_option(IngestOptions, "depth_scale", metavar="M", help="metres per depth unit; overrides the source's own "
-              "(transforms.json's depth_unit_scale_factor; default 0.001, millimetres)")
+@field_option(IngestOptions, "resize", metavar="WxH", from_text=parse_size)
+@field_option(IngestOptions, "skip_missing")
+@field_option(IngestOptions, "skip_bad")
+@field_option(IngestOptions, "depth_scale", metavar="M")
 @field_option(IngestOptions, "depth_invalid", metavar="V[,V...]", as_text=lambda values: ",".join(map(str, values)) or "none",
-              help="depth values meaning no depth besides 0 (none: only 0)")
-@field_option(IngestOptions, "scale", metavar="S", help="multiply the world (camera centres, depth, near/far) by S; "
-              "recorded in the manifest")
-@click.option("--intrinsics", type=click.Path(path_type=Path), default=None, help="rgbd-folder: a 3x3 (or 4x4) matrix file")
-@click.option("--fx", type=float, default=None)
-@click.option("--fy", type=float, default=None)
-@click.option("--cx", type=float, default=None)
-@click.option("--cy", type=float, default=None)
-@field_option(IngestOptions, "colmap_model", metavar="N",
-              help="colmap: read sparse/N (default: the sparse/N with the most images, else sparse/)")
-@field_option(IngestOptions, "image_dir", metavar="DIR", help="colmap, llff: the images' folder in each capture "
-              "(llff: images_4 for the 4x downscaled ones; default: images)")
-@field_option(IngestOptions, "frame_order", type=click.Choice(FRAME_ORDERS),
-              help="idr, llff: the order the cameras follow where the images' names are not zero-padded: natural "
-              "(2.png before 10.png) or sorted (10.png before 2.png, as the formats' own tools list them); "
-              "unset, such a capture is refused")
+              from_text=parse_values)
+@field_option(IngestOptions, "scale", metavar="S")
+@field_option(IngestOptions, "intrinsics", type=click.Path(path_type=Path))
+@field_option(IngestOptions, "fx", help=None)  # the four without help of their own, as --intrinsics's alternative
+@field_option(IngestOptions, "fy", help=None)
+@field_option(IngestOptions, "cx", help=None)
+@field_option(IngestOptions, "cy", help=None)
+@field_option(IngestOptions, "colmap_model", metavar="N")
+@field_option(IngestOptions, "image_dir", metavar="DIR")
+@field_option(IngestOptions, "frame_order", type=click.Choice(FRAME_ORDERS))
 @field_option(IngestOptions, "undistort", "--no-undistort", "undistort", flag_value=False, show_default=False,
               help="llff: keep the images as they are, with poses_bounds.npy's pinhole camera (by default the "
-              "camera of the capture's sparse/0/cameras.bin or .txt is taken and its distortion undone)")
-@field_option(IngestOptions, "videos_per_scene", help="ai2thor: videos per scene")
-@field_option(IngestOptions, "actions", help="ai2thor: actions (= frames) per video")
-@field_option(IngestOptions, "resolution", help="ai2thor: image width and height")
-@field_option(IngestOptions, "fov", help="ai2thor: vertical field of view, degrees")
-@field_option(IngestOptions, "seed", help="ai2thor: planner seed")
+              "camera of the capture's sparse/0/cameras.bin or .txt is taken and its distortion undone)")  # a negation's
+@field_option(IngestOptions, "videos_per_scene")
+@field_option(IngestOptions, "actions")
+@field_option(IngestOptions, "resolution")
+@field_option(IngestOptions, "fov")
+@field_option(IngestOptions, "seed")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 @executor_options(gpus=True)
-def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_invalid, scale, intrinsics, fx, fy, cx, cy,
-           colmap_model, image_dir, frame_order, undistort, videos_per_scene, actions, resolution, fov, seed, no_progress,
-           executor):
+def ingest(src, fmt, out, no_progress, executor, **values):
     """Import the captures under SRC as a frame dataset: SRC is one capture (one scene), a
     folder of captures (SRC/<scene>/: a scene each) or of scene folders of captures
     (SRC/<scene>/<sequence>/: a video each), in sorted name order. Writes
@@ -389,12 +385,7 @@ def ingest(src, fmt, out, resize, skip_missing, skip_bad, depth_scale, depth_inv
     source name and videos in its sources). One job per scene in local processes or
     (--executor ray) on a Ray cluster; run the same command again to resume. With --format
     ai2thor, SRC names THOR scenes, each collected live with its own THOR controller."""
-    options = IngestOptions(resize=parse_size(resize), skip_missing=skip_missing, skip_bad=skip_bad,
-                            depth_scale=depth_scale, depth_invalid=parse_values(depth_invalid), scale=scale,
-                            intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, colmap_model=colmap_model,
-                            image_dir=image_dir, frame_order=frame_order, undistort=undistort,
-                            videos_per_scene=videos_per_scene,
-                            actions=actions, resolution=resolution, fov=fov, seed=seed)
+    options = config_from(IngestOptions, values)
     with on_ctrl_c(RESUMABLE.format("scenes")), ProgressBar("ingest", "frame", enabled=not no_progress) as bar:
         manifest, report = import_source(fmt, src, out, options, executor, bar)
     ctx = click.get_current_context()

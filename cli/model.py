@@ -10,13 +10,13 @@ from cli.startup import exit_on_ctrl_c_while_starting
 
 exit_on_ctrl_c_while_starting("nrc-model")  # first: the imports below take half a second
 
-import dataclasses
 import json
 import os
+import typing
 
 import click
 
-from cli.common import ProgressBar, field_option, on_ctrl_c, one_line_errors
+from cli.common import ProgressBar, bound_values, config_from, field_option, on_ctrl_c, one_line_errors
 from nrc_data.loading.order import SAMPLINGS
 from nrc_model.configs import (
     DEVICES,
@@ -24,8 +24,10 @@ from nrc_model.configs import (
     PRESETS,
     CodebookConfig,
     EncoderConfig,
+    ModelConfig,
     RenderConfig,
     TrainConfig,
+    VariationConfig,
     read_config_file,
     resolve_config,
 )
@@ -70,16 +72,15 @@ def main():
 @field_option(TrainConfig, "init_from")
 @field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
 @field_option(TrainConfig, "freeze_encoder_steps", fallback=f"{TrainConfig.freeze_encoder_steps}, {RESUMED}")
-@click.option("--no-variation", is_flag=True, help="ablation: no intra-code variation module")
+@field_option(VariationConfig, "enabled", "--no-variation", "no_variation", flag_value=False, default=None,
+              help="ablation: no intra-code variation module")  # a negation's help
 @field_option(CodebookConfig, "fixed_codes", help="ablation: a fixed codebook of this size",
               fallback="the preset's (a learned size)")
 @click.option("--resume", is_flag=True, help="continue the run in --out from checkpoints/last.pt")
 @click.option("--config", "config_file", default=None, help="JSON file of TrainConfig fields (model overrides under 'model')")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
-def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          sampling, persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
-          resume, config_file, no_progress):
+def train(resume, config_file, no_progress, **values):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, score, pairs_per_s, data_s, and on a GPU
     gpu_mem_mb) and OUT/checkpoints/*.pt. Run it under `torchrun --no-python` for DDP (gloo on
@@ -87,12 +88,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     from nrc_model.train import RunExists
     from nrc_model.train import train as train_model
 
-    model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
-    cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
-           "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "sampling": sampling, "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
-           "freeze_encoder_steps": freeze_encoder_steps, "model": model or None}
-    cfg = resolve_config(cli, config_file, resume=resume)
+    model = model_overrides(values)
+    cfg = resolve_config({**bound_values(TrainConfig, values), "model": model or None}, config_file, resume=resume)
     ignored = [what for what, given in (("the model flags", model),
                                         ("--config's model section", config_file and "model" in read_config_file(config_file)))
                if given]
@@ -120,17 +117,16 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
         click.echo(json.dumps(row))
 
 
-def model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm) -> dict:
-    """The model config sections train's model options set (TrainConfig.model)."""
+def model_overrides(values: dict) -> dict:
+    """The model config sections (TrainConfig.model) that train's options bound to their fields
+    set: each given option's field in its section; a fixed codebook's size makes it fixed, too."""
     model: dict = {}
-    if input_norm is not None:
-        model["encoder"] = {"input_norm": input_norm}
-    if samples is not None or fine_samples is not None:
-        model["render"] = {k: v for k, v in (("coarse", samples), ("fine", fine_samples)) if v is not None}
-    if no_variation:
-        model["variation"] = {"enabled": False}
-    if fixed_codes is not None:
-        model["codebook"] = {"learned_size": False, "fixed_codes": fixed_codes}
+    for section, kind in typing.get_type_hints(ModelConfig).items():
+        given = {k: v for k, v in bound_values(kind, values).items() if v is not None}
+        if given:
+            model[section] = given
+    if "fixed_codes" in model.get("codebook", {}):
+        model["codebook"] = {"learned_size": False, **model["codebook"]}
     return model
 
 
@@ -156,12 +152,6 @@ def eval_options(cls: type):
     return decorate
 
 
-def eval_config(cls: type, **values):
-    """``cls`` from a command's arguments (those that are its fields)."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in values.items() if k in names})
-
-
 @main.command()
 @eval_options(SegmentConfig)
 @field_option(SegmentConfig, "out", help="output directory")
@@ -181,7 +171,7 @@ def segment(no_progress, verbose, **values):
     from nrc_model.eval.report import classes_table, segment_table, segment_title
     from nrc_model.eval.segment import segment as run
 
-    cfg = eval_config(SegmentConfig, **values)
+    cfg = config_from(SegmentConfig, values)
     with on_ctrl_c(f"{cfg.out} holds no metrics.json, no finished segment run; rerunning the same command starts "
                    "over"), ProgressBar("segment", "frame", enabled=not no_progress) as bar:
         metrics = run(cfg, progress=bar)
@@ -206,7 +196,7 @@ def depth_order(no_progress, **values):
     from nrc_model.eval.depth_order import depth_order as run
     from nrc_model.eval.report import depth_order_table, depth_order_title
 
-    cfg = eval_config(DepthOrderConfig, **values)
+    cfg = config_from(DepthOrderConfig, values)
     with on_ctrl_c(NOT_WRITTEN.format(cfg.out)), ProgressBar("depth-order", "frame", enabled=not no_progress) as bar:
         result = run(cfg, progress=bar)
     click.echo(depth_order_title(result))
@@ -223,7 +213,7 @@ def codebook(no_progress, **values):
     to it, from different frames (the paper's Figure 1)."""
     from nrc_model.eval.figures import codebook_sheet
 
-    cfg = eval_config(SheetConfig, **values)
+    cfg = config_from(SheetConfig, values)
     with on_ctrl_c(NOT_WRITTEN.format(cfg.out)):
         click.echo(f"wrote {codebook_sheet(cfg)}")
 
@@ -248,7 +238,7 @@ def export_features(no_progress, **values):
     cell and pooled instance codes, in OUT/features.parquet (with OUT/meta.json)."""
     from nrc_model.eval.features import export_features as run
 
-    cfg = eval_config(FeaturesConfig, **values)
+    cfg = config_from(FeaturesConfig, values)
     with on_ctrl_c(f"nothing new written in {cfg.out}; rerunning the same command starts over"), \
             ProgressBar("export-features", "frame", enabled=not no_progress) as bar:
         meta = run(cfg, progress=bar)
@@ -302,7 +292,7 @@ def ablate(no_progress, **values):
     if values["steps"] is not None and values["minutes"] is not None:
         raise ValueError("--steps and --minutes: give one budget, not both")
     with on_ctrl_c("rerun the same command to resume"), AblationBars(enabled=not no_progress) as bars:
-        result = run(AblationConfig(**values), bars)
+        result = run(config_from(AblationConfig, values), bars)
     click.echo(ablation_table(result))
 
 

@@ -36,7 +36,9 @@ class PlannerConfig:
     look_step: float = 30.0
     """degrees per LookUp / LookDown; in (-inf, inf)"""
     look_updown: bool = False
-    """also tilt the camera now and then (pitch within +-look_step)"""
+    """let the planner tilt the camera too (LookUp / LookDown)
+
+    Now and then, the pitch within +-look_step."""
     agent_radius: float = 0.2
     """the agent's body: the camera stays at least this far from walls and furniture; in (0, inf)"""
     camera_height: float = 1.5

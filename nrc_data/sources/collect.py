@@ -36,19 +36,19 @@ class CollectConfig:
     the command line shows); ``__post_init__`` checks them."""
 
     scenes: int = 500
-    """scenes in the dataset (the paper: 500)
+    """scenes in the dataset
 
-    in [1, MAX_SCENES] (keys and shard names hold 6 digits)"""
+    The paper: 500; in [1, MAX_SCENES] (keys and shard names hold 6 digits)."""
     videos_per_scene: int = 10
-    """videos per scene, each from its own start pose
+    """videos per scene, each from its own start
 
-    in [1, MAX_VIDEOS] (keys hold 2 digits)"""
+    Its start pose; in [1, MAX_VIDEOS] (keys hold 2 digits)."""
     actions: int = 300
-    """actions per video; a video holds one frame per action
+    """actions (= frames) per video
 
-    in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
+    A video holds one frame per action; in [1, MAX_FRAMES_PER_VIDEO] (frames per video)."""
     seed: int = 0
-    """the dataset's seed: scene s is made from (seed, s) alone
+    """dataset seed; scene s depends on (seed, s) only
 
     in [0, MAX_SEED]"""
     resolution: int = 128
@@ -56,7 +56,9 @@ class CollectConfig:
 
     in [8, 4096]"""
     fov: float = 90.0
-    """vertical field of view in degrees (its range: intrinsics_from_fov's)"""
+    """vertical field of view, degrees
+
+    Its range is intrinsics_from_fov's: (0, 180)."""
     jpeg_quality: int = 90
     """JPEG quality of rgb.jpg; in [1, 100]"""
     planner: PlannerConfig = field(default_factory=PlannerConfig)

@@ -193,48 +193,65 @@ class IngestOptions:
     """How ``nrc-data ingest`` imports a source; each format reads the options it has a use for."""
 
     resize: tuple[int, int] | None = None
-    """resize images (and intrinsics) to (W, H); None: as they are"""
+    """scale images (and intrinsics) to W x H
+
+    (W, H); None: as they are."""
     skip_missing: bool = False
-    """skip (and count) frames missing a file or (rgbd-folder) with an invalid pose, instead of refusing"""
+    """skip (and count) frames missing their image, depth or pose file, or (rgbd-folder) whose pose
+    is invalid
+
+    False: refuse them."""
     skip_bad: bool = False
-    """skip (and count) frames whose image, depth or label file does not decode whole, instead of refusing"""
+    """skip (and count) frames whose image, depth or label file does not decode whole (truncated,
+    corrupt)
+
+    False: refuse them."""
     depth_scale: float | None = None
-    """metres per unit of the depth files; None: the source's own (transforms.json's
-    depth_unit_scale_factor, else 0.001: millimetres)
+    """metres per depth unit; overrides the source's own (transforms.json's
+    depth_unit_scale_factor; default 0.001, millimetres)
 
-    in (0, 1000]"""
+    None: the source's own; in (0, 1000]"""
     depth_invalid: tuple[int, ...] = (65535,)
-    """depth file values meaning "no depth" besides 0 (16-bit PNG sensors write 65535), dropped and counted
+    """depth values meaning no depth besides 0 (none: only 0)
 
-    each in [1, 65535] (16-bit PNG values)"""
+    16-bit PNG sensors write 65535; such values are dropped and counted; each in [1, 65535]
+    (16-bit PNG values)"""
     scale: float = 1.0
-    """multiply the world by this: camera centres, depth and near/far (the manifest records it);
-    1: the source's world as it is
+    """multiply the world (camera centres, depth, near/far) by S; recorded in the manifest
 
-    in [1e-6, 1e6]"""
+    1: the source's world as it is; in [1e-6, 1e6]"""
     intrinsics: Path | None = None
-    """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file for every frame"""
+    """rgbd-folder: a 3x3 (or 4x4) matrix file
+
+    ScanNet's is 4x4; it holds the intrinsics of every frame."""
     fx: float | None = None
-    """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels"""
+    """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels (fx,
+    fy, cx, cy)"""
     fy: float | None = None
     cx: float | None = None
     cy: float | None = None
     colmap_model: int | None = None
-    """colmap: read sparse/N; None: the sparse/N with the most images, else sparse/
+    """colmap: read sparse/N (default: the sparse/N with the most images, else sparse/)
 
     in [0, MAX_COUNT]"""
     image_dir: str | None = None
-    """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
+    """colmap, llff: the images' folder in each capture (llff: images_4 for the 4x downscaled ones;
+    default: images)"""
     frame_order: str | None = None
-    """idr, llff (cameras matched to the image files by position): the order the cameras follow,
-    natural (by the numbers in the names: 2.png before 10.png) or sorted (by name as text: 10.png
-    before 2.png); None: refused where the two orders differ (names not zero-padded)"""
+    """idr, llff: the order the cameras follow where the images' names are not zero-padded: natural
+    (2.png before 10.png) or sorted (10.png before 2.png, as the formats' own tools list them);
+    unset, such a capture is refused
+
+    The formats match cameras to the image files by position; natural orders by the numbers in
+    the names, sorted by name as text."""
     undistort: bool = True
     """llff: take the camera of the capture's COLMAP model (sparse/0/cameras.bin or .txt) where it
     has one and undo its distortion, as colmap does; False: the images as they are, with
     poses_bounds.npy's pinhole camera"""
     videos_per_scene: int = CollectConfig.videos_per_scene
-    """ai2thor: videos per scene (as collect's)"""
+    """ai2thor: videos per scene
+
+    As collect's, with its range."""
     actions: int = CollectConfig.actions
     """ai2thor: actions (= frames) per video"""
     resolution: int = CollectConfig.resolution
@@ -242,7 +259,7 @@ class IngestOptions:
     fov: float = CollectConfig.fov
     """ai2thor: vertical field of view, degrees"""
     seed: int = CollectConfig.seed
-    """ai2thor: the planner's seed"""
+    """ai2thor: planner seed"""
 
     def __post_init__(self):
         check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say

@@ -50,7 +50,7 @@ def test_ctrl_c_before_a_command_begins_its_work_is_exit_130_and_one_line(tmp_pa
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt  # the user's Ctrl-C while the command still reads its settings
 
-    monkeypatch.setattr(cli.data, "CollectConfig", interrupted)
+    monkeypatch.setattr(cli.data, "parse_scene_range", interrupted)
     result = CliRunner().invoke(main, ["collect", "--out", str(tmp_path / "d")], prog_name="nrc-data")
     assert result.exit_code == 130  # was click's "Aborted!" and exit 1
     assert result.stderr.splitlines() == ["nrc-data collect: interrupted; nothing is left half-written (every write is "

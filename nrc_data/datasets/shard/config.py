@@ -19,13 +19,14 @@ class ShardConfig:
     range (after the help, which the command line shows); ``__post_init__`` checks them."""
 
     pairing: str = "window"
-    """how pairs are drawn: window (pairs of frames close in a video, drawn per sliding window)
-    or nearest (every frame a target, its sources the views of its scene nearest in viewing
-    direction, in any video or order)"""
-    window: int = 5
-    """window pairing: frames per sliding window (the paper: 5)
+    """window: pairs of frames close in a video; nearest: every frame a target, its sources the
+    views of its scene nearest in viewing direction (unordered views, object captures)
 
-    in [2, MAX_FRAMES_PER_VIDEO] (frames per video)"""
+    How pairs are drawn: window's per sliding window, nearest's from any video, in any order."""
+    window: int = 5
+    """window pairing: frames per sliding window
+
+    The paper: 5; in [2, MAX_FRAMES_PER_VIDEO] (frames per video)."""
     stride: int = 1
     """window pairing: frames between window starts
 
@@ -43,26 +44,30 @@ class ShardConfig:
 
     in [1, MAX_FRAMES_PER_VIDEO] (frames per video)"""
     max_angle: float | None = None
-    """keep pairs whose optical axes differ by at most this many degrees
+    """keep pairs whose optical axes differ by at most DEG degrees
 
-    in [0, 180] (degrees)"""
+    None: any angle; in [0, 180] (degrees)"""
     min_baseline: float | None = None
-    """keep pairs whose camera centres are at least this far apart (the dataset's units: metres
-    for collected frames)
+    """keep pairs whose camera centres are at least M apart (in the dataset's units: metres for
+    collected frames)
 
-    in [0, inf)"""
+    None: any distance; in [0, inf)"""
     min_covisibility: float | None = None
-    """keep pairs where at least this fraction of target depth pixels is seen by the source
+    """keep pairs whose target depth is at least this fraction visible to the source
 
-    in [0, 1]"""
+    The fraction of the target's pixels with depth that the source sees; None: any; in [0, 1]"""
     split: tuple[tuple[str, float], ...] = DEFAULT_SPLIT
-    """(name, fraction) per split; scenes are divided, never shared"""
+    """fractions of scenes per split
+
+    (name, fraction) per split; scenes are divided, never shared."""
     pairs_per_shard: int = 1000
     """pairs per output tar
 
     in [1, MAX_PAIRS] (pair keys hold 9 digits)"""
     fields: tuple[str, ...] | None = None
-    """frame fields to copy (rgb is always one); None: every field the frames have"""
+    """frame fields to copy, e.g. rgb,depth (default: all the frames have)
+
+    rgb is always one; None: every field the frames have."""
     seed: int = 0
     """seed for pair drawing, splits and shuffling
 
