@@ -26,7 +26,7 @@ from nrc_model.checkpoint import load_checkpoint
 from nrc_model.configs import TrainConfig, resolve_config
 from nrc_model.eval.configs import VARIANTS, AblationConfig, SegmentConfig, Variant
 from nrc_model.eval.frames import select_frames
-from nrc_model.eval.results import ABLATION, NUMBER, OBJECT, TRAINED, read_result
+from nrc_model.eval.results import ABLATION, METRICS, NUMBER, OBJECT, TRAINED, read_result
 from nrc_model.eval.segment import segment
 from nrc_model.run_dir import last_checkpoint, read_metrics
 from nrc_model.train import train
@@ -161,8 +161,7 @@ def _evaluate_row(cfg: AblationConfig, variant: Variant, device: str, progress: 
     return {"label": variant.label, "learned_size": variant.learned_size, "variation": variant.variation,
             "fixed_codes": None if variant.learned_size else cfg.fixed_codes, "final_psnr": final_psnr(run),
             "active_codes": seg["active_codes"], "frames": seg["frames"],
-            **{name: seg[name] for name in ("ari", "fg_ari", "ari_class", "fg_ari_class", "category_nmi",
-                                            "category_nmi_fg", "code_purity_fg")}}
+            **{m.name: seg[m.name] for m in METRICS if m.in_ablation}}
 
 
 def _trained_some(run: Path) -> bool:

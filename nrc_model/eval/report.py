@@ -9,13 +9,7 @@ from pathlib import Path
 
 from nrc_data.run.fileio import read_json_object
 from nrc_model.eval.configs import VARIANTS
-from nrc_model.eval.results import joined_identity, read_depth_order, read_segment
-
-SEGMENT_COLUMNS = (("ARI", "ari"), ("FG-ARI", "fg_ari"), ("ARI inst", "ari_instance"), ("ARI class", "ari_class"),
-                   ("FG inst", "fg_ari_instance"), ("FG class", "fg_ari_class"), ("NMI", "category_nmi"),
-                   ("NMI fg", "category_nmi_fg"), ("purity fg", "code_purity_fg"))
-ABLATION_COLUMNS = (("ARI", "ari"), ("FG-ARI class", "fg_ari_class"), ("NMI fg", "category_nmi_fg"),
-                    ("codes", "active_codes"), ("PSNR", "final_psnr"), ("steps", "step"))
+from nrc_model.eval.results import METRICS, ablation_columns, joined_identity, read_depth_order, read_segment
 
 
 def format_table(rows, header) -> str:
@@ -34,11 +28,10 @@ def format_table(rows, header) -> str:
 
 def segment_rows(metrics: dict) -> tuple[tuple[str, ...], list[tuple]]:
     """(header, rows) of segment's table from a metrics.json: the method (a per-frame one
-    marked *), then SEGMENT_COLUMNS, for NRC and each baseline."""
+    marked *), then each metric's column, for NRC and each baseline."""
     methods = [("NRC", metrics)] + list(metrics["baselines"].items())
-    rows = [(name if s["shared_labels"] else name + " *", *(s[key] for _, key in SEGMENT_COLUMNS))
-            for name, s in methods]
-    return ("method", *(h for h, _ in SEGMENT_COLUMNS)), rows
+    rows = [(name if s["shared_labels"] else name + " *", *(s[m.name] for m in METRICS)) for name, s in methods]
+    return ("method", *(m.column for m in METRICS)), rows
 
 
 def segment_title(metrics: dict) -> str:
@@ -102,7 +95,8 @@ def report(seg_dir, depth_order_json) -> tuple[str, list[str]]:
 
 
 def ablation_table(result: dict) -> str:
-    """ablation.json's rows in the paper's order: the variant, then ABLATION_COLUMNS."""
+    """ablation.json's rows in the paper's order: the variant, then the ablation's columns."""
     rows = [result["rows"][v.name] for v in VARIANTS if v.name in result["rows"]]
-    return format_table([(r["label"], *(r[key] for _, key in ABLATION_COLUMNS)) for r in rows],
-                        ("variant",) + tuple(h for h, _ in ABLATION_COLUMNS))
+    columns = ablation_columns()
+    return format_table([(r["label"], *(r[key] for _, key in columns)) for r in rows],
+                        ("variant",) + tuple(h for h, _ in columns))

@@ -1,4 +1,6 @@
-"""The files the evaluation commands write, read back checked, and what each was made from.
+"""The files the evaluation commands write, read back checked, and what each was made from; and
+the table of segment's metrics (METRICS), which segment, the report, the ablation and the
+checks of their files all read.
 
 ``segment``'s metrics.json, ``depth-order``'s JSON and the ablation's ablation.json and
 trained.json are read by other commands (report, ablate's resume); whatever their structure,
@@ -12,6 +14,7 @@ where those and the protocol agree. Imports no torch.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -88,18 +91,68 @@ def read_result(path: Path, spec: dict, writer: str) -> dict:
     return doc
 
 
+# --- the metrics: one table ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Metric:
+    """One of segment's scores of a method (NRC, each baseline): how it is measured, the range it
+    lies in, and where the results and tables hold it."""
+
+    name: str
+    """its key in metrics.json (a method's, a frame's row) and in ablation.json's rows"""
+    measure: str
+    """how it is measured, a key of segment's MEASURES: ARI (per frame), NMI or purity (pooled)"""
+    truth: str
+    """the labels the prediction is compared with: "instances", "classes", or "either": per frame,
+    the better of the two (the paper: correct at the class or at the instance level)"""
+    pixels: str
+    """the pixels measured, a Truth mask: "scored" (the protocol's) or "foreground" (those less
+    Wall, Floor and Ceiling)"""
+    pooled: bool
+    """False: a frame's score, and a method's the mean over its scored frames; True: over the
+    pixels of all frames pooled (categories across scenes)"""
+    kind: Kind
+    """its range, as a result file is checked against it"""
+    column: str
+    """its header in segment's and report's tables"""
+    in_ablation: bool
+    """kept in ablation.json's rows"""
+    ablation_column: str | None = None
+    """its header in the ablation's table (Table 5); None: not shown there"""
+
+
+METRICS = (
+    Metric("ari", "ARI", "either", "scored", False, ARI, "ARI", True, "ARI"),
+    Metric("fg_ari", "ARI", "either", "foreground", False, ARI, "FG-ARI", True),
+    Metric("ari_instance", "ARI", "instances", "scored", False, ARI, "ARI inst", False),
+    Metric("ari_class", "ARI", "classes", "scored", False, ARI, "ARI class", True),
+    Metric("fg_ari_instance", "ARI", "instances", "foreground", False, ARI, "FG inst", False),
+    Metric("fg_ari_class", "ARI", "classes", "foreground", False, ARI, "FG class", True, "FG-ARI class"),
+    Metric("category_nmi", "NMI", "classes", "scored", True, FRACTION, "NMI", True),
+    Metric("category_nmi_fg", "NMI", "classes", "foreground", True, FRACTION, "NMI fg", True, "NMI fg"),
+    Metric("code_purity_fg", "purity", "classes", "foreground", True, FRACTION, "purity fg", True),
+)
+# The ablation table's columns after the metrics: what each row's run gives (header, key, kind).
+ABLATION_RUN_COLUMNS = (("codes", "active_codes", COUNT), ("PSNR", "final_psnr", NUMBER), ("steps", "step", COUNT))
+
+
+def ablation_columns() -> list[tuple[str, str]]:
+    """(header, key) of the ablation table's columns after the variant: the metrics it shows,
+    then ABLATION_RUN_COLUMNS."""
+    return ([(m.ablation_column, m.name) for m in METRICS if m.ablation_column]
+            + [(header, key) for header, key, _ in ABLATION_RUN_COLUMNS])
+
+
 # --- what the commands write ----------------------------------------------------------------
 
-PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")  # ARIs
-POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")  # NMI and purity
-SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION)}
+SCORES = {m.name: m.kind for m in METRICS}
 SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT, **SCORES,
                   "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
                       "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT}
-ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
-                "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
+ABLATION_ROW = {"label": TEXT, **{m.name: m.kind for m in METRICS if m.ablation_column},
+                **{key: kind for _, key, kind in ABLATION_RUN_COLUMNS}}  # what its table reads
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
 TRAINED = {"step": COUNT, "train_seconds": NUMBER}
 MAYBE_TEXT: Kind = ("a string or null", lambda v: v is None or isinstance(v, str))

@@ -15,6 +15,7 @@ output lock.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Callable
 
@@ -30,7 +31,7 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import read_images, select_frames
 from nrc_model.eval.metrics import Contingency, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth
-from nrc_model.eval.results import MARKER, PER_FRAME_METRICS, result_identity
+from nrc_model.eval.results import MARKER, METRICS, result_identity
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
 LAST = "metrics.json"  # written last: its presence means the output is complete
@@ -42,15 +43,22 @@ def frame_files(key: str) -> tuple[str, str]:
     return f"masks/{key}.png", f"vis/{key}.png"
 
 
+# How each metric of the table (results.METRICS) is measured: per frame, from a frame's labels,
+# truth and mask; pooled, from the contingency table of all frames' pixels.
+MEASURES: dict[str, Callable] = {"ARI": masked_ari, "NMI": normalized_mutual_info, "purity": purity}
+PER_FRAME = tuple(m for m in METRICS if not m.pooled)
+POOLED = tuple(m for m in METRICS if m.pooled)
+EITHER = ("instances", "classes")  # what a truth of "either" compares with, the better taken
+
+
 def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
     """The per-frame scores of a labeling (H, W) of a frame; NaN where no pixel is scored."""
-    s = {"ari_instance": masked_ari(truth.instances, labels, truth.scored),
-         "fg_ari_instance": masked_ari(truth.instances, labels, truth.foreground),
-         "ari_class": masked_ari(truth.classes, labels, truth.scored),
-         "fg_ari_class": masked_ari(truth.classes, labels, truth.foreground)}
-    s["ari"] = max(s["ari_instance"], s["ari_class"])  # both NaN or neither (the same pixels)
-    s["fg_ari"] = max(s["fg_ari_instance"], s["fg_ari_class"])
-    return {name: s[name] for name in PER_FRAME_METRICS}
+    @functools.cache
+    def measured(measure: str, against: str, pixels: str) -> float:
+        return MEASURES[measure](getattr(truth, against), labels, getattr(truth, pixels))
+
+    return {m.name: max(measured(m.measure, against, m.pixels) for against in EITHER)  # both NaN or neither
+            if m.truth == "either" else measured(m.measure, m.truth, m.pixels) for m in PER_FRAME}
 
 
 def _finite_or_none(v: float) -> float | None:
@@ -64,25 +72,24 @@ class MethodScores:
     def __init__(self, shared_labels: bool):
         self.shared_labels = shared_labels  # do labels mean the same in every frame?
         self.per_frame: list[dict] = []
-        self.scored, self.foreground = Contingency(), Contingency()
+        self.pooled = {pixels: Contingency() for pixels in sorted({m.pixels for m in POOLED})}  # against classes
 
     def add(self, key: str, truth: Truth, labels: np.ndarray) -> None:
         self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in score_frame(truth, labels).items()}})
-        self.scored.add(labels[truth.scored], truth.classes[truth.scored])
-        self.foreground.add(labels[truth.foreground], truth.classes[truth.foreground])
+        for pixels, counts in self.pooled.items():
+            mask = getattr(truth, pixels)
+            counts.add(labels[mask], truth.classes[mask])
 
     def summary(self) -> dict:
         """Means of the per-frame scores (frames without a score left out), pooled scores
         (None without pixels), the per-frame rows."""
         out = {}
-        for name in PER_FRAME_METRICS:
-            v = [r[name] for r in self.per_frame if r[name] is not None]
-            out[name] = float(np.mean(v)) if v else None
-        pooled = {"category_nmi": (self.scored, normalized_mutual_info),
-                  "category_nmi_fg": (self.foreground, normalized_mutual_info),
-                  "code_purity_fg": (self.foreground, purity)}
-        for name, (counts, metric) in pooled.items():
-            out[name] = metric(counts.table()[2]) if counts.pixels else None
+        for m in PER_FRAME:
+            v = [r[m.name] for r in self.per_frame if r[m.name] is not None]
+            out[m.name] = float(np.mean(v)) if v else None
+        for m in POOLED:
+            counts = self.pooled[m.pixels]
+            out[m.name] = MEASURES[m.measure](counts.table()[2]) if counts.pixels else None
         return {**out, "shared_labels": self.shared_labels, "per_frame": self.per_frame}
 
 

@@ -114,13 +114,13 @@ def test_class_table_says_which_code_holds_each_class():
     scores = MethodScores(shared_labels=True)
     for f, c in zip(frames, codes):
         scores.add(f.key, frame_truth(f, "all"), c)
-    rows = {r["class_name"]: r for r in class_table(scores.scored, NAMES)}
-    assert [r["class_name"] for r in class_table(scores.scored, NAMES)] == ["Floor", "Chair", "DiningTable"]
+    rows = {r["class_name"]: r for r in class_table(scores.pooled["scored"], NAMES)}
+    assert [r["class_name"] for r in class_table(scores.pooled["scored"], NAMES)] == ["Floor", "Chair", "DiningTable"]
     chair = rows["Chair"]
     assert chair["pixels"] == 24 and chair["code"] == 5 and chair["code_share_of_class"] == 23 / 24
     assert chair["code_purity"] == 23 / 24 and chair["share"] == 24 / 64  # code 5: 23 chair pixels, 1 floor
     assert rows["DiningTable"]["code"] == 6 and rows["DiningTable"]["code_purity"] == 16 / 17
-    codes_used = code_table(scores.scored, NAMES)
+    codes_used = code_table(scores.pooled["scored"], NAMES)
     assert [(c["code"], c["pixels"], c["majority_class_name"]) for c in codes_used] == [
         (5, 24, "Chair"), (0, 23, "Floor"), (6, 17, "DiningTable")]
     assert [c["purity"] for c in codes_used] == [23 / 24, 1.0, 16 / 17]
@@ -133,3 +133,27 @@ def test_scores_of_known_labelings():
     one = np.zeros_like(frame.inst, dtype=np.int64)
     s = score_frame(truth, one)
     assert s["ari"] == 0.0 and s["fg_ari"] == 0.0  # one segment for several objects: chance level
+
+
+def test_every_metric_of_the_table_is_in_a_methods_summary_measured_as_the_table_says():
+    """results.METRICS drives segment: each metric's truth, pixels, per frame or pooled, against
+    scikit-learn on the pixels it names (purity in closed form)."""
+    from nrc_model.eval.results import METRICS
+
+    frames, codes = scene_frames(), noisy_codes(scene_frames(), seed=3)
+    summary = pooled(frames, codes)
+    assert set(summary) - {"shared_labels", "per_frame"} == {m.name for m in METRICS}
+    truths = [frame_truth(f, "all") for f in frames]
+    sklearn = {"ARI": adjusted_rand_score, "NMI": normalized_mutual_info_score,
+               "purity": lambda t, p: sum(np.bincount(t[p == c]).max() for c in np.unique(p)) / len(p)}
+    for m in METRICS:
+        against = ("instances", "classes") if m.truth == "either" else (m.truth,)
+
+        def reference(parts):  # parts: (truth, labels) of one frame, or of all pooled
+            masks = [getattr(t, m.pixels) for t, _ in parts]
+            return max(sklearn[m.measure](np.concatenate([getattr(t, a)[k].astype(np.int64) for (t, _), k in zip(parts, masks)]),
+                                          np.concatenate([c[k] for (_, c), k in zip(parts, masks)])) for a in against)
+
+        parts = list(zip(truths, codes))
+        expected = reference(parts) if m.pooled else np.mean([reference([p]) for p in parts])
+        assert summary[m.name] == pytest.approx(expected, abs=1e-12), m.name
