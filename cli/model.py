@@ -89,7 +89,12 @@ def train(resume, config_file, no_progress, **values):
     from nrc_model.train import train as train_model
 
     model = model_overrides(values)
-    cfg = resolve_config({**bound_values(TrainConfig, values), "model": model or None}, config_file, resume=resume)
+    resumed = None
+    if resume:
+        from nrc_model.checkpoint import run_settings  # torch: only a resume reads a checkpoint
+
+        resumed = run_settings(last_checkpoint(values["out"]))
+    cfg = resolve_config({**bound_values(TrainConfig, values), "model": model or None}, config_file, resumed)
     ignored = [what for what, given in (("the model flags", model),
                                         ("--config's model section", config_file and "model" in read_config_file(config_file)))
                if given]

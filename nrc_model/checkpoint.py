@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from nrc_data.run.fileio import atomic_path
-from nrc_model.configs import ModelConfig, TrainConfig
+from nrc_model.configs import ModelConfig, RunSettings, TrainConfig
 from nrc_model.distributed import restore_rng
 from nrc_model.divergence import first_unfit
 from nrc_model.model import NRC
@@ -54,6 +54,13 @@ def load_checkpoint(path: Path) -> dict:
     except Exception as e:  # torch raises several types for a damaged file
         raise ValueError(f"{path}: not a readable checkpoint ({e})") from None
     return checked_checkpoint(state, path)
+
+
+def run_settings(path: Path) -> RunSettings:
+    """The settings the checkpoint at ``path`` was trained with, which a resume of its run goes
+    on with (configs.resolve_config takes them)."""
+    state = load_checkpoint(path)
+    return RunSettings.recorded(state["train_config"], state["model_config"], str(path))
 
 
 def is_nrc_checkpoint(state) -> bool:

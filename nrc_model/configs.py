@@ -11,7 +11,6 @@ from pathlib import Path
 from nrc_data.loading.order import SAMPLINGS
 from nrc_data.run.errors import ConfigError
 from nrc_data.run.fileio import read_json
-from nrc_model.run_dir import last_checkpoint
 from nrc_data.run.typed import check_ranges, from_dict
 
 
@@ -282,24 +281,35 @@ def model_config(cfg: TrainConfig) -> ModelConfig:
     return ModelConfig.from_dict(base)
 
 
-def resolve_config(cli: dict, config_file: str | None, resume: bool = False) -> TrainConfig:
+@dataclass(frozen=True)
+class RunSettings:
+    """The settings a run was trained with, as its checkpoint records them (checkpoint.py's
+    ``run_settings`` reads them): what a resume goes on with."""
+
+    train: dict
+    """its TrainConfig fields (those TrainConfig still has)"""
+    model: ModelConfig
+    """the model it trains"""
+
+    @classmethod
+    def recorded(cls, train_config: dict, model_config: dict, where: str) -> "RunSettings":
+        """The settings of a checkpoint's ``train_config`` and ``model_config``; ValueError
+        naming ``where`` for a model config that does not fit."""
+        fields = {f.name for f in dataclasses.fields(TrainConfig)}
+        return cls({k: v for k, v in train_config.items() if k in fields},
+                   ModelConfig.from_dict(model_config, f"{where}: model_config"))
+
+
+def resolve_config(cli: dict, config_file: str | None, resumed: RunSettings | None = None) -> TrainConfig:
     """Preset defaults, then the JSON file ``config_file``, then command-line values (not None);
-    the model overrides merge section by section. With ``resume``, the settings the run's last
-    checkpoint was trained with come between the preset's defaults and the file (over them
-    when a preset is given anew), so a resumed run goes on as it was unless told otherwise; its
-    model is the checkpoint's (the model overrides given are ignored), and the config says so:
-    its ``model`` holds what the checkpoint's model config sets apart from the preset's."""
+    the model overrides merge section by section. With ``resumed``, the settings the resumed
+    run was trained with come between the preset's defaults and the file (over them when a
+    preset is given anew), so a resumed run goes on as it was unless told otherwise; its model
+    is the run's (the model overrides given are ignored), and the config says so: its ``model``
+    holds what the run's model config sets apart from the preset's."""
     file_values = read_config_file(config_file) if config_file else {}
     given = {k: v for k, v in cli.items() if v is not None}
-    recorded, running = {}, None
-    if resume:
-        from nrc_model.checkpoint import load_checkpoint  # torch: only a resume needs it
-
-        path = last_checkpoint(given.get("out", file_values.get("out", "")))
-        state = load_checkpoint(path)
-        fields = {f.name for f in dataclasses.fields(TrainConfig)}
-        recorded = {k: v for k, v in state["train_config"].items() if k in fields}
-        running = ModelConfig.from_dict(state["model_config"], f"{path}: model_config")
+    recorded, running = ({}, None) if resumed is None else (resumed.train, resumed.model)
     explicit = given.get("preset") or file_values.get("preset")
     preset = explicit or recorded.get("preset") or TrainConfig.preset
     check_preset(preset)

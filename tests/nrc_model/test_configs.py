@@ -2,6 +2,7 @@
 (errors naming fields), and resolve_config's layers."""
 
 import dataclasses
+from pathlib import Path
 import json
 import sys
 
@@ -77,11 +78,26 @@ def test_layers_preset_then_file_then_command_line(tmp_path):
 
 
 def test_a_resume_takes_the_runs_settings_unless_given_anew_or_a_preset_is(tiny_checkpoint):
-    out = str(tiny_checkpoint.parent.parent)  # trained with the tiny preset, workers 0, seed 0
-    cfg = resolve_config({"out": out, "seed": 5}, None, resume=True)
+    from nrc_model.checkpoint import run_settings
+
+    out, resumed = str(tiny_checkpoint.parent.parent), run_settings(tiny_checkpoint)  # tiny preset, workers 0, seed 0
+    cfg = resolve_config({"out": out, "seed": 5}, None, resumed)
     assert (cfg.workers, cfg.seed, cfg.lr, cfg.steps) == (0, 5, 1e-3, 3)
-    cfg = resolve_config({"out": out, "preset": "paper"}, None, resume=True)
+    cfg = resolve_config({"out": out, "preset": "paper"}, None, resumed)
     assert (cfg.workers, cfg.lr, cfg.steps) == (0, 1e-4, 300000)  # the paper preset's over the run's
+
+
+def test_the_config_module_imports_no_checkpoint_not_even_to_read_a_resume():
+    """A resumed run's settings come in (RunSettings, read by checkpoint.run_settings): configs,
+    which checkpoint imports, imports no checkpoint (resolve_config did, to read a resume)."""
+    import ast
+
+    import nrc_model.configs as configs
+
+    tree = ast.parse(Path(configs.__file__).read_text())
+    imported = ({n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+                | {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names})
+    assert not [m for m in imported if m.startswith(("nrc_model.checkpoint", "nrc_model.run_dir", "torch"))]
 
 
 def test_resolving_a_config_imports_no_torch():

@@ -13,7 +13,7 @@ import torch
 import torch.multiprocessing as torch_mp
 
 from nrc_data.run.errors import ConfigError
-from nrc_model.checkpoint import load_checkpoint
+from nrc_model.checkpoint import load_checkpoint, run_settings
 from nrc_model.configs import TrainConfig, preset_model, resolve_config
 from nrc_model.model import NRC
 from nrc_model.train import RunExists, train
@@ -178,7 +178,8 @@ def test_a_frozen_encoder_keeps_its_weights_and_statistics_for_its_steps_across_
     run = tmp_path / "run"
     init = str(tmp_path / "init/checkpoints/last.pt")
     train(tiny(tiny_pairs, run, steps=2, checkpoint_every=1, init_from=init, freeze_encoder_steps=3))
-    resumed = resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 5}, None, resume=True)
+    resumed = resolve_config({"shards": str(tiny_pairs), "out": str(run), "steps": 5}, None,
+                             run_settings(run / "checkpoints/last.pt"))
     assert (resumed.freeze_encoder_steps, resumed.init_from) == (3, init)  # the run's own
     train(resumed, resume=True)  # on from step 2, in the freeze
     ckpt = {step: run / f"checkpoints/step-{step:07d}.pt" for step in range(1, 6)}
