@@ -20,7 +20,7 @@ import pytest
 import webdataset as wds
 
 from nrc_data.contract.codecs import decode_png16
-from nrc_data.contract.reader import read_field
+from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.tar import TarShardWriter
 from nrc_data.sim.planner import FreeSpace
 from nrc_data.sim.render import BoxRenderer
@@ -255,6 +255,13 @@ def edit_manifest(root, path, value):
         node = node[key]
     node[path[-1]] = value
     (root / "manifest.json").write_text(json.dumps(manifest))
+
+
+def read_field(root: Path, row: dict, field: str) -> bytes:
+    """One field of the frame of index ``row`` of ``root``, as stored (its shard opened and
+    closed: the library reads many through one FrameReader)."""
+    with FrameReader(root) as reader:
+        return reader.read(row, field)
 
 
 def load_frame(root, row):

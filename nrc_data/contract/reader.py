@@ -114,9 +114,3 @@ class FrameReader:
 
     def __exit__(self, *exc):
         self.close()
-
-
-def read_field(root: Path, row: dict, field: str) -> bytes:
-    """One field of one indexed frame (opens and closes its shard; use FrameReader for many)."""
-    with FrameReader(root) as reader:
-        return reader.read(row, field)

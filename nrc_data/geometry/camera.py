@@ -72,17 +72,6 @@ def invert_pose(cam2world: np.ndarray) -> np.ndarray:
     return inv
 
 
-def check_rigid(cam2world, tol: float = 1e-4) -> np.ndarray:
-    """Return ``cam2world`` as a (4, 4) float array; ValueError unless it is a rigid transform."""
-    m = _pose_matrix(cam2world, tol)
-    R = m[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol):
-        raise ValueError("pose's rotation is not orthonormal")
-    if np.linalg.det(R) < 0:
-        raise ValueError("pose's rotation is a reflection (determinant -1)")
-    return m
-
-
 ORTHONORMAL = 1e-12  # max |R^T R - I| of a rotation as exact as float64 holds it (~1e-16) and then some
 
 
@@ -185,10 +174,3 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, cam2world: np.ndarray, s
     h, w = depth.shape
     pc = pixel_directions(K, w, h, step) * depth[step // 2::step, step // 2::step, None]
     return pc @ cam2world[:3, :3].T + cam2world[:3, 3]
-
-
-def optical_axis_angle_deg(cam2world_a: np.ndarray, cam2world_b: np.ndarray) -> float:
-    """Angle in degrees between the optical axes (camera +z in the world) of two cameras."""
-    za, zb = cam2world_a[:3, 2], cam2world_b[:3, 2]
-    c = float(np.dot(za, zb) / (np.linalg.norm(za) * np.linalg.norm(zb)))
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))

@@ -7,10 +7,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from conftest import read_field
 
 from cli.data import main
 from nrc_data.contract.codecs import decode_png16
-from nrc_data.contract.reader import read_field
 
 
 def run(*args):

@@ -12,12 +12,11 @@ import pytest
 import capture_writers as fixtures
 from capture_writers import truncated
 from click.testing import CliRunner
-from conftest import PATHOLOGICAL_JSON, tree_bytes
+from conftest import PATHOLOGICAL_JSON, read_field, tree_bytes
 
 from cli.data import main
 from nrc_data.contract.codecs import decode_png16
-from nrc_data.contract.reader import read_field
-from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
+from nrc_data.geometry.camera import backproject_depth, project_points, rigid_mask
 
 
 def run(*args):
@@ -358,7 +357,7 @@ def test_slam_poses_a_little_off_orthonormal_are_orthonormalised_and_reported(ti
     _, imported = records(tmp_path / "d")
     for pose, rec in zip(bent, imported):
         stored = np.array(rec["cam2world"])
-        check_rigid(stored, tol=1e-12)
+        assert rigid_mask(stored, tol=1e-12).all()
         np.testing.assert_allclose(stored[:3, :3], Rotation.from_matrix(pose[:3, :3]).as_matrix(), atol=1e-12)
         np.testing.assert_array_equal(stored[:3, 3], pose[:3, 3])
     pose = bent[4].copy()

@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import read_field
 
-from nrc_data.contract.reader import FrameReader, read_field
+from nrc_data.contract.reader import FrameReader
 from nrc_data.run.errors import DatasetError
 
 

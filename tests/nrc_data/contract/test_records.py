@@ -4,8 +4,8 @@ import json
 
 import pyarrow.parquet as pq
 import pytest
+from conftest import read_field
 
-from nrc_data.contract.reader import read_field
 from nrc_data.contract.records import camera_json
 
 

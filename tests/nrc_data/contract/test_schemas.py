@@ -6,9 +6,9 @@ import json
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import read_field
 
 from nrc_data.contract import schemas
-from nrc_data.contract.reader import read_field
 
 
 def first_record(root):

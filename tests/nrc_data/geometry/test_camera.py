@@ -1,4 +1,5 @@
 import math
+import warnings
 
 import cv2
 import numpy as np
@@ -18,7 +19,7 @@ def test_intrinsics_centre_the_principal_point_and_match_the_fov():
 @pytest.mark.parametrize("yaw,pitch", [(0, 0), (30, 0), (-120, 30), (275, -30)])
 def test_pose_is_rigid_right_handed_and_looks_where_the_heading_says(yaw, pitch):
     pose = camera.pose_from_heading([1.0, 1.5, 2.0], yaw, pitch)
-    camera.check_rigid(pose)
+    assert camera.rigid_mask(pose).all()
     R = pose[:3, :3]
     assert np.linalg.det(R) == pytest.approx(1.0)
     forward = R[:, 2]
@@ -72,24 +73,21 @@ def test_opengl_to_opencv_flips_camera_y_and_z():
     gl = np.eye(4)
     cv = camera.opengl_to_opencv(gl)
     assert cv[:3, 1] == pytest.approx([0, -1, 0]) and cv[:3, 2] == pytest.approx([0, 0, -1])
-    camera.check_rigid(cv)
+    assert camera.rigid_mask(cv).all()
 
 
-@pytest.mark.parametrize("bad,message", [
-    (np.eye(3), "4x4"),
-    (np.diag([1.0, 1.0, -1.0, 1.0]), "reflection"),
-    (np.diag([2.0, 1.0, 1.0, 1.0]), "orthonormal"),
-    (np.vstack([np.eye(4)[:3], [0, 0, 1, 1]]), "last row"),
-])
-def test_check_rigid_names_what_is_wrong(bad, message):
-    with pytest.raises(ValueError, match=message):
-        camera.check_rigid(bad)
-
-
-def test_optical_axis_angle():
-    a = camera.pose_from_heading([0, 0, 0], 0.0)
-    b = camera.pose_from_heading([1, 0, 0], 30.0)
-    assert camera.optical_axis_angle_deg(a, b) == pytest.approx(30.0)
+def test_rigid_mask_is_true_for_rigid_poses_alone_each_fault_found_without_warnings():
+    good = camera.pose_from_heading([1.0, 1.5, 2.0], 30.0, 10.0)
+    bad = [np.diag([1.0, 1.0, -1.0, 1.0]),  # a reflection
+           np.diag([2.0, 1.0, 1.0, 1.0]),  # a scale
+           np.vstack([np.eye(4)[:3], [0, 0, 1, 1]]),  # a last row not [0, 0, 0, 1]
+           np.full((4, 4), np.nan), np.full((4, 4), 1e300)]  # wild values
+    bent = good.copy()
+    bent[:3, :3] *= 1 + 2e-4  # off orthonormal by 4e-4: rigid to 1e-3, not to 1e-4
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert camera.rigid_mask(np.stack([good, *bad, good])).tolist() == [True] + [False] * len(bad) + [True]
+        assert camera.rigid_mask(bent).tolist() == [False] and camera.rigid_mask(bent, tol=1e-3).tolist() == [True]
 
 
 def _perturbed(R0: np.ndarray, rng, size: float) -> np.ndarray:
@@ -113,7 +111,7 @@ def test_a_pose_off_orthonormal_is_orthonormalised_to_the_nearest_rotation():
         np.testing.assert_array_equal(fixed[:3, 3], bent[:3, 3])
         assert deviation == pytest.approx(np.abs(bent[:3, :3].T @ bent[:3, :3] - np.eye(3)).max())
         assert 1e-5 < deviation < 1e-3
-        camera.check_rigid(fixed, tol=1e-12)
+        assert camera.rigid_mask(fixed, tol=1e-12).all()
 
 
 def test_an_orthonormal_pose_is_kept_bit_for_bit_and_what_is_not_a_rotation_is_refused():
@@ -125,6 +123,7 @@ def test_an_orthonormal_pose_is_kept_bit_for_bit_and_what_is_not_a_rotation_is_r
     with pytest.raises(ValueError, match="not a rotation"):
         camera.orthonormalise_pose(bent)
     for bad, message in ((np.diag([1.0, 1.0, -1.0, 1.0]), "reflection"), (np.diag([2.0, 1.0, 1.0, 1.0]), "not a rotation"),
-                         (np.eye(3), "4x4"), (np.full((4, 4), -np.inf), "non-finite")):
+                         (np.eye(3), "4x4"), (np.full((4, 4), -np.inf), "non-finite"),
+                         (np.vstack([np.eye(4)[:3], [0, 0, 1, 1]]), "last row")):
         with pytest.raises(ValueError, match=message):
             camera.orthonormalise_pose(bad)

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import brute_force_nearest, look_at_origin, sphere_views
+from conftest import brute_force_nearest, look_at_origin, read_field, sphere_views
 
 from nrc_data.contract.codecs import decode_png16
-from nrc_data.contract.reader import read_field
+from nrc_data.geometry.camera import pose_from_heading
 from nrc_data.geometry import pairs as pairs_module
 from nrc_data.geometry.pairs import (
     covisibility,
@@ -51,6 +51,12 @@ def test_pairs_are_distinct_frames_of_one_window_and_repeat_with_the_seed():
 def test_every_window_contributes_when_pairs_cannot_repeat():
     pairs = draw_pairs(20, 5, 5, 1, np.random.default_rng(0))  # disjoint windows
     assert sorted(int(p.min()) // 5 for p in pairs) == [0, 1, 2, 3]
+
+
+def test_the_optical_axes_of_headings_30_degrees_apart_are_30_degrees_apart():
+    a, b = pose_from_heading([0, 0, 0], 0.0), pose_from_heading([1, 0, 0], 30.0, 0.0)
+    down = pose_from_heading([0, 0, 0], 0.0, 30.0)  # pitched: the axes turn about x, not y
+    np.testing.assert_allclose(optical_axis_angles(np.stack([a, a]), np.stack([b, down])), [30.0, 30.0], atol=1e-9)
 
 
 def test_angles_against_a_per_pair_reference(tiny_dataset):

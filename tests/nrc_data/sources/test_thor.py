@@ -8,7 +8,7 @@ import pytest
 from conftest import FakeController, load_frame, lock_holder
 
 from nrc_data.datasets.verify import verify
-from nrc_data.geometry.camera import backproject_depth, check_rigid, project_points
+from nrc_data.geometry.camera import backproject_depth, project_points, rigid_mask
 from nrc_data.run.lock import DirectoryBusy
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.thor import collect_thor, thor_cam2world, thor_intrinsics
@@ -76,12 +76,12 @@ def test_the_live_thor_controller_when_installed(tmp_path):
 
 def test_thor_conversion_on_known_answers():
     pose = thor_cam2world({"x": 1.0, "y": 0.9, "z": 2.0}, 90.0, 0.0)  # turned to THOR's +x
-    check_rigid(pose)
+    assert rigid_mask(pose).all()
     assert pose[:3, 2] == pytest.approx([1, 0, 0])  # looks along +x
     assert pose[:3, 1] == pytest.approx([0, -1, 0])  # camera down is world down
     assert pose[:3, 3] == pytest.approx([1.0, 0.9, -2.0])  # world z flipped
     down = thor_cam2world({"x": 0.0, "y": 1.5, "z": 0.0}, 0.0, 30.0)  # looking down 30 degrees
-    check_rigid(down)
+    assert rigid_mask(down).all()
     assert np.linalg.det(down[:3, :3]) == pytest.approx(1.0)
     assert down[:3, 2] == pytest.approx([0, -0.5, -np.cos(np.radians(30))])
     K = thor_intrinsics(60.0, 256, 128)

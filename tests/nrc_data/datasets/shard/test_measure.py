@@ -7,11 +7,10 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import tree_bytes
+from conftest import read_field, tree_bytes
 
 from nrc_data.contract.codecs import decode_png16
 from nrc_data.contract.manifest import load_manifest
-from nrc_data.contract.reader import read_field
 from nrc_data.datasets.shard import ShardConfig, measure as measure_module, shard
 from nrc_data.datasets.shard.index import FrameIndex
 from nrc_data.datasets.shard.measure import measure

@@ -5,10 +5,9 @@ import json
 import pickle
 
 import pyarrow.parquet as pq
-from conftest import pair_samples
+from conftest import pair_samples, read_field
 
 from nrc_data.contract.manifest import load_manifest
-from nrc_data.contract.reader import read_field
 from nrc_data.datasets.shard.index import FrameIndex
 from nrc_data.datasets.shard.write import write_shards
 
