@@ -43,7 +43,8 @@ import torch
 import webdataset as wds
 
 from nrc_data.contract.fields import PAIR_MAPS
-from nrc_data.run.errors import DatasetError
+from nrc_data.run.errors import ConfigError, DatasetError
+from nrc_data.run.typed import check_ranges
 
 from .catalog import CatalogReader, PairCatalog, catalog_of, wanted_members
 from .decode import BatchEnd, decode_into_slabs
@@ -62,11 +63,11 @@ def rank_and_world() -> tuple[int, int]:
 @dataclass
 class LoaderConfig:
     batch_size: int
-    """pairs per batch (per rank)"""
+    """pairs per batch (per rank); in [1, inf)"""
     epoch_pairs: int | None = None
     """pairs per epoch, all ranks together: with ``sampling="resample"``, the epoch's length;
     in order, the first ``epoch_pairs`` pairs, each once; None (and always for exact epochs):
-    every pair"""
+    every pair; in [1, inf)"""
     shuffle: bool = True
     """shuffle (every rank the same number of full batches); False: every pair once, in order
     (ranks may differ by a batch, the last batch may be short)"""
@@ -75,12 +76,13 @@ class LoaderConfig:
     (shards drawn with replacement, for streams of unknown length)"""
     shuffle_block: int | None = None
     """exact epochs: None, a permutation of all pairs; N, the shards permuted and the pairs
-    of each N consecutive shards permuted among themselves (for shards read whole)"""
+    of each N consecutive shards permuted among themselves (for shards read whole);
+    in [1, inf)"""
     seed: int = 0
     shuffle_buffer: int = 1000
     """resample: encoded samples held for shuffling (128 px pairs: ~15 kB each)"""
     rays: int | None = None
-    """target rays sampled per pair in the workers; None: none"""
+    """target rays sampled per pair in the workers; None: none; in [1, inf)"""
     maps: tuple[str, ...] = ("depth", "inst")
     """per-pixel maps to decode when the shards hold them"""
     compact: bool = False
@@ -91,19 +93,12 @@ class LoaderConfig:
     """keep the DataLoader workers from one epoch to the next (the same batches; no restart)"""
 
     def __post_init__(self):
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
-        if self.epoch_pairs is not None and self.epoch_pairs < 1:
-            raise ValueError(f"epoch_pairs must be at least 1, got {self.epoch_pairs}")
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.sampling not in SAMPLINGS:
-            raise ValueError(f"sampling must be one of {', '.join(SAMPLINGS)}, got {self.sampling!r}")
-        if self.shuffle_block is not None and self.shuffle_block < 1:
-            raise ValueError(f"shuffle_block must be at least 1, got {self.shuffle_block}")
-        if self.rays is not None and self.rays < 1:
-            raise ValueError(f"rays must be at least 1, got {self.rays}")
+            raise ConfigError("sampling", f"must be one of {', '.join(SAMPLINGS)}, got {self.sampling!r}")
         unknown = set(self.maps) - set(PAIR_MAPS)
         if unknown:
-            raise ValueError(f"unknown maps {sorted(unknown)} (choose from {', '.join(PAIR_MAPS)})")
+            raise ConfigError("maps", f": unknown maps {sorted(unknown)} (choose from {', '.join(PAIR_MAPS)})")
 
     @property
     def exact(self) -> bool:
@@ -399,12 +394,16 @@ def shards_named(urls: Sequence[str]) -> str:
     return urls[0] if len(urls) == 1 else f"{urls[0]} and {len(urls) - 1} more shards"
 
 
-def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
-                split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
-                shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
-                compact: bool = False, pin_memory: bool = False, persistent_workers: bool = False,
-                sampling: str = "exact", shuffle_block: int | None = None) -> PairLoader:
+def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = LoaderConfig.shuffle,
+                seed: int = LoaderConfig.seed, split: str = "train", rays: int | None = LoaderConfig.rays,
+                epoch_pairs: int | None = LoaderConfig.epoch_pairs, shuffle_buffer: int = LoaderConfig.shuffle_buffer,
+                maps: Sequence[str] = LoaderConfig.maps, compact: bool = LoaderConfig.compact,
+                pin_memory: bool = LoaderConfig.pin_memory, persistent_workers: bool = LoaderConfig.persistent_workers,
+                sampling: str = LoaderConfig.sampling, shuffle_block: int | None = LoaderConfig.shuffle_block) -> PairLoader:
     """A loader of pair batches from ``shards`` (see ``resolve_shards``).
+
+    ``num_workers`` and ``split`` aside, each setting is LoaderConfig's field of its name,
+    with the field's default.
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
     src_cam2world, tgt_cam2world (B, 4, 4); __key__ and __url__ (lists); when the shards hold

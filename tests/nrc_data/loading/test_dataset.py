@@ -312,6 +312,45 @@ def test_exact_epochs_refuse_epoch_pairs_remote_shards_and_fewer_pairs_than_a_gl
         make_loader([shard], batch_size=16)
 
 
+@pytest.mark.parametrize("settings,field,message", [
+    ({"batch_size": 0}, "batch_size", "must be at least 1, got 0"),
+    ({"epoch_pairs": 0}, "epoch_pairs", "must be at least 1, got 0"),
+    ({"shuffle_block": 0}, "shuffle_block", "must be at least 1, got 0"),
+    ({"rays": 0}, "rays", "must be at least 1, got 0"),
+    ({"batch_size": float("nan")}, "batch_size", "must be a finite number (at least 1), got nan"),
+    ({"sampling": "random"}, "sampling", "must be one of exact, resample, got 'random'"),
+    ({"maps": ("depth", "normals")}, "maps", ": unknown maps ['normals'] (choose from depth, inst"),  # and any map added
+])
+def test_a_loader_setting_out_of_its_range_is_an_error_naming_its_field(tiny_pairs, settings, field, message):
+    from nrc_data.loading.dataset import LoaderConfig
+    from nrc_data.run.errors import ConfigError
+
+    for make in (lambda: LoaderConfig(**{"batch_size": 2, **settings}),
+                 lambda: make_loader(tiny_pairs, **{"batch_size": 2, **settings})):
+        with pytest.raises(ConfigError) as raised:
+            make()
+        assert raised.value.field == field and raised.value.message.startswith(message)
+
+
+def test_make_loader_takes_its_defaults_from_loader_config_and_states_none_itself():
+    import ast
+    import dataclasses
+    import inspect
+
+    from nrc_data.loading.dataset import LoaderConfig
+
+    fields = {f.name: f.default for f in dataclasses.fields(LoaderConfig)}
+    parameters = inspect.signature(make_loader).parameters
+    shared = [name for name in parameters if name in fields]
+    assert set(shared) == set(fields)  # every setting of the loader's config can be given
+    assert {name: parameters[name].default for name in shared if name != "batch_size"} == {
+        name: default for name, default in fields.items() if name != "batch_size"}
+    source = ast.parse(inspect.getsource(make_loader)).body[0].args
+    written = dict(zip([a.arg for a in source.args][-len(source.defaults):], source.defaults))
+    assert {name: ast.unparse(written[name]) for name in shared if name in written} == {
+        name: f"LoaderConfig.{name}" for name in shared if name != "batch_size"}
+
+
 def _keys_per_step_main(rank, world, init, shards, out):
     # A timeout: a rank left waiting in a collective fails the test instead of hanging it (generous:
     # on a busy machine the other ranks may be slow to come).
