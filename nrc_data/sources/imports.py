@@ -13,7 +13,8 @@ import numpy as np
 from nrc_data.contract.fields import DEPTH, INST, MAX_FRAMES_PER_VIDEO, RGB
 from nrc_data.contract.records import Frame, depth_range_loss, frame_record
 from nrc_data.geometry.camera import ORTHONORMAL, check_pinhole
-from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError, check_range
+from nrc_data.run.errors import MAX_COUNT, ConfigError, DatasetError
+from nrc_data.run.typed import check_ranges
 from nrc_data.sources.collect import CollectConfig
 
 
@@ -187,34 +188,57 @@ class IngestOptions:
     """How ``nrc-data ingest`` imports a source; each format reads the options it has a use for."""
 
     resize: tuple[int, int] | None = None
-    """resize images (and intrinsics) to (W, H); None: as they are"""
+    """scale images (and intrinsics) to W x H
+
+    (W, H); None: as they are."""
     skip_missing: bool = False
-    """skip (and count) frames missing a file or (rgbd-folder) with an invalid pose, instead of refusing"""
+    """skip (and count) frames missing their image, depth or pose file, or (rgbd-folder) whose pose
+    is invalid
+
+    False: refuse them."""
     skip_bad: bool = False
-    """skip (and count) frames whose image, depth or label file does not decode whole, instead of refusing"""
+    """skip (and count) frames whose image, depth or label file does not decode whole (truncated,
+    corrupt)
+
+    False: refuse them."""
     depth_scale: float | None = None
-    """metres per unit of the depth files, in (0, 1000]; None: the source's own (transforms.json's
-    depth_unit_scale_factor, else 0.001: millimetres)"""
+    """metres per depth unit; overrides the source's own (transforms.json's
+    depth_unit_scale_factor; default 0.001, millimetres)
+
+    None: the source's own; in (0, 1000]"""
     depth_invalid: tuple[int, ...] = (65535,)
-    """depth file values meaning "no depth" besides 0 (16-bit PNG sensors write 65535), dropped and counted"""
+    """depth values meaning no depth besides 0 (none: only 0)
+
+    16-bit PNG sensors write 65535; such values are dropped and counted; each in [1, 65535]
+    (16-bit PNG values)"""
     scale: float = 1.0
-    """multiply the world by this, in [1e-6, 1e6]: camera centres, depth and near/far (the manifest
-    records it); 1: the source's world as it is"""
+    """multiply the world (camera centres, depth, near/far) by S; recorded in the manifest
+
+    1: the source's world as it is; in [1e-6, 1e6]"""
     intrinsics: Path | None = None
-    """rgbd-folder: a 3x3 (or ScanNet's 4x4) intrinsics file for every frame"""
+    """rgbd-folder: a 3x3 (or 4x4) matrix file
+
+    ScanNet's is 4x4; it holds the intrinsics of every frame."""
     fx: float | None = None
-    """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels"""
+    """rgbd-folder, without an intrinsics file: focal lengths and principal point, in pixels (fx,
+    fy, cx, cy)"""
     fy: float | None = None
     cx: float | None = None
     cy: float | None = None
     colmap_model: int | None = None
-    """colmap: read sparse/N; None: the sparse/N with the most images, else sparse/"""
+    """colmap: read sparse/N (default: the sparse/N with the most images, else sparse/)
+
+    in [0, MAX_COUNT]"""
     image_dir: str | None = None
-    """colmap, llff: the images' folder in each capture (llff's downscaled images_4); None: images"""
+    """colmap, llff: the images' folder in each capture (llff: images_4 for the 4x downscaled ones;
+    default: images)"""
     frame_order: str | None = None
-    """idr, llff (cameras matched to the image files by position): the order the cameras follow,
-    natural (by the numbers in the names: 2.png before 10.png) or sorted (by name as text: 10.png
-    before 2.png); None: refused where the two orders differ (names not zero-padded)"""
+    """idr, llff: the order the cameras follow where the images' names are not zero-padded: natural
+    (2.png before 10.png) or sorted (10.png before 2.png, as the formats' own tools list them);
+    unset, such a capture is refused
+
+    The formats match cameras to the image files by position; natural orders by the numbers in
+    the names, sorted by name as text."""
     undistort: bool = True
     """llff: take the camera of the capture's COLMAP model (sparse/0/cameras.bin or .txt) where it
     has one and undo its distortion, as colmap does; False: the images as they are, with
@@ -225,7 +249,9 @@ class IngestOptions:
     """nyu: group the file's class names: classMapping40.mat (the common 40 classes) or a JSON object
     {name: group}; None: each of the file's names a class"""
     videos_per_scene: int = CollectConfig.videos_per_scene
-    """ai2thor: videos per scene (as collect's)"""
+    """ai2thor: videos per scene
+
+    As collect's, with its range."""
     actions: int = CollectConfig.actions
     """ai2thor: actions (= frames) per video"""
     resolution: int = CollectConfig.resolution
@@ -233,18 +259,10 @@ class IngestOptions:
     fov: float = CollectConfig.fov
     """ai2thor: vertical field of view, degrees"""
     seed: int = CollectConfig.seed
-    """ai2thor: the planner's seed"""
+    """ai2thor: planner seed"""
 
     def __post_init__(self):
-        if self.depth_scale is not None and not 0 < self.depth_scale <= 1000:  # NaN too
-            raise ConfigError("depth_scale", f"must be in (0, 1000] metres per unit, got {self.depth_scale}")
-        if not 1e-6 <= self.scale <= 1e6:
-            raise ConfigError("scale", f"must be in [1e-6, 1e6], got {self.scale}")
-        if any(not 0 < v <= 65535 for v in self.depth_invalid):
-            raise ConfigError("depth_invalid", f"values must be in 1..65535 (0 is always no depth), "
-                                               f"got {list(self.depth_invalid)}")
-        if self.colmap_model is not None:
-            check_range("colmap_model", self.colmap_model, 0, MAX_COUNT)
+        check_ranges(self)  # the ranges the docstrings state; below, what a range cannot say
         if self.frame_order not in (None, *FRAME_ORDERS):
             raise ConfigError("frame_order", f"must be {' or '.join(FRAME_ORDERS)}, got {self.frame_order!r}")
         CollectConfig(videos_per_scene=self.videos_per_scene, actions=self.actions, resolution=self.resolution,

@@ -69,6 +69,11 @@ class Truth:
     scored: np.ndarray  # bool: the pixels the protocol evaluates
     foreground: np.ndarray  # bool: the scored pixels that are not Wall, Floor or Ceiling
 
+    @property
+    def background(self) -> np.ndarray:
+        """bool (H, W): the scored pixels that are not foreground."""
+        return self.scored & ~self.foreground
+
 
 def mask_truth(frame: Frame) -> Truth:
     """A mask-only frame's truth (one instance, its foreground): every pixel scored, the

@@ -1,4 +1,6 @@
-"""The files the evaluation commands write, read back checked, and what each was made from.
+"""The files the evaluation commands write, read back checked, and what each was made from; and
+the table of segment's metrics (METRICS), which segment, the report, the ablation and the
+checks of their files all read.
 
 ``segment``'s metrics.json, ``depth-order``'s JSON and the ablation's ablation.json and
 trained.json are read by other commands (report, ablate's resume); whatever their structure,
@@ -12,6 +14,7 @@ where those and the protocol agree. Imports no torch.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -89,20 +92,87 @@ def read_result(path: Path, spec: dict, writer: str) -> dict:
     return doc
 
 
+# --- the metrics: one table ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Metric:
+    """One of segment's scores of a method (NRC, each baseline): how it is measured, the range it
+    lies in, and where the results and tables hold it."""
+
+    name: str
+    """its key in metrics.json (a method's, a frame's row) and in ablation.json's rows"""
+    measure: str
+    """how it is measured, a key of segment's MEASURES: ARI or IoU (per frame), NMI or purity (pooled)"""
+    truth: str
+    """the labels the prediction is compared with: "instances", "classes", or "either": per frame,
+    the better of the two (the paper: correct at the class or at the instance level); for an
+    IoU, the region a segment is to cover: "foreground" or "background"."""
+    pixels: str
+    """the pixels measured, a Truth mask: "scored" (the protocol's) or "foreground" (those less
+    Wall, Floor and Ceiling)"""
+    pooled: bool
+    """False: a frame's score, and a method's the mean over its scored frames; True: over the
+    pixels of all frames pooled (categories across scenes)"""
+    kind: Kind
+    """its range, as a result file is checked against it"""
+    column: str | None
+    """its header in segment's and report's tables of frames with instance maps; None: measured
+    on mask-only frames alone (a result of other frames does not hold it)"""
+    in_ablation: bool
+    """kept in ablation.json's rows"""
+    ablation_column: str | None = None
+    """its header in the ablation's table (Table 5); None: not shown there"""
+    mask_column: str | None = None
+    """its header in the tables of mask-only frames (one foreground instance each, scored
+    foreground against background); None: not measured there (the result holds it as null)"""
+
+
+METRICS = (
+    Metric("ari", "ARI", "either", "scored", False, ARI, "ARI", True, "ARI"),
+    Metric("fg_ari", "ARI", "either", "foreground", False, ARI, "FG-ARI", True),
+    Metric("ari_instance", "ARI", "instances", "scored", False, ARI, "ARI inst", False),
+    Metric("ari_class", "ARI", "classes", "scored", False, ARI, "ARI class", True),
+    Metric("fg_ari_instance", "ARI", "instances", "foreground", False, ARI, "FG inst", False),
+    Metric("fg_ari_class", "ARI", "classes", "foreground", False, ARI, "FG class", True, "FG-ARI class"),
+    Metric("category_nmi", "NMI", "classes", "scored", True, FRACTION, "NMI", True, mask_column="NMI fg/bg"),
+    Metric("category_nmi_fg", "NMI", "classes", "foreground", True, FRACTION, "NMI fg", True, "NMI fg"),
+    Metric("code_purity_fg", "purity", "classes", "foreground", True, FRACTION, "purity fg", True),
+    Metric("fg_iou", "IoU", "foreground", "scored", False, FRACTION, None, False, mask_column="FG IoU"),
+    Metric("bg_iou", "IoU", "background", "scored", False, FRACTION, None, False, mask_column="BG IoU"),
+    Metric("ari_fg_bg", "ARI", "instances", "scored", False, ARI, None, False, mask_column="ARI fg/bg"),
+)
+# The ablation table's columns after the metrics: what each row's run gives (header, key, kind).
+ABLATION_RUN_COLUMNS = (("codes", "active_codes", COUNT), ("PSNR", "final_psnr", NUMBER), ("steps", "step", COUNT))
+
+
+def segment_metrics(mask: bool) -> tuple[Metric, ...]:
+    """The metrics segment measures on frames with instance maps, or (``mask``) on mask-only
+    frames, in the order of their tables (per-frame ones first)."""
+    return tuple(sorted((m for m in METRICS if (m.mask_column if mask else m.column)), key=lambda m: m.pooled))
+
+
+def segment_columns(mask: bool) -> list[tuple[str, str]]:
+    """(header, key) of segment's table of frames with instance maps, or of mask-only frames."""
+    return [(m.mask_column if mask else m.column, m.name) for m in segment_metrics(mask)]
+
+
+def ablation_columns() -> list[tuple[str, str]]:
+    """(header, key) of the ablation table's columns after the variant: the metrics it shows,
+    then ABLATION_RUN_COLUMNS."""
+    return ([(m.ablation_column, m.name) for m in METRICS if m.ablation_column]
+            + [(header, key) for header, key, _ in ABLATION_RUN_COLUMNS])
+
+
 # --- what the commands write ----------------------------------------------------------------
 
-PER_FRAME_METRICS = ("ari", "fg_ari", "ari_instance", "fg_ari_instance", "ari_class", "fg_ari_class")  # ARIs
-POOLED_METRICS = ("category_nmi", "category_nmi_fg", "code_purity_fg")  # NMI and purity
-MASK_METRICS = ("fg_iou", "bg_iou", "ari_fg_bg")  # mask-only frames' (truth "mask"), per frame
-SCORES = {**dict.fromkeys(PER_FRAME_METRICS, ARI), **dict.fromkeys(POOLED_METRICS, FRACTION),
-          "fg_iou?": FRACTION, "bg_iou?": FRACTION, "ari_fg_bg?": ARI}
+SCORES = {m.name if m.column else m.name + "?": m.kind for m in METRICS}  # mask-only ones: in their results alone
 SEGMENT_RESULT = {"frames": COUNT, "scored_frames?": COUNT, "protocol": TEXT, "active_codes": COUNT,
                   "truth?": TEXT, "nothing_scored?": TEXT, **SCORES, "baselines": each({"shared_labels": FLAG, **SCORES})}
 DEPTH_ORDER_SCORE = {"accuracy": FRACTION, "n_pairs": COUNT, "ties?": COUNT}
 DEPTH_ORDER_RESULT = {**DEPTH_ORDER_SCORE, "baseline": {"name": TEXT, **DEPTH_ORDER_SCORE},
                       "frames": COUNT, "scored_frames?": COUNT, "protocol?": TEXT, "nothing_scored?": TEXT}
-ABLATION_ROW = {"label": TEXT, "ari": ARI, "fg_ari_class": ARI, "category_nmi_fg": FRACTION,
-                "active_codes": COUNT, "final_psnr": NUMBER, "step": COUNT}
+ABLATION_ROW = {"label": TEXT, **{m.name: m.kind for m in METRICS if m.ablation_column},
+                **{key: kind for _, key, kind in ABLATION_RUN_COLUMNS}}  # what its table reads
 ABLATION = {"config": OBJECT, "rows": each(ABLATION_ROW)}
 TRAINED = {"step": COUNT, "train_seconds": NUMBER}
 MAYBE_TEXT: Kind = ("a string or null", lambda v: v is None or isinstance(v, str))

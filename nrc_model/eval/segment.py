@@ -22,6 +22,7 @@ output lock.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Callable
 
@@ -37,7 +38,7 @@ from nrc_model.eval.figures import CodeCrops, categories_sheet, colourise, png
 from nrc_model.eval.frames import mask_only, read_images, select_frames
 from nrc_model.eval.metrics import Contingency, best_iou, masked_ari, normalized_mutual_info, purity
 from nrc_model.eval.protocol import Truth, check_protocol, frame_truth, mask_truth, why_nothing_scored
-from nrc_model.eval.results import MARKER, MASK_METRICS, PER_FRAME_METRICS, POOLED_METRICS, result_identity
+from nrc_model.eval.results import MARKER, METRICS, Metric, result_identity, segment_metrics
 
 GLOBAL_KMEANS = "kmeans_global_rgb"
 LAST = "metrics.json"  # written last: its presence means the output is complete
@@ -49,24 +50,28 @@ def frame_files(key: str) -> tuple[str, str]:
     return f"masks/{key}.png", f"vis/{key}.png"
 
 
-def score_frame(truth: Truth, labels: np.ndarray) -> dict[str, float]:
-    """The per-frame scores of a labeling (H, W) of a frame; NaN where no pixel is scored."""
-    s = {"ari_instance": masked_ari(truth.instances, labels, truth.scored),
-         "fg_ari_instance": masked_ari(truth.instances, labels, truth.foreground),
-         "ari_class": masked_ari(truth.classes, labels, truth.scored),
-         "fg_ari_class": masked_ari(truth.classes, labels, truth.foreground)}
-    s["ari"] = max(s["ari_instance"], s["ari_class"])  # both NaN or neither (the same pixels)
-    s["fg_ari"] = max(s["fg_ari_instance"], s["fg_ari_class"])
-    return {name: s[name] for name in PER_FRAME_METRICS}
+def region_iou(region: np.ndarray, labels: np.ndarray, pixels: np.ndarray) -> float:
+    """The best IoU of one label's pixels with ``region`` within ``pixels`` (all (H, W))."""
+    return best_iou(region & pixels, labels)
 
 
-def score_mask(truth: Truth, labels: np.ndarray) -> dict[str, float]:
-    """The per-frame scores of a labeling (H, W) of a mask-only frame (``mask_truth``): the best
-    IoU of one segment with the foreground and with the background, and the ARI of the labels
-    against the two; NaN where the frame has no foreground (or no background) for an IoU."""
-    fg = truth.foreground
-    return {"fg_iou": best_iou(fg, labels), "bg_iou": best_iou(~fg, labels),
-            "ari_fg_bg": masked_ari(fg, labels, truth.scored)}
+# How each metric of the table (results.METRICS) is measured: per frame, from a frame's labels,
+# truth and mask; pooled, from the contingency table of all frames' pixels.
+MEASURES: dict[str, Callable] = {"ARI": masked_ari, "IoU": region_iou, "NMI": normalized_mutual_info,
+                                 "purity": purity}
+EITHER = ("instances", "classes")  # what a truth of "either" compares with, the better taken
+
+
+def score_frame(truth: Truth, labels: np.ndarray, metrics: tuple[Metric, ...] | None = None) -> dict[str, float]:
+    """The per-frame ``metrics`` (None: those of frames with instance maps) of a labeling (H, W)
+    of a frame; NaN where no pixel is scored (or, for an IoU, the region is empty)."""
+    metrics = metrics or tuple(m for m in segment_metrics(mask=False) if not m.pooled)
+    @functools.cache
+    def measured(measure: str, against: str, pixels: str) -> float:
+        return MEASURES[measure](getattr(truth, against), labels, getattr(truth, pixels))
+
+    return {m.name: max(measured(m.measure, against, m.pixels) for against in EITHER)  # both NaN or neither
+            if m.truth == "either" else measured(m.measure, m.truth, m.pixels) for m in metrics}
 
 
 def _finite_or_none(v: float) -> float | None:
@@ -75,35 +80,35 @@ def _finite_or_none(v: float) -> float | None:
 
 class MethodScores:
     """One method's scores as frames stream by: per-frame rows, and the pooled (label, class)
-    counts of the scored pixels and of the foreground pixels. ``mask``: the frames are
-    mask-only, scored foreground against background (``score_mask``)."""
+    counts of the pixels its pooled metrics read. ``mask``: the frames are mask-only, scored
+    foreground against background (the metrics of their table, results.segment_metrics)."""
 
     def __init__(self, shared_labels: bool, mask: bool = False):
         self.shared_labels = shared_labels  # do labels mean the same in every frame?
-        self.mask = mask
+        metrics = segment_metrics(mask)
+        self.per_frame_metrics = tuple(m for m in metrics if not m.pooled)
+        self.pooled_metrics = tuple(m for m in metrics if m.pooled)
         self.per_frame: list[dict] = []
-        self.scored, self.foreground = Contingency(), Contingency()
+        self.pooled = {pixels: Contingency() for pixels in sorted({m.pixels for m in self.pooled_metrics})}
 
     def add(self, key: str, truth: Truth, labels: np.ndarray) -> None:
-        scores = score_mask(truth, labels) if self.mask else score_frame(truth, labels)
-        self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in scores.items()}})
-        self.scored.add(labels[truth.scored], truth.classes[truth.scored])
-        self.foreground.add(labels[truth.foreground], truth.classes[truth.foreground])
+        self.per_frame.append({"key": key, **{k: _finite_or_none(v) for k, v in
+                                             score_frame(truth, labels, self.per_frame_metrics).items()}})
+        for pixels, counts in self.pooled.items():
+            mask = getattr(truth, pixels)
+            counts.add(labels[mask], truth.classes[mask])
 
     def summary(self) -> dict:
         """Means of the per-frame scores (frames without a score left out), pooled scores
-        (None without pixels, and those of the foreground alone for mask-only frames: one
-        class), the per-frame rows."""
-        out = {name: None for name in PER_FRAME_METRICS + POOLED_METRICS}
-        for name in MASK_METRICS if self.mask else PER_FRAME_METRICS:
-            v = [r[name] for r in self.per_frame if r[name] is not None]
-            out[name] = float(np.mean(v)) if v else None
-        pooled = {"category_nmi": (self.scored, normalized_mutual_info)}
-        if not self.mask:
-            pooled.update({"category_nmi_fg": (self.foreground, normalized_mutual_info),
-                           "code_purity_fg": (self.foreground, purity)})
-        for name, (counts, metric) in pooled.items():
-            out[name] = metric(counts.table()[2]) if counts.pixels else None
+        (None without pixels), the per-frame rows; the metrics of frames with instance maps that
+        mask-only frames do not measure, None."""
+        out = {m.name: None for m in METRICS if m.column}
+        for m in self.per_frame_metrics:
+            v = [r[m.name] for r in self.per_frame if r[m.name] is not None]
+            out[m.name] = float(np.mean(v)) if v else None
+        for m in self.pooled_metrics:
+            counts = self.pooled[m.pixels]
+            out[m.name] = MEASURES[m.measure](counts.table()[2]) if counts.pixels else None
         return {**out, "shared_labels": self.shared_labels, "per_frame": self.per_frame}
 
 

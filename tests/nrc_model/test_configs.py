@@ -2,6 +2,7 @@
 (errors naming fields), and resolve_config's layers."""
 
 import dataclasses
+from pathlib import Path
 import json
 import sys
 
@@ -77,11 +78,26 @@ def test_layers_preset_then_file_then_command_line(tmp_path):
 
 
 def test_a_resume_takes_the_runs_settings_unless_given_anew_or_a_preset_is(tiny_checkpoint):
-    out = str(tiny_checkpoint.parent.parent)  # trained with the tiny preset, workers 0, seed 0
-    cfg = resolve_config({"out": out, "seed": 5}, None, resume=True)
+    from nrc_model.checkpoint import run_settings
+
+    out, resumed = str(tiny_checkpoint.parent.parent), run_settings(tiny_checkpoint)  # tiny preset, workers 0, seed 0
+    cfg = resolve_config({"out": out, "seed": 5}, None, resumed)
     assert (cfg.workers, cfg.seed, cfg.lr, cfg.steps) == (0, 5, 1e-3, 3)
-    cfg = resolve_config({"out": out, "preset": "paper"}, None, resume=True)
+    cfg = resolve_config({"out": out, "preset": "paper"}, None, resumed)
     assert (cfg.workers, cfg.lr, cfg.steps) == (0, 1e-4, 300000)  # the paper preset's over the run's
+
+
+def test_the_config_module_imports_no_checkpoint_not_even_to_read_a_resume():
+    """A resumed run's settings come in (RunSettings, read by checkpoint.run_settings): configs,
+    which checkpoint imports, imports no checkpoint (resolve_config did, to read a resume)."""
+    import ast
+
+    import nrc_model.configs as configs
+
+    tree = ast.parse(Path(configs.__file__).read_text())
+    imported = ({n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+                | {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names})
+    assert not [m for m in imported if m.startswith(("nrc_model.checkpoint", "nrc_model.run_dir", "torch"))]
 
 
 def test_resolving_a_config_imports_no_torch():
@@ -107,13 +123,13 @@ def numeric_fields(cls):
 @pytest.mark.parametrize("section", sorted(SECTIONS))
 def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_range(section, tmp_path):
     import nrc_model.configs as configs
-    from nrc_model.typed import field_ranges
+    from nrc_data.run.typed import field_ranges
 
     cls = getattr(configs, SECTIONS[section])
     numbers = numeric_fields(cls)
     assert numbers and set(numbers) <= set(field_ranges(cls)), set(numbers) - set(field_ranges(cls))
     for name, kind in numbers.items():
-        opening, low, _, _ = field_ranges(cls)[name]
+        opening, low = field_ranges(cls)[name][:2]
         bad = [float("nan"), float("inf"), -float("inf")] if kind.startswith("float") else []
         if low not in ("-inf",) and low[0].isdigit():  # just past its low end
             bad.append(float(low) - (0 if opening == "(" else 1))
@@ -126,7 +142,7 @@ def test_every_number_of_a_model_section_is_checked_finite_and_in_its_stated_ran
 
 
 def test_every_number_of_the_train_config_states_its_range_and_nan_is_refused_by_name(tmp_path):
-    from nrc_model.typed import field_ranges
+    from nrc_data.run.typed import field_ranges
 
     numbers = numeric_fields(TrainConfig)
     assert set(numbers) <= set(field_ranges(TrainConfig)), set(numbers) - set(field_ranges(TrainConfig))
