@@ -22,13 +22,19 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
         raise DatasetError(f"{root}: no such dataset directory")
     if not path.is_file():
         raise DatasetError(f"{path}: missing: {root} is not an nrc dataset (or its run has not finished)")
+    return parse_manifest(path.read_bytes(), str(path), kind)
+
+
+def parse_manifest(data: bytes, where: str, kind: str | None = None) -> dict:
+    """The manifest in ``data`` (the file ``where``: a path, a URL), validated; DatasetError
+    with a one-line reason otherwise."""
     try:
-        manifest = parse_json(path.read_bytes(), f"{path}: not valid JSON")
+        manifest = parse_json(data, f"{where}: not valid JSON")
     except ValueError as e:  # however it fails to parse, one line naming the file
         raise DatasetError(str(e)) from None
-    schemas.validate(manifest, "manifest", where=str(path))
+    schemas.validate(manifest, "manifest", where=where)
     if kind is not None and manifest["kind"] != kind:
-        raise DatasetError(f"{path}: a {manifest['kind']} dataset, expected a {kind} dataset")
+        raise DatasetError(f"{where}: a {manifest['kind']} dataset, expected a {kind} dataset")
     return manifest
 
 
