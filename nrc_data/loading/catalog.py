@@ -13,7 +13,7 @@ import mmap
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -26,6 +26,8 @@ from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file
 
+from .cache import RemoteShards, ShardCache
+from .prefetch import Prefetch
 from .stages import PAIR_MEMBERS
 
 REQUIRED = (*PAIR_IMAGES, RECORD)  # the members every pair sample holds
@@ -54,6 +56,9 @@ class PairCatalog:
 
     def __len__(self) -> int:
         return len(self.shard)
+
+    def reader(self) -> "CatalogReader":
+        return CatalogReader(self)
 
     @classmethod
     def from_index(cls, root: Path, manifest: dict, urls: list[str], split_paths: list[str],
@@ -222,5 +227,77 @@ class CatalogReader:
             sample[name] = data[offset - start:offset - start + size]
         return sample
 
+    def batches(self, slices: Sequence[np.ndarray]) -> Iterator[list[dict]]:
+        """The samples of each batch of pairs ``slices`` (pair numbers), in turn."""
+        for pairs in slices:
+            yield [self.sample(index) for index in pairs.tolist()]
+
     def close(self) -> None:
         self.files.close()
+
+
+@dataclass
+class RemotePairs:
+    """The pairs of remote shards (their counts from the manifest), numbered as a local copy's
+    catalog numbers them; each shard's members are found in its cached copy's headers when it
+    is first read (see CachedCatalogReader)."""
+
+    remote: RemoteShards
+    urls: list[str]
+    counts: list[int]
+    members: tuple[str, ...]
+    window: int  # shards a reader holds at once, at most (see prefetch.Prefetch)
+    strays: list[str] = field(default_factory=list)  # none known: a shard's are met as it is read
+
+    def __len__(self) -> int:
+        return sum(self.counts)
+
+    def reader(self) -> "CachedCatalogReader":
+        return CachedCatalogReader(self)
+
+
+class CachedCatalogReader:
+    """Reads batches of remote pairs through the shard cache: the shards of the coming batches
+    fetched ahead (at most ``pairs.window`` held at once), each read as a local
+    shard outside a pair dataset is (by ``pread``, its members found in its headers)."""
+
+    def __init__(self, pairs: RemotePairs):
+        self.pairs = pairs
+        self.firsts = np.concatenate([[0], np.cumsum(pairs.counts)]).astype(np.int64)
+        self.shards = [pairs.remote.shards[url] for url in pairs.urls]
+        self.cache = ShardCache(pairs.remote.cache_dir, pairs.remote.cache_limit)
+        self.open: dict[int, CatalogReader] = {}  # shard number -> its reader, while it is held
+        self.prefetch: Prefetch | None = None
+
+    def batches(self, slices: Sequence[np.ndarray]) -> Iterator[list[dict]]:
+        shard_of = [np.searchsorted(self.firsts, pairs, side="right") - 1 for pairs in slices]
+        number = {shard: i for i, shard in enumerate(self.shards)}
+        self.prefetch = Prefetch(self.cache, ([self.shards[s] for s in np.unique(of)] for of in shard_of), self.pairs.window,
+                                 on_release=lambda shard: self.open.pop(number[shard]).close())
+        for pairs, of, paths in zip(slices, shard_of, self.prefetch):
+            yield [self._sample(int(index), int(s), paths) for index, s in zip(pairs, of)]
+
+    def _sample(self, index: int, shard: int, paths: dict) -> dict:
+        if shard not in self.open:
+            self.open[shard] = self._read_headers(shard, paths[self.shards[shard]])
+        sample = self.open[shard].sample(index - int(self.firsts[shard]))
+        sample.update(__url__=self.pairs.urls[shard], __index__=index)
+        return sample
+
+    def _read_headers(self, shard: int, path: Path) -> CatalogReader:
+        url = self.pairs.urls[shard]
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            catalog = PairCatalog.from_tars([str(path)], self.pairs.members)
+        for w in said:  # named by the shard's URL, not its cached copy
+            warnings.warn(str(w.message).replace(str(path), url), stacklevel=2)
+        if len(catalog) != self.pairs.counts[shard]:
+            raise DatasetError(f"{url}: holds {len(catalog)} pairs, but its manifest lists {self.pairs.counts[shard]}")
+        return CatalogReader(catalog)
+
+    def close(self) -> None:
+        if self.prefetch is not None:
+            self.prefetch.close()
+        for reader in self.open.values():
+            reader.close()
+        self.open.clear()

@@ -36,6 +36,7 @@ import itertools
 import random
 import signal
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
 import numpy as np
@@ -45,10 +46,11 @@ import webdataset as wds
 from nrc_data.contract.fields import PAIR_MAPS
 from nrc_data.run.errors import DatasetError
 
-from .catalog import CatalogReader, PairCatalog, catalog_of, wanted_members
+from .cache import RemoteShards, check_cache, default_cache_dir
+from .catalog import PairCatalog, RemotePairs, catalog_of, wanted_members
 from .decode import BatchEnd, decode_into_slabs
 from .order import SAMPLINGS, PairGenerator, StreamState, epoch_order, rank_slice
-from .shards import count_pairs, resolve_shards
+from .shards import Shards, count_pairs, find_shards
 from .slabs import SlabReader, SlabRing, convert_slab
 from .stages import NothingDecodes, read_block, read_samples, resampled_shards
 
@@ -74,8 +76,9 @@ class LoaderConfig:
     """how a shuffled epoch is drawn: exact (a permutation of the pairs, each once) or resample
     (shards drawn with replacement, for streams of unknown length)"""
     shuffle_block: int | None = None
-    """exact epochs: None, a permutation of all pairs; N, the shards permuted and the pairs
-    of each N consecutive shards permuted among themselves (for shards read whole)"""
+    """exact epochs: None, a permutation of all pairs (remote shards, fetched whole: blocks of
+    REMOTE_SHUFFLE_BLOCK); N, the shards permuted and the pairs of each N consecutive shards
+    permuted among themselves (for shards read whole)"""
     seed: int = 0
     shuffle_buffer: int = 1000
     """resample: encoded samples held for shuffling (128 px pairs: ~15 kB each)"""
@@ -119,12 +122,13 @@ class PairStream(torch.utils.data.IterableDataset):
     """Batches of one epoch for this rank, split exactly between the DataLoader's workers.
 
     ``counts``: the pairs of each shard, for reading in order (None: unknown, as for remote
-    shards: each reader then reads from the first shard up to its block). ``catalog``: where
-    every pair lies, for exact epochs."""
+    shards no manifest lists: each reader then reads from the first shard up to its block).
+    ``catalog``: where every pair lies, for exact epochs (RemotePairs: through the cache).
+    ``remote``: the remote shards and their cache."""
 
     def __init__(self, urls: list[str], cfg: LoaderConfig, counts: list[int] | None = None,
-                 catalog: PairCatalog | None = None):
-        self.urls, self.cfg, self.counts, self.catalog = list(urls), cfg, counts, catalog
+                 catalog: PairCatalog | RemotePairs | None = None, remote: RemoteShards | None = None):
+        self.urls, self.cfg, self.counts, self.catalog, self.remote = list(urls), cfg, counts, catalog, remote
         # In shared memory: a worker kept from epoch to epoch (persistent) reads the ones set here.
         self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
         self._start = torch.zeros((), dtype=torch.int64).share_memory_()  # the global batch an epoch starts at
@@ -174,20 +178,19 @@ class PairStream(torch.utils.data.IterableDataset):
         """The encoded samples of this rank's slice of the global ``batches`` of ``epoch``,
         each batch followed by its BatchEnd."""
         order = epoch_order(self.cfg.seed, epoch, self.catalog.counts, self.cfg.shuffle_block)
-        reader = CatalogReader(self.catalog)
+        slices = [rank_slice(order, batch, rank, self.cfg.batch_size, world) for batch in batches]
+        reader = self.catalog.reader()
         try:
-            for batch in batches:
-                pairs = rank_slice(order, batch, rank, self.cfg.batch_size, world).tolist()
-                for index in pairs:
-                    yield reader.sample(index)
-                yield BatchEnd(batch, len(pairs))
+            for batch, samples in zip(batches, reader.batches(slices)):
+                yield from samples
+                yield BatchEnd(batch, len(samples))
         finally:
             reader.close()
 
     def resampled_samples(self, rng: random.Random, pairs: int, watch: NothingDecodes) -> Iterator[dict]:
         """The encoded samples of a reader that will deliver ``pairs``: whole shards drawn
         with replacement, shuffled in a buffer."""
-        stream = read_samples(resampled_shards(self.urls, rng), watch)
+        stream = read_samples(resampled_shards(self.urls, rng), watch, self.remote)
         # No more buffered than this reader will deliver a few times over (short epochs).
         size = min(self.cfg.shuffle_buffer, 4 * pairs)
         return wds.shuffle(size, initial=size, rng=rng)(stream)
@@ -215,7 +218,7 @@ class PairStream(torch.utils.data.IterableDataset):
             else:
                 first = self.rank_batches(rank, world).start + batches.start
                 stream = read_block(self.urls, self.counts, first * cfg.batch_size,
-                                    min((first + len(batches)) * cfg.batch_size, cfg.epoch_pairs))
+                                    min((first + len(batches)) * cfg.batch_size, cfg.epoch_pairs), self.remote)
         if not batches:
             return
         if info is None:  # one slab, converted before the next batch fills it
@@ -399,12 +402,17 @@ def shards_named(urls: Sequence[str]) -> str:
     return urls[0] if len(urls) == 1 else f"{urls[0]} and {len(urls) - 1} more shards"
 
 
+REMOTE_SHUFFLE_BLOCK = 16  # exact epochs from remote shards: shards per block of the order (see order.py)
+RESAMPLED_HELD = 2  # remote shards a reader holds at once reading whole shards: the one read, the next
+
+
 def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = True, seed: int = 0,
                 split: str = "train", rays: int | None = None, epoch_pairs: int | None = None,
                 shuffle_buffer: int = 1000, maps: Sequence[str] = ("depth", "inst"),
                 compact: bool = False, pin_memory: bool = False, persistent_workers: bool = False,
-                sampling: str = "exact", shuffle_block: int | None = None) -> PairLoader:
-    """A loader of pair batches from ``shards`` (see ``resolve_shards``).
+                sampling: str = "exact", shuffle_block: int | None = None, cache_dir=None,
+                cache_limit: int | None = None) -> PairLoader:
+    """A loader of pair batches from ``shards`` (see ``find_shards``).
 
     Batches are dicts: src, tgt (B, 3, H, W) float32 in [0, 1]; K_src, K_tgt (B, 3, 3);
     src_cam2world, tgt_cam2world (B, 4, 4); __key__ and __url__ (lists); when the shards hold
@@ -422,32 +430,51 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
     batch may be short, and under DDP ranks may get a batch fewer than others: run no
     collective per batch (gather results after the loop).
     ``epoch_pairs`` (resample, in order) defaults to the pairs the shards hold: from their
-    manifest, or counted from the headers of local tars; remote shards need it given (in order:
-    the pairs they hold, read from the first shard by every reader). ``pin_memory`` allocates
-    batches page-locked (when CUDA is available). ``persistent_workers`` keeps the workers from
-    one epoch to the next (``set_epoch`` reaches them; the same batches as without)."""
-    urls, counts = resolve_shards(shards, split)
+    manifest, or counted from the headers of local tars; shards no manifest lists that are not
+    local files need it given (in order: the pairs they hold, read from the first shard by
+    every reader). ``pin_memory`` allocates batches page-locked (when CUDA is available).
+    ``persistent_workers`` keeps the workers from one epoch to the next (``set_epoch`` reaches
+    them; the same batches as without).
+    Remote shards (s3://, gs://, http(s)://) are fetched whole into the cache ``cache_dir``
+    (default: ``default_cache_dir()``), shared by the machine's readers, holding at most
+    ``cache_limit`` bytes (None: no limit); see cache.py. Exact epochs from them take the
+    block-shuffled order (``shuffle_block``, default REMOTE_SHUFFLE_BLOCK): the same batches
+    as a local copy of the shards with that ``shuffle_block``."""
+    found = find_shards(shards, split)
+    urls, counts = found.urls, found.counts
     if num_workers < 0:
         raise ValueError(f"num_workers must be at least 0, got {num_workers}")
+    if cache_limit is not None and cache_limit < 1:
+        raise ValueError(f"cache_limit must be at least 1 (bytes), got {cache_limit}")
     cfg = LoaderConfig(batch_size=batch_size, epoch_pairs=epoch_pairs, shuffle=shuffle, sampling=sampling,
                        shuffle_block=shuffle_block, seed=seed, shuffle_buffer=shuffle_buffer, rays=rays,
                        maps=tuple(maps), compact=compact, pin_memory=pin_memory,
                        persistent_workers=persistent_workers)
+    remote = RemoteShards(found.remote, Path(cache_dir) if cache_dir else default_cache_dir(), cache_limit) \
+        if found.remote else None
     named = shards_named(urls)
     if cfg.exact:
         if epoch_pairs is not None:
             raise ValueError("epoch_pairs applies to sampling='resample' and to reading in order: an exact epoch "
                              "is every pair of the shards")
-        catalog, sha256 = catalog_of(urls, wanted_members(cfg.maps))
+        if remote is None:
+            catalog, sha256 = catalog_of(urls, wanted_members(cfg.maps))
+        else:
+            cfg = dataclasses.replace(cfg, shuffle_block=cfg.shuffle_block or REMOTE_SHUFFLE_BLOCK)
+            catalog, sha256 = remote_pairs(found, remote, cfg)
+            check_cache(remote, held_at_once=catalog.window)
         if not len(catalog):
             raise DatasetError(f"{named}: the shards hold no pairs")
         world = rank_and_world()[1]
         if len(catalog) < batch_size * world:
             raise DatasetError(f"{named}: {len(catalog)} pairs, fewer than one global batch of {batch_size * world} "
                                f"({batch_size} per rank x {world} rank(s)): an exact epoch would hold no batch")
-        loader = PairLoader(PairStream(urls, cfg, catalog.counts, catalog), num_workers, manifest_sha256=sha256)
+        loader = PairLoader(PairStream(urls, cfg, catalog.counts, catalog, remote), num_workers,
+                            manifest_sha256=sha256)
         loader.skipped = len(catalog.strays)  # left out of the catalog, once (and warned of)
         return loader
+    if remote is not None:
+        check_cache(remote, held_at_once=RESAMPLED_HELD)
     if epoch_pairs is None or not shuffle:
         counts = count_pairs(urls, counts)
     known = None if None in counts else counts
@@ -456,10 +483,27 @@ def make_loader(shards, batch_size: int, num_workers: int = 2, shuffle: bool = T
         raise DatasetError(f"{named}: the shards hold no pairs")
     if epoch_pairs is None:
         if total is None:
-            remote = next(url for url, n in zip(urls, counts) if n is None)
-            raise ValueError(f"epoch_pairs is needed: {remote} is not a local file, its pairs cannot be counted")
+            unknown = next(url for url, n in zip(urls, counts) if n is None)
+            raise ValueError(f"epoch_pairs is needed: {unknown} is not a local file and no pair dataset's manifest "
+                             "lists it, its pairs cannot be counted")
         epoch_pairs = total
     if not shuffle and total is not None and epoch_pairs > total:
         raise ValueError(f"epoch_pairs {epoch_pairs} is more than the {total} pairs in {named} (in order, each comes once)")
     cfg = dataclasses.replace(cfg, epoch_pairs=epoch_pairs)
-    return PairLoader(PairStream(urls, cfg, known), num_workers=num_workers)
+    return PairLoader(PairStream(urls, cfg, known, remote=remote), num_workers=num_workers)
+
+
+def remote_pairs(found: Shards, remote: RemoteShards, cfg: LoaderConfig) -> tuple[RemotePairs, str | None]:
+    """The pairs of remote shards for exact epochs, numbered by their manifest's counts, and
+    that manifest's sha256 where they are shards of one pair dataset; DatasetError in one line
+    for a shard among them that is local, or that no manifest lists (its pairs unknown)."""
+    for url, n in zip(found.urls, found.counts):
+        if url not in found.remote:
+            raise DatasetError(f"{url}: a local shard among remote ones: exact epochs read remote shards through the "
+                               "cache and local ones by offset, not both in one loader")
+        if n is None:
+            raise DatasetError(f"{url}: no pair dataset's manifest lists it, so its pairs are unknown: exact epochs "
+                               "need them (give the pair dataset's URL, or sampling='resample' with epoch_pairs)")
+    datasets = {shard.dataset for shard in found.remote.values()}
+    pairs = RemotePairs(remote, found.urls, found.counts, wanted_members(cfg.maps), window=2 * cfg.shuffle_block)
+    return pairs, datasets.pop() if len(datasets) == 1 else None

@@ -1,51 +1,69 @@
-"""Which shards a loader reads: a pair dataset's split, a brace pattern, a glob, paths or URLs,
-and how many pairs each holds (from the pair dataset's manifest, or counted from tar headers)."""
+"""Which shards a loader reads: a pair dataset's split (a directory or a URL), a brace pattern,
+a glob, paths or URLs, how many pairs each holds (from the pair dataset's manifest, or counted
+from tar headers), and for remote shards what their manifest lists of them."""
 
 from __future__ import annotations
 
 import glob
+import hashlib
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import webdataset as wds
 
-from nrc_data.contract.manifest import load_manifest
+from nrc_data.contract.manifest import load_manifest, parse_manifest
 from nrc_data.contract.tar import count_samples
 from nrc_data.run.errors import DatasetError
 
+from .remote import RemoteShard, is_remote, read_remote
 from .stages import PAIR_MEMBERS
 
 BRACES = re.compile(r"\{[^{}]*(,|\.\.)[^{}]*\}")  # {a,b} or {0..9}: what braceexpand expands
 
 
-def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
-    """Shard URLs of ``spec`` and, per shard, the pairs it holds when its pair dataset's manifest
-    says so (None otherwise; ``count_pairs`` counts local tars from their headers).
+@dataclass
+class Shards:
+    """The shards a loader reads, in order: their URLs, the pairs each holds where a manifest
+    says so (None otherwise), and each remote shard (s3://, gs://, http(s)://) by URL."""
 
-    ``spec``: a pair dataset directory (its ``split`` shards), a brace pattern as webdataset
-    expands it (a range ``pairs-{000000..000009}.tar`` or a list ``{train,val}/pairs-000000.tar``),
-    a glob, a path or any URL webdataset opens (``pipe:``, fsspec), or a list of those."""
+    urls: list[str]
+    counts: list[int | None]
+    remote: dict[str, RemoteShard] = field(default_factory=dict)
+
+    def __add__(self, other: "Shards") -> "Shards":
+        return Shards(self.urls + other.urls, self.counts + other.counts, {**self.remote, **other.remote})
+
+
+def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
+    """``find_shards(spec, split)``'s URLs and pair counts."""
+    found = find_shards(spec, split)
+    return found.urls, found.counts
+
+
+def find_shards(spec, split: str = "train") -> Shards:
+    """The shards of ``spec`` and, per shard, the pairs it holds when its pair dataset's
+    manifest says so (``count_pairs`` counts local tars from their headers).
+
+    ``spec``: a pair dataset directory or URL (``s3://bucket/pairs``, ``gs://...``,
+    ``https://host/pairs``: its manifest.json lists them; its ``split`` shards), a brace pattern
+    as webdataset expands it (a range ``pairs-{000000..000009}.tar`` or a list
+    ``{train,val}/pairs-000000.tar``), a glob, a path, a shard's URL (of those schemes, or any
+    webdataset opens: ``pipe:``), or a list of those."""
     if isinstance(spec, (list, tuple)):
-        urls, counts = [], []
+        found = Shards([], [])
         for item in spec:
-            u, c = resolve_shards(item, split)
-            urls += u
-            counts += c
-        return _nonempty(urls, spec), counts
+            found += find_shards(item, split)
+        _nonempty(found.urls, spec)
+        return found
     spec = str(spec)
+    if is_remote(spec):
+        return _remote_shards(spec, split)
     path = Path(spec)
     if path.is_dir():
-        manifest = load_manifest(path, kind="pairs")
-        entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
-        if not entries:
-            if split in manifest["splits"]:  # a split of the dataset, which the filters left empty
-                raise DatasetError(f"{path}: split {split!r} holds no pairs " + (
-                    f"(its {len(manifest['splits'][split])} scene(s) gave none that passed the filters)"
-                    if manifest["splits"][split] else "(no scene fell in it; a dataset of fewer scenes than splits, "
-                    "one capture say, trains on pairs sharded with nrc-data shard --split train=1)"))
-            raise DatasetError(f"{path}: no split {split!r} (splits: {', '.join(manifest['splits'])})")
-        return [str(path / e["path"]) for e in entries], [e["samples"] for e in entries]
+        entries = split_entries(load_manifest(path, kind="pairs"), split, path)
+        return Shards([str(path / e["path"]) for e in entries], [e["samples"] for e in entries])
     if BRACES.search(spec):
         urls = list(wds.shardlists.expand_urls(spec))
         missing = next((url for url in urls if _is_local(url) and not Path(url).exists()), None)
@@ -57,7 +75,75 @@ def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | No
         raise DatasetError(f"{spec}: no such shard or pair dataset directory")
     else:
         urls = [spec]
-    return _nonempty(urls, spec), _counts_from_manifests(urls)
+    return Shards(_nonempty(urls, spec), _counts_from_manifests(urls))
+
+
+def split_entries(manifest: dict, split: str, root) -> list[dict]:
+    """The manifest's shard entries of ``split`` (of the pair dataset at ``root``); DatasetError
+    in one line for a split it lacks or holds no pairs in."""
+    entries = [e for e in manifest["shards"] if e["path"].split("/")[0] == split]
+    if not entries:
+        if split in manifest["splits"]:  # a split of the dataset, which the filters left empty
+            raise DatasetError(f"{root}: split {split!r} holds no pairs " + (
+                f"(its {len(manifest['splits'][split])} scene(s) gave none that passed the filters)"
+                if manifest["splits"][split] else "(no scene fell in it; a dataset of fewer scenes than splits, "
+                "one capture say, trains on pairs sharded with nrc-data shard --split train=1)"))
+        raise DatasetError(f"{root}: no split {split!r} (splits: {', '.join(manifest['splits'])})")
+    return entries
+
+
+def _remote_shards(spec: str, split: str) -> Shards:
+    """A pair dataset's URL (``s3://bucket/pairs``: its manifest's ``split`` shards), or shard
+    URLs (``.../train/pairs-000000.tar``, a brace pattern of them: what the manifest of the
+    pair dataset they lie in lists of them, where there is one)."""
+    if BRACES.search(spec):
+        return _listed(list(wds.shardlists.expand_urls(spec)))
+    if spec.endswith(".tar"):
+        return _listed([spec])
+    root = spec.rstrip("/")
+    where = f"{root}/manifest.json"
+    data = read_remote(where, missing_ok=True)
+    if data is None:
+        raise DatasetError(f"{where}: not found: {spec} is no pair dataset (a shard's URL ends in .tar)")
+    manifest = parse_manifest(data, where, kind="pairs")
+    dataset = hashlib.sha256(data).hexdigest()
+    entries = split_entries(manifest, split, root)
+    urls = [f"{root}/{e['path']}" for e in entries]
+    return Shards(urls, [e["samples"] for e in entries],
+                  {url: RemoteShard(url, e["sha256"], e["bytes"], dataset) for url, e in zip(urls, entries)})
+
+
+def _listed(urls: list[str]) -> Shards:
+    """Shard URLs with what the manifest of the pair dataset each lies in (``ROOT/<split>/<shard>.tar``
+    beside ``ROOT/manifest.json``, fetched once per dataset) lists of it; nothing where there is
+    no such manifest."""
+    manifests: dict[str, tuple[dict, str] | None] = {}
+    counts, remote = [], {}
+    for url in urls:
+        root, rel = _dataset_of(url)
+        if root is not None and root not in manifests:
+            data = read_remote(f"{root}/manifest.json", missing_ok=True)
+            manifests[root] = None if data is None else (
+                {e["path"]: e for e in parse_manifest(data, f"{root}/manifest.json", kind="pairs")["shards"]},
+                hashlib.sha256(data).hexdigest())
+        listed = manifests.get(root)
+        entry = None if listed is None else listed[0].get(rel)
+        if entry is None:
+            counts.append(None)
+            remote[url] = RemoteShard(url)
+        else:
+            counts.append(entry["samples"])
+            remote[url] = RemoteShard(url, entry["sha256"], entry["bytes"], listed[1])
+    return Shards(urls, counts, remote)
+
+
+def _dataset_of(url: str) -> tuple[str | None, str]:
+    """The URL of the pair dataset a shard's URL would lie in and the shard's path there
+    (``<split>/<shard>.tar``); (None, "") for a URL with no such place (a query, too short)."""
+    head, split, name = ([None, "", ""] + url.rsplit("/", 2))[-3:]
+    if "?" in url or head is None or "://" not in head or not split:
+        return None, ""
+    return head, f"{split}/{name}"
 
 
 def _is_local(url: str) -> bool:

@@ -12,6 +12,7 @@ import itertools
 import random
 import warnings
 from collections import Counter
+from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
 import webdataset as wds
@@ -19,6 +20,9 @@ import webdataset as wds
 from nrc_data.contract.fields import PAIR_FIELDS, RECORD
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
+
+from .cache import RemoteShards, ShardCache
+from .prefetch import Prefetch
 
 # A pair field's member may carry any image extension, or none (plain WebDataset tars made
 # elsewhere); a sample holding none of these members is no pair.
@@ -71,27 +75,57 @@ class NothingDecodes:
             raise DatasetError(f"no sample in any of the {len(self.dead)} shards{what}: {named}")
 
 
-def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None) -> Iterator[dict]:
+def read_samples(urls: Iterable[str], watch: NothingDecodes | None = None,
+                 remote: RemoteShards | None = None) -> Iterator[dict]:
     """Samples (key, url, field -> bytes) of each shard, read whole and split by a lean tar
     parser (tarfile's costs as much as decoding at 128 px). A damaged shard is reported and
-    left after its last good sample. ``watch`` hears how many samples each read yielded.
+    left after its last good sample. ``watch`` hears how many samples each read yielded;
+    the shards of ``remote`` come through its cache (see shard_contents).
 
     Only samples holding a pair member are yielded. The others (strays: a README.txt) ride on
     the shard's next sample as "__strays__", a line naming each (those after the last ride on
     the last), for the decoder to skip and count; a sample holding a member twice says which as
     "__corrupt__" (the decoder skips and counts it: which copy is the pair's?)."""
-    for url in urls:
-        try:
-            with wds.gopen(url) as stream:
-                buf = stream.read()
-        except OSError as e:
-            raise DatasetError(f"{url}: cannot read shard ({e})") from None
+    for url, buf in shard_contents(urls, remote):
         n = 0
         for sample in _pair_samples(buf, url):
             n += 1
             yield sample
         if watch is not None:
             watch.read(url, n)
+
+
+def shard_contents(urls: Iterable[str], remote: RemoteShards | None = None) -> Iterator[tuple[str, bytes]]:
+    """(url, bytes) of each shard: a remote one of ``remote`` from its cached copy, the next
+    ones fetched meanwhile (prefetch.Prefetch, two held at once); a local one, or a URL
+    webdataset opens (``pipe:``), through webdataset's gopen."""
+    urls = iter(urls)
+    if remote is None:
+        for url in urls:
+            yield url, _gopen_read(url)
+        return
+    listed = []  # the URLs of the steps Prefetch has read, in order
+
+    def steps():
+        for url in urls:
+            listed.append(url)
+            yield [remote.shards[url]] if url in remote.shards else []
+
+    prefetch = Prefetch(ShardCache(remote.cache_dir, remote.cache_limit), steps(), window=2)
+    try:
+        for i, paths in enumerate(prefetch):
+            url = listed[i]
+            yield url, (Path(next(iter(paths.values()))).read_bytes() if paths else _gopen_read(url))
+    finally:
+        prefetch.close()
+
+
+def _gopen_read(url: str) -> bytes:
+    try:
+        with wds.gopen(url) as stream:
+            return stream.read()
+    except OSError as e:
+        raise DatasetError(f"{url}: cannot read shard ({e})") from None
 
 
 def _pair_samples(buf: bytes, url: str) -> Iterator[dict]:
@@ -124,17 +158,20 @@ def _pair_samples(buf: bytes, url: str) -> Iterator[dict]:
         yield held
 
 
-def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int) -> Iterator[dict]:
+def read_block(urls: Sequence[str], counts: Sequence[int] | None, start: int, stop: int,
+               remote: RemoteShards | None = None) -> Iterator[dict]:
     """Samples ``start`` to ``stop`` of the shards' samples in order: only the shards they lie
     in are read (``counts``: each shard's samples), the samples outside skipped; without
     ``counts``, the shards are read from the first. A shard that delivers fewer samples than
     counted (damaged) shifts nothing: its block just comes short."""
     if counts is None:
-        yield from itertools.islice(read_samples(urls), start, stop)
+        yield from itertools.islice(read_samples(urls, remote=remote), start, stop)
         return
-    first = 0
+    spans, first = [], 0  # (url, first sample, past the last) of each shard the block lies in
     for url, n in zip(urls, counts):
         lo, hi = max(start, first) - first, min(stop, first + n) - first
         if lo < hi:
-            yield from itertools.islice(read_samples([url]), lo, hi)
+            spans.append((url, lo, hi))
         first += n
+    for (url, buf), (_, lo, hi) in zip(shard_contents([url for url, _, _ in spans], remote), spans):
+        yield from itertools.islice(_pair_samples(buf, url), lo, hi)

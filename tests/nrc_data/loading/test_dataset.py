@@ -2,9 +2,11 @@
 every pair once in order, split between ranks and workers."""
 
 import datetime
+import hashlib
 import itertools
 import json
 import os
+import warnings
 
 import cv2
 import numpy as np
@@ -13,6 +15,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as torch_mp
 from conftest import all_records, first_shard_samples, write_layout, write_pair_shard
+from servers import FileServer, s3_env, s3_server, served  # noqa: F401: fixtures
 
 import nrc_data.loading.dataset as dataset_module
 from nrc_data.loading import make_loader
@@ -337,3 +340,92 @@ def test_ranks_of_a_real_process_group_see_the_global_batches_of_one_process(tin
                    nprocs=world, join=True)
     for rank in range(world):
         assert json.loads((tmp_path / f"rank{rank}.json").read_text()) == {"steps": reference, "len": 3}
+
+
+# --- remote shards: through the cache, the stream of a local copy -----------------------------
+
+@pytest.mark.filterwarnings("ignore:This DataLoader will create")
+def test_exact_epochs_from_a_url_are_those_of_a_local_copy_with_its_shuffle_block(served, tmp_path, monkeypatch):
+    from nrc_data.loading.dataset import REMOTE_SHUFFLE_BLOCK
+
+    local = steps_of(served.root, monkeypatch, world=1, workers=0, shuffle_block=REMOTE_SHUFFLE_BLOCK)
+    for world, workers in [(1, 0), (1, 2), (2, 1)]:
+        remote = steps_of(served.url, monkeypatch, world=world, workers=workers, cache_dir=tmp_path / "cache")
+        assert same_steps(remote, local), (world, workers)  # keys and rays, step for step
+    shards = {k: n for k, n in served.gets.items() if k.endswith(".tar")}
+    assert len(shards) == 3 and set(shards.values()) == {1}  # each fetched once, by one reader of the machine
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    batch = next(iter(make_loader(served.url, batch_size=8, num_workers=0, cache_dir=tmp_path / "cache")))
+    again = next(iter(make_loader(served.root, batch_size=8, num_workers=0, shuffle_block=REMOTE_SHUFFLE_BLOCK)))
+    assert all(torch.equal(batch[k], again[k]) for k in again if k not in ("__key__", "__url__"))
+    assert batch["__url__"][0].startswith(f"{served.url}/train/pairs-")
+
+
+def test_a_stream_from_a_url_resumes_from_its_state_there_or_on_a_local_copy(served, tmp_path, monkeypatch):
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    cache = tmp_path / "cache"
+    whole = [b["__key__"] for b in make_loader(served.url, batch_size=4, num_workers=0, cache_dir=cache)]
+    loader = make_loader(served.url, batch_size=4, num_workers=2, cache_dir=cache)
+    taken = [b["__key__"] for b in itertools.islice(loader, 3)]
+    state = loader.state_dict()
+    assert taken == whole[:3] and state["shuffle_block"] == 16
+    assert state["manifest_sha256"] == hashlib.sha256((served.root / "manifest.json").read_bytes()).hexdigest()
+    for shards, kwargs in [(served.url, {"cache_dir": cache}), (served.root, {"shuffle_block": 16})]:
+        resumed = make_loader(shards, batch_size=4, num_workers=1, **kwargs)
+        resumed.load_state_dict(state)
+        assert [b["__key__"] for b in resumed] == whole[3:], shards
+    with pytest.raises(DatasetError, match="its shuffle_block was 16, now None"):
+        make_loader(served.root, batch_size=4, num_workers=0).load_state_dict(state)
+
+
+@pytest.fixture(scope="module")
+def one_pair_shards(tiny_dataset, tmp_path_factory):
+    """The tiny dataset's pairs, one a shard (30 train shards)."""
+    from nrc_data.datasets.shard import ShardConfig, shard
+
+    out = tmp_path_factory.mktemp("pairs1") / "pairs"
+    shard(tiny_dataset, out, ShardConfig(window=5, pairs_per_window=2, pairs_per_shard=1, seed=3,
+                                         split=(("train", 0.34), ("val", 0.33), ("test", 0.33))))
+    return out
+
+
+def test_a_cache_ten_times_smaller_than_the_data_stays_within_its_limit_and_fetches_a_shard_once_an_epoch(
+        one_pair_shards, tmp_path, monkeypatch):
+    server = FileServer(one_pair_shards)
+    try:
+        sizes = [e["bytes"] for e in json.loads((one_pair_shards / "manifest.json").read_text())["shards"]
+                 if e["path"].startswith("train/")]
+        limit, cache = sum(sizes) // 10, tmp_path / "cache"
+        assert limit >= 2 * max(sizes)  # what a reader of blocks of one shard holds at once
+        monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+        loader = make_loader(server.url, batch_size=2, num_workers=0, shuffle_block=1, cache_dir=cache,
+                             cache_limit=limit)
+        most = 0
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # past its limit would be said
+            for epoch in range(2):
+                loader.set_epoch(epoch)
+                for _ in loader:
+                    most = max(most, sum(p.stat().st_size for p in cache.iterdir() if p.name.endswith((".tar", ".tmp"))))
+        assert 0 < most <= limit
+        fetches = [n for k, n in server.gets.items() if k.startswith("train/")]
+        assert len(fetches) == len(sizes) and max(fetches) == 2  # no thrashing: at most once an epoch
+        assert sum(fetches) >= 2 * len(sizes) - limit // min(sizes)  # those kept from epoch 0 fetched once
+    finally:
+        server.stop()
+
+
+def test_resampled_and_in_order_epochs_read_a_url_through_the_cache_without_epoch_pairs(served, tmp_path):
+    every = sorted(all_records(served.root, "val"))
+    in_order = make_loader(served.url, split="val", batch_size=4, num_workers=2, shuffle=False, cache_dir=tmp_path)
+    assert sorted(k for b in in_order for k in b["__key__"]) == every
+    resampled = make_loader(served.url, split="val", batch_size=3, num_workers=1, sampling="resample", cache_dir=tmp_path)
+    assert len(resampled) == len(every) // 3 and all(len(b["__key__"]) == 3 for b in resampled)
+    assert {k.split("/")[0] for k in served.gets} <= {"manifest.json", "val"}
+
+
+def test_exact_epochs_from_s3_are_those_of_the_local_copy(s3_env, tiny_pairs, tmp_path, monkeypatch):
+    url = s3_env.upload_tree(tiny_pairs, "loader-test/pairs")
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    remote = [b["__key__"] for b in make_loader(url, batch_size=4, num_workers=1, cache_dir=tmp_path)]
+    assert remote == [b["__key__"] for b in make_loader(tiny_pairs, batch_size=4, num_workers=0, shuffle_block=16)]

@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 import webdataset as wds
 from conftest import first_shard_samples, write_layout
+from servers import served  # noqa: F401: a fixture
 
 from nrc_data.loading import make_loader
-from nrc_data.loading.shards import count_pairs, resolve_shards
+from nrc_data.loading.shards import count_pairs, find_shards, resolve_shards
 from nrc_data.run.errors import DatasetError
 
 
@@ -98,3 +99,25 @@ def test_a_brace_list_expands_as_webdataset_expands_it_and_a_missing_shard_is_na
     for spec in (str(tiny_pairs / "{train,nope}/pairs-000000.tar"), str(tiny_pairs / "train/pairs-{000000..000099}.tar")):
         with pytest.raises(DatasetError, match=f"^{re.escape(str(tiny_pairs))}/.*: no such shard \\(of "):
             resolve_shards(spec)  # was a list holding the missing shard, refused later for its unknown count
+
+
+def test_a_pair_dataset_url_resolves_as_its_directory_does_and_shard_urls_by_its_manifest(served):
+    local = find_shards(served.root, "val")
+    remote = find_shards(served.url, "val")
+    rel = [str(Path(u).relative_to(served.root)) for u in local.urls]
+    assert remote.urls == [f"{served.url}/{r}" for r in rel] and remote.counts == local.counts
+    manifest = json.loads((served.root / "manifest.json").read_text())
+    listed = {e["path"]: e for e in manifest["shards"]}
+    assert [(s.sha256, s.bytes) for s in remote.remote.values()] == [(listed[r]["sha256"], listed[r]["bytes"]) for r in rel]
+    assert len({s.dataset for s in remote.remote.values()}) == 1
+    n = len(rel) - 1
+    braces = find_shards(f"{served.url}/val/pairs-{{000000..{n:06d}}}.tar")
+    assert (braces.urls, braces.counts, braces.remote) == (remote.urls, remote.counts, remote.remote)
+    (served.root / "elsewhere").mkdir()
+    shutil.copy(served.root / rel[0], served.root / "elsewhere/a.tar")
+    outside = find_shards([f"{served.url}/elsewhere/a.tar"])  # no pair dataset's manifest lists it
+    assert outside.counts == [None] and outside.remote[outside.urls[0]].sha256 is None
+    with pytest.raises(DatasetError, match=f"{served.url}/elsewhere/manifest.json: not found: .* is no pair dataset"):
+        find_shards(f"{served.url}/elsewhere")
+    with pytest.raises(DatasetError, match="no split 'holdout'"):
+        find_shards(served.url, "holdout")
