@@ -67,6 +67,8 @@ def main():
 @field_option(TrainConfig, "persistent_workers", "--persistent-workers/--restart-workers",
               fallback=f"persistent, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
+@field_option(TrainConfig, "cache_dir")
+@field_option(TrainConfig, "cache_limit")
 @field_option(TrainConfig, "init_from")
 @field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
 @field_option(TrainConfig, "freeze_encoder_steps", fallback=f"{TrainConfig.freeze_encoder_steps}, {RESUMED}")
@@ -78,8 +80,8 @@ def main():
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors
 def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, lr, device, amp, seed, workers,
-          sampling, persistent_workers, checkpoint_every, init_from, input_norm, freeze_encoder_steps, no_variation, fixed_codes,
-          resume, config_file, no_progress):
+          sampling, persistent_workers, checkpoint_every, cache_dir, cache_limit, init_from, input_norm,
+          freeze_encoder_steps, no_variation, fixed_codes, resume, config_file, no_progress):
     """Train NRC on the pair shards SHARDS; write OUT/config.json, OUT/metrics.jsonl (one row
     per step: step, loss, psnr, active_codes, score, pairs_per_s, data_s, and on a GPU
     gpu_mem_mb) and OUT/checkpoints/*.pt. Run it under `torchrun --no-python` for DDP (gloo on
@@ -90,7 +92,8 @@ def train(shards, out, preset, steps, batch_size, rays, samples, fine_samples, l
     model = model_overrides(samples, fine_samples, no_variation, fixed_codes, input_norm)
     cli = {"shards": shards, "out": out, "preset": preset, "steps": steps, "batch_size": batch_size, "rays": rays,
            "lr": lr, "device": device, "amp": amp or None, "seed": seed, "workers": workers,
-           "sampling": sampling, "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every, "init_from": init_from,
+           "sampling": sampling, "persistent_workers": persistent_workers, "checkpoint_every": checkpoint_every,
+           "cache_dir": cache_dir, "cache_limit": cache_limit, "init_from": init_from,
            "freeze_encoder_steps": freeze_encoder_steps, "model": model or None}
     cfg = resolve_config(cli, config_file, resume=resume)
     ignored = [what for what, given in (("the model flags", model),

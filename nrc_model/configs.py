@@ -216,7 +216,8 @@ class TrainConfig:
     command line."""
 
     shards: str = ""
-    """pair dataset directory (train split), brace pattern, glob or URLs"""
+    """pair dataset directory or URL (s3://, gs://, http(s)://; its train split), brace pattern,
+    glob or shard URLs"""
     out: str = ""
     """run directory: config.json, metrics.jsonl, checkpoints/"""
     preset: str = "tiny"
@@ -244,6 +245,12 @@ class TrainConfig:
     persistent_workers: bool = True
     """keep the loader's workers from one epoch to the next (the same batches, without a restart
     that re-imports and re-opens the shards every epoch)"""
+    cache_dir: str | None = None
+    """where shards from s3://, gs:// and http(s):// URLs are cached, shared by the machine's runs
+    and ranks (default: ~/.cache/nrc/shards)"""
+    cache_limit: int | None = None
+    """bytes the shard cache may hold, least recently used shards evicted (default: no limit,
+    refused where the shards outgrow the free disk); in [1, 9223372036854775807]"""
     checkpoint_every: int = 1000
     """steps between numbered checkpoints (checkpoints/last.pt is written with each); in [1, 2147483647]"""
     init_from: str | None = None

@@ -63,7 +63,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: Callable[[dict], Non
     check_step_fits(model_cfg, cfg.batch_size, cfg.rays, image, device)
     loader = make_loader(cfg.shards, batch_size=cfg.batch_size, num_workers=cfg.workers, rays=cfg.rays,
                          seed=cfg.seed, maps=(), pin_memory=device.type == "cuda",
-                         persistent_workers=cfg.persistent_workers, sampling=cfg.sampling)
+                         persistent_workers=cfg.persistent_workers, sampling=cfg.sampling, cache_dir=cfg.cache_dir,
+                         cache_limit=cfg.cache_limit)
     # rank 0 holds OUT's lock for the whole run: a second run on OUT is refused at once
     with output_lock(Path(cfg.out), "nrc-model train") if rank == 0 else contextlib.nullcontext():
         try:
@@ -113,7 +114,7 @@ def image_size(cfg: TrainConfig) -> tuple[int, int]:
     its rays, no workers: what the loader refuses, it refuses here), for the memory estimate
     made before the run's loader allocates a batch."""
     peek = make_loader(cfg.shards, batch_size=1, num_workers=0, rays=cfg.rays, seed=cfg.seed, shuffle_buffer=1,
-                       maps=(), sampling=cfg.sampling)
+                       maps=(), sampling=cfg.sampling, cache_dir=cfg.cache_dir, cache_limit=cfg.cache_limit)
     try:
         return tuple(next(iter(peek))["src"].shape[-2:])
     finally:

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 from click.testing import CliRunner
+from servers import quick_retries, served  # noqa: F401: fixtures
 
 from cli.model import main
 from nrc_model.checkpoint import load_checkpoint
@@ -456,3 +457,35 @@ def test_an_init_from_folder_is_one_line_saying_it_is_a_folder(tiny_pairs, tiny_
     assert result.output.strip().endswith(  # was "...: no such file"
         f"{tiny_checkpoint.parent}: is a folder, not a weights file (an nrc checkpoint, or a ResNet34's .pth or "
         ".safetensors)")
+
+
+def test_train_reads_a_pair_dataset_url_through_its_cache_and_resumes_there(served, tmp_path):
+    # As a user runs it: its own process, the dataset served over HTTP on 127.0.0.1.
+    run, cache = tmp_path / "run", tmp_path / "cache"
+    shards = sum(e["bytes"] for e in json.loads((served.root / "manifest.json").read_text())["shards"]
+                 if e["path"].startswith("train/"))
+    common = ["--shards", served.url, "--out", run, "--cache-dir", cache, "--no-progress"]
+    code, out, err = finish(train_process(*common, "--steps", 2, "--cache-limit", shards, "--workers", 2))
+    assert code == 0, err
+    held = {p.name: p.stat().st_size for p in cache.iterdir() if p.name.endswith(".tar")}
+    assert len(held) == 3 and sum(held.values()) <= shards
+    code, out, err = finish(train_process(*common, "--steps", 4, "--resume", "--workers", 0))
+    assert code == 0, err
+    assert [r["step"] for r in rows(run)] == [1, 2, 3, 4]
+    assert {k for k in served.gets if k.endswith(".tar")} == {f"train/pairs-00000{i}.tar" for i in range(3)}
+    assert all(served.gets[k] == 1 for k in served.gets if k.endswith(".tar"))  # the resume read them from the cache
+
+
+def test_train_from_a_url_refuses_a_cache_too_small_and_a_server_down_in_one_line(served, tmp_path, quick_retries):
+    result = run_cli("train", "--shards", served.url, "--out", tmp_path / "a", "--cache-dir", tmp_path / "cache",
+                     "--cache-limit", 1000, "--no-progress")
+    assert result.exit_code == 2 and result.output.strip().splitlines() == [
+        f"main train: error: {tmp_path / 'cache'}: --cache-limit 1000 bytes is less than what a reader holds at "
+        f"once, the 3 largest shards ({sum(s.stat().st_size for s in (served.root / 'train').glob('*.tar'))} bytes): "
+        f"give at least {sum(s.stat().st_size for s in (served.root / 'train').glob('*.tar'))}"]
+    served.stop()
+    result = run_cli("train", "--shards", served.url, "--out", tmp_path / "b", "--cache-dir", tmp_path / "cache",
+                     "--no-progress")
+    assert result.exit_code == 2 and result.output.startswith(
+        f"main train: error: {served.url}/manifest.json: cannot fetch after 3 tries (") and \
+        len(result.output.strip().splitlines()) == 1
