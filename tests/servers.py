@@ -28,6 +28,7 @@ class FileServer:
     - ``drop[path] = (n, times)``: the next ``times`` GETs of it send ``n`` bytes of the body and
       close the connection (a server that drops mid-shard);
     - ``status[path] = (code, times)``: the next ``times`` requests of it are answered ``code``;
+    - ``moved[path] = other``: requests of it are redirected (302) to ``other``;
     - ``stall[path] = n``: every GET of it sends ``n`` bytes of the body and then nothing until
       the server stops (a download in progress, for as long as a test needs one);
     - ``stop()``: the server is gone (connections refused).
@@ -40,6 +41,7 @@ class FileServer:
         self.drop: dict[str, tuple[int, int]] = {}
         self.status: dict[str, tuple[int, int]] = {}
         self.stall: dict[str, int] = {}
+        self.moved: dict[str, str] = {}
         self.stopping = threading.Event()
         self.gets: Counter[str] = Counter()
         self.lock = threading.Lock()
@@ -87,6 +89,11 @@ def _handler(server: FileServer) -> type:
             status = server.take_fault(server.status, rel)
             if status is not None:
                 return self._empty(status)
+            if rel in server.moved:
+                self.send_response(302)
+                self.send_header("Location", f"/{server.moved[rel]}")
+                self.send_header("Content-Length", "0")
+                return self.end_headers()
             path = (server.root / rel).resolve()
             if not path.is_relative_to(server.root) or not path.is_file():
                 return self._empty(404)

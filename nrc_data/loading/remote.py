@@ -29,7 +29,8 @@ from nrc_data.run.errors import DatasetError
 SCHEMES = ("s3", "gs", "gcs", "http", "https")  # what goes through here and the cache (pipe: and others: webdataset)
 CONNECT_TIMEOUT_S = 10.0  # a server that is down or unreachable: one line after the tries, no hang
 READ_TIMEOUT_S = 60.0  # a connection that stalls mid-object counts as dropped
-CHUNK = 4 << 20  # bytes read at a time (and, for s3 and gs, a ranged GET each)
+CHUNK = 1 << 20  # bytes read at a time (s3 and gs: a ranged GET each, from fsspec's blocks of BLOCK)
+BLOCK = 16 << 20  # s3 and gs: bytes a ranged GET fetches
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,7 @@ def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | Non
     sha256 not the manifest's, for what no retry mends; FileNotFoundError for no such object;
     Cancelled once ``stop`` is set."""
     state = {"done": 0, "hash": hashlib.sha256()}
+    buffer = memoryview(bytearray(CHUNK))  # one, reused (not a fresh bytes object a read)
 
     def attempt() -> None:
         stream, total = _open(url, state["done"])
@@ -108,15 +110,15 @@ def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | Non
             while state["done"] < total:
                 if stop is not None and stop.is_set():
                     raise Cancelled(url)
-                chunk = stream.read(min(CHUNK, total - state["done"]))
-                if not chunk:
+                n = stream.readinto(buffer[:min(CHUNK, total - state["done"])])
+                if not n:
                     raise ConnectionError(f"connection closed after {state['done']} of {total} bytes")
                 try:
-                    out.write(chunk)
+                    out.write(buffer[:n])
                 except OSError as e:  # the local disk's (full, say): no retry mends it
                     raise LocalWriteError(e.errno, e.strerror, getattr(out, "name", None)) from e
-                state["hash"].update(chunk)
-                state["done"] += len(chunk)
+                state["hash"].update(buffer[:n])
+                state["done"] += n
         finally:
             stream.close()
 
@@ -208,7 +210,9 @@ def _open(url: str, start: int) -> tuple[BinaryIO, int]:
     return _open_http(url, start) if scheme in ("http", "https") else _open_fsspec(url, start)
 
 
-def _open_http(url: str, start: int) -> tuple[BinaryIO, int]:
+def _open_http(url: str, start: int, redirects: int = 5) -> tuple[BinaryIO, int]:
+    """A GET of ``url`` from byte ``start``, following up to ``redirects`` redirections (a
+    store's public URL often answers with one)."""
     parts = urllib.parse.urlsplit(url)
     kind = http.client.HTTPSConnection if parts.scheme.lower() == "https" else http.client.HTTPConnection
     conn = kind(parts.netloc, timeout=CONNECT_TIMEOUT_S)
@@ -218,6 +222,9 @@ def _open_http(url: str, start: int) -> tuple[BinaryIO, int]:
         target = parts.path + (f"?{parts.query}" if parts.query else "")
         conn.request("GET", target, headers={"Range": f"bytes={start}-"} if start else {})
         answer = conn.getresponse()
+        if answer.status in (301, 302, 303, 307, 308) and answer.getheader("Location") and redirects:
+            conn.close()
+            return _open_http(urllib.parse.urljoin(url, answer.getheader("Location")), start, redirects - 1)
         if answer.status == 404:
             raise FileNotFoundError(url)
         if answer.status in (401, 403):
@@ -241,8 +248,8 @@ class _Closing:
     def __init__(self, answer, conn):
         self.answer, self.conn = answer, conn
 
-    def read(self, n: int) -> bytes:
-        return self.answer.read(n)
+    def readinto(self, buffer) -> int:
+        return self.answer.readinto(buffer)
 
     def close(self) -> None:
         self.conn.close()
@@ -257,7 +264,7 @@ def _open_fsspec(url: str, start: int) -> tuple[BinaryIO, int]:
         raise DatasetError(f"{url}: reading it needs {e.name or 'a package'} (pip install 'nrc[remote]')") from None
     if hasattr(fs, "retries"):
         fs.retries = 1  # s3fs's own tries (5, on errors that may pass) would multiply ours
-    stream = fs.open(path, "rb", block_size=CHUNK, cache_type="none")
+    stream = fs.open(path, "rb", block_size=BLOCK, cache_type="readahead")
     stream.seek(start)
     return stream, stream.size
 

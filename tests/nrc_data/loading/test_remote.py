@@ -27,6 +27,11 @@ def test_a_connection_dropped_mid_shard_resumes_where_it_stopped(served):
     assert served.gets[SHARD] == 3
 
 
+def test_a_redirection_is_followed(served):
+    served.moved["elsewhere.tar"] = SHARD
+    assert fetched(f"{served.url}/elsewhere.tar") == (served.root / SHARD).read_bytes()
+
+
 def test_a_server_that_keeps_dropping_is_one_line_naming_the_url_after_the_tries(served, quick_retries):
     served.drop[SHARD] = (0, 100)  # every GET closes before the first byte: no try brings any
     with pytest.raises(DatasetError) as e:
