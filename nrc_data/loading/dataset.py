@@ -12,6 +12,11 @@ batches consumed). Pairs are read by offset (``catalog.py``), one ``pread`` each
 drawn from a generator keyed by (seed, epoch, pair). A corrupt pair is skipped and counted, and
 its batch comes short.
 
+Remote shards (s3://, gs://, http(s)://) are fetched whole into a local cache (cache.py) by
+each reader ahead of its coming batches (prefetch.py) and read there as local shards: an exact
+epoch from them takes the block-shuffled order, and so the batches of a local copy with the
+same ``shuffle_block``.
+
 ``sampling="resample"``: shards drawn with replacement, for streams of unknown length. Every
 reader (one DataLoader worker of one rank) draws shards at random from the whole list with its
 own generator (seed, epoch, rank, worker) and yields an exact share of the rank's batches of
