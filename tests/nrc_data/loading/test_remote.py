@@ -76,6 +76,17 @@ def test_a_server_that_is_down_is_one_line_without_a_hang(served, quick_retries)
     assert time.monotonic() - start < 5
 
 
+def test_a_server_that_stalls_mid_shard_is_one_line_after_the_tries_not_a_hang(served, quick_retries, monkeypatch):
+    from nrc_data.loading import remote
+
+    monkeypatch.setattr(remote, "READ_TIMEOUT_S", 0.2)
+    served.stall[SHARD] = 0  # the headers, then nothing: every try times out, none brings a byte
+    start = time.monotonic()
+    with pytest.raises(DatasetError, match=f"{SHARD}: cannot fetch after 3 tries \\(timed out\\)"):
+        fetched(f"{served.url}/{SHARD}")
+    assert served.gets[SHARD] == 3 and time.monotonic() - start < 5
+
+
 def test_s3_objects_are_fetched_and_missing_credentials_are_one_line_naming_where_they_go(s3_env, tiny_pairs,
                                                                                           monkeypatch, quick_retries):
     import s3fs
