@@ -255,13 +255,17 @@ class _Closing:
         self.conn.close()
 
 
+FILESYSTEMS = {"s3": "s3fs", "gs": "gcsfs", "gcs": "gcsfs"}  # the package fsspec reads each scheme with
+
+
 def _open_fsspec(url: str, start: int) -> tuple[BinaryIO, int]:
+    scheme = url.split("://", 1)[0].lower()
     try:
         import fsspec
 
-        fs, path = fsspec.core.url_to_fs(url, **_options(url.split("://", 1)[0].lower()))
-    except ImportError as e:
-        raise DatasetError(f"{url}: reading it needs {e.name or 'a package'} (pip install 'nrc[remote]')") from None
+        fs, path = fsspec.core.url_to_fs(url, **_options(scheme))
+    except ImportError:  # fsspec's says "Install s3fs to access S3", naming no extra
+        raise DatasetError(f"{url}: reading it needs {FILESYSTEMS[scheme]} (pip install 'nrc[remote]')") from None
     if hasattr(fs, "retries"):
         fs.retries = 1  # s3fs's own tries (5, on errors that may pass) would multiply ours
     stream = fs.open(path, "rb", block_size=BLOCK, cache_type="readahead")

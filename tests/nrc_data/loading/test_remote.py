@@ -3,6 +3,7 @@ dropped connection resumed by range, retries with backoff, then one line naming 
 server that is down; s3 without credentials."""
 
 import io
+import sys
 import time
 
 import pytest
@@ -85,6 +86,17 @@ def test_a_server_that_stalls_mid_shard_is_one_line_after_the_tries_not_a_hang(s
     with pytest.raises(DatasetError, match=f"{SHARD}: cannot fetch after 3 tries \\(timed out\\)"):
         fetched(f"{served.url}/{SHARD}")
     assert served.gets[SHARD] == 3 and time.monotonic() - start < 5
+
+
+@pytest.mark.parametrize("scheme, package", [("s3", "s3fs"), ("gs", "gcsfs")])
+def test_s3_or_gs_without_its_package_is_one_line_naming_it(scheme, package, monkeypatch):
+    from fsspec.registry import _registry
+
+    monkeypatch.setitem(sys.modules, package, None)  # as where it is not installed: import fails
+    monkeypatch.delitem(_registry, scheme, raising=False)  # fsspec imports it once, then keeps it
+    with pytest.raises(DatasetError) as e:
+        fetched(f"{scheme}://bucket/pairs/manifest.json")
+    assert str(e.value) == f"{scheme}://bucket/pairs/manifest.json: reading it needs {package} (pip install 'nrc[remote]')"
 
 
 def test_s3_objects_are_fetched_and_missing_credentials_are_one_line_naming_where_they_go(s3_env, tiny_pairs,
