@@ -15,10 +15,11 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as torch_mp
 from conftest import all_records, first_shard_samples, write_layout, write_pair_shard
-from servers import FileServer, s3_env, s3_server, served  # noqa: F401: fixtures
+from servers import FileServer, quick_retries, s3_env, s3_server, served  # noqa: F401: fixtures
 
 import nrc_data.loading.dataset as dataset_module
 from nrc_data.loading import make_loader
+from nrc_data.loading.cache import ShardCache
 from nrc_data.run.errors import DatasetError
 
 
@@ -429,3 +430,25 @@ def test_exact_epochs_from_s3_are_those_of_the_local_copy(s3_env, tiny_pairs, tm
     monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
     remote = [b["__key__"] for b in make_loader(url, batch_size=4, num_workers=1, cache_dir=tmp_path)]
     assert remote == [b["__key__"] for b in make_loader(tiny_pairs, batch_size=4, num_workers=0, shuffle_block=16)]
+
+
+@pytest.mark.parametrize("fault", ["changed", "down"])
+def test_a_fault_met_by_a_worker_mid_epoch_is_one_line_naming_the_shard(fault, served, tmp_path, monkeypatch,
+                                                                        quick_retries):
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    loader = make_loader(served.url, batch_size=4, num_workers=2, cache_dir=tmp_path)  # its manifest read
+    if fault == "changed":  # every shard: whichever a worker fetches first
+        for shard in (served.root / "train").glob("*.tar"):
+            data = bytearray(shard.read_bytes())
+            data[1000] ^= 0xFF
+            shard.write_bytes(bytes(data))
+        said = "its sha256 differs from its manifest's: the shard changed on the server since its manifest was written"
+    else:
+        served.stop()
+        said = "cannot fetch after 3 tries \\(.*refused"
+    with pytest.raises(DatasetError, match=f"^{served.url}/train/pairs-00000[0-2].tar: {said}") as e:
+        list(loader)
+    assert "\n" not in str(e.value)
+    assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tar"] == []  # no copy kept
+    ShardCache(tmp_path)  # the next run's: the downloads the stopped workers had in flight are swept
+    assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tmp"] == []
