@@ -108,6 +108,30 @@ def test_a_fetch_killed_mid_download_leaves_nothing_read_and_nothing_that_blocks
     assert (root / f"{shard.sha256}.tar").read_bytes() == (served.root / "train/pairs-000000.tar").read_bytes()
 
 
+_HOLD = _FETCH + """
+print("held", flush=True)
+sys.stdin.read()  # held until killed
+"""
+
+
+def test_a_reader_killed_while_it_holds_a_shard_leaves_the_shard_evictable(served, tmp_path):
+    a, b, _ = listed_shards(served)
+    root = tmp_path / "cache"
+    reader = subprocess.Popen([sys.executable, "-c", _HOLD, str(root), a.url, a.sha256, str(a.bytes)], cwd=ROOT,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        assert reader.stdout.readline() == b"held\n"
+        cache = ShardCache(root, limit=a.bytes + b.bytes - 1)  # one of them fits
+        assert cached(root) == {f"{a.sha256}.tar": a.bytes}
+    finally:
+        os.kill(reader.pid, signal.SIGKILL)
+        reader.wait(timeout=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a held a would take the cache past its limit, said so
+        cache.hold(b).release()
+    assert cached(root) == {f"{b.sha256}.tar": b.bytes}  # a, its holder gone, made room
+
+
 def test_a_limit_below_what_a_reader_holds_is_refused_before_any_fetch(served, tmp_path):
     shards = listed_shards(served)
     remote = RemoteShards({s.url: s for s in shards}, tmp_path / "cache", cache_limit=1000)
