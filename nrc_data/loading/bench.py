@@ -22,13 +22,14 @@ from .stages import read_samples
 
 def loader_pairs_per_s(shards, workers: int, batches: int, batch_size: int = 16, rays: int | None = None,
                        compact: bool = False, on_batch: Callable[[], None] | None = None,
-                       sampling: str = "exact") -> float:
+                       sampling: str = "exact", shuffle_block: int | None = None, cache_dir=None) -> float:
     """Pairs per second over ``batches`` batches, after one warm-up batch (worker start-up);
     exact epochs shorter than that follow one another, the workers kept (no restart)."""
     urls, _ = resolve_shards(shards)
     epoch_pairs = (batches + 1) * batch_size if sampling == "resample" else None
     loader = make_loader(urls, batch_size=batch_size, num_workers=workers, rays=rays, compact=compact,
-                         sampling=sampling, epoch_pairs=epoch_pairs, persistent_workers=workers > 0)
+                         sampling=sampling, epoch_pairs=epoch_pairs, persistent_workers=workers > 0,
+                         shuffle_block=shuffle_block, cache_dir=cache_dir)
     it = itertools.islice(_epoch_after_epoch(loader), batches + 1)
     next(it)
     start = time.perf_counter()
