@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Iterable
 
@@ -48,6 +49,17 @@ def load_index(root: Path, manifest: dict) -> pa.Table:
         raise DatasetError(f"{path}: sha256 differs from the manifest's; run nrc-data verify {root}")
     table = pq.read_table(path)
     schemas.check_index_schema(table.schema, manifest["kind"], str(path))
+    return table
+
+
+def parse_index(data: bytes, manifest: dict, where: str) -> pa.Table:
+    """The Parquet index in ``data`` (the file ``where``: a remote dataset's), checked as
+    ``load_index`` checks a file."""
+    if hashlib.sha256(data).hexdigest() != manifest["index"]["sha256"]:
+        raise DatasetError(f"{where}: sha256 differs from its manifest's: the index changed since its manifest was "
+                           "written")
+    table = pq.read_table(pa.BufferReader(data))
+    schemas.check_index_schema(table.schema, manifest["kind"], where)
     return table
 
 

@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from nrc_data.contract.fields import PAIR_IMAGES, PAIR_MAPS, RECORD
-from nrc_data.contract.manifest import load_index, load_manifest
+from nrc_data.contract.manifest import load_index, load_manifest, parse_index
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
@@ -28,6 +28,7 @@ from nrc_data.run.fileio import sha256_file
 
 from .cache import RemoteShards, ShardCache
 from .prefetch import Prefetch
+from .remote import read_remote
 from .stages import PAIR_MEMBERS
 
 REQUIRED = (*PAIR_IMAGES, RECORD)  # the members every pair sample holds
@@ -60,6 +61,15 @@ class PairCatalog:
     def reader(self) -> "CatalogReader":
         return CatalogReader(self)
 
+    def shard_part(self, i: int, path: str) -> "PairCatalog":
+        """The catalog of shard ``i`` alone, read from the file ``path`` (its pairs numbered
+        from 0; a catalog's pairs lie shard after shard)."""
+        first = sum(self.counts[:i])
+        pairs = slice(first, first + self.counts[i])
+        return PairCatalog([path], [self.counts[i]], np.zeros(self.counts[i], np.int32), self.keys[pairs],
+                           {name: o[pairs] for name, o in self.offsets.items()},
+                           {name: size[pairs] for name, size in self.sizes.items()})
+
     @classmethod
     def from_index(cls, root: Path, manifest: dict, urls: list[str], split_paths: list[str],
                    members: Sequence[str]) -> "PairCatalog":
@@ -71,7 +81,13 @@ class PairCatalog:
             if size != listed.get(rel, size):
                 raise DatasetError(f"{url}: {size} bytes, but {Path(root) / 'manifest.json'} lists it at {listed[rel]}: "
                                    f"it was written anew, and the index's offsets no longer hold; see nrc-data verify {root}")
-        table = load_index(root, manifest)
+        return cls.from_table(load_index(root, manifest), urls, split_paths, members)
+
+    @classmethod
+    def from_table(cls, table: pa.Table, urls: list[str], split_paths: list[str],
+                   members: Sequence[str]) -> "PairCatalog":
+        """The pairs of the shards ``split_paths`` (as the index names them, in order; ``urls``
+        as the loader names them) from a pair dataset's index ``table``."""
         paths = pa.array(split_paths, pa.string())
         table = table.filter(pc.is_in(table.column("shard"), value_set=paths))
         shard = pc.index_in(table.column("shard"), value_set=paths).to_numpy().astype(np.int32)
@@ -239,14 +255,16 @@ class CatalogReader:
 @dataclass
 class RemotePairs:
     """The pairs of remote shards (their counts from the manifest), numbered as a local copy's
-    catalog numbers them; each shard's members are found in its cached copy's headers when it
-    is first read (see CachedCatalogReader)."""
+    catalog numbers them; each shard's members found in its pair dataset's index (``index``:
+    the catalog of the shards from it, their URLs as its names), or without one in its cached
+    copy's headers when it is first read (see CachedCatalogReader)."""
 
     remote: RemoteShards
     urls: list[str]
     counts: list[int]
     members: tuple[str, ...]
     window: int  # shards a reader holds at once, at most (see prefetch.Prefetch)
+    index: PairCatalog | None = None
     strays: list[str] = field(default_factory=list)  # none known: a shard's are met as it is read
 
     def __len__(self) -> int:
@@ -256,10 +274,22 @@ class RemotePairs:
         return CachedCatalogReader(self)
 
 
+def remote_index(root: str, manifest: dict, urls: list[str], counts: list[int], members: Sequence[str]) -> PairCatalog:
+    """The catalog of the remote shards ``urls`` of the pair dataset at ``root`` (its URL) from
+    its index, fetched (checked against ``manifest``'s sha256); DatasetError in one line for an
+    index whose pair counts are not the manifest's ``counts``."""
+    where = f"{root}/{manifest['index']['path']}"
+    table = parse_index(read_remote(where), manifest, where)
+    catalog = PairCatalog.from_table(table, urls, [url[len(root) + 1:] for url in urls], members)
+    if catalog.counts != list(counts):
+        raise DatasetError(f"{where}: its pairs per shard are not its manifest's")
+    return catalog
+
+
 class CachedCatalogReader:
     """Reads batches of remote pairs through the shard cache: the shards of the coming batches
-    fetched ahead (at most ``pairs.window`` held at once), each read as a local
-    shard outside a pair dataset is (by ``pread``, its members found in its headers)."""
+    fetched ahead (at most ``pairs.window`` held at once), each read by ``pread`` as a local
+    shard is (its members found in the index, or in its headers without one)."""
 
     def __init__(self, pairs: RemotePairs):
         self.pairs = pairs
@@ -279,7 +309,9 @@ class CachedCatalogReader:
 
     def _sample(self, index: int, shard: int, paths: dict) -> dict:
         if shard not in self.open:
-            self.open[shard] = self._read_headers(shard, paths[self.shards[shard]])
+            path = paths[self.shards[shard]]
+            self.open[shard] = CatalogReader(self.pairs.index.shard_part(shard, str(path))) \
+                if self.pairs.index is not None else self._read_headers(shard, path)
         sample = self.open[shard].sample(index - int(self.firsts[shard]))
         sample.update(__url__=self.pairs.urls[shard], __index__=index)
         return sample

@@ -52,7 +52,7 @@ from nrc_data.contract.fields import PAIR_MAPS
 from nrc_data.run.errors import DatasetError
 
 from .cache import RemoteShards, check_cache, default_cache_dir
-from .catalog import PairCatalog, RemotePairs, catalog_of, wanted_members
+from .catalog import PairCatalog, RemotePairs, catalog_of, remote_index, wanted_members
 from .decode import BatchEnd, decode_into_slabs
 from .order import SAMPLINGS, PairGenerator, StreamState, epoch_order, rank_slice
 from .shards import Shards, count_pairs, find_shards
@@ -510,5 +510,10 @@ def remote_pairs(found: Shards, remote: RemoteShards, cfg: LoaderConfig) -> tupl
             raise DatasetError(f"{url}: no pair dataset's manifest lists it, so its pairs are unknown: exact epochs "
                                "need them (give the pair dataset's URL, or sampling='resample' with epoch_pairs)")
     datasets = {shard.dataset for shard in found.remote.values()}
-    pairs = RemotePairs(remote, found.urls, found.counts, wanted_members(cfg.maps), window=2 * cfg.shuffle_block)
-    return pairs, datasets.pop() if len(datasets) == 1 else None
+    dataset = datasets.pop() if len(datasets) == 1 else None
+    members = wanted_members(cfg.maps)
+    # Shards of one pair dataset: their members' offsets from its index, fetched once, as a
+    # local copy's (each reader would otherwise walk each shard's headers, ~0.14 ms a pair).
+    index = remote_index(*next(iter(found.datasets.items())), found.urls, found.counts, members) \
+        if len(found.datasets) == 1 else None
+    return RemotePairs(remote, found.urls, found.counts, members, window=2 * cfg.shuffle_block, index=index), dataset

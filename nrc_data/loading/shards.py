@@ -26,14 +26,17 @@ BRACES = re.compile(r"\{[^{}]*(,|\.\.)[^{}]*\}")  # {a,b} or {0..9}: what bracee
 @dataclass
 class Shards:
     """The shards a loader reads, in order: their URLs, the pairs each holds where a manifest
-    says so (None otherwise), and each remote shard (s3://, gs://, http(s)://) by URL."""
+    says so (None otherwise), each remote shard (s3://, gs://, http(s)://) by URL, and the
+    manifests of the remote pair datasets they lie in, by the datasets' URLs."""
 
     urls: list[str]
     counts: list[int | None]
     remote: dict[str, RemoteShard] = field(default_factory=dict)
+    datasets: dict[str, dict] = field(default_factory=dict)
 
     def __add__(self, other: "Shards") -> "Shards":
-        return Shards(self.urls + other.urls, self.counts + other.counts, {**self.remote, **other.remote})
+        return Shards(self.urls + other.urls, self.counts + other.counts, {**self.remote, **other.remote},
+                      {**self.datasets, **other.datasets})
 
 
 def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
@@ -110,31 +113,34 @@ def _remote_shards(spec: str, split: str) -> Shards:
     entries = split_entries(manifest, split, root)
     urls = [f"{root}/{e['path']}" for e in entries]
     return Shards(urls, [e["samples"] for e in entries],
-                  {url: RemoteShard(url, e["sha256"], e["bytes"], dataset) for url, e in zip(urls, entries)})
+                  {url: RemoteShard(url, e["sha256"], e["bytes"], dataset) for url, e in zip(urls, entries)},
+                  {root: manifest})
 
 
 def _listed(urls: list[str]) -> Shards:
     """Shard URLs with what the manifest of the pair dataset each lies in (``ROOT/<split>/<shard>.tar``
     beside ``ROOT/manifest.json``, fetched once per dataset) lists of it; nothing where there is
     no such manifest."""
-    manifests: dict[str, tuple[dict, str] | None] = {}
-    counts, remote = [], {}
+    manifests: dict[str, tuple[dict, dict, str] | None] = {}  # root -> its manifest, its shards by path, its sha256
+    counts, remote, datasets = [], {}, {}
     for url in urls:
         root, rel = _dataset_of(url)
         if root is not None and root not in manifests:
             data = read_remote(f"{root}/manifest.json", missing_ok=True)
-            manifests[root] = None if data is None else (
-                {e["path"]: e for e in parse_manifest(data, f"{root}/manifest.json", kind="pairs")["shards"]},
-                hashlib.sha256(data).hexdigest())
+            manifest = None if data is None else parse_manifest(data, f"{root}/manifest.json", kind="pairs")
+            manifests[root] = None if manifest is None else (
+                manifest, {e["path"]: e for e in manifest["shards"]}, hashlib.sha256(data).hexdigest())
         listed = manifests.get(root)
-        entry = None if listed is None else listed[0].get(rel)
+        entry = None if listed is None else listed[1].get(rel)
         if entry is None:
             counts.append(None)
             remote[url] = RemoteShard(url)
         else:
+            manifest, _, dataset = listed
             counts.append(entry["samples"])
-            remote[url] = RemoteShard(url, entry["sha256"], entry["bytes"], listed[1])
-    return Shards(urls, counts, remote)
+            remote[url] = RemoteShard(url, entry["sha256"], entry["bytes"], dataset)
+            datasets[root] = manifest
+    return Shards(urls, counts, remote, datasets)
 
 
 def _dataset_of(url: str) -> tuple[str | None, str]:

@@ -6,6 +6,7 @@ import hashlib
 import itertools
 import json
 import os
+import shutil
 import warnings
 
 import cv2
@@ -452,3 +453,30 @@ def test_a_fault_met_by_a_worker_mid_epoch_is_one_line_naming_the_shard(fault, s
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tar"] == []  # no copy kept
     ShardCache(tmp_path)  # the next run's: the downloads the stopped workers had in flight are swept
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tmp"] == []
+
+
+def test_remote_shards_are_read_by_their_pair_datasets_index_and_by_their_headers_across_datasets(
+        served, tmp_path, monkeypatch):
+    from nrc_data.loading.catalog import PairCatalog
+
+    monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
+    shutil.copytree(served.root, served.root / "other", ignore=shutil.ignore_patterns("other"))
+    a, b = "train/pairs-000000.tar", "other/train/pairs-000001.tar"
+
+    def keys(shards, **kwargs):
+        return [b["__key__"] for b in make_loader(shards, batch_size=4, num_workers=0, **kwargs)]
+
+    local = keys(served.root, shuffle_block=16)
+    across = keys([str(served.root / a), str(served.root / b)], shuffle_block=16)
+    from_tars = PairCatalog.from_tars
+    walked = []
+    monkeypatch.setattr(PairCatalog, "from_tars", classmethod(lambda cls, urls, members: walked.append(urls) or
+                                                              from_tars(urls, members)))
+    assert keys(served.url, cache_dir=tmp_path / "cache") == local
+    assert walked == [] and served.gets["pairs.parquet"] == 1  # the index, fetched once; no header walked
+    assert keys([f"{served.url}/{a}", f"{served.url}/{b}"], cache_dir=tmp_path / "cache") == across
+    assert len(walked) == 2  # shards of two datasets: each one's headers
+    (served.root / "pairs.parquet").write_bytes(b"PAR1 written anew")
+    with pytest.raises(DatasetError, match=f"^{served.url}/pairs.parquet: sha256 differs from its manifest's: the "
+                                           "index changed since its manifest was written$"):
+        make_loader(served.url, batch_size=4, num_workers=0, cache_dir=tmp_path / "cache")
