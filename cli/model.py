@@ -69,6 +69,8 @@ def main():
 @field_option(TrainConfig, "persistent_workers", "--persistent-workers/--restart-workers",
               fallback=f"persistent, {RESUMED}")
 @field_option(TrainConfig, "checkpoint_every", fallback=f"{TrainConfig.checkpoint_every}, {RESUMED}")
+@field_option(TrainConfig, "cache_dir")
+@field_option(TrainConfig, "cache_limit")
 @field_option(TrainConfig, "init_from")
 @field_option(EncoderConfig, "input_norm", type=click.Choice(INPUT_NORMS), fallback=EncoderConfig.input_norm)
 @field_option(TrainConfig, "freeze_encoder_steps", fallback=f"{TrainConfig.freeze_encoder_steps}, {RESUMED}")

@@ -6,6 +6,7 @@ at its root; every reader and writer names them from here.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Iterable
 
@@ -36,16 +37,22 @@ def load_manifest(root: Path, kind: str | None = None) -> dict:
         raise DatasetError(f"{root}: no such dataset directory")
     if not path.is_file():
         raise DatasetError(f"{path}: missing: {root} is not an nrc dataset (or its run has not finished)")
+    return parse_manifest(path.read_bytes(), str(path), kind)
+
+
+def parse_manifest(data: bytes, where: str, kind: str | None = None) -> dict:
+    """The manifest in ``data`` (the file ``where``: a path, a URL), validated; DatasetError
+    with a one-line reason otherwise."""
     try:
-        manifest = parse_json(path.read_bytes(), f"{path}: not valid JSON")
+        manifest = parse_json(data, f"{where}: not valid JSON")
     except ValueError as e:  # however it fails to parse, one line naming the file
         raise DatasetError(str(e)) from None
     problem = unread_version(manifest)
     if problem:  # before the schema, whose enum says less
-        raise DatasetError(f"{path}: {problem}")
-    schemas.validate(manifest, "manifest", where=str(path))
+        raise DatasetError(f"{where}: {problem}")
+    schemas.validate(manifest, "manifest", where=where)
     if kind is not None and manifest["kind"] != kind:
-        raise DatasetError(f"{path}: a {manifest['kind']} dataset, expected a {kind} dataset")
+        raise DatasetError(f"{where}: a {manifest['kind']} dataset, expected a {kind} dataset")
     return manifest
 
 
@@ -88,6 +95,15 @@ def dataset_kind(root: Path) -> str | None:
     except (ValueError, AttributeError):
         return f"a {MANIFEST} that is not a dataset's"
     return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")
+def parse_index(data: bytes, manifest: dict, where: str) -> pa.Table:
+    """The Parquet index in ``data`` (the file ``where``: a remote dataset's), checked as
+    ``load_index`` checks a file."""
+    if hashlib.sha256(data).hexdigest() != manifest["index"]["sha256"]:
+        raise DatasetError(f"{where}: sha256 differs from its manifest's: the index changed since its manifest was "
+                           "written")
+    table = pq.read_table(pa.BufferReader(data))
+    schemas.check_index_schema(table.schema, manifest["kind"], where)
+    return table
 
 
 def scene_ranges(scenes: Iterable[int]) -> list[list[int]]:
