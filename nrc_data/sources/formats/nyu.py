@@ -29,6 +29,7 @@ from nrc_data.contract.codecs import SOURCE_JPEG_QUALITY
 from nrc_data.contract.fields import MAX_FRAMES_PER_VIDEO
 from nrc_data.contract.writer import FrameStore
 from nrc_data.run.executor import ExecutorConfig
+from nrc_data.run.fileio import read_json
 from nrc_data.sources.driver import SceneJob, write_scenes
 from nrc_data.sources.imports import (ImportReport, IngestError, IngestOptions, SourceFrame, scaled_intrinsics,
                                       to_frames)
@@ -163,9 +164,9 @@ def read_class_map(path: Path, names: list[str]) -> tuple[dict[str, str], list[s
         raise IngestError(f"{path}: no such file (a class map: classMapping40.mat or a JSON object)")
     if path.suffix.lower() == ".json":
         try:
-            mapping = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as e:
-            raise IngestError(f"{path}: not valid JSON ({e})") from None
+            mapping = read_json(path, "class map (JSON)")
+        except ValueError as e:
+            raise IngestError(str(e)) from None
         if not isinstance(mapping, dict) or not all(isinstance(v, str) and v for v in mapping.values()):
             raise IngestError(f"{path}: a class map is a JSON object from class names to group names")
         grouped = {name: mapping.get(name, name) for name in names}
