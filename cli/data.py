@@ -208,7 +208,8 @@ def split_items(text: str) -> tuple[tuple[str, float], ...]:
 @field_option(ShardConfig, "min_covisibility")
 @field_option(ShardConfig, "split", as_text=format_split, from_text=split_items)
 @field_option(ShardConfig, "pairs_per_shard")
-@field_option(ShardConfig, "fields", from_text=parse_field_names)
+@field_option(ShardConfig, "fields", from_text=parse_field_names,
+              help=f"frame fields to copy, of {', '.join(FIELDS)} (rgb always; default: all the frames have)")
 @field_option(ShardConfig, "seed")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @one_line_errors

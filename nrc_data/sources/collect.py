@@ -64,7 +64,9 @@ class CollectConfig:
     """JPEG quality of rgb.jpg; in [1, 100]"""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     fields: tuple[str, ...] = DEFAULT_FIELDS
-    """frame fields to render (rgb is always one)"""
+    """frame fields to render
+
+    Of sim.render's RENDERED; rgb is always one."""
 
     def __post_init__(self):
         check_ranges(self)  # the ranges the docstrings state

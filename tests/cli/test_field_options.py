@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from cli.common import FieldOption, config_from, field_option, in_cli_terms
 from cli.data import main as nrc_data
 from cli.model import main as nrc_model
-from nrc_data.contract.fields import FIELDS, RECORD, SIDES
+from nrc_data.contract.fields import DEFAULT_FIELDS, FIELDS, RECORD, SIDES
 from nrc_data.run.executor import ExecutorConfig
 from nrc_data.run.typed import field_docs
 
@@ -48,8 +48,9 @@ def test_every_option_of_a_field_is_bound_to_it_takes_its_help_and_the_command_t
 def test_collect_and_shard_name_the_members_the_field_table_has():
     frame = CliRunner().invoke(nrc_data, ["collect", "--help"], terminal_width=1000).output
     pair = CliRunner().invoke(nrc_data, ["shard", "--help"], terminal_width=1000).output
-    assert f"(WebDataset: {', '.join([f.members()[0] for f in FIELDS.values()] + [RECORD])} per frame)" in frame
-    assert ", ".join([f.pair_members(side)[0] for f in FIELDS.values() for side in SIDES] + [RECORD]) in pair
+    written = [FIELDS[name] for name in DEFAULT_FIELDS]  # what they write unless --fields says otherwise
+    assert f"(WebDataset: {', '.join([f.members()[0] for f in written] + [RECORD])} per frame)" in frame
+    assert ", ".join([f.pair_members(side)[0] for f in written for side in SIDES] + [RECORD]) in pair
 
 
 @dataclass

@@ -66,9 +66,9 @@ class ShardConfig:
 
     in [1, MAX_PAIRS] (pair keys hold 9 digits)"""
     fields: tuple[str, ...] | None = None
-    """frame fields to copy, e.g. rgb,depth (default: all the frames have)
+    """frame fields to copy
 
-    rgb is always one; None: every field the frames have."""
+    Of the contract's FIELDS; rgb is always one; None: every field the frames have."""
     seed: int = 0
     """seed for pair drawing, splits and shuffling
 
