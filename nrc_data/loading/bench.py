@@ -12,7 +12,8 @@ import numpy as np
 
 from nrc_data.contract.fields import PAIR_FIELDS
 
-from .dataset import PREFETCH_FACTOR, LoaderConfig, make_loader
+from .dataset import PREFETCH_FACTOR, make_loader
+from .stream import LoaderConfig
 from .decode import decode_into_slabs, decode_pair
 from .shards import resolve_shards
 from .slabs import SlabRing, convert_slab

@@ -34,7 +34,7 @@ from .slabs import SlabRing, mixed_sizes_error, store_row
 from .stages import MEMBER_NAMES, NothingDecodes
 
 if TYPE_CHECKING:
-    from .dataset import LoaderConfig
+    from .stream import LoaderConfig
 
 
 class CorruptSample(ValueError):
