@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from conftest import object_capture, write_scenes
 
-from nrc_data.datasets.poses import PairFigures, PoseCheckConfig, check_poses, name_frames, nearest_views
+from nrc_data.datasets.pose_judge import PairFigures, name_frames
+from nrc_data.datasets.poses import PoseCheckConfig, check_poses, nearest_views
 from nrc_data.sim.planner import PlannerConfig
 from nrc_data.sources.collect import CollectConfig, render_scene
 
