@@ -34,24 +34,11 @@ from pathlib import Path
 
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import make_folder, temp_path
+from nrc_data.run.lock import HELD_LOCKS  # closed in a forked child: a worker keeps no shard held
 
 from .remote import Cancelled, RemoteShard, download, remote_size
 
 POLL_S = 0.02  # a reader waiting for a shard another fetches checks this often whether it closed
-
-# The descriptors of the shard locks this process holds. A forked child (a DataLoader worker)
-# would share each lock and keep a shard held after its reader let it go; the child closes them.
-_HELD: set[int] = set()
-
-
-def _close_held_in_child() -> None:
-    for fd in _HELD:
-        os.close(fd)
-    _HELD.clear()
-
-
-os.register_at_fork(after_in_child=_close_held_in_child)
-
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/nrc/shards``, ``~/.cache/nrc/shards`` without it."""
@@ -81,7 +68,7 @@ class Held:
 
     def release(self) -> None:
         if self.fd >= 0:
-            _HELD.discard(self.fd)
+            HELD_LOCKS.discard(self.fd)
             os.close(self.fd)  # closing the descriptor drops the lock
             self.fd = -1
 
@@ -111,7 +98,7 @@ class ShardCache:
                 if path.is_file():
                     now = time.time_ns()  # its last use (given: the clock the kernel stamps files by is coarse)
                     os.utime(path, ns=(now, now))
-                    _HELD.add(fd)
+                    HELD_LOCKS.add(fd)
                     return Held(path, fd)
                 fcntl.flock(fd, fcntl.LOCK_UN)
                 _lock(fd, fcntl.LOCK_EX, stop)

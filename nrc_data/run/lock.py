@@ -27,16 +27,18 @@ from .fileio import loads_json, make_folder, naming
 
 LOCK_NAME = ".nrc.lock"
 
-# The descriptors of the locks this process holds. A forked child (a DataLoader worker) shares
-# each one's open file, and with it the flock: a killed run's workers would hold its directory
-# until they notice and exit (seconds), refusing an immediate resume. The child closes them.
-_HELD: set[int] = set()
+# The descriptors of the flocks this process holds (an output directory's, the shard cache's).
+# A forked child (a DataLoader worker) shares each one's open file, and with it the flock: a
+# killed run's workers would hold its directory until they notice and exit (seconds), refusing
+# an immediate resume, and keep a cached shard held after its reader let it go. The child
+# closes them.
+HELD_LOCKS: set[int] = set()
 
 
 def _close_held_in_child() -> None:
-    for fd in _HELD:
+    for fd in HELD_LOCKS:
         os.close(fd)
-    _HELD.clear()
+    HELD_LOCKS.clear()
 
 
 os.register_at_fork(after_in_child=_close_held_in_child)
@@ -65,12 +67,12 @@ def output_lock(root: Path, command: str):
         with naming(root / LOCK_NAME):  # a full disk: the first write of a run
             os.ftruncate(fd, 0)
             os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
-        _HELD.add(fd)
+        HELD_LOCKS.add(fd)
         try:
             yield
         finally:
             if os.getpid() == owner:
-                _HELD.discard(fd)
+                HELD_LOCKS.discard(fd)
                 os.ftruncate(fd, 0)
     finally:
         if os.getpid() == owner:
