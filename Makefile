@@ -34,6 +34,7 @@ demo: $(STAMP)
 	.venv/bin/nrc-model report --segment $(DEMO)/seg --depth-order $(DEMO)/depth_order.json
 
 bench: $(STAMP)
+	$(PY) -m pytest -q -m slow  # the scale tests every CI run leaves out (a benchmark's run end to end)
 	$(PY) benchmarks/collect.py
 	$(PY) benchmarks/shard.py
 	$(PY) -m pip install -q pillow  # the loader benchmark's naive baseline reads files with PIL

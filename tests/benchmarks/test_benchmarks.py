@@ -24,6 +24,8 @@ def test_a_bad_count_is_a_one_line_error(script, args):
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and "at least 1" in result.stderr
 
 
+# A scale rehearsal (two sizes, every stage): `make bench` runs it (pytest -m slow).
+@pytest.mark.slow
 def test_the_scale_rehearsal_prints_each_stage_at_both_sizes_and_their_growth(tmp_path):
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--frames", "100",
                              "--resolution", "32", "--workers", "1", "--batch-size", "2", "--out", str(tmp_path / "s")],
@@ -58,6 +60,9 @@ def test_the_quality_benchmark_refuses_bad_options_in_one_line_before_making_dat
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and result.stderr.startswith("quality.py: ")
 
 
+# A benchmark run at its own scale (2000 frames, 300 evaluated by five methods, twice): ~100 s of the
+# suite's ~9 minutes on 2 cores; `make bench` runs it (pytest -m slow).
+@pytest.mark.slow
 def test_the_quality_benchmark_scores_nrc_and_every_baseline_in_one_json_line(tmp_path, tiny_checkpoint):
     config = tmp_path / "small.json"
     config.write_text(json.dumps({"batch_size": 2, "rays": 16}))
