@@ -13,7 +13,8 @@ their process however it ends (kill -9 too): nothing a killed run leaves blocks 
   is deleted), then renamed: a partial download is never read.
 - **Holding**: a reader holds a shard's lock shared while it may read it; taking it touches
   the file, whose mtime is its last use.
-- **Room**: before a fetch, under the cache's lock, the least recently used shards no reader
+- **Room**: before a fetch, under the cache's lock (which a download's rename takes too, so
+  that every shard and download is counted), the least recently used shards no reader
   holds are deleted until the new one fits the limit; a stale temporary (its fetcher gone:
   its lock is free) is deleted too. Where the shards readers hold leave no room, the fetch
   goes on past the limit and says so once: readers waiting for room would wait on each other.
@@ -125,7 +126,8 @@ class ShardCache:
                 except FileNotFoundError:
                     raise DatasetError(f"{shard.url}: not found" + (" (its manifest lists it)" if shard.sha256 else "")) \
                         from None
-            os.replace(tmp, path)
+            with self._cache_lock():  # renamed between a listing and its stat, it would count for neither name
+                os.replace(tmp, path)
         finally:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()

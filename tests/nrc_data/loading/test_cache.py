@@ -6,6 +6,8 @@ import os
 import signal
 import subprocess
 import sys
+import threading
+import time
 import warnings
 
 import pytest
@@ -78,6 +80,46 @@ def test_the_least_recently_used_unheld_shard_goes_first_and_a_held_one_never(se
     cache.hold(d).release()  # the next fetch takes it back within its limit: c, used least recently, goes
     assert set(cached(tmp_path / "cache")) == {f"{a.sha256}.tar", f"{b.sha256}.tar", f"{d.sha256}.tar"}
     assert sum(cached(tmp_path / "cache").values()) <= cache.limit
+
+
+
+def test_a_download_renamed_while_another_fetch_makes_room_still_counts_against_the_limit(served, tmp_path,
+                                                                                         monkeypatch):
+    from nrc_data.loading import cache as cache_module
+
+    a, b, c = listed_shards(served)
+    root = tmp_path / "cache"
+    cache = ShardCache(root, limit=a.bytes + b.bytes + c.bytes - 1)  # two of them fit
+    cache.hold(c).release()
+    downloaded, go = threading.Event(), threading.Event()
+    real_download, real_scandir = cache_module.download, os.scandir
+
+    def download_then_wait(*args, **kwargs):  # a's download done, its rename not yet
+        real_download(*args, **kwargs)
+        downloaded.set()
+        go.wait(10)
+
+    def listing_then_rename(path):  # b's fetch lists a's download, then a's fetch renames it (if it can)
+        entries = list(real_scandir(path))
+        if any(e.name.endswith(".tar.tmp") for e in entries) and not go.is_set():
+            go.set()
+            deadline = time.time() + 0.5
+            while not (root / f"{a.sha256}.tar").exists() and time.time() < deadline:
+                time.sleep(0.01)
+        return entries
+
+    monkeypatch.setattr(cache_module, "download", download_then_wait)
+    monkeypatch.setattr(cache_module.os, "scandir", listing_then_rename)
+    fetch_a = threading.Thread(target=lambda: cache.hold(a).release())
+    fetch_a.start()
+    assert downloaded.wait(10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # past its limit would be said
+        cache.hold(b).release()
+    fetch_a.join(10)
+    assert go.is_set() and not fetch_a.is_alive()
+    assert set(cached(root)) == {f"{a.sha256}.tar", f"{b.sha256}.tar"}, \
+        f"a download renamed while b's fetch made room counted for nothing: {cached(root)} past {cache.limit}"
 
 
 _FETCH = """

@@ -1,6 +1,7 @@
 """The streaming loader (loading/dataset.py): batches as documented, exact epochs on every rank,
 every pair once in order, split between ranks and workers."""
 
+import contextlib
 import datetime
 import hashlib
 import itertools
@@ -451,6 +452,17 @@ def one_pair_shards(tiny_dataset, tmp_path_factory):
     return out
 
 
+def cache_files(root) -> dict[str, int]:
+    """The files of the cache's shards and downloads, by name, with their sizes; one its reader's
+    fetches delete or rename as it is listed is left out."""
+    files = {}
+    for entry in os.scandir(root):
+        if entry.name.endswith((".tar", ".tmp")):
+            with contextlib.suppress(FileNotFoundError):
+                files[entry.name] = entry.stat().st_size
+    return files
+
+
 def test_a_cache_ten_times_smaller_than_the_data_stays_within_its_limit_and_fetches_a_shard_once_an_epoch(
         one_pair_shards, tmp_path, monkeypatch):
     server = FileServer(one_pair_shards)
@@ -462,14 +474,16 @@ def test_a_cache_ten_times_smaller_than_the_data_stays_within_its_limit_and_fetc
         monkeypatch.setattr(dataset_module, "rank_and_world", lambda: (0, 1))
         loader = make_loader(server.url, batch_size=2, num_workers=0, shuffle_block=1, cache_dir=cache,
                              cache_limit=limit)
-        most = 0
+        most, at_most = 0, {}
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # past its limit would be said
             for epoch in range(2):
                 loader.set_epoch(epoch)
                 for _ in loader:
-                    most = max(most, sum(p.stat().st_size for p in cache.iterdir() if p.name.endswith((".tar", ".tmp"))))
-        assert 0 < most <= limit
+                    files = cache_files(cache)
+                    if sum(files.values()) > most:
+                        most, at_most = sum(files.values()), files
+        assert 0 < most <= limit, f"the cache held {most} bytes, past its limit of {limit}: {at_most}"
         fetches = [n for k, n in server.gets.items() if k.startswith("train/")]
         assert len(fetches) == len(sizes) and max(fetches) == 2  # no thrashing: at most once an epoch
         assert sum(fetches) >= 2 * len(sizes) - limit // min(sizes)  # those kept from epoch 0 fetched once
