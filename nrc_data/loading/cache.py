@@ -144,10 +144,11 @@ class ShardCache:
             if _delete_unheld(self.root, name, ".tar"):
                 used -= nbytes
         if used + size > self.limit and not self.said_over:
-            self.said_over = True
             warnings.warn(f"{self.root}: the shard cache goes past its limit of {self.limit} bytes ({used + size} "
                           "with the shard being fetched): readers hold more shards at once than it holds; a larger "
                           "cache_limit keeps it within", stacklevel=2)
+            # Once said: raised as an error (in a fetch thread, maybe one nobody reads), the next fetch past says it.
+            self.said_over = True
 
     def _scan(self, keep: str | None) -> tuple[list[tuple[float, int, str]], int]:
         """(last use in ns, bytes, name) of each cached shard and the bytes the cache holds (downloads in

@@ -122,6 +122,21 @@ def test_a_download_renamed_while_another_fetch_makes_room_still_counts_against_
         f"a download renamed while b's fetch made room counted for nothing: {cached(root)} past {cache.limit}"
 
 
+
+def test_past_its_limit_raised_as_an_error_is_raised_again_by_the_next_fetch_past_it(served, tmp_path):
+    a, b, c = listed_shards(served)
+    cache = ShardCache(tmp_path / "cache", limit=a.bytes + b.bytes + c.bytes - 1)  # two of them fit
+    held = [cache.hold(a), cache.hold(c)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # in a fetch thread, the first may end in a fetch nobody reads
+        for _ in range(2):
+            with pytest.raises(UserWarning, match="the shard cache goes past its limit"):
+                cache.hold(b)
+    for h in held:
+        h.release()
+    assert set(cached(tmp_path / "cache")) == {f"{a.sha256}.tar", f"{c.sha256}.tar"}
+
+
 _FETCH = """
 import sys
 from nrc_data.loading.cache import ShardCache
