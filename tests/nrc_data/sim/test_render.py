@@ -67,17 +67,24 @@ def brute_force(scene, K, W, H, pose):
     return depth.reshape(H, W), inst.reshape(H, W)
 
 
+W = H = 24  # the generated scenes' brute-force checks
+K24 = intrinsics_from_fov(W, H, 90.0)
+
+
+def free_space_poses(scene, seed: int, n: int = 3):
+    """``n`` poses at random free cells of ``scene``, eye height, any heading, pitched up to 30 degrees."""
+    free = np.argwhere(~scene.occupancy.blocked)
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        i, k = free[rng.integers(len(free))]
+        yield pose_from_heading([(i + 0.5) * 0.05, 1.5, (k + 0.5) * 0.05], rng.uniform(0, 360), rng.uniform(-30, 30))
+
+
 @pytest.mark.parametrize("index", [0, 5])
 def test_renderer_agrees_with_brute_force_in_a_generated_scene(index):
-    scene = make_scene(3, index)
-    W = H = 24
-    K = intrinsics_from_fov(W, H, 90.0)
-    free = np.argwhere(~scene.occupancy.blocked)
-    rng = np.random.default_rng(index)
+    scene, K = make_scene(3, index), K24
     renderer = BoxRenderer(scene, K, W, H)
-    for _ in range(3):
-        i, k = free[rng.integers(len(free))]
-        pose = pose_from_heading([(i + 0.5) * 0.05, 1.5, (k + 0.5) * 0.05], rng.uniform(0, 360), rng.uniform(-30, 30))
+    for pose in free_space_poses(scene, index):
         out = renderer.render(pose)
         depth, inst = brute_force(scene, K, W, H, pose)
         np.testing.assert_allclose(out.depth, depth, rtol=1e-4, atol=1e-4)
@@ -134,15 +141,9 @@ def brute_force_normals(scene, K, W, H, pose, inst):
 
 @pytest.mark.parametrize("index", [0, 5])
 def test_normals_agree_with_brute_force_in_a_generated_scene(index):
-    scene = make_scene(3, index)
-    W = H = 24
-    K = intrinsics_from_fov(W, H, 90.0)
-    free = np.argwhere(~scene.occupancy.blocked)
-    rng = np.random.default_rng(index)
+    scene, K = make_scene(3, index), K24
     renderer = BoxRenderer(scene, K, W, H, fields=("rgb", "inst", "normal"))
-    for _ in range(3):
-        i, k = free[rng.integers(len(free))]
-        pose = pose_from_heading([(i + 0.5) * 0.05, 1.5, (k + 0.5) * 0.05], rng.uniform(0, 360), rng.uniform(-30, 30))
+    for pose in free_space_poses(scene, index):
         out = renderer.render(pose)
         expected = brute_force_normals(scene, K, W, H, pose, out.instance)
         # Where a ray grazes an edge (two faces at one depth) either face may win; elsewhere they agree.
