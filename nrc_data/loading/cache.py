@@ -34,10 +34,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import make_folder, temp_path
+from nrc_data.run.fileio import make_folder, temp_path, write_bytes_atomic
 from nrc_data.run.lock import HELD_LOCKS  # closed in a forked child: a worker keeps no shard held
 
-from .remote import Cancelled, RemoteShard, download, remote_size
+from .remote import Cancelled, RemoteShard, download, read_remote, remote_size
 
 POLL_S = 0.02  # a reader waiting for a shard another fetches checks this often whether it closed
 
@@ -208,6 +208,28 @@ def _delete_unheld(root: Path, name: str, suffix: str, prefix: str = "") -> bool
         return True
     finally:
         os.close(fd)
+
+
+def cached_index(cache_dir: Path, url: str, sha256: str) -> bytes:
+    """The bytes of a pair dataset's index at ``url`` (its manifest's ``sha256``): the cache's
+    copy, ``CACHE/index-<sha256>.parquet``, or fetched and kept there, once per machine (under
+    its lock: the other readers and ranks wait for it, then read the copy; written atomically).
+    A copy that is not that content is fetched again; fetched bytes that are not it are
+    returned unkept, for the caller's check to name. Outside the shard limit: one index a
+    dataset, about a hundredth of its shards' bytes."""
+    make_folder(cache_dir)
+    path = Path(cache_dir) / f"index-{sha256}.parquet"
+    fd = os.open(Path(cache_dir) / f"index-{sha256}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        if path.is_file() and hashlib.sha256(data := path.read_bytes()).hexdigest() == sha256:
+            return data
+        data = read_remote(url)
+        if hashlib.sha256(data).hexdigest() == sha256:
+            write_bytes_atomic(path, data)
+        return data
+    finally:
+        os.close(fd)  # closing the descriptor drops the lock
 
 
 def check_cache(remote: RemoteShards, held_at_once: int) -> None:

@@ -26,9 +26,8 @@ from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import sha256_file
 
-from .cache import RemoteShards, ShardCache
+from .cache import RemoteShards, ShardCache, cached_index
 from .prefetch import Prefetch
-from .remote import read_remote
 from .stages import PAIR_MEMBERS
 
 REQUIRED = (*PAIR_IMAGES, RECORD)  # the members every pair sample holds
@@ -274,12 +273,14 @@ class RemotePairs:
         return CachedCatalogReader(self)
 
 
-def remote_index(root: str, manifest: dict, urls: list[str], counts: list[int], members: Sequence[str]) -> PairCatalog:
+def remote_index(root: str, manifest: dict, urls: list[str], counts: list[int], members: Sequence[str],
+                 cache_dir: Path) -> PairCatalog:
     """The catalog of the remote shards ``urls`` of the pair dataset at ``root`` (its URL) from
-    its index, fetched (checked against ``manifest``'s sha256); DatasetError in one line for an
-    index whose pair counts are not the manifest's ``counts``."""
+    its index, fetched once per machine into the cache at ``cache_dir`` (``cached_index``) and
+    checked against ``manifest``'s sha256; DatasetError in one line for an index whose pair
+    counts are not the manifest's ``counts``."""
     where = f"{root}/{manifest['index']['path']}"
-    table = parse_index(read_remote(where), manifest, where)
+    table = parse_index(cached_index(cache_dir, where, manifest["index"]["sha256"]), manifest, where)
     catalog = PairCatalog.from_table(table, urls, [url[len(root) + 1:] for url in urls], members)
     if catalog.counts != list(counts):
         raise DatasetError(f"{where}: its pairs per shard are not its manifest's")

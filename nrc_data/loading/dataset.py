@@ -273,8 +273,8 @@ def remote_pairs(found: Shards, remote: RemoteShards, cfg: LoaderConfig) -> tupl
     datasets = {shard.dataset for shard in found.remote.values()}
     dataset = datasets.pop() if len(datasets) == 1 else None
     members = wanted_members(cfg.maps)
-    # Shards of one pair dataset: their members' offsets from its index, fetched once, as a
-    # local copy's (each reader would otherwise walk each shard's headers, ~0.14 ms a pair).
-    index = remote_index(*next(iter(found.datasets.items())), found.urls, found.counts, members) \
-        if len(found.datasets) == 1 else None
+    # Shards of one pair dataset: their members' offsets from its index, fetched once a machine,
+    # as a local copy's (each reader would otherwise walk each shard's headers, ~0.14 ms a pair).
+    index = remote_index(*next(iter(found.datasets.items())), found.urls, found.counts, members,
+                         remote.cache_dir) if len(found.datasets) == 1 else None
     return RemotePairs(remote, found.urls, found.counts, members, window=2 * cfg.shuffle_block, index=index), dataset

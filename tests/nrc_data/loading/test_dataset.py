@@ -548,9 +548,17 @@ def test_remote_shards_are_read_by_their_pair_datasets_index_and_by_their_header
                                                               from_tars(urls, members)))
     assert keys(served.url, cache_dir=tmp_path / "cache") == local
     assert walked == [] and served.gets["pairs.parquet"] == 1  # the index, fetched once; no header walked
+    assert keys(served.url, cache_dir=tmp_path / "cache") == local  # another loader (train makes two; ranks)
+    assert served.gets["pairs.parquet"] == 1  # reads the cache's copy
     assert keys([f"{served.url}/{a}", f"{served.url}/{b}"], cache_dir=tmp_path / "cache") == across
     assert len(walked) == 2  # shards of two datasets: each one's headers
+    manifest = json.loads((served.root / "manifest.json").read_text())
+    kept = tmp_path / "cache" / f"index-{manifest['index']['sha256']}.parquet"
+    kept.write_bytes(b"PAR1 damaged in the cache")
+    assert keys(served.url, cache_dir=tmp_path / "cache") == local and served.gets["pairs.parquet"] == 2  # fetched again
     (served.root / "pairs.parquet").write_bytes(b"PAR1 written anew")
+    assert keys(served.url, cache_dir=tmp_path / "cache") == local  # the cache's copy is the manifest's index
     with pytest.raises(DatasetError, match=f"^{served.url}/pairs.parquet: sha256 differs from its manifest's: the "
                                            "index changed since its manifest was written$"):
-        make_loader(served.url, batch_size=4, num_workers=0, cache_dir=tmp_path / "cache")
+        make_loader(served.url, batch_size=4, num_workers=0, cache_dir=tmp_path / "fresh")
+    assert not list((tmp_path / "fresh").glob("index-*.parquet"))  # bytes not the manifest's are not kept
