@@ -8,6 +8,7 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import refused_while_another_runs, start_paused_run, tree_bytes
 from nyu_files import H, NAMES, SCENES, W, nyu_arrays, toolbox_instances, write_labeled
 from scipy.io import savemat
 
@@ -17,6 +18,8 @@ from nrc_data.contract.reader import FrameReader
 from nrc_data.sources.formats import ingest
 from nrc_data.sources.formats.nyu import FX, FY, CX, CY, image_number
 from nrc_data.sources.imports import IngestError, IngestOptions
+
+PROGRESS = "cli.common:ProgressBar.__call__"  # its 2nd call: a run has its first scene's result
 
 @pytest.fixture
 def labeled(tmp_path):
@@ -108,3 +111,22 @@ def test_wrong_files_are_refused_in_one_line(labeled, tmp_path):
         result = CliRunner().invoke(main, ["ingest", *map(str, args), "--out", str(tmp_path / f"o{i}"), "--no-progress"])
         assert result.exit_code == 2 and message in result.output, (args, result.output)
         assert len(result.output.strip().splitlines()) == 1, result.output
+
+
+def test_an_nyu_import_refuses_a_second_run_and_resumes_after_a_kill_to_the_same_bytes(labeled, tmp_path):
+    path, _ = labeled
+    args = ["ingest", path, "--format", "nyu", "--no-progress"]
+    invoke = lambda *a: CliRunner().invoke(main, [str(x) for x in a])  # noqa: E731
+    assert invoke(*args, "--out", tmp_path / "ref").exit_code == 0
+    out = tmp_path / "d"
+    line = refused_while_another_runs(invoke, PROGRESS, tmp_path / "gate", [*args, "--out", out],
+                                      [*args, "--out", out])
+    assert str(out) in line and "in use by another run" in line
+    assert tree_bytes(out) == tree_bytes(tmp_path / "ref")  # the first run, let go, finished whole
+    killed = tmp_path / "k"
+    proc = start_paused_run(PROGRESS, tmp_path / "never", *args, "--out", killed, calls=2)
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert not (killed / "manifest.json").exists() and list((killed / "frames").glob("frames-*.tar"))  # mid-run
+    assert invoke(*args, "--out", killed).exit_code == 0  # the same command again
+    assert tree_bytes(killed) == tree_bytes(tmp_path / "ref")
