@@ -13,7 +13,7 @@ from typing import Sequence
 
 import webdataset as wds
 
-from nrc_data.contract.manifest import load_manifest, parse_manifest
+from nrc_data.contract.manifest import MANIFEST, load_manifest, parse_manifest
 from nrc_data.contract.tar import count_samples
 from nrc_data.run.errors import DatasetError
 
@@ -34,9 +34,12 @@ class Shards:
     remote: dict[str, RemoteShard] = field(default_factory=dict)
     datasets: dict[str, dict] = field(default_factory=dict)
 
-    def __add__(self, other: "Shards") -> "Shards":
-        return Shards(self.urls + other.urls, self.counts + other.counts, {**self.remote, **other.remote},
-                      {**self.datasets, **other.datasets})
+    @classmethod
+    def joined(cls, parts: Sequence["Shards"]) -> "Shards":
+        """The shards of ``parts``, one after another."""
+        return cls([url for p in parts for url in p.urls], [n for p in parts for n in p.counts],
+                   {url: r for p in parts for url, r in p.remote.items()},
+                   {root: m for p in parts for root, m in p.datasets.items()})
 
 
 def resolve_shards(spec, split: str = "train") -> tuple[list[str], list[int | None]]:
@@ -54,15 +57,19 @@ def find_shards(spec, split: str = "train") -> Shards:
     as webdataset expands it (a range ``pairs-{000000..000009}.tar`` or a list
     ``{train,val}/pairs-000000.tar``), a glob, a path, a shard's URL (of those schemes, or any
     webdataset opens: ``pipe:``), or a list of those."""
+    return _find(spec, split, manifests={})
+
+
+def _find(spec, split: str, manifests: dict) -> Shards:
+    """``find_shards``, the remote pair datasets' manifests fetched once into ``manifests``
+    (see ``_remote_manifest``) however many items of a list lie in one."""
     if isinstance(spec, (list, tuple)):
-        found = Shards([], [])
-        for item in spec:
-            found += find_shards(item, split)
+        found = Shards.joined([_find(item, split, manifests) for item in spec])
         _nonempty(found.urls, spec)
         return found
     spec = str(spec)
     if is_remote(spec):
-        return _remote_shards(spec, split)
+        return _remote_shards(spec, split, manifests)
     path = Path(spec)
     if path.is_dir():
         entries = split_entries(load_manifest(path, kind="pairs"), split, path)
@@ -95,21 +102,19 @@ def split_entries(manifest: dict, split: str, root) -> list[dict]:
     return entries
 
 
-def _remote_shards(spec: str, split: str) -> Shards:
+def _remote_shards(spec: str, split: str, manifests: dict) -> Shards:
     """A pair dataset's URL (``s3://bucket/pairs``: its manifest's ``split`` shards), or shard
     URLs (``.../train/pairs-000000.tar``, a brace pattern of them: what the manifest of the
     pair dataset they lie in lists of them, where there is one)."""
     if BRACES.search(spec):
-        return _listed(list(wds.shardlists.expand_urls(spec)))
+        return _listed(list(wds.shardlists.expand_urls(spec)), manifests)
     if spec.endswith(".tar"):
-        return _listed([spec])
+        return _listed([spec], manifests)
     root = spec.rstrip("/")
-    where = f"{root}/manifest.json"
-    data = read_remote(where, missing_ok=True)
-    if data is None:
-        raise DatasetError(f"{where}: not found: {spec} is no pair dataset (a shard's URL ends in .tar)")
-    manifest = parse_manifest(data, where, kind="pairs")
-    dataset = hashlib.sha256(data).hexdigest()
+    listed = _remote_manifest(root, manifests)
+    if listed is None:
+        raise DatasetError(f"{root}/{MANIFEST}: not found: {spec} is no pair dataset (a shard's URL ends in .tar)")
+    manifest, _, dataset = listed
     entries = split_entries(manifest, split, root)
     urls = [f"{root}/{e['path']}" for e in entries]
     return Shards(urls, [e["samples"] for e in entries],
@@ -117,20 +122,26 @@ def _remote_shards(spec: str, split: str) -> Shards:
                   {root: manifest})
 
 
-def _listed(urls: list[str]) -> Shards:
+def _remote_manifest(root: str, manifests: dict) -> tuple[dict, dict, str] | None:
+    """The manifest of the remote pair dataset at ``root``, its shard entries by path and its
+    sha256, fetched and checked once into ``manifests``; None where there is none."""
+    if root not in manifests:
+        where = f"{root}/{MANIFEST}"
+        data = read_remote(where, missing_ok=True)
+        manifest = None if data is None else parse_manifest(data, where, kind="pairs")
+        manifests[root] = None if manifest is None else (
+            manifest, {e["path"]: e for e in manifest["shards"]}, hashlib.sha256(data).hexdigest())
+    return manifests[root]
+
+
+def _listed(urls: list[str], manifests: dict) -> Shards:
     """Shard URLs with what the manifest of the pair dataset each lies in (``ROOT/<split>/<shard>.tar``
     beside ``ROOT/manifest.json``, fetched once per dataset) lists of it; nothing where there is
     no such manifest."""
-    manifests: dict[str, tuple[dict, dict, str] | None] = {}  # root -> its manifest, its shards by path, its sha256
     counts, remote, datasets = [], {}, {}
     for url in urls:
         root, rel = _dataset_of(url)
-        if root is not None and root not in manifests:
-            data = read_remote(f"{root}/manifest.json", missing_ok=True)
-            manifest = None if data is None else parse_manifest(data, f"{root}/manifest.json", kind="pairs")
-            manifests[root] = None if manifest is None else (
-                manifest, {e["path"]: e for e in manifest["shards"]}, hashlib.sha256(data).hexdigest())
-        listed = manifests.get(root)
+        listed = None if root is None else _remote_manifest(root, manifests)
         entry = None if listed is None else listed[1].get(rel)
         if entry is None:
             counts.append(None)
@@ -171,7 +182,7 @@ def _counts_from_manifests(urls: Sequence[str]) -> list[int | None]:
     for url in urls:
         path = Path(url)
         root = path.parent.parent
-        if not path.is_file() or not (root / "manifest.json").is_file():
+        if not path.is_file() or not (root / MANIFEST).is_file():
             counts.append(None)
             continue
         if root not in samples:
