@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import http.client
 import io
-import threading
 import time
 import urllib.parse
 from dataclasses import dataclass
@@ -57,7 +56,7 @@ class RemoteShard:
 
 
 class Cancelled(Exception):
-    """A fetch stopped because its reader closed."""
+    """A wait for a shard (another reader's fetch of it) stopped because its reader closed."""
 
 
 class LocalWriteError(OSError):
@@ -91,13 +90,12 @@ def remote_size(url: str) -> int:
     return _tried(url, attempt, progressed=lambda: False)
 
 
-def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | None = None,
-             stop: threading.Event | None = None) -> None:
+def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | None = None) -> None:
     """Write the object at ``url`` into ``out`` (empty, at offset 0), resuming after a dropped
     connection; then check it against ``size`` and ``sha256`` (a manifest's; None: unchecked).
     DatasetError in one line naming ``url``: after the tries (see ``Retry``), for a size or
-    sha256 not the manifest's, for what no retry mends; FileNotFoundError for no such object;
-    Cancelled once ``stop`` is set."""
+    sha256 not the manifest's, for what no retry mends; FileNotFoundError for no such object.
+    A fetch once begun goes on to its end (the cache's readers wait for it, see cache.py)."""
     state = {"done": 0, "hash": hashlib.sha256()}
     buffer = memoryview(bytearray(CHUNK))  # one, reused (not a fresh bytes object a read)
 
@@ -108,8 +106,6 @@ def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | Non
                 raise DatasetError(f"{url}: {total} bytes, but its manifest lists {size}: the shard changed on "
                                    "the server since its manifest was written")
             while state["done"] < total:
-                if stop is not None and stop.is_set():
-                    raise Cancelled(url)
                 n = stream.readinto(buffer[:min(CHUNK, total - state["done"])])
                 if not n:
                     raise ConnectionError(f"connection closed after {state['done']} of {total} bytes")
@@ -122,7 +118,7 @@ def download(url: str, out: BinaryIO, size: int | None = None, sha256: str | Non
         finally:
             stream.close()
 
-    _tried(url, attempt, progressed=_progress(state), stop=stop)
+    _tried(url, attempt, progressed=_progress(state))
     if sha256 is not None and state["hash"].hexdigest() != sha256:
         raise DatasetError(f"{url}: its sha256 differs from its manifest's: the shard changed on the server since "
                            "its manifest was written (the download was discarded)")
@@ -140,14 +136,14 @@ def _progress(state: dict):
     return progressed
 
 
-def _tried(url: str, attempt, progressed, stop: threading.Event | None = None):
+def _tried(url: str, attempt, progressed):
     """``attempt()`` until it succeeds, tried again after an error that may pass (see
     ``Retry``); DatasetError in one line naming ``url`` after the last try."""
     failures, wait = 0, RETRY.first_wait_s
     while True:
         try:
             return attempt()
-        except (FileNotFoundError, DatasetError, Cancelled, LocalWriteError):
+        except (FileNotFoundError, DatasetError, LocalWriteError):
             raise
         except Exception as e:  # noqa: BLE001: sorted below; what may not pass is raised as one line
             if not _may_pass(e):
@@ -157,16 +153,8 @@ def _tried(url: str, attempt, progressed, stop: threading.Event | None = None):
             failures += 1
             if failures >= RETRY.tries:
                 raise DatasetError(f"{url}: cannot fetch after {RETRY.tries} tries ({_said(url, e)})") from e
-            _wait(wait, stop)
+            time.sleep(wait)
             wait *= 2
-
-
-def _wait(seconds: float, stop: threading.Event | None) -> None:
-    """Sleep ``seconds``; Cancelled as soon as ``stop`` is set."""
-    if stop is None:
-        time.sleep(seconds)
-    elif stop.wait(seconds):
-        raise Cancelled()
 
 
 # Errors that may pass, by class name: the optional libraries' (botocore, aiohttp, gcsfs) are
