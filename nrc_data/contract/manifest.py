@@ -95,10 +95,10 @@ def dataset_kind(root: Path) -> str | None:
     except (ValueError, AttributeError):
         return f"a {MANIFEST} that is not a dataset's"
     return DATASET_KINDS.get(kind, f"a dataset of kind {kind!r}")
-def parse_index(data: bytes, manifest: dict, where: str) -> pa.Table:
+def parse_index(data: bytes, manifest: dict, where: str, sha256: str | None = None) -> pa.Table:
     """The Parquet index in ``data`` (the file ``where``: a remote dataset's), checked as
-    ``load_index`` checks a file."""
-    if hashlib.sha256(data).hexdigest() != manifest["index"]["sha256"]:
+    ``load_index`` checks a file; ``sha256``: the data's, where the caller has it."""
+    if (sha256 or hashlib.sha256(data).hexdigest()) != manifest["index"]["sha256"]:
         raise DatasetError(f"{where}: sha256 differs from its manifest's: the index changed since its manifest was "
                            "written")
     table = pq.read_table(pa.BufferReader(data))

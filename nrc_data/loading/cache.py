@@ -210,24 +210,25 @@ def _delete_unheld(root: Path, name: str, suffix: str, prefix: str = "") -> bool
         os.close(fd)
 
 
-def cached_index(cache_dir: Path, url: str, sha256: str) -> bytes:
-    """The bytes of a pair dataset's index at ``url`` (its manifest's ``sha256``): the cache's
-    copy, ``CACHE/index-<sha256>.parquet``, or fetched and kept there, once per machine (under
-    its lock: the other readers and ranks wait for it, then read the copy; written atomically).
-    A copy that is not that content is fetched again; fetched bytes that are not it are
-    returned unkept, for the caller's check to name. Outside the shard limit: one index a
-    dataset, about a hundredth of its shards' bytes."""
+def cached_index(cache_dir: Path, url: str, sha256: str) -> tuple[bytes, str]:
+    """The bytes of a pair dataset's index at ``url`` (its manifest's ``sha256``) and their
+    sha256: the cache's copy, ``CACHE/index-<sha256>.parquet``, or fetched and kept there, once
+    per machine (under its lock: the other readers and ranks wait for it, then read the copy;
+    written atomically). A copy that is not that content is fetched again; fetched bytes that
+    are not it are returned unkept, for the caller's check to name. Outside the shard limit:
+    one index a dataset, about a hundredth of its shards' bytes."""
     make_folder(cache_dir)
     path = Path(cache_dir) / f"index-{sha256}.parquet"
     fd = os.open(Path(cache_dir) / f"index-{sha256}.lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        if path.is_file() and hashlib.sha256(data := path.read_bytes()).hexdigest() == sha256:
-            return data
+        if path.is_file() and (digest := hashlib.sha256(data := path.read_bytes()).hexdigest()) == sha256:
+            return data, digest
         data = read_remote(url)
-        if hashlib.sha256(data).hexdigest() == sha256:
+        digest = hashlib.sha256(data).hexdigest()
+        if digest == sha256:
             write_bytes_atomic(path, data)
-        return data
+        return data, digest
     finally:
         os.close(fd)  # closing the descriptor drops the lock
 

@@ -8,6 +8,7 @@ order: shards in the order given, samples in shard order.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import mmap
 import warnings
@@ -20,11 +21,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from nrc_data.contract.fields import PAIR_IMAGES, PAIR_MAPS, RECORD
-from nrc_data.contract.manifest import load_index, load_manifest, parse_index
+from nrc_data.contract.manifest import INDEX_NAMES, MANIFEST, load_index, parse_index, parse_manifest
 from nrc_data.contract.reader import FrameReader
 from nrc_data.contract.tar import TarFormatError, iter_samples_in
 from nrc_data.run.errors import DatasetError
-from nrc_data.run.fileio import sha256_file
 
 from .cache import RemoteShards, ShardCache, cached_index
 from .prefetch import Prefetch
@@ -78,7 +78,7 @@ class PairCatalog:
         for url, rel in zip(urls, split_paths):  # offsets into a shard written anew would read other bytes
             size = Path(url).stat().st_size
             if size != listed.get(rel, size):
-                raise DatasetError(f"{url}: {size} bytes, but {Path(root) / 'manifest.json'} lists it at {listed[rel]}: "
+                raise DatasetError(f"{url}: {size} bytes, but {Path(root) / MANIFEST} lists it at {listed[rel]}: "
                                    f"it was written anew, and the index's offsets no longer hold; see nrc-data verify {root}")
         return cls.from_table(load_index(root, manifest), urls, split_paths, members)
 
@@ -173,24 +173,25 @@ def catalog_of(urls: list[str], members: Sequence[str]) -> tuple[PairCatalog, st
         if not Path(url).is_file():
             raise ValueError(f"exact epochs read pairs by offset from local shard files: {url} is not one "
                              "(sampling='resample' with epoch_pairs reads any stream)")
-    parts, roots = [], []
+    parts, shas = [], []
     for root, run in itertools.groupby(urls, key=_dataset_root):
         run = list(run)
-        roots.append(root)
         if root is None:
             parts.append(PairCatalog.from_tars(run, members))
+            shas.append(None)
         else:
-            manifest = load_manifest(root, kind="pairs")
+            data = (root / MANIFEST).read_bytes()  # read once: checked, and its sha256
+            manifest = parse_manifest(data, str(root / MANIFEST), kind="pairs")
             parts.append(PairCatalog.from_index(root, manifest, run, [_in_dataset(u) for u in run], members))
-    sha = sha256_file(roots[0] / "manifest.json") if len(roots) == 1 and roots[0] is not None else None
-    return PairCatalog.concat(parts, members), sha
+            shas.append(hashlib.sha256(data).hexdigest())
+    return PairCatalog.concat(parts, members), shas[0] if len(shas) == 1 else None
 
 
 def _dataset_root(url: str) -> Path | None:
     """The pair dataset a shard lies in (``ROOT/<split>/<shard>.tar``, beside ``ROOT``'s
     manifest and index), or None."""
     root = Path(url).parent.parent
-    if not (root / "manifest.json").is_file() or not (root / "pairs.parquet").is_file():
+    if not (root / MANIFEST).is_file() or not (root / INDEX_NAMES["pairs"]).is_file():
         return None
     return root
 
@@ -280,7 +281,8 @@ def remote_index(root: str, manifest: dict, urls: list[str], counts: list[int], 
     checked against ``manifest``'s sha256; DatasetError in one line for an index whose pair
     counts are not the manifest's ``counts``."""
     where = f"{root}/{manifest['index']['path']}"
-    table = parse_index(cached_index(cache_dir, where, manifest["index"]["sha256"]), manifest, where)
+    data, sha256 = cached_index(cache_dir, where, manifest["index"]["sha256"])
+    table = parse_index(data, manifest, where, sha256)
     catalog = PairCatalog.from_table(table, urls, [url[len(root) + 1:] for url in urls], members)
     if catalog.counts != list(counts):
         raise DatasetError(f"{where}: its pairs per shard are not its manifest's")

@@ -10,9 +10,6 @@ ROOT = Path(__file__).resolve().parents[3]
 DEFINED_IN = ROOT / "nrc_data" / "contract" / "manifest.py"
 # The loader's shard resolution and catalog, being reworked beside this change (remote shards and
 # a cache), still spell the manifest's name; they take MANIFEST when that work lands.
-NOT_YET = {ROOT / "nrc_data" / "loading" / "catalog.py", ROOT / "nrc_data" / "loading" / "shards.py"}
-
-
 def _docstrings(tree: ast.AST) -> set[int]:
     """ids of the docstring nodes of a module, its classes and functions."""
     kinds = (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)
@@ -25,7 +22,7 @@ def test_no_module_but_the_contracts_spells_a_dataset_files_name():
     spelled = []
     for package in ("nrc_data", "nrc_model", "cli"):
         for path in sorted((ROOT / package).rglob("*.py")):
-            if path == DEFINED_IN or path in NOT_YET:
+            if path == DEFINED_IN:
                 continue
             tree = ast.parse(path.read_text())
             docstrings = _docstrings(tree)
