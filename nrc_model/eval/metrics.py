@@ -63,11 +63,11 @@ def best_iou(region: np.ndarray, labels: np.ndarray) -> float:
     well the labeling's best segment covers it; NaN for an empty region."""
     if not region.any():
         return float("nan")
-    table = contingency_table(region, labels)  # (P, 2) counts: outside, inside the region
-    if table.shape[1] == 1:  # the region is every pixel: the largest label covers most of it
-        return float(table[:, 0].max() / region.size)
-    inside = table[:, 1]
-    return float((inside / (table.sum(1) + inside.sum() - inside)).max())
+    _, label = np.unique(labels, return_inverse=True)  # each pixel's label, numbered 0..P-1
+    label = label.ravel()
+    pixels = np.bincount(label)  # (P,) each label's pixels
+    inside = np.bincount(label[region.ravel()], minlength=len(pixels))  # (P,) those in the region
+    return float((inside / (pixels + inside.sum() - inside)).max())
 
 
 def _entropy(counts: np.ndarray) -> float:
