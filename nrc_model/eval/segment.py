@@ -174,7 +174,7 @@ def _segment_frames(model, cfg: SegmentConfig, rows: list[dict], progress) -> di
     protocol leaves classes out of the scores, e.g. Wall and Sofa, not out of what codes hold).
     Longer than most: one pass over the frames feeds every output."""
     frames_root, out = Path(cfg.frames), Path(cfg.out)
-    by_mask = mask_only(frames_root, rows) and cfg.protocol == "all"  # the paper's: its categories, never a mask's
+    by_mask = cfg.protocol == "all" and mask_only(frames_root, rows)  # the paper's: its categories, never a mask's
     k = model.codebook.active_codes()
     global_kmeans = GlobalColourKMeans.fit(read_images(frames_root, rows), len(rows), k, cfg.kmeans_samples, cfg.seed)
     baselines = {GLOBAL_KMEANS: lambda f, k, rng: global_kmeans.labels(f.rgb), **PER_FRAME_BASELINES}
