@@ -52,20 +52,27 @@ def export_as(fmt: str, data: Path, out: Path, scene: int | None = None, video: 
     return export_colmap(data, out, scene, video)
 
 
+def pick_scene(data: Path, scenes: list[int], scene: int | None) -> int:
+    """The scene asked for among ``scenes`` (sorted), or the only one; DatasetError saying what
+    exists otherwise."""
+    if scene is None and len(scenes) == 1:
+        return scenes[0]
+    if scene is None:
+        raise DatasetError(f"{data}: pick a scene with `scene` (it holds scenes {scene_ranges(scenes)})")
+    if scene not in scenes:
+        raise DatasetError(f"{data}: no scene {scene}; it holds scenes {scene_ranges(scenes)}")
+    return scene
+
+
 def pick_video(data: Path, videos: list[tuple[int, int]], scene: int | None, video: int | None) -> tuple[int, int]:
     """The (scene, video) asked for among ``videos`` (sorted), either left out where only one
     fits; DatasetError saying what exists otherwise."""
     scenes = sorted({s for s, _ in videos})
-    if scene is None and len(scenes) == 1:
-        scene = scenes[0]
-    if scene is None:
-        if video is None and len(videos) > 1:
-            raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with `scene` and `video` "
-                               f"(for example `scene` {videos[0][0]} `video` {videos[0][1]})")
-        raise DatasetError(f"{data}: pick a scene with `scene` (it holds scenes {scene_ranges(scenes)})")
+    if scene is None and video is None and len(scenes) > 1:
+        raise DatasetError(f"{data}: holds {len(videos)} videos; pick one with `scene` and `video` "
+                           f"(for example `scene` {videos[0][0]} `video` {videos[0][1]})")
+    scene = pick_scene(data, scenes, scene)
     of_scene = [v for s, v in videos if s == scene]
-    if not of_scene:
-        raise DatasetError(f"{data}: no scene {scene}; it holds scenes {scene_ranges(scenes)}")
     if video is None and len(of_scene) > 1:
         raise DatasetError(f"{data}: scene {scene} has videos {of_scene}: pick one with `video`")
     if video is not None and video not in of_scene:

@@ -32,14 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from nrc_data.contract.fields import DEPTH, RGB
-from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed, scene_ranges
+from nrc_data.contract.manifest import load_index, load_manifest, refuse_unposed
 from nrc_data.contract.reader import FrameReader
 from nrc_data.geometry.camera import backproject_depth
 from nrc_data.run.claim import replace_marked_output
-from nrc_data.run.errors import DatasetError
 from nrc_data.run.fileio import write_bytes_atomic
 from nrc_data.run.lock import output_lock
-from nrc_data.sources.export import MARKER, frame_files, pick_video
+from nrc_data.sources.export import MARKER, frame_files, pick_scene, pick_video
 from nrc_data.sources.formats.colmap_poses import quaternion
 
 MODEL = "sparse/0"
@@ -109,18 +108,6 @@ def export_colmap(data: Path, out: Path, scene: int | None = None, video: int | 
         write_text_model(out / MODEL, model)
         write_binary_model(out / MODEL, model)  # points3D.bin, LAST, at the very end
     return out / MODEL
-
-
-def pick_scene(data: Path, scenes: list[int], scene: int | None) -> int:
-    """The scene asked for among ``scenes`` (sorted), or the only one; DatasetError saying what
-    exists otherwise."""
-    if scene is None and len(scenes) == 1:
-        return scenes[0]
-    if scene is None:
-        raise DatasetError(f"{data}: pick a scene with `scene` (it holds scenes {scene_ranges(scenes)})")
-    if scene not in scenes:
-        raise DatasetError(f"{data}: no scene {scene}; it holds scenes {scene_ranges(scenes)}")
-    return scene
 
 
 def _write_frames(data: Path, out: Path, rows: list[dict]) -> ExportModel:
